@@ -1,0 +1,1 @@
+"""Parameter-conditioned value functions and the safety filter built on them."""

@@ -1,0 +1,64 @@
+"""Agreement between a learned value function and a grid solver's ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from filters.grid_solver import GridSolution
+from filters.value_function import ValueFunction
+
+
+def values_on_grid(vf: ValueFunction, states: np.ndarray, params: np.ndarray, chunk: int = 65_536) -> np.ndarray:
+    """The network's V at τ = horizon on an array of states (..., n), evaluated in chunks."""
+    flat = states.reshape(-1, states.shape[-1])
+    out = np.concatenate([vf.value(flat[i : i + chunk], params) for i in range(0, len(flat), chunk)])
+    return out.reshape(states.shape[:-1])
+
+
+def crop_mask(solution: GridSolution, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Boolean mask of the grid points inside the box [low, high] (per dimension)."""
+    masks = [(c >= lo - 1e-9) & (c <= hi + 1e-9) for c, lo, hi in zip(solution.coordinates, low, high)]
+    return np.ix_(*masks)
+
+
+def compare_sets(network_values: np.ndarray, grid_values: np.ndarray, band: float = 1e-3) -> dict[str, float]:
+    """Set agreement of two value arrays on the same points.
+
+    The tube is {V < 0}. ``iou`` leaves out the points where |V_grid| < band, a plateau where
+    the grid's sign is numerical noise; ``iou_all`` keeps them. ``false_safe``: share of the
+    grid's tube the network calls outside (the dangerous error); ``false_unsafe``: share of
+    the grid's outside the network calls inside (the conservative error).
+    """
+    grid_in, net_in = grid_values < 0, network_values < 0
+    decided = np.abs(grid_values) >= band
+
+    def iou(mask: np.ndarray) -> float:
+        union = np.sum((grid_in | net_in) & mask)
+        return float(np.sum(grid_in & net_in & mask) / union) if union else 1.0
+
+    return {
+        "iou": iou(decided),
+        "iou_all": iou(np.ones_like(decided)),
+        "false_safe": float(np.sum(grid_in & ~net_in & decided) / max(1, np.sum(grid_in & decided))),
+        "false_unsafe": float(np.sum(~grid_in & net_in & decided) / max(1, np.sum(~grid_in & decided))),
+        "mse": float(np.mean((network_values - grid_values) ** 2)),
+        "grid_volume_fraction": float(np.mean(grid_in)),
+        "network_volume_fraction": float(np.mean(net_in)),
+    }
+
+
+def compare_with_grid(
+    vf: ValueFunction,
+    solution: GridSolution,
+    region_low: np.ndarray | None = None,
+    region_high: np.ndarray | None = None,
+    band: float = 1e-3,
+) -> dict[str, float]:
+    """Compare the network at τ = horizon with a grid solution on a region (default: the state bounds)."""
+    low = vf.system.state_low if region_low is None else np.asarray(region_low)
+    high = vf.system.state_high if region_high is None else np.asarray(region_high)
+    index = crop_mask(solution, low, high)
+    states = solution.states()[index]
+    grid_values = solution.values[-1][index]
+    network_values = values_on_grid(vf, states, solution.params)
+    return compare_sets(network_values, grid_values, band)

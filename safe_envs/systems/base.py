@@ -1,0 +1,208 @@
+"""One description per system: control- and disturbance-affine dynamics with β as inputs.
+
+    ẋ = f0(x; β) + G(x; β) u + D(x; β) d,   u ∈ U(x; β),   d ∈ D(x; β),
+
+with a target function l(x; β) whose sub-zero set is the unsafe set (``problem="avoid"``) or
+the goal (``problem="reach"``). The parameters β are virtual states with zero dynamics: the
+value function is conditioned on them. The Hamiltonian and the optimal inputs follow from the
+support functions of the input sets, so no system writes its Hamiltonian by hand.
+
+Sign conventions (time-to-go τ, V(x, 0; β) = l(x; β)):
+  avoid: H = max_u min_d ⟨p, f⟩   (the control escapes, the disturbance attacks)
+  reach: H = min_u max_d ⟨p, f⟩   (the control steers in, the disturbance pushes out)
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, Literal
+
+import numpy as np
+from array_api_compat import array_namespace
+
+from safe_envs.systems.sets import InputSet, wrap_angle
+
+Array = Any
+
+
+def constant_bound(value: float, dim: int = 1):
+    """A bound callable that ignores state and β (e.g. the pursuer's fixed turn-rate limit)."""
+
+    def bound(state: Array, params: Array) -> Array:
+        xp = array_namespace(params)
+        return xp.full(params.shape[:-1] + (dim,), value, dtype=params.dtype)
+
+    return bound
+
+
+class ControlAffineSystem(ABC):
+    """Base class: subclasses give names, bounds, f0, G, D, the input sets and l."""
+
+    name: str
+    state_names: tuple[str, ...]
+    param_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    disturbance_names: tuple[str, ...] = ()
+    state_bounds: tuple[tuple[float, float], ...]
+    param_bounds: tuple[tuple[float, float], ...]
+    nominal_params: tuple[float, ...]
+    periodic_dims: tuple[int, ...] = ()
+    horizon: float
+    problem: Literal["avoid", "reach"]
+    control_set: InputSet
+    disturbance_set: InputSet | None = None
+
+    # ----- what a subclass provides -------------------------------------------------------
+    @abstractmethod
+    def drift(self, state: Array, params: Array) -> Array:
+        """f0(x; β), shape (..., n)."""
+
+    @abstractmethod
+    def control_matrix(self, state: Array, params: Array) -> Array:
+        """G(x; β), shape (..., n, m)."""
+
+    def disturbance_matrix(self, state: Array, params: Array) -> Array:
+        """D(x; β), shape (..., n, k); systems without disturbance keep the default."""
+        raise NotImplementedError(f"{self.name} has no disturbance")
+
+    @abstractmethod
+    def target(self, state: Array, params: Array) -> Array:
+        """l(x; β), shape (...,); ≤ 0 on the target (unsafe or goal) set."""
+
+    def constants(self) -> dict[str, Any]:
+        """Physical constants, stored in a model's metadata."""
+        return {}
+
+    # ----- derived, generic ---------------------------------------------------------------
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def param_dim(self) -> int:
+        return len(self.param_names)
+
+    @property
+    def control_dim(self) -> int:
+        return len(self.control_names)
+
+    @property
+    def disturbance_dim(self) -> int:
+        return len(self.disturbance_names)
+
+    @property
+    def has_disturbance(self) -> bool:
+        return self.disturbance_set is not None
+
+    @property
+    def _sign(self) -> float:
+        """+1 where the control maximises ⟨p, f⟩ (avoid), −1 where it minimises (reach)."""
+        return 1.0 if self.problem == "avoid" else -1.0
+
+    def dynamics(self, state: Array, control: Array, disturbance: Array | None, params: Array) -> Array:
+        """ẋ = f0 + G u + D d, shape (..., n)."""
+        xp = array_namespace(state)
+        rate = self.drift(state, params) + xp.sum(self.control_matrix(state, params) * control[..., None, :], axis=-1)
+        if self.has_disturbance and disturbance is not None:
+            rate = rate + xp.sum(self.disturbance_matrix(state, params) * disturbance[..., None, :], axis=-1)
+        return rate
+
+    def _control_direction(self, state: Array, costate: Array, params: Array) -> Array:
+        """Gᵀp, shape (..., m)."""
+        xp = array_namespace(costate)
+        return xp.sum(self.control_matrix(state, params) * costate[..., :, None], axis=-2)
+
+    def _disturbance_direction(self, state: Array, costate: Array, params: Array) -> Array:
+        xp = array_namespace(costate)
+        return xp.sum(self.disturbance_matrix(state, params) * costate[..., :, None], axis=-2)
+
+    def hamiltonian(self, state: Array, costate: Array, params: Array) -> Array:
+        """H(x, p; β) of the problem's game, shape (...,)."""
+        xp = array_namespace(costate)
+        s = self._sign
+        value = xp.sum(costate * self.drift(state, params), axis=-1)
+        value = value + s * self.control_set.support(s * self._control_direction(state, costate, params), state, params)
+        if self.has_disturbance:
+            direction = -s * self._disturbance_direction(state, costate, params)
+            value = value - s * self.disturbance_set.support(direction, state, params)
+        return value
+
+    def optimal_control(self, state: Array, costate: Array, params: Array) -> Array:
+        """u* attaining the Hamiltonian, shape (..., m)."""
+        s = self._sign
+        return self.control_set.maximizer(s * self._control_direction(state, costate, params), state, params)
+
+    def optimal_disturbance(self, state: Array, costate: Array, params: Array) -> Array:
+        """d* attaining the Hamiltonian, shape (..., k)."""
+        if not self.has_disturbance:
+            raise ValueError(f"{self.name} has no disturbance")
+        s = self._sign
+        return self.disturbance_set.maximizer(-s * self._disturbance_direction(state, costate, params), state, params)
+
+    def max_rate_magnitudes(self, state: Array, params: Array) -> Array:
+        """max over inputs of |ẋ_i|, per dimension (the dissipation a Lax–Friedrichs grid scheme needs)."""
+        xp = array_namespace(state)
+        rate = xp.abs(self.drift(state, params))
+        matrix = self.control_matrix(state, params)  # (..., n, m)
+        n = self.state_dim
+        eye = xp.eye(n, dtype=state.dtype)
+        for i in range(n):
+            row = matrix[..., i, :]
+            reach = xp.maximum(
+                self.control_set.support(row, state, params), self.control_set.support(-row, state, params)
+            )
+            rate = rate + eye[i] * xp.abs(reach)[..., None]
+        if self.has_disturbance:
+            matrix = self.disturbance_matrix(state, params)
+            for i in range(n):
+                row = matrix[..., i, :]
+                reach = xp.maximum(
+                    self.disturbance_set.support(row, state, params),
+                    self.disturbance_set.support(-row, state, params),
+                )
+                rate = rate + eye[i] * xp.abs(reach)[..., None]
+        return rate
+
+    def wrap_state(self, state: Array) -> Array:
+        """Bring periodic coordinates back to [−π, π)."""
+        if not self.periodic_dims:
+            return state
+        xp = array_namespace(state)
+        columns = [
+            wrap_angle(state[..., i]) if i in self.periodic_dims else state[..., i] for i in range(self.state_dim)
+        ]
+        return xp.stack(columns, axis=-1)
+
+    # ----- bounds as arrays ---------------------------------------------------------------
+    @property
+    def state_low(self) -> np.ndarray:
+        return np.array([b[0] for b in self.state_bounds], dtype=np.float64)
+
+    @property
+    def state_high(self) -> np.ndarray:
+        return np.array([b[1] for b in self.state_bounds], dtype=np.float64)
+
+    @property
+    def param_low(self) -> np.ndarray:
+        return np.array([b[0] for b in self.param_bounds], dtype=np.float64)
+
+    @property
+    def param_high(self) -> np.ndarray:
+        return np.array([b[1] for b in self.param_bounds], dtype=np.float64)
+
+    def describe(self) -> dict[str, Any]:
+        """Everything a model's metadata records about the system."""
+        return {
+            "scenario": self.name,
+            "problem": self.problem,
+            "state_names": list(self.state_names),
+            "param_names": list(self.param_names),
+            "control_names": list(self.control_names),
+            "disturbance_names": list(self.disturbance_names),
+            "state_bounds": [list(b) for b in self.state_bounds],
+            "param_bounds": [list(b) for b in self.param_bounds],
+            "nominal_params": list(self.nominal_params),
+            "periodic_dims": list(self.periodic_dims),
+            "horizon": self.horizon,
+            "constants": self.constants(),
+        }

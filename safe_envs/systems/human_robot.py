@@ -1,0 +1,130 @@
+"""Human forward reachable tube for human–robot interaction; β = the human's position and our confidence.
+
+The human walks at speed v_H with heading u_H ~ von Mises(u_H*, κ), u_H* pointing from the
+human to its goal. The robot keeps a belief b = P(κ = κ_high | observed headings) over two
+hypotheses; the human's input set is the arc of headings that holds 95 % of the mixture's
+probability mass, centred on the direction to the goal *from the current point*.
+
+The FRT is computed as a BRT of the time-reversed human dynamics ṗ = −v (v in the arc) from
+the disc of radius r0 around the human's current position p_H, with the input trying to
+reach. V(p, τ; p_H, b) ≤ 0: starting at p_H, the human can be at p within time τ.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from array_api_compat import array_namespace
+
+from safe_envs.systems.base import Array, ControlAffineSystem
+from safe_envs.systems.sets import HeadingArc
+
+HUMAN_SPEED = 0.6
+HUMAN_GOAL = (1.8, 0.0)
+CONFIDENCE_LOW = 0.1
+CONFIDENCE_HIGH = 10.0
+PREDICTION_MASS = 0.95
+INITIAL_RADIUS = 0.1
+
+
+def von_mises_density(offset: np.ndarray, concentration: float) -> np.ndarray:
+    """Density of the von Mises distribution centred at 0."""
+    return np.exp(concentration * np.cos(offset)) / (2 * math.pi * np.i0(concentration))
+
+
+def _arc_half_width_table(points: int = 257) -> tuple[np.ndarray, np.ndarray]:
+    """Half-width w(b) of the central interval holding PREDICTION_MASS of the belief mixture."""
+    offsets = np.linspace(0.0, math.pi, 20001)
+    step = offsets[1] - offsets[0]
+
+    def central_mass(concentration: float) -> np.ndarray:
+        density = von_mises_density(offsets, concentration)
+        # mass in [−w, w] = 2 ∫_0^w density (trapezoid rule, cumulative)
+        return 2 * np.concatenate([[0.0], np.cumsum((density[1:] + density[:-1]) * step / 2)])
+
+    low, high = central_mass(CONFIDENCE_LOW), central_mass(CONFIDENCE_HIGH)
+    beliefs = np.linspace(0.0, 1.0, points)
+    mixture = beliefs[:, None] * high[None, :] + (1 - beliefs[:, None]) * low[None, :]
+    widths = np.array([np.interp(PREDICTION_MASS, row, offsets) for row in mixture])
+    return beliefs, widths
+
+
+_BELIEFS, _HALF_WIDTHS = _arc_half_width_table()
+
+
+def arc_half_width(belief: Array) -> Array:
+    """w(b): half-width (rad) of the human's predicted heading interval, piecewise linear in b."""
+    xp = array_namespace(belief)
+    table = xp.asarray(_HALF_WIDTHS, dtype=belief.dtype)
+    position = xp.clip(belief, 0.0, 1.0) * (len(_BELIEFS) - 1)
+    index = xp.astype(xp.clip(xp.floor(position), 0, len(_BELIEFS) - 2), xp.int64)
+    fraction = position - xp.astype(index, belief.dtype)
+    flat_index = xp.reshape(index, (-1,))
+    left = xp.reshape(xp.take(table, flat_index, axis=0), index.shape)
+    right = xp.reshape(xp.take(table, flat_index + 1, axis=0), index.shape)
+    return left + fraction * (right - left)
+
+
+def update_belief(belief: float, observed_heading: float, goal_heading: float) -> float:
+    """One Bayesian update of b = P(κ_high) from an observed human heading."""
+    offset = observed_heading - goal_heading
+    like_high = von_mises_density(np.asarray(offset), CONFIDENCE_HIGH)
+    like_low = von_mises_density(np.asarray(offset), CONFIDENCE_LOW)
+    evidence = belief * like_high + (1 - belief) * like_low
+    return float(belief * like_high / evidence)
+
+
+class HumanFRT(ControlAffineSystem):
+    """State (p_x, p_y): a point the human may reach. Params (h_x, h_y, b): human position, belief."""
+
+    name = "human_robot"
+    state_names = ("p_x", "p_y")
+    param_names = ("human_x", "human_y", "belief")
+    control_names = ("human_velocity_x", "human_velocity_y")
+    state_bounds = ((-2.0, 2.0), (-2.0, 2.0))
+    param_bounds = ((-2.0, 2.0), (-2.0, 2.0), (0.0, 1.0))
+    nominal_params = (0.0, 0.0, 1.0)
+    horizon = 1.5
+    problem = "reach"
+
+    speed = HUMAN_SPEED
+    goal = HUMAN_GOAL
+    initial_radius = INITIAL_RADIUS
+
+    def __init__(self) -> None:
+        self.control_set = HeadingArc(
+            speed=self.speed,
+            center_heading=lambda state, params: self.goal_heading(state),
+            half_width=lambda state, params: arc_half_width(params[..., 2]),
+        )
+
+    def goal_heading(self, position: Array) -> Array:
+        """Heading from a position to the human's goal."""
+        xp = array_namespace(position)
+        return xp.atan2(self.goal[1] - position[..., 1], self.goal[0] - position[..., 0])
+
+    def drift(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        return xp.zeros_like(state)
+
+    def control_matrix(self, state: Array, params: Array) -> Array:
+        # Time-reversed human motion: ṗ = −v.
+        xp = array_namespace(state)
+        zero = xp.zeros_like(state[..., 0])
+        return xp.stack([xp.stack([zero - 1.0, zero], axis=-1), xp.stack([zero, zero - 1.0], axis=-1)], axis=-2)
+
+    def target(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        distance = xp.sqrt((state[..., 0] - params[..., 0]) ** 2 + (state[..., 1] - params[..., 1]) ** 2)
+        return distance - self.initial_radius
+
+    def constants(self) -> dict:
+        return {
+            "human_speed": self.speed,
+            "human_goal": list(self.goal),
+            "confidence_hypotheses": [CONFIDENCE_LOW, CONFIDENCE_HIGH],
+            "prediction_mass": PREDICTION_MASS,
+            "initial_radius": self.initial_radius,
+            "arc_half_width_at_belief_0_and_1": [float(_HALF_WIDTHS[0]), float(_HALF_WIDTHS[-1])],
+        }

@@ -1,0 +1,83 @@
+"""Rocket landing on a drifting pad; β is the pad's horizontal centre."""
+
+from __future__ import annotations
+
+import math
+
+from array_api_compat import array_namespace
+
+from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
+from safe_envs.systems.sets import Ball
+
+
+class RocketLanding(ControlAffineSystem):
+    """Planar rocket as a rod. State (y, z, θ, ẏ, ż, θ̇); thrust (u1, u2) in a disk of radius 250.
+
+    ÿ = u1 cos θ − u2 sin θ,  z̈ = u1 sin θ + u2 cos θ − g,  θ̈ = α u1.
+    Reach the pad {|y − β| ≤ 20, z ≤ 20}: l = max(|y − β| − 20, z − 20), scaled by 1/150 outside
+    the pad and 1/10 inside so that both sides are of order one.
+    """
+
+    name = "rocket_landing"
+    state_names = ("y", "z", "theta", "y_dot", "z_dot", "theta_dot")
+    param_names = ("pad_center",)
+    control_names = ("thrust_lateral", "thrust_longitudinal")
+    state_bounds = (
+        (-150.0, 150.0),
+        (10.0, 150.0),
+        (-math.pi, math.pi),
+        (-200.0, 200.0),
+        (-200.0, 200.0),
+        (-10.0, 10.0),
+    )
+    param_bounds = ((-20.0, 20.0),)
+    nominal_params = (0.0,)
+    periodic_dims = (2,)
+    horizon = 1.0
+    problem = "reach"
+
+    gravity = 9.81
+    alpha = 0.3
+    max_thrust = 250.0
+    pad_half_width = 20.0
+    pad_height = 20.0
+    outside_scale = 1.0 / 150.0
+    inside_scale = 1.0 / 10.0
+
+    def __init__(self) -> None:
+        self.control_set = Ball(radius=constant_bound(self.max_thrust), dim=2)
+
+    def drift(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        zero = xp.zeros_like(state[..., 0])
+        return xp.stack([state[..., 3], state[..., 4], state[..., 5], zero, zero - self.gravity, zero], axis=-1)
+
+    def control_matrix(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        cos, sin = xp.cos(state[..., 2]), xp.sin(state[..., 2])
+        zero = xp.zeros_like(cos)
+        rows = [
+            [zero, zero],
+            [zero, zero],
+            [zero, zero],
+            [cos, -sin],
+            [sin, cos],
+            [zero + self.alpha, zero],
+        ]
+        return xp.stack([xp.stack(row, axis=-1) for row in rows], axis=-2)
+
+    def target(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        raw = xp.maximum(xp.abs(state[..., 0] - params[..., 0]) - self.pad_half_width, state[..., 1] - self.pad_height)
+        return xp.where(raw > 0, raw * self.outside_scale, raw * self.inside_scale)
+
+    def constants(self) -> dict:
+        return {
+            "gravity": self.gravity,
+            "alpha": self.alpha,
+            "max_thrust": self.max_thrust,
+            "pad_half_width": self.pad_half_width,
+            "pad_height": self.pad_height,
+            "target_scale_outside": self.outside_scale,
+            "target_scale_inside": self.inside_scale,
+        }

@@ -1,0 +1,181 @@
+"""Input sets of control- and disturbance-affine systems.
+
+Every set is described by its support function σ(c) = max_{u ∈ U} ⟨c, u⟩ and a maximiser.
+That is all a Hamiltonian of an affine system needs, so the Hamiltonian, the optimal inputs
+and the saturation an environment applies all derive from the same object. Bounds are
+callables of ``(state, params)`` so that a set can depend on the parameters β (control
+authority) and, for the human's heading arc, on the state.
+
+All methods are batched over leading dimensions and work on numpy, torch and JAX arrays
+(through the array API), so the same description feeds the environments, the trainer and the
+grid solver.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any
+
+from array_api_compat import array_namespace
+
+Array = Any
+BoundFn = Callable[[Array, Array], Array]
+
+
+def wrap_angle(angle: Array) -> Array:
+    """Map angles to [−π, π)."""
+    xp = array_namespace(angle)
+    return xp.remainder(angle + math.pi, 2 * math.pi) - math.pi
+
+
+class InputSet(ABC):
+    """A compact convex (or arc-shaped) set of inputs, possibly depending on state and β."""
+
+    dim: int
+
+    @abstractmethod
+    def support(self, direction: Array, state: Array, params: Array) -> Array:
+        """σ(c) = max over the set of ⟨c, u⟩, shape (...,)."""
+
+    @abstractmethod
+    def maximizer(self, direction: Array, state: Array, params: Array) -> Array:
+        """An input attaining the support value, shape (..., dim)."""
+
+    @abstractmethod
+    def project(self, inputs: Array, state: Array, params: Array) -> Array:
+        """Saturate raw inputs into the set (what an actuator does), shape (..., dim)."""
+
+    @abstractmethod
+    def sample_dense(self, count: int, state: Array, params: Array) -> Array:
+        """About ``count`` inputs covering the set (boundary included), shape (..., K, dim).
+
+        Used to check the closed forms against brute force.
+        """
+
+
+class Box(InputSet):
+    """Axis-aligned box low ≤ u ≤ high."""
+
+    def __init__(self, low: BoundFn, high: BoundFn, dim: int):
+        self.low, self.high, self.dim = low, high, dim
+
+    def _center_radius(self, state: Array, params: Array) -> tuple[Array, Array]:
+        low, high = self.low(state, params), self.high(state, params)
+        return (high + low) / 2, (high - low) / 2
+
+    def support(self, direction: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(direction)
+        center, radius = self._center_radius(state, params)
+        return xp.sum(direction * center + radius * xp.abs(direction), axis=-1)
+
+    def maximizer(self, direction: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(direction)
+        center, radius = self._center_radius(state, params)
+        return center + radius * xp.sign(direction)
+
+    def project(self, inputs: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(inputs)
+        return xp.clip(inputs, self.low(state, params), self.high(state, params))
+
+    def sample_dense(self, count: int, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        per_axis = max(2, int(round(count ** (1 / self.dim))))
+        grid = xp.linspace(0.0, 1.0, per_axis, dtype=state.dtype)
+        mesh = xp.meshgrid(*([grid] * self.dim), indexing="ij")
+        unit = xp.stack([xp.reshape(m, (-1,)) for m in mesh], axis=-1)  # (K, dim)
+        low, high = self.low(state, params), self.high(state, params)
+        return low[..., None, :] + unit * (high - low)[..., None, :]
+
+
+class Ball(InputSet):
+    """Euclidean ball ‖u − center‖ ≤ radius."""
+
+    def __init__(self, radius: BoundFn, dim: int, center: BoundFn | None = None):
+        self.radius, self.dim, self.center = radius, dim, center
+
+    def _center(self, state: Array, params: Array, like: Array) -> Array:
+        xp = array_namespace(like)
+        if self.center is None:
+            return xp.zeros(like.shape[:-1] + (self.dim,), dtype=like.dtype)
+        return self.center(state, params)
+
+    def support(self, direction: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(direction)
+        center = self._center(state, params, direction)
+        norm = xp.sqrt(xp.sum(direction**2, axis=-1))
+        return xp.sum(direction * center, axis=-1) + self.radius(state, params)[..., 0] * norm
+
+    def maximizer(self, direction: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(direction)
+        center = self._center(state, params, direction)
+        norm = xp.sqrt(xp.sum(direction**2, axis=-1, keepdims=True))
+        unit = direction / xp.where(norm > 0, norm, xp.ones_like(norm))
+        return center + self.radius(state, params) * unit
+
+    def project(self, inputs: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(inputs)
+        center = self._center(state, params, inputs)
+        offset = inputs - center
+        norm = xp.sqrt(xp.sum(offset**2, axis=-1, keepdims=True))
+        radius = self.radius(state, params)
+        scale = xp.where(norm > radius, radius / xp.where(norm > 0, norm, xp.ones_like(norm)), 1.0)
+        return center + offset * scale
+
+    def sample_dense(self, count: int, state: Array, params: Array) -> Array:
+        if self.dim != 2:
+            raise NotImplementedError("dense sampling is implemented for 2D balls")
+        xp = array_namespace(state)
+        rings = max(2, int(math.sqrt(count / 8)))
+        angles = xp.linspace(-math.pi, math.pi, 8 * rings, dtype=state.dtype)
+        fractions = xp.linspace(0.0, 1.0, rings, dtype=state.dtype)
+        frac, ang = xp.meshgrid(fractions, angles, indexing="ij")
+        unit = xp.stack([xp.reshape(frac * xp.cos(ang), (-1,)), xp.reshape(frac * xp.sin(ang), (-1,))], axis=-1)
+        center = self._center(state, params, state[..., :2])
+        return center[..., None, :] + self.radius(state, params)[..., None, :] * unit
+
+
+class HeadingArc(InputSet):
+    """Velocities of fixed speed whose heading lies within ±half_width of a centre heading.
+
+    Models a walker that moves at constant speed and picks its heading from an interval
+    centred on a (state-dependent) preferred direction. Not convex, but its support function
+    has a closed form: the best heading is the direction itself, clipped to the arc.
+    """
+
+    dim = 2
+
+    def __init__(self, speed: float, center_heading: BoundFn, half_width: BoundFn):
+        self.speed, self.center_heading, self.half_width = speed, center_heading, half_width
+
+    def _best_heading(self, direction: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(direction)
+        center = self.center_heading(state, params)
+        width = self.half_width(state, params)
+        offset = wrap_angle(xp.atan2(direction[..., 1], direction[..., 0]) - center)
+        return center + xp.clip(offset, -width, width)
+
+    def support(self, direction: Array, state: Array, params: Array) -> Array:
+        return xp_dot(direction, self.maximizer(direction, state, params))
+
+    def maximizer(self, direction: Array, state: Array, params: Array) -> Array:
+        xp = array_namespace(direction)
+        heading = self._best_heading(direction, state, params)
+        return self.speed * xp.stack([xp.cos(heading), xp.sin(heading)], axis=-1)
+
+    def project(self, inputs: Array, state: Array, params: Array) -> Array:
+        # The nearest point of the arc to a velocity is at the clipped heading of that velocity.
+        return self.maximizer(inputs, state, params)
+
+    def sample_dense(self, count: int, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        fractions = xp.linspace(-1.0, 1.0, count, dtype=state.dtype)
+        heading = self.center_heading(state, params)[..., None] + fractions * self.half_width(state, params)[..., None]
+        return self.speed * xp.stack([xp.cos(heading), xp.sin(heading)], axis=-1)
+
+
+def xp_dot(a: Array, b: Array) -> Array:
+    """Batched inner product over the last axis."""
+    xp = array_namespace(a)
+    return xp.sum(a * b, axis=-1)

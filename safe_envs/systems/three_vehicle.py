@@ -1,0 +1,94 @@
+"""Three Dubins cars: two evaders avoid a pursuer and each other; β sets the collision radii."""
+
+from __future__ import annotations
+
+import math
+
+from array_api_compat import array_namespace
+
+from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
+from safe_envs.systems.sets import Box
+
+
+class ThreeVehicle(ControlAffineSystem):
+    """State (x_e1, y_e1, θ_e1, x_e2, y_e2, θ_e2, x_p, y_p, θ_p): absolute poses.
+
+    Each car: ẋ = v cos θ, ẏ = v sin θ, θ̇ = ω, |ω| ≤ 1.1. The evaders' turn rates are the
+    control, the pursuer's the disturbance. β = (β_e1e2, β_e1p, β_e2p) ∈ [−1, 1]³ sets the
+    radii R_ij = 0.1875 β_ij + 0.3125, and l = min over pairs of ‖p_i − p_j‖ − R_ij.
+    """
+
+    name = "three_vehicle"
+    state_names = ("x_e1", "y_e1", "theta_e1", "x_e2", "y_e2", "theta_e2", "x_p", "y_p", "theta_p")
+    param_names = ("beta_e1e2", "beta_e1p", "beta_e2p")
+    control_names = ("evader1_turn_rate", "evader2_turn_rate")
+    disturbance_names = ("pursuer_turn_rate",)
+    state_bounds = ((-1.0, 1.0), (-1.0, 1.0), (-math.pi, math.pi)) * 3
+    param_bounds = ((-1.0, 1.0),) * 3
+    nominal_params = (0.0, 0.0, 0.0)
+    periodic_dims = (2, 5, 8)
+    horizon = 1.0
+    problem = "avoid"
+
+    speed = 0.6
+    max_turn_rate = 1.1
+    radius_slope = 0.1875
+    radius_offset = 0.3125
+
+    def __init__(self) -> None:
+        self.control_set = Box(
+            low=constant_bound(-self.max_turn_rate, 2), high=constant_bound(self.max_turn_rate, 2), dim=2
+        )
+        self.disturbance_set = Box(
+            low=constant_bound(-self.max_turn_rate), high=constant_bound(self.max_turn_rate), dim=1
+        )
+
+    def collision_radii(self, params: Array) -> Array:
+        """(R_e1e2, R_e1p, R_e2p), shape (..., 3)."""
+        return self.radius_slope * params + self.radius_offset
+
+    def drift(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        zero = xp.zeros_like(state[..., 0])
+        columns = []
+        for car in range(3):
+            heading = state[..., 3 * car + 2]
+            columns += [self.speed * xp.cos(heading), self.speed * xp.sin(heading), zero]
+        return xp.stack(columns, axis=-1)
+
+    def _turn_matrix(self, state: Array, cars: tuple[int, ...]) -> Array:
+        xp = array_namespace(state)
+        zero = xp.zeros_like(state[..., 0])
+        one = zero + 1.0
+        rows = []
+        for i in range(self.state_dim):
+            rows.append(xp.stack([one if i == 3 * car + 2 else zero for car in cars], axis=-1))
+        return xp.stack(rows, axis=-2)
+
+    def control_matrix(self, state: Array, params: Array) -> Array:
+        return self._turn_matrix(state, (0, 1))
+
+    def disturbance_matrix(self, state: Array, params: Array) -> Array:
+        return self._turn_matrix(state, (2,))
+
+    def pairwise_distances(self, state: Array) -> Array:
+        """(‖e1 − e2‖, ‖e1 − p‖, ‖e2 − p‖), shape (..., 3)."""
+        xp = array_namespace(state)
+
+        def distance(i: int, j: int) -> Array:
+            return xp.sqrt(
+                (state[..., 3 * i] - state[..., 3 * j]) ** 2 + (state[..., 3 * i + 1] - state[..., 3 * j + 1]) ** 2
+            )
+
+        return xp.stack([distance(0, 1), distance(0, 2), distance(1, 2)], axis=-1)
+
+    def target(self, state: Array, params: Array) -> Array:
+        xp = array_namespace(state)
+        return xp.min(self.pairwise_distances(state) - self.collision_radii(params), axis=-1)
+
+    def constants(self) -> dict:
+        return {
+            "speed": self.speed,
+            "max_turn_rate": self.max_turn_rate,
+            "collision_radius": "0.1875 * beta + 0.3125",
+        }

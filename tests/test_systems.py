@@ -1,0 +1,147 @@
+"""The generic Hamiltonian and optimal inputs, derived from each system description."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from safe_envs.systems import SYSTEMS, get_system
+from safe_envs.systems.human_robot import arc_half_width, update_belief, von_mises_density
+
+
+def random_batch(system, count, seed=0):
+    rng = np.random.default_rng(seed)
+    state = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    costate = rng.normal(size=(count, system.state_dim)) * rng.uniform(0.1, 3.0, (count, 1))
+    as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)
+    return as_t(state), as_t(costate), as_t(params)
+
+
+def test_air3d_hamiltonian_equals_paper_closed_form():
+    system = get_system("air3d")
+    x, p, beta = random_batch(system, 2000)
+    x1, x2, x3 = x.T
+    p1, p2, p3 = p.T
+    ve = vp = 0.75
+    closed = (
+        p1 * (-ve + vp * torch.cos(x3))
+        + p2 * vp * torch.sin(x3)
+        + (4 + beta[:, 0]) * torch.abs(p1 * x2 - p2 * x1 - p3)
+        - 3 * torch.abs(p3)
+    )
+    torch.testing.assert_close(system.hamiltonian(x, p, beta), closed, rtol=1e-12, atol=1e-12)
+    u = system.optimal_control(x, p, beta)[:, 0]
+    d = system.optimal_disturbance(x, p, beta)[:, 0]
+    torch.testing.assert_close(u, (4 + beta[:, 0]) * torch.sign(p1 * x2 - p2 * x1 - p3))
+    torch.testing.assert_close(d, -3 * torch.sign(p3))
+
+
+def brute_force_hamiltonian(system, x, p, beta, samples=2000):
+    """max_u min_d (avoid) or min_u max_d (reach) of ⟨p, f⟩ over dense input samples."""
+    controls = system.control_set.sample_dense(samples, x, beta)  # (N, K, m)
+    n_ctrl = controls.shape[1]
+    if system.has_disturbance:
+        disturbances = system.disturbance_set.sample_dense(64, x, beta)  # (N, J, k)
+    else:
+        disturbances = torch.zeros(x.shape[0], 1, 1, dtype=x.dtype)
+    n_dist = disturbances.shape[1]
+    u = controls[:, :, None, :].expand(-1, -1, n_dist, -1)
+    d = disturbances[:, None, :, :].expand(-1, n_ctrl, -1, -1)
+    xs = x[:, None, None, :].expand(-1, n_ctrl, n_dist, -1)
+    bs = beta[:, None, None, :].expand(-1, n_ctrl, n_dist, -1)
+    rates = system.dynamics(xs, u, d if system.has_disturbance else None, bs)
+    inner = torch.sum(p[:, None, None, :] * rates, dim=-1)  # (N, K, J)
+    if system.problem == "avoid":
+        return inner.min(dim=2).values.max(dim=1).values
+    return inner.max(dim=2).values.min(dim=1).values
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_generic_hamiltonian_matches_brute_force(name):
+    system = get_system(name)
+    x, p, beta = random_batch(system, 64, seed=1)
+    generic = system.hamiltonian(x, p, beta)
+    brute = brute_force_hamiltonian(system, x, p, beta)
+    scale = torch.linalg.vector_norm(p, dim=-1) * system.max_rate_magnitudes(x, beta).norm(dim=-1)
+    # Dense sampling can only fall short of the true optimum of the control's side...
+    gap = (generic - brute) * (1.0 if system.problem == "avoid" else -1.0)
+    assert torch.all(gap >= -1e-9 * scale), "a sampled input beat the closed-form optimum"
+    # ...and only by the sampling resolution.
+    assert torch.all(gap <= 5e-3 * scale)
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_optimal_inputs_lie_in_their_sets_and_attain_the_hamiltonian(name):
+    system = get_system(name)
+    x, p, beta = random_batch(system, 500, seed=2)
+    u = system.optimal_control(x, p, beta)
+    torch.testing.assert_close(system.control_set.project(u, x, beta), u)
+    d = system.optimal_disturbance(x, p, beta) if system.has_disturbance else None
+    if d is not None:
+        torch.testing.assert_close(system.disturbance_set.project(d, x, beta), d)
+    attained = torch.sum(p * system.dynamics(x, u, d, beta), dim=-1)
+    torch.testing.assert_close(attained, system.hamiltonian(x, p, beta))
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_description_works_with_numpy_as_with_torch(name):
+    system = get_system(name)
+    x, p, beta = random_batch(system, 50, seed=3)
+    np.testing.assert_allclose(
+        system.hamiltonian(x.numpy(), p.numpy(), beta.numpy()), system.hamiltonian(x, p, beta).numpy(), atol=1e-12
+    )
+    np.testing.assert_allclose(system.target(x.numpy(), beta.numpy()), system.target(x, beta).numpy(), atol=1e-12)
+
+
+def test_air3d_control_authority_follows_beta():
+    system = get_system("air3d")
+    state = torch.zeros(3, 3, dtype=torch.float64)
+    beta = torch.tensor([[-1.5], [0.0], [1.5]], dtype=torch.float64)
+    raw = torch.full((3, 1), 10.0, dtype=torch.float64)
+    saturated = system.control_set.project(raw, state, beta)[:, 0]
+    torch.testing.assert_close(saturated, torch.tensor([2.5, 4.0, 5.5], dtype=torch.float64))
+
+
+def test_rocket_target_is_negative_exactly_on_the_pad():
+    system = get_system("rocket_landing")
+    state = torch.zeros(4, 6, dtype=torch.float64)
+    state[:, 0] = torch.tensor([5.0, 5.0, 25.0, 5.0])
+    state[:, 1] = torch.tensor([10.0, 30.0, 10.0, 19.0])
+    beta = torch.tensor([[0.0], [0.0], [0.0], [-14.0]], dtype=torch.float64)
+    inside = system.target(state, beta) <= 0
+    assert inside.tolist() == [True, False, False, True]
+
+
+def test_three_vehicle_radii_and_target():
+    system = get_system("three_vehicle")
+    state = torch.zeros(1, 9, dtype=torch.float64)
+    state[0, [0, 3, 6]] = torch.tensor([0.0, 1.0, -1.0], dtype=torch.float64)  # e1 at 0, e2 at 1, p at −1
+    beta = torch.tensor([[1.0, -1.0, 0.0]], dtype=torch.float64)  # R = 0.5, 0.125, 0.3125
+    # distances: e1–e2 = 1, e1–p = 1, e2–p = 2 → margins 0.5, 0.875, 1.6875
+    torch.testing.assert_close(system.target(state, beta), torch.tensor([0.5], dtype=torch.float64))
+
+
+def test_human_arc_holds_95_percent_of_the_mixture():
+    offsets = np.linspace(-math.pi, math.pi, 200_001)
+    for belief in (0.0, 0.3, 1.0):
+        width = float(arc_half_width(np.array([belief]))[0])
+        density = belief * von_mises_density(offsets, 10.0) + (1 - belief) * von_mises_density(offsets, 0.1)
+        inside = np.abs(offsets) <= width
+        mass = (
+            np.trapezoid(density * inside, offsets) if hasattr(np, "trapezoid") else np.trapz(density * inside, offsets)
+        )
+        assert mass == pytest.approx(0.95, abs=2e-3)
+    widths = arc_half_width(np.linspace(0, 1, 11))
+    assert np.all(np.diff(widths) < 0), "more confidence must narrow the predicted headings"
+
+
+def test_belief_update_drops_when_the_human_turns_away_from_its_goal():
+    belief = 0.9
+    for _ in range(3):
+        belief = update_belief(belief, observed_heading=1.2, goal_heading=0.0)
+    assert belief < 0.1
+    # Straight at the goal: posterior odds = prior odds × likelihood ratio of the two densities.
+    ratio = von_mises_density(np.array(0.0), 10.0) / von_mises_density(np.array(0.0), 0.1)
+    assert update_belief(0.5, observed_heading=0.0, goal_heading=0.0) == pytest.approx(ratio / (1 + ratio))
