@@ -17,7 +17,7 @@ def values_on_grid(vf: ValueFunction, states: np.ndarray, params: np.ndarray, ch
 
 def crop_mask(solution: GridSolution, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Boolean mask of the grid points inside the box [low, high] (per dimension)."""
-    masks = [(c >= lo - 1e-9) & (c <= hi + 1e-9) for c, lo, hi in zip(solution.coordinates, low, high)]
+    masks = [(c >= lo - 1e-9) & (c <= hi + 1e-9) for c, lo, hi in zip(solution.coordinates, low, high, strict=True)]
     return np.ix_(*masks)
 
 
@@ -62,3 +62,41 @@ def compare_with_grid(
     grid_values = solution.values[-1][index]
     network_values = values_on_grid(vf, states, solution.params)
     return compare_sets(network_values, grid_values, band)
+
+
+# The Air3D check of the foundation issue: these β, the tube at τ = T on x1, x2 ∈ [−1, 1],
+# solved on a larger box (the tube reaches in from beyond the edge of [−1, 1]²).
+AIR3D_BETAS = (-1.5, -0.75, 0.0, 0.75, 1.5)
+AIR3D_SOLVE_BOX = (1.5, 1.5)
+
+
+def air3d_grid_agreement(
+    vf: ValueFunction,
+    grid_shape: tuple[int, int, int] = (121, 121, 64),
+    betas: tuple[float, ...] = AIR3D_BETAS,
+    cache_dir: str | None = None,
+    band: float = 1e-3,
+) -> tuple[list[dict[str, float]], dict[float, GridSolution]]:
+    """Per-β agreement of an Air3D model with hj_reachability; also returns the grid solutions."""
+    from filters.grid_solver import solve_brt_on_grid, solve_brt_on_grid_cached
+
+    low = np.array([-AIR3D_SOLVE_BOX[0], -AIR3D_SOLVE_BOX[1], -np.pi])
+    high = np.array([AIR3D_SOLVE_BOX[0], AIR3D_SOLVE_BOX[1], np.pi])
+    rows, solutions = [], {}
+    for beta in betas:
+        if cache_dir is None:
+            solution = solve_brt_on_grid(vf.system, [beta], grid_shape, low, high)
+        else:
+            solution = solve_brt_on_grid_cached(vf.system, [beta], grid_shape, low, high, cache_dir)
+        solutions[beta] = solution
+        rows.append({"beta": beta, **compare_with_grid(vf, solution, band=band)})
+    return rows, solutions
+
+
+def format_table(rows: list[dict[str, float]], columns: list[str]) -> str:
+    """A fixed-width text table."""
+    header = " | ".join(f"{c:>12}" for c in columns)
+    lines = [header, "-" * len(header)]
+    for row in rows:
+        lines.append(" | ".join(f"{row[c]:>12.4g}" for c in columns))
+    return "\n".join(lines)

@@ -87,7 +87,14 @@ def resolve_model_dir(name_or_path: str | Path) -> Path:
 class ValueFunction:
     """V(x, τ; β) with its gradient and the optimal inputs it implies, batched over states."""
 
-    def __init__(self, network: ValueNetwork, metadata: dict[str, Any], device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        network: ValueNetwork,
+        metadata: dict[str, Any],
+        device: str | torch.device = "cpu",
+        directory: Path | None = None,
+    ):
+        self.directory = directory
         self.network = network.to(device).eval()
         for parameter in self.network.parameters():
             parameter.requires_grad_(False)
@@ -268,4 +275,4 @@ def load_value_function(
         network.load_state_dict(tensors)
     except RuntimeError as error:
         raise ValueError(f"weights {weights_path} do not match the network in {meta_path}: {error}") from error
-    return ValueFunction(network, metadata, device)
+    return ValueFunction(network, metadata, device, directory)

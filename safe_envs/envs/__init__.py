@@ -1,0 +1,1 @@
+"""One file per environment, in the style of Gymnasium classic control."""
