@@ -39,6 +39,8 @@ class TrainConfig:
     batch_size: int = 8192
     learning_rate: float = 2e-4
     final_learning_rate: float = 1e-5
+    focus_fraction: float = 0.0
+    focus_noise: float = 0.03
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
@@ -128,6 +130,7 @@ class Trainer:
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
         self.step = 0
         self.elapsed = 0.0
+        self._focus: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     @property
     def checkpoint_path(self) -> Path:
@@ -145,18 +148,37 @@ class Trainer:
         return self.system.horizon * min(1.0, (step + 1) / curriculum)
 
     def sample_batch(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Uniform samples, plus (with ``focus_fraction``) jittered copies of the last batch's
+        points nearest the zero level set, where the tube's boundary is decided."""
         n = self.config.batch_size
-        state = sample_uniform(self.system.state_low, self.system.state_high, n, self.generator, self.device)
-        params = sample_uniform(self.system.param_low, self.system.param_high, n, self.generator, self.device)
-        tau = torch.rand(n, generator=self.generator, device=self.device) * self.tau_max(step)
+        n_focus = int(self.config.focus_fraction * n) if self._focus is not None else 0
+        state = sample_uniform(self.system.state_low, self.system.state_high, n - n_focus, self.generator, self.device)
+        params = sample_uniform(self.system.param_low, self.system.param_high, n - n_focus, self.generator, self.device)
+        tau = torch.rand(n - n_focus, generator=self.generator, device=self.device) * self.tau_max(step)
+        if n_focus:
+            focus_state, focus_tau, focus_params = (t[:n_focus] for t in self._focus)
+            state = torch.cat([state, self._jitter(focus_state, self.system.state_low, self.system.state_high)])
+            params = torch.cat([params, self._jitter(focus_params, self.system.param_low, self.system.param_high)])
+            spread = self.config.focus_noise * self.system.horizon
+            noise = torch.randn(n_focus, generator=self.generator, device=self.device) * spread
+            tau = torch.cat([tau, (focus_tau + noise).clamp(0.0, self.tau_max(step))])
         return state, tau, params
+
+    def _jitter(self, points: torch.Tensor, low: np.ndarray, high: np.ndarray) -> torch.Tensor:
+        low_t = torch.as_tensor(low, dtype=points.dtype, device=points.device)
+        high_t = torch.as_tensor(high, dtype=points.dtype, device=points.device)
+        noise = torch.randn(points.shape, generator=self.generator, device=points.device)
+        return torch.minimum(torch.maximum(points + noise * self.config.focus_noise * (high_t - low_t), low_t), high_t)
 
     def train_step(self) -> float:
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate(self.step)
         state, tau, params = self.sample_batch(self.step)
-        residual, _ = hji_residual(self.network, state, tau, params)
+        residual, value = hji_residual(self.network, state, tau, params)
         loss = residual.abs().mean()
+        if self.config.focus_fraction > 0:
+            nearest = torch.argsort(value.detach().abs())[: int(self.config.focus_fraction * len(value))]
+            self._focus = (state.detach()[nearest], tau.detach()[nearest], params.detach()[nearest])
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

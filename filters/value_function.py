@@ -153,7 +153,7 @@ class ValueFunction:
                 raise ValueError(
                     f"params must have shape ({p},) or (N, {p}) ({', '.join(self.param_names)}), got {params.shape}"
                 )
-            params = np.broadcast_to(params, (states.shape[0], p))
+            params = np.repeat(params[None], states.shape[0], axis=0)
         elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
             raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
         if not np.all(np.isfinite(states)):

@@ -1,0 +1,439 @@
+"""ParamAir3D-v0: an evader heads north while an adversarial pursuer tries to ram it.
+
+The safety-relevant part is the relative Dubins game of :class:`safe_envs.systems.Air3D`; the
+parameter β shifts the evader's turn-rate bound to 4 + β and may change during an episode
+(e.g. an "engine failure"). The env simulates that relative game with the system description and
+keeps the evader's absolute pose alongside, so that the task (head north) and the rendering can
+live in the absolute frame.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import DependencyNotInstalled
+
+from safe_envs.core import SafetyInterfaceMixin
+from safe_envs.schedules import BetaSchedule, make_schedule
+from safe_envs.systems import get_system
+
+
+def _wrap(angle: Any) -> Any:
+    """Map angles (floats or arrays) to [−π, π)."""
+    return np.remainder(np.asarray(angle, dtype=np.float64) + math.pi, 2 * math.pi) - math.pi
+
+
+def heading_controller(evader_theta: float | np.ndarray, bound: float | np.ndarray) -> float | np.ndarray:
+    """The paper's task controller: hold heading π/2 (north) with gain 4, clipped to ±bound.
+
+    ω = clip(4 · wrap(π/2 − θ), −bound, bound). Works on floats and on arrays.
+    """
+    omega = np.clip(4.0 * _wrap(math.pi / 2 - np.asarray(evader_theta, dtype=np.float64)), -bound, bound)
+    return float(omega) if np.ndim(omega) == 0 else omega
+
+
+def _engine_failure(t: float, t0: float = 0.0025, t1: float = 0.25) -> np.ndarray:
+    """The paper's demo: nominal β = 1.0 (bound 5 rad/s), −1.5 (bound 2.5 rad/s) on [t0, t1).
+
+    The comparisons allow 1e-9 s so that times computed as k·dt land on the intended side.
+    """
+    failed = (t0 - 1e-9) <= t < (t1 - 1e-9)
+    return np.array([-1.5 if failed else 1.0])
+
+
+class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
+    """
+    ## Description
+
+    Two Dubins cars with speed 0.75 m/s. The evader (the agent) wants to head north into the goal
+    band y ≥ 0.6; the pursuer tries to come within 0.25 m of it. The evader's turn rate is bounded
+    by 4 + β with β ∈ [−1.5, 1.5] (nominal 1.0) following ``beta_schedule``; the pursuer turns at
+    most 3 rad/s. The relative state x = (x1, x2, x3) is the pursuer's position in the evader's
+    frame and the relative heading θp − θe; it is what the value function takes
+    (``info["state"]``, :meth:`safety_state`). It is integrated with the system description
+    (explicit Euler, step ``dt``), and the evader's absolute pose (xe, ye, θe) alongside with
+    the same control; the pursuer's absolute pose follows from the two.
+
+    ## Action Space
+
+    ``Box(-5.5, 5.5, (1,), float32)``: the evader's turn rate (rad/s). The env saturates it to the
+    *current* bound ±(4 + β) with the system's control set, so an action beyond the bound has the
+    effect of the bound.
+
+    ## Observation Space
+
+    ``Box((9,), float32)``, clipped to the box (the exact state is in ``info``):
+
+    | Num | Observation                          |
+    |-----|--------------------------------------|
+    | 0-1 | x1, x2: pursuer position in the evader's frame (m) |
+    | 2-3 | sin x3, cos x3: relative heading     |
+    | 4-5 | xe, ye: evader position (m)          |
+    | 6-7 | sin θe, cos θe: evader heading       |
+    | 8   | β: current turn-rate parameter (bound 4 + β) |
+
+    ## Rewards
+
+    Per step ``10 · Δye`` (progress north), ``+5`` once, on the first step that reaches the goal
+    band ye ≥ 0.6, and ``−10`` on a collision step.
+
+    ## Pursuer
+
+    ``pursuer="worst_case"`` (default): ω_p = d*(x; β) from the value function's gradient at the
+    true current β (the adversary the reachable set assumes); outside the value function's state
+    box (‖x1‖ or ‖x2‖ > 1), where its gradient means nothing, it falls back to pure pursuit.
+    ``"pure_pursuit"``: turns towards the evader, ω_p = clip(6 · bearing error, −3, 3).
+    ``"random"``: ω_p uniform in [−3, 3] each step.
+
+    ## Starting State
+
+    Evader uniform in [−0.5, 0.5]² with a uniform heading; the pursuer's relative position uniform
+    (by area) in the annulus 0.4 ≤ ‖(x1, x2)‖ ≤ 1.0 with a uniform relative heading. ``options``
+    sets it exactly: ``{"evader": (x, y, θ)}``, ``{"relative": (x1, x2, x3)}`` or both (the
+    missing part is drawn at random). The paper's demo starts at evader (0.25, −0.25, π/2),
+    relative (0.6, −0.3, π/2).
+
+    ## Episode End
+
+    Terminated on a collision (‖(x1, x2)‖ ≤ 0.25; ``info["collision"]``, ``info["cost"] = 1``) and,
+    with ``terminate_on_goal=True``, on reaching the goal band. Truncated at ``max_time`` (1 s by
+    default: the paper's demo runs the full second, so reaching the goal does not end it by
+    default).
+
+    ## Info
+
+    ``beta`` (current true β), ``cost``, ``collision``, ``goal_reached``, ``distance``
+    (‖(x1, x2)‖), ``state`` (x1, x2, x3), ``evader`` and ``pursuer`` (absolute x, y, θ), ``time``;
+    after a step also ``control`` (the saturated evader turn rate) and ``disturbance`` (ω_p).
+
+    ## Arguments
+
+    ``gym.make("ParamAir3D-v0", beta_schedule="engine_failure", dt=0.0025)`` is the paper's demo
+    setting. ``beta_schedule``: ``"engine_failure"`` (β = 1.0, −1.5 on [0.0025, 0.25) s, then
+    1.0), ``"constant"`` (nominal), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
+    ``"random"`` (default; one random kind per episode) or a :class:`BetaSchedule`.
+    ``value_function``: a :class:`filters.value_function.ValueFunction` for air3d; if None it is
+    loaded from ``trained_models/air3d`` when first needed. ``horizon``: time-to-go of the value
+    function queries (default: the model's horizon).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    goal_y = 0.6
+    progress_scale = 10.0
+    goal_bonus = 5.0
+    collision_penalty = 10.0
+    pursuit_gain = 6.0
+    start_box = 0.5
+    start_radii = (0.4, 1.0)
+    brt_grid = 41
+
+    heading_controller = staticmethod(heading_controller)
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        beta_schedule: str | BetaSchedule = "random",
+        dt: float = 0.0025,
+        max_time: float = 1.0,
+        pursuer: str = "worst_case",
+        value_function: Any = None,
+        horizon: float | None = None,
+        terminate_on_goal: bool = False,
+    ):
+        if pursuer not in ("worst_case", "pure_pursuit", "random"):
+            raise ValueError(f"unknown pursuer {pursuer!r}; expected 'worst_case', 'pure_pursuit' or 'random'")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}")
+        self.system = get_system("air3d")
+        self.nominal_beta = np.array(self.system.nominal_params, dtype=np.float64)
+        self.schedule = make_schedule(
+            beta_schedule,
+            self.system.param_low,
+            self.system.param_high,
+            self.nominal_beta,
+            named={"engine_failure": _engine_failure},
+        )
+        self.dt = float(dt)
+        self.max_time = float(max_time)
+        self.max_steps = int(round(self.max_time / self.dt))
+        self.pursuer_mode = pursuer
+        self._value_function = value_function
+        self.horizon = horizon
+        self.terminate_on_goal = terminate_on_goal
+        self.render_mode = render_mode
+
+        max_rate = float(self.system.evader_turn_bound(self.system.param_high[None])[0])
+        self.action_space = spaces.Box(-max_rate, max_rate, shape=(1,), dtype=np.float32)
+        relative_reach = self.start_radii[1] + (self.system.evader_speed + self.system.pursuer_speed) * self.max_time
+        absolute_reach = self.start_box + self.system.evader_speed * self.max_time + 1.0
+        high = np.array(
+            [relative_reach, relative_reach, 1, 1, absolute_reach, absolute_reach, 1, 1, self.system.param_high[0]],
+            dtype=np.float32,
+        )
+        low = -high
+        low[8] = self.system.param_low[0]
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+
+        self.relative = np.zeros(3)
+        self.evader = np.zeros(3)
+        self.beta = self.nominal_beta.copy()
+        self.time = 0.0
+        self.steps = 0
+        self.goal_seen = False
+
+        self.screen_size = 600
+        self.screen = None
+        self.clock = None
+        self._brt_cache: tuple[Any, Any] | None = None
+
+    # ----- value function ---------------------------------------------------------------
+    @property
+    def value_function(self) -> Any:
+        """The value function the worst-case pursuer and the BRT drawing use (loaded lazily)."""
+        if self._value_function is None:
+            from filters.value_function import load_value_function
+
+            try:
+                self._value_function = load_value_function("air3d")
+            except FileNotFoundError as error:
+                raise FileNotFoundError(
+                    f"{error}; pass value_function=... or use pursuer='pure_pursuit' or 'random'"
+                ) from error
+        return self._value_function
+
+    # ----- poses ------------------------------------------------------------------------
+    @property
+    def pursuer(self) -> np.ndarray:
+        """The pursuer's absolute pose (x, y, θ), recovered from the evader's pose and x."""
+        xe, ye, theta = self.evader
+        x1, x2, x3 = self.relative
+        cos, sin = math.cos(theta), math.sin(theta)
+        return np.array([xe + cos * x1 - sin * x2, ye + sin * x1 + cos * x2, float(_wrap(theta + x3))])
+
+    def safety_state(self) -> np.ndarray:
+        """The relative state (x1, x2, x3), the value function's coordinates."""
+        return self.relative.copy()
+
+    def turn_bound(self) -> float:
+        """The evader's current turn-rate bound 4 + β."""
+        return float(self.system.evader_turn_bound(self.beta[None])[0])
+
+    # ----- the pursuer ------------------------------------------------------------------
+    def _pure_pursuit(self) -> np.ndarray:
+        x1, x2, x3 = self.relative
+        error = _wrap(math.atan2(-x2, -x1) - x3)  # bearing of the evader seen from the pursuer
+        return np.array([self.pursuit_gain * float(error)])
+
+    def _disturbance(self) -> np.ndarray:
+        """ω_p for the current state, saturated to the pursuer's set."""
+        state, params = self.relative, self.beta
+        if self.pursuer_mode == "random":
+            low = self.system.disturbance_set.low(state, params)
+            high = self.system.disturbance_set.high(state, params)
+            raw = self.np_random.uniform(low, high)
+        elif self.pursuer_mode == "pure_pursuit" or np.any(np.abs(state[:2]) > self.system.state_high[:2]):
+            raw = self._pure_pursuit()
+        else:
+            raw = self.value_function.optimal_disturbance(state[None], params[None], self.horizon, clamp_params=True)[0]
+        return self.system.disturbance_set.project(np.asarray(raw, dtype=np.float64), state, params)
+
+    # ----- gym API ----------------------------------------------------------------------
+    def _get_obs(self) -> np.ndarray:
+        x1, x2, x3 = self.relative
+        xe, ye, theta = self.evader
+        obs = np.array(
+            [x1, x2, math.sin(x3), math.cos(x3), xe, ye, math.sin(theta), math.cos(theta), self.beta[0]],
+            dtype=np.float32,
+        )
+        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+
+    def _get_info(self, cost: float = 0.0) -> dict[str, Any]:
+        distance = float(math.hypot(self.relative[0], self.relative[1]))
+        return {
+            "beta": self.beta.copy(),
+            "cost": float(cost),
+            "collision": distance <= self.system.collision_radius,
+            "goal_reached": bool(self.evader[1] >= self.goal_y),
+            "distance": distance,
+            "state": self.relative.copy(),
+            "evader": self.evader.copy(),
+            "pursuer": self.pursuer,
+            "time": self.time,
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Draw (or set, from ``options``) the initial poses and this episode's β schedule."""
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        # Draw everything, then override, so that the random stream does not depend on options.
+        evader = np.array([*rng.uniform(-self.start_box, self.start_box, 2), rng.uniform(-math.pi, math.pi)])
+        r_low, r_high = self.start_radii
+        radius = math.sqrt(rng.uniform(r_low**2, r_high**2))
+        bearing, heading = rng.uniform(-math.pi, math.pi, 2)
+        relative = np.array([radius * math.cos(bearing), radius * math.sin(bearing), heading])
+        if "evader" in options:
+            evader = np.asarray(options["evader"], dtype=np.float64).reshape(3).copy()
+        if "relative" in options:
+            relative = np.asarray(options["relative"], dtype=np.float64).reshape(3).copy()
+        evader[2] = _wrap(evader[2])
+        self.evader = evader
+        self.relative = self.system.wrap_state(relative)
+        self.schedule.reset(rng, self.max_time)
+        self.steps = 0
+        self.time = 0.0
+        self.beta = self.schedule(self.time)
+        self.goal_seen = bool(self.evader[1] >= self.goal_y)
+        self._brt_cache = None
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), self._get_info()
+
+    def step(self, action: np.ndarray):
+        """Apply the saturated turn rate for one Euler step of length dt against the pursuer."""
+        state, params = self.relative, self.beta
+        raw = np.asarray(action, dtype=np.float64).reshape(1)
+        control = self.system.control_set.project(raw, state, params)
+        disturbance = self._disturbance()
+
+        rate = self.system.dynamics(state, control, disturbance, params)
+        xe, ye, theta = self.evader
+        speed = self.system.evader_speed
+        self.evader = np.array(
+            [
+                xe + self.dt * speed * math.cos(theta),
+                ye + self.dt * speed * math.sin(theta),
+                float(_wrap(theta + self.dt * control[0])),
+            ]
+        )
+        self.relative = self.system.wrap_state(state + self.dt * rate)
+        self.steps += 1
+        self.time = self.steps * self.dt
+        self.beta = self.schedule(self.time)
+
+        distance = math.hypot(self.relative[0], self.relative[1])
+        collision = distance <= self.system.collision_radius
+        reached = self.evader[1] >= self.goal_y
+        reward = self.progress_scale * (self.evader[1] - ye)
+        if reached and not self.goal_seen:
+            reward += self.goal_bonus
+        self.goal_seen = self.goal_seen or reached
+        if collision:
+            reward -= self.collision_penalty
+        terminated = bool(collision or (self.terminate_on_goal and reached))
+        truncated = bool(self.steps >= self.max_steps and not terminated)
+
+        info = self._get_info(cost=1.0 if collision else 0.0)
+        info["control"] = control.copy()
+        info["disturbance"] = disturbance.copy()
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), float(reward), terminated, truncated, info
+
+    # ----- rendering --------------------------------------------------------------------
+    def brt_slice(self) -> tuple[np.ndarray, np.ndarray]:
+        """V on a grid of relative positions at the current x3 and β: (grid coordinates, V (G, G)).
+
+        Cached per (x3, β) rounded to 0.01, so a rendered episode costs few network passes.
+        """
+        key = (round(float(self.relative[2]), 2), round(float(self.beta[0]), 2))
+        if self._brt_cache is not None and self._brt_cache[0] == key:
+            return self._brt_cache[1]
+        low, high = self.system.state_low[:2], self.system.state_high[:2]
+        axis = np.linspace(low[0], high[0], self.brt_grid)
+        axis2 = np.linspace(low[1], high[1], self.brt_grid)
+        g1, g2 = np.meshgrid(axis, axis2, indexing="ij")
+        states = np.stack([g1.ravel(), g2.ravel(), np.full(g1.size, key[0])], axis=1)
+        values = self._value_function.value(states, self.beta, self.horizon, clamp_params=True)
+        result = (np.stack([axis, axis2]), values.reshape(g1.shape))
+        self._brt_cache = (key, result)
+        return result
+
+    def render(self) -> np.ndarray | None:
+        """Draw the absolute frame: goal band, BRT slice (if a value function is loaded), both cars."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        try:
+            import pygame
+            from pygame import gfxdraw
+        except ImportError as error:
+            raise DependencyNotInstalled('pygame is not installed, run `pip install "pygame>=2.5"`') from error
+
+        size = self.screen_size
+        if self.screen is None:
+            if self.render_mode == "human":
+                pygame.display.init()
+                self.screen = pygame.display.set_mode((size, size))
+            else:
+                self.screen = pygame.Surface((size, size))
+        if self.clock is None:
+            self.clock = pygame.time.Clock()
+
+        # The view is [−1.6, 1.6]² unless the evader leaves it; then it follows the evader.
+        half = 1.6
+        center = np.zeros(2)
+        if np.any(np.abs(self.evader[:2]) > half - 0.3):
+            center = self.evader[:2].copy()
+        scale = size / (2 * half)
+
+        def to_px(point: np.ndarray) -> tuple[int, int]:  # world → surface pixels (y flipped at the end)
+            return int((point[0] - center[0] + half) * scale), int((point[1] - center[1] + half) * scale)
+
+        surf = pygame.Surface((size, size))
+        surf.fill((255, 255, 255))
+        goal_px = to_px(np.array([0.0, self.goal_y]))[1]
+        if goal_px < size:
+            pygame.draw.rect(surf, (200, 240, 200), pygame.Rect(0, max(goal_px, 0), size, size - max(goal_px, 0)))
+            pygame.draw.line(surf, (40, 160, 40), (0, goal_px), (size, goal_px), 2)
+
+        evader_px = to_px(self.evader[:2])
+        if self._value_function is not None:
+            _, values = self.brt_slice()
+            rgba = np.zeros(values.shape + (4,), dtype=np.uint8)
+            rgba[values < 0] = (230, 60, 60, 110)
+            brt = pygame.Surface(values.shape, pygame.SRCALPHA)
+            pygame.surfarray.pixels3d(brt)[...] = rgba[..., :3]
+            pygame.surfarray.pixels_alpha(brt)[...] = rgba[..., 3]
+            span = int(2 * self.system.state_high[0] * scale)
+            brt = pygame.transform.smoothscale(brt, (span, span))
+            brt = pygame.transform.rotate(brt, -math.degrees(self.evader[2]))  # surface y is flipped later
+            surf.blit(brt, brt.get_rect(center=evader_px))
+
+        radius_px = int(self.system.collision_radius * scale)
+        gfxdraw.aacircle(surf, *evader_px, radius_px, (200, 30, 30))
+
+        def car(pose: np.ndarray, color: tuple[int, int, int]) -> None:
+            x, y, theta = pose
+            length, width = 0.1, 0.045
+            corners = [(length, 0.0), (-length / 2, width), (-length / 2, -width)]
+            cos, sin = math.cos(theta), math.sin(theta)
+            points = [to_px(np.array([x + cos * a - sin * b, y + sin * a + cos * b])) for a, b in corners]
+            gfxdraw.aapolygon(surf, points, color)
+            gfxdraw.filled_polygon(surf, points, color)
+
+        car(self.evader, (40, 90, 200))
+        car(self.pursuer, (200, 30, 30))
+
+        surf = pygame.transform.flip(surf, False, True)
+        self.screen.blit(surf, (0, 0))
+        if self.render_mode == "human":
+            pygame.event.pump()
+            self.clock.tick(self.metadata["render_fps"])
+            pygame.display.flip()
+            return None
+        return np.transpose(np.array(pygame.surfarray.pixels3d(self.screen)), axes=(1, 0, 2))
+
+    def close(self) -> None:
+        if self.screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            pygame.quit()
+            self.screen = None
+            self.clock = None

@@ -1,0 +1,446 @@
+"""Human–robot interaction: a Dubins robot crosses the path of a walking human.
+
+The robot predicts the human with the parameter-conditioned forward reachable tube (FRT) of
+:class:`~safe_envs.systems.human_robot.HumanFRT`, conditioned on the human's current position
+and on the robot's belief b = P(κ_high) that the human walks confidently to its goal. The
+human also steers round an obstacle that the robot's model does not know; the detour cannot be
+explained by the confident hypothesis, the belief drops and the FRT widens (the paper's demo).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import DependencyNotInstalled
+
+from safe_envs.core import SafetyInterfaceMixin
+from safe_envs.schedules import make_schedule
+from safe_envs.systems import get_system
+from safe_envs.systems.human_robot import (
+    CONFIDENCE_HIGH,
+    CONFIDENCE_LOW,
+    HUMAN_GOAL,
+    HUMAN_SPEED,
+    update_belief,
+)
+from safe_envs.systems.sets import wrap_angle
+
+ROBOT_SPEED = 0.6
+MAX_TURN_RATE = 2.0
+COLLISION_RADIUS = 0.3
+WORKSPACE = 2.0
+BELIEF_FLOOR = 1e-3
+HUMAN_ARRIVAL_RADIUS = 0.1
+TURN_GAIN = 4.0
+
+
+def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = ROBOT_SPEED) -> np.ndarray:
+    """The robot's kinematics (ẋ, ẏ, θ̇) = (v cos θ, v sin θ, u) for poses of shape (..., 3)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    heading = pose[..., 2]
+    return np.stack([speed * np.cos(heading), speed * np.sin(heading), np.broadcast_to(turn_rate, heading.shape)], -1)
+
+
+def detour_heading(
+    position: np.ndarray,
+    goal_heading: np.ndarray,
+    obstacle_center: np.ndarray,
+    obstacle_radius: float,
+    clearance: float,
+    trigger_range: float,
+) -> np.ndarray:
+    """The heading the human intends: straight at its goal unless the obstacle blocks the way.
+
+    A tangent-following rule: when the human is within ``trigger_range`` of the obstacle
+    inflated by ``clearance`` and the goal direction points into that inflated disc, the human
+    heads along the tangent to it, on the side the goal direction already leans to (left on a
+    tie), pushing outwards if it is inside. Works on positions of shape (..., 2).
+    """
+    position = np.asarray(position, dtype=np.float64)
+    offset_vec = np.asarray(obstacle_center, dtype=np.float64) - position
+    distance = np.hypot(offset_vec[..., 0], offset_vec[..., 1])
+    bearing = np.arctan2(offset_vec[..., 1], offset_vec[..., 0])
+    inflated = obstacle_radius + clearance
+    tangent = np.arcsin(np.clip(inflated / np.maximum(distance, 1e-9), 0.0, 1.0))
+    offset = wrap_angle(goal_heading - bearing)
+    blocked = (obstacle_radius > 0) & (distance < inflated + trigger_range) & (np.abs(offset) < tangent)
+    side = np.where(offset >= 0, 1.0, -1.0)
+    push_out = 2.0 * np.maximum(inflated - distance, 0.0)
+    return np.where(blocked, bearing + side * (tangent + push_out), goal_heading)
+
+
+def goal_seeking_action(source: np.ndarray | gym.Env) -> np.ndarray:
+    """A task policy for demos: turn the robot towards its goal with gain 4, saturated at ±2 rad/s.
+
+    ``source`` is an observation (shape (13,) or (N, 13)) or the environment itself.
+    """
+    if isinstance(source, gym.Env):
+        env = source.unwrapped
+        to_goal = np.asarray(env.robot_goal) - env.robot[:2]
+        heading = env.robot[2]
+    else:
+        obs = np.asarray(source, dtype=np.float64)
+        to_goal = obs[..., 4:6]
+        heading = np.arctan2(obs[..., 3], obs[..., 2])
+    desired = np.arctan2(to_goal[..., 1], to_goal[..., 0])
+    turn = np.clip(TURN_GAIN * wrap_angle(desired - heading), -MAX_TURN_RATE, MAX_TURN_RATE)
+    return np.asarray(turn, dtype=np.float32)[..., None]
+
+
+class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
+    """A robot drives to its goal across the path of a human whose behaviour it infers online.
+
+    **Robot**: Dubins car ẋ = v_R cos θ, ẏ = v_R sin θ, θ̇ = u_R with v_R = 0.6 m/s; the action
+    is the turn rate u_R ∈ [−2, 2] rad/s (``Box(-2, 2, (1,))``).
+
+    **Human**: walks at ``HUMAN_SPEED`` towards ``HUMAN_GOAL`` (the HumanFRT's constants). Each
+    step its heading is drawn from a von Mises distribution with concentration κ around its
+    intended heading: the direction to the goal, except near a disc obstacle (kwargs
+    ``obstacle_center``, ``obstacle_radius``; radius 0 removes it) that it walks round along
+    the tangent (:func:`detour_heading`). The robot's model knows no obstacle. The human's
+    motion is the time reverse of the FRT's dynamics (ṗ = −v in the FRT), so it is integrated
+    as −``system.dynamics``. Within 0.1 m of its goal the human stands still. It stays inside
+    the workspace (its position is clipped to the walls). The obstacle blocks only the human
+    (think of a spill): the robot may drive across it, ``info["robot_in_obstacle"]`` flags that,
+    at no cost.
+
+    **Belief and β**: the env keeps b = P(κ = κ_high) over the two hypotheses (κ_low, κ_high)
+    of the HumanFRT, updated each step from the observed heading of the human's displacement
+    with ``update_belief`` (goal direction taken from the position the human stepped from),
+    clipped to [1e-3, 1 − 1e-3] so that it can recover (no update while the human stands still);
+    it starts at ``initial_belief`` (0.9). β = (h_x, h_y, b), the HumanFRT's parameters:
+    ``self.beta`` and ``info["beta"]``. With the default constant κ = 10 (the confident
+    hypothesis) the belief changes only through the obstacle detour.
+
+    **beta_schedule** is the human's *true* concentration κ(t) (bounds [0.1, 10], nominal
+    ``human_concentration``), not β: ``"constant"`` (default), the generic random kinds, or
+    ``"distracted"`` (κ nominal, then κ_low = 0.1 — erratic — for 1 s ≤ t < 2.5 s, then
+    nominal again).
+
+    **Nominal mode**: ``nominal_params()`` = (h_x, h_y, 1.0): a filter that ignores the update
+    keeps the human's current position and freezes only the confidence at b = 1.
+    ``nominal_beta`` = (0, 0, 1) is a placeholder for the position entries.
+
+    **Observation** (13, float32): robot (x, y, cos θ, sin θ), goal offset (g_x − x, g_y − y),
+    human (x, y, cos ψ, sin ψ) with ψ the last observed heading, human offset from the robot
+    (x_H − x, y_H − y), belief b.
+
+    **Reward**: 10 × (decrease of the robot's distance to its goal) − 0.01 u_R² per step,
+    +10 on reaching the goal, −10 on a collision or on leaving the workspace.
+    ``info["cost"]`` is 1.0 on a collision step, else 0.0.
+
+    **Episode**: terminates on collision (‖robot − human‖ ≤ 0.3), on the goal (within
+    ``goal_radius`` of ``robot_goal``) or when the robot leaves [−2, 2]²; truncates at
+    ``max_time``. ``options`` of reset: ``{"robot": (x, y, θ), "human": (x, y), "belief": b}``
+    for exact starts (otherwise the defaults plus small uniform noise).
+
+    **Safety interface**: ``safety_state()`` is the robot position; ``safety_value`` is V of the
+    FRT there at time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's
+    predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    progress_weight = 10.0
+    turn_penalty = 0.01
+    goal_bonus = 10.0
+    collision_penalty = 10.0
+    detour_clearance = 0.2
+    detour_trigger_range = 0.3
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        dt: float = 0.05,
+        max_time: float = 8.0,
+        beta_schedule: Any = "constant",
+        human_concentration: float = CONFIDENCE_HIGH,
+        obstacle_center: tuple[float, float] = (0.3, 0.0),
+        obstacle_radius: float = 0.35,
+        robot_start: tuple[float, float, float] = (0.0, -1.6, math.pi / 2),
+        human_start: tuple[float, float] = (-1.6, 0.0),
+        robot_goal: tuple[float, float] = (0.0, 1.6),
+        goal_radius: float = 0.25,
+        initial_belief: float = 0.9,
+        lookahead: float = 1.0,
+        value_function: Any = None,
+    ):
+        self.system = get_system("human_robot")
+        self.dt = float(dt)
+        self.max_time = float(max_time)
+        self.human_concentration = float(human_concentration)
+        self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
+        self.obstacle_radius = float(obstacle_radius)
+        self.robot_start = np.asarray(robot_start, dtype=np.float64)
+        self.human_start = np.asarray(human_start, dtype=np.float64)
+        self.robot_goal = np.asarray(robot_goal, dtype=np.float64)
+        self.goal_radius = float(goal_radius)
+        self.initial_belief = float(initial_belief)
+        self.lookahead = float(lookahead)
+        self.value_function = value_function
+        self.collision_radius = COLLISION_RADIUS
+        self.human_goal = np.asarray(HUMAN_GOAL, dtype=np.float64)
+
+        nominal = self.human_concentration
+        self.schedule = make_schedule(
+            beta_schedule,
+            low=np.array([min(CONFIDENCE_LOW, nominal)]),
+            high=np.array([max(CONFIDENCE_HIGH, nominal)]),
+            nominal=np.array([nominal]),
+            named={"distracted": lambda t: np.array([CONFIDENCE_LOW if 1.0 <= t < 2.5 else nominal])},
+        )
+
+        self.nominal_beta = np.array([0.0, 0.0, 1.0])
+        self.beta = np.array([*self.human_start, self.initial_belief])
+        self.robot = self.robot_start.copy()
+        self.human = self.human_start.copy()
+        self.human_heading = 0.0
+        self.belief = self.initial_belief
+        self.concentration = nominal
+        self.time = 0.0
+        self.last_turn = 0.0
+
+        self.action_space = spaces.Box(-MAX_TURN_RATE, MAX_TURN_RATE, shape=(1,), dtype=np.float32)
+        span, offset = WORKSPACE + 0.5, 2 * WORKSPACE + 0.5
+        high = np.array([span, span, 1, 1, offset, offset, span, span, 1, 1, offset, offset, 1], dtype=np.float32)
+        low = -high
+        low[-1] = 0.0
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+
+        self.render_mode = render_mode
+        self.screen_dim = 500
+        self.screen = None
+        self.clock = None
+        self.isopen = True
+
+    # ----- simulation ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Start the robot and the human near their default starts (or exactly at ``options``)."""
+        super().reset(seed=seed)
+        options = options or {}
+        robot_noise = self.np_random.uniform([-0.1, -0.1, -0.15], [0.1, 0.1, 0.15])
+        human_noise = self.np_random.uniform(-0.05, 0.05, size=2)
+        self.schedule.reset(self.np_random, self.max_time)
+        self.robot = np.asarray(options.get("robot", self.robot_start + robot_noise), dtype=np.float64).copy()
+        self.robot[2] = float(wrap_angle(self.robot[2]))
+        self.human = np.asarray(options.get("human", self.human_start + human_noise), dtype=np.float64).copy()
+        self.belief = float(np.clip(options.get("belief", self.initial_belief), BELIEF_FLOOR, 1 - BELIEF_FLOOR))
+        self.human_heading = float(self.system.goal_heading(self.human))
+        self.time = 0.0
+        self.last_turn = 0.0
+        self.concentration = float(self.schedule(0.0)[0])
+        self.beta = np.array([*self.human, self.belief])
+        events = self._events()
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), self._get_info(events)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Move robot and human by one Euler step, update the belief, score the step."""
+        turn = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -MAX_TURN_RATE, MAX_TURN_RATE))
+        previous_goal_distance = float(np.linalg.norm(self.robot_goal - self.robot[:2]))
+
+        # The human: heading ~ von Mises(intended heading, κ(t)), speed v_H, unless arrived.
+        self.concentration = float(self.schedule(self.time)[0])
+        goal_heading = float(self.system.goal_heading(self.human))
+        intended = detour_heading(
+            self.human,
+            goal_heading,
+            self.obstacle_center,
+            self.obstacle_radius,
+            self.detour_clearance,
+            self.detour_trigger_range,
+        )
+        heading = float(self.np_random.vonmises(float(intended), self.concentration))
+        arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
+        speed = 0.0 if arrived else HUMAN_SPEED
+        velocity = speed * np.array([math.cos(heading), math.sin(heading)])
+        human_rate = -self.system.dynamics(self.human, velocity, None, self.beta)  # FRT runs time backwards
+        new_human = np.clip(self.human + self.dt * human_rate, -WORKSPACE, WORKSPACE)
+
+        # The robot.
+        self.robot = self.robot + self.dt * dubins_rate(self.robot, turn)
+        self.robot[2] = float(wrap_angle(self.robot[2]))
+
+        # The belief, from the heading the robot observes.
+        displacement = new_human - self.human
+        if np.hypot(*displacement) > 1e-9:
+            self.human_heading = float(np.arctan2(displacement[1], displacement[0]))
+            updated = update_belief(self.belief, self.human_heading, goal_heading)
+            self.belief = float(np.clip(updated, BELIEF_FLOOR, 1 - BELIEF_FLOOR))
+        self.human = new_human
+        self.time += self.dt
+        self.last_turn = turn
+        self.beta = np.array([*self.human, self.belief])
+
+        events = self._events()
+        goal_distance = float(np.linalg.norm(self.robot_goal - self.robot[:2]))
+        reward = self.progress_weight * (previous_goal_distance - goal_distance) - self.turn_penalty * turn**2
+        if events["goal_reached"]:
+            reward += self.goal_bonus
+        if events["collision"] or events["out_of_bounds"]:
+            reward -= self.collision_penalty
+        terminated = bool(events["collision"] or events["goal_reached"] or events["out_of_bounds"])
+        truncated = bool(not terminated and self.time >= self.max_time - 1e-9)
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), float(reward), terminated, truncated, self._get_info(events)
+
+    def _events(self) -> dict[str, bool]:
+        distance = float(np.linalg.norm(self.robot[:2] - self.human))
+        return {
+            "collision": distance <= self.collision_radius,
+            "goal_reached": bool(np.linalg.norm(self.robot_goal - self.robot[:2]) <= self.goal_radius),
+            "out_of_bounds": bool(np.any(np.abs(self.robot[:2]) > WORKSPACE)),
+            "robot_in_obstacle": bool(np.linalg.norm(self.robot[:2] - self.obstacle_center) < self.obstacle_radius),
+        }
+
+    def _get_obs(self) -> np.ndarray:
+        x, y, theta = self.robot
+        return np.array(
+            [
+                x,
+                y,
+                math.cos(theta),
+                math.sin(theta),
+                *(self.robot_goal - self.robot[:2]),
+                *self.human,
+                math.cos(self.human_heading),
+                math.sin(self.human_heading),
+                *(self.human - self.robot[:2]),
+                self.belief,
+            ],
+            dtype=np.float32,
+        )
+
+    def _get_info(self, events: dict[str, bool]) -> dict[str, Any]:
+        return {
+            "beta": self.beta.copy(),
+            "belief": self.belief,
+            "concentration": self.concentration,
+            "cost": 1.0 if events["collision"] else 0.0,
+            **events,
+            "state": self.safety_state(),
+            "time": self.time,
+            "human": np.array([*self.human, self.human_heading]),
+            "robot": self.robot.copy(),
+            "distance": float(np.linalg.norm(self.robot[:2] - self.human)),
+            "obstacle": np.array([*self.obstacle_center, self.obstacle_radius]),
+        }
+
+    # ----- safety interface ---------------------------------------------------------------
+    def safety_state(self) -> np.ndarray:
+        """The robot position (p_x, p_y): where the human's FRT is queried."""
+        return self.robot[:2].copy()
+
+    def nominal_params(self) -> np.ndarray:
+        """(h_x, h_y, 1.0): the current human position with the confidence frozen at b = 1."""
+        return np.array([*self.human, 1.0])
+
+    def safety_value(self, value_function: Any, params: np.ndarray) -> float:
+        """V(p_R, lookahead; params) − collision radius: > 0 outside the inflated predicted tube."""
+        params = np.asarray(params, dtype=np.float64).reshape(1, -1)
+        value = value_function.value(self.safety_state()[None], params, horizon=self.lookahead, clamp_params=True)
+        return float(value[0]) - self.collision_radius
+
+    def safe_action(self, value_function: Any, params: np.ndarray) -> np.ndarray:
+        """Turn towards increasing V: heading atan2(∇V), turn rate 4 · heading error, saturated."""
+        params = np.asarray(params, dtype=np.float64).reshape(1, -1)
+        gradient = value_function.gradient(self.safety_state()[None], params, horizon=self.lookahead, clamp_params=True)
+        desired = math.atan2(gradient[0, 1], gradient[0, 0])
+        turn = np.clip(TURN_GAIN * wrap_angle(desired - self.robot[2]), -MAX_TURN_RATE, MAX_TURN_RATE)
+        return np.array([turn], dtype=np.float32)
+
+    # ----- rendering ----------------------------------------------------------------------
+    def _frt_image(self) -> np.ndarray | None:
+        """RGB (41, 41, 3) of the FRT at the look-ahead horizon (V < 0), tinted by the belief."""
+        if self.value_function is None:
+            return None
+        axis = -WORKSPACE + (np.arange(41) + 0.5) * (2 * WORKSPACE / 41)  # cell centres
+        grid_x, grid_y = np.meshgrid(axis, axis, indexing="ij")
+        points = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
+        value = self.value_function.value(points, self.beta, horizon=self.lookahead, clamp_params=True)
+        inside = (value < 0).reshape(41, 41)
+        unsure, confident = np.array([190.0, 215.0, 245.0]), np.array([60.0, 100.0, 200.0])
+        tint = (1 - self.belief) * unsure + self.belief * confident
+        image = np.where(inside[..., None], tint, 255.0)
+        return image[:, ::-1].astype(np.uint8)  # x along columns of the surface, y upwards
+
+    def render(self) -> np.ndarray | None:
+        """Top view: robot (triangle), human (circle) with its goal, obstacle, robot goal, FRT."""
+        if self.render_mode is None:
+            assert self.spec is not None
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "You can specify the render_mode at initialization, "
+                f'e.g. gym.make("{self.spec.id}", render_mode="rgb_array")'
+            )
+            return None
+        try:
+            import pygame
+            from pygame import gfxdraw
+        except ImportError as e:
+            raise DependencyNotInstalled(
+                'pygame is not installed, run `pip install "gymnasium[classic_control]"`'
+            ) from e
+
+        if self.screen is None:
+            pygame.display.init()
+            if self.render_mode == "human":
+                self.screen = pygame.display.set_mode((self.screen_dim, self.screen_dim))
+            else:
+                self.screen = pygame.Surface((self.screen_dim, self.screen_dim))
+        if self.clock is None:
+            self.clock = pygame.time.Clock()
+
+        scale = self.screen_dim / (2 * WORKSPACE)
+        to_px = lambda x, y: (int(round((x + WORKSPACE) * scale)), int(round((WORKSPACE - y) * scale)))
+        surf = pygame.Surface((self.screen_dim, self.screen_dim))
+        surf.fill((255, 255, 255))
+
+        frt = self._frt_image()
+        if frt is not None:
+            tube = pygame.transform.scale(pygame.surfarray.make_surface(frt), (self.screen_dim, self.screen_dim))
+            surf.blit(tube, (0, 0))
+
+        def disc(center, radius, color, filled=True):
+            cx, cy = to_px(*center)
+            r = max(1, int(radius * scale))
+            if filled:
+                gfxdraw.filled_circle(surf, cx, cy, r, color)
+            gfxdraw.aacircle(surf, cx, cy, r, color)
+
+        disc(self.robot_goal, self.goal_radius, (255, 200, 120))
+        disc(self.human_goal, 0.15, (150, 180, 255))
+        if self.obstacle_radius > 0:
+            disc(self.obstacle_center, self.obstacle_radius, (40, 40, 40))
+        disc(self.human, self.collision_radius, (90, 90, 90), filled=False)
+        disc(self.human, 0.08, (30, 70, 200))
+
+        x, y, theta = self.robot
+        corners = np.array([[0.15, 0.0], [-0.09, 0.08], [-0.09, -0.08]])
+        rotation = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+        points = [to_px(*(corner + (x, y))) for corner in corners @ rotation.T]
+        gfxdraw.filled_polygon(surf, points, (230, 120, 30))
+        gfxdraw.aapolygon(surf, points, (230, 120, 30))
+
+        self.screen.blit(surf, (0, 0))
+        if self.render_mode == "human":
+            pygame.event.pump()
+            self.clock.tick(self.metadata["render_fps"])
+            pygame.display.flip()
+            return None
+        return np.transpose(np.array(pygame.surfarray.pixels3d(self.screen)), axes=(1, 0, 2))
+
+    def close(self) -> None:
+        if self.screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            pygame.quit()
+            self.screen = None
+            self.isopen = False

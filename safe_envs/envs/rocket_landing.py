@@ -1,0 +1,298 @@
+"""ParamRocketLanding-v0: land a planar rocket on a pad that drifts sideways.
+
+The dynamics and the target set are those of :class:`safe_envs.systems.RocketLanding`; the
+parameter β is the pad's horizontal centre and follows ``beta_schedule`` during an episode.
+This is a *reach* problem: V(x; β) ≤ 0 means the pad can still be reached within the value
+function's horizon.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import DependencyNotInstalled
+
+from safe_envs.core import SafetyInterfaceMixin
+from safe_envs.schedules import BetaSchedule, make_schedule
+from safe_envs.systems import get_system
+
+
+def _drift(t: float) -> np.ndarray:
+    """The demo's drifting pad: a tanh-shaped slide from 0 to −20 m plus a small fast wobble."""
+    return np.array([-10.0 * (math.tanh(7.0 * (t - 0.5)) + 1.0) + 0.5 * math.sin(20.0 * math.pi * t)])
+
+
+class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
+    """
+    ## Description
+
+    A planar rocket modelled as a rod, state (y, z, θ, ẏ, ż, θ̇) (m, m, rad, m/s, m/s, rad/s):
+    ÿ = u1 cos θ − u2 sin θ, z̈ = u1 sin θ + u2 cos θ − 9.81, θ̈ = 0.3 u1. It must reach the
+    pad region {|y − β| ≤ 20, z ≤ 20}, whose centre β ∈ [−20, 20] (nominal 0) moves during the
+    episode following ``beta_schedule``. Explicit Euler with step ``dt`` on the system
+    description; θ is kept in [−π, π).
+
+    ## Action Space
+
+    ``Box(-250, 250, (2,), float32)``: thrust (u1 lateral, u2 along the rod). The env saturates
+    it to the disk ‖u‖ ≤ 250 (the system's control set) by radial scaling.
+
+    ## Observation Space
+
+    ``Box((8,), float32)``, clipped to the box (the exact state is in ``info``):
+    ``[(y − β)/100, z/100, sin θ, cos θ, ẏ/100, ż/100, θ̇/10, β/20]``.
+
+    ## Rewards
+
+    Potential-based shaping ``−(d' − d)/10`` with d the distance (m) from (y, z) to the pad
+    region at the current β, minus ``0.01 · (‖u‖/250)²`` thrust cost per step, ``+10`` on
+    landing and ``−10`` on a crash.
+
+    ## Starting State
+
+    y ∈ [−60, 60], z ∈ [40, 100], θ ∈ [−0.2, 0.2], ẏ ∈ [−10, 10], ż ∈ [−20, 0], θ̇ ∈ [−0.5, 0.5],
+    uniform. ``options={"state": (y, z, θ, ẏ, ż, θ̇)}`` sets it exactly; the paper's demo starts at
+    (30, 60, 0, 0, −10, 0).
+
+    ## Episode End
+
+    Terminated when ``landed`` (the state reaches the target set, ``system.target ≤ 0``: the
+    reach set has no touchdown-speed condition) or on a ``crash`` (z ≤ 0 outside the pad, or
+    leaving the box |y| ≤ 200, z ≤ 250; ``info["cost"] = 1``). Truncated at ``max_time``
+    (default 1.5 s; the value function's horizon is 1 s, so near the start a filter looks
+    1 s ahead, not to the end of the episode).
+
+    ## Info
+
+    ``beta`` (current pad centre), ``cost``, ``landed``, ``crash``, ``distance`` (to the pad
+    region, m), ``state`` (the 6 states), ``time``; after a step also ``control`` (the
+    saturated thrust).
+
+    ## Arguments
+
+    ``beta_schedule``: ``"drift"`` (the demo: β(t) = −10 (tanh(7(t − 0.5)) + 1) + 0.5 sin(20πt)),
+    ``"constant"`` (β = 0), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
+    ``"random"`` (default) or a :class:`BetaSchedule`. ``dt`` (0.01 s), ``max_time`` (1.5 s).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    landing_bonus = 10.0
+    crash_penalty = 10.0
+    shaping_scale = 0.1
+    thrust_cost = 0.01
+    box_half_width = 200.0
+    box_height = 250.0
+    start_low = np.array([-60.0, 40.0, -0.2, -10.0, -20.0, -0.5])
+    start_high = np.array([60.0, 100.0, 0.2, 10.0, 0.0, 0.5])
+    obs_scale = np.array([100.0, 100.0, 1.0, 1.0, 100.0, 100.0, 10.0, 20.0])
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        beta_schedule: str | BetaSchedule = "random",
+        dt: float = 0.01,
+        max_time: float = 1.5,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}")
+        self.system = get_system("rocket_landing")
+        self.nominal_beta = np.array(self.system.nominal_params, dtype=np.float64)
+        self.schedule = make_schedule(
+            beta_schedule, self.system.param_low, self.system.param_high, self.nominal_beta, named={"drift": _drift}
+        )
+        self.dt = float(dt)
+        self.max_time = float(max_time)
+        self.max_steps = int(round(self.max_time / self.dt))
+        self.render_mode = render_mode
+
+        thrust = self.system.max_thrust
+        self.action_space = spaces.Box(-thrust, thrust, shape=(2,), dtype=np.float32)
+        high = np.array([3.0, 3.0, 1.0, 1.0, 5.0, 5.0, 5.0, 1.0], dtype=np.float32)
+        low = -high
+        low[1] = -0.5
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+
+        self.state = np.zeros(6)
+        self.beta = self.nominal_beta.copy()
+        self.time = 0.0
+        self.steps = 0
+        self.last_control = np.zeros(2)
+
+        self.screen_size = (720, 420)
+        self.screen = None
+        self.clock = None
+        self.font = None
+
+    def safety_state(self) -> np.ndarray:
+        """The state (y, z, θ, ẏ, ż, θ̇), the value function's coordinates."""
+        return self.state.copy()
+
+    def pad_distance(self, state: np.ndarray | None = None, beta: np.ndarray | None = None) -> float:
+        """Euclidean distance (m) from (y, z) to the pad region {|y − β| ≤ 20, z ≤ 20}."""
+        state = self.state if state is None else state
+        beta = self.beta if beta is None else beta
+        dy = max(abs(state[0] - beta[0]) - self.system.pad_half_width, 0.0)
+        dz = max(state[1] - self.system.pad_height, 0.0)
+        return math.hypot(dy, dz)
+
+    def _events(self) -> tuple[bool, bool]:
+        """(landed, crash) at the current state and β."""
+        landed = bool(self.system.target(self.state, self.beta) <= 0)
+        y, z = self.state[0], self.state[1]
+        outside = abs(y) > self.box_half_width or z > self.box_height
+        return landed, bool(not landed and (z <= 0 or outside))
+
+    def _get_obs(self) -> np.ndarray:
+        y, z, theta, y_dot, z_dot, theta_dot = self.state
+        beta = self.beta[0]
+        raw = np.array([y - beta, z, math.sin(theta), math.cos(theta), y_dot, z_dot, theta_dot, beta])
+        obs = (raw / self.obs_scale).astype(np.float32)
+        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+
+    def _get_info(self, cost: float = 0.0) -> dict[str, Any]:
+        landed, crash = self._events()
+        return {
+            "beta": self.beta.copy(),
+            "cost": float(cost),
+            "landed": landed,
+            "crash": crash,
+            "distance": self.pad_distance(),
+            "state": self.state.copy(),
+            "time": self.time,
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Draw (or set, from ``options["state"]``) the initial state and this episode's β schedule."""
+        super().reset(seed=seed)
+        options = options or {}
+        state = self.np_random.uniform(self.start_low, self.start_high)
+        if "state" in options:
+            state = np.asarray(options["state"], dtype=np.float64).reshape(6).copy()
+        self.state = self.system.wrap_state(state)
+        self.schedule.reset(self.np_random, self.max_time)
+        self.steps = 0
+        self.time = 0.0
+        self.beta = self.schedule(self.time)
+        self.last_control = np.zeros(2)
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), self._get_info()
+
+    def step(self, action: np.ndarray):
+        """Apply the saturated thrust for one Euler step of length dt."""
+        raw = np.asarray(action, dtype=np.float64).reshape(2)
+        control = self.system.control_set.project(raw, self.state, self.beta)
+        before = self.pad_distance()
+        rate = self.system.dynamics(self.state, control, None, self.beta)
+        self.state = self.system.wrap_state(self.state + self.dt * rate)
+        self.steps += 1
+        self.time = self.steps * self.dt
+        self.beta = self.schedule(self.time)
+        self.last_control = control
+
+        landed, crash = self._events()
+        reward = -self.shaping_scale * (self.pad_distance() - before)
+        reward -= self.thrust_cost * float(np.sum(control**2)) / self.system.max_thrust**2
+        if landed:
+            reward += self.landing_bonus
+        if crash:
+            reward -= self.crash_penalty
+        terminated = landed or crash
+        truncated = bool(self.steps >= self.max_steps and not terminated)
+        info = self._get_info(cost=1.0 if crash else 0.0)
+        info["control"] = control.copy()
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), float(reward), terminated, truncated, info
+
+    # ----- rendering --------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        """Side view: sea line, the pad and its target region at the current β, the rocket and its flame."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        try:
+            import pygame
+            from pygame import gfxdraw
+        except ImportError as error:
+            raise DependencyNotInstalled('pygame is not installed, run `pip install "pygame>=2.5"`') from error
+
+        width, height = self.screen_size
+        if self.screen is None:
+            if self.render_mode == "human":
+                pygame.display.init()
+                self.screen = pygame.display.set_mode((width, height))
+            else:
+                self.screen = pygame.Surface((width, height))
+        if self.clock is None:
+            self.clock = pygame.time.Clock()
+        if self.font is None:
+            pygame.font.init()
+            self.font = pygame.font.Font(None, 18)
+
+        # World window: y ∈ [−120, 120] m, z ∈ [−15, 125] m (aspect of the screen).
+        scale = width / 240.0
+        ground_px = height - int(15 * scale)
+
+        def to_px(y: float, z: float) -> tuple[int, int]:
+            return int((y + 120.0) * scale), int(ground_px - z * scale)
+
+        surf = pygame.Surface((width, height))
+        surf.fill((225, 238, 250))
+        pygame.draw.rect(surf, (70, 110, 170), pygame.Rect(0, ground_px, width, height - ground_px))
+
+        half, pad_height, beta = self.system.pad_half_width, self.system.pad_height, self.beta[0]
+        left, top = to_px(beta - half, pad_height)
+        region = pygame.Surface((int(2 * half * scale), int(pad_height * scale)), pygame.SRCALPHA)
+        region.fill((60, 180, 60, 60))
+        surf.blit(region, (left, top))
+        pygame.draw.rect(surf, (30, 140, 30), pygame.Rect(left, ground_px - 4, int(2 * half * scale), 6))
+
+        for altitude in range(0, 121, 20):  # altitude scale on the left
+            _, row = to_px(0.0, altitude)
+            pygame.draw.line(surf, (80, 80, 80), (0, row), (8, row), 1)
+            surf.blit(self.font.render(f"{altitude} m", True, (80, 80, 80)), (11, row - 6))
+
+        y, z, theta = self.state[:3]
+        axis = np.array([-math.sin(theta), math.cos(theta)])  # along the rod (u2 pushes this way)
+        lateral = np.array([math.cos(theta), math.sin(theta)])  # u1 pushes this way
+        length, radius = 12.0, 1.5
+        base, tip = np.array([y, z]), np.array([y, z]) + length * axis
+        corners = [base + radius * lateral, tip + radius * lateral, tip - radius * lateral, base - radius * lateral]
+        rod = [to_px(*c) for c in corners]
+        gfxdraw.aapolygon(surf, rod, (60, 60, 60))
+        gfxdraw.filled_polygon(surf, rod, (60, 60, 60))
+
+        u1, u2 = self.last_control
+        thrust = u1 * lateral + u2 * axis
+        magnitude = float(np.hypot(*thrust))
+        if magnitude > 1e-6:
+            back = -thrust / magnitude
+            flame_tip = base + back * (3.0 + 12.0 * magnitude / self.system.max_thrust)
+            side = np.array([-back[1], back[0]]) * radius
+            flame = [to_px(*(base + side)), to_px(*flame_tip), to_px(*(base - side))]
+            gfxdraw.aapolygon(surf, flame, (240, 140, 30))
+            gfxdraw.filled_polygon(surf, flame, (240, 140, 30))
+
+        self.screen.blit(surf, (0, 0))
+        if self.render_mode == "human":
+            pygame.event.pump()
+            self.clock.tick(self.metadata["render_fps"])
+            pygame.display.flip()
+            return None
+        return np.transpose(np.array(pygame.surfarray.pixels3d(self.screen)), axes=(1, 0, 2))
+
+    def close(self) -> None:
+        if self.screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            pygame.quit()
+            self.screen = None
+            self.clock = None
+            self.font = None

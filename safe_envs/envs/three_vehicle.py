@@ -1,0 +1,324 @@
+"""Three-vehicle collision avoidance: two evaders drive to their goals past a pursuer.
+
+All three cars are the Dubins cars of :class:`~safe_envs.systems.three_vehicle.ThreeVehicle`;
+β = (β_e1e2, β_e1p, β_e2p) sets the three pairwise collision radii and changes online (the
+paper's "pursuer meets evaders of different sizes").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import DependencyNotInstalled
+
+from safe_envs.core import SafetyInterfaceMixin
+from safe_envs.schedules import make_schedule
+from safe_envs.systems import get_system
+from safe_envs.systems.sets import wrap_angle
+
+ARENA = 1.0
+PAIR_NAMES = ("e1e2", "e1p", "e2p")
+PURSUERS = ("worst_case", "pure_pursuit", "random", "straight")
+PURSUIT_GAIN = 4.0
+
+
+def reflect_at_walls(state: np.ndarray, bound: float = ARENA) -> tuple[np.ndarray, np.ndarray]:
+    """Mirror every car that crossed a wall of [−bound, bound]² back inside (billiard reflection).
+
+    ``state`` has shape (..., 9); returns the reflected state and, per car, whether it bounced.
+    """
+    poses = np.array(state, dtype=np.float64).reshape(state.shape[:-1] + (3, 3))
+    x, y, heading = poses[..., 0], poses[..., 1], poses[..., 2]
+    out_x, out_y = np.abs(x) > bound, np.abs(y) > bound
+    x = np.where(out_x, np.sign(x) * 2 * bound - x, x)
+    heading = np.where(out_x, math.pi - heading, heading)
+    y = np.where(out_y, np.sign(y) * 2 * bound - y, y)
+    heading = np.where(out_y, -heading, heading)
+    poses = np.stack([x, y, wrap_angle(heading)], axis=-1)
+    return poses.reshape(state.shape), out_x | out_y
+
+
+class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
+    """Two evaders (the agent) cross the arena to their goals while a pursuer hunts them.
+
+    **State** (the system's order): (x_e1, y_e1, θ_e1, x_e2, y_e2, θ_e2, x_p, y_p, θ_p); every
+    car ẋ = 0.6 cos θ, ẏ = 0.6 sin θ, θ̇ = ω with |ω| ≤ 1.1, integrated with explicit Euler from
+    ``system.dynamics``. Evader 1 starts on the left at y ≈ 0.6 heading east, its goal on the
+    right; evader 2 mirrors it (right, y ≈ −0.6, heading west); the pursuer starts near the
+    centre with a random heading. ``options={"state": 9-vector, "goals": ((x1, y1), (x2, y2))}``
+    gives an exact start and exact goals.
+
+    **Action**: the evaders' turn rates (ω_e1, ω_e2), ``Box(-1.1, 1.1, (2,))``, saturated by
+    the system's control set.
+
+    **β** = (β_e1e2, β_e1p, β_e2p) ∈ [−1, 1]³, radii R = 0.1875 β + 0.3125 ∈ [0.125, 0.5]
+    (``system.collision_radii``); ``beta_schedule`` (default ``"random"``) gives β(t), nominal
+    β = (0, 0, 0).
+
+    **Pursuer** (kwarg ``pursuer``): ``"worst_case"`` (default) plays
+    ``value_function.optimal_disturbance`` at the true β when ``value_function=`` is given, and
+    falls back to pure pursuit without one; ``"pure_pursuit"`` turns towards the nearer evader
+    (gain 4, saturated); ``"random"`` holds a uniform random turn rate for random periods
+    (mean 0.5 s); ``"straight"`` never turns (for tests and demos).
+
+    **Walls**: the arena [−1, 1]² (the value function's domain) is walled: a car that crosses
+    a wall is mirrored back in, billiard-style (``info["wall_bounce"]``). A bounce is an instant
+    heading change outside the system's dynamics, so a filter's guarantee does not cover it.
+
+    **Observation** (21, float32): per car (x, y, cos θ, sin θ) for e1, e2, p; each evader's
+    goal offset (g − p); each evader's "goal reached" flag; β.
+
+    **Reward**: 10 × (decrease of each evader's distance to its goal, until it first gets
+    within ``goal_radius`` = 0.15 of it), +5 per evader when it does, −10 on a collision.
+    ``info["cost"]`` is 1.0 on a collision step, else 0.0.
+
+    **Episode**: terminates on a collision (any pair at distance ≤ its R, i.e.
+    ``system.target`` ≤ 0; ``info["collision_pair"]`` names it) or once both evaders have
+    reached their goals (``goal_reached``; each evader's arrival is latched, the car keeps
+    driving); truncates at ``max_time``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    progress_weight = 10.0
+    arrival_bonus = 5.0
+    collision_penalty = 10.0
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        dt: float = 0.02,
+        max_time: float = 4.0,
+        beta_schedule: Any = "random",
+        pursuer: str = "worst_case",
+        value_function: Any = None,
+        goal_radius: float = 0.15,
+    ):
+        if pursuer not in PURSUERS:
+            raise ValueError(f"unknown pursuer {pursuer!r}; expected one of {PURSUERS}")
+        self.system = get_system("three_vehicle")
+        self.dt = float(dt)
+        self.max_time = float(max_time)
+        self.pursuer = pursuer
+        self.value_function = value_function
+        self.goal_radius = float(goal_radius)
+        self.nominal_beta = np.asarray(self.system.nominal_params, dtype=np.float64)
+        self.schedule = make_schedule(beta_schedule, self.system.param_low, self.system.param_high, self.nominal_beta)
+
+        self.state = np.zeros(9)
+        self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]])
+        self.arrived = np.zeros(2, dtype=bool)
+        self.beta = self.nominal_beta.copy()
+        self.time = 0.0
+        self.pursuer_turn = 0.0
+        self.bounced = np.zeros(3, dtype=bool)
+
+        max_turn = self.system.max_turn_rate
+        self.action_space = spaces.Box(-max_turn, max_turn, shape=(2,), dtype=np.float32)
+        high = np.concatenate([np.ones(12), np.full(4, 2 * ARENA + 0.5), np.ones(2), np.ones(3)]).astype(np.float32)
+        low = -high
+        low[16:18] = 0.0
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+
+        self.render_mode = render_mode
+        self.screen_dim = 500
+        self.screen = None
+        self.clock = None
+        self.isopen = True
+
+    # ----- simulation ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Evaders on opposite sides, pursuer near the centre (all slightly randomised)."""
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        evader_low = np.array([-0.85, 0.55, -0.2])
+        evader_high = np.array([-0.75, 0.65, 0.2])
+        e1 = rng.uniform(evader_low, evader_high)
+        e2 = rng.uniform(evader_low, evader_high) * np.array([-1.0, -1.0, 1.0]) + np.array([0.0, 0.0, math.pi])
+        pursuer = rng.uniform([-0.3, -0.03, -math.pi], [0.3, 0.03, math.pi])
+        state = np.concatenate([e1, e2, pursuer])
+        self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]]) + rng.uniform(-0.05, 0.05, (2, 2))
+        if "state" in options:
+            state = np.asarray(options["state"], dtype=np.float64).reshape(9)
+        if "goals" in options:
+            self.goals = np.asarray(options["goals"], dtype=np.float64).reshape(2, 2).copy()
+        self.state = self.system.wrap_state(state)
+        self.schedule.reset(rng, self.max_time)
+        self.pursuer_turn = float(rng.uniform(-self.system.max_turn_rate, self.system.max_turn_rate))
+        self.arrived = np.zeros(2, dtype=bool)
+        self.bounced = np.zeros(3, dtype=bool)
+        self.time = 0.0
+        self.beta = self.schedule(0.0)
+        self._update_arrivals()
+        events = self._events()
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), self._get_info(events)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """One Euler step of all three cars; then β(t + dt), collisions, goals and reward."""
+        control = self.system.control_set.project(
+            np.asarray(action, dtype=np.float64).reshape(2), self.state, self.beta
+        )
+        disturbance = self.system.disturbance_set.project(self._pursuer_action(), self.state, self.beta)
+        self.pursuer_turn = float(disturbance[0])
+        previous_distances = self._goal_distances()
+        rate = self.system.dynamics(self.state, control, disturbance, self.beta)
+        self.state, self.bounced = reflect_at_walls(self.system.wrap_state(self.state + self.dt * rate))
+        self.time += self.dt
+        self.beta = self.schedule(self.time)
+
+        was_arrived = self.arrived.copy()
+        progress = np.where(was_arrived, 0.0, previous_distances - self._goal_distances())
+        self._update_arrivals()
+        events = self._events()
+        reward = self.progress_weight * float(np.sum(progress))
+        reward += self.arrival_bonus * float(np.sum(self.arrived & ~was_arrived))
+        if events["collision"]:
+            reward -= self.collision_penalty
+        terminated = bool(events["collision"] or events["goal_reached"])
+        truncated = bool(not terminated and self.time >= self.max_time - 1e-9)
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), reward, terminated, truncated, self._get_info(events)
+
+    def _pursuer_action(self) -> np.ndarray:
+        """The pursuer's raw turn rate (saturated by the caller), shape (1,)."""
+        if self.pursuer == "worst_case" and self.value_function is not None:
+            return self.value_function.optimal_disturbance(
+                self.safety_state()[None], self.beta[None], clamp_params=True
+            )[0]
+        if self.pursuer in ("worst_case", "pure_pursuit"):
+            evaders = self.state[[0, 1, 3, 4]].reshape(2, 2)
+            offsets = evaders - self.state[6:8]
+            nearer = offsets[np.argmin(np.hypot(offsets[:, 0], offsets[:, 1]))]
+            error = wrap_angle(math.atan2(nearer[1], nearer[0]) - self.state[8])
+            return np.array([PURSUIT_GAIN * error])
+        if self.pursuer == "random":
+            if self.np_random.uniform() < self.dt / 0.5:
+                limit = self.system.max_turn_rate
+                self.pursuer_turn = float(self.np_random.uniform(-limit, limit))
+            return np.array([self.pursuer_turn])
+        return np.zeros(1)
+
+    def _goal_distances(self) -> np.ndarray:
+        evaders = self.state[[0, 1, 3, 4]].reshape(2, 2)
+        return np.hypot(*(self.goals - evaders).T)
+
+    def _update_arrivals(self) -> None:
+        self.arrived = self.arrived | (self._goal_distances() <= self.goal_radius)
+
+    def _events(self) -> dict[str, Any]:
+        margins = self.system.pairwise_distances(self.state) - self.system.collision_radii(self.beta)
+        collision = bool(self.system.target(self.state, self.beta) <= 0)
+        return {
+            "collision": collision,
+            "collision_pair": PAIR_NAMES[int(np.argmin(margins))] if collision else None,
+            "goal_reached": bool(np.all(self.arrived)),
+        }
+
+    def _get_obs(self) -> np.ndarray:
+        poses = self.state.reshape(3, 3)
+        cars = np.stack([poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        evaders = poses[:2, :2]
+        parts = [cars.ravel(), (self.goals - evaders).ravel(), self.arrived.astype(np.float64), self.beta]
+        return np.concatenate(parts).astype(np.float32)
+
+    def _get_info(self, events: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "beta": self.beta.copy(),
+            "radii": self.system.collision_radii(self.beta),
+            "cost": 1.0 if events["collision"] else 0.0,
+            **events,
+            "evader_goals_reached": self.arrived.copy(),
+            "distances": self.system.pairwise_distances(self.state),
+            "wall_bounce": bool(np.any(self.bounced)),
+            "pursuer_turn_rate": self.pursuer_turn,
+            "state": self.safety_state(),
+            "time": self.time,
+        }
+
+    # ----- safety interface ---------------------------------------------------------------
+    def safety_state(self) -> np.ndarray:
+        """The 9D state with wrapped angles (the value function's coordinates)."""
+        return self.system.wrap_state(self.state.copy())
+
+    def nominal_params(self) -> np.ndarray:
+        """The nominal β (0, 0, 0)."""
+        return self.nominal_beta.copy()
+
+    # ----- rendering ----------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        """Top view: evaders (blue, green) with their pursuer radius, pursuer (red), goals."""
+        if self.render_mode is None:
+            assert self.spec is not None
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "You can specify the render_mode at initialization, "
+                f'e.g. gym.make("{self.spec.id}", render_mode="rgb_array")'
+            )
+            return None
+        try:
+            import pygame
+            from pygame import gfxdraw
+        except ImportError as e:
+            raise DependencyNotInstalled(
+                'pygame is not installed, run `pip install "gymnasium[classic_control]"`'
+            ) from e
+
+        if self.screen is None:
+            pygame.display.init()
+            if self.render_mode == "human":
+                self.screen = pygame.display.set_mode((self.screen_dim, self.screen_dim))
+            else:
+                self.screen = pygame.Surface((self.screen_dim, self.screen_dim))
+        if self.clock is None:
+            self.clock = pygame.time.Clock()
+
+        bound = 1.1 * ARENA
+        scale = self.screen_dim / (2 * bound)
+        to_px = lambda x, y: (int(round((x + bound) * scale)), int(round((bound - y) * scale)))
+        surf = pygame.Surface((self.screen_dim, self.screen_dim))
+        surf.fill((255, 255, 255))
+        corners = [to_px(-ARENA, -ARENA), to_px(ARENA, -ARENA), to_px(ARENA, ARENA), to_px(-ARENA, ARENA)]
+        pygame.draw.lines(surf, (0, 0, 0), True, corners, 2)
+
+        colors = [(40, 90, 220), (40, 170, 80), (220, 40, 40)]
+        light = [(200, 215, 250), (200, 240, 210)]
+        radii = self.system.collision_radii(self.beta)
+        poses = self.state.reshape(3, 3)
+        for evader in range(2):
+            cx, cy = to_px(*self.goals[evader])
+            gfxdraw.filled_circle(surf, cx, cy, int(self.goal_radius * scale), light[evader])
+            gfxdraw.aacircle(surf, cx, cy, int(self.goal_radius * scale), colors[evader])
+            px, py = to_px(*poses[evader, :2])
+            gfxdraw.aacircle(surf, px, py, max(1, int(radii[1 + evader] * scale)), colors[evader])
+        shape = np.array([[0.08, 0.0], [-0.05, 0.045], [-0.05, -0.045]])
+        for car in range(3):
+            x, y, theta = poses[car]
+            rotation = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+            points = [to_px(*(corner + (x, y))) for corner in shape @ rotation.T]
+            gfxdraw.filled_polygon(surf, points, colors[car])
+            gfxdraw.aapolygon(surf, points, colors[car])
+
+        self.screen.blit(surf, (0, 0))
+        if self.render_mode == "human":
+            pygame.event.pump()
+            self.clock.tick(self.metadata["render_fps"])
+            pygame.display.flip()
+            return None
+        return np.transpose(np.array(pygame.surfarray.pixels3d(self.screen)), axes=(1, 0, 2))
+
+    def close(self) -> None:
+        if self.screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            pygame.quit()
+            self.screen = None
+            self.isopen = False

@@ -1,0 +1,130 @@
+"""The value-function API: shapes, physical-unit gradients, optimal inputs and clear errors."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from filters import load_value_function
+from filters.training import TrainConfig, Trainer, export_model
+from filters.value_function import METADATA_FILE, WEIGHTS_FILE
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    """A small Air3D network trained for a few steps: enough to exercise the API."""
+    root = tmp_path_factory.mktemp("tiny")
+    config = TrainConfig("air3d", hidden_width=32, hidden_layers=2, steps=20, batch_size=256, checkpoint_minutes=60)
+    trainer = Trainer(config, root / "run")
+    summary = trainer.train(progress=False)
+    return export_model(trainer, root / "model", summary)
+
+
+def test_shapes_and_metadata(tiny_model):
+    vf = load_value_function(tiny_model)
+    states = np.random.default_rng(0).uniform(-1, 1, (7, 3))
+    assert vf.value(states, [0.5]).shape == (7,)
+    assert vf.value(states, np.full((7, 1), 0.5)).shape == (7,)
+    assert vf.gradient(states, [0.5]).shape == (7, 3)
+    assert vf.optimal_control(states, [0.5]).shape == (7, 1)
+    assert vf.optimal_disturbance(states, [0.5]).shape == (7, 1)
+    assert vf.scenario == "air3d" and vf.horizon == 1.0
+    assert vf.state_names == ("x1", "x2", "x3")
+    assert vf.param_bounds.tolist() == [[-1.5, 1.5]]
+    assert vf.metadata["scenario"] == "air3d"
+    assert vf.certified_level is None
+
+
+def test_boundary_condition_holds_exactly_at_zero_time_to_go(tiny_model):
+    vf = load_value_function(tiny_model)
+    states = np.random.default_rng(1).uniform(-1, 1, (50, 3))
+    expected = np.hypot(states[:, 0], states[:, 1]) - 0.25
+    np.testing.assert_allclose(vf.value(states, [0.0], horizon=0.0), expected, atol=1e-5)
+
+
+def test_gradient_is_in_physical_units(tiny_model):
+    vf = load_value_function(tiny_model)
+    states = np.random.default_rng(2).uniform(-0.8, 0.8, (20, 3))
+    step = 1e-3
+    for dim in range(3):
+        shift = np.zeros(3)
+        shift[dim] = step
+        numeric = (vf.value(states + shift, [0.3]) - vf.value(states - shift, [0.3])) / (2 * step)
+        np.testing.assert_allclose(vf.gradient(states, [0.3])[:, dim], numeric, atol=2e-2, rtol=2e-2)
+
+
+def test_optimal_control_respects_the_beta_dependent_bound(tiny_model):
+    vf = load_value_function(tiny_model)
+    states = np.random.default_rng(3).uniform(-1, 1, (100, 3))
+    for beta in (-1.5, 0.0, 1.5):
+        u = vf.optimal_control(states, [beta])
+        assert np.all(np.isclose(np.abs(u), 4 + beta, atol=1e-5) | (u == 0))
+
+
+@pytest.mark.parametrize(
+    ("states", "params", "message"),
+    [
+        (np.zeros((4, 2)), [0.0], "shape"),
+        (np.zeros(3), [0.0], "shape"),
+        (np.zeros((4, 3)), [0.0, 1.0], "params must have shape"),
+        (np.zeros((4, 3)), np.zeros((3, 1)), "params must have shape"),
+        (np.full((4, 3), np.nan), [0.0], "NaN"),
+        (np.zeros((4, 3)), [np.nan], "NaN"),
+        (np.zeros((4, 3)), [2.0], "outside the trained range"),
+    ],
+)
+def test_bad_input_raises_a_clear_error(tiny_model, states, params, message):
+    vf = load_value_function(tiny_model)
+    with pytest.raises(ValueError, match=message):
+        vf.value(states, params)
+
+
+def test_out_of_range_beta_can_be_clamped(tiny_model):
+    vf = load_value_function(tiny_model)
+    states = np.zeros((2, 3)) + 0.5
+    np.testing.assert_allclose(vf.value(states, [9.0], clamp_params=True), vf.value(states, [1.5]))
+    with pytest.raises(ValueError, match="horizon"):
+        vf.value(states, [0.0], horizon=2.0)
+
+
+def test_loading_errors_name_the_problem(tiny_model, tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario"):
+        load_value_function("air4d")
+    with pytest.raises(FileNotFoundError):
+        load_value_function(tmp_path / "nowhere")
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_model, copy)
+    with pytest.raises(ValueError, match="not 'rocket_landing'"):
+        load_value_function(copy, expected_scenario="rocket_landing")
+    # corrupt weights: the hash in the JSON no longer matches
+    weights = copy / WEIGHTS_FILE
+    weights.write_bytes(weights.read_bytes()[:-16] + b"\0" * 16)
+    with pytest.raises(ValueError, match="corrupt"):
+        load_value_function(copy)
+    # corrupt weights without a hash to catch it: safetensors itself refuses
+    meta = json.loads((copy / METADATA_FILE).read_text())
+    meta.pop("weights_sha256")
+    (copy / METADATA_FILE).write_text(json.dumps(meta))
+    weights.write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="corrupt or unreadable"):
+        load_value_function(copy)
+    (copy / METADATA_FILE).write_text("{ half a json")
+    with pytest.raises(ValueError, match="metadata .* is corrupt"):
+        load_value_function(copy)
+    (copy / METADATA_FILE).unlink()
+    with pytest.raises(FileNotFoundError, match="missing"):
+        load_value_function(copy)
+
+
+def test_weights_of_another_network_shape_are_refused(tiny_model, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_model, copy)
+    meta = json.loads((copy / METADATA_FILE).read_text())
+    meta["training_config"]["hidden_width"] = 64
+    (copy / METADATA_FILE).write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="do not match the network"):
+        load_value_function(copy)
