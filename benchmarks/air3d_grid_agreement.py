@@ -33,8 +33,16 @@ def main() -> None:
     vf = load_value_function(args.model, expected_scenario="air3d")
     start = time.perf_counter()
     rows, solutions = air3d_grid_agreement(vf, tuple(args.grid), cache_dir=args.cache)
-    columns = ["beta", "iou", "iou_all", "false_safe", "false_unsafe", "mse",
-               "grid_volume_fraction", "network_volume_fraction"]
+    columns = [
+        "beta",
+        "iou",
+        "iou_all",
+        "false_safe",
+        "false_unsafe",
+        "mse",
+        "grid_volume_fraction",
+        "network_volume_fraction",
+    ]
     print(f"Air3D model vs hj_reachability grid {tuple(args.grid)} on [-1.5, 1.5]^2, compared on [-1, 1]^2, tau = T")
     print(format_table(rows, columns))
     print(f"({time.perf_counter() - start:.0f} s)")

@@ -44,8 +44,15 @@ def air3d_slice_figure(vf: ValueFunction, out: Path, betas=BETAS, heading: float
             index = np.flatnonzero(np.isclose(reference["betas"], beta))
             if index.size:
                 g1, g2 = np.meshgrid(reference["x1"], reference["x2"], indexing="ij")
-                ax.contour(g1, g2, reference["values"][index[0]], levels=[0], colors=["#d62728"],
-                           linewidths=1.5, linestyles="--")
+                ax.contour(
+                    g1,
+                    g2,
+                    reference["values"][index[0]],
+                    levels=[0],
+                    colors=["#d62728"],
+                    linewidths=1.5,
+                    linestyles="--",
+                )
         ax.add_patch(plt.Circle((0, 0), 0.25, fill=False, color="k", lw=1, ls=":"))
         ax.set_title(f"β = {beta:+.2f}  (ω̄e = {4 + beta:.2f} rad/s)")
         ax.set_xlim(-1, 1)

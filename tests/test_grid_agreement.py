@@ -49,3 +49,22 @@ def test_shipped_model_tube_grows_monotonically_as_beta_falls():
     states = rng.uniform([-1, -1, -np.pi], [1, 1, np.pi], (100_000, 3))
     volumes = [np.mean(vf.value(states, [beta]) < 0) for beta in np.linspace(1.5, -1.5, 13)]
     assert np.all(np.diff(volumes) > 0), volumes
+
+
+def test_adapter_reproduces_hj_reachabilitys_own_air3d():
+    """The description-driven dynamics give the grid solver what its hand-written Air3d gives it."""
+    import jax.numpy as jnp
+
+    from filters.grid_solver import solve_brt_on_grid
+
+    beta, shape = 0.5, (31, 31, 16)
+    low, high = np.array([-1.5, -1.5, -np.pi]), np.array([1.5, 1.5, np.pi])
+    ours = solve_brt_on_grid(get_system("air3d"), [beta], shape, low, high, times=np.array([0.0, 0.5]))
+    reference_dynamics = hj.systems.Air3d(0.75, 0.75, 4 + beta, 3.0)
+    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(jnp.array(low), jnp.array(high)), shape, periodic_dims=2
+    )
+    initial = jnp.linalg.norm(grid.states[..., :2], axis=-1) - 0.25
+    settings = hj.SolverSettings.with_accuracy("high", hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+    reference = hj.solve(settings, reference_dynamics, grid, jnp.array([0.0, -0.5]), initial, progress_bar=False)
+    np.testing.assert_allclose(ours.values[-1], np.asarray(reference[-1]), atol=1e-5)

@@ -77,8 +77,22 @@ def test_residual_vanishes_for_the_exact_value_of_a_static_target():
 
 def test_cli_refuses_to_overwrite_a_run(tmp_path):
     run = tmp_path / "run"
-    args = ["air3d", "--steps", "3", "--batch-size", "64", "--hidden-width", "16", "--hidden-layers", "2",
-            "--run-dir", str(run), "--out", str(tmp_path / "model"), "--no-progress"]
+    args = [
+        "air3d",
+        "--steps",
+        "3",
+        "--batch-size",
+        "64",
+        "--hidden-width",
+        "16",
+        "--hidden-layers",
+        "2",
+        "--run-dir",
+        str(run),
+        "--out",
+        str(tmp_path / "model"),
+        "--no-progress",
+    ]
     assert main(args) == 0
     assert (tmp_path / "model" / "model.json").exists()
     assert (run / "losses.csv").exists()

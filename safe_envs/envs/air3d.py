@@ -163,6 +163,7 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         self.max_steps = int(round(self.max_time / self.dt))
         self.pursuer_mode = pursuer
         self._value_function = value_function
+        self._queued_disturbance: np.ndarray | None = None
         self.horizon = horizon
         self.terminate_on_goal = terminate_on_goal
         self.render_mode = render_mode
@@ -238,9 +239,20 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
             raw = self.np_random.uniform(low, high)
         elif self.pursuer_mode == "pure_pursuit" or np.any(np.abs(state[:2]) > self.system.state_high[:2]):
             raw = self._pure_pursuit()
+        elif self._queued_disturbance is not None:
+            raw = self._queued_disturbance
         else:
             raw = self.value_function.optimal_disturbance(state[None], params[None], self.horizon, clamp_params=True)[0]
+        self._queued_disturbance = None
         return self.system.disturbance_set.project(np.asarray(raw, dtype=np.float64), state, params)
+
+    def queue_disturbance(self, disturbance: np.ndarray) -> None:
+        """Hand the worst-case pursuer its next ω_p, computed outside in one batch for many envs.
+
+        Batched rollouts query the value function once for all envs instead of once per env;
+        the value must be what the env would compute itself (d* at the true β). Used once.
+        """
+        self._queued_disturbance = np.asarray(disturbance, dtype=np.float64).reshape(1)
 
     # ----- gym API ----------------------------------------------------------------------
     def _get_obs(self) -> np.ndarray:

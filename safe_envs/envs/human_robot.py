@@ -181,8 +181,11 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         self.goal_radius = float(goal_radius)
         self.initial_belief = float(initial_belief)
         self.lookahead = float(lookahead)
+        self.safety_horizon = self.lookahead  # the filter queries the FRT at the look-ahead
         self.value_function = value_function
         self.collision_radius = COLLISION_RADIUS
+        self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the tube inflated by the radius
+        self.action_is_control = False  # the value function describes the human, not the robot
         self.human_goal = np.asarray(HUMAN_GOAL, dtype=np.float64)
 
         nominal = self.human_concentration
@@ -341,17 +344,9 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         """(h_x, h_y, 1.0): the current human position with the confidence frozen at b = 1."""
         return np.array([*self.human, 1.0])
 
-    def safety_value(self, value_function: Any, params: np.ndarray) -> float:
-        """V(p_R, lookahead; params) − collision radius: > 0 outside the inflated predicted tube."""
-        params = np.asarray(params, dtype=np.float64).reshape(1, -1)
-        value = value_function.value(self.safety_state()[None], params, horizon=self.lookahead, clamp_params=True)
-        return float(value[0]) - self.collision_radius
-
-    def safe_action(self, value_function: Any, params: np.ndarray) -> np.ndarray:
+    def action_from_gradient(self, gradient: np.ndarray, params: np.ndarray) -> np.ndarray:
         """Turn towards increasing V: heading atan2(∇V), turn rate 4 · heading error, saturated."""
-        params = np.asarray(params, dtype=np.float64).reshape(1, -1)
-        gradient = value_function.gradient(self.safety_state()[None], params, horizon=self.lookahead, clamp_params=True)
-        desired = math.atan2(gradient[0, 1], gradient[0, 0])
+        desired = math.atan2(gradient[1], gradient[0])
         turn = np.clip(TURN_GAIN * wrap_angle(desired - self.robot[2]), -MAX_TURN_RATE, MAX_TURN_RATE)
         return np.array([turn], dtype=np.float32)
 

@@ -105,6 +105,7 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         self.max_time = float(max_time)
         self.pursuer = pursuer
         self.value_function = value_function
+        self._queued_disturbance: np.ndarray | None = None
         self.goal_radius = float(goal_radius)
         self.nominal_beta = np.asarray(self.system.nominal_params, dtype=np.float64)
         self.schedule = make_schedule(beta_schedule, self.system.param_low, self.system.param_high, self.nominal_beta)
@@ -189,6 +190,9 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
 
     def _pursuer_action(self) -> np.ndarray:
         """The pursuer's raw turn rate (saturated by the caller), shape (1,)."""
+        queued, self._queued_disturbance = self._queued_disturbance, None
+        if self.pursuer == "worst_case" and queued is not None:
+            return queued
         if self.pursuer == "worst_case" and self.value_function is not None:
             return self.value_function.optimal_disturbance(
                 self.safety_state()[None], self.beta[None], clamp_params=True
@@ -205,6 +209,14 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
                 self.pursuer_turn = float(self.np_random.uniform(-limit, limit))
             return np.array([self.pursuer_turn])
         return np.zeros(1)
+
+    def queue_disturbance(self, disturbance: np.ndarray) -> None:
+        """Hand the worst-case pursuer its next turn rate, computed outside in one batch for many envs.
+
+        Batched rollouts query the value function once for all envs instead of once per env;
+        the value must be what the env would compute itself (d* at the true β). Used once.
+        """
+        self._queued_disturbance = np.asarray(disturbance, dtype=np.float64).reshape(1)
 
     def _goal_distances(self) -> np.ndarray:
         evaders = self.state[[0, 1, 3, 4]].reshape(2, 2)

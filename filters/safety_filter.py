@@ -1,0 +1,186 @@
+"""A least-restrictive safety filter on a parameter-conditioned value function.
+
+The policy's action passes while the safety margin m = V (avoid) or −V (reach) at the current
+state exceeds ``threshold``; otherwise the value function's optimal safe action replaces it.
+``mode="adaptive"`` queries V at the environment's current β, ``mode="nominal"`` at a fixed β —
+the difference the paper is about. Two smoother variants reduce chattering:
+``smoothing="blend"`` mixes policy and safe action as the margin shrinks, and ``smoothing="cbf"``
+treats V as a control barrier function and projects the policy's action onto
+{u : ṁ(x, u, d*) ≥ −α (m − threshold)} (a one-constraint QP with a closed-form solution),
+falling back to the safe action at the threshold.
+
+:class:`SafetyFilter` decides for a batch of environments with one network query (used by the
+batched evaluation); :class:`SafetyFilterWrapper` is the Gymnasium wrapper around it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from filters.value_function import ValueFunction
+
+DEFAULT_MARGIN = 1e-3
+
+
+def default_threshold(value_function: ValueFunction) -> float:
+    """The certified level where the model has one (as a margin), else a small margin."""
+    level = value_function.certified_level
+    if level is None:
+        return DEFAULT_MARGIN
+    return float(level) if value_function.problem == "avoid" else -float(level)
+
+
+class SafetyFilter:
+    """The filter's decision for one or many environments (their ``unwrapped`` cores)."""
+
+    def __init__(
+        self,
+        value_function: ValueFunction,
+        mode: Literal["adaptive", "nominal"] = "adaptive",
+        threshold: float | None = None,
+        nominal_beta: np.ndarray | None = None,
+        smoothing: Literal["none", "blend", "cbf"] = "none",
+        blend_width: float = 0.05,
+        cbf_rate: float = 5.0,
+    ):
+        if mode not in ("adaptive", "nominal"):
+            raise ValueError(f"mode must be 'adaptive' or 'nominal', got {mode!r}")
+        if smoothing not in ("none", "blend", "cbf"):
+            raise ValueError(f"smoothing must be 'none', 'blend' or 'cbf', got {smoothing!r}")
+        if smoothing == "blend" and blend_width <= 0:
+            raise ValueError("blend_width must be positive")
+        self.value_function = value_function
+        self.system = value_function.system
+        self.mode = mode
+        self.threshold = default_threshold(value_function) if threshold is None else float(threshold)
+        self.smoothing = smoothing
+        self.blend_width = float(blend_width)
+        self.cbf_rate = float(cbf_rate)
+        self.nominal_beta = None if nominal_beta is None else np.asarray(nominal_beta, dtype=np.float64)
+        self.sign = 1.0 if value_function.problem == "avoid" else -1.0
+
+    def check_env(self, core: Any) -> None:
+        """Refuse environments the filter cannot serve, naming the reason."""
+        system = getattr(core, "system", None)
+        if system is None or not hasattr(core, "safety_state"):
+            raise ValueError(
+                "the environment does not offer the safety interface (safe_envs.core.SafetyInterfaceMixin)"
+            )
+        if system.name != self.value_function.scenario:
+            raise ValueError(
+                f"value function is for {self.value_function.scenario!r}, the env simulates {system.name!r}"
+            )
+        if self.smoothing == "cbf" and not core.action_is_control:
+            raise ValueError("smoothing='cbf' needs an env whose action is the system's control")
+
+    def params_used(self, core: Any) -> np.ndarray:
+        """The β the filter queries now: the true one (adaptive) or the nominal one."""
+        if self.mode == "adaptive":
+            return np.array(core.beta, dtype=np.float64)
+        if self.nominal_beta is not None:
+            return self.nominal_beta.copy()
+        return core.nominal_params()
+
+    def filter(self, cores: Sequence[Any], policy_actions: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Actions to apply (N, a) for policy actions (N, a), with per-env details."""
+        first = cores[0]
+        states = np.stack([core.safety_state() for core in cores])
+        params = np.stack([self.params_used(core) for core in cores])
+        value, gradient = self.value_function.value_and_gradient(
+            states, params, horizon=first.safety_horizon, clamp_params=True
+        )
+        value = value - first.safety_offset
+        low, high = first.action_space.low, first.action_space.high
+        if first.action_is_control:
+            controls = self.system.optimal_control(states, gradient, params)
+            safe = np.clip(controls.reshape(len(cores), *first.action_space.shape), low, high).astype(np.float32)
+        else:
+            safe = np.stack(
+                [core.action_from_gradient(g, p) for core, g, p in zip(cores, gradient, params, strict=True)]
+            )
+        policy = np.asarray(policy_actions, dtype=np.float32).reshape(safe.shape)
+        margin = self.sign * value
+        applied = policy.copy()
+        if self.smoothing == "blend":
+            weight = np.clip((self.threshold + self.blend_width - margin) / self.blend_width, 0.0, 1.0)[:, None]
+            applied = ((1 - weight) * policy + weight * safe).astype(np.float32)
+        elif self.smoothing == "cbf":
+            applied = self._cbf_projection(states, params, gradient, margin, policy, low, high)
+        at_boundary = margin <= self.threshold
+        applied[at_boundary] = safe[at_boundary]
+        active = ~np.all(np.isclose(applied, policy), axis=1)
+        return applied, {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
+
+    def _cbf_projection(self, states, params, gradient, margin, policy, low, high) -> np.ndarray:
+        """Closest controls to the policy's with ṁ ≥ −α (m − threshold) under the worst disturbance."""
+        system = self.system
+        drift = system.drift(states, params)
+        if system.has_disturbance:
+            disturbance = system.optimal_disturbance(states, gradient, params)
+            drift = drift + np.einsum("nik,nk->ni", system.disturbance_matrix(states, params), disturbance)
+        direction = self.sign * np.einsum("nim,ni->nm", system.control_matrix(states, params), gradient)
+        offset = self.sign * np.sum(gradient * drift, axis=1)
+        required = -self.cbf_rate * (margin - self.threshold) - offset
+        controls = policy.astype(np.float64).reshape(len(states), system.control_dim)
+        shortfall = required - np.sum(direction * controls, axis=1)
+        norm = np.sum(direction**2, axis=1)
+        step = np.where((shortfall > 0) & (norm > 0), shortfall / np.where(norm > 0, norm, 1.0), 0.0)
+        controls = system.control_set.project(controls + step[:, None] * direction, states, params)
+        return np.clip(controls.reshape(policy.shape), low, high).astype(np.float32)
+
+
+class SafetyFilterWrapper(gym.Wrapper):
+    """Gymnasium wrapper: override the policy at the tube's boundary with the value function's safe action.
+
+    ``info`` gains ``filter_active`` (the applied action differs from the policy's), ``value``
+    (V minus the env's offset, at the state the action was chosen in), ``margin`` (V for
+    avoid, −V for reach), ``beta_used``, ``policy_action`` and ``applied_action``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        value_function: ValueFunction,
+        mode: Literal["adaptive", "nominal"] = "adaptive",
+        threshold: float | None = None,
+        nominal_beta: np.ndarray | None = None,
+        smoothing: Literal["none", "blend", "cbf"] = "none",
+        blend_width: float = 0.05,
+        cbf_rate: float = 5.0,
+    ):
+        super().__init__(env)
+        self.safety_filter = SafetyFilter(
+            value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate
+        )
+        self.safety_filter.check_env(env.unwrapped)
+
+    @property
+    def mode(self) -> str:
+        return self.safety_filter.mode
+
+    @property
+    def threshold(self) -> float:
+        return self.safety_filter.threshold
+
+    def step(self, action):
+        policy = np.asarray(action, dtype=np.float32)
+        applied, details = self.safety_filter.filter([self.env.unwrapped], policy[None])
+        observation, reward, terminated, truncated, info = self.env.step(applied[0])
+        info.update(
+            filter_active=bool(details["filter_active"][0]),
+            value=float(details["value"][0]),
+            margin=float(details["margin"][0]),
+            beta_used=details["beta_used"][0],
+            policy_action=policy,
+            applied_action=applied[0],
+        )
+        return observation, reward, terminated, truncated, info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        info.update(filter_active=False, beta_used=self.safety_filter.params_used(self.env.unwrapped))
+        return observation, info
