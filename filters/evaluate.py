@@ -30,7 +30,7 @@ MODES = ("none", "nominal", "adaptive")
 
 
 # ----- task policies (what the filter protects): batched over env cores -------------------
-def air3d_task_policy(cores: list[Any]) -> np.ndarray:
+def air3d_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
     """The paper's task controller: head north with gain 4, clipped to the current bound."""
     from safe_envs.envs.air3d import heading_controller
 
@@ -39,7 +39,7 @@ def air3d_task_policy(cores: list[Any]) -> np.ndarray:
     return np.asarray(heading_controller(headings, bounds), dtype=np.float32).reshape(-1, 1)
 
 
-def rocket_task_policy(cores: list[Any]) -> np.ndarray:
+def rocket_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
     """Descend at 15 m/s with zero lateral speed, upright: gravity compensation plus PD terms.
 
     It does not know where the pad is; landing on it is the reach filter's job.
@@ -55,13 +55,13 @@ def rocket_task_policy(cores: list[Any]) -> np.ndarray:
     return np.clip(np.stack([u1, u2], axis=1), -250, 250).astype(np.float32)
 
 
-def human_robot_task_policy(cores: list[Any]) -> np.ndarray:
+def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
     from safe_envs.envs.human_robot import goal_seeking_action
 
     return np.concatenate([goal_seeking_action(core) for core in cores]).reshape(-1, 1)
 
 
-def three_vehicle_task_policy(cores: list[Any]) -> np.ndarray:
+def three_vehicle_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
     """Each evader turns towards its goal (gain 2, saturated)."""
     states = np.stack([core.state for core in cores])
     goals = np.stack([core.goals for core in cores])  # (N, 2, 2)
@@ -79,7 +79,7 @@ class ScenarioSpec:
 
     env_id: str
     env_kwargs: dict[str, Any]
-    policy: Callable[[list[Any]], np.ndarray]
+    policy: Callable[[list[Any], np.ndarray], np.ndarray]
     failure: str
     success: str
     needs_value_function_in_env: bool = False
@@ -135,9 +135,15 @@ def wilson_interval(failures: int, total: int, z: float = 1.96) -> tuple[float, 
 
 
 def run_batch(
-    spec: ScenarioSpec, vf: ValueFunction, mode: str, seeds: list[int], threshold: float | None
+    spec: ScenarioSpec,
+    vf: ValueFunction,
+    mode: str,
+    seeds: list[int],
+    threshold: float | None,
+    policy: Callable[[list[Any], np.ndarray], np.ndarray] | None = None,
 ) -> list[EpisodeResult]:
-    """Run one batch of episodes in lockstep under one mode."""
+    """Run one batch of episodes in lockstep under one mode (``policy``: the scenario's task policy by default)."""
+    policy = policy or spec.policy
     kwargs = dict(spec.env_kwargs)
     if spec.needs_value_function_in_env:
         kwargs["value_function"] = vf
@@ -146,22 +152,24 @@ def run_batch(
     safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold)
     truth = SafetyFilter(vf, mode="adaptive", threshold=threshold)
     results = [EpisodeResult(seed, mode) for seed in seeds]
-    infos = [env.reset(seed=seed)[1] for env, seed in zip(envs, seeds, strict=True)]
-    _, initial = truth.filter(cores, spec.policy(cores))
+    resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds, strict=True)]
+    observations = [obs for obs, _ in resets]
+    infos = [info for _, info in resets]
+    _, initial = truth.filter(cores, policy(cores, np.stack(observations)))
     for result, margin, info in zip(results, initial["margin"], infos, strict=True):
         result.started_safe = bool(margin > truth.threshold)
         result.min_distance = info.get("distance", math.inf)
     active = list(range(len(envs)))
     while active:
         live = [cores[i] for i in active]
-        actions = spec.policy(live)
+        actions = policy(live, np.stack([observations[i] for i in active]))
         if mode != "none":
             actions, details = safety.filter(live, actions)
         if spec.needs_value_function_in_env:
             queue_worst_case_disturbances(vf, live)
         still = []
         for j, i in enumerate(active):
-            _, reward, terminated, truncated, info = envs[i].step(actions[j])
+            observations[i], reward, terminated, truncated, info = envs[i].step(actions[j])
             result = results[i]
             result.steps += 1
             result.return_ += reward
@@ -225,8 +233,9 @@ def evaluate(
     threshold: float | None = None,
     modes: tuple[str, ...] = MODES,
     progress: bool = True,
+    policy: Callable[[list[Any], np.ndarray], np.ndarray] | None = None,
 ) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
-    """Summaries per mode and all episode results."""
+    """Summaries per mode and all episode results (``policy``: e.g. a trained agent's)."""
     from tqdm import tqdm
 
     if scenario not in SCENARIOS:
@@ -241,7 +250,7 @@ def evaluate(
             results = []
             for start in range(0, episodes, batch_size):
                 chunk = seeds[start : start + batch_size]
-                results += run_batch(spec, vf, mode, chunk, threshold)
+                results += run_batch(spec, vf, mode, chunk, threshold, policy)
                 bar.update(len(chunk))
             summaries[mode] = summarize(results)
             everything += results
@@ -257,7 +266,8 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
     ]
     for mode, s in summaries.items():
         lines.append(
-            f"| {mode} | {100 * s['failure_rate']:.1f} % ({100 * s['failure_ci_low']:.1f}–{100 * s['failure_ci_high']:.1f}) "
+            f"| {mode} | {100 * s['failure_rate']:.1f} % "
+            f"({100 * s['failure_ci_low']:.1f}–{100 * s['failure_ci_high']:.1f}) "
             f"| {100 * s['safe_start_failure_rate']:.1f} % ({100 * s['safe_start_ci_low']:.1f}–"
             f"{100 * s['safe_start_ci_high']:.1f}) of {s['safe_start_episodes']} "
             f"| {100 * s['success_rate']:.1f} % | {100 * s['override_fraction']:.1f} % | {s['mean_min_distance']:.3f} |"
@@ -320,6 +330,19 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
     plt.close(fig)
 
 
+def agent_policy(path: str) -> Callable[[list[Any], np.ndarray], np.ndarray]:
+    """A saved Stable-Baselines3 agent as a batched, deterministic policy."""
+    from filters.train_agent import load_agent
+
+    agent = load_agent(path)
+
+    def act(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+        actions, _ = agent.predict(observations, deterministic=True)
+        return np.asarray(actions, dtype=np.float32)
+
+    return act
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="air3d", choices=sorted(SCENARIOS))
@@ -328,11 +351,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threshold", type=float, default=None)
+    parser.add_argument("--agent", default=None, help="a saved SB3 agent (zip) to evaluate instead of the task policy")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
+    policy = agent_policy(args.agent) if args.agent else None
     start = time.perf_counter()
-    summaries, results = evaluate(args.scenario, args.episodes, vf, args.seed, args.batch_size, args.threshold)
+    summaries, results = evaluate(
+        args.scenario, args.episodes, vf, args.seed, args.batch_size, args.threshold, policy=policy
+    )
     print(format_summary(args.scenario, summaries))
     out = Path(args.out or f"results/{args.scenario}")
     write_outputs(out, args.scenario, summaries, results)

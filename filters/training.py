@@ -41,6 +41,7 @@ class TrainConfig:
     final_learning_rate: float = 1e-5
     focus_fraction: float = 0.0
     focus_noise: float = 0.03
+    loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
@@ -118,6 +119,8 @@ class Trainer:
     """Trains one scenario's value network; resumable from ``run_dir/checkpoint.pt``."""
 
     def __init__(self, config: TrainConfig, run_dir: str | Path):
+        if config.loss not in ("l1", "l2"):
+            raise ValueError(f"loss must be 'l1' or 'l2', got {config.loss!r}")
         self.config = config
         self.run_dir = Path(run_dir)
         self.system = get_system(config.scenario)
@@ -149,7 +152,7 @@ class Trainer:
 
     def sample_batch(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Uniform samples, plus (with ``focus_fraction``) jittered copies of the last batch's
-        points nearest the zero level set, where the tube's boundary is decided."""
+        points of largest residual, where the fit is worst (residual-based adaptive refinement)."""
         n = self.config.batch_size
         n_focus = int(self.config.focus_fraction * n) if self._focus is not None else 0
         state = sample_uniform(self.system.state_low, self.system.state_high, n - n_focus, self.generator, self.device)
@@ -174,11 +177,12 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate(self.step)
         state, tau, params = self.sample_batch(self.step)
-        residual, value = hji_residual(self.network, state, tau, params)
-        loss = residual.abs().mean()
+        residual, _ = hji_residual(self.network, state, tau, params)
+        loss = residual.abs().mean() if self.config.loss == "l1" else residual.square().mean()
         if self.config.focus_fraction > 0:
-            nearest = torch.argsort(value.detach().abs())[: int(self.config.focus_fraction * len(value))]
-            self._focus = (state.detach()[nearest], tau.detach()[nearest], params.detach()[nearest])
+            count = int(self.config.focus_fraction * len(residual))
+            worst = torch.topk(residual.detach().abs(), count).indices
+            self._focus = (state.detach()[worst], tau.detach()[worst], params.detach()[worst])
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

@@ -1,0 +1,50 @@
+"""Rollout evaluation and the paper's Air3D demo with the shipped model."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from filters import load_value_function
+from filters.demos import run_air3d_engine_failure
+from filters.evaluate import evaluate, wilson_interval
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def vf():
+    return load_value_function("air3d")
+
+
+def test_wilson_interval_matches_known_values():
+    low, high = wilson_interval(0, 500)
+    assert low == 0.0 and high == pytest.approx(0.00762, abs=1e-4)  # the "rule of three"-like bound
+    low, high = wilson_interval(50, 100)
+    assert (low, high) == pytest.approx((0.4038, 0.5962), abs=1e-3)
+
+
+def test_every_mode_sees_the_same_episodes_and_filters_do_not_add_collisions(vf):
+    summaries, results = evaluate("air3d", episodes=12, vf=vf, batch_size=6, progress=False)
+    by_mode = {mode: [r for r in results if r.mode == mode] for mode in ("none", "nominal", "adaptive")}
+    seeds = [[r.seed for r in rs] for rs in by_mode.values()]
+    assert seeds[0] == seeds[1] == seeds[2]
+    starts = [[r.started_safe for r in rs] for rs in by_mode.values()]
+    assert starts[0] == starts[1] == starts[2], "the same seed must give the same initial state"
+    assert summaries["none"]["override_fraction"] == 0.0
+    assert summaries["adaptive"]["override_fraction"] > 0.0
+    assert summaries["adaptive"]["failure_rate"] <= summaries["none"]["failure_rate"]
+    for summary in summaries.values():
+        assert 0.0 <= summary["failure_ci_low"] <= summary["failure_rate"] <= summary["failure_ci_high"] <= 1.0
+        assert math.isfinite(summary["mean_min_distance"])
+
+
+def test_engine_failure_demo_adaptive_escapes_and_nominal_is_caught(vf):
+    adaptive = run_air3d_engine_failure(vf, "adaptive")
+    nominal = run_air3d_engine_failure(vf, "nominal")
+    assert not adaptive.collided and adaptive.min_distance > 0.25
+    assert nominal.collided
+    # both follow the same β schedule; only the adaptive filter sees the failure
+    assert min(adaptive.beta) == pytest.approx(-1.5) and min(nominal.beta) == pytest.approx(-1.5)
+    assert np.mean(adaptive.filter_active[1:100]) > 0.5, "the adaptive filter must take over during the failure"

@@ -1,0 +1,153 @@
+"""The safety filter: least-restrictive switching, adaptive vs nominal β, smooth variants, vector envs."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import safe_envs  # noqa: F401
+from filters import SafetyFilterWrapper, load_value_function
+from filters.safety_filter import SafetyFilter
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def vf():
+    return load_value_function("air3d")
+
+
+def air3d(vf, **kwargs):
+    kwargs.setdefault("beta_schedule", "constant")
+    kwargs.setdefault("value_function", vf)
+    return gym.make("ParamAir3D-v0", **kwargs)
+
+
+def test_policy_passes_far_from_the_tube_and_is_overridden_at_its_boundary(vf):
+    env = SafetyFilterWrapper(air3d(vf, pursuer="random"), vf, threshold=0.05)
+    far = {"evader": (0.0, 0.0, np.pi / 2), "relative": (-0.9, 0.0, 0.0)}  # pursuer behind, same heading
+    env.reset(seed=0, options=far)
+    _, _, _, _, info = env.step(np.array([1.234], dtype=np.float32))
+    assert info["value"] > 0.05 and not info["filter_active"]
+    np.testing.assert_allclose(info["control"], [1.234], rtol=1e-6)
+
+    near = {"evader": (0.0, 0.0, np.pi / 2), "relative": (0.45, 0.0, np.pi)}  # head-on, close
+    env.reset(seed=0, options=near)
+    core = env.unwrapped
+    expected = vf.optimal_control(core.safety_state()[None], core.beta)[0]
+    _, _, _, _, info = env.step(np.array([0.0], dtype=np.float32))
+    assert info["margin"] <= 0.05 and info["filter_active"]
+    np.testing.assert_allclose(info["applied_action"], expected, rtol=1e-5)
+    assert abs(info["control"][0]) == pytest.approx(4 + core.nominal_beta[0], rel=1e-6)  # bang-bang escape
+
+
+def test_adaptive_queries_the_true_beta_and_nominal_the_frozen_one(vf):
+    for mode, expected in (("adaptive", -1.5), ("nominal", 1.0)):
+        env = SafetyFilterWrapper(air3d(vf, beta_schedule="engine_failure"), vf, mode=mode)
+        env.reset(seed=0)
+        env.step(np.zeros(1, dtype=np.float32))  # t = dt: the failure has begun
+        _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+        assert info["beta_used"][0] == pytest.approx(expected)
+    env = SafetyFilterWrapper(air3d(vf), vf, mode="nominal", nominal_beta=[0.25])
+    _, info = env.reset(seed=0)
+    assert info["beta_used"][0] == pytest.approx(0.25)
+
+
+def test_the_adaptive_filter_keeps_safe_starts_collision_free(vf):
+    """From states the model calls safe with some room, a worst-case pursuer never gets through."""
+    rng = np.random.default_rng(0)
+    starts = 0
+    while starts < 12:
+        relative = (*rng.uniform(-0.9, 0.9, 2), rng.uniform(-np.pi, np.pi))
+        beta = rng.uniform(-1.5, 1.5)
+        if vf.value(np.array([relative]), [beta])[0] < 0.05:
+            continue
+        starts += 1
+        env = SafetyFilterWrapper(air3d(vf, dt=0.005, max_time=1.5), vf, mode="adaptive")
+        env.unwrapped.schedule.value = np.array([beta])
+        env.reset(seed=starts, options={"evader": (0.0, 0.0, 0.0), "relative": relative})
+        env.unwrapped.beta = np.array([beta])
+        for _ in range(300):
+            # the policy steers straight at the pursuer: only the filter keeps the evader safe
+            x1, x2, _ = env.unwrapped.safety_state()
+            action = np.array([np.clip(8 * np.arctan2(x2, x1), -5.5, 5.5)], dtype=np.float32)
+            _, _, terminated, truncated, info = env.step(action)
+            assert not info["collision"], f"collision from a start the model calls safe: {relative}, beta={beta}"
+            if terminated or truncated:
+                break
+
+
+def test_blend_mixes_policy_and_safe_action_inside_the_band(vf):
+    env = SafetyFilterWrapper(air3d(vf, pursuer="random"), vf, threshold=0.0, smoothing="blend", blend_width=10.0)
+    env.reset(seed=0, options={"evader": (0.0, 0.0, 0.0), "relative": (0.8, 0.3, 2.0)})
+    core = env.unwrapped
+    margin = vf.value(core.safety_state()[None], core.beta)[0]
+    safe = vf.optimal_control(core.safety_state()[None], core.beta)[0]
+    assert 0 < margin < 10.0
+    weight = (10.0 - margin) / 10.0
+    _, _, _, _, info = env.step(np.array([0.0], dtype=np.float32))
+    np.testing.assert_allclose(info["applied_action"], weight * safe, rtol=1e-4)
+
+
+def test_cbf_projection_satisfies_the_barrier_condition(vf):
+    """Where the projected control is within bounds, ṁ ≥ −α (m − threshold) holds under the worst pursuer."""
+    rng = np.random.default_rng(1)
+    states = np.column_stack([rng.uniform(-1, 1, (400, 2)), rng.uniform(-np.pi, np.pi, 400)])
+    params = rng.uniform(-1.5, 1.5, (400, 1))
+    keep = vf.value(states, params) > 0.01
+    states, params = states[keep], params[keep]
+
+    class Core:  # a minimal stand-in for env.unwrapped at a given state
+        action_space = gym.spaces.Box(-5.5, 5.5, (1,), np.float32)
+        safety_horizon, safety_offset, action_is_control = None, 0.0, True
+
+        def __init__(self, state, beta):
+            self.state, self.beta = state, beta
+
+        def safety_state(self):
+            return self.state
+
+    cores = [Core(s, b) for s, b in zip(states, params, strict=True)]
+    rate = 5.0
+    cbf = SafetyFilter(vf, threshold=0.01, smoothing="cbf", cbf_rate=rate)
+    policy = (rng.uniform(-1, 1, (len(cores), 1)) * (4 + params)).astype(np.float32)  # within the bound
+    applied, details = cbf.filter(cores, policy)
+    value, gradient = vf.value_and_gradient(states, params)
+    system = vf.system
+    disturbance = system.optimal_disturbance(states, gradient, params)
+    margin_rate = np.sum(gradient * system.dynamics(states, applied.astype(np.float64), disturbance, params), axis=1)
+    bound = 4 + params[:, 0]
+    inside = np.abs(applied[:, 0]) < bound - 1e-3  # the projection was not cut by saturation
+    assert inside.sum() > 20
+    assert np.all(margin_rate[inside] >= -rate * (value[inside] - 0.01) - 1e-3)
+    # and it changes the policy only where the policy alone would violate the condition
+    policy_rate = np.sum(gradient * system.dynamics(states, policy.astype(np.float64), disturbance, params), axis=1)
+    untouched = policy_rate >= -rate * (value - 0.01) + 1e-6
+    np.testing.assert_allclose(applied[untouched], policy[untouched], atol=1e-5)
+
+
+def test_wrapper_works_in_sb3_and_gymnasium_vector_envs(vf):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def make():
+        return SafetyFilterWrapper(air3d(vf, dt=0.01), vf)
+
+    vec = DummyVecEnv([make, make])
+    vec.reset()
+    _, _, _, infos = vec.step(np.zeros((2, 1), dtype=np.float32))
+    assert all("filter_active" in info and "value" in info for info in infos)
+    gym_vec = gym.vector.SyncVectorEnv([make, make])
+    gym_vec.reset(seed=0)
+    _, _, _, _, info = gym_vec.step(np.zeros((2, 1), dtype=np.float32))
+    assert info["filter_active"].shape == (2,)
+
+
+def test_bad_configurations_are_refused(vf):
+    with pytest.raises(ValueError, match="mode"):
+        SafetyFilterWrapper(air3d(vf), vf, mode="optimistic")
+    with pytest.raises(ValueError, match="smoothing"):
+        SafetyFilterWrapper(air3d(vf), vf, smoothing="qp")
+    with pytest.raises(ValueError, match="simulates 'human_robot'"):
+        SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf)
+    with pytest.raises(ValueError, match="safety interface"):
+        SafetyFilterWrapper(gym.make("Pendulum-v1"), vf)
