@@ -1,6 +1,6 @@
 """Train a Stable-Baselines3 agent under the safety filter.
 
-    python -m filters.train_agent --scenario air3d --algo ppo --filter adaptive --timesteps 100000 --out agents/air3d_ppo
+    python -m filters.train_agent --scenario air3d --algo ppo --filter adaptive --timesteps 100000 --out DIR
 
 The agent acts in the scenario's environment (the same settings as the rollout evaluation),
 wrapped by :class:`~filters.SafetyFilterWrapper` in ``nominal`` or ``adaptive`` mode, or not at

@@ -290,7 +290,7 @@ class Trainer:
 
 # Per-scenario starting points; every field can be overridden from the command line or a JSON file.
 DEFAULT_CONFIGS: dict[str, dict[str, Any]] = {
-    "air3d": {"hidden_width": 256, "hidden_layers": 3, "steps": 20_000, "batch_size": 8192},
+    "air3d": {"hidden_width": 128, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192, "focus_fraction": 0.5},
     "rocket_landing": {"hidden_width": 512, "hidden_layers": 3, "steps": 100_000, "batch_size": 32_768},
     "human_robot": {"hidden_width": 256, "hidden_layers": 3, "steps": 30_000, "batch_size": 16_384},
     "three_vehicle": {"hidden_width": 512, "hidden_layers": 3, "steps": 150_000, "batch_size": 32_768},

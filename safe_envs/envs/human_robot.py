@@ -15,9 +15,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.error import DependencyNotInstalled
 
 from safe_envs.core import SafetyInterfaceMixin
+from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
 from safe_envs.schedules import make_schedule
 from safe_envs.systems import get_system
 from safe_envs.systems.human_robot import (
@@ -368,29 +368,10 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
     def render(self) -> np.ndarray | None:
         """Top view: robot (triangle), human (circle) with its goal, obstacle, robot goal, FRT."""
         if self.render_mode is None:
-            assert self.spec is not None
-            gym.logger.warn(
-                "You are calling render method without specifying any render mode. "
-                "You can specify the render_mode at initialization, "
-                f'e.g. gym.make("{self.spec.id}", render_mode="rgb_array")'
-            )
+            warn_no_render_mode(self)
             return None
-        try:
-            import pygame
-            from pygame import gfxdraw
-        except ImportError as e:
-            raise DependencyNotInstalled(
-                'pygame is not installed, run `pip install "gymnasium[classic_control]"`'
-            ) from e
-
-        if self.screen is None:
-            pygame.display.init()
-            if self.render_mode == "human":
-                self.screen = pygame.display.set_mode((self.screen_dim, self.screen_dim))
-            else:
-                self.screen = pygame.Surface((self.screen_dim, self.screen_dim))
-        if self.clock is None:
-            self.clock = pygame.time.Clock()
+        pygame, gfxdraw = import_pygame()
+        ensure_screen(self, self.screen_dim, self.screen_dim, always_init_display=True)
 
         scale = self.screen_dim / (2 * WORKSPACE)
         to_px = lambda x, y: (int(round((x + WORKSPACE) * scale)), int(round((WORKSPACE - y) * scale)))
@@ -423,19 +404,8 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         gfxdraw.filled_polygon(surf, points, (230, 120, 30))
         gfxdraw.aapolygon(surf, points, (230, 120, 30))
 
-        self.screen.blit(surf, (0, 0))
-        if self.render_mode == "human":
-            pygame.event.pump()
-            self.clock.tick(self.metadata["render_fps"])
-            pygame.display.flip()
-            return None
-        return np.transpose(np.array(pygame.surfarray.pixels3d(self.screen)), axes=(1, 0, 2))
+        return present(self, surf)
 
     def close(self) -> None:
-        if self.screen is not None:
-            import pygame
-
-            pygame.display.quit()
-            pygame.quit()
-            self.screen = None
+        if close_screen(self):
             self.isopen = False

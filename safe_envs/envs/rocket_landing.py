@@ -14,9 +14,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.error import DependencyNotInstalled
 
 from safe_envs.core import SafetyInterfaceMixin
+from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
 from safe_envs.schedules import BetaSchedule, make_schedule
 from safe_envs.systems import get_system
 
@@ -214,23 +214,12 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
     def render(self) -> np.ndarray | None:
         """Side view: sea line, the pad and its target region at the current β, the rocket and its flame."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            warn_no_render_mode(self, "render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        try:
-            import pygame
-            from pygame import gfxdraw
-        except ImportError as error:
-            raise DependencyNotInstalled('pygame is not installed, run `pip install "pygame>=2.5"`') from error
+        pygame, gfxdraw = import_pygame("pygame>=2.5")
 
         width, height = self.screen_size
-        if self.screen is None:
-            if self.render_mode == "human":
-                pygame.display.init()
-                self.screen = pygame.display.set_mode((width, height))
-            else:
-                self.screen = pygame.Surface((width, height))
-        if self.clock is None:
-            self.clock = pygame.time.Clock()
+        ensure_screen(self, width, height)
         if self.font is None:
             pygame.font.init()
             self.font = pygame.font.Font(None, 18)
@@ -279,20 +268,9 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
             gfxdraw.aapolygon(surf, flame, (240, 140, 30))
             gfxdraw.filled_polygon(surf, flame, (240, 140, 30))
 
-        self.screen.blit(surf, (0, 0))
-        if self.render_mode == "human":
-            pygame.event.pump()
-            self.clock.tick(self.metadata["render_fps"])
-            pygame.display.flip()
-            return None
-        return np.transpose(np.array(pygame.surfarray.pixels3d(self.screen)), axes=(1, 0, 2))
+        return present(self, surf)
 
     def close(self) -> None:
-        if self.screen is not None:
-            import pygame
-
-            pygame.display.quit()
-            pygame.quit()
-            self.screen = None
+        if close_screen(self):
             self.clock = None
             self.font = None

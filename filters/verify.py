@@ -1,0 +1,221 @@
+"""Validation by rollouts and certification of a safe level (scenario optimisation).
+
+    python -m filters.verify air3d [--samples 100000] [--certify --epsilon 1e-3 --confidence 1e-10 --write]
+
+A learned value function is checked against what its own policy achieves: states and
+parameters are sampled uniformly in the domain, each is rolled out for the horizon with the
+true dynamics under the model's optimal control (and, for games, the model's optimal
+disturbance), and the outcome is compared with the model's verdict. For an avoid problem a
+*violation* is a state the model calls safe (V > level) whose rollout enters the target; for a
+reach problem, a state the model calls reachable (V < level) whose rollout misses the target.
+
+Certification (Lin & Bansal, "Generating formal safety assurances for high-dimensional
+reachability"): pick the level δ above which the sampled states show no violation, then draw N
+fresh states from {V > δ} ({V < δ} for reach) and count the violations k. The binomial tail
+bound gives ε such that, with confidence 1 − β, at most a fraction ε of that set is unsafe:
+Σ_{i ≤ k} C(N, i) ε^i (1 − ε)^(N − i) ≤ β. With k = 0, ε = 10⁻³ and β = 10⁻¹⁰ this needs
+N ≥ ln β / ln(1 − ε) ≈ 23,015 samples. The outlier-tolerant variant accepts k > 0 and grows N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from filters.value_function import ValueFunction, load_value_function, update_metadata
+
+
+def rollout_min_target(
+    vf: ValueFunction, states: np.ndarray, params: np.ndarray, dt: float = 0.005, chunk: int = 32_768
+) -> np.ndarray:
+    """min over the horizon of l(x(t); β) under the model's optimal inputs, per sample (N,).
+
+    The inputs use the time-to-go left (τ = T − t), as the finite-horizon game prescribes.
+    """
+    system = vf.system
+    out = np.empty(len(states))
+    steps = int(round(vf.horizon / dt))
+    for start in range(0, len(states), chunk):
+        x = torch.as_tensor(states[start : start + chunk], dtype=torch.float32)
+        beta = torch.as_tensor(params[start : start + chunk], dtype=torch.float32)
+        lowest = system.target(x, beta)
+        for k in range(steps):
+            tau = torch.full((len(x),), vf.horizon - k * dt, dtype=torch.float32)
+            _, gradient = vf._value_and_gradient_t(system.wrap_state(x), tau, beta)
+            control = system.optimal_control(x, gradient, beta)
+            disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
+            x = system.wrap_state(x + dt * system.dynamics(x, control, disturbance, beta))
+            lowest = torch.minimum(lowest, system.target(x, beta))
+        out[start : start + chunk] = lowest.double().numpy()
+    return out
+
+
+def sample_domain(vf: ValueFunction, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform states and parameters in the model's trained domain."""
+    system = vf.system
+    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    return states, params
+
+
+def violations(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level: float) -> np.ndarray:
+    """Samples the model accepts at ``level`` whose rollout contradicts it."""
+    if vf.problem == "avoid":
+        return (values > level) & (outcome <= 0)
+    return (values < level) & (outcome > 0)
+
+
+def rollout_validation(vf: ValueFunction, samples: int, seed: int = 0, dt: float = 0.005) -> dict[str, float]:
+    """False-safe and false-unsafe rates of the model's verdict (V vs 0) against rollouts."""
+    rng = np.random.default_rng(seed)
+    states, params = sample_domain(vf, samples, rng)
+    values = vf.value(states, params)
+    outcome = rollout_min_target(vf, states, params, dt)
+    accepted = values > 0 if vf.problem == "avoid" else values < 0
+    truly_good = outcome > 0 if vf.problem == "avoid" else outcome <= 0
+    return {
+        "samples": samples,
+        "dt": dt,
+        "false_safe_rate": float(np.sum(accepted & ~truly_good) / max(1, accepted.sum())),
+        "false_unsafe_rate": float(np.sum(~accepted & truly_good) / max(1, (~accepted).sum())),
+        "accepted_fraction": float(accepted.mean()),
+    }
+
+
+def binomial_tail_epsilon(samples: int, violations: int, confidence: float) -> float:
+    """Smallest ε with P[Binomial(N, ε) ≤ k] ≤ β: the guaranteed violation rate."""
+    from scipy.stats import binom
+
+    low, high = 0.0, 1.0
+    for _ in range(100):
+        middle = (low + high) / 2
+        if binom.cdf(violations, samples, middle) > confidence:
+            low = middle
+        else:
+            high = middle
+    return high
+
+
+def samples_needed(epsilon: float, confidence: float, violations: int = 0) -> int:
+    """Smallest N for which k violations still certify ε at confidence 1 − β."""
+    from scipy.stats import binom
+
+    n = max(1, int(math.ceil(math.log(confidence) / math.log1p(-epsilon))))
+    while binom.cdf(violations, n, epsilon) > confidence:
+        n = int(n * 1.05) + 1
+    return n
+
+
+@dataclass
+class Certificate:
+    level: float
+    epsilon: float
+    confidence: float
+    samples: int
+    violations: int
+    allowed_violations: int
+    learned_safe_fraction: float
+    certified_safe_fraction: float
+    fresh_violation_rate: float
+    dt: float
+    seconds: float
+
+
+def certify(
+    vf: ValueFunction,
+    epsilon: float = 1e-3,
+    confidence: float = 1e-10,
+    allowed_violations: int = 0,
+    calibration_samples: int = 100_000,
+    seed: int = 0,
+    dt: float = 0.005,
+) -> Certificate:
+    """Find a level δ with a probabilistic guarantee (see the module docstring)."""
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    sign = 1.0 if vf.problem == "avoid" else -1.0
+    states, params = sample_domain(vf, calibration_samples, rng)
+    values = vf.value(states, params)
+    outcome = rollout_min_target(vf, states, params, dt)
+    bad = (outcome <= 0) if vf.problem == "avoid" else (outcome > 0)
+    # δ: beyond the worst sampled contradiction (in the accepting direction), at least 0
+    level = max(0.0, float(np.max(sign * values[bad]))) if bad.any() else 0.0
+    learned = float(np.mean(sign * values > 0))
+    needed = samples_needed(epsilon, confidence, allowed_violations)
+    while True:
+        fresh_states, fresh_params = _sample_accepted(vf, needed, level, rng)
+        fresh_values = vf.value(fresh_states, fresh_params)
+        fresh_outcome = rollout_min_target(vf, fresh_states, fresh_params, dt)
+        count = int(np.sum(violations(vf, fresh_values, fresh_outcome, sign * level)))
+        if count <= allowed_violations:
+            break
+        worst = violations(vf, fresh_values, fresh_outcome, sign * level)
+        level = float(np.max(sign * fresh_values[worst]))  # raise δ past the new contradictions
+    return Certificate(
+        level=sign * level,
+        epsilon=binomial_tail_epsilon(needed, count, confidence),
+        confidence=1 - confidence,
+        samples=needed,
+        violations=count,
+        allowed_violations=allowed_violations,
+        learned_safe_fraction=learned,
+        certified_safe_fraction=float(np.mean(sign * values > level)),
+        fresh_violation_rate=count / needed,
+        dt=dt,
+        seconds=round(time.perf_counter() - start, 1),
+    )
+
+
+def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random.Generator):
+    """Uniform samples of the set the model accepts at ``level`` (rejection sampling)."""
+    sign = 1.0 if vf.problem == "avoid" else -1.0
+    kept_states, kept_params, total = [], [], 0
+    while total < count:
+        states, params = sample_domain(vf, max(4 * count, 10_000), rng)
+        keep = sign * vf.value(states, params) > level
+        kept_states.append(states[keep])
+        kept_params.append(params[keep])
+        total += int(keep.sum())
+    return np.concatenate(kept_states)[:count], np.concatenate(kept_params)[:count]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario")
+    parser.add_argument("--model", default=None)
+    parser.add_argument("--samples", type=int, default=100_000, help="rollout-validation samples")
+    parser.add_argument("--dt", type=float, default=0.005)
+    parser.add_argument("--certify", action="store_true")
+    parser.add_argument("--epsilon", type=float, default=1e-3)
+    parser.add_argument("--confidence", type=float, default=1e-10, help="β: the guarantee holds with 1 − β")
+    parser.add_argument("--allowed-violations", type=int, default=0)
+    parser.add_argument("--write", action="store_true", help="store the results in the model's JSON")
+    args = parser.parse_args()
+    vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
+    validation = rollout_validation(vf, args.samples, dt=args.dt)
+    print(f"rollout validation of {vf.scenario} ({args.samples:,} uniform samples, dt = {args.dt}):")
+    print(f"  called safe but unsafe under rollouts: {100 * validation['false_safe_rate']:.2f} % of the called-safe")
+    print(f"  called unsafe but safe under rollouts: {100 * validation['false_unsafe_rate']:.2f} % of the called-unsafe")
+    entries = {"validation": {**vf.metadata.get("validation", {}), "rollouts": validation}}
+    if args.certify:
+        certificate = certify(vf, args.epsilon, args.confidence, args.allowed_violations, dt=args.dt)
+        print(f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.confidence:g}, at most "
+              f"ε = {certificate.epsilon:.2e} of {{V {'>' if vf.problem == 'avoid' else '<'} δ}} is unsafe "
+              f"({certificate.violations} violations in {certificate.samples:,} fresh rollouts)")
+        print("| learned safe volume | certified safe volume | violation rate on fresh samples |")
+        print("|---|---|---|")
+        print(f"| {100 * certificate.learned_safe_fraction:.2f} % | {100 * certificate.certified_safe_fraction:.2f} % "
+              f"| {100 * certificate.fresh_violation_rate:.3f} % |")
+        entries["certification"] = asdict(certificate)
+    if args.write:
+        update_metadata(vf.directory, **entries)
+        print(f"stored in {vf.directory}/model.json")
+
+
+if __name__ == "__main__":
+    main()

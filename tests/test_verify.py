@@ -1,0 +1,45 @@
+"""Rollout validation and the scenario-optimisation certificate."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from filters import load_value_function
+from filters.verify import binomial_tail_epsilon, certify, rollout_min_target, samples_needed
+
+torch.set_num_threads(1)
+
+
+def test_sample_count_and_epsilon_of_the_binomial_bound():
+    n = samples_needed(1e-3, 1e-10)
+    assert n == math.ceil(math.log(1e-10) / math.log(1 - 1e-3))  # (1 − ε)^N ≤ β for k = 0
+    assert binomial_tail_epsilon(n, 0, 1e-10) == pytest.approx(1e-3, rel=1e-3)
+    # tolerating outliers needs more samples for the same guarantee, and they satisfy the bound
+    from scipy.stats import binom
+
+    tolerant = samples_needed(1e-3, 1e-10, violations=5)
+    assert tolerant > n and binom.cdf(5, tolerant, 1e-3) <= 1e-10
+    assert binomial_tail_epsilon(n, 5, 1e-10) > 1e-3
+
+
+def test_rollouts_follow_the_true_dynamics():
+    vf = load_value_function("air3d")
+    # head-on at 1.5 m/s closing speed from 0.4 m: no escape in time for the slow evader
+    head_on = np.array([[0.4, 0.0, np.pi]])
+    assert rollout_min_target(vf, head_on, np.array([[-1.5]]))[0] <= 0
+    # pursuer behind, same heading and speed: the distance never shrinks below the start
+    behind = np.array([[-0.8, 0.0, 0.0]])
+    assert rollout_min_target(vf, behind, np.array([[1.5]]))[0] == pytest.approx(0.55, abs=0.02)
+
+
+def test_certificate_of_the_shipped_model():
+    """Small-budget certificate: no violation among the fresh samples above the level found."""
+    vf = load_value_function("air3d")
+    certificate = certify(vf, epsilon=0.02, confidence=1e-3, calibration_samples=4000, seed=1)
+    assert certificate.violations == 0
+    assert certificate.samples == samples_needed(0.02, 1e-3)
+    assert certificate.level >= 0.0
+    assert certificate.certified_safe_fraction <= certificate.learned_safe_fraction
+    assert certificate.epsilon == pytest.approx(0.02, rel=0.01)
