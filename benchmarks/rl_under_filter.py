@@ -32,26 +32,34 @@ def main() -> None:
     rows = []
     for training_filter in MODES:
         folder = Path(args.out) / f"{args.scenario}_{args.algo}_{training_filter}"
-        summary = train(args.scenario, args.algo, training_filter, args.timesteps, folder, seed=args.seed,
-                        progress=False)
-        summaries, _ = evaluate(args.scenario, args.episodes, vf, seed=10_000 + args.seed,
-                                policy=agent_policy(str(folder)), progress=False)
+        summary = train(
+            args.scenario, args.algo, training_filter, args.timesteps, folder, seed=args.seed, progress=False
+        )
+        summaries, _ = evaluate(
+            args.scenario, args.episodes, vf, seed=10_000 + args.seed, policy=agent_policy(str(folder)), progress=False
+        )
         (folder / "evaluation.json").write_text(json.dumps(summaries, indent=2) + "\n")
         for evaluation_filter, s in summaries.items():
             rows.append((training_filter, summary, evaluation_filter, s))
         print(f"trained and evaluated {folder}", flush=True)
 
-    print(f"\n{args.algo.upper()} on {args.scenario}, {args.timesteps:,} timesteps per agent, "
-          f"{args.episodes} evaluation episodes per setting (the same seeds)\n")
-    print(f"| trained with | {failure}s in training (episodes) | training wall-clock | evaluated with | "
-          f"{failure} rate (95 % CI) | {failure} rate, safe starts | task success | mean return |")
+    print(
+        f"\n{args.algo.upper()} on {args.scenario}, {args.timesteps:,} timesteps per agent, "
+        f"{args.episodes} evaluation episodes per setting (the same seeds)\n"
+    )
+    print(
+        f"| trained with | {failure}s in training (episodes) | training wall-clock | evaluated with | "
+        f"{failure} rate (95 % CI) | {failure} rate, safe starts | task success | mean return |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for training_filter, summary, evaluation_filter, s in rows:
-        print(f"| {training_filter} | {summary['failures_during_training']} ({summary['episodes']}) | "
-              f"{summary['wall_clock_s']:.0f} s | {evaluation_filter} | {100 * s['failure_rate']:.1f} % "
-              f"({100 * s['failure_ci_low']:.1f}–{100 * s['failure_ci_high']:.1f}) | "
-              f"{100 * s['safe_start_failure_rate']:.1f} % of {s['safe_start_episodes']} | "
-              f"{100 * s['success_rate']:.1f} % | {s['mean_return']:.2f} |")
+        print(
+            f"| {training_filter} | {summary['failures_during_training']} ({summary['episodes']}) | "
+            f"{summary['wall_clock_s']:.0f} s | {evaluation_filter} | {100 * s['failure_rate']:.1f} % "
+            f"({100 * s['failure_ci_low']:.1f}–{100 * s['failure_ci_high']:.1f}) | "
+            f"{100 * s['safe_start_failure_rate']:.1f} % of {s['safe_start_episodes']} | "
+            f"{100 * s['success_rate']:.1f} % | {s['mean_return']:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -23,7 +23,10 @@ class SineLayer(nn.Module):
             self.linear.bias.uniform_(-1 / math.sqrt(in_features), 1 / math.sqrt(in_features))
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
-        return torch.sin(self.omega0 * self.linear(inputs))
+        # sin(ω0 (W x + b)) as one fused multiply-add
+        return torch.sin(
+            torch.addmm(self.linear.bias, inputs, self.linear.weight.t(), beta=self.omega0, alpha=self.omega0)
+        )
 
 
 class ValueNetwork(nn.Module):
@@ -46,14 +49,18 @@ class ValueNetwork(nn.Module):
         super().__init__()
         self.system = system
         self.value_scale = value_scale
-        periodic = torch.zeros(system.state_dim, dtype=torch.bool)
-        periodic[list(system.periodic_dims)] = True
-        self.register_buffer("periodic", periodic, persistent=False)
-        self.register_buffer("state_low", torch.tensor(system.state_low, dtype=torch.float32), persistent=False)
-        self.register_buffer("state_high", torch.tensor(system.state_high, dtype=torch.float32), persistent=False)
-        self.register_buffer("param_low", torch.tensor(system.param_low, dtype=torch.float32), persistent=False)
-        self.register_buffer("param_high", torch.tensor(system.param_high, dtype=torch.float32), persistent=False)
-        self.input_dim = system.state_dim + int(periodic.sum()) + 1 + system.param_dim
+        periodic = [i for i in range(system.state_dim) if i in system.periodic_dims]
+        linear = [i for i in range(system.state_dim) if i not in system.periodic_dims]
+        self.register_buffer("periodic_index", torch.tensor(periodic, dtype=torch.long), persistent=False)
+        self.register_buffer("linear_index", torch.tensor(linear, dtype=torch.long), persistent=False)
+        self.input_dim = system.state_dim + len(periodic) + 1 + system.param_dim
+        # raw features [linear states, sin, cos, τ, β] map to [−1, 1] by one affine map: scale · f + shift
+        low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *system.param_low]
+        high = [system.state_high[i] for i in linear] + [1.0] * 2 * len(periodic)
+        high += [system.horizon, *system.param_high]
+        low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
+        self.register_buffer("feature_scale", 2 / (high_t - low_t), persistent=False)
+        self.register_buffer("feature_shift", -1 - 2 * low_t / (high_t - low_t), persistent=False)
         widths = [self.input_dim] + [hidden_width] * hidden_layers
         self.layers = nn.Sequential(
             *[SineLayer(widths[i], widths[i + 1], omega0, first=i == 0) for i in range(hidden_layers)]
@@ -66,14 +73,15 @@ class ValueNetwork(nn.Module):
 
     def encode(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """Network input features, each in about [−1, 1]."""
-        scaled = 2 * (state - self.state_low) / (self.state_high - self.state_low) - 1
-        linear = scaled[:, ~self.periodic]
-        angles = state[:, self.periodic]
-        time = 2 * tau[:, None] / self.system.horizon - 1
-        beta = 2 * (params - self.param_low) / (self.param_high - self.param_low) - 1
-        return torch.cat([linear, torch.sin(angles), torch.cos(angles), time, beta], dim=1)
+        angles = state.index_select(1, self.periodic_index)
+        raw = torch.cat(
+            [state.index_select(1, self.linear_index), torch.sin(angles), torch.cos(angles), tau[:, None], params],
+            dim=1,
+        )
+        return torch.addcmul(self.feature_shift, raw, self.feature_scale)
 
     def forward(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """V at (state (N, n), tau (N,), params (N, p)), shape (N,)."""
         correction = self.output(self.layers(self.encode(state, tau, params)))[:, 0]
-        return self.system.target(state, params) + (tau / self.system.horizon) * self.value_scale * correction
+        weight = tau * (self.value_scale / self.system.horizon)
+        return torch.addcmul(self.system.target(state, params), weight, correction)

@@ -33,7 +33,7 @@ def air3d_slice_figure(vf: ValueFunction, out: Path, betas=BETAS, heading: float
     axis = np.linspace(-1.0, 1.0, resolution)
     x1, x2 = np.meshgrid(axis, axis, indexing="ij")
     states = np.stack([x1.ravel(), x2.ravel(), np.full(x1.size, heading)], axis=1)
-    fig, axes = plt.subplots(1, len(betas), figsize=(3.2 * len(betas), 3.4), sharey=True)
+    fig, axes = plt.subplots(1, len(betas), figsize=(3.2 * len(betas), 3.9), sharey=True)
     areas = {}
     for ax, beta in zip(axes, betas, strict=True):
         values = vf.value(states, [beta]).reshape(x1.shape)
@@ -68,7 +68,7 @@ def air3d_slice_figure(vf: ValueFunction, out: Path, betas=BETAS, heading: float
         handles.insert(1, plt.Line2D([], [], color="#d62728", lw=1.5, ls="--", label="grid solver (hj_reachability)"))
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False)
     fig.suptitle(f"Air3D BRT slices at relative heading x3 = π/2, τ = {vf.horizon:g} s: one network, queried at five β")
-    fig.tight_layout(rect=(0, 0.08, 1, 0.95))
+    fig.tight_layout(rect=(0, 0.1, 1, 0.95))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)

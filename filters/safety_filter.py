@@ -90,30 +90,40 @@ class SafetyFilter:
         first = cores[0]
         states = np.stack([core.safety_state() for core in cores])
         params = np.stack([self.params_used(core) for core in cores])
-        value, gradient = self.value_function.value_and_gradient(
-            states, params, horizon=first.safety_horizon, clamp_params=True
-        )
-        value = value - first.safety_offset
-        low, high = first.action_space.low, first.action_space.high
+        policy = np.asarray(policy_actions, dtype=np.float32).reshape(len(cores), *first.action_space.shape)
+        vf, horizon = self.value_function, first.safety_horizon
+        # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
+        value = vf.value(states, params, horizon=horizon, clamp_params=True) - first.safety_offset
+        margin = self.sign * value
+        reach = {"none": self.threshold, "blend": self.threshold + self.blend_width, "cbf": np.inf}[self.smoothing]
+        needed = np.flatnonzero(margin <= reach)
+        applied = policy.copy()
+        if needed.size:
+            sub_states, sub_params = states[needed], params[needed]
+            _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=horizon, clamp_params=True)
+            safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
+            chosen = policy[needed]
+            sub_margin = margin[needed]
+            if self.smoothing == "blend":
+                weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
+                chosen = ((1 - weight[:, None]) * chosen + weight[:, None] * safe).astype(np.float32)
+            elif self.smoothing == "cbf":
+                low, high = first.action_space.low, first.action_space.high
+                chosen = self._cbf_projection(sub_states, sub_params, gradient, sub_margin, chosen, low, high)
+            at_boundary = sub_margin <= self.threshold
+            chosen[at_boundary] = safe[at_boundary]
+            applied[needed] = chosen
+        active = np.any(applied != policy, axis=1)
+        return applied, {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
+
+    def _safe_actions(self, cores: Sequence[Any], states: np.ndarray, params: np.ndarray, gradient: np.ndarray):
+        """The value function's safe action for each env, from ∇V."""
+        first = cores[0]
         if first.action_is_control:
             controls = self.system.optimal_control(states, gradient, params)
-            safe = np.clip(controls.reshape(len(cores), *first.action_space.shape), low, high).astype(np.float32)
-        else:
-            safe = np.stack(
-                [core.action_from_gradient(g, p) for core, g, p in zip(cores, gradient, params, strict=True)]
-            )
-        policy = np.asarray(policy_actions, dtype=np.float32).reshape(safe.shape)
-        margin = self.sign * value
-        applied = policy.copy()
-        if self.smoothing == "blend":
-            weight = np.clip((self.threshold + self.blend_width - margin) / self.blend_width, 0.0, 1.0)[:, None]
-            applied = ((1 - weight) * policy + weight * safe).astype(np.float32)
-        elif self.smoothing == "cbf":
-            applied = self._cbf_projection(states, params, gradient, margin, policy, low, high)
-        at_boundary = margin <= self.threshold
-        applied[at_boundary] = safe[at_boundary]
-        active = ~np.all(np.isclose(applied, policy), axis=1)
-        return applied, {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
+            low, high = first.action_space.low, first.action_space.high
+            return np.clip(controls.reshape(len(cores), *first.action_space.shape), low, high).astype(np.float32)
+        return np.stack([core.action_from_gradient(g, p) for core, g, p in zip(cores, gradient, params, strict=True)])
 
     def _cbf_projection(self, states, params, gradient, margin, policy, low, high) -> np.ndarray:
         """Closest controls to the policy's with ṁ ≥ −α (m − threshold) under the worst disturbance."""

@@ -182,7 +182,7 @@ class ValueFunction:
     def value(self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False) -> np.ndarray:
         """V(x, τ; β), shape (N,)."""
         state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        with torch.no_grad():
+        with torch.inference_mode():
             return self.network(state, tau, beta).double().cpu().numpy()
 
     def _value_and_gradient_t(self, state: torch.Tensor, tau: torch.Tensor, beta: torch.Tensor):

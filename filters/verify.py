@@ -200,17 +200,23 @@ def main() -> None:
     validation = rollout_validation(vf, args.samples, dt=args.dt)
     print(f"rollout validation of {vf.scenario} ({args.samples:,} uniform samples, dt = {args.dt}):")
     print(f"  called safe but unsafe under rollouts: {100 * validation['false_safe_rate']:.2f} % of the called-safe")
-    print(f"  called unsafe but safe under rollouts: {100 * validation['false_unsafe_rate']:.2f} % of the called-unsafe")
+    print(
+        f"  called unsafe but safe under rollouts: {100 * validation['false_unsafe_rate']:.2f} % of the called-unsafe"
+    )
     entries = {"validation": {**vf.metadata.get("validation", {}), "rollouts": validation}}
     if args.certify:
         certificate = certify(vf, args.epsilon, args.confidence, args.allowed_violations, dt=args.dt)
-        print(f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.confidence:g}, at most "
-              f"ε = {certificate.epsilon:.2e} of {{V {'>' if vf.problem == 'avoid' else '<'} δ}} is unsafe "
-              f"({certificate.violations} violations in {certificate.samples:,} fresh rollouts)")
+        print(
+            f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.confidence:g}, at most "
+            f"ε = {certificate.epsilon:.2e} of {{V {'>' if vf.problem == 'avoid' else '<'} δ}} is unsafe "
+            f"({certificate.violations} violations in {certificate.samples:,} fresh rollouts)"
+        )
         print("| learned safe volume | certified safe volume | violation rate on fresh samples |")
         print("|---|---|---|")
-        print(f"| {100 * certificate.learned_safe_fraction:.2f} % | {100 * certificate.certified_safe_fraction:.2f} % "
-              f"| {100 * certificate.fresh_violation_rate:.3f} % |")
+        print(
+            f"| {100 * certificate.learned_safe_fraction:.2f} % | {100 * certificate.certified_safe_fraction:.2f} % "
+            f"| {100 * certificate.fresh_violation_rate:.3f} % |"
+        )
         entries["certification"] = asdict(certificate)
     if args.write:
         update_metadata(vf.directory, **entries)
