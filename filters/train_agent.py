@@ -44,18 +44,34 @@ class SafetyEpisodeStats(gym.Wrapper):
     Also applies the optional intervention penalty to the reward the learner sees.
     """
 
-    def __init__(self, env: gym.Env, failure_flag: str, intervention_penalty: float = 0.0):
+    def __init__(
+        self,
+        env: gym.Env,
+        failure_flag: str,
+        intervention_penalty: float = 0.0,
+        value_function: ValueFunction | None = None,
+    ):
         super().__init__(env)
         self.failure_flag = failure_flag
         self.intervention_penalty = float(intervention_penalty)
+        self.value_function = value_function
         self._reset_stats()
 
     def _reset_stats(self) -> None:
         self.cost, self.failure, self.filtered, self.steps = 0.0, False, 0, 0
+        self.started_safe: bool | None = None
 
     def reset(self, **kwargs):
         self._reset_stats()
-        return self.env.reset(**kwargs)
+        observation, info = self.env.reset(**kwargs)
+        if self.value_function is not None:
+            # does the certified set (V beyond the filter's default threshold, at the true β) hold the start?
+            from filters.safety_filter import default_threshold
+
+            vf, core = self.value_function, self.env.unwrapped
+            margin = (1.0 if vf.problem == "avoid" else -1.0) * core.safety_value(vf, core.beta)
+            self.started_safe = bool(margin > default_threshold(vf))
+        return observation, info
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
@@ -71,6 +87,7 @@ class SafetyEpisodeStats(gym.Wrapper):
                 "cost": self.cost,
                 "failure": self.failure,
                 "filtered_fraction": self.filtered / self.steps,
+                "started_safe": self.started_safe,
                 "success": bool(info.get(SCENARIO_SUCCESS.get(self.failure_flag, ""), False)),
             }
         return observation, reward, terminated, truncated, info
@@ -96,7 +113,7 @@ def make_env(
     env = gym.make(spec.env_id, **kwargs)
     if filter_mode != "none":
         env = SafetyFilterWrapper(env, vf, mode=filter_mode, threshold=threshold)
-    env = SafetyEpisodeStats(env, spec.failure, intervention_penalty)
+    env = SafetyEpisodeStats(env, spec.failure, intervention_penalty, vf)
     return Monitor(env)
 
 
@@ -150,6 +167,7 @@ def _callbacks(out: Path, timesteps: int, checkpoint_every: int, progress: bool)
         def __init__(self):
             super().__init__()
             self.episodes = self.failures = self.successes = 0
+            self.safe_starts = self.safe_start_failures = 0
             self.returns: list[float] = []
 
         def _on_step(self) -> bool:
@@ -159,6 +177,9 @@ def _callbacks(out: Path, timesteps: int, checkpoint_every: int, progress: bool)
                     continue
                 self.episodes += 1
                 self.failures += int(stats["failure"])
+                if stats["started_safe"]:
+                    self.safe_starts += 1
+                    self.safe_start_failures += int(stats["failure"])
                 self.successes += int(stats["success"])
                 self.returns.append(float(info["episode"]["r"]))
                 self.logger.record_mean("safety/episode_cost", stats["cost"])
@@ -166,6 +187,7 @@ def _callbacks(out: Path, timesteps: int, checkpoint_every: int, progress: bool)
                 self.logger.record_mean("safety/failure_rate", float(stats["failure"]))
                 self.logger.record("safety/failures_total", self.failures)
                 self.logger.record("safety/episodes_total", self.episodes)
+                self.logger.record("safety/failures_from_safe_starts", self.safe_start_failures)
             return True
 
     class Progress(BaseCallback):
@@ -237,6 +259,8 @@ def train(
         "episodes": safety.episodes,
         "failures_during_training": safety.failures,
         "failure_kind": SCENARIOS[scenario].failure,
+        "safe_start_episodes": safety.safe_starts,
+        "failures_from_safe_starts": safety.safe_start_failures,
         "successes_during_training": safety.successes,
         "mean_return_last_100": float(np.mean(safety.returns[-100:])) if safety.returns else float("nan"),
         "wall_clock_s": round(wall_clock, 1),

@@ -35,6 +35,7 @@ def test_episode_stats_report_failures_and_apply_the_intervention_penalty(vf):
         if terminated or truncated:
             break
     assert info["safety_episode"]["failure"] and info["safety_episode"]["cost"] == 1.0
+    assert info["safety_episode"]["started_safe"] is False, "a head-on start at 0.3 m is inside the tube"
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
@@ -42,6 +43,8 @@ def test_train_writes_agent_summary_and_logs(tmp_path, algo):
     kwargs = {"n_steps": 64, "batch_size": 64} if algo == "ppo" else {"learning_starts": 50, "batch_size": 32}
     summary = train("air3d", algo, "adaptive", 256, tmp_path, n_envs=2, progress=False, algo_kwargs=kwargs)
     assert summary["timesteps"] >= 256
+    assert 0 <= summary["failures_from_safe_starts"] <= summary["failures_during_training"]
+    assert summary["safe_start_episodes"] <= summary["episodes"]
     assert json.loads((tmp_path / "summary.json").read_text())["algo"] == algo
     assert (tmp_path / "agent.zip").exists()
     assert any((tmp_path / "tb").iterdir())
