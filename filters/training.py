@@ -47,7 +47,7 @@ class TrainConfig:
     threads: int = 0
     checkpoint_minutes: float = 3.0
     log_every: int = 50
-    extra: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
@@ -372,6 +372,8 @@ def main(argv: list[str] | None = None) -> int:
             overrides[name] = getattr(args, name)
     run_dir = Path(args.run_dir or Path("runs") / args.scenario)
     if args.resume:
+        if not (run_dir / "checkpoint.pt").exists():
+            parser.error(f"--resume: no checkpoint at {run_dir}/checkpoint.pt")
         saved = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["config"]
         config = TrainConfig.from_dict({**saved, **overrides})
     else:
