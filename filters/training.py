@@ -179,12 +179,20 @@ class Trainer:
         state, tau, params = self.sample_batch(self.step)
         residual, _ = hji_residual(self.network, state, tau, params)
         loss = residual.abs().mean() if self.config.loss == "l1" else residual.square().mean()
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"non-finite loss at step {self.step}: the system description gave NaN or inf "
+                "(the last checkpoint is intact; resume with --resume after fixing it)"
+            )
         if self.config.focus_fraction > 0:
             count = int(self.config.focus_fraction * len(residual))
             worst = torch.topk(residual.detach().abs(), count).indices
             self._focus = (state.detach()[worst], tau.detach()[worst], params.detach()[worst])
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        gradient_norm = torch.nn.utils.clip_grad_norm_(self.network.parameters(), float("inf"))
+        if not torch.isfinite(gradient_norm):
+            raise FloatingPointError(f"non-finite gradient at step {self.step}; the weights were not updated")
         self.optimizer.step()
         self.step += 1
         return float(loss.detach())
@@ -292,7 +300,13 @@ class Trainer:
 DEFAULT_CONFIGS: dict[str, dict[str, Any]] = {
     "air3d": {"hidden_width": 128, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192, "focus_fraction": 0.5},
     "rocket_landing": {"hidden_width": 512, "hidden_layers": 3, "steps": 100_000, "batch_size": 32_768},
-    "human_robot": {"hidden_width": 256, "hidden_layers": 3, "steps": 30_000, "batch_size": 16_384},
+    "human_robot": {
+        "hidden_width": 128,
+        "hidden_layers": 3,
+        "steps": 20_000,
+        "batch_size": 8192,
+        "focus_fraction": 0.5,
+    },
     "three_vehicle": {"hidden_width": 512, "hidden_layers": 3, "steps": 150_000, "batch_size": 32_768},
 }
 

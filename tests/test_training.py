@@ -104,3 +104,14 @@ def test_cli_refuses_to_overwrite_a_run(tmp_path):
 def test_unknown_options_are_refused():
     with pytest.raises(ValueError, match="unknown training options"):
         default_config("air3d", hidden_widht=3)
+
+
+def test_a_non_finite_loss_stops_training_without_touching_the_weights(tmp_path):
+    trainer = Trainer(small_config(), tmp_path)
+    before = {k: v.clone() for k, v in trainer.network.state_dict().items()}
+    original = trainer.system.target
+    trainer.system.target = lambda state, params: original(state, params) * float("nan")
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        trainer.train_step()
+    for name, tensor in trainer.network.state_dict().items():
+        torch.testing.assert_close(tensor, before[name])

@@ -102,7 +102,10 @@ class HumanFRT(ControlAffineSystem):
     def goal_heading(self, position: Array) -> Array:
         """Heading from a position to the human's goal."""
         xp = array_namespace(position)
-        return xp.atan2(self.goal[1] - position[..., 1], self.goal[0] - position[..., 0])
+        dx, dy = self.goal[0] - position[..., 0], self.goal[1] - position[..., 1]
+        # at the goal itself the direction is undefined: nudge dx so that atan2 and its gradient stay finite
+        at_goal = (xp.abs(dx) + xp.abs(dy)) < 1e-6
+        return xp.atan2(dy, xp.where(at_goal, dx + 1e-6, dx))
 
     def drift(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)

@@ -153,7 +153,11 @@ class HeadingArc(InputSet):
         xp = array_namespace(direction)
         center = self.center_heading(state, params)
         width = self.half_width(state, params)
-        offset = wrap_angle(xp.atan2(direction[..., 1], direction[..., 0]) - center)
+        # a zero direction has no heading (every input attains σ = 0): keep atan2's gradient finite there
+        flat = (xp.abs(direction[..., 0]) + xp.abs(direction[..., 1])) < 1e-12
+        offset = wrap_angle(
+            xp.atan2(direction[..., 1], xp.where(flat, direction[..., 0] + 1e-12, direction[..., 0])) - center
+        )
         return center + xp.clip(offset, -width, width)
 
     def support(self, direction: Array, state: Array, params: Array) -> Array:
