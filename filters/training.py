@@ -300,13 +300,9 @@ class Trainer:
 DEFAULT_CONFIGS: dict[str, dict[str, Any]] = {
     "air3d": {"hidden_width": 128, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192, "focus_fraction": 0.5},
     "rocket_landing": {"hidden_width": 512, "hidden_layers": 3, "steps": 100_000, "batch_size": 32_768},
-    "human_robot": {
-        "hidden_width": 128,
-        "hidden_layers": 3,
-        "steps": 20_000,
-        "batch_size": 8192,
-        "focus_fraction": 0.5,
-    },
+    # no residual focus here: it piled samples onto the singular heading at the human's goal and
+    # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
+    "human_robot": {"hidden_width": 128, "hidden_layers": 3, "steps": 20_000, "batch_size": 8192},
     "three_vehicle": {"hidden_width": 512, "hidden_layers": 3, "steps": 150_000, "batch_size": 32_768},
 }
 
