@@ -71,7 +71,8 @@ def violations(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level
 
 
 def rollout_validation(vf: ValueFunction, samples: int, seed: int = 0, dt: float = 0.005) -> dict[str, float]:
-    """False-safe and false-unsafe rates of the model's verdict (V vs 0) against rollouts."""
+    """How often rollouts contradict the model's verdict (V vs 0): ``false_safe_rate`` among the
+    states it accepts (safe for avoid, reachable for reach), ``false_unsafe_rate`` among the others."""
     rng = np.random.default_rng(seed)
     states, params = sample_domain(vf, samples, rng)
     values = vf.value(states, params)
@@ -199,9 +200,14 @@ def main() -> None:
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     validation = rollout_validation(vf, args.samples, dt=args.dt)
     print(f"rollout validation of {vf.scenario} ({args.samples:,} uniform samples, dt = {args.dt}):")
-    print(f"  called safe but unsafe under rollouts: {100 * validation['false_safe_rate']:.2f} % of the called-safe")
+    accepted, rejected = ("safe", "unsafe") if vf.problem == "avoid" else ("reachable", "unreachable")
     print(
-        f"  called unsafe but safe under rollouts: {100 * validation['false_unsafe_rate']:.2f} % of the called-unsafe"
+        f"  called {accepted} but contradicted by the rollout: {100 * validation['false_safe_rate']:.2f} % "
+        f"of the called-{accepted}"
+    )
+    print(
+        f"  called {rejected} but contradicted by the rollout: {100 * validation['false_unsafe_rate']:.2f} % "
+        f"of the called-{rejected}"
     )
     entries = {"validation": {**vf.metadata.get("validation", {}), "rollouts": validation}}
     if args.certify:

@@ -58,7 +58,7 @@ def arc_half_width(belief: Array) -> Array:
     xp = array_namespace(belief)
     table = xp.asarray(_HALF_WIDTHS, dtype=belief.dtype)
     position = xp.clip(belief, 0.0, 1.0) * (len(_BELIEFS) - 1)
-    index = xp.astype(xp.clip(xp.floor(position), 0, len(_BELIEFS) - 2), xp.int64)
+    index = xp.astype(xp.clip(xp.floor(position), 0, len(_BELIEFS) - 2), xp.int32)
     fraction = position - xp.astype(index, belief.dtype)
     flat_index = xp.reshape(index, (-1,))
     left = xp.reshape(xp.take(table, flat_index, axis=0), index.shape)
