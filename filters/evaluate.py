@@ -151,6 +151,8 @@ def run_batch(
     cores = [env.unwrapped for env in envs]
     safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold)
     truth = SafetyFilter(vf, mode="adaptive", threshold=threshold)
+    for configured in (safety, truth):
+        configured.check_env(cores[0])
     results = [EpisodeResult(seed, mode) for seed in seeds]
     resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds, strict=True)]
     observations = [obs for obs, _ in resets]

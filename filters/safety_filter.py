@@ -26,12 +26,22 @@ from filters.value_function import ValueFunction
 DEFAULT_MARGIN = 1e-3
 
 
-def default_threshold(value_function: ValueFunction) -> float:
-    """The certified level where the model has one (as a margin), else a small margin."""
+def default_threshold(value_function: ValueFunction, tube_is_unsafe: bool | None = None) -> float:
+    """The certified level where the model has one that covers this use (as a margin), else a small margin.
+
+    A certificate bounds the errors of the verdict the model's problem makes: "safe" for an avoid
+    problem, "reachable" for a reach problem. It covers a filter that keeps out of an avoid tube
+    or inside a reach tube, not one that keeps out of a reach tube (the human's FRT).
+    """
     level = value_function.certified_level
+    unsafe = (value_function.problem == "avoid") if tube_is_unsafe is None else tube_is_unsafe
     if level is None:
         return DEFAULT_MARGIN
-    return float(level) if value_function.problem == "avoid" else -float(level)
+    if value_function.problem == "avoid" and unsafe:
+        return float(level)
+    if value_function.problem == "reach" and not unsafe:
+        return -float(level)
+    return DEFAULT_MARGIN
 
 
 class SafetyFilter:
@@ -56,6 +66,7 @@ class SafetyFilter:
         self.value_function = value_function
         self.system = value_function.system
         self.mode = mode
+        self.requested_threshold = threshold
         self.threshold = default_threshold(value_function) if threshold is None else float(threshold)
         self.smoothing = smoothing
         self.blend_width = float(blend_width)
@@ -76,6 +87,13 @@ class SafetyFilter:
             )
         if self.smoothing == "cbf" and not core.action_is_control:
             raise ValueError("smoothing='cbf' needs an env whose action is the system's control")
+        # the tube is unsafe for avoid problems, the goal for reach problems, unless the env says
+        # otherwise (the robot keeps out of the human's forward reachable tube)
+        unsafe = getattr(core, "tube_is_unsafe", None)
+        unsafe = (self.value_function.problem == "avoid") if unsafe is None else bool(unsafe)
+        self.sign = 1.0 if unsafe else -1.0
+        if self.requested_threshold is None:
+            self.threshold = default_threshold(self.value_function, unsafe)
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""
@@ -166,7 +184,7 @@ class SafetyFilterWrapper(gym.Wrapper):
         self.safety_filter = SafetyFilter(
             value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate
         )
-        self.safety_filter.check_env(env.unwrapped)
+        self.safety_filter.check_env(env.unwrapped)  # also settles the margin's sign and the threshold
 
     @property
     def mode(self) -> str:

@@ -28,6 +28,8 @@ class SafetyInterfaceMixin:
     safety_offset: float = 0.0
     #: whether the env's action is the system's control, so that a CBF constraint applies to it
     action_is_control: bool = True
+    #: whether the filter keeps out of the tube {V ≤ 0} (None: yes for avoid problems, no for reach)
+    tube_is_unsafe: bool | None = None
 
     def safety_state(self) -> np.ndarray:
         """The state in the value function's coordinates, shape (n,)."""

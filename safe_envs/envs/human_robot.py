@@ -186,6 +186,7 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         self.collision_radius = COLLISION_RADIUS
         self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the tube inflated by the radius
         self.action_is_control = False  # the value function describes the human, not the robot
+        self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
         self.human_goal = np.asarray(HUMAN_GOAL, dtype=np.float64)
 
         nominal = self.human_concentration
