@@ -190,10 +190,7 @@ def run_batch(
 def queue_worst_case_disturbances(vf: ValueFunction, cores: list[Any]) -> None:
     """One batched query for the worst-case opponents of all envs (each env would ask alone)."""
 
-    def pursuer_kind(core: Any) -> str:
-        return core.pursuer_mode if hasattr(core, "pursuer_mode") else core.pursuer
-
-    pursuing = [core for core in cores if pursuer_kind(core) == "worst_case"]
+    pursuing = [core for core in cores if core.pursuer_mode == "worst_case"]
     if not pursuing:
         return
     states = np.stack([core.safety_state() for core in pursuing])

@@ -19,12 +19,7 @@ from gymnasium import spaces
 from safe_envs.core import SafetyInterfaceMixin
 from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
 from safe_envs.schedules import BetaSchedule, make_schedule
-from safe_envs.systems import get_system
-
-
-def _wrap(angle: Any) -> Any:
-    """Map angles (floats or arrays) to [−π, π)."""
-    return np.remainder(np.asarray(angle, dtype=np.float64) + math.pi, 2 * math.pi) - math.pi
+from safe_envs.systems import get_system, wrap_angle
 
 
 def heading_controller(evader_theta: float | np.ndarray, bound: float | np.ndarray) -> float | np.ndarray:
@@ -32,7 +27,7 @@ def heading_controller(evader_theta: float | np.ndarray, bound: float | np.ndarr
 
     ω = clip(4 · wrap(π/2 − θ), −bound, bound). Works on floats and on arrays.
     """
-    omega = np.clip(4.0 * _wrap(math.pi / 2 - np.asarray(evader_theta, dtype=np.float64)), -bound, bound)
+    omega = np.clip(4.0 * wrap_angle(math.pi / 2 - np.asarray(evader_theta, dtype=np.float64)), -bound, bound)
     return float(omega) if np.ndim(omega) == 0 else omega
 
 
@@ -214,7 +209,7 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         xe, ye, theta = self.evader
         x1, x2, x3 = self.relative
         cos, sin = math.cos(theta), math.sin(theta)
-        return np.array([xe + cos * x1 - sin * x2, ye + sin * x1 + cos * x2, float(_wrap(theta + x3))])
+        return np.array([xe + cos * x1 - sin * x2, ye + sin * x1 + cos * x2, float(wrap_angle(theta + x3))])
 
     def safety_state(self) -> np.ndarray:
         """The relative state (x1, x2, x3), the value function's coordinates."""
@@ -227,7 +222,7 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
     # ----- the pursuer ------------------------------------------------------------------
     def _pure_pursuit(self) -> np.ndarray:
         x1, x2, x3 = self.relative
-        error = _wrap(math.atan2(-x2, -x1) - x3)  # bearing of the evader seen from the pursuer
+        error = wrap_angle(math.atan2(-x2, -x1) - x3)  # bearing of the evader seen from the pursuer
         return np.array([self.pursuit_gain * float(error)])
 
     def _disturbance(self) -> np.ndarray:
@@ -293,7 +288,7 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
             evader = np.asarray(options["evader"], dtype=np.float64).reshape(3).copy()
         if "relative" in options:
             relative = np.asarray(options["relative"], dtype=np.float64).reshape(3).copy()
-        evader[2] = _wrap(evader[2])
+        evader[2] = wrap_angle(evader[2])
         self.evader = evader
         self.relative = self.system.wrap_state(relative)
         self.schedule.reset(rng, self.max_time)
@@ -320,7 +315,7 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
             [
                 xe + self.dt * speed * math.cos(theta),
                 ye + self.dt * speed * math.sin(theta),
-                float(_wrap(theta + self.dt * control[0])),
+                float(wrap_angle(theta + self.dt * control[0])),
             ]
         )
         self.relative = self.system.wrap_state(state + self.dt * rate)

@@ -103,7 +103,7 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         self.system = get_system("three_vehicle")
         self.dt = float(dt)
         self.max_time = float(max_time)
-        self.pursuer = pursuer
+        self.pursuer_mode = pursuer
         self.value_function = value_function
         self._queued_disturbance: np.ndarray | None = None
         self.goal_radius = float(goal_radius)
@@ -191,19 +191,19 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
     def _pursuer_action(self) -> np.ndarray:
         """The pursuer's raw turn rate (saturated by the caller), shape (1,)."""
         queued, self._queued_disturbance = self._queued_disturbance, None
-        if self.pursuer == "worst_case" and queued is not None:
+        if self.pursuer_mode == "worst_case" and queued is not None:
             return queued
-        if self.pursuer == "worst_case" and self.value_function is not None:
+        if self.pursuer_mode == "worst_case" and self.value_function is not None:
             return self.value_function.optimal_disturbance(
                 self.safety_state()[None], self.beta[None], clamp_params=True
             )[0]
-        if self.pursuer in ("worst_case", "pure_pursuit"):
+        if self.pursuer_mode in ("worst_case", "pure_pursuit"):
             evaders = self.state[[0, 1, 3, 4]].reshape(2, 2)
             offsets = evaders - self.state[6:8]
             nearer = offsets[np.argmin(np.hypot(offsets[:, 0], offsets[:, 1]))]
             error = wrap_angle(math.atan2(nearer[1], nearer[0]) - self.state[8])
             return np.array([PURSUIT_GAIN * error])
-        if self.pursuer == "random":
+        if self.pursuer_mode == "random":
             if self.np_random.uniform() < self.dt / 0.5:
                 limit = self.system.max_turn_rate
                 self.pursuer_turn = float(self.np_random.uniform(-limit, limit))

@@ -25,7 +25,9 @@ BoundFn = Callable[[Array, Array], Array]
 
 
 def wrap_angle(angle: Array) -> Array:
-    """Map angles to [−π, π)."""
+    """Map angles (arrays of any supported library, or Python numbers) to [−π, π)."""
+    if isinstance(angle, (int, float)):
+        return math.fmod(math.fmod(angle + math.pi, 2 * math.pi) + 2 * math.pi, 2 * math.pi) - math.pi
     xp = array_namespace(angle)
     return xp.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
