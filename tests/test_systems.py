@@ -145,3 +145,22 @@ def test_belief_update_drops_when_the_human_turns_away_from_its_goal():
     # Straight at the goal: posterior odds = prior odds × likelihood ratio of the two densities.
     ratio = von_mises_density(np.array(0.0), 10.0) / von_mises_density(np.array(0.0), 0.1)
     assert update_belief(0.5, observed_heading=0.0, goal_heading=0.0) == pytest.approx(ratio / (1 + ratio))
+
+
+def test_ball_hamiltonian_has_finite_gradients_where_the_costate_misses_the_inputs():
+    # at τ = 0 the value is l, which ignores the rocket's velocities: Gᵀ∇V = 0 there, and a plain
+    # sqrt(Σv²) in the ball's support function would back-propagate NaN into the trainer
+    system = get_system("rocket_landing")
+    state = torch.tensor([[10.0, 50.0, 0.1, 0.0, -5.0, 0.0]])
+    params = torch.tensor([[0.0]])
+    costate = torch.tensor([[0.2, -0.1, 0.0, 0.0, 0.0, 0.0]], requires_grad=True)
+    hamiltonian = system.hamiltonian(state, costate, params)
+    (gradient,) = torch.autograd.grad(hamiltonian.sum(), costate)
+    assert torch.isfinite(gradient).all()
+    # away from zero it is still the support function: H = ⟨p, f0⟩ + 250 ‖Gᵀp‖ for a minimising control
+    costate = torch.tensor([[0.2, -0.1, 0.0, 0.3, 0.4, 0.0]])
+    drift = system.drift(state, params)
+    expected = (costate * drift).sum() - 250.0 * torch.linalg.vector_norm(
+        costate[0] @ system.control_matrix(state, params)[0]
+    )
+    assert system.hamiltonian(state, costate, params).item() == pytest.approx(expected.item(), rel=1e-5)

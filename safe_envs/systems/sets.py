@@ -91,6 +91,18 @@ class Box(InputSet):
         return low[..., None, :] + unit * (high - low)[..., None, :]
 
 
+def euclidean_norm(vectors: Array, keepdims: bool = False) -> Array:
+    """‖v‖ over the last axis with a zero (not NaN) derivative at v = 0.
+
+    A plain sqrt(Σv²) back-propagates 0 · ∞ = NaN at the origin, which the trainer meets where
+    ∇V has no component along the inputs (at τ = 0, V = l ignores the velocities).
+    """
+    xp = array_namespace(vectors)
+    squared = xp.sum(vectors**2, axis=-1, keepdims=keepdims)
+    positive = squared > 0
+    return xp.where(positive, xp.sqrt(xp.where(positive, squared, xp.ones_like(squared))), xp.zeros_like(squared))
+
+
 class Ball(InputSet):
     """Euclidean ball ‖u − center‖ ≤ radius."""
 
@@ -106,13 +118,13 @@ class Ball(InputSet):
     def support(self, direction: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(direction)
         center = self._center(state, params, direction)
-        norm = xp.sqrt(xp.sum(direction**2, axis=-1))
+        norm = euclidean_norm(direction)
         return xp.sum(direction * center, axis=-1) + self.radius(state, params)[..., 0] * norm
 
     def maximizer(self, direction: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(direction)
         center = self._center(state, params, direction)
-        norm = xp.sqrt(xp.sum(direction**2, axis=-1, keepdims=True))
+        norm = euclidean_norm(direction, keepdims=True)
         unit = direction / xp.where(norm > 0, norm, xp.ones_like(norm))
         return center + self.radius(state, params) * unit
 
@@ -120,7 +132,7 @@ class Ball(InputSet):
         xp = array_namespace(inputs)
         center = self._center(state, params, inputs)
         offset = inputs - center
-        norm = xp.sqrt(xp.sum(offset**2, axis=-1, keepdims=True))
+        norm = euclidean_norm(offset, keepdims=True)
         radius = self.radius(state, params)
         scale = xp.where(norm > radius, radius / xp.where(norm > 0, norm, xp.ones_like(norm)), 1.0)
         return center + offset * scale
