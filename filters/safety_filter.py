@@ -93,7 +93,9 @@ class SafetyFilter:
         unsafe = (self.value_function.problem == "avoid") if unsafe is None else bool(unsafe)
         self.sign = 1.0 if unsafe else -1.0
         if self.requested_threshold is None:
-            self.threshold = default_threshold(self.value_function, unsafe)
+            # an env whose tube ignores the agent's own dynamics asks for room to turn away
+            reaction = float(getattr(core, "reaction_margin", 0.0))  # duck-typed envs may lack it
+            self.threshold = default_threshold(self.value_function, unsafe) + reaction
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""

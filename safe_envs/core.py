@@ -30,6 +30,8 @@ class SafetyInterfaceMixin:
     action_is_control: bool = True
     #: whether the filter keeps out of the tube {V ≤ 0} (None: yes for avoid problems, no for reach)
     tube_is_unsafe: bool | None = None
+    #: added to the filter's default threshold where the tube ignores the agent's own dynamics
+    reaction_margin: float = 0.0
 
     def safety_state(self) -> np.ndarray:
         """The state in the value function's coordinates, shape (n,)."""

@@ -46,5 +46,6 @@ def test_engine_failure_demo_adaptive_escapes_and_nominal_is_caught(vf):
     assert not adaptive.collided and adaptive.min_distance > 0.25
     assert nominal.collided
     # both follow the same β schedule; only the adaptive filter sees the failure
-    assert min(adaptive.beta) == pytest.approx(-1.5) and min(nominal.beta) == pytest.approx(-1.5)
+    for rollout in (adaptive, nominal):
+        assert rollout.series("beta").min() == pytest.approx(-1.5)
     assert np.mean(adaptive.filter_active[1:100]) > 0.5, "the adaptive filter must take over during the failure"

@@ -32,3 +32,20 @@ def test_frt_widens_as_confidence_drops_and_grows_with_time():
     assert np.all(np.diff(growth) > 0), growth
     # at τ = 0 the tube is the initial disc of radius 0.1 around the human
     assert growth[0] == pytest.approx(np.pi * 0.1**2 / 16, rel=0.15)
+
+
+def test_detour_demo_adaptive_robot_keeps_clear_where_the_nominal_one_collides():
+    from filters.demos import human_robot_demo
+
+    runs = human_robot_demo(load_value_function("human_robot"), seeds=16)
+    collisions = {mode: sum(r.collided for r in rollouts) for mode, rollouts in runs.items()}
+    assert collisions["none"] == 16, "without a filter the robot's path crosses the human's"
+    assert collisions["nominal"] >= 3, "a filter that keeps b = 1 must be caught by the detour"
+    assert collisions["adaptive"] == 0
+    # the detour is seen: the belief collapses in most walks (in the others the robot is home first)
+    assert sum(r.series("belief").min() < 0.05 for r in runs["adaptive"]) >= 8
+    for nominal in runs["nominal"]:
+        assert np.all(nominal.series("beta_used")[:, 2] == 1.0)
+        if nominal.collided:
+            # the nominal collisions happen during the detour, while the evidence says "not confident"
+            assert nominal.series("belief")[-1] < 0.5

@@ -36,6 +36,10 @@ WORKSPACE = 2.0
 BELIEF_FLOOR = 1e-3
 HUMAN_ARRIVAL_RADIUS = 0.1
 TURN_GAIN = 4.0
+# The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
+# to turn away once it meets the tube. Over the 40 walks of `python -m filters.demos human_robot`
+# the adaptive filter collided 4 times with 0.1 m and never with 0.15 m (half the turning radius).
+REACTION_MARGIN = 0.15
 
 
 def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = ROBOT_SPEED) -> np.ndarray:
@@ -140,7 +144,8 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
 
     **Safety interface**: ``safety_state()`` is the robot position; ``safety_value`` is V of the
     FRT there at time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's
-    predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V.
+    predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. The filter's default
+    threshold adds ``reaction_margin`` (0.15 m): the tube knows nothing of the robot's turning.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -187,6 +192,7 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the tube inflated by the radius
         self.action_is_control = False  # the value function describes the human, not the robot
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
+        self.reaction_margin = REACTION_MARGIN  # added to the filter's default threshold
         self.human_goal = np.asarray(HUMAN_GOAL, dtype=np.float64)
 
         nominal = self.human_concentration

@@ -21,7 +21,7 @@ from safe_envs.schedules import BetaSchedule, make_schedule
 from safe_envs.systems import get_system
 
 
-def _drift(t: float) -> np.ndarray:
+def drifting_pad(t: float) -> np.ndarray:
     """The demo's drifting pad: a tanh-shaped slide from 0 to −20 m plus a small fast wobble."""
     return np.array([-10.0 * (math.tanh(7.0 * (t - 0.5)) + 1.0) + 0.5 * math.sin(20.0 * math.pi * t)])
 
@@ -103,7 +103,11 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         self.system = get_system("rocket_landing")
         self.nominal_beta = np.array(self.system.nominal_params, dtype=np.float64)
         self.schedule = make_schedule(
-            beta_schedule, self.system.param_low, self.system.param_high, self.nominal_beta, named={"drift": _drift}
+            beta_schedule,
+            self.system.param_low,
+            self.system.param_high,
+            self.nominal_beta,
+            named={"drift": drifting_pad},
         )
         self.dt = float(dt)
         self.max_time = float(max_time)
