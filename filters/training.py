@@ -299,11 +299,13 @@ class Trainer:
 # Per-scenario starting points; every field can be overridden from the command line or a JSON file.
 DEFAULT_CONFIGS: dict[str, dict[str, Any]] = {
     "air3d": {"hidden_width": 128, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192, "focus_fraction": 0.5},
-    "rocket_landing": {"hidden_width": 512, "hidden_layers": 3, "steps": 100_000, "batch_size": 32_768},
+    # the rocket and three-vehicle recipes are sized to a 2-core CPU (about 75-100 min each); on a
+    # GPU the reference scale is e.g. --hidden-width 512 --batch-size 32768 --steps 100000
+    "rocket_landing": {"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
     # no residual focus here: it piled samples onto the singular heading at the human's goal and
     # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
     "human_robot": {"hidden_width": 128, "hidden_layers": 3, "steps": 20_000, "batch_size": 8192},
-    "three_vehicle": {"hidden_width": 512, "hidden_layers": 3, "steps": 150_000, "batch_size": 32_768},
+    "three_vehicle": {"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
 }
 
 
