@@ -48,13 +48,14 @@ def main() -> None:
         f"{args.episodes} evaluation episodes per setting (the same seeds)\n"
     )
     print(
-        f"| trained with | {failure}s in training (episodes) | training wall-clock | evaluated with | "
-        f"{failure} rate (95 % CI) | {failure} rate, safe starts | task success | mean return |"
+        f"| trained with | {failure}s in training (episodes; from safe starts) | training wall-clock | "
+        f"evaluated with | {failure} rate (95 % CI) | {failure} rate, safe starts | task success | mean return |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for training_filter, summary, evaluation_filter, s in rows:
         print(
-            f"| {training_filter} | {summary['failures_during_training']} ({summary['episodes']}) | "
+            f"| {training_filter} | {summary['failures_during_training']} ({summary['episodes']}; "
+            f"{summary['failures_from_safe_starts']}) | "
             f"{summary['wall_clock_s']:.0f} s | {evaluation_filter} | {100 * s['failure_rate']:.1f} % "
             f"({100 * s['failure_ci_low']:.1f}–{100 * s['failure_ci_high']:.1f}) | "
             f"{100 * s['safe_start_failure_rate']:.1f} % of {s['safe_start_episodes']} | "
