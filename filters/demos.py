@@ -308,25 +308,30 @@ def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> di
 
 
 # ----- rocket: the pad drifts during the descent ----------------------------------------------
-ROCKET_DEMO_START = (30.0, 60.0, 0.0, 0.0, -10.0, 0.0)
+# SCENARIOS.md starts at (30, 60, 0, 0, −10, 0); from there u* reaches the target at t = 0.61 s,
+# before the pad has slid its full 20 m, and the nominal rocket, which heads for y = 0, enters
+# the moved pad 0.5 m inside its edge (the pad moves by exactly its half-width). From 140 m the
+# descent lasts the whole second: the nominal rocket misses, the adaptive one lands.
+ROCKET_DEMO_START = (30.0, 140.0, 0.0, 0.0, -10.0, 0.0)
+ROCKET_REFERENCE_START = (30.0, 60.0, 0.0, 0.0, -10.0, 0.0)
 
 
-def run_rocket_drift(vf: ValueFunction, mode: str) -> Rollout:
+def run_rocket_drift(vf: ValueFunction, mode: str, start: tuple[float, ...] = ROCKET_DEMO_START) -> Rollout:
     """The reach controller u* from ∇V at the current pad position ("adaptive") or the nominal one.
 
-    The time-to-go is what is left of the horizon, so V ≤ 0 at the start means the pad can be
-    reached within the descent; the episode lasts one horizon.
+    The time-to-go is what is left until the 1 s landing deadline, so V ≤ 0 at the start means
+    the pad can be reached by then (the paper's controller; the filter variant is evaluated by
+    ``filters.evaluate``).
     """
-    env = gym.make("ParamRocketLanding-v0", beta_schedule="drift", dt=0.01, max_time=vf.horizon)
+    env = gym.make("ParamRocketLanding-v0", beta_schedule="drift", dt=0.01)
 
     def reach_controller(env: gym.Env, observation: np.ndarray) -> np.ndarray:
         core = env.unwrapped
         beta = core.beta if mode == "adaptive" else core.nominal_params()
-        time_to_go = float(np.clip(vf.horizon - core.time, 0.0, vf.horizon))
-        control = vf.optimal_control(core.state[None], beta, horizon=time_to_go, clamp_params=True)[0]
+        control = vf.optimal_control(core.state[None], beta, horizon=core.safety_horizon, clamp_params=True)[0]
         return control.astype(np.float32)
 
-    return run_episode(env, reach_controller, mode, seed=0, options={"state": ROCKET_DEMO_START})
+    return run_episode(env, reach_controller, mode, seed=0, options={"state": start})
 
 
 def rocket_demo_figure(vf: ValueFunction, out: Path) -> dict[str, Rollout]:
@@ -361,7 +366,7 @@ def rocket_demo_figure(vf: ValueFunction, out: Path) -> dict[str, Rollout]:
     ax.set_xlabel("y [m]")
     ax.set_ylabel("z [m]")
     ax.set_xlim(-50, 60)
-    ax.set_ylim(0, 70)
+    ax.set_ylim(0, 150)
     ax.legend(fontsize=7)
     ax.set_title("trajectories")
     ax = axes[1]
@@ -387,7 +392,9 @@ def rocket_demo_figure(vf: ValueFunction, out: Path) -> dict[str, Rollout]:
     ax.set_ylabel("z [m]")
     ax.set_title("reach set slice (θ = 0, ẏ = 0, ż = −10, θ̇ = 0, τ = 1 s)")
     ax.legend(fontsize=7)
-    fig.suptitle("Rocket landing on a drifting pad: adaptive (current β) vs nominal (β = 0) reach controller")
+    fig.suptitle(
+        "Rocket landing on a drifting pad: reach controller u* at the current β (adaptive) and at β = 0 (nominal)"
+    )
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
@@ -469,6 +476,13 @@ def main() -> None:
                 f"robot at its goal {sum(r.flag('goal_reached') for r in rollouts)}/{len(rollouts)}"
             )
     elif args.scenario == "rocket_landing":
+        for mode in ("adaptive", "nominal"):
+            rollout = run_rocket_drift(vf, mode, ROCKET_REFERENCE_START)
+            final = rollout.infos[-1]
+            print(
+                f"from the reference start (30, 60): {mode:>8} {'lands' if rollout.flag('landed') else 'misses'} "
+                f"at t = {final['time']:.2f} s, {abs(final['state'][0] - final['beta'][0]):.1f} m from the pad centre"
+            )
         for mode, rollout in rocket_demo_figure(vf, out).items():
             verdict = "LANDS" if rollout.flag("landed") else "misses"
             final = rollout.infos[-1]

@@ -95,7 +95,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         needs_value_function_in_env=True,
     ),
     "rocket_landing": ScenarioSpec(
-        "ParamRocketLanding-v0", {"dt": 0.01, "beta_schedule": "random"}, rocket_task_policy, "crash", "landed"
+        "ParamRocketLanding-v0", {"dt": 0.01, "beta_schedule": "random"}, rocket_task_policy, "missed", "landed"
     ),
     "human_robot": ScenarioSpec("ParamHumanRobot-v0", {}, human_robot_task_policy, "collision", "goal_reached"),
     "three_vehicle": ScenarioSpec(
@@ -319,7 +319,7 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
         rates = np.array([summaries[m][rate_key] for m in modes])
         errors = np.array(
             [[rates[k] - summaries[m][low_key], summaries[m][high_key] - rates[k]] for k, m in enumerate(modes)]
-        ).T
+        ).T.clip(min=0.0)  # the Wilson bounds meet the rate at 0 % and 100 %, up to rounding
         ax.bar(modes, 100 * rates, yerr=100 * errors, capsize=6, color=["#999999", "#d62728", "#1f77b4"][: len(modes)])
         ax.set_ylabel("% of episodes")
         ax.set_title(title)

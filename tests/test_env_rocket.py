@@ -115,7 +115,7 @@ def test_descending_towards_the_pad_is_rewarded():
 
 
 def test_drift_schedule_values_and_landing_on_the_moving_pad():
-    env = gym.make("ParamRocketLanding-v0", beta_schedule="drift")
+    env = gym.make("ParamRocketLanding-v0", beta_schedule="drift", max_time=1.5)
     _, info = env.reset(seed=0, options={"state": (30.0, 60.0, 0.0, 0.0, -10.0, 0.0)})
     drift = lambda t: np.clip(-10 * (math.tanh(7 * (t - 0.5)) + 1) + 0.5 * math.sin(20 * math.pi * t), -20, 20)
     assert info["beta"][0] == pytest.approx(drift(0.0))
@@ -130,6 +130,22 @@ def test_drift_schedule_values_and_landing_on_the_moving_pad():
     assert betas[50] == pytest.approx(-10.0, abs=1e-9)  # the slide's midpoint at t = 0.5
     assert min(betas) == -20.0  # clipped at the bound near the end of the slide
     assert info["time"] == pytest.approx(1.5)
+
+
+def test_episode_ends_at_the_landing_deadline_and_the_filter_horizon_counts_down_to_it():
+    env = ParamRocketLandingEnv(beta_schedule="constant")
+    env.reset(seed=0, options={"state": (0.0, 100.0, 0.0, 0.0, 0.0, 0.0)})
+    assert env.safety_horizon == pytest.approx(1.0)
+    for step in range(1, 101):
+        _, reward, terminated, truncated, info = env.step(np.array([0.0, G], np.float32))  # hover
+        assert env.safety_horizon == pytest.approx(max(0.0, 1.0 - step * DT))
+        assert info["missed"] == truncated
+        if truncated:
+            break
+    assert step == 100 and not terminated and info["missed"] and not info["landed"]
+    assert reward < -9  # the miss costs as much as a crash
+    with pytest.raises(ValueError, match="landing_deadline"):
+        ParamRocketLandingEnv(landing_deadline=2.0)
 
 
 def test_default_schedule_is_random_per_episode():

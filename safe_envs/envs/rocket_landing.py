@@ -50,7 +50,7 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
 
     Potential-based shaping ``−(d' − d)/10`` with d the distance (m) from (y, z) to the pad
     region at the current β, minus ``0.01 · (‖u‖/250)²`` thrust cost per step, ``+10`` on
-    landing and ``−10`` on a crash.
+    landing and ``−10`` on a crash or when the episode ends without a landing.
 
     ## Starting State
 
@@ -62,13 +62,21 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
 
     Terminated when ``landed`` (the state reaches the target set, ``system.target ≤ 0``: the
     reach set has no touchdown-speed condition) or on a ``crash`` (z ≤ 0 outside the pad, or
-    leaving the box |y| ≤ 200, z ≤ 250; ``info["cost"] = 1``). Truncated at ``max_time``
-    (default 1.5 s; the value function's horizon is 1 s, so near the start a filter looks
-    1 s ahead, not to the end of the episode).
+    leaving the box |y| ≤ 200, z ≤ 250; ``info["cost"] = 1``). Truncated at ``max_time``,
+    by default the ``landing_deadline`` (1 s, the value function's horizon). The last step of an
+    episode that did not land sets ``info["missed"]`` (a crash, or the deadline passed).
+
+    ## Safety interface
+
+    A reach filter keeps the state inside {V < 0}: the pad stays reachable *by the deadline*.
+    ``safety_horizon`` is therefore the time left until ``landing_deadline`` (not a receding 1 s:
+    "reachable within the next second" holds almost everywhere and would never make the rocket
+    land), so the filter leaves the policy alone for as long as the deadline can still be met
+    and steers in at the last moment.
 
     ## Info
 
-    ``beta`` (current pad centre), ``cost``, ``landed``, ``crash``, ``distance`` (to the pad
+    ``beta`` (current pad centre), ``cost``, ``landed``, ``crash``, ``missed``, ``distance`` (to the pad
     region, m), ``state`` (the 6 states), ``time``; after a step also ``control`` (the
     saturated thrust).
 
@@ -76,7 +84,8 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
 
     ``beta_schedule``: ``"drift"`` (the demo: β(t) = −10 (tanh(7(t − 0.5)) + 1) + 0.5 sin(20πt)),
     ``"constant"`` (β = 0), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
-    ``"random"`` (default) or a :class:`BetaSchedule`. ``dt`` (0.01 s), ``max_time`` (1.5 s).
+    ``"random"`` (default) or a :class:`BetaSchedule`. ``dt`` (0.01 s), ``landing_deadline``
+    (1.0 s), ``max_time`` (default: the deadline).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -96,7 +105,8 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         render_mode: str | None = None,
         beta_schedule: str | BetaSchedule = "random",
         dt: float = 0.01,
-        max_time: float = 1.5,
+        max_time: float | None = None,
+        landing_deadline: float = 1.0,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}")
@@ -110,7 +120,12 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
             named={"drift": drifting_pad},
         )
         self.dt = float(dt)
-        self.max_time = float(max_time)
+        self.landing_deadline = float(landing_deadline)
+        if not 0 < self.landing_deadline <= self.system.horizon + 1e-9:
+            raise ValueError(
+                f"landing_deadline must lie in (0, {self.system.horizon:g}] s, the value function's horizon"
+            )
+        self.max_time = self.landing_deadline if max_time is None else float(max_time)
         self.max_steps = int(round(self.max_time / self.dt))
         self.render_mode = render_mode
 
@@ -136,6 +151,11 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         """The state (y, z, θ, ẏ, ż, θ̇), the value function's coordinates."""
         return self.state.copy()
 
+    @property
+    def safety_horizon(self) -> float:
+        """Time-to-go until the landing deadline: the τ at which the filter queries V."""
+        return min(max(self.landing_deadline - self.time, 0.0), self.system.horizon)
+
     def pad_distance(self, state: np.ndarray | None = None, beta: np.ndarray | None = None) -> float:
         """Euclidean distance (m) from (y, z) to the pad region {|y − β| ≤ 20, z ≤ 20}."""
         state = self.state if state is None else state
@@ -158,13 +178,14 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         obs = (raw / self.obs_scale).astype(np.float32)
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
-    def _get_info(self, cost: float = 0.0) -> dict[str, Any]:
+    def _get_info(self, cost: float = 0.0, missed: bool = False) -> dict[str, Any]:
         landed, crash = self._events()
         return {
             "beta": self.beta.copy(),
             "cost": float(cost),
             "landed": landed,
             "crash": crash,
+            "missed": missed,
             "distance": self.pad_distance(),
             "state": self.state.copy(),
             "time": self.time,
@@ -204,11 +225,12 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         reward -= self.thrust_cost * float(np.sum(control**2)) / self.system.max_thrust**2
         if landed:
             reward += self.landing_bonus
-        if crash:
-            reward -= self.crash_penalty
         terminated = landed or crash
         truncated = bool(self.steps >= self.max_steps and not terminated)
-        info = self._get_info(cost=1.0 if crash else 0.0)
+        missed = crash or truncated
+        if missed:
+            reward -= self.crash_penalty
+        info = self._get_info(cost=1.0 if crash else 0.0, missed=missed)
         info["control"] = control.copy()
         if self.render_mode == "human":
             self.render()
