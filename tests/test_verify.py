@@ -43,3 +43,22 @@ def test_certificate_of_the_shipped_model():
     assert certificate.level >= 0.0
     assert certificate.certified_safe_fraction <= certificate.learned_safe_fraction
     assert certificate.epsilon == pytest.approx(0.02, rel=0.01)
+
+
+@pytest.mark.parametrize("scenario", ["air3d", "human_robot", "rocket_landing", "three_vehicle"])
+def test_stored_certificate_holds_on_fresh_rollouts(scenario):
+    """Every shipped model carries its certificate, and fresh samples of the certified set agree."""
+    from filters.verify import _sample_accepted, violations
+
+    vf = load_value_function(scenario)
+    certificate = vf.metadata["certification"]
+    assert vf.certified_level == certificate["level"]
+    assert certificate["epsilon"] <= 1e-3 + 1e-9 and certificate["confidence"] >= 1 - 1e-10
+    assert certificate["samples"] >= samples_needed(1e-3, 1e-10, certificate["violations"])
+    assert certificate["certified_safe_fraction"] <= certificate["learned_safe_fraction"]
+    sign = 1.0 if vf.problem == "avoid" else -1.0
+    states, params = _sample_accepted(vf, 1500, sign * vf.certified_level, np.random.default_rng(7))
+    outcome = rollout_min_target(vf, states, params)
+    bad = violations(vf, vf.value(states, params), outcome, vf.certified_level)
+    # ε = 10⁻³ makes 1.5 violations the expectation at worst; 1 % would mean a broken certificate
+    assert bad.mean() <= 0.01

@@ -249,6 +249,10 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
             **events,
             "evader_goals_reached": self.arrived.copy(),
             "distances": self.system.pairwise_distances(self.state),
+            # the closest pair's clearance, distance − R (≤ 0: a collision), for the evaluation tables
+            "distance": float(
+                np.min(self.system.pairwise_distances(self.state) - self.system.collision_radii(self.beta))
+            ),
             "wall_bounce": bool(np.any(self.bounced)),
             "pursuer_turn_rate": self.pursuer_turn,
             "state": self.safety_state(),

@@ -1,0 +1,48 @@
+"""The shipped three-vehicle model: larger vehicles, larger tube; the evaders' symmetry."""
+
+import numpy as np
+import pytest
+import torch
+
+from filters import load_value_function
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def vf():
+    return load_value_function("three_vehicle")
+
+
+def random_states(vf, count, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(vf.system.state_low, vf.system.state_high, (count, vf.system.state_dim))
+
+
+def test_tube_grows_with_the_collision_radii(vf):
+    states = random_states(vf, 40_000)
+    volumes = [np.mean(vf.value(states, [b, b, b]) < 0) for b in (-1.0, -0.5, 0.0, 0.5, 1.0)]
+    assert np.all(np.diff(volumes) > 0), volumes
+
+
+def test_swapping_the_evaders_leaves_the_value_unchanged(vf):
+    # (e1, e2, p) → (e2, e1, p) with (β_e1e2, β_e1p, β_e2p) → (β_e1e2, β_e2p, β_e1p) is the same game
+    states = random_states(vf, 20_000, seed=1)
+    params = np.random.default_rng(2).uniform(-1, 1, (len(states), 3))
+    swapped = states[:, [3, 4, 5, 0, 1, 2, 6, 7, 8]]
+    swapped_params = params[:, [0, 2, 1]]
+    unsafe = vf.value(states, params) < 0
+    unsafe_swapped = vf.value(swapped, swapped_params) < 0
+    assert np.mean(unsafe == unsafe_swapped) > 0.97
+
+
+def test_slices_over_the_pursuer_position_grow_with_beta(vf):
+    from filters.demos import THREE_VEHICLE_BETAS, three_vehicle_slices
+
+    _, slices = three_vehicle_slices(vf, resolution=61)
+    areas = dict(zip(THREE_VEHICLE_BETAS, [np.mean(values <= 0) for values in slices], strict=True))
+    assert areas[(-1.0, -1.0, -1.0)] < areas[(0.0, 0.0, 0.0)] < areas[(1.0, 1.0, 1.0)]
+    # a pursuer next to an evader is inside the tube; one in the far corner is not
+    values = slices[1]
+    assert values[30 - 12, 30] < 0  # at (−0.4, 0), on evader 1
+    assert values[60, 0] > 0  # corner (1, −1)
