@@ -331,12 +331,19 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
 
 def agent_policy(path: str) -> Callable[[list[Any], np.ndarray], np.ndarray]:
     """A saved Stable-Baselines3 agent as a batched, deterministic policy."""
-    from filters.train_agent import load_agent
+    import json
+
+    from filters.train_agent import load_agent, rescale_from_unit_box
 
     agent = load_agent(path)
+    folder = Path(path) if Path(path).is_dir() else Path(path).parent
+    summary = folder / "summary.json"
+    normalized = bool(json.loads(summary.read_text()).get("normalized_actions")) if summary.exists() else False
 
     def act(cores: list[Any], observations: np.ndarray) -> np.ndarray:
         actions, _ = agent.predict(observations, deterministic=True)
+        if normalized:  # trained in [−1, 1] (see filters.train_agent.make_env)
+            return rescale_from_unit_box(actions, cores[0].action_space)
         return np.asarray(actions, dtype=np.float32)
 
     return act
@@ -351,8 +358,16 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threshold", type=float, default=None)
     parser.add_argument("--agent", default=None, help="a saved SB3 agent (zip) to evaluate instead of the task policy")
+    parser.add_argument("--max-time", type=float, default=None, help="episode length (s) instead of the scenario's")
+    parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
+    if args.beta_schedule is not None:
+        SCENARIOS[args.scenario].env_kwargs["beta_schedule"] = args.beta_schedule
+    if args.max_time is not None:
+        if args.max_time <= 0:
+            parser.error("--max-time must be positive")
+        SCENARIOS[args.scenario].env_kwargs["max_time"] = args.max_time
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     policy = agent_policy(args.agent) if args.agent else None
     start = time.perf_counter()

@@ -102,8 +102,14 @@ def make_env(
     vf: ValueFunction | None,
     intervention_penalty: float = 0.0,
     threshold: float | None = None,
+    normalize_actions: bool = False,
 ) -> gym.Env:
-    """One training env: the scenario's env, the filter (unless ``none``), the safety statistics."""
+    """One training env: the scenario's env, the filter (unless ``none``), the safety statistics.
+
+    ``normalize_actions`` lets the agent act in [−1, 1] (rescaled to the env's bounds before the
+    filter sees the action): PPO's Gaussian policy starts with unit spread and cannot explore a
+    ±250 thrust box otherwise.
+    """
     from stable_baselines3.common.monitor import Monitor
 
     spec = SCENARIOS[scenario]
@@ -114,7 +120,20 @@ def make_env(
     if filter_mode != "none":
         env = SafetyFilterWrapper(env, vf, mode=filter_mode, threshold=threshold)
     env = SafetyEpisodeStats(env, spec.failure, intervention_penalty, vf)
+    if normalize_actions and not acts_in_unit_box(env.action_space):
+        env = gym.wrappers.RescaleAction(env, -1.0, 1.0)
     return Monitor(env)
+
+
+def acts_in_unit_box(space: gym.Space) -> bool:
+    """Whether a Box action space already is [−1, 1]ⁿ."""
+    return bool(np.all(space.low == -1.0) and np.all(space.high == 1.0))
+
+
+def rescale_from_unit_box(actions: np.ndarray, space: gym.Space) -> np.ndarray:
+    """Map actions in [−1, 1] onto the Box ``space`` (what ``RescaleAction`` does in training)."""
+    unit = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+    return (space.low + (unit + 1.0) * 0.5 * (space.high - space.low)).astype(np.float32)
 
 
 def _filtered_sac_class():
@@ -232,7 +251,10 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     needs_model = filter_mode != "none" or SCENARIOS[scenario].needs_value_function_in_env
     vf = load_value_function(model or scenario, expected_scenario=scenario) if needs_model else None
-    env = DummyVecEnv([lambda: make_env(scenario, filter_mode, vf, intervention_penalty, threshold)] * n_envs)
+    normalize = algo == "ppo"  # SAC squashes into the bounds itself
+    env = DummyVecEnv(
+        [lambda: make_env(scenario, filter_mode, vf, intervention_penalty, threshold, normalize)] * n_envs
+    )
     env.seed(seed)
     cls = algorithm_class(algo)
     agent = cls("MlpPolicy", env, seed=seed, verbose=0, device="cpu", **(algo_kwargs or {}))
@@ -269,6 +291,7 @@ def train(
         "intervention_penalty": intervention_penalty,
         "threshold": threshold,
         "value_function": None if vf is None else str(vf.directory),
+        "normalized_actions": normalize,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     env.close()

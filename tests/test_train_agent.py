@@ -76,3 +76,18 @@ def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf):
     assert active, "the filter never intervened: the test would prove nothing"
     for i in active:
         np.testing.assert_allclose(stored[i], agent.policy.scale_action(applied[i][1]), atol=1e-5)
+
+
+def test_ppo_acts_in_the_unit_box_and_the_env_sees_physical_thrust():
+    from filters.train_agent import rescale_from_unit_box
+
+    vf = load_value_function("rocket_landing")
+    env = make_env("rocket_landing", "adaptive", vf, normalize_actions=True)
+    assert env.action_space.low.tolist() == [-1.0, -1.0] and env.action_space.high.tolist() == [1.0, 1.0]
+    env.reset(seed=0, options={"state": (0.0, 100.0, 0.0, 0.0, 0.0, 0.0)})
+    _, _, _, _, info = env.step(np.array([0.0, 1.0], np.float32))
+    np.testing.assert_allclose(info["policy_action"], [0.0, 250.0], atol=1e-3)  # the filter sees newtons
+    physical = env.unwrapped.action_space
+    np.testing.assert_allclose(rescale_from_unit_box([[-1, 0], [1, 0.5]], physical), [[-250, 0], [250, 125]])
+    # Air3D's turn-rate box is not the unit box either: it is rescaled too
+    assert make_env("air3d", "none", load_value_function("air3d"), normalize_actions=True).action_space.high[0] == 1.0
