@@ -121,7 +121,8 @@ def make_env(
         env = SafetyFilterWrapper(env, vf, mode=filter_mode, threshold=threshold)
     env = SafetyEpisodeStats(env, spec.failure, intervention_penalty, vf)
     if normalize_actions and not acts_in_unit_box(env.action_space):
-        env = gym.wrappers.RescaleAction(env, -1.0, 1.0)
+        unit = np.ones(env.action_space.shape, dtype=np.float32)
+        env = gym.wrappers.RescaleAction(env, -unit, unit)
     return Monitor(env)
 
 
