@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -233,13 +234,17 @@ def evaluate(
     modes: tuple[str, ...] = MODES,
     progress: bool = True,
     policy: Callable[[list[Any], np.ndarray], np.ndarray] | None = None,
+    env_overrides: dict[str, Any] | None = None,
 ) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
-    """Summaries per mode and all episode results (``policy``: e.g. a trained agent's)."""
+    """Summaries per mode and all episode results (``policy``: e.g. a trained agent's;
+    ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``)."""
     from tqdm import tqdm
 
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; expected one of {sorted(SCENARIOS)}")
     spec = SCENARIOS[scenario]
+    if env_overrides:
+        spec = dataclasses.replace(spec, env_kwargs={**spec.env_kwargs, **env_overrides})
     vf = vf or load_value_function(scenario)
     seeds = [seed + i for i in range(episodes)]
     everything: list[EpisodeResult] = []
@@ -362,17 +367,25 @@ def main() -> None:
     parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
+    overrides: dict[str, Any] = {}
     if args.beta_schedule is not None:
-        SCENARIOS[args.scenario].env_kwargs["beta_schedule"] = args.beta_schedule
+        overrides["beta_schedule"] = args.beta_schedule
     if args.max_time is not None:
         if args.max_time <= 0:
             parser.error("--max-time must be positive")
-        SCENARIOS[args.scenario].env_kwargs["max_time"] = args.max_time
+        overrides["max_time"] = args.max_time
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     policy = agent_policy(args.agent) if args.agent else None
     start = time.perf_counter()
     summaries, results = evaluate(
-        args.scenario, args.episodes, vf, args.seed, args.batch_size, args.threshold, policy=policy
+        args.scenario,
+        args.episodes,
+        vf,
+        args.seed,
+        args.batch_size,
+        args.threshold,
+        policy=policy,
+        env_overrides=overrides,
     )
     print(format_summary(args.scenario, summaries))
     out = Path(args.out or f"results/{args.scenario}")

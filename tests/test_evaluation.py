@@ -49,3 +49,12 @@ def test_engine_failure_demo_adaptive_escapes_and_nominal_is_caught(vf):
     for rollout in (adaptive, nominal):
         assert rollout.series("beta").min() == pytest.approx(-1.5)
     assert np.mean(adaptive.filter_active[1:100]) > 0.5, "the adaptive filter must take over during the failure"
+
+
+def test_env_overrides_change_the_episodes_and_leave_the_scenario_alone():
+    from filters.evaluate import SCENARIOS
+
+    rocket = load_value_function("rocket_landing")
+    _, results = evaluate("rocket_landing", 3, rocket, progress=False, modes=("none",), env_overrides={"max_time": 0.3})
+    assert all(r.steps == 30 and r.failure for r in results)  # the blind descent misses a 0.3 s episode
+    assert "max_time" not in SCENARIOS["rocket_landing"].env_kwargs

@@ -242,17 +242,17 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         return np.concatenate(parts).astype(np.float32)
 
     def _get_info(self, events: dict[str, Any]) -> dict[str, Any]:
+        distances = self.system.pairwise_distances(self.state)
+        radii = self.system.collision_radii(self.beta)
         return {
             "beta": self.beta.copy(),
-            "radii": self.system.collision_radii(self.beta),
+            "radii": radii,
             "cost": 1.0 if events["collision"] else 0.0,
             **events,
             "evader_goals_reached": self.arrived.copy(),
-            "distances": self.system.pairwise_distances(self.state),
+            "distances": distances,
             # the closest pair's clearance, distance − R (≤ 0: a collision), for the evaluation tables
-            "distance": float(
-                np.min(self.system.pairwise_distances(self.state) - self.system.collision_radii(self.beta))
-            ),
+            "distance": float(np.min(distances - radii)),
             "wall_bounce": bool(np.any(self.bounced)),
             "pursuer_turn_rate": self.pursuer_turn,
             "state": self.safety_state(),
