@@ -81,6 +81,17 @@ class Rollout:
         return self.flag("collision")
 
 
+def _save_figure(fig, out: Path, title: str) -> None:
+    """Title, lay out, write (creating the folder) and close a demo figure."""
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
 def run_episode(env: gym.Env, policy: Callable[[gym.Env, np.ndarray], np.ndarray], mode: str, **reset) -> Rollout:
     """Run ``policy(env, observation)`` until the episode ends, recording every info."""
     rollout = Rollout(mode)
@@ -175,11 +186,7 @@ def air3d_demo_figure(vf: ValueFunction, out: Path, dt: float = 0.0025) -> dict[
         ax.set_xlabel("t [s]")
         ax.set_ylabel("distance [m]")
         ax.legend(fontsize=7)
-    fig.suptitle("Air3D engine failure: adaptive (parameter-conditioned) vs nominal safety filter")
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    _save_figure(fig, out, "Air3D engine failure: adaptive (parameter-conditioned) vs nominal safety filter")
     return rollouts
 
 
@@ -299,11 +306,7 @@ def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> di
     ax.set_ylim(0, 2.5)
     ax.legend(fontsize=7)
     counts = ", ".join(f"{mode} {sum(r.collided for r in runs[mode])}/{seeds}" for mode in MODES)
-    fig.suptitle(f"Human–robot detour (walk {shown}); collisions over {seeds} walks: {counts}")
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    _save_figure(fig, out, f"Human–robot detour (walk {shown}); collisions over {seeds} walks: {counts}")
     return runs
 
 
@@ -392,13 +395,11 @@ def rocket_demo_figure(vf: ValueFunction, out: Path) -> dict[str, Rollout]:
     ax.set_ylabel("z [m]")
     ax.set_title("reach set slice (θ = 0, ẏ = 0, ż = −10, θ̇ = 0, τ = 1 s)")
     ax.legend(fontsize=7)
-    fig.suptitle(
-        "Rocket landing on a drifting pad: reach controller u* at the current β (adaptive) and at β = 0 (nominal)"
+    _save_figure(
+        fig,
+        out,
+        "Rocket landing on a drifting pad: reach controller u* at the current β (adaptive) and at β = 0 (nominal)",
     )
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
     return rollouts
 
 
@@ -440,14 +441,12 @@ def three_vehicle_demo_figure(vf: ValueFunction, out: Path) -> dict[tuple[float,
         ax.set_aspect("equal")
         ax.set_xlabel("pursuer x [m]")
         ax.set_ylabel("pursuer y [m]")
-    fig.suptitle(
+    _save_figure(
+        fig,
+        out,
         "Three vehicles: BRT over the pursuer's position (heading south), evaders fixed heading north; "
-        "dotted: evader–pursuer collision radii"
+        "dotted: evader–pursuer collision radii",
     )
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
     return areas
 
 
