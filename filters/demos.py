@@ -28,7 +28,6 @@ import safe_envs  # noqa: F401  (registers the environments)
 from filters.safety_filter import SafetyFilterWrapper
 from filters.value_function import ValueFunction, load_value_function
 from safe_envs.envs.air3d import heading_controller
-from safe_envs.envs.rocket_landing import drifting_pad
 
 AIR3D_DEMO_START = {"evader": (0.25, -0.25, np.pi / 2), "relative": (0.6, -0.3, np.pi / 2)}
 AIR3D_FAILURE = (0.0025, 0.25)
@@ -81,6 +80,16 @@ class Rollout:
         return self.flag("collision")
 
 
+def _pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (the demos run headless)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _save_figure(fig, out: Path, title: str) -> None:
     """Title, lay out, write (creating the folder) and close a demo figure."""
     import matplotlib.pyplot as plt
@@ -125,10 +134,7 @@ def run_air3d_engine_failure(vf: ValueFunction, mode: str | None, dt: float = 0.
 
 def air3d_demo_figure(vf: ValueFunction, out: Path, dt: float = 0.0025) -> dict[str, Rollout]:
     """Both filters through the engine failure; writes the paper-style figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     rollouts = {mode: run_air3d_engine_failure(vf, mode, dt) for mode in ("adaptive", "nominal")}
     colors = {"adaptive": "#1f77b4", "nominal": "#d62728"}
@@ -242,10 +248,7 @@ def _longest_run_start(flags: np.ndarray) -> int:
 
 def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> dict[str, list[Rollout]]:
     """The detour demo over ``seeds`` walks; draws the first walk in which only the nominal robot collides."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     runs = human_robot_demo(vf, seeds)
 
@@ -313,7 +316,7 @@ def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> di
 # ----- rocket: the pad drifts during the descent ----------------------------------------------
 # SCENARIOS.md starts at (30, 60, 0, 0, −10, 0); from there u* reaches the target at t = 0.61 s,
 # before the pad has slid its full 20 m, and the nominal rocket, which heads for y = 0, enters
-# the moved pad 0.5 m inside its edge (the pad moves by exactly its half-width). From 140 m the
+# the moved pad 0.4 m inside its edge (the pad moves by exactly its half-width). From 140 m the
 # descent lasts the whole second: the nominal rocket misses, the adaptive one lands.
 ROCKET_DEMO_START = (30.0, 140.0, 0.0, 0.0, -10.0, 0.0)
 ROCKET_REFERENCE_START = (30.0, 60.0, 0.0, 0.0, -10.0, 0.0)
@@ -339,18 +342,17 @@ def run_rocket_drift(vf: ValueFunction, mode: str, start: tuple[float, ...] = RO
 
 def rocket_demo_figure(vf: ValueFunction, out: Path) -> dict[str, Rollout]:
     """Adaptive and nominal reach controllers under the drifting pad; writes the figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     rollouts = {mode: run_rocket_drift(vf, mode) for mode in ("adaptive", "nominal")}
     system = vf.system
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     ax = axes[0]
-    times = rollouts["adaptive"].time
-    for t, shade in zip((0.0, 0.5, times[-1]), ("#c7e9c0", "#74c476", "#238b45"), strict=True):
-        pad = float(drifting_pad(t)[0])
+    times, pads = rollouts["adaptive"].time, rollouts["adaptive"].series("beta")[:, 0]
+    for index, shade in zip(
+        (0, int(np.argmin(np.abs(times - 0.5))), -1), ("#c7e9c0", "#74c476", "#238b45"), strict=True
+    ):
+        t, pad = times[index], pads[index]
         ax.add_patch(
             plt.Rectangle(
                 (pad - system.pad_half_width, 0),
@@ -420,10 +422,7 @@ def three_vehicle_slices(vf: ValueFunction, resolution: int = 161) -> tuple[np.n
 
 def three_vehicle_demo_figure(vf: ValueFunction, out: Path) -> dict[tuple[float, ...], float]:
     """The paper's figure: the BRT over the pursuer's position for four β; returns its area fractions."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     axis, slices = three_vehicle_slices(vf)
     gx, gy = np.meshgrid(axis, axis, indexing="ij")
