@@ -12,14 +12,16 @@ import argparse
 import json
 from pathlib import Path
 
-from filters.evaluate import MODES, SCENARIOS, agent_policy, evaluate
+from filters.agents import agent_policy
+from filters.evaluate import MODES, evaluate
 from filters.train_agent import train
 from filters.value_function import load_value_function
+from safe_envs import get_scenario, scenario_names
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", default="air3d", choices=sorted(SCENARIOS))
+    parser.add_argument("--scenario", default="air3d", choices=scenario_names())
     parser.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
     parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--episodes", type=int, default=200)
@@ -28,7 +30,7 @@ def main() -> None:
     args = parser.parse_args()
 
     vf = load_value_function(args.scenario)
-    failure = SCENARIOS[args.scenario].failure
+    failure = get_scenario(args.scenario).failure_key
     rows = []
     for training_filter in MODES:
         folder = Path(args.out) / f"{args.scenario}_{args.algo}_{training_filter}"

@@ -48,7 +48,10 @@ class ValueNetwork(nn.Module):
     ):
         super().__init__()
         self.system = system
-        self.value_scale = value_scale
+        self.hidden_width = int(hidden_width)
+        self.hidden_layers = int(hidden_layers)
+        self.omega0 = float(omega0)
+        self.value_scale = float(value_scale)
         periodic = [i for i in range(system.state_dim) if i in system.periodic_dims]
         linear = [i for i in range(system.state_dim) if i not in system.periodic_dims]
         self.register_buffer("periodic_index", torch.tensor(periodic, dtype=torch.long), persistent=False)

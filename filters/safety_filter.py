@@ -15,33 +15,17 @@ batched evaluation); :class:`SafetyFilterWrapper` is the Gymnasium wrapper aroun
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 
+from filters.convention import DEFAULT_MARGIN, check_threshold, default_threshold, safety_convention
 from filters.value_function import ValueFunction
 
-DEFAULT_MARGIN = 1e-3
-
-
-def default_threshold(value_function: ValueFunction, tube_is_unsafe: bool | None = None) -> float:
-    """The certified level where the model has one that covers this use (as a margin), else a small margin.
-
-    A certificate bounds the errors of the verdict the model's problem makes: "safe" for an avoid
-    problem, "reachable" for a reach problem. It covers a filter that keeps out of an avoid tube
-    or inside a reach tube, not one that keeps out of a reach tube (the human's FRT).
-    """
-    level = value_function.certified_level
-    unsafe = (value_function.problem == "avoid") if tube_is_unsafe is None else tube_is_unsafe
-    if level is None:
-        return DEFAULT_MARGIN
-    if value_function.problem == "avoid" and unsafe:
-        return float(level)
-    if value_function.problem == "reach" and not unsafe:
-        return -float(level)
-    return DEFAULT_MARGIN
+__all__ = ["DEFAULT_MARGIN", "SafetyFilter", "SafetyFilterWrapper", "default_threshold"]
 
 
 class SafetyFilter:
@@ -57,22 +41,50 @@ class SafetyFilter:
         blend_width: float = 0.05,
         cbf_rate: float = 5.0,
     ):
+        if not (hasattr(value_function, "value") and hasattr(value_function, "system")):
+            raise TypeError(f"value_function must be a filters.ValueFunction, got {value_function!r}")
         if mode not in ("adaptive", "nominal"):
             raise ValueError(f"mode must be 'adaptive' or 'nominal', got {mode!r}")
         if smoothing not in ("none", "blend", "cbf"):
             raise ValueError(f"smoothing must be 'none', 'blend' or 'cbf', got {smoothing!r}")
-        if smoothing == "blend" and blend_width <= 0:
-            raise ValueError("blend_width must be positive")
+        if not (math.isfinite(float(blend_width)) and blend_width > 0):
+            raise ValueError(f"blend_width must be positive and finite, got {blend_width!r}")
+        if not (math.isfinite(float(cbf_rate)) and cbf_rate >= 0):
+            raise ValueError(f"cbf_rate must be non-negative and finite, got {cbf_rate!r}")
         self.value_function = value_function
         self.system = value_function.system
         self.mode = mode
-        self.requested_threshold = threshold
-        self.threshold = default_threshold(value_function) if threshold is None else float(threshold)
+        self.requested_threshold = None if threshold is None else check_threshold(threshold)
         self.smoothing = smoothing
         self.blend_width = float(blend_width)
         self.cbf_rate = float(cbf_rate)
-        self.nominal_beta = None if nominal_beta is None else np.asarray(nominal_beta, dtype=np.float64)
-        self.sign = 1.0 if value_function.problem == "avoid" else -1.0
+        self.nominal_beta = None if nominal_beta is None else self._check_nominal_beta(nominal_beta)
+        self.convention = safety_convention(value_function, None, self.requested_threshold)
+
+    def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
+        beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)
+        names, low, high = self.system.param_names, self.system.param_low, self.system.param_high
+        if beta.shape != (len(names),):
+            raise ValueError(f"nominal_beta must have {len(names)} entries ({', '.join(names)}), got {beta.shape}")
+        if not np.all(np.isfinite(beta)):
+            raise ValueError(f"nominal_beta contains NaN or infinite values: {beta}")
+        outside = (beta < low - 1e-9) | (beta > high + 1e-9)
+        if np.any(outside):
+            i = int(np.argmax(outside))
+            raise ValueError(
+                f"nominal_beta {names[i]}={beta[i]:g} is outside the trained range [{low[i]:g}, {high[i]:g}]"
+            )
+        return beta
+
+    @property
+    def sign(self) -> float:
+        """+1 where the filter keeps out of {V ≤ 0}, −1 where it keeps inside."""
+        return self.convention.sign
+
+    @property
+    def threshold(self) -> float:
+        """The margin below which the filter overrides the policy."""
+        return self.convention.threshold
 
     def check_env(self, core: Any) -> None:
         """Refuse environments the filter cannot serve, naming the reason."""
@@ -87,15 +99,8 @@ class SafetyFilter:
             )
         if self.smoothing == "cbf" and not core.action_is_control:
             raise ValueError("smoothing='cbf' needs an env whose action is the system's control")
-        # the tube is unsafe for avoid problems, the goal for reach problems, unless the env says
-        # otherwise (the robot keeps out of the human's forward reachable tube)
-        unsafe = getattr(core, "tube_is_unsafe", None)
-        unsafe = (self.value_function.problem == "avoid") if unsafe is None else bool(unsafe)
-        self.sign = 1.0 if unsafe else -1.0
-        if self.requested_threshold is None:
-            # an env whose tube ignores the agent's own dynamics asks for room to turn away
-            reaction = float(getattr(core, "reaction_margin", 0.0))  # duck-typed envs may lack it
-            self.threshold = default_threshold(self.value_function, unsafe) + reaction
+        # the margin's sign, offset and threshold for this env (filters.convention)
+        self.convention = safety_convention(self.value_function, core, self.requested_threshold)
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""
@@ -106,17 +111,27 @@ class SafetyFilter:
         return core.nominal_params()
 
     def filter(self, cores: Sequence[Any], policy_actions: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Actions to apply (N, a) for policy actions (N, a), with per-env details."""
+        """Actions to apply (N, a) for policy actions (N, a), with per-env details.
+
+        A non-finite policy action never reaches an env: it counts as unsafe and the safe action
+        replaces it (``invalid_action`` in the details).
+        """
         first = cores[0]
         states = np.stack([core.safety_state() for core in cores])
         params = np.stack([self.params_used(core) for core in cores])
-        policy = np.asarray(policy_actions, dtype=np.float32).reshape(len(cores), *first.action_space.shape)
+        policy = np.asarray(policy_actions, dtype=np.float32)
+        if policy.size != len(cores) * first.action_space.shape[0]:
+            raise ValueError(
+                f"policy actions must have shape ({len(cores)}, {first.action_space.shape[0]}), got {policy.shape}"
+            )
+        policy = policy.reshape(len(cores), *first.action_space.shape)
+        invalid = ~np.all(np.isfinite(policy), axis=1)
         vf, horizon = self.value_function, first.safety_horizon
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
-        value = vf.value(states, params, horizon=horizon, clamp_params=True) - first.safety_offset
+        value = vf.value(states, params, horizon=horizon, clamp_params=True) - self.convention.offset
         margin = self.sign * value
         reach = {"none": self.threshold, "blend": self.threshold + self.blend_width, "cbf": np.inf}[self.smoothing]
-        needed = np.flatnonzero(margin <= reach)
+        needed = np.flatnonzero((margin <= reach) | invalid)
         applied = policy.copy()
         if needed.size:
             sub_states, sub_params = states[needed], params[needed]
@@ -130,11 +145,13 @@ class SafetyFilter:
             elif self.smoothing == "cbf":
                 low, high = first.action_space.low, first.action_space.high
                 chosen = self._cbf_projection(sub_states, sub_params, gradient, sub_margin, chosen, low, high)
-            at_boundary = sub_margin <= self.threshold
+            at_boundary = (sub_margin <= self.threshold) | invalid[needed]
             chosen[at_boundary] = safe[at_boundary]
             applied[needed] = chosen
-        active = np.any(applied != policy, axis=1)
-        return applied, {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
+        active = np.any(applied != policy, axis=1) | invalid
+        details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
+        details["invalid_action"] = invalid
+        return applied, details
 
     def _safe_actions(self, cores: Sequence[Any], states: np.ndarray, params: np.ndarray, gradient: np.ndarray):
         """The value function's safe action for each env, from ∇V."""
@@ -163,8 +180,11 @@ class SafetyFilter:
         return np.clip(controls.reshape(policy.shape), low, high).astype(np.float32)
 
 
-class SafetyFilterWrapper(gym.Wrapper):
+class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Gymnasium wrapper: override the policy at the tube's boundary with the value function's safe action.
+
+    A non-finite policy action is treated as unsafe: the safe action is applied instead and
+    ``info["invalid_action"]`` is True.
 
     ``info`` gains ``filter_active`` (the applied action differs from the policy's), ``value``
     (V minus the env's offset, at the state the action was chosen in), ``margin`` (V for
@@ -182,7 +202,17 @@ class SafetyFilterWrapper(gym.Wrapper):
         blend_width: float = 0.05,
         cbf_rate: float = 5.0,
     ):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            value_function=value_function,
+            mode=mode,
+            threshold=threshold,
+            nominal_beta=nominal_beta,
+            smoothing=smoothing,
+            blend_width=blend_width,
+            cbf_rate=cbf_rate,
+        )
+        gym.Wrapper.__init__(self, env)
         self.safety_filter = SafetyFilter(
             value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate
         )
@@ -205,6 +235,7 @@ class SafetyFilterWrapper(gym.Wrapper):
             value=float(details["value"][0]),
             margin=float(details["margin"][0]),
             beta_used=details["beta_used"][0],
+            invalid_action=bool(details["invalid_action"][0]),
             policy_action=policy,
             applied_action=applied[0],
         )

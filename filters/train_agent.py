@@ -8,13 +8,8 @@ all (``none``). TensorBoard logs (``DIR/tb``) carry SB3's return and length plus
 cost, collisions (or crashes), and the fraction of filtered steps. Checkpoints go to
 ``DIR/checkpoints``; the final agent to ``DIR/agent.zip``; a summary to ``DIR/summary.json``.
 
-How the learner sees the filtered action
-----------------------------------------
-SB3 stores the action the *policy* chose. For on-policy PPO that is the right thing: the
-filter is part of the environment the policy acts in, and PPO's likelihood ratios need the
-policy's own sample. For off-policy SAC we store the action the filter *applied*: the replay
-buffer then holds transitions (s, a_applied, r, s') that really happened, so the critic learns
-what the applied action does and the actor is not credited for the filter's interventions.
+How the learner sees the filtered action: PPO learns from the policy's own sample; SAC stores
+the action the filter applied (:class:`filters.agents.FilteredSAC`).
 ``--intervention-penalty c`` subtracts c from the reward on every step the filter overrides,
 which teaches the policy to stay away from the tube's boundary itself (off by default).
 """
@@ -23,17 +18,42 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
-import safe_envs  # noqa: F401
-from filters.evaluate import SCENARIOS
+import safe_envs  # noqa: F401  (registers the scenarios)
+from filters.agents import (
+    ALGORITHMS,
+    FilteredSAC,
+    acts_in_unit_box,
+    agent_policy,
+    algorithm_class,
+    load_agent,
+    rescale_from_unit_box,
+)
+from filters.convention import check_threshold, safety_convention
 from filters.safety_filter import SafetyFilterWrapper
 from filters.value_function import ValueFunction, load_value_function
+from safe_envs.scenarios import get_scenario, scenario_names
+
+__all__ = [
+    "FilteredSAC",
+    "SafetyEpisodeStats",
+    "SafetyLogger",
+    "acts_in_unit_box",
+    "agent_policy",
+    "algorithm_class",
+    "load_agent",
+    "make_env",
+    "rescale_from_unit_box",
+    "train",
+]
 
 FILTER_MODES = ("none", "nominal", "adaptive")
 
@@ -50,9 +70,11 @@ class SafetyEpisodeStats(gym.Wrapper):
         failure_flag: str,
         intervention_penalty: float = 0.0,
         value_function: ValueFunction | None = None,
+        success_flag: str = "goal_reached",
     ):
         super().__init__(env)
         self.failure_flag = failure_flag
+        self.success_flag = success_flag
         self.intervention_penalty = float(intervention_penalty)
         self.value_function = value_function
         self._reset_stats()
@@ -65,12 +87,11 @@ class SafetyEpisodeStats(gym.Wrapper):
         self._reset_stats()
         observation, info = self.env.reset(**kwargs)
         if self.value_function is not None:
-            # does the certified set (V beyond the filter's default threshold, at the true β) hold the start?
-            from filters.safety_filter import default_threshold
-
-            vf, core = self.value_function, self.env.unwrapped
-            margin = (1.0 if vf.problem == "avoid" else -1.0) * core.safety_value(vf, core.beta)
-            self.started_safe = bool(margin > default_threshold(vf))
+            # does the safe set (the filter's default convention for this env, at the true β) hold the start?
+            core = self.env.unwrapped
+            convention = safety_convention(self.value_function, core)
+            _, margin = convention.query(self.value_function, [core])
+            self.started_safe = bool(convention.is_safe(margin[0]))
         return observation, info
 
     def step(self, action):
@@ -88,12 +109,9 @@ class SafetyEpisodeStats(gym.Wrapper):
                 "failure": self.failure,
                 "filtered_fraction": self.filtered / self.steps,
                 "started_safe": self.started_safe,
-                "success": bool(info.get(SCENARIO_SUCCESS.get(self.failure_flag, ""), False)),
+                "success": bool(info.get(self.success_flag, False)),
             }
         return observation, reward, terminated, truncated, info
-
-
-SCENARIO_SUCCESS = {spec.failure: spec.success for spec in SCENARIOS.values()}
 
 
 def make_env(
@@ -112,118 +130,71 @@ def make_env(
     """
     from stable_baselines3.common.monitor import Monitor
 
-    spec = SCENARIOS[scenario]
-    kwargs = dict(spec.env_kwargs)
-    if spec.needs_value_function_in_env:
-        kwargs["value_function"] = vf
-    env = gym.make(spec.env_id, **kwargs)
+    spec = get_scenario(scenario)
+    env = spec.make_env(vf)
     if filter_mode != "none":
         env = SafetyFilterWrapper(env, vf, mode=filter_mode, threshold=threshold)
-    env = SafetyEpisodeStats(env, spec.failure, intervention_penalty, vf)
+    env = SafetyEpisodeStats(env, spec.failure_key, intervention_penalty, vf, spec.success_key)
     if normalize_actions and not acts_in_unit_box(env.action_space):
         unit = np.ones(env.action_space.shape, dtype=np.float32)
         env = gym.wrappers.RescaleAction(env, -unit, unit)
     return Monitor(env)
 
 
-def acts_in_unit_box(space: gym.Space) -> bool:
-    """Whether a Box action space already is [−1, 1]ⁿ."""
-    return bool(np.all(space.low == -1.0) and np.all(space.high == 1.0))
+class SafetyLogger(BaseCallback):
+    """Log per-episode safety figures to TensorBoard and keep totals for the summary."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.episodes = self.failures = self.successes = 0
+        self.safe_starts = self.safe_start_failures = 0
+        self.returns: list[float] = []
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            stats = info.get("safety_episode")
+            if stats is None:
+                continue
+            self.episodes += 1
+            self.failures += int(stats["failure"])
+            if stats["started_safe"]:
+                self.safe_starts += 1
+                self.safe_start_failures += int(stats["failure"])
+            self.successes += int(stats["success"])
+            self.returns.append(float(info["episode"]["r"]))
+            self.logger.record_mean("safety/episode_cost", stats["cost"])
+            self.logger.record_mean("safety/filtered_fraction", stats["filtered_fraction"])
+            self.logger.record_mean("safety/failure_rate", float(stats["failure"]))
+            self.logger.record("safety/failures_total", self.failures)
+            self.logger.record("safety/episodes_total", self.episodes)
+            self.logger.record("safety/failures_from_safe_starts", self.safe_start_failures)
+        return True
 
 
-def rescale_from_unit_box(actions: np.ndarray, space: gym.Space) -> np.ndarray:
-    """Map actions in [−1, 1] onto the Box ``space`` (what ``RescaleAction`` does in training)."""
-    unit = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
-    return (space.low + (unit + 1.0) * 0.5 * (space.high - space.low)).astype(np.float32)
+class ProgressBar(BaseCallback):
+    """A tqdm bar over the timesteps."""
+
+    def __init__(self, timesteps: int, enabled: bool = True) -> None:
+        super().__init__()
+        self.timesteps, self.enabled = timesteps, enabled
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=self.timesteps, disable=not self.enabled, desc="timesteps", dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
 
 
-def _filtered_sac_class():
-    from stable_baselines3 import SAC
-
-    class FilteredSAC(SAC):
-        """SAC that stores the action the safety filter applied, where it intervened."""
-
-        def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
-            buffer_action = np.array(buffer_action, copy=True)
-            for index, info in enumerate(infos):
-                if info.get("filter_active"):
-                    buffer_action[index] = self.policy.scale_action(np.asarray(info["applied_action"]))
-            super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    return FilteredSAC
-
-
-def algorithm_class(name: str):
-    from stable_baselines3 import PPO
-
-    if name == "ppo":
-        return PPO
-    if name == "sac":
-        return _filtered_sac_class()
-    raise ValueError(f"unknown algorithm {name!r}; expected 'ppo' or 'sac'")
-
-
-def load_agent(path: str | Path):
-    """Load a saved agent (PPO or SAC) from its zip file or its training folder."""
-    from stable_baselines3 import PPO
-
-    path = Path(path)
-    if path.is_dir():
-        path = path / "agent.zip"
-    if not path.exists():
-        raise FileNotFoundError(f"no saved agent at {path}")
-    summary = path.parent / "summary.json"
-    algo = json.loads(summary.read_text())["algo"] if summary.exists() else "ppo"
-    return (PPO if algo == "ppo" else _filtered_sac_class()).load(path, device="cpu")
-
-
-def _callbacks(out: Path, timesteps: int, checkpoint_every: int, progress: bool):
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-    from tqdm import tqdm
-
-    class SafetyLogger(BaseCallback):
-        """Log per-episode safety figures to TensorBoard and keep totals for the summary."""
-
-        def __init__(self):
-            super().__init__()
-            self.episodes = self.failures = self.successes = 0
-            self.safe_starts = self.safe_start_failures = 0
-            self.returns: list[float] = []
-
-        def _on_step(self) -> bool:
-            for info in self.locals["infos"]:
-                stats = info.get("safety_episode")
-                if stats is None:
-                    continue
-                self.episodes += 1
-                self.failures += int(stats["failure"])
-                if stats["started_safe"]:
-                    self.safe_starts += 1
-                    self.safe_start_failures += int(stats["failure"])
-                self.successes += int(stats["success"])
-                self.returns.append(float(info["episode"]["r"]))
-                self.logger.record_mean("safety/episode_cost", stats["cost"])
-                self.logger.record_mean("safety/filtered_fraction", stats["filtered_fraction"])
-                self.logger.record_mean("safety/failure_rate", float(stats["failure"]))
-                self.logger.record("safety/failures_total", self.failures)
-                self.logger.record("safety/episodes_total", self.episodes)
-                self.logger.record("safety/failures_from_safe_starts", self.safe_start_failures)
-            return True
-
-    class Progress(BaseCallback):
-        def _on_training_start(self) -> None:
-            self.bar = tqdm(total=timesteps, disable=not progress, desc="timesteps", dynamic_ncols=True)
-
-        def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
-            return True
-
-        def _on_training_end(self) -> None:
-            self.bar.close()
-
+def _callbacks(out: Path, timesteps: int, checkpoint_every: int, progress: bool) -> tuple[SafetyLogger, CallbackList]:
     logger = SafetyLogger()
     checkpoints = CheckpointCallback(save_freq=max(1, checkpoint_every), save_path=str(out / "checkpoints"))
-    return logger, CallbackList([logger, checkpoints, Progress()])
+    return logger, CallbackList([logger, checkpoints, ProgressBar(timesteps, progress)])
 
 
 def train(
@@ -244,13 +215,22 @@ def train(
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}; expected one of {sorted(SCENARIOS)}")
+    spec = get_scenario(scenario)
     if filter_mode not in FILTER_MODES:
         raise ValueError(f"unknown filter {filter_mode!r}; expected one of {FILTER_MODES}")
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algo!r}; expected one of {ALGORITHMS}")
+    if not isinstance(timesteps, int) or timesteps < 1:
+        raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    if not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+    if not math.isfinite(float(intervention_penalty)):
+        raise ValueError(f"intervention_penalty must be finite, got {intervention_penalty!r}")
+    if threshold is not None:
+        threshold = check_threshold(threshold)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    needs_model = filter_mode != "none" or SCENARIOS[scenario].needs_value_function_in_env
+    needs_model = filter_mode != "none" or spec.worst_case_opponent
     vf = load_value_function(model or scenario, expected_scenario=scenario) if needs_model else None
     normalize = algo == "ppo"  # SAC squashes into the bounds itself
     env = DummyVecEnv(
@@ -281,7 +261,7 @@ def train(
         "timesteps": int(agent.num_timesteps),
         "episodes": safety.episodes,
         "failures_during_training": safety.failures,
-        "failure_kind": SCENARIOS[scenario].failure,
+        "failure_kind": spec.failure_key,
         "safe_start_episodes": safety.safe_starts,
         "failures_from_safe_starts": safety.safe_start_failures,
         "successes_during_training": safety.successes,
@@ -301,8 +281,8 @@ def train(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", default="air3d", choices=sorted(SCENARIOS))
-    parser.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
+    parser.add_argument("--scenario", default="air3d", choices=scenario_names())
+    parser.add_argument("--algo", default="ppo", choices=ALGORITHMS)
     parser.add_argument("--filter", default="adaptive", choices=FILTER_MODES)
     parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--out", required=True)
@@ -313,6 +293,12 @@ def main() -> None:
     parser.add_argument("--threshold", type=float, default=None, help="filter threshold (default: the model's)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args()
+    if args.timesteps < 1:
+        parser.error(f"--timesteps must be at least 1, got {args.timesteps}")
+    if args.n_envs < 1:
+        parser.error(f"--n-envs must be at least 1, got {args.n_envs}")
+    if args.threshold is not None and not math.isfinite(args.threshold):
+        parser.error(f"--threshold must be finite, got {args.threshold}")
     summary = train(
         args.scenario,
         args.algo,

@@ -4,6 +4,16 @@ Residual (time-to-go τ):  r = max(∂V/∂τ − H(x, ∇V; β), V − l(x; β)
 States, β and τ are sampled uniformly in their bounds; τ follows a curriculum that grows the
 sampled range from 0 to the horizon, so the solution is learned outwards from the boundary
 condition as dynamic programming would compute it.
+
+Runs (``python train_filter.py SCENARIO [options]``, see :func:`main`) keep their checkpoint and
+``losses.csv`` in ``RUN_DIR`` (default ``runs/SCENARIO``) and write the model to ``--out``
+(default ``RUN_DIR/model``); a folder that already holds a ``model.json`` (such as a shipped model
+in ``trained_models/``) is only written with ``--overwrite``. ``--resume`` continues the
+checkpoint's run exactly as it was configured: it refuses another scenario and any option that
+would change the training (only the device, threads, progress bar and output paths may differ).
+The checkpoint holds everything the next step depends on (weights, optimiser, random generators,
+the residual-focus points), so a killed-and-resumed run ends with the same weights as an
+uninterrupted one, bit for bit, on the same device and thread count.
 """
 
 from __future__ import annotations
@@ -21,8 +31,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from filters.model_io import METADATA_FILE, network_description, save_model
 from filters.network import ValueNetwork
-from safe_envs.systems import ControlAffineSystem, get_system
+from safe_envs.scenarios import get_scenario, get_system, scenario_names
+from safe_envs.systems import ControlAffineSystem
 
 
 @dataclass
@@ -46,16 +58,71 @@ class TrainConfig:
     device: str = "cpu"
     threads: int = 0
     checkpoint_minutes: float = 3.0
+    checkpoint_every_steps: int = 0  # also checkpoint every this many steps (0: only by the clock)
     log_every: int = 50
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run
 
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError, naming the field and its value, for a setting no run can use."""
+
+        def fail(name: str, requirement: str) -> None:
+            raise ValueError(f"training option {name} must be {requirement}, got {getattr(self, name)!r}")
+
+        def number(name: str) -> float:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                fail(name, "a number")
+            return value
+
+        def integer(name: str, minimum: int) -> None:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                fail(name, f"an integer >= {minimum}")
+
+        if not isinstance(self.scenario, str) or not self.scenario:
+            fail("scenario", "a scenario name")
+        for name in ("hidden_width", "hidden_layers", "steps", "batch_size", "log_every"):
+            integer(name, 1)
+        for name in ("threads", "checkpoint_every_steps"):
+            integer(name, 0)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            fail("seed", "an integer")
+        for name in ("omega0", "value_scale", "learning_rate", "final_learning_rate"):
+            if not (math.isfinite(number(name)) and number(name) > 0):
+                fail(name, "finite and > 0")
+        if not 0 < number("curriculum_fraction") <= 1:
+            fail("curriculum_fraction", "in (0, 1]")
+        if not 0 <= number("focus_fraction") < 1:
+            fail("focus_fraction", "in [0, 1)")
+        if not (math.isfinite(number("focus_noise")) and number("focus_noise") >= 0):
+            fail("focus_noise", "finite and >= 0")
+        if not number("checkpoint_minutes") > 0:
+            fail("checkpoint_minutes", "> 0")
+        if self.loss not in ("l1", "l2"):
+            fail("loss", "'l1' or 'l2'")
+        if not isinstance(self.device, str) or not self.device:
+            fail("device", "a torch device name such as 'cpu' or 'cuda'")
+        if not isinstance(self.extra, dict):
+            fail("extra", "a dict")
+
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        if not isinstance(values, dict):
+            raise ValueError(f"training options must be a mapping of TrainConfig fields, got {type(values).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(values) - known
         if unknown:
             raise ValueError(f"unknown training options: {sorted(unknown)}")
+        if "scenario" not in values:
+            raise ValueError("training options must name the scenario")
         return cls(**values)
+
+
+# Settings of a session, not of the run: a resumed run may change these and still be the same run.
+SESSION_FIELDS = ("device", "threads", "checkpoint_minutes", "checkpoint_every_steps", "log_every")
 
 
 def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetwork:
@@ -115,12 +182,58 @@ def atomic_torch_save(payload: dict, path: Path) -> None:
     os.replace(partial, path)
 
 
+CHECKPOINT_KEYS = ("config", "step", "elapsed", "model", "optimizer", "generator", "torch_rng")
+LOG_HEADER = ["step", "loss", "learning_rate", "tau_max", "elapsed_s", "samples_per_s"]
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint's contents, on the CPU, loaded with ``weights_only=True`` (nothing is unpickled).
+
+    Raises FileNotFoundError where there is none and ValueError, naming the file, where it is
+    truncated, corrupt or not a training checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint to resume from at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated zip, garbage, pickled objects: all unreadable here
+        raise ValueError(f"checkpoint {path} is corrupt or unreadable: {error}") from error
+    if not isinstance(payload, dict) or not isinstance(payload.get("config"), dict):
+        raise ValueError(f"checkpoint {path} is corrupt or not a training checkpoint")
+    missing = [key for key in CHECKPOINT_KEYS if key not in payload]
+    if missing:
+        raise ValueError(f"checkpoint {path} is corrupt or not a training checkpoint: it lacks {missing}")
+    focus = payload.get("focus")
+    if focus is not None and not (
+        isinstance(focus, (list, tuple)) and len(focus) == 3 and all(isinstance(t, torch.Tensor) for t in focus)
+    ):
+        raise ValueError(f"checkpoint {path} is corrupt: its residual-focus points are not three tensors")
+    return payload
+
+
+def _trim_log(path: Path, step: int) -> None:
+    """Keep only the complete rows of ``losses.csv`` up to ``step`` (what a resumed run will not redo)."""
+    with open(path, newline="") as handle:
+        rows = list(csv.reader(handle))
+    kept = [LOG_HEADER]
+    for row in rows[1:]:
+        try:
+            if len(row) == len(LOG_HEADER) and int(row[0]) <= step:
+                kept.append(row)
+        except ValueError:
+            continue  # a row cut short by a kill
+    partial = path.with_name(path.name + ".partial")
+    with open(partial, "w", newline="") as handle:
+        csv.writer(handle).writerows(kept)
+    os.replace(partial, path)
+
+
 class Trainer:
     """Trains one scenario's value network; resumable from ``run_dir/checkpoint.pt``."""
 
     def __init__(self, config: TrainConfig, run_dir: str | Path):
-        if config.loss not in ("l1", "l2"):
-            raise ValueError(f"loss must be 'l1' or 'l2', got {config.loss!r}")
+        config.validate()  # again: the fields may have been changed since it was made
         self.config = config
         self.run_dir = Path(run_dir)
         self.system = get_system(config.scenario)
@@ -208,44 +321,64 @@ class Trainer:
                 "optimizer": self.optimizer.state_dict(),
                 "generator": self.generator.get_state(),
                 "torch_rng": torch.get_rng_state(),
+                # the last batch's worst points, which the next batch resamples (None before step 1)
+                "focus": None if self._focus is None else tuple(t.cpu() for t in self._focus),
             },
             self.checkpoint_path,
         )
 
-    def load_checkpoint(self) -> None:
-        """Restore everything from the last checkpoint (weights only: nothing is unpickled)."""
+    def load_checkpoint(self, payload: dict[str, Any] | None = None) -> None:
+        """Restore everything from the last checkpoint (or from ``payload``, what
+        :func:`read_checkpoint` returned for it); weights only: nothing is unpickled.
+
+        The checkpoint's configuration must equal this trainer's in every field but
+        :data:`SESSION_FIELDS`, so that the resumed run is the run the checkpoint began.
+        """
+        path = self.checkpoint_path
+        if payload is None:
+            payload = read_checkpoint(path)
         try:
-            payload = torch.load(self.checkpoint_path, map_location=self.device, weights_only=True)
-        except FileNotFoundError:
-            raise FileNotFoundError(f"no checkpoint to resume from at {self.checkpoint_path}") from None
-        except Exception as error:
-            raise ValueError(f"checkpoint {self.checkpoint_path} is corrupt or unreadable: {error}") from error
-        saved = TrainConfig.from_dict(payload["config"])
-        for name in ("scenario", "hidden_width", "hidden_layers", "omega0", "value_scale"):
-            if getattr(saved, name) != getattr(self.config, name):
-                raise ValueError(
-                    f"checkpoint {self.checkpoint_path} has {name}={getattr(saved, name)!r}, "
-                    f"the run asks for {getattr(self.config, name)!r}"
-                )
-        self.network.load_state_dict(payload["model"])
-        self.optimizer.load_state_dict(payload["optimizer"])
-        self.generator.set_state(payload["generator"])
-        torch.set_rng_state(payload["torch_rng"])
+            saved = TrainConfig.from_dict(payload["config"])
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"checkpoint {path} holds an invalid configuration: {error}") from error
+        differences = [
+            f"{f.name}={getattr(saved, f.name)!r} (the run asks for {getattr(self.config, f.name)!r})"
+            for f in dataclasses.fields(TrainConfig)
+            if f.name not in SESSION_FIELDS and getattr(saved, f.name) != getattr(self.config, f.name)
+        ]
+        if differences:
+            raise ValueError(f"checkpoint {path} is of another run: it has " + ", ".join(differences))
+        try:
+            self.network.load_state_dict(payload["model"])
+            self.optimizer.load_state_dict(payload["optimizer"])
+            self.generator.set_state(payload["generator"])
+            torch.set_rng_state(payload["torch_rng"])
+        except (RuntimeError, TypeError, ValueError, KeyError) as error:
+            raise ValueError(
+                f"checkpoint {path} does not fit this trainer (written on another device "
+                f"than {self.config.device!r}?): {error}"
+            ) from error
+        focus = payload.get("focus")
+        self._focus = None if focus is None else tuple(t.to(self.device) for t in focus)
         self.step = int(payload["step"])
         self.elapsed = float(payload["elapsed"])
 
     # ----- the loop ---------------------------------------------------------------------
     def train(self, progress: bool = True) -> dict[str, float]:
-        """Run to ``config.steps``, checkpointing every few minutes; returns throughput figures."""
+        """Run to ``config.steps``, checkpointing every ``checkpoint_minutes`` (and every
+        ``checkpoint_every_steps``, if set) and at the end; returns throughput figures."""
         from tqdm import tqdm
 
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.run_dir / "losses.csv"
         new_log = not log_path.exists() or self.step == 0
+        if not new_log:
+            _trim_log(log_path, self.step)  # rows past the checkpoint were logged by the killed session
         log = open(log_path, "w" if new_log else "a", newline="")
         writer = csv.writer(log)
         if new_log:
-            writer.writerow(["step", "loss", "learning_rate", "tau_max", "elapsed_s", "samples_per_s"])
+            writer.writerow(LOG_HEADER)
+        every = self.config.checkpoint_every_steps
         start_step, session_start = self.step, time.perf_counter()
         last_checkpoint = session_start
         running = None
@@ -279,7 +412,9 @@ class Trainer:
                     bar.set_postfix(
                         loss=f"{running:.2e}", tau=f"{self.tau_max(self.step):.2f}", samples_s=f"{rate:.3g}"
                     )
-                if now - last_checkpoint > 60 * self.config.checkpoint_minutes:
+                due = bool(every) and self.step % every == 0
+                late = now - last_checkpoint > 60 * self.config.checkpoint_minutes
+                if self.step < self.config.steps and (due or late):
                     self.elapsed += now - session_start
                     session_start, start_step = now, self.step
                     self.save_checkpoint()
@@ -296,23 +431,10 @@ class Trainer:
         }
 
 
-# Per-scenario starting points; every field can be overridden from the command line or a JSON file.
-DEFAULT_CONFIGS: dict[str, dict[str, Any]] = {
-    "air3d": {"hidden_width": 128, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192, "focus_fraction": 0.5},
-    # the rocket and three-vehicle recipes are sized to a 2-core CPU (about 75-100 min each); on a
-    # GPU the reference scale is e.g. --hidden-width 512 --batch-size 32768 --steps 100000
-    "rocket_landing": {"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
-    # no residual focus here: it piled samples onto the singular heading at the human's goal and
-    # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
-    "human_robot": {"hidden_width": 128, "hidden_layers": 3, "steps": 20_000, "batch_size": 8192},
-    "three_vehicle": {"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
-}
-
-
 def default_config(scenario: str, **overrides: Any) -> TrainConfig:
-    """The scenario's default configuration with overrides applied."""
-    get_system(scenario)  # fail early on an unknown name
-    return TrainConfig.from_dict({"scenario": scenario, **DEFAULT_CONFIGS.get(scenario, {}), **overrides})
+    """The scenario's default recipe (its spec's ``train_defaults``) with overrides applied."""
+    defaults = dict(get_scenario(scenario).train_defaults)  # fails early on an unknown name
+    return TrainConfig.from_dict({"scenario": scenario, **defaults, **overrides})
 
 
 @torch.no_grad()
@@ -331,21 +453,11 @@ def _residual_summary(trainer: Trainer, samples: int = 32_768) -> dict[str, floa
 
 def export_model(trainer: Trainer, out_dir: str | Path, summary: dict[str, Any]) -> Path:
     """Write the trained network and its self-describing JSON to ``out_dir``."""
-    from filters.value_function import save_model
-
     metadata = {
         "scenario": trainer.system.name,
         "system": trainer.system.describe(),
         "horizon": trainer.system.horizon,
-        "network": {
-            "type": "siren_exact_bc",
-            "input_dim": trainer.network.input_dim,
-            "hidden_width": trainer.config.hidden_width,
-            "hidden_layers": trainer.config.hidden_layers,
-            "omega0": trainer.config.omega0,
-            "value_scale": trainer.config.value_scale,
-            "formula": "V = l(x; beta) + (tau / T) * value_scale * NN(x, tau, beta)",
-        },
+        "network": network_description(trainer.network),
         "training_config": dataclasses.asdict(trainer.config),
         "training": {**summary, "torch": torch.__version__, "threads": torch.get_num_threads()},
         "code_version": code_version(),
@@ -354,13 +466,26 @@ def export_model(trainer: Trainer, out_dir: str | Path, summary: dict[str, Any])
     return save_model(out_dir, trainer.network, metadata)
 
 
+# Command-line options that set TrainConfig fields of the same name (dashes for underscores).
+CLI_FIELDS = ("steps", "batch_size", "hidden_width", "hidden_layers", "learning_rate", "seed", "device", "threads")
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Command line: ``python train_filter.py SCENARIO [options]``."""
+    """Command line: ``python train_filter.py SCENARIO [options]``; see ``--help``."""
     import argparse
     import json
 
-    parser = argparse.ArgumentParser(description="Train a parameter-conditioned value function (DeepReach).")
-    parser.add_argument("scenario", choices=sorted(DEFAULT_CONFIGS))
+    parser = argparse.ArgumentParser(
+        description="Train a parameter-conditioned value function (DeepReach).",
+        epilog=(
+            "The checkpoint and losses.csv go to RUN_DIR, the model to OUT (default RUN_DIR/model); "
+            f"a folder that already holds a {METADATA_FILE}, such as a shipped model in trained_models/, "
+            "is only written with --overwrite. --resume continues the run in RUN_DIR as its checkpoint "
+            "configured it: the scenario must match, and of the options only --device, --threads, "
+            "--no-progress, --run-dir, --out and --overwrite may differ from the checkpoint's."
+        ),
+    )
+    parser.add_argument("scenario", choices=scenario_names())
     parser.add_argument("--config", help="JSON file of TrainConfig fields")
     parser.add_argument("--steps", type=int)
     parser.add_argument("--batch-size", type=int)
@@ -371,35 +496,86 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, help="torch CPU threads (0: torch's default)")
     parser.add_argument("--run-dir", help="checkpoints and losses.csv (default: runs/SCENARIO)")
-    parser.add_argument("--out", help="model folder to write (default: trained_models/SCENARIO)")
+    parser.add_argument("--out", help="model folder to write (default: RUN_DIR/model)")
+    parser.add_argument("--overwrite", action="store_true", help=f"replace a model ({METADATA_FILE}) already in OUT")
     parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
-    overrides: dict[str, Any] = {}
-    if args.config:
-        overrides.update(json.loads(Path(args.config).read_text()))
-    for name in ("steps", "batch_size", "hidden_width", "hidden_layers", "learning_rate", "seed", "device", "threads"):
-        if getattr(args, name) is not None:
-            overrides[name] = getattr(args, name)
     run_dir = Path(args.run_dir or Path("runs") / args.scenario)
+    out_dir = Path(args.out) if args.out else run_dir / "model"
+    checkpoint = run_dir / "checkpoint.pt"
+
+    from_file: dict[str, Any] = {}
+    if args.config:
+        try:
+            from_file = json.loads(Path(args.config).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            parser.error(f"--config {args.config}: {error}")
+        if not isinstance(from_file, dict):
+            parser.error(f"--config {args.config}: expected a JSON object of TrainConfig fields")
+        unknown = set(from_file) - {f.name for f in dataclasses.fields(TrainConfig)}
+        if unknown:
+            parser.error(f"--config {args.config}: unknown training options {sorted(unknown)}")
+        if from_file.pop("scenario", args.scenario) != args.scenario:
+            parser.error(f"--config {args.config} is for another scenario than {args.scenario!r}")
+    from_flags = {name: getattr(args, name) for name in CLI_FIELDS if getattr(args, name) is not None}
+    overrides = {**from_file, **from_flags}
+
+    payload = None
     if args.resume:
-        if not (run_dir / "checkpoint.pt").exists():
-            parser.error(f"--resume: no checkpoint at {run_dir}/checkpoint.pt")
-        saved = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["config"]
-        config = TrainConfig.from_dict({**saved, **overrides})
+        try:
+            payload = read_checkpoint(checkpoint)
+        except (FileNotFoundError, ValueError) as error:
+            parser.error(f"--resume: {error}")
+        saved = payload["config"]
+        if saved.get("scenario") != args.scenario:
+            parser.error(
+                f"--resume: checkpoint {checkpoint} is a run of {saved.get('scenario')!r}, not of {args.scenario!r} "
+                "as the command line says (pass that scenario, or another --run-dir)"
+            )
+        changes = [
+            f"{'--' + name.replace('_', '-') if name in from_flags else f'{name} in --config {args.config}'} "
+            f"{value!r} (the checkpoint has {saved.get(name)!r})"
+            for name, value in overrides.items()
+            if name not in SESSION_FIELDS and saved.get(name) != value
+        ]
+        if changes:
+            parser.error(
+                f"--resume continues the run in {run_dir} as its checkpoint configured it, but "
+                + ", ".join(changes)
+                + " would change that training; leave them out, or start a new run in another --run-dir"
+            )
+        values = {**saved, **{name: value for name, value in overrides.items() if name in SESSION_FIELDS}}
+        try:
+            config = TrainConfig.from_dict(values)
+        except (TypeError, ValueError) as error:
+            parser.error(f"--resume: checkpoint {checkpoint} holds an invalid configuration: {error}")
     else:
-        config = default_config(args.scenario, **overrides)
-        if (run_dir / "checkpoint.pt").exists():
-            parser.error(f"{run_dir}/checkpoint.pt exists: pass --resume to continue it or another --run-dir")
+        if checkpoint.exists():
+            parser.error(f"{checkpoint} exists: pass --resume to continue it or another --run-dir")
+        try:
+            config = default_config(args.scenario, **overrides)
+        except (TypeError, ValueError) as error:
+            parser.error(str(error))
+    if out_dir.exists() and not out_dir.is_dir():
+        parser.error(f"--out {out_dir} is a file, not a folder")
+    if (out_dir / METADATA_FILE).exists() and not args.overwrite:
+        parser.error(
+            f"{out_dir} already holds a model ({METADATA_FILE}): pass --overwrite to replace it, "
+            "or another --out (the default is RUN_DIR/model)"
+        )
     if config.device == "cuda" and not torch.cuda.is_available():
-        parser.error("--device cuda asked for, but torch sees no CUDA device")
+        parser.error("device 'cuda' asked for, but torch sees no CUDA device (pass --device cpu)")
     trainer = Trainer(config, run_dir)
-    if args.resume:
-        trainer.load_checkpoint()
+    if payload is not None:
+        try:
+            trainer.load_checkpoint(payload)
+        except ValueError as error:
+            parser.error(f"--resume: {error}")
         print(f"resumed {run_dir} at step {trainer.step}/{config.steps}")
     summary = trainer.train(progress=not args.no_progress)
-    out = export_model(trainer, args.out or Path("trained_models") / args.scenario, summary)
+    out = export_model(trainer, out_dir, summary)
     print(
         f"trained {config.scenario}: {summary['steps']} steps in {summary['wall_clock_s']:.0f} s, "
         f"{summary['samples_per_s']:,} samples/s; model written to {out}"

@@ -7,8 +7,6 @@ version, validation metrics and, once certified, the certified level).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 from pathlib import Path
@@ -17,69 +15,43 @@ from typing import Any
 import numpy as np
 import torch
 
+from filters.model_io import (
+    METADATA_FILE,
+    WEIGHTS_FILE,
+    check_system,
+    load_network,
+    read_metadata,
+    save_model,
+    update_metadata,
+    write_json_atomic,
+)
 from filters.network import ValueNetwork
-from safe_envs.systems import SYSTEMS, ControlAffineSystem, get_system
+from safe_envs.scenarios import get_system, is_scenario, scenario_names
+from safe_envs.systems import ControlAffineSystem
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "trained_models"
-WEIGHTS_FILE = "model.safetensors"
-METADATA_FILE = "model.json"
-FORMAT_VERSION = 1
 
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    """Write JSON through a temporary file and a rename, so readers never see half a file."""
-    partial = path.with_name(path.name + ".partial")
-    with open(partial, "w") as handle:
-        json.dump(payload, handle, indent=2, sort_keys=False)
-        handle.write("\n")
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(partial, path)
-
-
-def save_model(directory: str | Path, network: ValueNetwork, metadata: dict[str, Any]) -> Path:
-    """Write a model folder atomically: weights first, then the JSON that names their hash."""
-    from safetensors.torch import save_file
-
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    weights = directory / WEIGHTS_FILE
-    partial = weights.with_name(weights.name + ".partial")
-    tensors = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
-    save_file(tensors, str(partial), metadata={"scenario": network.system.name})
-    os.replace(partial, weights)
-    metadata = dict(metadata)
-    metadata["format_version"] = FORMAT_VERSION
-    metadata["weights_sha256"] = _sha256(weights)
-    write_json_atomic(directory / METADATA_FILE, metadata)
-    return directory
-
-
-def update_metadata(directory: str | Path, **entries: Any) -> dict[str, Any]:
-    """Merge entries (e.g. validation metrics) into a model's JSON."""
-    path = Path(directory) / METADATA_FILE
-    metadata = json.loads(path.read_text())
-    metadata.update(entries)
-    write_json_atomic(path, metadata)
-    return metadata
+__all__ = [
+    "METADATA_FILE",
+    "MODELS_DIR",
+    "WEIGHTS_FILE",
+    "ValueFunction",
+    "load_value_function",
+    "resolve_model_dir",
+    "save_model",
+    "update_metadata",
+    "write_json_atomic",
+]
 
 
 def resolve_model_dir(name_or_path: str | Path) -> Path:
-    """A scenario name maps to ``trained_models/<name>``; anything else is taken as a folder."""
-    if isinstance(name_or_path, str) and name_or_path in SYSTEMS:
+    """A registered scenario name maps to ``trained_models/<name>``; anything else is taken as a folder."""
+    if is_scenario(name_or_path):
         return MODELS_DIR / name_or_path
     path = Path(name_or_path)
     if not path.exists():
         if isinstance(name_or_path, str) and os.sep not in name_or_path and not path.suffix:
-            raise ValueError(f"unknown scenario {name_or_path!r}; expected one of {sorted(SYSTEMS)} or a model folder")
+            raise ValueError(f"unknown scenario {name_or_path!r}; expected one of {scenario_names()} or a model folder")
         raise FileNotFoundError(f"model folder {path} does not exist")
     return path
 
@@ -185,7 +157,10 @@ class ValueFunction:
         with torch.inference_mode():
             return self.network(state, tau, beta).double().cpu().numpy()
 
-    def _value_and_gradient_t(self, state: torch.Tensor, tau: torch.Tensor, beta: torch.Tensor):
+    def value_and_gradient_tensors(
+        self, state: torch.Tensor, tau: torch.Tensor, beta: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """V and ∂V/∂x for tensors already on the model's device (no input checks: for batched tools)."""
         with torch.enable_grad():
             state = state.detach().requires_grad_(True)
             value = self.network(state, tau, beta)
@@ -197,7 +172,7 @@ class ValueFunction:
     ) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one network pass."""
         state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        value, gradient = self._value_and_gradient_t(state, tau, beta)
+        value, gradient = self.value_and_gradient_tensors(state, tau, beta)
         return value.double().cpu().numpy(), gradient.double().cpu().numpy()
 
     def gradient(
@@ -211,7 +186,7 @@ class ValueFunction:
     ) -> np.ndarray:
         """The control that is optimal for the problem (escape for avoid, steer in for reach), (N, m)."""
         state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        _, gradient = self._value_and_gradient_t(state, tau, beta)
+        _, gradient = self.value_and_gradient_tensors(state, tau, beta)
         return self.system.optimal_control(state, gradient, beta).double().cpu().numpy()
 
     def optimal_disturbance(
@@ -221,7 +196,7 @@ class ValueFunction:
         if not self.system.has_disturbance:
             raise ValueError(f"{self.scenario} has no disturbance")
         state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        _, gradient = self._value_and_gradient_t(state, tau, beta)
+        _, gradient = self.value_and_gradient_tensors(state, tau, beta)
         return self.system.optimal_disturbance(state, gradient, beta).double().cpu().numpy()
 
     def __repr__(self) -> str:
@@ -234,45 +209,22 @@ def load_value_function(
     """Load a shipped model by scenario name, or a model folder by path.
 
     Raises FileNotFoundError for a missing folder or file and ValueError for an unknown scenario,
-    a corrupt file, or weights that do not match their metadata or the expected scenario.
+    a corrupt file, weights that do not match their metadata or the expected scenario, and a
+    model trained with other constants than the code's system description (naming the constant).
     """
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    from filters.training import TrainConfig, build_network
-
     directory = resolve_model_dir(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in SYSTEMS:
+    if is_scenario(name_or_path):
         expected_scenario = expected_scenario or name_or_path
-    meta_path, weights_path = directory / METADATA_FILE, directory / WEIGHTS_FILE
-    for path in (meta_path, weights_path):
-        if not path.is_file():
-            raise FileNotFoundError(f"model file {path} is missing")
-    try:
-        metadata = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"model metadata {meta_path} is corrupt: {error}") from error
+    metadata = read_metadata(directory)
     scenario = metadata.get("scenario")
-    if scenario not in SYSTEMS:
-        raise ValueError(f"model metadata {meta_path} names an unknown scenario {scenario!r}")
+    if not is_scenario(scenario):
+        raise ValueError(
+            f"model metadata {directory / METADATA_FILE} names an unknown scenario {scenario!r}; "
+            f"registered: {scenario_names()}"
+        )
     if expected_scenario is not None and scenario != expected_scenario:
         raise ValueError(f"model in {directory} is for scenario {scenario!r}, not {expected_scenario!r}")
-    expected_hash = metadata.get("weights_sha256")
-    if expected_hash is not None and _sha256(weights_path) != expected_hash:
-        raise ValueError(f"weights {weights_path} do not match the hash in {meta_path}: corrupt or replaced file")
     system = get_system(scenario)
-    if metadata.get("system") is not None and metadata["system"] != json.loads(json.dumps(system.describe())):
-        raise ValueError(
-            f"model in {directory} was trained on a different description of {scenario!r} than this code has"
-        )
-    config = TrainConfig.from_dict(metadata["training_config"])
-    network = build_network(system, config)
-    try:
-        tensors = load_file(str(weights_path))
-    except (SafetensorError, OSError, ValueError) as error:
-        raise ValueError(f"weights {weights_path} are corrupt or unreadable: {error}") from error
-    try:
-        network.load_state_dict(tensors)
-    except RuntimeError as error:
-        raise ValueError(f"weights {weights_path} do not match the network in {meta_path}: {error}") from error
+    check_system(metadata, system, directory)
+    network = load_network(directory, metadata, system)
     return ValueFunction(network, metadata, device, directory)

@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from filters.convention import safety_convention
 from filters.value_function import ValueFunction, load_value_function, update_metadata
 
 
@@ -46,7 +47,7 @@ def rollout_min_target(
         lowest = system.target(x, beta)
         for k in range(steps):
             tau = torch.full((len(x),), vf.horizon - k * dt, dtype=torch.float32)
-            _, gradient = vf._value_and_gradient_t(system.wrap_state(x), tau, beta)
+            _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), tau, beta)
             control = system.optimal_control(x, gradient, beta)
             disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
             x = system.wrap_state(x + dt * system.dynamics(x, control, disturbance, beta))
@@ -64,10 +65,16 @@ def sample_domain(vf: ValueFunction, count: int, rng: np.random.Generator) -> tu
 
 
 def violations(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level: float) -> np.ndarray:
-    """Samples the model accepts at ``level`` whose rollout contradicts it."""
-    if vf.problem == "avoid":
-        return (values > level) & (outcome <= 0)
-    return (values < level) & (outcome > 0)
+    """Samples the model accepts at ``level`` (V > level for avoid, V < level for reach) whose
+    rollout contradicts it (enters the target for avoid, misses it for reach)."""
+    sign = safety_convention(vf).sign
+    return (sign * values > sign * level) & rollout_contradicts(sign, outcome)
+
+
+def rollout_contradicts(sign: float, outcome: np.ndarray) -> np.ndarray:
+    """Whether a rollout's min l contradicts "accepted": it enters the target (avoid, sign +1)
+    or misses it (reach, sign −1)."""
+    return outcome <= 0 if sign > 0 else outcome > 0
 
 
 def rollout_validation(vf: ValueFunction, samples: int, seed: int = 0, dt: float = 0.005) -> dict[str, float]:
@@ -77,8 +84,9 @@ def rollout_validation(vf: ValueFunction, samples: int, seed: int = 0, dt: float
     states, params = sample_domain(vf, samples, rng)
     values = vf.value(states, params)
     outcome = rollout_min_target(vf, states, params, dt)
-    accepted = values > 0 if vf.problem == "avoid" else values < 0
-    truly_good = outcome > 0 if vf.problem == "avoid" else outcome <= 0
+    sign = safety_convention(vf).sign
+    accepted = sign * values > 0
+    truly_good = ~rollout_contradicts(sign, outcome)
     return {
         "samples": samples,
         "dt": dt,
@@ -139,11 +147,11 @@ def certify(
     """Find a level δ with a probabilistic guarantee (see the module docstring)."""
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    sign = 1.0 if vf.problem == "avoid" else -1.0
+    sign = safety_convention(vf).sign
     states, params = sample_domain(vf, calibration_samples, rng)
     values = vf.value(states, params)
     outcome = rollout_min_target(vf, states, params, dt)
-    bad = (outcome <= 0) if vf.problem == "avoid" else (outcome > 0)
+    bad = rollout_contradicts(sign, outcome)
     # δ: beyond the worst sampled contradiction (in the accepting direction), at least 0
     level = max(0.0, float(np.max(sign * values[bad]))) if bad.any() else 0.0
     learned = float(np.mean(sign * values > 0))
@@ -174,7 +182,7 @@ def certify(
 
 def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random.Generator):
     """Uniform samples of the set the model accepts at ``level`` (rejection sampling)."""
-    sign = 1.0 if vf.problem == "avoid" else -1.0
+    sign = safety_convention(vf).sign
     kept_states, kept_params, total = [], [], 0
     while total < count:
         states, params = sample_domain(vf, max(4 * count, 10_000), rng)
@@ -197,6 +205,14 @@ def main() -> None:
     parser.add_argument("--allowed-violations", type=int, default=0)
     parser.add_argument("--write", action="store_true", help="store the results in the model's JSON")
     args = parser.parse_args()
+    if args.samples < 1:
+        parser.error(f"--samples must be at least 1, got {args.samples}")
+    if not (math.isfinite(args.dt) and 0 < args.dt <= 0.1):
+        parser.error(f"--dt must lie in (0, 0.1] s, got {args.dt}")
+    if not (0 < args.epsilon < 1 and 0 < args.confidence < 1):
+        parser.error("--epsilon and --confidence must lie in (0, 1)")
+    if args.allowed_violations < 0:
+        parser.error("--allowed-violations must be non-negative")
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     validation = rollout_validation(vf, args.samples, dt=args.dt)
     print(f"rollout validation of {vf.scenario} ({args.samples:,} uniform samples, dt = {args.dt}):")

@@ -1,16 +1,33 @@
 """Gymnasium environments for safe RL with parameter-conditioned reachable sets.
 
-Importing the package registers ``ParamAir3D-v0``, ``ParamRocketLanding-v0``,
-``ParamHumanRobot-v0`` and ``ParamThreeVehicle-v0``.
+Importing the package registers the four scenarios (their specs and their Gymnasium ids
+``ParamAir3D-v0``, ``ParamRocketLanding-v0``, ``ParamHumanRobot-v0``, ``ParamThreeVehicle-v0``)
+in the scenario registry; :func:`register_scenario` adds a user's own.
 """
 
-from gymnasium.envs.registration import register
+from safe_envs.core import ParamEnv, SafetyInterfaceMixin
+from safe_envs.envs import air3d, human_robot, rocket_landing, three_vehicle  # noqa: F401  (registration)
+from safe_envs.opponents import Opponent, ValueFunctionOpponent
+from safe_envs.scenarios import (
+    ScenarioSpec,
+    get_scenario,
+    get_system,
+    is_scenario,
+    register_scenario,
+    scenario_names,
+    unregister_scenario,
+)
 
-from safe_envs.systems import get_system
-
-register(id="ParamAir3D-v0", entry_point="safe_envs.envs.air3d:ParamAir3DEnv")
-register(id="ParamRocketLanding-v0", entry_point="safe_envs.envs.rocket_landing:ParamRocketLandingEnv")
-register(id="ParamHumanRobot-v0", entry_point="safe_envs.envs.human_robot:ParamHumanRobotEnv")
-register(id="ParamThreeVehicle-v0", entry_point="safe_envs.envs.three_vehicle:ParamThreeVehicleEnv")
-
-__all__ = ["get_system"]
+__all__ = [
+    "Opponent",
+    "ParamEnv",
+    "SafetyInterfaceMixin",
+    "ScenarioSpec",
+    "ValueFunctionOpponent",
+    "get_scenario",
+    "get_system",
+    "is_scenario",
+    "register_scenario",
+    "scenario_names",
+    "unregister_scenario",
+]

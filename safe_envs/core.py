@@ -1,19 +1,34 @@
-"""What every parameter-conditioned environment offers the safety filter.
+"""The shared core of the parameter-conditioned environments, and what they offer the safety filter.
 
-The filter needs, from ``env.unwrapped``: the system description, the true and nominal β, the
-state in the value function's coordinates, and the action to apply when it overrides the
-policy. Environments whose action *is* the system's control (Air3D, rocket, three vehicles)
-keep the defaults below; the human–robot env, whose value function describes the human rather
-than the robot, overrides the hooks.
+:class:`ParamEnv` holds what every env of the package does the same way: render-mode checks,
+one clock (``time = steps · dt``), the β schedule, checked ``reset(options=…)`` and actions,
+render-on-"human", and a pygame screen that survives ``close()`` and reopens. A concrete env
+keeps only its dynamics glue, reward, events and drawing (``_reset``, ``_step``, ``_draw``).
+
+The safety interface (:class:`SafetyInterfaceMixin`): the filter needs, from ``env.unwrapped``,
+the system description, the true and nominal β, the state in the value function's coordinates,
+and the action to apply when it overrides the policy. Environments whose action *is* the
+system's control keep the defaults; the human–robot env, whose value function describes the
+human rather than the robot, overrides the hooks.
+
+The info contract: every step's ``info`` has ``cost`` (1.0 on a failure step), ``clearance``
+(the signed distance to failure in the env's own units, ≤ 0 at failure), ``beta``, ``state``,
+``time`` and the env's boolean event flags (its scenario's failure and success keys among them).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Mapping
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-from safe_envs.systems import ControlAffineSystem
+from safe_envs.opponents import Opponent, ValueFunctionOpponent
+from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
+from safe_envs.schedules import BetaSchedule, make_schedule
+from safe_envs.systems.base import ControlAffineSystem
 
 
 class SafetyInterfaceMixin:
@@ -60,9 +75,211 @@ class SafetyInterfaceMixin:
         return float(value[0]) - self.safety_offset, gradient[0], self.action_from_gradient(gradient[0], params[0])
 
     def safety_value(self, value_function: Any, params: np.ndarray) -> float:
-        """V − offset at the current state for parameters ``params`` (> 0: safe for avoid problems)."""
+        """V − offset at the current state for parameters ``params``."""
         return self.query_safety(value_function, params)[0]
 
     def safe_action(self, value_function: Any, params: np.ndarray) -> np.ndarray:
         """The action the filter applies when it overrides the policy."""
         return self.query_safety(value_function, params)[2]
+
+
+def _positive_finite(name: str, value: Any) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(number) or number <= 0:
+        raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    return number
+
+
+class ParamEnv(gym.Env, SafetyInterfaceMixin):
+    """Base of the package's envs: clock, β schedule, checked options and actions, rendering.
+
+    A subclass sets ``system`` (through :meth:`_setup`), its spaces and ``reset_options`` (option
+    name → vector length, 0 for a scalar), and implements ``_reset(options)`` → (obs, info),
+    ``_step(action)`` → (obs, reward, terminated, truncated, info) and ``_draw(pygame, gfxdraw)``
+    → a surface of ``screen_size``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    #: reset options the env understands: name → vector length (0: a scalar) or array shape
+    reset_options: Mapping[str, int | tuple[int, ...]] = {}
+    screen_size: tuple[int, int] = (500, 500)
+
+    def _setup(
+        self,
+        system: ControlAffineSystem,
+        render_mode: str | None,
+        dt: float,
+        max_time: float,
+    ) -> None:
+        """Check and store what every env has: the system, render mode, step and episode length."""
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; expected one of {self.metadata['render_modes']}")
+        self.system = system
+        self.render_mode = render_mode
+        self.dt = _positive_finite("dt", dt)
+        self.max_time = _positive_finite("max_time", max_time)
+        if self.max_time < self.dt:
+            raise ValueError(f"max_time ({self.max_time:g} s) is shorter than one step dt ({self.dt:g} s)")
+        self.max_steps = int(round(self.max_time / self.dt))
+        self.steps = 0
+        self.nominal_beta = np.array(system.nominal_params, dtype=np.float64)
+        self.beta = self.nominal_beta.copy()
+        self.screen = None
+        self.clock = None
+        self._fonts: dict[int, Any] = {}
+
+    def _make_schedule(
+        self,
+        beta_schedule: str | BetaSchedule,
+        named: dict[str, Callable[[float], np.ndarray]] | None = None,
+        low: np.ndarray | None = None,
+        high: np.ndarray | None = None,
+        nominal: np.ndarray | None = None,
+    ) -> BetaSchedule:
+        """The episode's schedule (β's bounds and nominal value by default)."""
+        return make_schedule(
+            beta_schedule,
+            self.system.param_low if low is None else low,
+            self.system.param_high if high is None else high,
+            self.nominal_beta if nominal is None else nominal,
+            named=named,
+        )
+
+    def _make_opponent(
+        self,
+        pursuer: str | Opponent | None,
+        value_function: Any,
+        named: dict[str, Callable[[], Opponent]],
+        horizon: float | None = None,
+    ) -> Opponent:
+        """The opponent from a name or an object: ``"worst_case"`` needs a value function, and
+        None picks it when one is given, else ``"pure_pursuit"``."""
+        if pursuer is None:
+            pursuer = "worst_case" if value_function is not None else "pure_pursuit"
+        if isinstance(pursuer, str):
+            if pursuer == "worst_case":
+                if value_function is None:
+                    raise ValueError(
+                        "pursuer='worst_case' plays the value function's d*: pass value_function=... "
+                        f"(a filters.ValueFunction), or pick one of {sorted(named)}"
+                    )
+                return ValueFunctionOpponent(value_function, named["pure_pursuit"](), horizon)
+            if pursuer not in named:
+                raise ValueError(f"unknown pursuer {pursuer!r}; expected one of {['worst_case', *sorted(named)]}")
+            return named[pursuer]()
+        if not isinstance(pursuer, Opponent):
+            raise TypeError(f"pursuer must be a name or an Opponent (reset, act), got {pursuer!r}")
+        return pursuer
+
+    @property
+    def pursuer_mode(self) -> str:
+        """The opponent's kind: ``"worst_case"`` for a value-function opponent, else its class name."""
+        opponent = getattr(self, "opponent", None)
+        return "worst_case" if isinstance(opponent, ValueFunctionOpponent) else type(opponent).__name__
+
+    # ----- the clock --------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time, steps · dt (one clock for every env)."""
+        return self.steps * self.dt
+
+    @property
+    def out_of_time(self) -> bool:
+        """Whether the episode has run its ``max_time``."""
+        return self.steps >= self.max_steps
+
+    # ----- checked input ----------------------------------------------------------------
+    def option_vector(self, options: Mapping[str, Any], key: str) -> np.ndarray | float:
+        """A reset option as a finite float array of its declared shape (a float for scalars)."""
+        size = self.reset_options[key]
+        try:
+            value = np.asarray(options[key], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"reset option {key!r} must be numeric, got {options[key]!r}") from None
+        expected = tuple(size) if isinstance(size, tuple) else (() if size == 0 else (size,))
+        if value.shape != expected:
+            raise ValueError(f"reset option {key!r} must have shape {expected}, got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"reset option {key!r} contains NaN or infinite values: {value}")
+        return float(value) if expected == () else value.copy()
+
+    def _check_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
+        if options is None:
+            return {}
+        if not isinstance(options, Mapping):
+            raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
+        unknown = set(options) - set(self.reset_options)
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; this env takes {sorted(self.reset_options)}")
+        return {key: self.option_vector(options, key) for key in options}
+
+    def _check_action(self, action: Any) -> np.ndarray:
+        try:
+            values = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be numeric with shape {self.action_space.shape}, got {action!r}") from None
+        if values.size != self.action_space.shape[0]:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {values.shape}")
+        values = values.reshape(self.action_space.shape)
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"action contains NaN or infinite values: {values}")
+        return values
+
+    # ----- Gymnasium API ----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode: checked options, clock at zero, the subclass's initial state."""
+        super().reset(seed=seed)
+        options = self._check_options(options)
+        self.steps = 0
+        observation, info = self._reset(options)
+        if self.render_mode == "human":
+            self.render()
+        return observation, info
+
+    def step(self, action: Any):
+        """One step of the subclass's dynamics with a checked action."""
+        result = self._step(self._check_action(action))
+        if self.render_mode == "human":
+            self.render()
+        return result
+
+    def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
+        raise NotImplementedError
+
+    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        raise NotImplementedError
+
+    # ----- rendering --------------------------------------------------------------------
+    def font(self, size: int) -> Any:
+        """A pygame font, cached until pygame's font module is shut down (by any env's close)."""
+        import pygame
+
+        if not pygame.font.get_init():
+            pygame.font.init()
+            self._fonts.clear()
+        if size not in self._fonts:
+            self._fonts[size] = pygame.font.Font(None, size)
+        return self._fonts[size]
+
+    def render(self) -> np.ndarray | None:
+        """The current frame: an RGB array ("rgb_array") or a window update ("human")."""
+        if self.render_mode is None:
+            warn_no_render_mode(self, "render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        pygame, gfxdraw = import_pygame("pygame>=2.5")
+        if self.render_mode == "human" and self.screen is not None and not pygame.display.get_init():
+            self.screen = None  # another env's close() shut the display down: reopen
+        ensure_screen(self, *self.screen_size, always_init_display=True)
+        return present(self, self._draw(pygame, gfxdraw))
+
+    def _draw(self, pygame: Any, gfxdraw: Any) -> Any:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Close the window; a later ``render()`` opens a new one."""
+        close_screen(self)
+        self.clock = None
+        self._fonts = {}

@@ -14,7 +14,7 @@ from filters.training import TrainConfig, build_network
 from filters.value_function import ValueFunction
 from safe_envs.envs.air3d import ParamAir3DEnv, heading_controller
 from safe_envs.schedules import FunctionSchedule
-from safe_envs.systems import get_system
+from safe_envs import get_system
 
 torch.set_num_threads(1)
 
@@ -197,17 +197,30 @@ def test_worst_case_pursuer_plays_the_value_function_disturbance_at_the_true_bet
     assert [p.reshape(-1)[0] for _, p, _ in seen] == [1.0, -1.5, -1.5]
 
 
-def test_value_function_is_loaded_lazily_by_scenario_name(monkeypatch, value_function):
-    import filters.value_function as module
+def test_the_worst_case_pursuer_needs_a_value_function_and_the_default_follows_it(value_function):
+    with pytest.raises(ValueError, match="value_function"):
+        ParamAir3DEnv(pursuer="worst_case")
+    assert ParamAir3DEnv().pursuer_mode == "Air3DPurePursuit"
+    assert ParamAir3DEnv(value_function=value_function).pursuer_mode == "worst_case"
+    with pytest.raises(ValueError, match="unknown pursuer"):
+        ParamAir3DEnv(pursuer="telepathic")
+    with pytest.raises(TypeError, match="Opponent"):
+        ParamAir3DEnv(pursuer=42)
 
-    calls = []
-    monkeypatch.setattr(module, "load_value_function", lambda name: calls.append(name) or value_function)
-    env = ParamAir3DEnv()
-    env.reset(seed=0, options={"relative": (0.5, 0.0, 0.0)})
-    assert calls == []
-    env.step(np.zeros(1, np.float32))
-    env.step(np.zeros(1, np.float32))
-    assert calls == ["air3d"]
+
+def test_an_opponent_object_plays_the_pursuer():
+    class AlwaysLeft:
+        def reset(self, env, rng):
+            self.resets = getattr(self, "resets", 0) + 1
+
+        def act(self, env):
+            return np.array([99.0])  # saturated by the env to the pursuer's bound
+
+    opponent = AlwaysLeft()
+    env = ParamAir3DEnv(pursuer=opponent, beta_schedule="constant")
+    env.reset(seed=0, options={"relative": (0.9, 0.0, 0.0)})
+    _, _, _, _, info = env.step(np.zeros(1, np.float32))
+    assert opponent.resets == 1 and info["disturbance"][0] == 3.0
 
 
 def test_goal_band_bonus_once_and_optional_termination():

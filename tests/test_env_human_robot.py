@@ -14,7 +14,7 @@ import safe_envs  # noqa: F401  (registers the environments)
 from filters.network import ValueNetwork
 from filters.value_function import ValueFunction
 from safe_envs.envs.human_robot import ParamHumanRobotEnv, goal_seeking_action
-from safe_envs.systems import get_system
+from safe_envs import get_system
 from safe_envs.systems.human_robot import HUMAN_GOAL, HUMAN_SPEED
 
 torch.set_num_threads(1)

@@ -13,7 +13,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import safe_envs  # noqa: F401  (registers the environments)
 from safe_envs.envs.three_vehicle import ParamThreeVehicleEnv, reflect_at_walls
 from safe_envs.schedules import ConstantSchedule
-from safe_envs.systems import get_system
+from safe_envs import get_system
 
 torch.set_num_threads(1)
 
@@ -166,9 +166,11 @@ def test_worst_case_pursuer_plays_the_value_functions_disturbance_at_the_true_be
     assert saturating.step(ZERO)[4]["pursuer_turn_rate"] == pytest.approx(1.1)
 
 
-def test_worst_case_without_value_function_falls_back_to_pure_pursuit():
+def test_the_default_pursuer_without_value_function_is_pure_pursuit_and_worst_case_needs_one():
+    with pytest.raises(ValueError, match="value_function"):
+        ParamThreeVehicleEnv(pursuer="worst_case")
     runs = []
-    for pursuer in ("worst_case", "pure_pursuit"):
+    for pursuer in (None, "pure_pursuit"):
         env = ParamThreeVehicleEnv(pursuer=pursuer)
         env.reset(seed=5)
         runs.append([env.step(ZERO)[0] for _ in range(30)])

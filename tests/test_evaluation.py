@@ -37,7 +37,7 @@ def test_every_mode_sees_the_same_episodes_and_filters_do_not_add_collisions(vf)
     assert summaries["adaptive"]["failure_rate"] <= summaries["none"]["failure_rate"]
     for summary in summaries.values():
         assert 0.0 <= summary["failure_ci_low"] <= summary["failure_rate"] <= summary["failure_ci_high"] <= 1.0
-        assert math.isfinite(summary["mean_min_distance"])
+        assert math.isfinite(summary["mean_min_clearance"])
 
 
 def test_engine_failure_demo_adaptive_escapes_and_nominal_is_caught(vf):
@@ -52,9 +52,9 @@ def test_engine_failure_demo_adaptive_escapes_and_nominal_is_caught(vf):
 
 
 def test_env_overrides_change_the_episodes_and_leave_the_scenario_alone():
-    from filters.evaluate import SCENARIOS
+    from safe_envs import get_scenario
 
     rocket = load_value_function("rocket_landing")
     _, results = evaluate("rocket_landing", 3, rocket, progress=False, modes=("none",), env_overrides={"max_time": 0.3})
     assert all(r.steps == 30 and r.failure for r in results)  # the blind descent misses a 0.3 s episode
-    assert "max_time" not in SCENARIOS["rocket_landing"].env_kwargs
+    assert "max_time" not in get_scenario("rocket_landing").eval_env_kwargs

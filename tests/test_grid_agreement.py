@@ -6,7 +6,7 @@ import torch
 
 from filters import load_value_function
 from filters.validation import AIR3D_BETAS, air3d_grid_agreement
-from safe_envs.systems import get_system
+from safe_envs import get_system
 
 hj = pytest.importorskip("hj_reachability", reason="needs the 'verify' extra")
 torch.set_num_threads(1)

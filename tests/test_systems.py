@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from safe_envs.systems import SYSTEMS, get_system
+from safe_envs import get_system, scenario_names
 from safe_envs.systems.human_robot import arc_half_width, update_belief, von_mises_density
 
 
@@ -58,7 +58,7 @@ def brute_force_hamiltonian(system, x, p, beta, samples=2000):
     return inner.max(dim=2).values.min(dim=1).values
 
 
-@pytest.mark.parametrize("name", sorted(SYSTEMS))
+@pytest.mark.parametrize("name", scenario_names())
 def test_generic_hamiltonian_matches_brute_force(name):
     system = get_system(name)
     x, p, beta = random_batch(system, 64, seed=1)
@@ -72,7 +72,7 @@ def test_generic_hamiltonian_matches_brute_force(name):
     assert torch.all(gap <= 5e-3 * scale)
 
 
-@pytest.mark.parametrize("name", sorted(SYSTEMS))
+@pytest.mark.parametrize("name", scenario_names())
 def test_optimal_inputs_lie_in_their_sets_and_attain_the_hamiltonian(name):
     system = get_system(name)
     x, p, beta = random_batch(system, 500, seed=2)
@@ -85,7 +85,7 @@ def test_optimal_inputs_lie_in_their_sets_and_attain_the_hamiltonian(name):
     torch.testing.assert_close(attained, system.hamiltonian(x, p, beta))
 
 
-@pytest.mark.parametrize("name", sorted(SYSTEMS))
+@pytest.mark.parametrize("name", scenario_names())
 def test_description_works_with_numpy_as_with_torch(name):
     system = get_system(name)
     x, p, beta = random_batch(system, 50, seed=3)

@@ -1,13 +1,26 @@
 """The trainer: resumable with nothing lost, configuration checked, residual correct."""
 
+import csv
+import json
 import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from filters.training import TrainConfig, Trainer, default_config, hji_residual, main
 
 torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def small_config(**overrides):
@@ -16,16 +29,26 @@ def small_config(**overrides):
     return TrainConfig("air3d", **values)
 
 
-def test_resume_reproduces_an_uninterrupted_run(tmp_path):
-    straight = Trainer(small_config(), tmp_path / "straight")
+# a tiny run of the CLI: seconds, not the shipped recipe's hour
+SMALL_CLI = ["air3d", "--steps", "3", "--batch-size", "64", "--hidden-width", "16", "--hidden-layers", "2"]
+
+
+def logged_steps(path):
+    with open(path, newline="") as handle:
+        return [int(row[0]) for row in list(csv.reader(handle))[1:]]
+
+
+@pytest.mark.parametrize("focus_fraction", [0.0, 0.5])
+def test_resume_reproduces_an_uninterrupted_run(tmp_path, focus_fraction):
+    straight = Trainer(small_config(focus_fraction=focus_fraction), tmp_path / "straight")
     straight.train(progress=False)
 
-    first = Trainer(small_config(steps=40), tmp_path / "resumed")
+    first = Trainer(small_config(steps=40, focus_fraction=focus_fraction), tmp_path / "resumed")
     for _ in range(15):
         first.train_step()
     first.save_checkpoint()
     del first  # "killed"
-    second = Trainer(small_config(), tmp_path / "resumed")
+    second = Trainer(small_config(focus_fraction=focus_fraction), tmp_path / "resumed")
     second.load_checkpoint()
     assert second.step == 15
     second.train(progress=False)
@@ -75,30 +98,254 @@ def test_residual_vanishes_for_the_exact_value_of_a_static_target():
     torch.testing.assert_close(residual.detach(), torch.tensor([0.0, 1.5]), atol=1e-5, rtol=0)
 
 
-def test_cli_refuses_to_overwrite_a_run(tmp_path):
+def test_cli_refuses_to_overwrite_a_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     run = tmp_path / "run"
-    args = [
-        "air3d",
-        "--steps",
-        "3",
-        "--batch-size",
-        "64",
-        "--hidden-width",
-        "16",
-        "--hidden-layers",
-        "2",
-        "--run-dir",
-        str(run),
-        "--out",
-        str(tmp_path / "model"),
-        "--no-progress",
-    ]
+    args = [*SMALL_CLI, "--run-dir", str(run), "--out", str(tmp_path / "model"), "--no-progress"]
     assert main(args) == 0
     assert (tmp_path / "model" / "model.json").exists()
     assert (run / "losses.csv").exists()
     with pytest.raises(SystemExit):
         main(args)
-    assert main([*args, "--resume", "--steps", "5"]) == 0
+    with pytest.raises(SystemExit):  # the finished run's model is there
+        main([*args, "--resume"])
+    assert main([*args, "--resume", "--overwrite"]) == 0  # the same options again are the same run
+
+
+def test_the_default_output_is_the_run_folder_not_the_shipped_model(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main([*SMALL_CLI, "--no-progress"]) == 0
+    assert (tmp_path / "runs" / "air3d" / "model" / "model.json").exists()
+    assert not (tmp_path / "trained_models").exists()
+
+
+def test_a_folder_holding_a_model_is_only_written_with_overwrite(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    shipped = tmp_path / "trained_models" / "air3d"
+    shutil.copytree(REPO / "trained_models" / "air3d", shipped)
+    before = {path.name: path.read_bytes() for path in shipped.iterdir()}
+    args = [*SMALL_CLI, "--run-dir", str(tmp_path / "run"), "--out", str(shipped), "--no-progress"]
+    with pytest.raises(SystemExit) as refused:
+        main(args)
+    assert refused.value.code == 2
+    assert str(shipped) in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # refused before training, not after
+    assert {path.name: path.read_bytes() for path in shipped.iterdir()} == before
+    assert main([*args, "--overwrite"]) == 0
+    assert json.loads((shipped / "model.json").read_text())["training_config"]["steps"] == 3
+
+
+def test_resume_refuses_a_checkpoint_of_another_scenario(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    run = str(tmp_path / "run")
+    assert main([*SMALL_CLI, "--run-dir", run, "--no-progress"]) == 0
+    with pytest.raises(SystemExit) as refused:
+        main(["rocket_landing", "--resume", "--run-dir", run, "--out", str(tmp_path / "rocket"), "--no-progress"])
+    assert refused.value.code == 2
+    message = capsys.readouterr().err
+    assert "'air3d'" in message and "'rocket_landing'" in message
+    assert not (tmp_path / "rocket").exists()
+
+
+@pytest.mark.parametrize(
+    "option",
+    [
+        ["--seed", "1"],
+        ["--steps", "5"],
+        ["--batch-size", "32"],
+        ["--learning-rate", "0.001"],
+        ["--hidden-width", "8"],
+        ["--hidden-layers", "1"],
+        ["--config", "CONFIG"],
+    ],
+    ids=lambda option: option[0],
+)
+def test_resume_refuses_options_that_change_the_training(tmp_path, monkeypatch, capsys, option):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "CONFIG").write_text(json.dumps({"focus_fraction": 0.25}))
+    run = ["--run-dir", str(tmp_path / "run"), "--no-progress"]
+    assert main([*SMALL_CLI, "--steps", "2", *run]) == 0  # (a later --steps wins)
+    checkpoint = (tmp_path / "run" / "checkpoint.pt").read_bytes()
+    with pytest.raises(SystemExit) as refused:
+        main(["air3d", "--resume", *option, *run, "--out", str(tmp_path / "resumed")])
+    assert refused.value.code == 2
+    message = capsys.readouterr().err
+    named = "focus_fraction in --config" if option[0] == "--config" else f"{option[0]} {option[1]}"
+    assert named in message and "--resume" in message
+    assert (tmp_path / "run" / "checkpoint.pt").read_bytes() == checkpoint
+    assert not (tmp_path / "resumed").exists()
+
+
+def test_resume_accepts_the_same_options_and_session_settings(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    run = ["--run-dir", str(tmp_path / "run"), "--no-progress"]
+    assert main([*SMALL_CLI, *run]) == 0
+    out = tmp_path / "elsewhere"
+    assert main([*SMALL_CLI, *run, "--resume", "--threads", "1", "--device", "cpu", "--out", str(out)]) == 0
+    recorded = json.loads((out / "model.json").read_text())["training_config"]
+    assert (recorded["steps"], recorded["batch_size"], recorded["threads"]) == (3, 64, 1)
+
+
+def test_the_checkpoint_keeps_the_residual_focus_points(tmp_path):
+    trainer = Trainer(small_config(focus_fraction=0.5), tmp_path)
+    trainer.save_checkpoint()  # before the first step there are none
+    fresh = Trainer(small_config(focus_fraction=0.5), tmp_path)
+    fresh.load_checkpoint()
+    assert fresh._focus is None
+    for _ in range(3):
+        trainer.train_step()
+    trainer.save_checkpoint()
+    fresh.load_checkpoint()
+    assert fresh._focus is not None and len(fresh._focus) == 3
+    for loaded, kept in zip(fresh._focus, trainer._focus, strict=True):
+        torch.testing.assert_close(loaded, kept, rtol=0, atol=0)
+    assert len(fresh._focus[0]) == 128  # half of the batch of 256
+
+
+def test_a_killed_run_resumes_to_the_weights_of_an_uninterrupted_one(tmp_path):
+    """Real processes: one is killed (SIGKILL, so no clean-up runs) after a checkpoint and
+    resumed; it must end bit for bit where a run that was never interrupted ends."""
+    steps = 600
+    (tmp_path / "config.json").write_text(json.dumps({"checkpoint_every_steps": 50, "log_every": 10}))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "SDL_VIDEODRIVER": "dummy"}
+
+    def command(run, *extra):
+        return [
+            sys.executable,
+            str(REPO / "train_filter.py"),
+            "air3d",  # the shipped recipe: residual focus on (focus_fraction 0.5)
+            *("--steps", str(steps), "--hidden-width", "16", "--hidden-layers", "2", "--batch-size", "128"),
+            *("--threads", "1", "--config", str(tmp_path / "config.json"), "--no-progress"),
+            *("--run-dir", str(tmp_path / run), *extra),
+        ]
+
+    def start(run, *extra):
+        log = open(tmp_path / f"{run}.log", "a")
+        return subprocess.Popen(command(run, *extra), cwd=tmp_path, env=env, stdout=log, stderr=log)
+
+    straight = start("straight")
+    killed = start("killed")
+    checkpoint = tmp_path / "killed" / "checkpoint.pt"
+    deadline = time.monotonic() + 120
+    while not checkpoint.exists():
+        assert killed.poll() is None, (tmp_path / "killed.log").read_text()
+        assert time.monotonic() < deadline, "no checkpoint within two minutes"
+        time.sleep(0.005)
+    time.sleep(0.02)  # a few steps past the checkpoint, which the resumed run redoes
+    killed.send_signal(signal.SIGKILL)
+    assert killed.wait() == -signal.SIGKILL
+    reached = torch.load(checkpoint, weights_only=True)["step"]
+    assert 0 < reached < steps and not (tmp_path / "killed" / "model").exists(), "killed too late"
+
+    resumed = subprocess.run(command("killed", "--resume"), cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"resumed {tmp_path / 'killed'} at step {reached}/{steps}" in resumed.stdout
+    assert straight.wait(timeout=120) == 0, (tmp_path / "straight.log").read_text()
+
+    expected = load_file(tmp_path / "straight" / "model" / "model.safetensors")
+    actual = load_file(tmp_path / "killed" / "model" / "model.safetensors")
+    assert expected.keys() == actual.keys()
+    for name, tensor in expected.items():
+        torch.testing.assert_close(actual[name], tensor, rtol=0, atol=0)
+    assert logged_steps(tmp_path / "killed" / "losses.csv") == list(range(10, steps + 1, 10))
+
+
+def test_resume_drops_the_log_rows_past_the_checkpoint(tmp_path):
+    first = Trainer(small_config(log_every=5), tmp_path)
+    for _ in range(20):
+        first.train_step()
+    first.save_checkpoint()
+    # what the killed session had logged: on to step 30, the last row cut short by the kill
+    rows = "".join(f"{step},0.1,1e-4,0.5,1.0,1000\n" for step in range(5, 35, 5))
+    (tmp_path / "losses.csv").write_text("step,loss,learning_rate,tau_max,elapsed_s,samples_per_s\n" + rows + "35,0.")
+    second = Trainer(small_config(log_every=5), tmp_path)
+    second.load_checkpoint()
+    second.train(progress=False)
+    assert logged_steps(tmp_path / "losses.csv") == list(range(5, 45, 5))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "not a checkpoint"])
+def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
+    monkeypatch.chdir(tmp_path)
+    args = [*SMALL_CLI, "--run-dir", str(tmp_path / "run"), "--no-progress"]
+    assert main(args) == 0
+    checkpoint = tmp_path / "run" / "checkpoint.pt"
+    if damage == "truncated":
+        checkpoint.write_bytes(checkpoint.read_bytes()[: checkpoint.stat().st_size // 2])
+    elif damage == "garbage":
+        checkpoint.write_bytes(b"garbage")
+    else:
+        torch.save({"weights": torch.zeros(3)}, checkpoint)
+    with pytest.raises(SystemExit) as refused:
+        main([*args, "--resume", "--overwrite"])
+    assert refused.value.code == 2
+    message = capsys.readouterr().err
+    assert str(checkpoint) in message and "corrupt" in message
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("steps", 0),
+        ("batch_size", 0),
+        ("hidden_width", 0),
+        ("hidden_layers", 0),
+        ("steps", 2.5),
+        ("batch_size", True),
+        ("learning_rate", 0.0),
+        ("learning_rate", float("nan")),
+        ("final_learning_rate", float("inf")),
+        ("final_learning_rate", -1e-5),
+        ("focus_fraction", 1.0),
+        ("focus_fraction", -0.1),
+        ("focus_noise", -0.01),
+        ("curriculum_fraction", 0.0),
+        ("curriculum_fraction", 1.5),
+        ("checkpoint_minutes", 0.0),
+        ("checkpoint_minutes", float("nan")),
+        ("checkpoint_every_steps", -1),
+        ("log_every", 0),
+        ("threads", -1),
+        ("omega0", 0.0),
+        ("loss", "l3"),
+        ("seed", 1.5),
+        ("extra", []),
+    ],
+)
+def test_invalid_settings_are_refused_naming_the_field(name, value):
+    with pytest.raises(ValueError, match=rf"{name} must be .*, got {re.escape(repr(value))}$"):
+        small_config(**{name: value})
+    config = small_config()
+    setattr(config, name, value)  # changed after construction: the trainer checks again
+    with pytest.raises(ValueError, match=name):
+        Trainer(config, "unused")
+
+
+def test_the_shipped_and_the_default_settings_are_valid():
+    for path in sorted((REPO / "trained_models").glob("*/model.json")):
+        TrainConfig.from_dict(json.loads(path.read_text())["training_config"])
+    for scenario in ("air3d", "rocket_landing", "human_robot", "three_vehicle"):
+        default_config(scenario)
+
+
+@pytest.mark.parametrize(
+    "option, field",
+    [
+        (["--steps", "0"], "steps"),
+        (["--batch-size", "0"], "batch_size"),
+        (["--hidden-width", "0"], "hidden_width"),
+        (["--hidden-layers", "-1"], "hidden_layers"),
+        (["--learning-rate", "nan"], "learning_rate"),
+        (["--threads", "-2"], "threads"),
+    ],
+)
+def test_cli_refuses_invalid_settings(tmp_path, monkeypatch, capsys, option, field):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as refused:
+        main([*SMALL_CLI, *option, "--no-progress"])
+    assert refused.value.code == 2
+    assert f"{field} must be" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
 
 
 def test_unknown_options_are_refused():

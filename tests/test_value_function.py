@@ -124,7 +124,7 @@ def test_weights_of_another_network_shape_are_refused(tiny_model, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(tiny_model, copy)
     meta = json.loads((copy / METADATA_FILE).read_text())
-    meta["training_config"]["hidden_width"] = 64
+    meta["network"]["hidden_width"] = 64
     (copy / METADATA_FILE).write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="do not match the network"):
         load_value_function(copy)

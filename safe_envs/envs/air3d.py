@@ -12,14 +12,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safe_envs.core import SafetyInterfaceMixin
-from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
-from safe_envs.schedules import BetaSchedule, make_schedule
-from safe_envs.systems import get_system, wrap_angle
+from safe_envs.core import ParamEnv
+from safe_envs.opponents import Opponent
+from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
+from safe_envs.schedules import BetaSchedule
+from safe_envs.systems import Air3D, wrap_angle
 
 
 def heading_controller(evader_theta: float | np.ndarray, bound: float | np.ndarray) -> float | np.ndarray:
@@ -40,7 +40,33 @@ def _engine_failure(t: float, t0: float = 0.0025, t1: float = 0.25) -> np.ndarra
     return np.array([-1.5 if failed else 1.0])
 
 
-class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
+class Air3DPurePursuit:
+    """Turns the pursuer towards the evader: ω_p = 6 · bearing error (saturated by the env)."""
+
+    gain = 6.0
+
+    def reset(self, env: Any, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, env: Any) -> np.ndarray:
+        x1, x2, x3 = env.relative
+        error = wrap_angle(math.atan2(-x2, -x1) - x3)  # bearing of the evader seen from the pursuer
+        return np.array([self.gain * float(error)])
+
+
+class Air3DRandomPursuer:
+    """ω_p uniform in the pursuer's set, drawn anew each step from the env's generator."""
+
+    def reset(self, env: Any, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, env: Any) -> np.ndarray:
+        low = env.system.disturbance_set.low(env.relative, env.beta)
+        high = env.system.disturbance_set.high(env.relative, env.beta)
+        return env.np_random.uniform(low, high)
+
+
+class ParamAir3DEnv(ParamEnv):
     """
     ## Description
 
@@ -78,11 +104,13 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
 
     ## Pursuer
 
-    ``pursuer="worst_case"`` (default): ω_p = d*(x; β) from the value function's gradient at the
-    true current β (the adversary the reachable set assumes); outside the value function's state
+    ``pursuer="worst_case"``: ω_p = d*(x; β) from ``value_function``'s gradient at the true
+    current β (the adversary the reachable set assumes); outside the value function's state
     box (‖x1‖ or ‖x2‖ > 1), where its gradient means nothing, it falls back to pure pursuit.
     ``"pure_pursuit"``: turns towards the evader, ω_p = clip(6 · bearing error, −3, 3).
-    ``"random"``: ω_p uniform in [−3, 3] each step.
+    ``"random"``: ω_p uniform in [−3, 3] each step. Default (None): ``"worst_case"`` when a
+    ``value_function`` is given, else ``"pure_pursuit"``. Any object with ``reset(env, rng)``
+    and ``act(env)`` (:class:`safe_envs.opponents.Opponent`) may play the pursuer instead.
 
     ## Starting State
 
@@ -102,7 +130,8 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
     ## Info
 
     ``beta`` (current true β), ``cost``, ``collision``, ``goal_reached``, ``distance``
-    (‖(x1, x2)‖), ``state`` (x1, x2, x3), ``evader`` and ``pursuer`` (absolute x, y, θ), ``time``;
+    (‖(x1, x2)‖), ``clearance`` (distance − 0.25 m), ``state`` (x1, x2, x3), ``evader`` and
+    ``pursuer`` (absolute x, y, θ), ``time``;
     after a step also ``control`` (the saturated evader turn rate) and ``disturbance`` (ω_p).
 
     ## Arguments
@@ -111,18 +140,19 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
     setting. ``beta_schedule``: ``"engine_failure"`` (β = 1.0, −1.5 on [0.0025, 0.25) s, then
     1.0), ``"constant"`` (nominal), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
     ``"random"`` (default; one random kind per episode) or a :class:`BetaSchedule`.
-    ``value_function``: a :class:`filters.value_function.ValueFunction` for air3d; if None it is
-    loaded from ``trained_models/air3d`` when first needed. ``horizon``: time-to-go of the value
+    ``value_function``: a :class:`filters.ValueFunction` for air3d, for the worst-case pursuer
+    and the BRT drawing (the env never loads one itself). ``horizon``: time-to-go of the value
     function queries (default: the model's horizon).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    reset_options = {"evader": 3, "relative": 3}
+    screen_size = (600, 600)
 
     goal_y = 0.6
     progress_scale = 10.0
     goal_bonus = 5.0
     collision_penalty = 10.0
-    pursuit_gain = 6.0
     start_box = 0.5
     start_radii = (0.4, 1.0)
     brt_grid = 41
@@ -135,33 +165,19 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         beta_schedule: str | BetaSchedule = "random",
         dt: float = 0.0025,
         max_time: float = 1.0,
-        pursuer: str = "worst_case",
+        pursuer: str | Opponent | None = None,
         value_function: Any = None,
         horizon: float | None = None,
         terminate_on_goal: bool = False,
     ):
-        if pursuer not in ("worst_case", "pure_pursuit", "random"):
-            raise ValueError(f"unknown pursuer {pursuer!r}; expected 'worst_case', 'pure_pursuit' or 'random'")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}")
-        self.system = get_system("air3d")
-        self.nominal_beta = np.array(self.system.nominal_params, dtype=np.float64)
-        self.schedule = make_schedule(
-            beta_schedule,
-            self.system.param_low,
-            self.system.param_high,
-            self.nominal_beta,
-            named={"engine_failure": _engine_failure},
-        )
-        self.dt = float(dt)
-        self.max_time = float(max_time)
-        self.max_steps = int(round(self.max_time / self.dt))
-        self.pursuer_mode = pursuer
-        self._value_function = value_function
-        self._queued_disturbance: np.ndarray | None = None
+        self._setup(get_system("air3d"), render_mode, dt, max_time)
+        self.schedule = self._make_schedule(beta_schedule, named={"engine_failure": _engine_failure})
+        self.value_function = value_function
         self.horizon = horizon
-        self.terminate_on_goal = terminate_on_goal
-        self.render_mode = render_mode
+        self.opponent = self._make_opponent(
+            pursuer, value_function, {"pure_pursuit": Air3DPurePursuit, "random": Air3DRandomPursuer}, horizon
+        )
+        self.terminate_on_goal = bool(terminate_on_goal)
 
         max_rate = float(self.system.evader_turn_bound(self.system.param_high[None])[0])
         self.action_space = spaces.Box(-max_rate, max_rate, shape=(1,), dtype=np.float32)
@@ -177,30 +193,8 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
 
         self.relative = np.zeros(3)
         self.evader = np.zeros(3)
-        self.beta = self.nominal_beta.copy()
-        self.time = 0.0
-        self.steps = 0
         self.goal_seen = False
-
-        self.screen_size = 600
-        self.screen = None
-        self.clock = None
         self._brt_cache: tuple[Any, Any] | None = None
-
-    # ----- value function ---------------------------------------------------------------
-    @property
-    def value_function(self) -> Any:
-        """The value function the worst-case pursuer and the BRT drawing use (loaded lazily)."""
-        if self._value_function is None:
-            from filters.value_function import load_value_function
-
-            try:
-                self._value_function = load_value_function("air3d")
-            except FileNotFoundError as error:
-                raise FileNotFoundError(
-                    f"{error}; pass value_function=... or use pursuer='pure_pursuit' or 'random'"
-                ) from error
-        return self._value_function
 
     # ----- poses ------------------------------------------------------------------------
     @property
@@ -220,34 +214,10 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         return float(self.system.evader_turn_bound(self.beta[None])[0])
 
     # ----- the pursuer ------------------------------------------------------------------
-    def _pure_pursuit(self) -> np.ndarray:
-        x1, x2, x3 = self.relative
-        error = wrap_angle(math.atan2(-x2, -x1) - x3)  # bearing of the evader seen from the pursuer
-        return np.array([self.pursuit_gain * float(error)])
-
     def _disturbance(self) -> np.ndarray:
-        """ω_p for the current state, saturated to the pursuer's set."""
-        state, params = self.relative, self.beta
-        if self.pursuer_mode == "random":
-            low = self.system.disturbance_set.low(state, params)
-            high = self.system.disturbance_set.high(state, params)
-            raw = self.np_random.uniform(low, high)
-        elif self.pursuer_mode == "pure_pursuit" or np.any(np.abs(state[:2]) > self.system.state_high[:2]):
-            raw = self._pure_pursuit()
-        elif self._queued_disturbance is not None:
-            raw = self._queued_disturbance
-        else:
-            raw = self.value_function.optimal_disturbance(state[None], params[None], self.horizon, clamp_params=True)[0]
-        self._queued_disturbance = None
-        return self.system.disturbance_set.project(np.asarray(raw, dtype=np.float64), state, params)
-
-    def queue_disturbance(self, disturbance: np.ndarray) -> None:
-        """Hand the worst-case pursuer its next ω_p, computed outside in one batch for many envs.
-
-        Batched rollouts query the value function once for all envs instead of once per env;
-        the value must be what the env would compute itself (d* at the true β). Used once.
-        """
-        self._queued_disturbance = np.asarray(disturbance, dtype=np.float64).reshape(1)
+        """ω_p from the opponent for the current state, saturated to the pursuer's set."""
+        raw = np.asarray(self.opponent.act(self), dtype=np.float64).reshape(1)
+        return self.system.disturbance_set.project(raw, self.relative, self.beta)
 
     # ----- gym API ----------------------------------------------------------------------
     def _get_obs(self) -> np.ndarray:
@@ -267,16 +237,15 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
             "collision": distance <= self.system.collision_radius,
             "goal_reached": bool(self.evader[1] >= self.goal_y),
             "distance": distance,
+            "clearance": distance - self.system.collision_radius,
             "state": self.relative.copy(),
             "evader": self.evader.copy(),
             "pursuer": self.pursuer,
             "time": self.time,
         }
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def _reset(self, options: dict[str, Any]):
         """Draw (or set, from ``options``) the initial poses and this episode's β schedule."""
-        super().reset(seed=seed)
-        options = options or {}
         rng = self.np_random
         # Draw everything, then override, so that the random stream does not depend on options.
         evader = np.array([*rng.uniform(-self.start_box, self.start_box, 2), rng.uniform(-math.pi, math.pi)])
@@ -284,28 +253,22 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         radius = math.sqrt(rng.uniform(r_low**2, r_high**2))
         bearing, heading = rng.uniform(-math.pi, math.pi, 2)
         relative = np.array([radius * math.cos(bearing), radius * math.sin(bearing), heading])
-        if "evader" in options:
-            evader = np.asarray(options["evader"], dtype=np.float64).reshape(3).copy()
-        if "relative" in options:
-            relative = np.asarray(options["relative"], dtype=np.float64).reshape(3).copy()
+        evader = options.get("evader", evader)
+        relative = options.get("relative", relative)
         evader[2] = wrap_angle(evader[2])
         self.evader = evader
         self.relative = self.system.wrap_state(relative)
         self.schedule.reset(rng, self.max_time)
-        self.steps = 0
-        self.time = 0.0
+        self.opponent.reset(self, rng)
         self.beta = self.schedule(self.time)
         self.goal_seen = bool(self.evader[1] >= self.goal_y)
         self._brt_cache = None
-        if self.render_mode == "human":
-            self.render()
         return self._get_obs(), self._get_info()
 
-    def step(self, action: np.ndarray):
+    def _step(self, action: np.ndarray):
         """Apply the saturated turn rate for one Euler step of length dt against the pursuer."""
         state, params = self.relative, self.beta
-        raw = np.asarray(action, dtype=np.float64).reshape(1)
-        control = self.system.control_set.project(raw, state, params)
+        control = self.system.control_set.project(action, state, params)
         disturbance = self._disturbance()
 
         rate = self.system.dynamics(state, control, disturbance, params)
@@ -320,7 +283,6 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         )
         self.relative = self.system.wrap_state(state + self.dt * rate)
         self.steps += 1
-        self.time = self.steps * self.dt
         self.beta = self.schedule(self.time)
 
         distance = math.hypot(self.relative[0], self.relative[1])
@@ -333,13 +295,11 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         if collision:
             reward -= self.collision_penalty
         terminated = bool(collision or (self.terminate_on_goal and reached))
-        truncated = bool(self.steps >= self.max_steps and not terminated)
+        truncated = bool(self.out_of_time and not terminated)
 
         info = self._get_info(cost=1.0 if collision else 0.0)
         info["control"] = control.copy()
         info["disturbance"] = disturbance.copy()
-        if self.render_mode == "human":
-            self.render()
         return self._get_obs(), float(reward), terminated, truncated, info
 
     # ----- rendering --------------------------------------------------------------------
@@ -356,20 +316,14 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         axis2 = np.linspace(low[1], high[1], self.brt_grid)
         g1, g2 = np.meshgrid(axis, axis2, indexing="ij")
         states = np.stack([g1.ravel(), g2.ravel(), np.full(g1.size, key[0])], axis=1)
-        values = self._value_function.value(states, self.beta, self.horizon, clamp_params=True)
+        values = self.value_function.value(states, self.beta, self.horizon, clamp_params=True)
         result = (np.stack([axis, axis2]), values.reshape(g1.shape))
         self._brt_cache = (key, result)
         return result
 
-    def render(self) -> np.ndarray | None:
-        """Draw the absolute frame: goal band, BRT slice (if a value function is loaded), both cars."""
-        if self.render_mode is None:
-            warn_no_render_mode(self, "render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        pygame, gfxdraw = import_pygame("pygame>=2.5")
-
-        size = self.screen_size
-        ensure_screen(self, size, size)
+    def _draw(self, pygame: Any, gfxdraw: Any) -> Any:
+        """The absolute frame: goal band, BRT slice (if a value function is given), both cars."""
+        size = self.screen_size[0]
 
         # The view is [−1.6, 1.6]² unless the evader leaves it; then it follows the evader.
         half = 1.6
@@ -389,7 +343,7 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
             pygame.draw.line(surf, (40, 160, 40), (0, goal_px), (size, goal_px), 2)
 
         evader_px = to_px(self.evader[:2])
-        if self._value_function is not None:
+        if self.value_function is not None:
             _, values = self.brt_slice()
             rgba = np.zeros(values.shape + (4,), dtype=np.uint8)
             rgba[values < 0] = (230, 60, 60, 110)
@@ -416,9 +370,37 @@ class ParamAir3DEnv(gym.Env, SafetyInterfaceMixin):
         car(self.evader, (40, 90, 200))
         car(self.pursuer, (200, 30, 30))
 
-        surf = pygame.transform.flip(surf, False, True)
-        return present(self, surf)
+        return pygame.transform.flip(surf, False, True)
 
-    def close(self) -> None:
-        if close_screen(self):
-            self.clock = None
+
+def air3d_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+    """The paper's task controller for a batch of envs: head north with gain 4, clipped to the current bound."""
+    headings = np.array([core.evader[2] for core in cores])
+    bounds = np.array([core.turn_bound() for core in cores])
+    return np.asarray(heading_controller(headings, bounds), dtype=np.float32).reshape(-1, 1)
+
+
+SCENARIO = register_scenario(
+    ScenarioSpec(
+        name="air3d",
+        system=Air3D,
+        env_id="ParamAir3D-v0",
+        entry_point="safe_envs.envs.air3d:ParamAir3DEnv",
+        task_policy=air3d_task_policy,
+        failure_key="collision",
+        success_key="goal_reached",
+        worst_case_opponent=True,
+        eval_env_kwargs={"dt": 0.005, "max_time": 2.0, "beta_schedule": "random", "pursuer": "worst_case"},
+        # 24k steps of 8,192 samples: about 25 min on 2 CPU cores
+        train_defaults={
+            "hidden_width": 128,
+            "hidden_layers": 3,
+            "steps": 24_000,
+            "batch_size": 8192,
+            "focus_fraction": 0.5,
+        },
+        demo="filters.demos.air3d:run_demo",
+        demo_figure="figures/air3d_engine_failure.png",
+        description="an evader avoids an adversarial pursuer; β shifts its turn-rate bound",
+    )
+)

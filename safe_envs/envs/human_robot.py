@@ -16,17 +16,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safe_envs.core import SafetyInterfaceMixin
-from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
-from safe_envs.schedules import make_schedule
-from safe_envs.systems import get_system
-from safe_envs.systems.human_robot import (
-    CONFIDENCE_HIGH,
-    CONFIDENCE_LOW,
-    HUMAN_GOAL,
-    HUMAN_SPEED,
-    update_belief,
-)
+from safe_envs.core import ParamEnv
+from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
+from safe_envs.systems.human_robot import CONFIDENCE_HIGH, HumanFRT
 from safe_envs.systems.sets import wrap_angle
 
 ROBOT_SPEED = 0.6
@@ -95,13 +87,13 @@ def goal_seeking_action(source: np.ndarray | gym.Env) -> np.ndarray:
     return np.asarray(turn, dtype=np.float32)[..., None]
 
 
-class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
+class ParamHumanRobotEnv(ParamEnv):
     """A robot drives to its goal across the path of a human whose behaviour it infers online.
 
     **Robot**: Dubins car ẋ = v_R cos θ, ẏ = v_R sin θ, θ̇ = u_R with v_R = 0.6 m/s; the action
     is the turn rate u_R ∈ [−2, 2] rad/s (``Box(-2, 2, (1,))``).
 
-    **Human**: walks at ``HUMAN_SPEED`` towards ``HUMAN_GOAL`` (the HumanFRT's constants). Each
+    **Human**: walks at the HumanFRT's ``speed`` towards its ``goal``. Each
     step its heading is drawn from a von Mises distribution with concentration κ around its
     intended heading: the direction to the goal, except near a disc obstacle (kwargs
     ``obstacle_center``, ``obstacle_radius``; radius 0 removes it) that it walks round along
@@ -135,7 +127,8 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
 
     **Reward**: 10 × (decrease of the robot's distance to its goal) − 0.01 u_R² per step,
     +10 on reaching the goal, −10 on a collision or on leaving the workspace.
-    ``info["cost"]`` is 1.0 on a collision step, else 0.0.
+    ``info["cost"]`` is 1.0 on a collision step, else 0.0; ``info["clearance"]`` is
+    ‖robot − human‖ − 0.3 m.
 
     **Episode**: terminates on collision (‖robot − human‖ ≤ 0.3), on the goal (within
     ``goal_radius`` of ``robot_goal``) or when the robot leaves [−2, 2]²; truncates at
@@ -149,6 +142,8 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+    reset_options = {"robot": 3, "human": 2, "belief": 0}
+    screen_size = (500, 500)
 
     progress_weight = 10.0
     turn_penalty = 0.01
@@ -174,9 +169,7 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         lookahead: float = 1.0,
         value_function: Any = None,
     ):
-        self.system = get_system("human_robot")
-        self.dt = float(dt)
-        self.max_time = float(max_time)
+        self._setup(get_system("human_robot"), render_mode, dt, max_time)
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
@@ -193,25 +186,23 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         self.action_is_control = False  # the value function describes the human, not the robot
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
         self.reaction_margin = REACTION_MARGIN  # added to the filter's default threshold
-        self.human_goal = np.asarray(HUMAN_GOAL, dtype=np.float64)
+        self.human_goal = np.asarray(self.system.goal, dtype=np.float64)
 
-        nominal = self.human_concentration
-        self.schedule = make_schedule(
+        nominal, erratic = self.human_concentration, self.system.confidence_low
+        self.schedule = self._make_schedule(
             beta_schedule,
-            low=np.array([min(CONFIDENCE_LOW, nominal)]),
-            high=np.array([max(CONFIDENCE_HIGH, nominal)]),
+            low=np.array([min(erratic, nominal)]),
+            high=np.array([max(self.system.confidence_high, nominal)]),
             nominal=np.array([nominal]),
-            named={"distracted": lambda t: np.array([CONFIDENCE_LOW if 1.0 <= t < 2.5 else nominal])},
+            named={"distracted": lambda t: np.array([erratic if 1.0 <= t < 2.5 else nominal])},
         )
 
-        self.nominal_beta = np.array([0.0, 0.0, 1.0])
         self.beta = np.array([*self.human_start, self.initial_belief])
         self.robot = self.robot_start.copy()
         self.human = self.human_start.copy()
         self.human_heading = 0.0
         self.belief = self.initial_belief
         self.concentration = nominal
-        self.time = 0.0
         self.last_turn = 0.0
 
         self.action_space = spaces.Box(-MAX_TURN_RATE, MAX_TURN_RATE, shape=(1,), dtype=np.float32)
@@ -220,38 +211,27 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         low = -high
         low[-1] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-
-        self.render_mode = render_mode
-        self.screen_dim = 500
-        self.screen = None
-        self.clock = None
-        self.isopen = True
+        self.screen_dim = self.screen_size[0]
 
     # ----- simulation ---------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+    def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
         """Start the robot and the human near their default starts (or exactly at ``options``)."""
-        super().reset(seed=seed)
-        options = options or {}
         robot_noise = self.np_random.uniform([-0.1, -0.1, -0.15], [0.1, 0.1, 0.15])
         human_noise = self.np_random.uniform(-0.05, 0.05, size=2)
         self.schedule.reset(self.np_random, self.max_time)
-        self.robot = np.asarray(options.get("robot", self.robot_start + robot_noise), dtype=np.float64).copy()
+        self.robot = options.get("robot", self.robot_start + robot_noise)
         self.robot[2] = float(wrap_angle(self.robot[2]))
-        self.human = np.asarray(options.get("human", self.human_start + human_noise), dtype=np.float64).copy()
+        self.human = options.get("human", self.human_start + human_noise)
         self.belief = float(np.clip(options.get("belief", self.initial_belief), BELIEF_FLOOR, 1 - BELIEF_FLOOR))
         self.human_heading = float(self.system.goal_heading(self.human))
-        self.time = 0.0
         self.last_turn = 0.0
         self.concentration = float(self.schedule(0.0)[0])
         self.beta = np.array([*self.human, self.belief])
-        events = self._events()
-        if self.render_mode == "human":
-            self.render()
-        return self._get_obs(), self._get_info(events)
+        return self._get_obs(), self._get_info(self._events())
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Move robot and human by one Euler step, update the belief, score the step."""
-        turn = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -MAX_TURN_RATE, MAX_TURN_RATE))
+        turn = float(np.clip(action[0], -MAX_TURN_RATE, MAX_TURN_RATE))
         previous_goal_distance = float(np.linalg.norm(self.robot_goal - self.robot[:2]))
 
         # The human: heading ~ von Mises(intended heading, κ(t)), speed v_H, unless arrived.
@@ -267,7 +247,7 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         )
         heading = float(self.np_random.vonmises(float(intended), self.concentration))
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
-        speed = 0.0 if arrived else HUMAN_SPEED
+        speed = 0.0 if arrived else self.system.speed
         velocity = speed * np.array([math.cos(heading), math.sin(heading)])
         human_rate = -self.system.dynamics(self.human, velocity, None, self.beta)  # FRT runs time backwards
         new_human = np.clip(self.human + self.dt * human_rate, -WORKSPACE, WORKSPACE)
@@ -280,10 +260,10 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         displacement = new_human - self.human
         if np.hypot(*displacement) > 1e-9:
             self.human_heading = float(np.arctan2(displacement[1], displacement[0]))
-            updated = update_belief(self.belief, self.human_heading, goal_heading)
+            updated = self.system.update_belief(self.belief, self.human_heading, goal_heading)
             self.belief = float(np.clip(updated, BELIEF_FLOOR, 1 - BELIEF_FLOOR))
         self.human = new_human
-        self.time += self.dt
+        self.steps += 1
         self.last_turn = turn
         self.beta = np.array([*self.human, self.belief])
 
@@ -295,9 +275,7 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         if events["collision"] or events["out_of_bounds"]:
             reward -= self.collision_penalty
         terminated = bool(events["collision"] or events["goal_reached"] or events["out_of_bounds"])
-        truncated = bool(not terminated and self.time >= self.max_time - 1e-9)
-        if self.render_mode == "human":
-            self.render()
+        truncated = bool(not terminated and self.out_of_time)
         return self._get_obs(), float(reward), terminated, truncated, self._get_info(events)
 
     def _events(self) -> dict[str, bool]:
@@ -339,6 +317,7 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
             "human": np.array([*self.human, self.human_heading]),
             "robot": self.robot.copy(),
             "distance": float(np.linalg.norm(self.robot[:2] - self.human)),
+            "clearance": float(np.linalg.norm(self.robot[:2] - self.human)) - self.collision_radius,
             "obstacle": np.array([*self.obstacle_center, self.obstacle_radius]),
         }
 
@@ -372,13 +351,8 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         image = np.where(inside[..., None], tint, 255.0)
         return image[:, ::-1].astype(np.uint8)  # x along columns of the surface, y upwards
 
-    def render(self) -> np.ndarray | None:
+    def _draw(self, pygame: Any, gfxdraw: Any) -> Any:
         """Top view: robot (triangle), human (circle) with its goal, obstacle, robot goal, FRT."""
-        if self.render_mode is None:
-            warn_no_render_mode(self)
-            return None
-        pygame, gfxdraw = import_pygame()
-        ensure_screen(self, self.screen_dim, self.screen_dim, always_init_display=True)
 
         scale = self.screen_dim / (2 * WORKSPACE)
         to_px = lambda x, y: (int(round((x + WORKSPACE) * scale)), int(round((WORKSPACE - y) * scale)))
@@ -411,8 +385,33 @@ class ParamHumanRobotEnv(gym.Env, SafetyInterfaceMixin):
         gfxdraw.filled_polygon(surf, points, (230, 120, 30))
         gfxdraw.aapolygon(surf, points, (230, 120, 30))
 
-        return present(self, surf)
+        return surf
 
-    def close(self) -> None:
-        if close_screen(self):
-            self.isopen = False
+
+def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+    """Each robot turns towards its goal (gain 4, saturated), batched over env cores."""
+    robots = np.stack([core.robot for core in cores])
+    goals = np.stack([core.robot_goal for core in cores])
+    to_goal = goals - robots[:, :2]
+    desired = np.arctan2(to_goal[:, 1], to_goal[:, 0])
+    turn = np.clip(TURN_GAIN * wrap_angle(desired - robots[:, 2]), -MAX_TURN_RATE, MAX_TURN_RATE)
+    return turn.astype(np.float32)[:, None]
+
+
+SCENARIO = register_scenario(
+    ScenarioSpec(
+        name="human_robot",
+        system=HumanFRT,
+        env_id="ParamHumanRobot-v0",
+        entry_point="safe_envs.envs.human_robot:ParamHumanRobotEnv",
+        task_policy=human_robot_task_policy,
+        failure_key="collision",
+        success_key="goal_reached",
+        # no residual focus here: it piled samples onto the singular heading at the human's goal and
+        # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
+        train_defaults={"hidden_width": 128, "hidden_layers": 3, "steps": 20_000, "batch_size": 8192},
+        demo="filters.demos.human_robot:run_demo",
+        demo_figure="figures/human_robot_detour.png",
+        description="a robot crosses a walking human's path; β = the human's position and the confidence b",
+    )
+)

@@ -11,14 +11,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safe_envs.core import SafetyInterfaceMixin
-from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
-from safe_envs.schedules import BetaSchedule, make_schedule
-from safe_envs.systems import get_system
+from safe_envs.core import ParamEnv
+from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
+from safe_envs.schedules import BetaSchedule
+from safe_envs.systems import RocketLanding
 
 
 def drifting_pad(t: float) -> np.ndarray:
@@ -26,7 +25,7 @@ def drifting_pad(t: float) -> np.ndarray:
     return np.array([-10.0 * (math.tanh(7.0 * (t - 0.5)) + 1.0) + 0.5 * math.sin(20.0 * math.pi * t)])
 
 
-class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
+class ParamRocketLandingEnv(ParamEnv):
     """
     ## Description
 
@@ -77,8 +76,8 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
     ## Info
 
     ``beta`` (current pad centre), ``cost``, ``landed``, ``crash``, ``missed``, ``distance`` (to the pad
-    region, m), ``state`` (the 6 states), ``time``; after a step also ``control`` (the
-    saturated thrust).
+    region, m), ``clearance`` (altitude z, m: ≤ 0 at ground contact), ``state`` (the 6 states),
+    ``time``; after a step also ``control`` (the saturated thrust).
 
     ## Arguments
 
@@ -89,6 +88,8 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    reset_options = {"state": 6}
+    screen_size = (720, 420)
 
     landing_bonus = 10.0
     crash_penalty = 10.0
@@ -108,26 +109,12 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         max_time: float | None = None,
         landing_deadline: float = 1.0,
     ):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}")
-        self.system = get_system("rocket_landing")
-        self.nominal_beta = np.array(self.system.nominal_params, dtype=np.float64)
-        self.schedule = make_schedule(
-            beta_schedule,
-            self.system.param_low,
-            self.system.param_high,
-            self.nominal_beta,
-            named={"drift": drifting_pad},
-        )
-        self.dt = float(dt)
+        system = get_system("rocket_landing")
         self.landing_deadline = float(landing_deadline)
-        if not 0 < self.landing_deadline <= self.system.horizon + 1e-9:
-            raise ValueError(
-                f"landing_deadline must lie in (0, {self.system.horizon:g}] s, the value function's horizon"
-            )
-        self.max_time = self.landing_deadline if max_time is None else float(max_time)
-        self.max_steps = int(round(self.max_time / self.dt))
-        self.render_mode = render_mode
+        if not 0 < self.landing_deadline <= system.horizon + 1e-9:
+            raise ValueError(f"landing_deadline must lie in (0, {system.horizon:g}] s, the value function's horizon")
+        self._setup(system, render_mode, dt, self.landing_deadline if max_time is None else max_time)
+        self.schedule = self._make_schedule(beta_schedule, named={"drift": drifting_pad})
 
         thrust = self.system.max_thrust
         self.action_space = spaces.Box(-thrust, thrust, shape=(2,), dtype=np.float32)
@@ -137,15 +124,7 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
 
         self.state = np.zeros(6)
-        self.beta = self.nominal_beta.copy()
-        self.time = 0.0
-        self.steps = 0
         self.last_control = np.zeros(2)
-
-        self.screen_size = (720, 420)
-        self.screen = None
-        self.clock = None
-        self.font = None
 
     def safety_state(self) -> np.ndarray:
         """The state (y, z, θ, ẏ, ż, θ̇), the value function's coordinates."""
@@ -187,36 +166,27 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
             "crash": crash,
             "missed": missed,
             "distance": self.pad_distance(),
+            "clearance": float(self.state[1]),
             "state": self.state.copy(),
             "time": self.time,
         }
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def _reset(self, options: dict[str, Any]):
         """Draw (or set, from ``options["state"]``) the initial state and this episode's β schedule."""
-        super().reset(seed=seed)
-        options = options or {}
         state = self.np_random.uniform(self.start_low, self.start_high)
-        if "state" in options:
-            state = np.asarray(options["state"], dtype=np.float64).reshape(6).copy()
-        self.state = self.system.wrap_state(state)
+        self.state = self.system.wrap_state(options.get("state", state))
         self.schedule.reset(self.np_random, self.max_time)
-        self.steps = 0
-        self.time = 0.0
         self.beta = self.schedule(self.time)
         self.last_control = np.zeros(2)
-        if self.render_mode == "human":
-            self.render()
         return self._get_obs(), self._get_info()
 
-    def step(self, action: np.ndarray):
+    def _step(self, action: np.ndarray):
         """Apply the saturated thrust for one Euler step of length dt."""
-        raw = np.asarray(action, dtype=np.float64).reshape(2)
-        control = self.system.control_set.project(raw, self.state, self.beta)
+        control = self.system.control_set.project(action, self.state, self.beta)
         before = self.pad_distance()
         rate = self.system.dynamics(self.state, control, None, self.beta)
         self.state = self.system.wrap_state(self.state + self.dt * rate)
         self.steps += 1
-        self.time = self.steps * self.dt
         self.beta = self.schedule(self.time)
         self.last_control = control
 
@@ -226,29 +196,19 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         if landed:
             reward += self.landing_bonus
         terminated = landed or crash
-        truncated = bool(self.steps >= self.max_steps and not terminated)
+        truncated = bool(self.out_of_time and not terminated)
         missed = crash or truncated
         if missed:
             reward -= self.crash_penalty
         info = self._get_info(cost=1.0 if crash else 0.0, missed=missed)
         info["control"] = control.copy()
-        if self.render_mode == "human":
-            self.render()
         return self._get_obs(), float(reward), terminated, truncated, info
 
     # ----- rendering --------------------------------------------------------------------
-    def render(self) -> np.ndarray | None:
+    def _draw(self, pygame: Any, gfxdraw: Any) -> Any:
         """Side view: sea line, the pad and its target region at the current β, the rocket and its flame."""
-        if self.render_mode is None:
-            warn_no_render_mode(self, "render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        pygame, gfxdraw = import_pygame("pygame>=2.5")
-
         width, height = self.screen_size
-        ensure_screen(self, width, height)
-        if self.font is None:
-            pygame.font.init()
-            self.font = pygame.font.Font(None, 18)
+        font = self.font(18)
 
         # World window: y ∈ [−120, 120] m, z ∈ [−15, 125] m (aspect of the screen).
         scale = width / 240.0
@@ -271,7 +231,7 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
         for altitude in range(0, 121, 20):  # altitude scale on the left
             _, row = to_px(0.0, altitude)
             pygame.draw.line(surf, (80, 80, 80), (0, row), (8, row), 1)
-            surf.blit(self.font.render(f"{altitude} m", True, (80, 80, 80)), (11, row - 6))
+            surf.blit(font.render(f"{altitude} m", True, (80, 80, 80)), (11, row - 6))
 
         y, z, theta = self.state[:3]
         axis = np.array([-math.sin(theta), math.cos(theta)])  # along the rod (u2 pushes this way)
@@ -294,9 +254,40 @@ class ParamRocketLandingEnv(gym.Env, SafetyInterfaceMixin):
             gfxdraw.aapolygon(surf, flame, (240, 140, 30))
             gfxdraw.filled_polygon(surf, flame, (240, 140, 30))
 
-        return present(self, surf)
+        return surf
 
-    def close(self) -> None:
-        if close_screen(self):
-            self.clock = None
-            self.font = None
+
+def rocket_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+    """Descend at 15 m/s with zero lateral speed, upright: gravity compensation plus PD terms.
+
+    It does not know where the pad is; landing on it is the reach filter's job.
+    """
+    states = np.stack([core.state for core in cores])
+    _, _, theta, y_dot, z_dot, theta_dot = states.T
+    lateral_accel = -2.0 * y_dot
+    vertical_accel = 9.81 + 3.0 * (-15.0 - z_dot)
+    # world-frame acceleration → body-frame thrust (u1 lateral, u2 along the rod)
+    u1 = np.cos(theta) * lateral_accel + np.sin(theta) * vertical_accel
+    u2 = -np.sin(theta) * lateral_accel + np.cos(theta) * vertical_accel
+    u1 = u1 - (20.0 * theta + 8.0 * theta_dot) / 0.3
+    return np.clip(np.stack([u1, u2], axis=1), -250, 250).astype(np.float32)
+
+
+SCENARIO = register_scenario(
+    ScenarioSpec(
+        name="rocket_landing",
+        system=RocketLanding,
+        env_id="ParamRocketLanding-v0",
+        entry_point="safe_envs.envs.rocket_landing:ParamRocketLandingEnv",
+        task_policy=rocket_task_policy,
+        failure_key="missed",
+        success_key="landed",
+        eval_env_kwargs={"dt": 0.01, "beta_schedule": "random"},
+        # sized to a 2-core CPU (about 75 min); on a GPU the reference scale is e.g.
+        # --hidden-width 512 --batch-size 32768 --steps 100000
+        train_defaults={"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
+        demo="filters.demos.rocket_landing:run_demo",
+        demo_figure="figures/rocket_drifting_pad.png",
+        description="land a planar rocket on a pad that drifts sideways; β is the pad's centre",
+    )
+)

@@ -10,19 +10,17 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safe_envs.core import SafetyInterfaceMixin
-from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
-from safe_envs.schedules import make_schedule
-from safe_envs.systems import get_system
+from safe_envs.core import ParamEnv
+from safe_envs.opponents import Opponent
+from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
+from safe_envs.systems import ThreeVehicle
 from safe_envs.systems.sets import wrap_angle
 
 ARENA = 1.0
 PAIR_NAMES = ("e1e2", "e1p", "e2p")
-PURSUERS = ("worst_case", "pure_pursuit", "random", "straight")
 PURSUIT_GAIN = 4.0
 
 
@@ -42,7 +40,47 @@ def reflect_at_walls(state: np.ndarray, bound: float = ARENA) -> tuple[np.ndarra
     return poses.reshape(state.shape), out_x | out_y
 
 
-class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
+class ThreeVehiclePurePursuit:
+    """The pursuer turns towards the nearer evader (gain 4, saturated by the env)."""
+
+    def reset(self, env: Any, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, env: Any) -> np.ndarray:
+        state = env.state
+        evaders = state[[0, 1, 3, 4]].reshape(2, 2)
+        offsets = evaders - state[6:8]
+        nearer = offsets[np.argmin(np.hypot(offsets[:, 0], offsets[:, 1]))]
+        error = wrap_angle(math.atan2(nearer[1], nearer[0]) - state[8])
+        return np.array([PURSUIT_GAIN * error])
+
+
+class ThreeVehicleRandomPursuer:
+    """Holds a uniform random turn rate for random periods (mean 0.5 s), from the env's generator."""
+
+    mean_period = 0.5
+
+    def reset(self, env: Any, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, env: Any) -> np.ndarray:
+        if env.np_random.uniform() < env.dt / self.mean_period:
+            limit = env.system.max_turn_rate
+            env.pursuer_turn = float(env.np_random.uniform(-limit, limit))
+        return np.array([env.pursuer_turn])
+
+
+class ThreeVehicleStraightPursuer:
+    """Never turns (for tests and demos)."""
+
+    def reset(self, env: Any, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, env: Any) -> np.ndarray:
+        return np.zeros(1)
+
+
+class ParamThreeVehicleEnv(ParamEnv):
     """Two evaders (the agent) cross the arena to their goals while a pursuer hunts them.
 
     **State** (the system's order): (x_e1, y_e1, θ_e1, x_e2, y_e2, θ_e2, x_p, y_p, θ_p); every
@@ -59,11 +97,12 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
     (``system.collision_radii``); ``beta_schedule`` (default ``"random"``) gives β(t), nominal
     β = (0, 0, 0).
 
-    **Pursuer** (kwarg ``pursuer``): ``"worst_case"`` (default) plays
-    ``value_function.optimal_disturbance`` at the true β when ``value_function=`` is given, and
-    falls back to pure pursuit without one; ``"pure_pursuit"`` turns towards the nearer evader
-    (gain 4, saturated); ``"random"`` holds a uniform random turn rate for random periods
-    (mean 0.5 s); ``"straight"`` never turns (for tests and demos).
+    **Pursuer** (kwarg ``pursuer``): ``"worst_case"`` plays ``value_function.optimal_disturbance``
+    at the true β (it needs ``value_function=``); ``"pure_pursuit"`` turns towards the nearer
+    evader (gain 4, saturated); ``"random"`` holds a uniform random turn rate for random periods
+    (mean 0.5 s); ``"straight"`` never turns (for tests and demos); or any
+    :class:`safe_envs.opponents.Opponent`. Default (None): ``"worst_case"`` when a value
+    function is given, else ``"pure_pursuit"``.
 
     **Walls**: the arena [−1, 1]² (the value function's domain) is walled: a car that crosses
     a wall is mirrored back in, billiard-style (``info["wall_bounce"]``). A bounce is an instant
@@ -74,7 +113,8 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
 
     **Reward**: 10 × (decrease of each evader's distance to its goal, until it first gets
     within ``goal_radius`` = 0.15 of it), +5 per evader when it does, −10 on a collision.
-    ``info["cost"]`` is 1.0 on a collision step, else 0.0.
+    ``info["cost"]`` is 1.0 on a collision step, else 0.0; ``info["clearance"]`` (and
+    ``info["distance"]``) is the closest pair's distance minus its collision radius.
 
     **Episode**: terminates on a collision (any pair at distance ≤ its R, i.e.
     ``system.target`` ≤ 0; ``info["collision_pair"]`` names it) or once both evaders have
@@ -83,6 +123,8 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    reset_options = {"state": 9, "goals": (2, 2)}
+    screen_size = (500, 500)
 
     progress_weight = 10.0
     arrival_bonus = 5.0
@@ -94,27 +136,24 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         dt: float = 0.02,
         max_time: float = 4.0,
         beta_schedule: Any = "random",
-        pursuer: str = "worst_case",
+        pursuer: str | Opponent | None = None,
         value_function: Any = None,
         goal_radius: float = 0.15,
     ):
-        if pursuer not in PURSUERS:
-            raise ValueError(f"unknown pursuer {pursuer!r}; expected one of {PURSUERS}")
-        self.system = get_system("three_vehicle")
-        self.dt = float(dt)
-        self.max_time = float(max_time)
-        self.pursuer_mode = pursuer
+        self._setup(get_system("three_vehicle"), render_mode, dt, max_time)
         self.value_function = value_function
-        self._queued_disturbance: np.ndarray | None = None
+        opponents = {
+            "pure_pursuit": ThreeVehiclePurePursuit,
+            "random": ThreeVehicleRandomPursuer,
+            "straight": ThreeVehicleStraightPursuer,
+        }
+        self.opponent = self._make_opponent(pursuer, value_function, opponents)
         self.goal_radius = float(goal_radius)
-        self.nominal_beta = np.asarray(self.system.nominal_params, dtype=np.float64)
-        self.schedule = make_schedule(beta_schedule, self.system.param_low, self.system.param_high, self.nominal_beta)
+        self.schedule = self._make_schedule(beta_schedule)
 
         self.state = np.zeros(9)
         self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]])
         self.arrived = np.zeros(2, dtype=bool)
-        self.beta = self.nominal_beta.copy()
-        self.time = 0.0
         self.pursuer_turn = 0.0
         self.bounced = np.zeros(3, dtype=bool)
 
@@ -124,18 +163,11 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         low = -high
         low[16:18] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-
-        self.render_mode = render_mode
-        self.screen_dim = 500
-        self.screen = None
-        self.clock = None
-        self.isopen = True
+        self.screen_dim = self.screen_size[0]
 
     # ----- simulation ---------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+    def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
         """Evaders on opposite sides, pursuer near the centre (all slightly randomised)."""
-        super().reset(seed=seed)
-        options = options or {}
         rng = self.np_random
         evader_low = np.array([-0.85, 0.55, -0.2])
         evader_high = np.array([-0.75, 0.65, 0.2])
@@ -144,34 +176,29 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         pursuer = rng.uniform([-0.3, -0.03, -math.pi], [0.3, 0.03, math.pi])
         state = np.concatenate([e1, e2, pursuer])
         self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]]) + rng.uniform(-0.05, 0.05, (2, 2))
-        if "state" in options:
-            state = np.asarray(options["state"], dtype=np.float64).reshape(9)
-        if "goals" in options:
-            self.goals = np.asarray(options["goals"], dtype=np.float64).reshape(2, 2).copy()
+        state = options.get("state", state)
+        self.goals = options.get("goals", self.goals)
         self.state = self.system.wrap_state(state)
         self.schedule.reset(rng, self.max_time)
+        # the pursuer's initial turn rate (held by the random pursuer), drawn whatever the opponent
         self.pursuer_turn = float(rng.uniform(-self.system.max_turn_rate, self.system.max_turn_rate))
+        self.opponent.reset(self, rng)
         self.arrived = np.zeros(2, dtype=bool)
         self.bounced = np.zeros(3, dtype=bool)
-        self.time = 0.0
         self.beta = self.schedule(0.0)
         self._update_arrivals()
-        events = self._events()
-        if self.render_mode == "human":
-            self.render()
-        return self._get_obs(), self._get_info(events)
+        return self._get_obs(), self._get_info(self._events())
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """One Euler step of all three cars; then β(t + dt), collisions, goals and reward."""
-        control = self.system.control_set.project(
-            np.asarray(action, dtype=np.float64).reshape(2), self.state, self.beta
-        )
-        disturbance = self.system.disturbance_set.project(self._pursuer_action(), self.state, self.beta)
+        control = self.system.control_set.project(action, self.state, self.beta)
+        raw = np.asarray(self.opponent.act(self), dtype=np.float64).reshape(1)
+        disturbance = self.system.disturbance_set.project(raw, self.state, self.beta)
         self.pursuer_turn = float(disturbance[0])
         previous_distances = self._goal_distances()
         rate = self.system.dynamics(self.state, control, disturbance, self.beta)
         self.state, self.bounced = reflect_at_walls(self.system.wrap_state(self.state + self.dt * rate))
-        self.time += self.dt
+        self.steps += 1
         self.beta = self.schedule(self.time)
 
         was_arrived = self.arrived.copy()
@@ -183,40 +210,8 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         if events["collision"]:
             reward -= self.collision_penalty
         terminated = bool(events["collision"] or events["goal_reached"])
-        truncated = bool(not terminated and self.time >= self.max_time - 1e-9)
-        if self.render_mode == "human":
-            self.render()
+        truncated = bool(not terminated and self.out_of_time)
         return self._get_obs(), reward, terminated, truncated, self._get_info(events)
-
-    def _pursuer_action(self) -> np.ndarray:
-        """The pursuer's raw turn rate (saturated by the caller), shape (1,)."""
-        queued, self._queued_disturbance = self._queued_disturbance, None
-        if self.pursuer_mode == "worst_case" and queued is not None:
-            return queued
-        if self.pursuer_mode == "worst_case" and self.value_function is not None:
-            return self.value_function.optimal_disturbance(
-                self.safety_state()[None], self.beta[None], clamp_params=True
-            )[0]
-        if self.pursuer_mode in ("worst_case", "pure_pursuit"):
-            evaders = self.state[[0, 1, 3, 4]].reshape(2, 2)
-            offsets = evaders - self.state[6:8]
-            nearer = offsets[np.argmin(np.hypot(offsets[:, 0], offsets[:, 1]))]
-            error = wrap_angle(math.atan2(nearer[1], nearer[0]) - self.state[8])
-            return np.array([PURSUIT_GAIN * error])
-        if self.pursuer_mode == "random":
-            if self.np_random.uniform() < self.dt / 0.5:
-                limit = self.system.max_turn_rate
-                self.pursuer_turn = float(self.np_random.uniform(-limit, limit))
-            return np.array([self.pursuer_turn])
-        return np.zeros(1)
-
-    def queue_disturbance(self, disturbance: np.ndarray) -> None:
-        """Hand the worst-case pursuer its next turn rate, computed outside in one batch for many envs.
-
-        Batched rollouts query the value function once for all envs instead of once per env;
-        the value must be what the env would compute itself (d* at the true β). Used once.
-        """
-        self._queued_disturbance = np.asarray(disturbance, dtype=np.float64).reshape(1)
 
     def _goal_distances(self) -> np.ndarray:
         evaders = self.state[[0, 1, 3, 4]].reshape(2, 2)
@@ -253,6 +248,7 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
             "distances": distances,
             # the closest pair's clearance, distance − R (≤ 0: a collision), for the evaluation tables
             "distance": float(np.min(distances - radii)),
+            "clearance": float(np.min(distances - radii)),
             "wall_bounce": bool(np.any(self.bounced)),
             "pursuer_turn_rate": self.pursuer_turn,
             "state": self.safety_state(),
@@ -269,13 +265,8 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
         return self.nominal_beta.copy()
 
     # ----- rendering ----------------------------------------------------------------------
-    def render(self) -> np.ndarray | None:
+    def _draw(self, pygame: Any, gfxdraw: Any) -> Any:
         """Top view: evaders (blue, green) with their pursuer radius, pursuer (red), goals."""
-        if self.render_mode is None:
-            warn_no_render_mode(self)
-            return None
-        pygame, gfxdraw = import_pygame()
-        ensure_screen(self, self.screen_dim, self.screen_dim, always_init_display=True)
 
         bound = 1.1 * ARENA
         scale = self.screen_dim / (2 * bound)
@@ -303,8 +294,37 @@ class ParamThreeVehicleEnv(gym.Env, SafetyInterfaceMixin):
             gfxdraw.filled_polygon(surf, points, colors[car])
             gfxdraw.aapolygon(surf, points, colors[car])
 
-        return present(self, surf)
+        return surf
 
-    def close(self) -> None:
-        if close_screen(self):
-            self.isopen = False
+
+def three_vehicle_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+    """Each evader turns towards its goal (gain 2, saturated), batched over env cores."""
+    states = np.stack([core.state for core in cores])
+    goals = np.stack([core.goals for core in cores])  # (N, 2, 2)
+    limit = cores[0].system.max_turn_rate
+    actions = []
+    for car in range(2):
+        offset = goals[:, car] - states[:, 3 * car : 3 * car + 2]
+        desired = np.arctan2(offset[:, 1], offset[:, 0])
+        actions.append(np.clip(2.0 * wrap_angle(desired - states[:, 3 * car + 2]), -limit, limit))
+    return np.stack(actions, axis=1).astype(np.float32)
+
+
+SCENARIO = register_scenario(
+    ScenarioSpec(
+        name="three_vehicle",
+        system=ThreeVehicle,
+        env_id="ParamThreeVehicle-v0",
+        entry_point="safe_envs.envs.three_vehicle:ParamThreeVehicleEnv",
+        task_policy=three_vehicle_task_policy,
+        failure_key="collision",
+        success_key="goal_reached",
+        worst_case_opponent=True,
+        eval_env_kwargs={"pursuer": "worst_case"},
+        # sized to a 2-core CPU (about 85 min on one core)
+        train_defaults={"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
+        demo="filters.demos.three_vehicle:run_demo",
+        demo_figure="figures/three_vehicle_slices.png",
+        description="two evaders drive to their goals past a pursuer; β sets the three collision radii",
+    )
+)

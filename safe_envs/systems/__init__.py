@@ -1,4 +1,7 @@
-"""System descriptions shared by the environments, the trainer, the filter and the grid solver."""
+"""System descriptions shared by the environments, the trainer, the filter and the grid solver.
+
+A scenario's system is found by name through the scenario registry: ``safe_envs.get_system``.
+"""
 
 from __future__ import annotations
 
@@ -9,21 +12,7 @@ from safe_envs.systems.rocket_landing import RocketLanding
 from safe_envs.systems.sets import Ball, Box, HeadingArc, InputSet, wrap_angle
 from safe_envs.systems.three_vehicle import ThreeVehicle
 
-SYSTEMS: dict[str, type[ControlAffineSystem]] = {
-    cls.name: cls for cls in (Air3D, RocketLanding, HumanFRT, ThreeVehicle)
-}
-
-
-def get_system(name: str) -> ControlAffineSystem:
-    """The description of a scenario by name (``air3d``, ``rocket_landing``, ``human_robot``, ``three_vehicle``)."""
-    try:
-        return SYSTEMS[name]()
-    except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; expected one of {sorted(SYSTEMS)}") from None
-
-
 __all__ = [
-    "SYSTEMS",
     "Air3D",
     "Ball",
     "Box",
@@ -33,6 +22,5 @@ __all__ = [
     "InputSet",
     "RocketLanding",
     "ThreeVehicle",
-    "get_system",
     "wrap_angle",
 ]

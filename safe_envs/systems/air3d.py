@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from array_api_compat import array_namespace
 
@@ -10,6 +11,7 @@ from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
 from safe_envs.systems.sets import Box
 
 
+@dataclass(eq=False)
 class Air3D(ControlAffineSystem):
     """Relative Dubins game. State: pursuer position (x1, x2) in the evader's frame, relative heading x3.
 
@@ -29,13 +31,13 @@ class Air3D(ControlAffineSystem):
     horizon = 1.0
     problem = "avoid"
 
-    evader_speed = 0.75
-    pursuer_speed = 0.75
-    base_turn_rate = 4.0
-    pursuer_turn_rate = 3.0
-    collision_radius = 0.25
+    evader_speed: float = 0.75
+    pursuer_speed: float = 0.75
+    base_turn_rate: float = 4.0
+    pursuer_turn_rate: float = 3.0
+    collision_radius: float = 0.25
 
-    def __init__(self) -> None:
+    def __post_init__(self) -> None:
         self.control_set = Box(
             low=lambda state, params: -self.evader_turn_bound(params)[..., None],
             high=lambda state, params: self.evader_turn_bound(params)[..., None],
@@ -46,7 +48,7 @@ class Air3D(ControlAffineSystem):
         )
 
     def evader_turn_bound(self, params: Array) -> Array:
-        """ω̄_e(β) = 4 + β."""
+        """ω̄_e(β) = base_turn_rate + β (4 + β)."""
         return self.base_turn_rate + params[..., 0]
 
     def drift(self, state: Array, params: Array) -> Array:
@@ -74,12 +76,3 @@ class Air3D(ControlAffineSystem):
     def target(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
         return xp.sqrt(state[..., 0] ** 2 + state[..., 1] ** 2) - self.collision_radius
-
-    def constants(self) -> dict:
-        return {
-            "evader_speed": self.evader_speed,
-            "pursuer_speed": self.pursuer_speed,
-            "evader_turn_bound": "4 + beta",
-            "pursuer_turn_rate": self.pursuer_turn_rate,
-            "collision_radius": self.collision_radius,
-        }

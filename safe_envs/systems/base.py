@@ -14,6 +14,7 @@ Sign conventions (time-to-go τ, V(x, 0; β) = l(x; β)):
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from typing import Any, Literal
 
@@ -35,8 +36,23 @@ def constant_bound(value: float, dim: int = 1):
     return bound
 
 
+def _json_ready(value: Any) -> Any:
+    """Tuples become lists and numpy scalars plain numbers, as a JSON round trip would give them."""
+    if isinstance(value, (tuple, list)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
 class ControlAffineSystem(ABC):
-    """Base class: subclasses give names, bounds, f0, G, D, the input sets and l."""
+    """Base class: subclasses give names, bounds, f0, G, D, the input sets and l.
+
+    A subclass is a dataclass whose fields are its physical constants (speeds, input bounds,
+    radii): they are data, serialised whole into a model's metadata by :meth:`constants`, and a
+    model trained with other constants is refused on loading. Names, bounds, horizon and problem
+    stay class attributes; the input sets are built from the constants in ``__post_init__``.
+    """
 
     name: str
     state_names: tuple[str, ...]
@@ -70,8 +86,14 @@ class ControlAffineSystem(ABC):
         """l(x; β), shape (...,); ≤ 0 on the target (unsafe or goal) set."""
 
     def constants(self) -> dict[str, Any]:
-        """Physical constants, stored in a model's metadata."""
-        return {}
+        """Every physical constant (the dataclass fields), JSON-ready; stored in a model's metadata."""
+        if not dataclasses.is_dataclass(self):
+            return {}
+        return {
+            f.name: _json_ready(getattr(self, f.name))
+            for f in dataclasses.fields(self)
+            if f.metadata.get("constant", True)
+        }
 
     # ----- derived, generic ---------------------------------------------------------------
     @property

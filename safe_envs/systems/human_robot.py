@@ -13,6 +13,8 @@ reach. V(p, τ; p_H, b) ≤ 0: starting at p_H, the human can be at p within tim
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from array_api_compat import array_namespace
@@ -33,8 +35,14 @@ def von_mises_density(offset: np.ndarray, concentration: float) -> np.ndarray:
     return np.exp(concentration * np.cos(offset)) / (2 * math.pi * np.i0(concentration))
 
 
-def _arc_half_width_table(points: int = 257) -> tuple[np.ndarray, np.ndarray]:
-    """Half-width w(b) of the central interval holding PREDICTION_MASS of the belief mixture."""
+@lru_cache(maxsize=16)
+def arc_half_width_table(
+    confidence_low: float = CONFIDENCE_LOW,
+    confidence_high: float = CONFIDENCE_HIGH,
+    prediction_mass: float = PREDICTION_MASS,
+    points: int = 257,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(beliefs, w(b)): half-width of the central interval holding ``prediction_mass`` of the mixture."""
     offsets = np.linspace(0.0, math.pi, 20001)
     step = offsets[1] - offsets[0]
 
@@ -43,38 +51,43 @@ def _arc_half_width_table(points: int = 257) -> tuple[np.ndarray, np.ndarray]:
         # mass in [−w, w] = 2 ∫_0^w density (trapezoid rule, cumulative)
         return 2 * np.concatenate([[0.0], np.cumsum((density[1:] + density[:-1]) * step / 2)])
 
-    low, high = central_mass(CONFIDENCE_LOW), central_mass(CONFIDENCE_HIGH)
+    low, high = central_mass(confidence_low), central_mass(confidence_high)
     beliefs = np.linspace(0.0, 1.0, points)
     mixture = beliefs[:, None] * high[None, :] + (1 - beliefs[:, None]) * low[None, :]
-    widths = np.array([np.interp(PREDICTION_MASS, row, offsets) for row in mixture])
+    widths = np.array([np.interp(prediction_mass, row, offsets) for row in mixture])
     return beliefs, widths
 
 
-_BELIEFS, _HALF_WIDTHS = _arc_half_width_table()
-
-
-def arc_half_width(belief: Array) -> Array:
+def arc_half_width(belief: Array, table: tuple[np.ndarray, np.ndarray] | None = None) -> Array:
     """w(b): half-width (rad) of the human's predicted heading interval, piecewise linear in b."""
+    beliefs, widths = arc_half_width_table() if table is None else table
     xp = array_namespace(belief)
-    table = xp.asarray(_HALF_WIDTHS, dtype=belief.dtype)
-    position = xp.clip(belief, 0.0, 1.0) * (len(_BELIEFS) - 1)
-    index = xp.astype(xp.clip(xp.floor(position), 0, len(_BELIEFS) - 2), xp.int32)
+    values = xp.asarray(widths, dtype=belief.dtype)
+    position = xp.clip(belief, 0.0, 1.0) * (len(beliefs) - 1)
+    index = xp.astype(xp.clip(xp.floor(position), 0, len(beliefs) - 2), xp.int32)
     fraction = position - xp.astype(index, belief.dtype)
     flat_index = xp.reshape(index, (-1,))
-    left = xp.reshape(xp.take(table, flat_index, axis=0), index.shape)
-    right = xp.reshape(xp.take(table, flat_index + 1, axis=0), index.shape)
+    left = xp.reshape(xp.take(values, flat_index, axis=0), index.shape)
+    right = xp.reshape(xp.take(values, flat_index + 1, axis=0), index.shape)
     return left + fraction * (right - left)
 
 
-def update_belief(belief: float, observed_heading: float, goal_heading: float) -> float:
+def update_belief(
+    belief: float,
+    observed_heading: float,
+    goal_heading: float,
+    confidence_low: float = CONFIDENCE_LOW,
+    confidence_high: float = CONFIDENCE_HIGH,
+) -> float:
     """One Bayesian update of b = P(κ_high) from an observed human heading."""
     offset = observed_heading - goal_heading
-    like_high = von_mises_density(np.asarray(offset), CONFIDENCE_HIGH)
-    like_low = von_mises_density(np.asarray(offset), CONFIDENCE_LOW)
+    like_high = von_mises_density(np.asarray(offset), confidence_high)
+    like_low = von_mises_density(np.asarray(offset), confidence_low)
     evidence = belief * like_high + (1 - belief) * like_low
     return float(belief * like_high / evidence)
 
 
+@dataclass(eq=False)
 class HumanFRT(ControlAffineSystem):
     """State (p_x, p_y): a point the human may reach. Params (h_x, h_y, b): human position, belief."""
 
@@ -88,16 +101,25 @@ class HumanFRT(ControlAffineSystem):
     horizon = 1.5
     problem = "reach"
 
-    speed = HUMAN_SPEED
-    goal = HUMAN_GOAL
-    initial_radius = INITIAL_RADIUS
+    speed: float = HUMAN_SPEED
+    goal: tuple[float, float] = HUMAN_GOAL
+    initial_radius: float = INITIAL_RADIUS
+    confidence_low: float = CONFIDENCE_LOW
+    confidence_high: float = CONFIDENCE_HIGH
+    prediction_mass: float = PREDICTION_MASS
 
-    def __init__(self) -> None:
+    def __post_init__(self) -> None:
+        self.goal = tuple(float(v) for v in self.goal)
+        self.arc_table = arc_half_width_table(self.confidence_low, self.confidence_high, self.prediction_mass)
         self.control_set = HeadingArc(
             speed=self.speed,
             center_heading=lambda state, params: self.goal_heading(state),
-            half_width=lambda state, params: arc_half_width(params[..., 2]),
+            half_width=lambda state, params: arc_half_width(params[..., 2], self.arc_table),
         )
+
+    def update_belief(self, belief: float, observed_heading: float, goal_heading: float) -> float:
+        """One Bayesian update of b = P(κ_high) under this system's two hypotheses."""
+        return update_belief(belief, observed_heading, goal_heading, self.confidence_low, self.confidence_high)
 
     def goal_heading(self, position: Array) -> Array:
         """Heading from a position to the human's goal."""
@@ -121,13 +143,3 @@ class HumanFRT(ControlAffineSystem):
         xp = array_namespace(state)
         distance = xp.sqrt((state[..., 0] - params[..., 0]) ** 2 + (state[..., 1] - params[..., 1]) ** 2)
         return distance - self.initial_radius
-
-    def constants(self) -> dict:
-        return {
-            "human_speed": self.speed,
-            "human_goal": list(self.goal),
-            "confidence_hypotheses": [CONFIDENCE_LOW, CONFIDENCE_HIGH],
-            "prediction_mass": PREDICTION_MASS,
-            "initial_radius": self.initial_radius,
-            "arc_half_width_at_belief_0_and_1": [float(_HALF_WIDTHS[0]), float(_HALF_WIDTHS[-1])],
-        }

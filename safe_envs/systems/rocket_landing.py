@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from array_api_compat import array_namespace
 
@@ -10,6 +11,7 @@ from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
 from safe_envs.systems.sets import Ball
 
 
+@dataclass(eq=False)
 class RocketLanding(ControlAffineSystem):
     """Planar rocket as a rod. State (y, z, θ, ẏ, ż, θ̇); thrust (u1, u2) in a disk of radius 250.
 
@@ -36,15 +38,15 @@ class RocketLanding(ControlAffineSystem):
     horizon = 1.0
     problem = "reach"
 
-    gravity = 9.81
-    alpha = 0.3
-    max_thrust = 250.0
-    pad_half_width = 20.0
-    pad_height = 20.0
-    outside_scale = 1.0 / 150.0
-    inside_scale = 1.0 / 10.0
+    gravity: float = 9.81
+    alpha: float = 0.3
+    max_thrust: float = 250.0
+    pad_half_width: float = 20.0
+    pad_height: float = 20.0
+    outside_scale: float = 1.0 / 150.0
+    inside_scale: float = 1.0 / 10.0
 
-    def __init__(self) -> None:
+    def __post_init__(self) -> None:
         self.control_set = Ball(radius=constant_bound(self.max_thrust), dim=2)
 
     def drift(self, state: Array, params: Array) -> Array:
@@ -70,14 +72,3 @@ class RocketLanding(ControlAffineSystem):
         xp = array_namespace(state)
         raw = xp.maximum(xp.abs(state[..., 0] - params[..., 0]) - self.pad_half_width, state[..., 1] - self.pad_height)
         return xp.where(raw > 0, raw * self.outside_scale, raw * self.inside_scale)
-
-    def constants(self) -> dict:
-        return {
-            "gravity": self.gravity,
-            "alpha": self.alpha,
-            "max_thrust": self.max_thrust,
-            "pad_half_width": self.pad_half_width,
-            "pad_height": self.pad_height,
-            "target_scale_outside": self.outside_scale,
-            "target_scale_inside": self.inside_scale,
-        }

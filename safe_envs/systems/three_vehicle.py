@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from array_api_compat import array_namespace
 
@@ -10,6 +11,7 @@ from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
 from safe_envs.systems.sets import Box
 
 
+@dataclass(eq=False)
 class ThreeVehicle(ControlAffineSystem):
     """State (x_e1, y_e1, θ_e1, x_e2, y_e2, θ_e2, x_p, y_p, θ_p): absolute poses.
 
@@ -30,12 +32,12 @@ class ThreeVehicle(ControlAffineSystem):
     horizon = 1.0
     problem = "avoid"
 
-    speed = 0.6
-    max_turn_rate = 1.1
-    radius_slope = 0.1875
-    radius_offset = 0.3125
+    speed: float = 0.6
+    max_turn_rate: float = 1.1
+    radius_slope: float = 0.1875
+    radius_offset: float = 0.3125
 
-    def __init__(self) -> None:
+    def __post_init__(self) -> None:
         self.control_set = Box(
             low=constant_bound(-self.max_turn_rate, 2), high=constant_bound(self.max_turn_rate, 2), dim=2
         )
@@ -85,10 +87,3 @@ class ThreeVehicle(ControlAffineSystem):
     def target(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
         return xp.min(self.pairwise_distances(state) - self.collision_radii(params), axis=-1)
-
-    def constants(self) -> dict:
-        return {
-            "speed": self.speed,
-            "max_turn_rate": self.max_turn_rate,
-            "collision_radius": "0.1875 * beta + 0.3125",
-        }

@@ -1,0 +1,103 @@
+"""One safety convention: which side of V is safe, by how much, at which τ, for a model and an env.
+
+Every tool that turns a value into a verdict asks :func:`safety_convention`: the filter (when to
+override), the RL statistics and the evaluation (whether an episode started safe) and
+``filters.verify`` (which samples the model accepts). The rules:
+
+- the *margin* is ``sign · (V − offset)``; the safe side is ``margin > threshold``;
+- ``sign`` is +1 where the tube {V ≤ 0} is unsafe (avoid problems, and an env that keeps out of
+  a reach tube such as the human's FRT) and −1 where the tube is the goal (reach problems);
+- ``offset`` is the env's ``safety_offset`` (e.g. a collision radius added to an FRT);
+- ``threshold`` is the model's certified level where its certificate covers this use, else a
+  small margin, plus the env's ``reaction_margin``; an explicit threshold replaces all of it;
+- V is queried at the env's ``safety_horizon`` (None: the model's horizon).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+DEFAULT_MARGIN = 1e-3
+
+
+def default_threshold(value_function: Any, tube_is_unsafe: bool | None = None) -> float:
+    """The certified level where the model has one that covers this use (as a margin), else a small margin.
+
+    A certificate bounds the errors of the verdict the model's problem makes: "safe" for an avoid
+    problem, "reachable" for a reach problem. It covers a filter that keeps out of an avoid tube
+    or inside a reach tube, not one that keeps out of a reach tube (the human's FRT).
+    """
+    level = value_function.certified_level
+    unsafe = (value_function.problem == "avoid") if tube_is_unsafe is None else tube_is_unsafe
+    if level is None:
+        return DEFAULT_MARGIN
+    if value_function.problem == "avoid" and unsafe:
+        return float(level)
+    if value_function.problem == "reach" and not unsafe:
+        return -float(level)
+    return DEFAULT_MARGIN
+
+
+@dataclass(frozen=True)
+class SafetyConvention:
+    """How V becomes a verdict for one (model, env) pair; see the module docstring."""
+
+    sign: float
+    threshold: float
+    offset: float = 0.0
+
+    @property
+    def tube_is_unsafe(self) -> bool:
+        return self.sign > 0
+
+    @staticmethod
+    def horizon(core: Any) -> float | None:
+        """The time-to-go at which the env asks for V now (None: the model's horizon)."""
+        return None if core is None else getattr(core, "safety_horizon", None)
+
+    def margins(self, values: np.ndarray) -> np.ndarray:
+        """sign · (V − offset): positive on the safe side of the tube."""
+        return self.sign * (np.asarray(values, dtype=np.float64) - self.offset)
+
+    def is_safe(self, margins: np.ndarray) -> np.ndarray:
+        """Whether each margin lies beyond the threshold."""
+        return np.asarray(margins) > self.threshold
+
+    def query(
+        self, value_function: Any, cores: Sequence[Any], params: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(V − offset, margin) at the cores' current states, one network query (β: the true one by default)."""
+        states = np.stack([core.safety_state() for core in cores])
+        if params is None:
+            params = np.stack([np.asarray(core.beta, dtype=np.float64) for core in cores])
+        raw = value_function.value(states, params, horizon=self.horizon(cores[0]), clamp_params=True)
+        return raw - self.offset, self.margins(raw)
+
+
+def safety_convention(value_function: Any, core: Any = None, threshold: float | None = None) -> SafetyConvention:
+    """The convention for ``value_function`` used on the env core ``core`` (None: the model alone)."""
+    unsafe = None if core is None else getattr(core, "tube_is_unsafe", None)
+    unsafe = (value_function.problem == "avoid") if unsafe is None else bool(unsafe)
+    offset = 0.0 if core is None else float(getattr(core, "safety_offset", 0.0))
+    if threshold is None:
+        reaction = 0.0 if core is None else float(getattr(core, "reaction_margin", 0.0))
+        threshold = default_threshold(value_function, unsafe) + reaction
+    else:
+        threshold = check_threshold(threshold)
+    return SafetyConvention(sign=1.0 if unsafe else -1.0, threshold=float(threshold), offset=offset)
+
+
+def check_threshold(threshold: Any) -> float:
+    """A threshold must be a finite number: NaN would silently switch a filter off."""
+    try:
+        value = float(threshold)
+    except (TypeError, ValueError):
+        raise TypeError(f"threshold must be a number, got {threshold!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"threshold must be finite, got {threshold!r} (NaN or inf would disable the filter)")
+    return value

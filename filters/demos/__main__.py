@@ -1,0 +1,34 @@
+"""``python -m filters.demos SCENARIO``: run a registered scenario's demo with its shipped model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import safe_envs  # noqa: F401  (registers the scenarios)
+from filters.demos import __doc__ as DEMOS_DOC
+from filters.value_function import load_value_function
+from safe_envs.scenarios import get_scenario, scenario_names
+
+
+def main(argv: list[str] | None = None) -> None:
+    with_demo = [name for name in scenario_names() if get_scenario(name).demo is not None]
+    parser = argparse.ArgumentParser(
+        prog="python -m filters.demos", description=DEMOS_DOC, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("scenario", choices=with_demo)
+    parser.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    parser.add_argument("--out", default=None, help="figure to write (default: the scenario's)")
+    parser.add_argument("--seeds", type=int, default=40, help="human walks of the human_robot demo")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    spec = get_scenario(args.scenario)
+    vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
+    out = Path(args.out or spec.demo_figure or f"figures/{args.scenario}_demo.png")
+    spec.load_demo()(vf, out, seeds=args.seeds)
+    print(f"figure written to {out}")
+
+
+if __name__ == "__main__":
+    main()

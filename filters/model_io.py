@@ -1,0 +1,186 @@
+"""The model file format: a folder with ``model.safetensors`` and ``model.json``.
+
+The weights are safetensors (loaded without unpickling); the JSON names the scenario, the
+system description it was trained on (constants included), the network's shape, the training
+configuration, the code version, validation figures and, once certified, the certificate, and
+the SHA-256 of the weights. Writes are atomic (a temporary file and a rename), so a reader
+never sees half a file. This module depends on the network only, not on the trainer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+from filters.network import ValueNetwork
+from safe_envs.systems import ControlAffineSystem
+
+WEIGHTS_FILE = "model.safetensors"
+METADATA_FILE = "model.json"
+FORMAT_VERSION = 1
+
+
+def sha256_of(path: Path) -> str:
+    """The SHA-256 of a file, read in blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
+    """Write JSON through a temporary file and a rename, so readers never see half a file."""
+    partial = path.with_name(path.name + ".partial")
+    with open(partial, "w") as handle:
+        json.dump(payload, handle, indent=2, sort_keys=False)
+        handle.write("\n")
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(partial, path)
+
+
+def network_description(network: ValueNetwork) -> dict[str, Any]:
+    """The ``network`` entry of a model's JSON: enough to rebuild the network."""
+    return {
+        "type": "siren_exact_bc",
+        "input_dim": network.input_dim,
+        "hidden_width": network.hidden_width,
+        "hidden_layers": network.hidden_layers,
+        "omega0": network.omega0,
+        "value_scale": network.value_scale,
+        "formula": "V = l(x; beta) + (tau / T) * value_scale * NN(x, tau, beta)",
+    }
+
+
+def save_model(directory: str | Path, network: ValueNetwork, metadata: dict[str, Any]) -> Path:
+    """Write a model folder atomically: weights first, then the JSON that names their hash."""
+    from safetensors.torch import save_file
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    weights = directory / WEIGHTS_FILE
+    partial = weights.with_name(weights.name + ".partial")
+    tensors = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
+    save_file(tensors, str(partial), metadata={"scenario": network.system.name})
+    os.replace(partial, weights)
+    metadata = {"network": network_description(network), **metadata}
+    metadata["format_version"] = FORMAT_VERSION
+    metadata["weights_sha256"] = sha256_of(weights)
+    write_json_atomic(directory / METADATA_FILE, metadata)
+    return directory
+
+
+def update_metadata(directory: str | Path, **entries: Any) -> dict[str, Any]:
+    """Merge entries (e.g. validation metrics) into a model's JSON."""
+    path = Path(directory) / METADATA_FILE
+    metadata = json.loads(path.read_text())
+    metadata.update(entries)
+    write_json_atomic(path, metadata)
+    return metadata
+
+
+def read_metadata(directory: Path) -> dict[str, Any]:
+    """The model's JSON as a dict, or an error that names the file and what is wrong."""
+    meta_path, weights_path = directory / METADATA_FILE, directory / WEIGHTS_FILE
+    for path in (meta_path, weights_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"model file {path} is missing")
+    try:
+        metadata = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"model metadata {meta_path} is corrupt: {error}") from error
+    if not isinstance(metadata, dict):
+        raise ValueError(f"model metadata {meta_path} must hold a JSON object, got {type(metadata).__name__}")
+    return metadata
+
+
+def _field(entry: dict[str, Any], name: str, kind: type, where: Path, positive: bool = True) -> Any:
+    value = entry.get(name)
+    if kind is int:
+        good = isinstance(value, int) and not isinstance(value, bool) and (value >= 1 or not positive)
+    else:
+        good = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        good = good and (value > 0 or not positive)
+    if not good:
+        expected = "a positive integer" if kind is int else "a positive finite number"
+        raise ValueError(f"model metadata {where}: network.{name} must be {expected}, got {value!r}")
+    return value
+
+
+def check_system(metadata: dict[str, Any], system: ControlAffineSystem, directory: Path) -> None:
+    """Refuse a model trained on another description of the system, naming what differs."""
+    recorded = metadata.get("system")
+    if recorded is None:
+        return
+    if not isinstance(recorded, dict):
+        raise ValueError(f"model metadata {directory / METADATA_FILE}: 'system' must be an object")
+    current = json.loads(json.dumps(system.describe()))
+    recorded_constants, current_constants = recorded.get("constants", {}), current["constants"]
+    for name in sorted(set(recorded_constants) | set(current_constants)):
+        if recorded_constants.get(name) != current_constants.get(name):
+            raise ValueError(
+                f"model in {directory} was trained with {system.name} constant {name}="
+                f"{recorded_constants.get(name)!r}, the code has {current_constants.get(name)!r}"
+            )
+    for key in sorted(set(recorded) | set(current)):
+        if recorded.get(key) != current.get(key):
+            raise ValueError(
+                f"model in {directory} was trained on a different description of {system.name!r}: "
+                f"{key} is {recorded.get(key)!r} there and {current.get(key)!r} in the code"
+            )
+
+
+def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffineSystem) -> ValueNetwork:
+    """The network the JSON describes, with its weights (checked against the recorded hash)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    meta_path, weights_path = directory / METADATA_FILE, directory / WEIGHTS_FILE
+    expected_hash = metadata.get("weights_sha256")
+    if expected_hash is None:
+        warnings.warn(
+            f"model metadata {meta_path} records no weights_sha256: the weights cannot be checked for corruption",
+            stacklevel=3,
+        )
+    elif sha256_of(weights_path) != expected_hash:
+        raise ValueError(f"weights {weights_path} do not match the hash in {meta_path}: corrupt or replaced file")
+    entry = metadata.get("network")
+    if not isinstance(entry, dict):
+        raise ValueError(f"model metadata {meta_path} has no 'network' object describing the network's shape")
+    network = ValueNetwork(
+        system,
+        hidden_width=_field(entry, "hidden_width", int, meta_path),
+        hidden_layers=_field(entry, "hidden_layers", int, meta_path),
+        omega0=float(_field(entry, "omega0", float, meta_path)),
+        value_scale=float(_field(entry, "value_scale", float, meta_path)),
+    )
+    try:
+        tensors = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise ValueError(f"weights {weights_path} are corrupt or unreadable: {error}") from error
+    try:
+        network.load_state_dict(tensors)
+    except RuntimeError as error:
+        raise ValueError(f"weights {weights_path} do not match the network in {meta_path}: {error}") from error
+    return network
+
+
+__all__ = [
+    "FORMAT_VERSION",
+    "METADATA_FILE",
+    "WEIGHTS_FILE",
+    "check_system",
+    "load_network",
+    "network_description",
+    "read_metadata",
+    "save_model",
+    "sha256_of",
+    "update_metadata",
+    "write_json_atomic",
+]

@@ -1,0 +1,77 @@
+"""The batched rollout engine: many episodes of one scenario in lockstep under one filter mode.
+
+Each step's filter decision for the whole batch is one network query, and so is the move of
+every worst-case opponent (``safe_envs.opponents.plan_opponents``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from filters.convention import safety_convention
+from filters.safety_filter import SafetyFilter
+from filters.statistics import EpisodeResult
+from filters.value_function import ValueFunction
+from safe_envs.opponents import plan_opponents
+from safe_envs.scenarios import ScenarioSpec
+
+MODES = ("none", "nominal", "adaptive")
+Policy = Callable[[list[Any], np.ndarray], np.ndarray]
+
+
+def run_batch(
+    spec: ScenarioSpec,
+    vf: ValueFunction,
+    mode: str,
+    seeds: list[int],
+    threshold: float | None,
+    policy: Policy | None = None,
+    env_overrides: dict[str, Any] | None = None,
+) -> list[EpisodeResult]:
+    """Run one batch of episodes in lockstep under ``mode`` (``policy``: the scenario's task policy by default).
+
+    ``started_safe`` marks the episodes whose start the model calls safe at the true β (the
+    convention of :mod:`filters.convention`, the same for every mode).
+    """
+    if mode not in MODES:
+        raise ValueError(f"unknown filter mode {mode!r}; expected one of {MODES}")
+    policy = policy or spec.task_policy
+    envs = [spec.make_env(vf, **(env_overrides or {})) for _ in seeds]
+    cores = [env.unwrapped for env in envs]
+    safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold)
+    safety.check_env(cores[0])
+    convention = safety_convention(vf, cores[0], threshold)
+    results = [EpisodeResult(seed, mode) for seed in seeds]
+    resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds, strict=True)]
+    observations = [obs for obs, _ in resets]
+    _, margins = convention.query(vf, cores)
+    for result, margin, (_, info) in zip(results, margins, resets, strict=True):
+        result.started_safe = bool(convention.is_safe(margin))
+        result.min_clearance = info.get("clearance", math.inf)
+    active = list(range(len(envs)))
+    while active:
+        live = [cores[i] for i in active]
+        actions = policy(live, np.stack([observations[i] for i in active]))
+        if mode != "none":
+            actions, details = safety.filter(live, actions)
+        plan_opponents(live)
+        still = []
+        for j, i in enumerate(active):
+            observations[i], reward, terminated, truncated, info = envs[i].step(actions[j])
+            result = results[i]
+            result.steps += 1
+            result.return_ += reward
+            result.filtered_steps += int(mode != "none" and details["filter_active"][j])
+            result.failure |= bool(info.get(spec.failure_key, False))
+            result.success |= bool(info.get(spec.success_key, False))
+            result.min_clearance = min(result.min_clearance, info.get("clearance", math.inf))
+            if not (terminated or truncated):
+                still.append(i)
+        active = still
+    for env in envs:
+        env.close()
+    return results

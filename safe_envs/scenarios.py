@@ -1,0 +1,152 @@
+"""The scenario registry: everything the library knows about a scenario, declared in one place.
+
+A scenario is a system description plus a Gymnasium environment that simulates it. Each
+scenario declares one :class:`ScenarioSpec` next to its own code (the bottom of its env file)
+and registers it with :func:`register_scenario`; Gymnasium's registration, the trainer's
+defaults, the evaluation's task policy and failure/success keys, the CLIs' choices, the demos
+and the parametrised tests all read it from here. A user registers a scenario of their own the
+same way, from outside the package::
+
+    register_scenario(ScenarioSpec(name="dubins_disc", system=DubinsDisc, env_id="DubinsDisc-v0",
+                                   entry_point=DubinsDiscEnv, task_policy=drive_to_goal,
+                                   failure_key="collision", success_key="goal_reached"))
+
+This module depends on the system base class only: the simulator side never imports the learner.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from safe_envs.systems.base import ControlAffineSystem
+
+#: A batched task policy: (env cores, observations (N, …)) → actions (N, a) in the env's units.
+TaskPolicy = Callable[[list[Any], np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """One scenario: its system, its env, its task, and how the tools treat it.
+
+    - ``system``: a callable returning the system description (usually its class).
+    - ``env_id`` / ``entry_point``: the Gymnasium id and the env class (or ``"module:Class"``).
+    - ``task_policy``: what the filter protects in evaluations and demos, batched over env cores.
+    - ``failure_key`` / ``success_key``: boolean ``info`` entries that mark a failed or a
+      successful episode.
+    - ``worst_case_opponent``: the env's default opponent plays the value function's worst-case
+      disturbance, so the tools pass the env a ``value_function``.
+    - ``eval_env_kwargs``: the env settings of the rollout evaluation and RL training.
+    - ``train_defaults``: :class:`filters.training.TrainConfig` fields of the default recipe.
+    - ``demo``: ``"module:function"`` (or a callable) of the scenario's demo, called as
+      ``demo(value_function, out_path, **options)``; ``demo_figure`` its default output.
+    """
+
+    name: str
+    system: Callable[[], ControlAffineSystem]
+    env_id: str
+    entry_point: Any
+    task_policy: TaskPolicy
+    failure_key: str = "collision"
+    success_key: str = "goal_reached"
+    worst_case_opponent: bool = False
+    eval_env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    train_defaults: Mapping[str, Any] = field(default_factory=dict)
+    demo: str | Callable[..., Any] | None = None
+    demo_figure: str | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise ValueError(f"scenario name must be a Python identifier, got {self.name!r}")
+        if not callable(self.system):
+            raise TypeError(f"scenario {self.name!r}: system must be a class or factory, got {self.system!r}")
+        if not callable(self.task_policy):
+            raise TypeError(f"scenario {self.name!r}: task_policy must be callable, got {self.task_policy!r}")
+        object.__setattr__(self, "eval_env_kwargs", MappingProxyType(dict(self.eval_env_kwargs)))
+        object.__setattr__(self, "train_defaults", MappingProxyType(dict(self.train_defaults)))
+
+    def make_system(self) -> ControlAffineSystem:
+        """A fresh system description; its ``name`` must be the scenario's."""
+        system = self.system()
+        if not isinstance(system, ControlAffineSystem):
+            raise TypeError(f"scenario {self.name!r}: system() gave {type(system).__name__}, not a ControlAffineSystem")
+        if system.name != self.name:
+            raise ValueError(f"scenario {self.name!r}: its system is named {system.name!r}")
+        return system
+
+    def env_kwargs(self, value_function: Any = None, **overrides: Any) -> dict[str, Any]:
+        """The evaluation's env kwargs, with the value function where the opponent needs it."""
+        kwargs = {**self.eval_env_kwargs, **overrides}
+        if self.worst_case_opponent and value_function is not None:
+            kwargs.setdefault("value_function", value_function)
+        return kwargs
+
+    def make_env(self, value_function: Any = None, **overrides: Any) -> gym.Env:
+        """``gym.make`` of the scenario's env with the evaluation's settings."""
+        return gym.make(self.env_id, **self.env_kwargs(value_function, **overrides))
+
+    def load_demo(self) -> Callable[..., Any]:
+        """The demo function, imported on first use (the demos live with the learner)."""
+        if self.demo is None:
+            raise ValueError(f"scenario {self.name!r} has no demo")
+        if callable(self.demo):
+            return self.demo
+        module_name, _, attribute = self.demo.partition(":")
+        import importlib
+
+        return getattr(importlib.import_module(module_name), attribute)
+
+
+_REGISTRY: dict[str, ScenarioSpec] = {}
+
+
+def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioSpec:
+    """Add a scenario (and its Gymnasium id) to the registry; returns the spec.
+
+    Re-registering a name is an error unless ``replace=True`` (e.g. a user's variant).
+    """
+    if not isinstance(spec, ScenarioSpec):
+        raise TypeError(f"register_scenario expects a ScenarioSpec, got {type(spec).__name__}")
+    if spec.name in _REGISTRY and not replace:
+        raise ValueError(f"scenario {spec.name!r} is already registered; pass replace=True to replace it")
+    spec.make_system()  # fail now, not at the first query, if the system does not fit
+    _REGISTRY[spec.name] = spec
+    if replace or spec.env_id not in gym.registry:
+        gym.register(id=spec.env_id, entry_point=spec.entry_point)
+    return spec
+
+
+def unregister_scenario(name: str) -> None:
+    """Remove a scenario and its Gymnasium id (for tests and plugins)."""
+    spec = get_scenario(name)
+    del _REGISTRY[name]
+    gym.registry.pop(spec.env_id, None)
+
+
+def get_scenario(name: str) -> ScenarioSpec:
+    """The registered spec of a scenario; a ValueError names the known ones otherwise."""
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown scenario {name!r}; expected one of {scenario_names()}") from None
+
+
+def scenario_names() -> list[str]:
+    """The registered scenario names, sorted (the CLIs' choices)."""
+    return sorted(_REGISTRY)
+
+
+def is_scenario(name: Any) -> bool:
+    """Whether ``name`` is a registered scenario name."""
+    return isinstance(name, str) and name in _REGISTRY
+
+
+def get_system(name: str) -> ControlAffineSystem:
+    """A fresh description of a registered scenario's system."""
+    return get_scenario(name).make_system()
