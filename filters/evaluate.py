@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from filters.agents import agent_policy
+from filters.cli import add_plugin_argument, load_plugins
 from filters.convention import check_threshold
 from filters.reporting import format_summary, write_outputs
 from filters.rollouts import MODES, Policy, run_batch
@@ -72,7 +73,9 @@ def evaluate(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    load_plugins(argv)
     parser.add_argument("--scenario", default="air3d", choices=scenario_names())
+    add_plugin_argument(parser)
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     parser.add_argument("--seed", type=int, default=0)

@@ -37,6 +37,7 @@ from filters.agents import (
     load_agent,
     rescale_from_unit_box,
 )
+from filters.cli import add_plugin_argument, load_plugins
 from filters.convention import check_threshold, safety_convention
 from filters.safety_filter import SafetyFilterWrapper
 from filters.value_function import ValueFunction, load_value_function
@@ -279,9 +280,11 @@ def train(
     return summary
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    load_plugins(argv)
     parser.add_argument("--scenario", default="air3d", choices=scenario_names())
+    add_plugin_argument(parser)
     parser.add_argument("--algo", default="ppo", choices=ALGORITHMS)
     parser.add_argument("--filter", default="adaptive", choices=FILTER_MODES)
     parser.add_argument("--timesteps", type=int, default=100_000)
@@ -292,7 +295,7 @@ def main() -> None:
     parser.add_argument("--model", default=None, help="value-function folder (default: the shipped model)")
     parser.add_argument("--threshold", type=float, default=None, help="filter threshold (default: the model's)")
     parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.timesteps < 1:
         parser.error(f"--timesteps must be at least 1, got {args.timesteps}")
     if args.n_envs < 1:

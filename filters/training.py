@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from filters.cli import add_plugin_argument, load_plugins
 from filters.model_io import METADATA_FILE, network_description, save_model
 from filters.network import ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system, scenario_names
@@ -485,7 +486,9 @@ def main(argv: list[str] | None = None) -> int:
             "--no-progress, --run-dir, --out and --overwrite may differ from the checkpoint's."
         ),
     )
+    load_plugins(argv)
     parser.add_argument("scenario", choices=scenario_names())
+    add_plugin_argument(parser)
     parser.add_argument("--config", help="JSON file of TrainConfig fields")
     parser.add_argument("--steps", type=int)
     parser.add_argument("--batch-size", type=int)

@@ -26,10 +26,33 @@ from filters.model_io import (
     write_json_atomic,
 )
 from filters.network import ValueNetwork
+from filters.numpy_network import NumpyValueNetwork
 from safe_envs.scenarios import get_system, is_scenario, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "trained_models"
+#: batches up to this size go through the torch-free numpy copy of the network (measured with
+#: ``benchmarks/small_batch_cost.py``: faster than torch up to N ≈ 32, idle and with a core busy)
+SMALL_BATCH = 32
+#: larger batches are evaluated in chunks of this size, so memory stays bounded whatever N is
+CHUNK = 65_536
+FLOAT32_LIMIT = 3.0e38
+
+
+def _float_array(name: str, values: Any) -> np.ndarray:
+    """``values`` as a float64 array, or an error that names the argument."""
+    if isinstance(values, (str, bytes)):
+        raise TypeError(f"{name} must be numeric, got a string")
+    try:
+        array = np.asarray(values)
+    except ValueError:
+        raise ValueError(f"{name} must be a rectangular array (a ragged list was given)") from None
+    if np.iscomplexobj(array):
+        raise TypeError(f"{name} must be real, got complex values")
+    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
+        raise TypeError(f"{name} must be numeric, got an array of {array.dtype}")
+    return array.astype(np.float64, copy=False)
+
 
 __all__ = [
     "METADATA_FILE",
@@ -66,13 +89,19 @@ class ValueFunction:
         device: str | torch.device = "cpu",
         directory: Path | None = None,
     ):
+        try:
+            self.device = torch.device(device)
+        except (RuntimeError, TypeError):
+            raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda', got {device!r}") from None
         self.directory = directory
-        self.network = network.to(device).eval()
+        self.network = network.to(self.device).eval()
         for parameter in self.network.parameters():
             parameter.requires_grad_(False)
         self.system: ControlAffineSystem = network.system
         self.metadata = metadata
-        self.device = torch.device(device)
+        # the torch-free copy for small batches, built now: building it later in a forked worker
+        # would touch torch's thread pool there
+        self.small_network = NumpyValueNetwork.from_network(self.network) if self.device.type == "cpu" else None
 
     # ----- description ------------------------------------------------------------------
     @property
@@ -114,12 +143,13 @@ class ValueFunction:
     # ----- input checks -----------------------------------------------------------------
     def _prepare(
         self, states: Any, params: Any, horizon: float | None, clamp_params: bool
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        states = np.asarray(states, dtype=np.float64)
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """Checked float64 (wrapped states (N, n), τ, params (N, p))."""
+        states = _float_array("states", states)
         n, p = self.system.state_dim, self.system.param_dim
         if states.ndim != 2 or states.shape[1] != n:
             raise ValueError(f"states must have shape (N, {n}) ({', '.join(self.state_names)}), got {states.shape}")
-        params = np.asarray(params, dtype=np.float64)
+        params = _float_array("params", params)
         if params.ndim == 1:
             if params.shape[0] != p:
                 raise ValueError(
@@ -143,19 +173,48 @@ class ValueFunction:
                     f"[{low[column]:g}, {high[column]:g}]; pass clamp_params=True to clamp"
                 )
             params = np.clip(params, low, high)
-        tau = self.horizon if horizon is None else float(horizon)
+        tau = self._check_horizon(horizon)
+        if np.any(np.abs(states) > FLOAT32_LIMIT):
+            raise ValueError("states beyond float32's range (the network computes in float32)")
+        return self.system.wrap_state(states), tau, params
+
+    def _check_horizon(self, horizon: Any) -> float:
+        if horizon is None:
+            return self.horizon
+        if isinstance(horizon, (bool, str, bytes)) or np.ndim(horizon) != 0:
+            raise TypeError(f"horizon must be a number (the time-to-go in s), got {horizon!r}")
+        tau = float(horizon)
         if not (0.0 <= tau <= self.horizon + 1e-9) or math.isnan(tau):
             raise ValueError(f"horizon {tau:g} is outside the trained range [0, {self.horizon:g}]")
+        return tau
+
+    def _tensors(self, states: np.ndarray, tau: float, params: np.ndarray):
         to_tensor = lambda array: torch.as_tensor(np.ascontiguousarray(array), dtype=torch.float32, device=self.device)  # noqa: E731
-        states_t = to_tensor(self.system.wrap_state(states))
-        return states_t, torch.full((states.shape[0],), tau, dtype=torch.float32, device=self.device), to_tensor(params)
+        return (
+            to_tensor(states),
+            torch.full((states.shape[0],), tau, dtype=torch.float32, device=self.device),
+            to_tensor(params),
+        )
+
+    def _small(self, count: int) -> bool:
+        """Whether a batch of ``count`` states goes through the numpy path (see SMALL_BATCH)."""
+        return self.small_network is not None and count <= SMALL_BATCH
+
+    def _chunks(self, count: int):
+        return range(0, count, CHUNK)
 
     # ----- queries ----------------------------------------------------------------------
     def value(self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False) -> np.ndarray:
         """V(x, τ; β), shape (N,)."""
-        state, tau, beta = self._prepare(states, params, horizon, clamp_params)
+        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        if self._small(len(states)):
+            return self.small_network.value(states, tau, params)
+        out = np.empty(len(states))
         with torch.inference_mode():
-            return self.network(state, tau, beta).double().cpu().numpy()
+            for start in self._chunks(len(states)):
+                part = self._tensors(states[start : start + CHUNK], tau, params[start : start + CHUNK])
+                out[start : start + CHUNK] = self.network(*part).double().cpu().numpy()
+        return out
 
     def value_and_gradient_tensors(
         self, state: torch.Tensor, tau: torch.Tensor, beta: torch.Tensor
@@ -170,10 +229,20 @@ class ValueFunction:
     def value_and_gradient(
         self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
-        """V (N,) and ∂V/∂x (N, n) in physical units, from one network pass."""
-        state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        value, gradient = self.value_and_gradient_tensors(state, tau, beta)
-        return value.double().cpu().numpy(), gradient.double().cpu().numpy()
+        """V (N,) and ∂V/∂x (N, n) in physical units, from one network pass (in chunks for large N)."""
+        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        return self._value_and_gradient(states, tau, params)
+
+    def _value_and_gradient(self, states: np.ndarray, tau: float, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._small(len(states)):
+            return self.small_network.value_and_gradient(states, tau, params)
+        values, gradients = np.empty(len(states)), np.empty(states.shape)
+        for start in self._chunks(len(states)):
+            part = self._tensors(states[start : start + CHUNK], tau, params[start : start + CHUNK])
+            value, gradient = self.value_and_gradient_tensors(*part)
+            values[start : start + CHUNK] = value.double().cpu().numpy()
+            gradients[start : start + CHUNK] = gradient.double().cpu().numpy()
+        return values, gradients
 
     def gradient(
         self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
@@ -185,9 +254,9 @@ class ValueFunction:
         self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
     ) -> np.ndarray:
         """The control that is optimal for the problem (escape for avoid, steer in for reach), (N, m)."""
-        state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        _, gradient = self.value_and_gradient_tensors(state, tau, beta)
-        return self.system.optimal_control(state, gradient, beta).double().cpu().numpy()
+        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        _, gradient = self._value_and_gradient(states, tau, params)
+        return np.asarray(self.system.optimal_control(states, gradient, params), dtype=np.float64)
 
     def optimal_disturbance(
         self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
@@ -195,9 +264,14 @@ class ValueFunction:
         """The worst-case disturbance, (N, k); a ValueError for systems without disturbance."""
         if not self.system.has_disturbance:
             raise ValueError(f"{self.scenario} has no disturbance")
-        state, tau, beta = self._prepare(states, params, horizon, clamp_params)
-        _, gradient = self.value_and_gradient_tensors(state, tau, beta)
-        return self.system.optimal_disturbance(state, gradient, beta).double().cpu().numpy()
+        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        _, gradient = self._value_and_gradient(states, tau, params)
+        return np.asarray(self.system.optimal_disturbance(states, gradient, params), dtype=np.float64)
+
+    def __deepcopy__(self, memo: dict) -> ValueFunction:
+        """A value function is immutable (frozen weights): copies share it (Gymnasium's
+        ``RecordConstructorArgs`` deep-copies a wrapper's arguments)."""
+        return self
 
     def __repr__(self) -> str:
         return f"ValueFunction(scenario={self.scenario!r}, horizon={self.horizon}, params={self.param_names})"

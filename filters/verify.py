@@ -27,8 +27,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from filters.cli import add_plugin_argument, load_plugins
 from filters.convention import safety_convention
 from filters.value_function import ValueFunction, load_value_function, update_metadata
+from safe_envs.scenarios import scenario_names
 
 
 def rollout_min_target(
@@ -193,9 +195,11 @@ def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random
     return np.concatenate(kept_states)[:count], np.concatenate(kept_params)[:count]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("scenario")
+    load_plugins(argv)
+    parser.add_argument("scenario", choices=scenario_names())
+    add_plugin_argument(parser)
     parser.add_argument("--model", default=None)
     parser.add_argument("--samples", type=int, default=100_000, help="rollout-validation samples")
     parser.add_argument("--dt", type=float, default=0.005)
@@ -204,7 +208,7 @@ def main() -> None:
     parser.add_argument("--confidence", type=float, default=1e-10, help="β: the guarantee holds with 1 − β")
     parser.add_argument("--allowed-violations", type=int, default=0)
     parser.add_argument("--write", action="store_true", help="store the results in the model's JSON")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.samples < 1:
         parser.error(f"--samples must be at least 1, got {args.samples}")
     if not (math.isfinite(args.dt) and 0 < args.dt <= 0.1):

@@ -12,9 +12,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import safe_envs  # noqa: F401  (registers the envs)
 from filters.training import TrainConfig, build_network
 from filters.value_function import ValueFunction
+from safe_envs import get_system
 from safe_envs.envs.air3d import ParamAir3DEnv, heading_controller
 from safe_envs.schedules import FunctionSchedule
-from safe_envs import get_system
 
 torch.set_num_threads(1)
 

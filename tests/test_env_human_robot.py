@@ -13,8 +13,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import safe_envs  # noqa: F401  (registers the environments)
 from filters.network import ValueNetwork
 from filters.value_function import ValueFunction
-from safe_envs.envs.human_robot import ParamHumanRobotEnv, goal_seeking_action
 from safe_envs import get_system
+from safe_envs.envs.human_robot import ParamHumanRobotEnv, goal_seeking_action
 from safe_envs.systems.human_robot import HUMAN_GOAL, HUMAN_SPEED
 
 torch.set_num_threads(1)

@@ -11,9 +11,9 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401  (registers the environments)
+from safe_envs import get_system
 from safe_envs.envs.three_vehicle import ParamThreeVehicleEnv, reflect_at_walls
 from safe_envs.schedules import ConstantSchedule
-from safe_envs import get_system
 
 torch.set_num_threads(1)
 

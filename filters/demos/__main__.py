@@ -6,17 +6,20 @@ import argparse
 from pathlib import Path
 
 import safe_envs  # noqa: F401  (registers the scenarios)
+from filters.cli import add_plugin_argument, load_plugins
 from filters.demos import __doc__ as DEMOS_DOC
 from filters.value_function import load_value_function
 from safe_envs.scenarios import get_scenario, scenario_names
 
 
 def main(argv: list[str] | None = None) -> None:
+    load_plugins(argv)
     with_demo = [name for name in scenario_names() if get_scenario(name).demo is not None]
     parser = argparse.ArgumentParser(
         prog="python -m filters.demos", description=DEMOS_DOC, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("scenario", choices=with_demo)
+    add_plugin_argument(parser)
     parser.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     parser.add_argument("--out", default=None, help="figure to write (default: the scenario's)")
     parser.add_argument("--seeds", type=int, default=40, help="human walks of the human_robot demo")

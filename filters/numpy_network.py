@@ -1,0 +1,314 @@
+"""A torch-free copy of a trained ValueNetwork for small-batch queries (N = 1 … ~64), in numpy.
+
+Why: torch runs the tiny (N×128)·(128×128) matmuls of a single filter query on its OpenMP pool,
+which costs 2–7 ms instead of 0.3 ms when another process keeps a core busy, and a process
+forked after the parent used that pool (gymnasium's async vector envs) can deadlock inside
+torch. This module evaluates the same function with numpy, so neither applies:
+
+    V(x, τ; β) = l(x; β) + (τ / T) · s · NN(encode(x, τ, β))
+
+with the SIREN layers sin(ω0 (W h + b)) and a linear output layer, and its gradient ∂V/∂x by
+analytic backpropagation through the layers and the input encoding, plus ∇l.
+
+Like ``ValueNetwork.forward``, the queries take states as they are (no wrapping of periodic
+coordinates: the network sees them through sin/cos, and no shipped target depends on them).
+torch is imported only inside :meth:`NumpyValueNetwork.from_network`, to read the weights.
+
+numpy's own BLAS has the same weakness from N ≈ 32 on (OpenBLAS splits a matmul over its
+threads once M·N·K > 2^18, and a busy core makes such a query ~2× slower), so by default each
+query holds numpy's OpenBLAS at one thread and restores the previous count after it (see
+:class:`BlasThreadLimit`; a no-op where numpy uses another BLAS).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import glob
+import os
+import threading
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from filters.network import ValueNetwork
+    from safe_envs.systems import ControlAffineSystem
+
+FD_RELATIVE_STEP = 1e-6
+"""Central-difference step for ∇l, as a fraction of each state's range (high − low)."""
+
+
+class BlasThreadLimit:
+    """Context manager that holds numpy's OpenBLAS at one thread while any query is inside it.
+
+    OpenBLAS's thread count is process-wide, so this is re-entrant and thread-safe: the first
+    query to enter saves the count and sets 1, the last to leave restores it (a concurrent big
+    numpy matmul in another thread runs single-threaded meanwhile). ~1 µs per query.
+    """
+
+    def __init__(self, get_threads: Callable[[], int], set_threads: Callable[[int], None]):
+        self._get, self._set = get_threads, set_threads
+        self._lock = threading.Lock()
+        self._depth, self._saved = 0, 1
+        os.register_at_fork(after_in_child=self._reset)  # a lock held by another thread at fork stays held
+
+    def _reset(self) -> None:
+        self._lock, self._depth = threading.Lock(), 0
+
+    def __enter__(self) -> None:
+        with self._lock:
+            if self._depth == 0:
+                self._saved = self._get()
+                if self._saved != 1:
+                    self._set(1)
+            self._depth += 1
+
+    def __exit__(self, *exc_info: object) -> None:
+        with self._lock:
+            self._depth -= 1
+            if self._depth == 0 and self._saved != 1:
+                self._set(self._saved)
+
+
+def _numpy_openblas_limit() -> BlasThreadLimit | None:
+    """The thread limit for the OpenBLAS that numpy's wheel bundles (or one mapped into this process)."""
+    root = os.path.dirname(np.__file__)
+    paths = glob.glob(os.path.join(root, os.pardir, "numpy.libs", "*openblas*")) + glob.glob(
+        os.path.join(root, ".dylibs", "*openblas*")
+    )
+    if not paths and os.path.exists("/proc/self/maps"):
+        with open("/proc/self/maps") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.rsplit("/", 1)[-1].lower()})
+    for path in paths:
+        try:
+            library = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for prefix in ("scipy_openblas", "openblas"):
+            for suffix in ("64_", "_64", ""):
+                getter = getattr(library, f"{prefix}_get_num_threads{suffix}", None)
+                setter = getattr(library, f"{prefix}_set_num_threads{suffix}", None)
+                if getter is None or setter is None:
+                    continue
+                getter.argtypes, getter.restype = [], ctypes.c_int
+                setter.argtypes, setter.restype = [ctypes.c_int], None
+                if getter() >= 1:
+                    return BlasThreadLimit(getter, setter)
+    return None
+
+
+_BLAS_LIMIT: BlasThreadLimit | None = None
+_BLAS_SEARCHED = False
+
+
+def numpy_blas_limit() -> contextlib.AbstractContextManager:
+    """The shared :class:`BlasThreadLimit` for numpy's BLAS, or a no-op where it is not OpenBLAS."""
+    global _BLAS_LIMIT, _BLAS_SEARCHED
+    if not _BLAS_SEARCHED:
+        _BLAS_LIMIT, _BLAS_SEARCHED = _numpy_openblas_limit(), True
+    return contextlib.nullcontext() if _BLAS_LIMIT is None else _BLAS_LIMIT
+
+
+class NumpyValueNetwork:
+    """V and ∂V/∂x of a ValueNetwork in numpy (float64 unless told otherwise), vectorised over the batch.
+
+    The constants are folded at construction so that a query is one concatenation, one matmul
+    plus two ufuncs per layer forward, and one multiply plus one matmul per layer backward:
+
+    * layer k:  z_k = h_{k−1} @ A_k + c_k  with  A_k = ω0 W_kᵀ,  c_k = ω0 b_k;
+    * layer 1 reads the raw features F = [x, sin x, cos x, τ, β] (sin/cos of *all* n states,
+      with zero weight rows for the non-periodic ones), so the affine encoding and the choice
+      of periodic columns live in A_1 and c_1, and no per-call index selection is needed;
+    * the output layer carries s / T:  τ · (h_L @ a + c) is the whole correction term.
+    """
+
+    def __init__(
+        self,
+        system: ControlAffineSystem,
+        first_weight: np.ndarray,
+        first_bias: np.ndarray,
+        hidden_weights: list[np.ndarray],
+        hidden_biases: list[np.ndarray],
+        output_weight: np.ndarray,
+        output_bias: float,
+        dtype: type[np.floating] = np.float64,
+        single_thread_blas: bool = True,
+    ):
+        """Take already folded weight arrays (see the class docstring); use :meth:`from_network`.
+
+        ``single_thread_blas`` holds numpy's OpenBLAS at one thread during each query (see the
+        module docstring); pass False to leave its thread count alone.
+        """
+        self.system = system
+        self.dtype = np.dtype(dtype)
+        self._blas_limit = numpy_blas_limit() if single_thread_blas else contextlib.nullcontext()
+        self.state_dim = int(system.state_dim)
+        self.param_dim = int(system.param_dim)
+        n = self.state_dim
+        self.first_weight = np.ascontiguousarray(first_weight, dtype=self.dtype)  # (3n + 1 + p, H)
+        self.first_bias = np.ascontiguousarray(first_bias, dtype=self.dtype)  # (H,)
+        # backward through layer 1 needs only the state rows, transposed: (H, 3n)
+        self.first_weight_state_t = np.ascontiguousarray(self.first_weight[: 3 * n].T)
+        self.hidden_weights = [np.ascontiguousarray(w, dtype=self.dtype) for w in hidden_weights]  # (H, H) each
+        self.hidden_biases = [np.ascontiguousarray(b, dtype=self.dtype) for b in hidden_biases]
+        self.hidden_weights_t = [np.ascontiguousarray(w.T) for w in self.hidden_weights]
+        self.output_weight = np.ascontiguousarray(output_weight, dtype=self.dtype)  # (H,)
+        self.output_bias = self.dtype.type(output_bias)
+        self._target_gradient: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = getattr(
+            system, "target_gradient", None
+        )
+        # one (2n + 1, 1, n) block of offsets: row 0 is the point itself, then +h_i e_i, then −h_i e_i
+        step = FD_RELATIVE_STEP * (np.asarray(system.state_high, np.float64) - np.asarray(system.state_low, np.float64))
+        offsets = np.zeros((2 * n + 1, 1, n))
+        offsets[1 : n + 1, 0] = np.diag(step)
+        offsets[n + 1 :, 0] = -np.diag(step)
+        self._fd_offsets = offsets
+        self._fd_inverse_width = (0.5 / step)[:, None]  # (n, 1): 1 / (2 h_i)
+
+    @classmethod
+    def from_network(
+        cls, network: ValueNetwork, dtype: type[np.floating] = np.float64, single_thread_blas: bool = True
+    ) -> NumpyValueNetwork:
+        """Copy (and fold, in float64) the weights of a torch ValueNetwork once, as numpy arrays.
+
+        ``dtype`` is the precision of the network arithmetic. float64 (the default) agrees with
+        a float64 torch copy to ~1e-15. float32 matches the torch model's own precision (~1e-6
+        on V) and is several times faster from N ≈ 16 on, because numpy's float64 sin/cos are
+        scalar libm calls (~15 ns each, 6·H·N per query) while its float32 ones are vectorised.
+        Either way the inputs, the encoding, l and ∇l stay float64 and the outputs are float64.
+        """
+        import torch  # only here: the query path never touches torch
+
+        def array(tensor: torch.Tensor) -> np.ndarray:
+            return tensor.detach().to("cpu", torch.float64).numpy().copy()
+
+        system = network.system
+        n, p = system.state_dim, system.param_dim
+        layers = list(network.layers)
+        omega = [float(layer.omega0) for layer in layers]
+        scale, shift = array(network.feature_scale), array(network.feature_shift)
+        periodic, linear = np.array(network.periodic_index.tolist(), int), np.array(network.linear_index.tolist(), int)
+        # raw feature order of ValueNetwork.encode → row of F = [x (n), sin x (n), cos x (n), τ, β (p)]
+        rows = np.concatenate([linear, n + periodic, 2 * n + periodic, [3 * n], 3 * n + 1 + np.arange(p)])
+        weight, bias = array(layers[0].linear.weight), array(layers[0].linear.bias)  # (H, d), (H,)
+        first_weight = np.zeros((3 * n + 1 + p, weight.shape[0]))
+        first_weight[rows] = omega[0] * (weight * scale[None, :]).T
+        first_bias = omega[0] * (weight @ shift + bias)
+        hidden = list(zip(omega[1:], layers[1:], strict=True))
+        hidden_weights = [omega_k * array(layer.linear.weight).T for omega_k, layer in hidden]
+        hidden_biases = [omega_k * array(layer.linear.bias) for omega_k, layer in hidden]
+        factor = float(network.value_scale) / float(system.horizon)
+        output_weight = factor * array(network.output.weight)[0]
+        output_bias = factor * float(array(network.output.bias)[0])
+        return cls(
+            system,
+            first_weight,
+            first_bias,
+            hidden_weights,
+            hidden_biases,
+            output_weight,
+            output_bias,
+            dtype,
+            single_thread_blas,
+        )
+
+    # ----- queries ------------------------------------------------------------------------
+    def _features(
+        self, states: np.ndarray, sin_x: np.ndarray, cos_x: np.ndarray, tau: np.ndarray, params: np.ndarray
+    ) -> np.ndarray:
+        """F = [x, sin x, cos x, τ, β] in the network's dtype, shape (N, 3n + 1 + p)."""
+        return np.concatenate([states, sin_x, cos_x, tau[:, None], params], axis=1, dtype=self.dtype)
+
+    def _inputs(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """float64 arrays (no copy when already float64); τ may be a scalar, β may be one (p,) row."""
+        states = np.asarray(states, dtype=np.float64)
+        tau = np.asarray(tau, dtype=np.float64)
+        params = np.asarray(params, dtype=np.float64)
+        if tau.ndim == 0:
+            tau = np.full(states.shape[0], tau)
+        if params.ndim == 1:
+            params = np.repeat(params[None], states.shape[0], axis=0)
+        return states, tau, params
+
+    def value(self, states: Any, tau: Any, params: Any) -> np.ndarray:
+        """V(x, τ; β) for states (N, n), tau (N,) or scalar, params (N, p) or (p,): shape (N,)."""
+        states, tau, params = self._inputs(states, tau, params)
+        with self._blas_limit:
+            return self._value(states, tau, params)
+
+    def _value(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
+        h = np.sin(
+            self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
+        )
+        for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
+            h = np.sin(h @ weight + bias)
+        correction = h @ self.output_weight + self.output_bias
+        return self.system.target(states, params) + tau * correction
+
+    def value_and_gradient(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray]:
+        """V (N,) and ∂V/∂x (N, n) in physical units, from one forward and one backward pass.
+
+        ∂V/∂x = ∇l + τ · ∂NN/∂x, the second term by backpropagation (g ← (g · ω0 cos z) @ W per
+        layer; ω0 is folded into the stored weights) and through the encoding (affine scale,
+        d sin x = cos x dx, d cos x = −sin x dx). ∇l comes from the system's
+        ``target_gradient(state, params)`` where it had one at construction, else from
+        :meth:`target_and_gradient`.
+        """
+        states, tau, params = self._inputs(states, tau, params)
+        with self._blas_limit:
+            return self._value_and_gradient(states, tau, params)
+
+    def _value_and_gradient(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        sin_x, cos_x = np.sin(states), np.cos(states)
+        z = self._features(states, sin_x, cos_x, tau, params) @ self.first_weight
+        z += self.first_bias
+        derivatives = [np.cos(z)]
+        h = np.sin(z)
+        for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
+            z = h @ weight
+            z += bias
+            derivatives.append(np.cos(z))
+            h = np.sin(z)
+        correction = h @ self.output_weight + self.output_bias
+        # backward: g is ∂(correction)/∂z of the current layer, (N, H)
+        g = derivatives[-1] * self.output_weight
+        for weight_t, derivative in zip(reversed(self.hidden_weights_t), reversed(derivatives[:-1]), strict=True):
+            g = g @ weight_t
+            g *= derivative
+        raw = g @ self.first_weight_state_t  # (N, 3n): ∂/∂x, ∂/∂(sin x), ∂/∂(cos x)
+        n = self.state_dim
+        network_gradient = raw[:, :n] + raw[:, n : 2 * n] * cos_x - raw[:, 2 * n :] * sin_x
+        network_gradient *= tau[:, None]
+        if self._target_gradient is None:
+            target, target_gradient = self.target_and_gradient(states, params)
+        else:
+            target = self.system.target(states, params)
+            target_gradient = np.asarray(self._target_gradient(states, params), dtype=np.float64)
+        network_gradient += target_gradient
+        return target + tau * correction, network_gradient
+
+    def target_and_gradient(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """l (N,) and ∇l (N, n) by central differences in float64, in one batched target call.
+
+        The point and its 2n perturbed copies (step 1e-6 of each state's range) are stacked into
+        one (2n + 1, N, n) array. Truncation and rounding errors are ~1e-9 relative away from
+        kinks. Within one step of a kink of l (a max/min/abs: the min over pairs of the
+        three-vehicle target, the rocket's max of two pad distances, the apex of a distance cone)
+        the result blends the two sides' slopes, exactly their average on the kink, where autograd
+        returns the active side's (torch too averages on an exact tie of a max/min). Points that
+        close to a kink are a ~1e-6 fraction of random ones.
+        """
+        shifted = states[None] + self._fd_offsets  # (2n + 1, N, n)
+        # np.repeat, not broadcast_to: a real (2n + 1, N, p) array, and ~2 µs cheaper per call
+        values = np.asarray(self.system.target(shifted, np.repeat(params[None], shifted.shape[0], axis=0)), np.float64)
+        n = self.state_dim
+        gradient = (values[1 : n + 1] - values[n + 1 :]) * self._fd_inverse_width  # (n, N)
+        return values[0], gradient.T
+
+    def __repr__(self) -> str:
+        widths = [self.first_weight.shape[1]] + [w.shape[1] for w in self.hidden_weights]
+        return f"NumpyValueNetwork(system={self.system.name!r}, widths={widths})"

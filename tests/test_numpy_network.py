@@ -1,0 +1,281 @@
+"""The torch-free NumpyValueNetwork against the torch ValueNetwork it copies, on all four shipped models."""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import filters
+from filters import load_value_function
+from filters.numpy_network import BlasThreadLimit, NumpyValueNetwork, numpy_blas_limit
+
+SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
+ROOT = Path(filters.__file__).resolve().parent.parent
+POINTS = 256
+
+
+@pytest.fixture(scope="module", params=SCENARIOS)
+def model(request):
+    vf = load_value_function(request.param)
+    return vf, NumpyValueNetwork.from_network(vf.network)
+
+
+def sample(vf, count: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States, τ and β uniform in the model's trained ranges."""
+    system, rng = vf.system, np.random.default_rng(seed)
+    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    tau = rng.uniform(0.0, system.horizon, count)
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    return states, tau, params
+
+
+def torch_value_and_gradient(network, states, tau, params, dtype):
+    """V and ∂V/∂x of the torch network (a copy in ``dtype``) by autograd, as float64 numpy."""
+    network = copy.deepcopy(network).to(dtype)
+    state = torch.tensor(states, dtype=dtype, requires_grad=True)
+    value = network(state, torch.tensor(tau, dtype=dtype), torch.tensor(params, dtype=dtype))
+    (gradient,) = torch.autograd.grad(value.sum(), state)
+    return value.detach().double().numpy(), gradient.double().numpy()
+
+
+def target_gradient_autograd(system, states, params) -> np.ndarray:
+    """∇l by torch autograd in float64: the exact one-sided derivative, also at kinks."""
+    state = torch.tensor(states, requires_grad=True)
+    (gradient,) = torch.autograd.grad(system.target(state, torch.tensor(params)).sum(), state)
+    return gradient.numpy()
+
+
+def relative_error(actual: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Per-point ‖actual − expected‖ / ‖expected‖."""
+    return np.linalg.norm(actual - expected, axis=1) / np.maximum(np.linalg.norm(expected, axis=1), 1e-12)
+
+
+def near_kink(system, network: NumpyValueNetwork, states, params) -> np.ndarray:
+    """Points within about one finite-difference step of a kink of l, where ∇l_fd is a two-sided average."""
+    _, fd = network.target_and_gradient(states, params)
+    exact = target_gradient_autograd(system, states, params)
+    return relative_error(fd, exact) > 1e-6
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32], ids=["float64", "float32"])
+def test_matches_the_float32_torch_model(model, dtype):
+    vf, _ = model
+    network = NumpyValueNetwork.from_network(vf.network, dtype=dtype)
+    states, tau, params = sample(vf, POINTS, seed=1)
+    value, gradient = network.value_and_gradient(states, tau, params)
+    expected_value, expected_gradient = torch_value_and_gradient(vf.network, states, tau, params, torch.float32)
+    assert value.dtype == gradient.dtype == np.float64
+    assert value.shape == (POINTS,) and gradient.shape == (POINTS, vf.system.state_dim)
+    np.testing.assert_allclose(value, expected_value, rtol=0, atol=1e-5)
+    kinks = near_kink(vf.system, network, states, params)
+    errors = relative_error(gradient, expected_gradient)
+    differ = int(np.sum(errors > 1e-4))
+    # a random point lies within one step (1e-6 of the range) of a kink with probability ~1e-6
+    assert kinks.sum() <= POINTS // 100, f"{kinks.sum()} of {POINTS} points near a kink of l"
+    assert np.all(errors[~kinks] <= 1e-4), f"{differ} of {POINTS} gradients differ by > 1e-4, max {errors.max():.2e}"
+
+
+def test_float64_matches_a_float64_torch_copy_tightly(model):
+    """Same arithmetic in the same precision: only rounding and the finite-difference ∇l remain."""
+    vf, network = model
+    states, tau, params = sample(vf, POINTS, seed=2)
+    value, gradient = network.value_and_gradient(states, tau, params)
+    expected_value, expected_gradient = torch_value_and_gradient(vf.network, states, tau, params, torch.float64)
+    np.testing.assert_allclose(value, expected_value, rtol=0, atol=1e-12)
+    kinks = near_kink(vf.system, network, states, params)
+    assert np.all(relative_error(gradient, expected_gradient)[~kinks] <= 1e-7)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.4, 1.0])
+def test_matches_value_function_at_a_common_horizon(model, fraction):
+    """The public torch path (input checks, float32) with one τ for the batch, τ = 0 included (V = l)."""
+    vf, network = model
+    states, _, params = sample(vf, 64, seed=3)
+    horizon = fraction * vf.horizon
+    expected_value, expected_gradient = vf.value_and_gradient(states, params, horizon=horizon)
+    value, gradient = network.value_and_gradient(states, horizon, params)
+    np.testing.assert_allclose(value, expected_value, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(vf.value(states, params, horizon=horizon), value, rtol=0, atol=1e-5)
+    kinks = near_kink(vf.system, network, states, params)
+    assert np.all(relative_error(gradient, expected_gradient)[~kinks] <= 1e-4)
+    if fraction == 0.0:
+        np.testing.assert_array_equal(value, vf.system.target(states, params))
+
+
+def test_value_is_the_value_of_value_and_gradient(model):
+    vf, network = model
+    states, tau, params = sample(vf, 33, seed=4)
+    np.testing.assert_allclose(network.value(states, tau, params), network.value_and_gradient(states, tau, params)[0])
+
+
+def test_single_state_scalar_tau_one_param_row_and_float32_input(model):
+    vf, network = model
+    states, tau, params = sample(vf, 1, seed=5)
+    states = states.astype(np.float32)
+    batch = network.value_and_gradient(
+        np.repeat(states, 3, axis=0).astype(np.float64), np.repeat(tau, 3), np.repeat(params, 3, axis=0)
+    )
+    value, gradient = network.value_and_gradient(states, tau[0], params[0])
+    assert value.shape == (1,) and gradient.shape == (1, vf.system.state_dim)
+    assert value.dtype == gradient.dtype == np.float64
+    np.testing.assert_allclose(value, batch[0][:1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(gradient, batch[1][:1], rtol=1e-12, atol=1e-12)
+
+
+def test_uses_the_systems_target_gradient_when_it_has_one(monkeypatch):
+    vf = load_value_function("air3d")
+    calls = []
+
+    def target_gradient(state, params):
+        calls.append(state.shape)
+        radius = np.sqrt(state[:, 0] ** 2 + state[:, 1] ** 2)
+        return np.stack([state[:, 0] / radius, state[:, 1] / radius, np.zeros_like(radius)], axis=1)
+
+    states, tau, params = sample(vf, 16, seed=6)
+    finite_difference = NumpyValueNetwork.from_network(vf.network).value_and_gradient(states, tau, params)
+    monkeypatch.setattr(vf.system, "target_gradient", target_gradient, raising=False)
+    analytic = NumpyValueNetwork.from_network(vf.network).value_and_gradient(states, tau, params)
+    assert calls == [(16, 3)]
+    np.testing.assert_allclose(analytic[0], finite_difference[0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(analytic[1], finite_difference[1], rtol=0, atol=1e-8)
+
+
+def test_queries_hold_numpy_blas_at_one_thread_and_restore_it(monkeypatch):
+    limit = numpy_blas_limit()
+    if not isinstance(limit, BlasThreadLimit):
+        pytest.skip("numpy does not use OpenBLAS here")
+    vf = load_value_function("air3d")
+    seen = []
+    monkeypatch.setattr(
+        vf.system, "target_gradient", lambda state, params: seen.append(limit._get()) or 0.0, raising=False
+    )
+    states, tau, params = sample(vf, 64, seed=8)
+    before = limit._get()
+    limited = NumpyValueNetwork.from_network(vf.network).value_and_gradient(states, tau, params)
+    free = NumpyValueNetwork.from_network(vf.network, single_thread_blas=False).value_and_gradient(states, tau, params)
+    assert seen == [1, before] and limit._get() == before
+    np.testing.assert_allclose(limited[0], free[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(limited[1], free[1], rtol=0, atol=1e-12)
+
+
+def test_finite_difference_at_a_kink_blends_the_two_sides():
+    """Rocket: l = max(|y − p| − 20, z − 20) / 150 outside the pad, a kink where the branches tie.
+
+    Within one step h of the kink the central difference mixes the slopes (s, 0) and (0, s) of
+    the two branches, where autograd takes the active branch's; on the tie itself both give the
+    average (torch splits the gradient of a tied maximum). Only such points differ.
+    """
+    vf = load_value_function("rocket_landing")
+    network = NumpyValueNetwork.from_network(vf.network)
+    scale = vf.system.outside_scale
+    step_y, step_z = 1e-6 * (vf.system.state_high[:2] - vf.system.state_low[:2])
+    params = np.zeros((2, 1))
+    offset = 0.3 * step_z
+    states = np.array([[60.0, 60.0, 0.3, 5.0, -5.0, 0.0], [60.0, 60.0 + offset, 0.3, 5.0, -5.0, 0.0]])
+    _, gradient = network.target_and_gradient(states, params)
+    exact = target_gradient_autograd(vf.system, states, params)
+    np.testing.assert_allclose(gradient[0, :2], [scale / 2, scale / 2], rtol=1e-6)
+    np.testing.assert_allclose(exact[0, :2], [scale / 2, scale / 2], rtol=1e-12)
+    # on the z branch, δ = 0.3 h_z from the tie: fd = ((h_y − δ) / 2h_y, (h_z + δ) / 2h_z) · s, autograd (0, s)
+    blend = [(step_y - offset) / (2 * step_y), (step_z + offset) / (2 * step_z)]
+    np.testing.assert_allclose(gradient[1, :2], np.array(blend) * scale, rtol=1e-6)
+    np.testing.assert_allclose(exact[1, :2], [0.0, scale], rtol=1e-12)
+    assert near_kink(vf.system, network, states, params).tolist() == [False, True]
+    np.testing.assert_array_equal(gradient[:, 2:], 0.0)
+
+
+def _run(script: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    environment = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(script)],
+        cwd=ROOT,
+        env=environment,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_query_path_never_imports_torch(tmp_path):
+    """Load the module by file (not through the ``filters`` package, which imports torch) and query it."""
+    vf = load_value_function("three_vehicle")
+    network = NumpyValueNetwork.from_network(vf.network)
+    states, tau, params = sample(vf, 8, seed=7)
+    expected = network.value_and_gradient(states, tau, params)
+    arrays = {"first_weight": network.first_weight, "first_bias": network.first_bias}
+    arrays |= {f"hidden_weight_{i}": w for i, w in enumerate(network.hidden_weights)}
+    arrays |= {f"hidden_bias_{i}": b for i, b in enumerate(network.hidden_biases)}
+    arrays |= {"output_weight": network.output_weight, "output_bias": np.array(network.output_bias)}
+    arrays |= {"states": states, "tau": tau, "params": params, "value": expected[0], "gradient": expected[1]}
+    np.savez(tmp_path / "model.npz", **arrays)
+    result = _run(
+        f"""
+        import importlib.util, sys
+        import numpy as np
+        from safe_envs import get_system
+        spec = importlib.util.spec_from_file_location("numpy_network", {str(ROOT / "filters" / "numpy_network.py")!r})
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        data = np.load({str(tmp_path / "model.npz")!r})
+        layers = sum(name.startswith("hidden_weight_") for name in data.files)
+        network = module.NumpyValueNetwork(
+            get_system("three_vehicle"), data["first_weight"], data["first_bias"],
+            [data[f"hidden_weight_{{i}}"] for i in range(layers)], [data[f"hidden_bias_{{i}}"] for i in range(layers)],
+            data["output_weight"], float(data["output_bias"]),
+        )
+        value, gradient = network.value_and_gradient(data["states"], data["tau"], data["params"])
+        assert np.array_equal(value, data["value"]) and np.array_equal(gradient, data["gradient"])
+        assert "torch" not in sys.modules, "torch was imported"
+        print("ok")
+        """
+    )
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
+
+
+def test_forked_child_queries_after_the_parent_used_torch_threads():
+    """gymnasium's async vector envs fork; the numpy path must work in a child of a torch-threaded parent.
+
+    The child arms an alarm, so a deadlock kills it (and fails the test) instead of leaving an
+    orphan; the outer timeout guards the parent.
+    """
+    result = _run(
+        """
+        import os, signal, sys
+        import numpy as np
+        import torch
+        from filters import load_value_function
+        from filters.numpy_network import BlasThreadLimit, NumpyValueNetwork, numpy_blas_limit
+
+        vf = load_value_function("air3d")
+        network = NumpyValueNetwork.from_network(vf.network)
+        system, rng = vf.system, np.random.default_rng(0)
+        big = rng.uniform(system.state_low, system.state_high, (8192, 3))
+        torch.set_num_threads(2)
+        vf.value_and_gradient(big, np.ones((8192, 1)))  # runs torch's intra-op thread pool
+        network.value_and_gradient(big[:512], np.full(512, 0.5), np.ones((512, 1)))  # and numpy's BLAS threads
+        states, tau, params = big[:4], np.full(4, 0.5), np.zeros((4, 1))
+        expected = network.value_and_gradient(states, tau, params)
+        pid = os.fork()
+        if pid == 0:
+            signal.alarm(20)
+            try:
+                value, gradient = network.value_and_gradient(states, tau, params)
+                ok = np.array_equal(value, expected[0]) and np.array_equal(gradient, expected[1])
+                os._exit(0 if ok else 3)
+            except BaseException:
+                os._exit(4)
+        _, status = os.waitpid(pid, 0)
+        code = os.waitstatus_to_exitcode(status)
+        print("child exit", code)
+        sys.exit(0 if code == 0 else 1)
+        """
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
