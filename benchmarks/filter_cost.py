@@ -1,19 +1,28 @@
-"""What the safety filter costs, and what updating the assurance for a new β costs.
+"""What the safety filter costs where users run it: idle, and with one core kept busy.
 
-    python benchmarks/filter_cost.py [--model air3d] [--grid 61 61 32]
+    python benchmarks/filter_cost.py [--model air3d] [--steps 3000] [--ppo-steps 4096] [--grid-solver]
 
-1. Per-step time of ParamAir3D-v0 raw vs wrapped in SafetyFilterWrapper (one env; the pursuer
-   plays randomly so that only the filter queries the network).
-2. Batched filtering: decisions per second for 64 and 1,024 envs (one network query per step),
-   and the raw network throughput of value-and-gradient queries.
-3. Updating the safety assurance for a new β: one network query of the whole tube on a grid vs
-   recomputing the BRT with the grid solver (hj_reachability), as a ratio.
+Every figure is measured twice in the same run: on an idle machine, and while a second process
+started by this benchmark keeps one core busy (as SB3 training or another env process does).
+
+1. The time the filter adds to one ``ParamAir3D-v0`` step (random pursuer, so that only the
+   filter queries the network), raw env vs the env in ``SafetyFilterWrapper``.
+2. Batched value and gradient: states/s on 65,536 states, and the network's FLOP rate as a
+   share of the same run's dense float32 matmul rate (the limit on this machine).
+3. PPO steps/s under the adaptive filter and without it (``filters.train_agent.train``).
+4. With ``--grid-solver`` (idle only): updating the assurance for a new β by one network query
+   vs recomputing the BRT with hj_reachability.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from contextlib import contextmanager
 
 import gymnasium as gym
 import numpy as np
@@ -21,72 +30,107 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
-from filters.safety_filter import SafetyFilter
+from filters.value_function import ValueFunction
+
+
+@contextmanager
+def one_core_busy():
+    """A second process spinning on one core for the duration of the block."""
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    time.sleep(0.5)
+    try:
+        yield
+    finally:
+        spinner.kill()
+        spinner.wait()
 
 
 def per_step_seconds(env: gym.Env, steps: int) -> float:
+    """Median over 5 rounds of the mean time of one step (resets excluded)."""
     env.reset(seed=0)
     action = np.zeros(env.action_space.shape, dtype=np.float32)
-    start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    return (time.perf_counter() - start) / steps
+    rounds = []
+    for _ in range(5):
+        elapsed = 0.0
+        for _ in range(steps // 5):
+            start = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(action)
+            elapsed += time.perf_counter() - start
+            if terminated or truncated:
+                env.reset()
+        rounds.append(elapsed / (steps // 5))
+    return float(np.median(rounds))
 
 
-class _Core:
-    """A bare env core at a given state, for timing the batched decision alone."""
-
-    action_space = gym.spaces.Box(-5.5, 5.5, (1,), np.float32)
-    safety_horizon, safety_offset, action_is_control = None, 0.0, True
-
-    def __init__(self, state: np.ndarray, beta: np.ndarray):
-        self.state, self.beta = state, beta
-
-    def safety_state(self) -> np.ndarray:
-        return self.state
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", default="air3d")
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--grid", type=int, nargs=3, default=(61, 61, 32))
-    args = parser.parse_args()
-    vf = load_value_function(args.model, expected_scenario="air3d")
-    print(f"torch threads: {torch.get_num_threads()}")
-
+def filter_added_ms(vf: ValueFunction, steps: int) -> tuple[float, float]:
+    """(raw step, filtered step) in ms."""
     make = lambda: gym.make("ParamAir3D-v0", beta_schedule="random", pursuer="random", dt=0.005, max_time=2.0)  # noqa: E731
-    raw = per_step_seconds(make(), args.steps)
-    filtered = per_step_seconds(SafetyFilterWrapper(make(), vf), args.steps)
-    print("\n1. one env, per step")
-    print(f"   raw env        {1e3 * raw:8.3f} ms")
-    print(f"   filtered env   {1e3 * filtered:8.3f} ms   (filter adds {1e3 * (filtered - raw):.3f} ms)")
+    raw = per_step_seconds(make(), steps)
+    filtered = per_step_seconds(SafetyFilterWrapper(make(), vf), steps)
+    return 1e3 * raw, 1e3 * filtered
 
-    print("\n2. batched decisions (one network query per step for all envs)")
-    rng = np.random.default_rng(0)
-    safety = SafetyFilter(vf)
-    for count in (64, 1024):
-        cores = [_Core(rng.uniform([-1, -1, -np.pi], [1, 1, np.pi]), rng.uniform(-1.5, 1.5, 1)) for _ in range(count)]
-        actions = np.zeros((count, 1), dtype=np.float32)
-        safety.filter(cores, actions)
-        repeats = max(3, 20_000 // count)
+
+def network_flops_per_state(vf: ValueFunction) -> float:
+    """Multiply-adds ×2 of one forward pass plus the input-gradient backward pass (≈ the same)."""
+    network = vf.network
+    widths = [network.input_dim] + [network.hidden_width] * network.hidden_layers + [1]
+    forward = sum(2 * a * b for a, b in zip(widths[:-1], widths[1:], strict=True))
+    return 2.0 * forward
+
+
+def dense_matmul_flops(size: int = 2048, repeats: int = 5) -> float:
+    """float32 matmul FLOP/s of torch on this machine now (the best of a few runs)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    torch.mm(a, b)
+    best = np.inf
+    for _ in range(repeats):
         start = time.perf_counter()
-        for _ in range(repeats):
-            safety.filter(cores, actions)
-        elapsed = (time.perf_counter() - start) / repeats
-        print(f"   {count:5d} envs   {1e3 * elapsed:8.3f} ms per step   {count / elapsed:12,.0f} states/s")
-    states = rng.uniform([-1, -1, -np.pi], [1, 1, np.pi], (65_536, 3))
-    params = rng.uniform(-1.5, 1.5, (65_536, 1))
-    vf.value_and_gradient(states[:1024], params[:1024])
-    start = time.perf_counter()
-    vf.value_and_gradient(states, params)
-    network_rate = len(states) / (time.perf_counter() - start)
-    print(f"   network alone (value and gradient, 65,536 states): {network_rate:12,.0f} states/s")
+        torch.mm(a, b)
+        best = min(best, time.perf_counter() - start)
+    return 2.0 * size**3 / best
 
-    print("\n3. updating the assurance for a new beta")
-    grid_shape = tuple(args.grid)
+
+def batched_rate(vf: ValueFunction, count: int = 65_536) -> float:
+    """States/s of value and gradient on ``count`` random states (the best of 3)."""
+    rng = np.random.default_rng(0)
+    system = vf.system
+    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    vf.value_and_gradient(states[:4096], params[:4096])
+    best = np.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        vf.value_and_gradient(states, params)
+        best = min(best, time.perf_counter() - start)
+    return count / best
+
+
+def ppo_steps_per_second(filter_mode: str, timesteps: int) -> float:
+    """PPO (4 envs, the evaluation's Air3D settings) steps/s with ``filter_mode``."""
+    from filters.train_agent import train
+
+    with tempfile.TemporaryDirectory() as folder:
+        summary = train(
+            "air3d", "ppo", filter_mode, timesteps, folder, n_envs=4, progress=False, algo_kwargs={"n_steps": 256}
+        )
+    return summary["timesteps"] / summary["wall_clock_s"]
+
+
+def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
+    raw, filtered = filter_added_ms(vf, steps)
+    rate = batched_rate(vf)
+    dense = dense_matmul_flops()
+    figures = {"raw_step_ms": raw, "filtered_step_ms": filtered, "added_ms": filtered - raw}
+    figures.update(states_per_s=rate, dense_gflops=dense / 1e9, network_gflops=rate * network_flops_per_state(vf) / 1e9)
+    figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
+    if ppo_steps:
+        figures["ppo_none"] = ppo_steps_per_second("none", ppo_steps)
+        figures["ppo_adaptive"] = ppo_steps_per_second("adaptive", ppo_steps)
+        figures["ppo_ratio"] = figures["ppo_adaptive"] / figures["ppo_none"]
+    return figures
+
+
+def grid_solver_comparison(vf: ValueFunction, grid_shape: tuple[int, int, int]) -> None:
     axes = [
         np.linspace(-1, 1, grid_shape[0]),
         np.linspace(-1, 1, grid_shape[1]),
@@ -96,28 +140,51 @@ def main() -> None:
     start = time.perf_counter()
     vf.value(grid_states, [-0.5])
     network_update = time.perf_counter() - start
-    one_state = grid_states[:1]
     start = time.perf_counter()
-    for _ in range(100):
-        vf.value(one_state, [-0.5])
-    single_query = (time.perf_counter() - start) / 100
-    try:
-        from filters.grid_solver import solve_brt_on_grid
+    for _ in range(200):
+        vf.value(grid_states[:1], [-0.5])
+    single_query = (time.perf_counter() - start) / 200
+    from filters.grid_solver import solve_brt_on_grid
 
-        start = time.perf_counter()
-        low, high = np.array([-1.5, -1.5, -np.pi]), np.array([1.5, 1.5, np.pi])
-        solve_brt_on_grid(vf.system, [-0.5], grid_shape, low, high)
-        grid_update = time.perf_counter() - start
-    except ImportError:
-        grid_update = float("nan")
-        print("   (grid solver not installed: pip install -e '.[verify]')")
-    print(f"   network, V at the current state       {1e3 * single_query:10.3f} ms")
-    print(f"   network, whole tube on a {grid_shape} grid {network_update:8.3f} s")
-    print(f"   grid solver, BRT on a {grid_shape} grid    {grid_update:8.1f} s")
-    print(
-        f"   ratio grid solve / network query at the state: {grid_update / single_query:,.0f}x; "
-        f"/ whole-grid network query: {grid_update / network_update:,.0f}x"
-    )
+    start = time.perf_counter()
+    solve_brt_on_grid(vf.system, [-0.5], grid_shape, np.array([-1.5, -1.5, -np.pi]), np.array([1.5, 1.5, np.pi]))
+    grid_update = time.perf_counter() - start
+    print(f"\nupdating the assurance for a new beta ({grid_shape} grid):")
+    print(f"  network, V at the current state {1e3 * single_query:.3f} ms; whole tube {network_update:.3f} s")
+    print(f"  grid solver {grid_update:.1f} s: {grid_update / single_query:,.0f}x one query")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="air3d")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--ppo-steps", type=int, default=4096, help="0 skips the PPO figures")
+    parser.add_argument("--grid-solver", action="store_true")
+    parser.add_argument("--grid", type=int, nargs=3, default=(61, 61, 32))
+    args = parser.parse_args()
+    vf = load_value_function(args.model, expected_scenario="air3d")
+    print(f"{os.cpu_count()} CPU cores; torch threads {torch.get_num_threads()}; torch {torch.__version__}")
+    results = {"idle": measure(vf, args.steps, args.ppo_steps)}
+    with one_core_busy():
+        results["one core busy"] = measure(vf, args.steps, args.ppo_steps)
+    rows = [
+        ("raw ParamAir3D-v0 step (ms)", "raw_step_ms", "{:.3f}"),
+        ("the same in SafetyFilterWrapper (ms)", "filtered_step_ms", "{:.3f}"),
+        ("**the filter adds (ms per step)**", "added_ms", "{:.3f}"),
+        ("batched value+gradient, 65,536 states (states/s)", "states_per_s", "{:,.0f}"),
+        ("network FLOP rate (GFLOP/s)", "network_gflops", "{:.1f}"),
+        ("dense float32 matmul, same run (GFLOP/s)", "dense_gflops", "{:.1f}"),
+        ("**network / dense FLOP rate**", "flop_share", "{:.0%}"),
+        ("PPO steps/s, no filter", "ppo_none", "{:.0f}"),
+        ("PPO steps/s, adaptive filter", "ppo_adaptive", "{:.0f}"),
+        ("**PPO under the filter / without**", "ppo_ratio", "{:.0%}"),
+    ]
+    print("\n| what | idle | one core busy |\n|---|---|---|")
+    for label, key, fmt in rows:
+        if key in results["idle"]:
+            print(f"| {label} | {fmt.format(results['idle'][key])} | {fmt.format(results['one core busy'][key])} |")
+    if args.grid_solver:
+        grid_solver_comparison(vf, tuple(args.grid))
 
 
 if __name__ == "__main__":

@@ -268,6 +268,17 @@ class ValueFunction:
         _, gradient = self._value_and_gradient(states, tau, params)
         return np.asarray(self.system.optimal_disturbance(states, gradient, params), dtype=np.float64)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickles without the numpy copy (rebuilt on unpickling), for spawn-based workers."""
+        state = dict(self.__dict__)
+        state["small_network"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self.device.type == "cpu":
+            self.small_network = NumpyValueNetwork.from_network(self.network)
+
     def __deepcopy__(self, memo: dict) -> ValueFunction:
         """A value function is immutable (frozen weights): copies share it (Gymnasium's
         ``RecordConstructorArgs`` deep-copies a wrapper's arguments)."""

@@ -9,6 +9,7 @@ explained by the confident hypothesis, the belief drops and the FRT widens (the 
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -67,6 +68,11 @@ def detour_heading(
     side = np.where(offset >= 0, 1.0, -1.0)
     push_out = 2.0 * np.maximum(inflated - distance, 0.0)
     return np.where(blocked, bearing + side * (tangent + push_out), goal_heading)
+
+
+def distracted_concentration(t: float, nominal: float, erratic: float) -> np.ndarray:
+    """The "distracted" schedule of κ: nominal, erratic for 1 s ≤ t < 2.5 s, then nominal again."""
+    return np.array([erratic if 1.0 <= t < 2.5 else nominal])
 
 
 def goal_seeking_action(source: np.ndarray | gym.Env) -> np.ndarray:
@@ -194,7 +200,7 @@ class ParamHumanRobotEnv(ParamEnv):
             low=np.array([min(erratic, nominal)]),
             high=np.array([max(self.system.confidence_high, nominal)]),
             nominal=np.array([nominal]),
-            named={"distracted": lambda t: np.array([erratic if 1.0 <= t < 2.5 else nominal])},
+            named={"distracted": functools.partial(distracted_concentration, nominal=nominal, erratic=erratic)},
         )
 
         self.beta = np.array([*self.human_start, self.initial_belief])

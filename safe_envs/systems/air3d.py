@@ -39,13 +39,19 @@ class Air3D(ControlAffineSystem):
 
     def __post_init__(self) -> None:
         self.control_set = Box(
-            low=lambda state, params: -self.evader_turn_bound(params)[..., None],
-            high=lambda state, params: self.evader_turn_bound(params)[..., None],
+            low=self._lowest_turn_rate,
+            high=self._highest_turn_rate,
             dim=1,
         )
         self.disturbance_set = Box(
             low=constant_bound(-self.pursuer_turn_rate), high=constant_bound(self.pursuer_turn_rate), dim=1
         )
+
+    def _lowest_turn_rate(self, state: Array, params: Array) -> Array:
+        return -self.evader_turn_bound(params)[..., None]
+
+    def _highest_turn_rate(self, state: Array, params: Array) -> Array:
+        return self.evader_turn_bound(params)[..., None]
 
     def evader_turn_bound(self, params: Array) -> Array:
         """ω̄_e(β) = base_turn_rate + β (4 + β)."""

@@ -26,14 +26,15 @@ from safe_envs.systems.sets import InputSet, wrap_angle
 Array = Any
 
 
-def constant_bound(value: float, dim: int = 1):
-    """A bound callable that ignores state and β (e.g. the pursuer's fixed turn-rate limit)."""
+class constant_bound:  # noqa: N801  (used like a function: constant_bound(3.0))
+    """A bound callable that ignores state and β (e.g. the pursuer's fixed turn-rate limit); picklable."""
 
-    def bound(state: Array, params: Array) -> Array:
+    def __init__(self, value: float, dim: int = 1):
+        self.value, self.dim = float(value), int(dim)
+
+    def __call__(self, state: Array, params: Array) -> Array:
         xp = array_namespace(params)
-        return xp.full(params.shape[:-1] + (dim,), value, dtype=params.dtype)
-
-    return bound
+        return xp.full(params.shape[:-1] + (self.dim,), self.value, dtype=params.dtype)
 
 
 def _json_ready(value: Any) -> Any:

@@ -113,9 +113,15 @@ class HumanFRT(ControlAffineSystem):
         self.arc_table = arc_half_width_table(self.confidence_low, self.confidence_high, self.prediction_mass)
         self.control_set = HeadingArc(
             speed=self.speed,
-            center_heading=lambda state, params: self.goal_heading(state),
-            half_width=lambda state, params: arc_half_width(params[..., 2], self.arc_table),
+            center_heading=self._center_heading,
+            half_width=self._half_width,
         )
+
+    def _center_heading(self, state: Array, params: Array) -> Array:
+        return self.goal_heading(state)
+
+    def _half_width(self, state: Array, params: Array) -> Array:
+        return arc_half_width(params[..., 2], self.arc_table)
 
     def update_belief(self, belief: float, observed_heading: float, goal_heading: float) -> float:
         """One Bayesian update of b = P(κ_high) under this system's two hypotheses."""

@@ -1,0 +1,241 @@
+"""Bad input at every public boundary gets a clear error that names the argument; good input passes.
+
+Tables of cases for the envs (constructors, reset options, actions), the value-function API,
+model loading, the safety filter and the command lines.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import safe_envs
+from filters import SafetyFilterWrapper, load_value_function
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ["air3d", "human_robot", "rocket_landing", "three_vehicle"]
+RESET_OPTION = {"air3d": "relative", "human_robot": "robot", "rocket_landing": "state", "three_vehicle": "state"}
+
+
+def make(scenario: str, **kwargs) -> gym.Env:
+    return gym.make(safe_envs.get_scenario(scenario).env_id, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def air3d_vf():
+    return load_value_function("air3d")
+
+
+# ----- envs ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize(
+    ("kwargs", "error", "names"),
+    [
+        ({"dt": 0.0}, ValueError, "dt"),
+        ({"dt": -1.0}, ValueError, "dt"),
+        ({"dt": float("nan")}, ValueError, "dt"),
+        ({"dt": "fast"}, TypeError, "dt"),
+        ({"max_time": -1.0}, ValueError, "max_time"),
+        ({"max_time": float("inf")}, ValueError, "max_time"),
+        ({"render_mode": "bogus"}, ValueError, "render_mode"),
+        ({"beta_schedule": "sometimes"}, ValueError, "beta_schedule"),
+    ],
+)
+def test_env_constructors_refuse_bad_settings(scenario, kwargs, error, names):
+    with pytest.raises(error, match=names):
+        make(scenario, **kwargs).reset(seed=0)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_env_reset_options_are_checked(scenario):
+    env = make(scenario).unwrapped
+    key = RESET_OPTION[scenario]
+    size = env.reset_options[key]
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(seed=0, options={"teleport": 1})
+    with pytest.raises(ValueError, match=key):
+        env.reset(seed=0, options={key: np.zeros(size + 1)})
+    with pytest.raises(ValueError, match=key):
+        env.reset(seed=0, options={key: np.full(size, np.nan)})
+    with pytest.raises(ValueError, match=key):
+        env.reset(seed=0, options={key: "here"})
+    with pytest.raises(TypeError, match="dict"):
+        env.reset(seed=0, options=[1, 2])
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("action", [np.nan, np.inf, -np.inf, "left", (), "shape"])
+def test_env_step_refuses_bad_actions_naming_the_action(scenario, action):
+    env = make(scenario).unwrapped
+    env.reset(seed=0)
+    dim = env.action_space.shape[0]
+    if isinstance(action, float):
+        action = np.full(dim, action)
+    elif action == "shape":
+        action = np.zeros(dim + 1)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_good_actions_of_any_numeric_kind_pass(scenario):
+    env = make(scenario).unwrapped
+    env.reset(seed=0)
+    dim = env.action_space.shape[0]
+    for action in (np.zeros(dim, np.float32), [0.0] * dim, np.zeros((1, dim)), tuple([0] * dim)):
+        env.step(action)
+
+
+# ----- the value-function API ------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("states", "params", "horizon", "error", "names"),
+    [
+        (np.zeros((2, 3)), [0.0], "1", TypeError, "horizon"),
+        (np.zeros((2, 3)), [0.0], np.array([0.5, 0.5]), TypeError, "horizon"),
+        (np.zeros((2, 3)), [0.0], True, TypeError, "horizon"),
+        (np.zeros((2, 3)), [0.0], -0.1, ValueError, "horizon"),
+        (np.zeros((2, 3)) + 1j, [0.0], None, TypeError, "states"),
+        (np.array([[None, 1, 2]], dtype=object), [0.0], None, TypeError, "states"),
+        ([[0.0, 0.0, 0.0], [0.0, 0.0]], [0.0], None, ValueError, "states"),
+        ("0, 0, 0", [0.0], None, TypeError, "states"),
+        (np.full((2, 3), 1e39), [0.0], None, ValueError, "float32"),
+        (np.zeros((2, 3)), ["x"], None, TypeError, "params"),
+        (np.zeros((2, 3)), [[0.0], [0.0], [0.0]], None, ValueError, "params"),
+        (np.zeros((2, 3)), [2.0], None, ValueError, "beta"),
+    ],
+)
+def test_value_function_queries_name_the_bad_argument(air3d_vf, states, params, horizon, error, names):
+    with pytest.raises(error, match=names):
+        air3d_vf.value(states, params, horizon=horizon)
+    with pytest.raises(error, match=names):
+        air3d_vf.value_and_gradient(states, params, horizon=horizon)
+
+
+def test_value_function_accepts_every_good_form(air3d_vf):
+    states = np.random.default_rng(0).uniform(-1, 1, (5, 3))
+    reference = air3d_vf.value(states, [0.5])
+    for good_states in (states.astype(np.float32), states.tolist()):
+        for good_params in ([0.5], np.array([0.5], np.float32), np.full((5, 1), 0.5)):
+            np.testing.assert_allclose(air3d_vf.value(good_states, good_params, horizon=1), reference, atol=1e-5)
+
+
+def test_large_batches_are_evaluated_in_chunks_with_the_same_result(air3d_vf, monkeypatch):
+    import filters.value_function as module
+
+    states = np.random.default_rng(1).uniform(-1, 1, (300, 3))
+    whole = air3d_vf.value_and_gradient(states, [0.0])
+    monkeypatch.setattr(module, "CHUNK", 64)
+    chunked = air3d_vf.value_and_gradient(states, [0.0])
+    np.testing.assert_allclose(chunked[0], whole[0], atol=1e-6)
+    np.testing.assert_allclose(chunked[1], whole[1], atol=1e-5)
+
+
+def test_a_nonsense_device_is_named():
+    with pytest.raises(ValueError, match="device"):
+        load_value_function("air3d", device="nonsense")
+
+
+@pytest.mark.parametrize(
+    ("edit", "names"),
+    [
+        (lambda meta: [meta], "JSON object"),
+        (lambda meta: None, "JSON object"),
+        (lambda meta: {**meta, "network": {**meta["network"], "hidden_width": -4}}, "hidden_width"),
+        (lambda meta: {**meta, "network": {**meta["network"], "omega0": "thirty"}}, "omega0"),
+        (lambda meta: {**meta, "network": {**meta["network"], "hidden_layers": 2.5}}, "hidden_layers"),
+        (lambda meta: {k: v for k, v in meta.items() if k != "network"}, "network"),
+        (lambda meta: {**meta, "scenario": "air4d"}, "unknown scenario"),
+        (lambda meta: {**meta, "system": "air3d"}, "system"),
+    ],
+)
+def test_a_malformed_model_json_names_the_file_and_the_field(tmp_path, edit, names):
+    copy = tmp_path / "model"
+    shutil.copytree(ROOT / "trained_models" / "air3d", copy)
+    meta = json.loads((copy / "model.json").read_text())
+    (copy / "model.json").write_text(json.dumps(edit(meta)))
+    with pytest.raises(ValueError, match=names):
+        load_value_function(copy)
+
+
+# ----- the safety filter -----------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("kwargs", "error", "names"),
+    [
+        ({"threshold": float("nan")}, ValueError, "threshold"),
+        ({"threshold": "high"}, TypeError, "threshold"),
+        ({"nominal_beta": [5.0]}, ValueError, "outside the trained range"),
+        ({"nominal_beta": [0.0, 1.0]}, ValueError, "nominal_beta"),
+        ({"nominal_beta": [float("nan")]}, ValueError, "nominal_beta"),
+        ({"blend_width": float("nan"), "smoothing": "blend"}, ValueError, "blend_width"),
+        ({"cbf_rate": -1.0, "smoothing": "cbf"}, ValueError, "cbf_rate"),
+        ({"mode": "paranoid"}, ValueError, "mode"),
+        ({"smoothing": "lots"}, ValueError, "smoothing"),
+    ],
+)
+def test_the_wrapper_refuses_bad_settings_at_construction(air3d_vf, kwargs, error, names):
+    with pytest.raises(error, match=names):
+        SafetyFilterWrapper(make("air3d", value_function=air3d_vf), air3d_vf, **kwargs)
+
+
+@pytest.mark.parametrize("value_function", [None, "air3d", 3.0])
+def test_the_wrapper_needs_a_value_function_object(value_function):
+    with pytest.raises(TypeError, match="value_function"):
+        SafetyFilterWrapper(make("air3d"), value_function)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_a_non_finite_policy_action_never_reaches_the_env(scenario):
+    vf = load_value_function(scenario)
+    env = SafetyFilterWrapper(safe_envs.get_scenario(scenario).make_env(vf), vf)
+    env.reset(seed=0)
+    dim = env.action_space.shape[0]
+    for bad in (np.full(dim, np.nan), np.full(dim, np.inf)):
+        _, _, terminated, truncated, info = env.step(bad.astype(np.float32))
+        assert info["invalid_action"] and info["filter_active"]
+        assert np.all(np.isfinite(info["applied_action"]))
+        assert np.all(np.isfinite(info["state"]))
+        if terminated or truncated:
+            env.reset(seed=1)
+
+
+def test_the_wrapper_passes_gymnasiums_checker_and_records_its_arguments(air3d_vf):
+    from gymnasium.utils.env_checker import check_env
+
+    env = SafetyFilterWrapper(make("air3d", value_function=air3d_vf), air3d_vf, mode="nominal")
+    check_env(env, skip_render_check=True)
+    assert env.spec.additional_wrappers[-1].kwargs["mode"] == "nominal"
+
+
+# ----- command lines ---------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("module", "argv"),
+    [
+        ("filters.evaluate", ["--episodes", "0"]),
+        ("filters.evaluate", ["--batch-size", "0"]),
+        ("filters.evaluate", ["--threshold", "nan"]),
+        ("filters.evaluate", ["--max-time", "-1"]),
+        ("filters.evaluate", ["--scenario", "air4d"]),
+        ("filters.verify", ["air3d", "--samples", "0"]),
+        ("filters.verify", ["air3d", "--dt", "0"]),
+        ("filters.verify", ["air3d", "--dt", "-0.01"]),
+        ("filters.verify", ["air4d"]),
+        ("filters.train_agent", ["--out", "unused", "--n-envs", "0"]),
+        ("filters.train_agent", ["--out", "unused", "--timesteps", "-5"]),
+        ("filters.train_agent", ["--out", "unused", "--threshold", "nan"]),
+        ("filters.demos.__main__", ["air3d", "--seeds", "0"]),
+    ],
+)
+def test_command_lines_refuse_bad_arguments_with_a_usage_error(module, argv, capsys):
+    import importlib
+
+    with pytest.raises(SystemExit) as exit_info:
+        importlib.import_module(module).main(argv)
+    assert exit_info.value.code == 2
+    assert "error:" in capsys.readouterr().err
