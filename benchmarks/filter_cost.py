@@ -78,16 +78,16 @@ def network_flops_per_state(vf: ValueFunction) -> float:
     return 2.0 * forward
 
 
-def dense_matmul_flops(size: int = 2048, repeats: int = 5) -> float:
+def dense_matmul_flops(rows: int = 2048, inner: int = 2048, columns: int = 2048, repeats: int = 5) -> float:
     """float32 matmul FLOP/s of torch on this machine now (the best of a few runs)."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
+    a, b = torch.randn(rows, inner), torch.randn(inner, columns)
     torch.mm(a, b)
     best = np.inf
     for _ in range(repeats):
         start = time.perf_counter()
         torch.mm(a, b)
         best = min(best, time.perf_counter() - start)
-    return 2.0 * size**3 / best
+    return 2.0 * rows * inner * columns / best
 
 
 def batched_rate(vf: ValueFunction, count: int = 65_536) -> float:
@@ -120,9 +120,13 @@ def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     raw, filtered = filter_added_ms(vf, steps)
     rate = batched_rate(vf)
     dense = dense_matmul_flops()
+    width = vf.network.hidden_width
+    same_shape = dense_matmul_flops(65_536, width, width, repeats=10)  # the network's own matmul shape
     figures = {"raw_step_ms": raw, "filtered_step_ms": filtered, "added_ms": filtered - raw}
     figures.update(states_per_s=rate, dense_gflops=dense / 1e9, network_gflops=rate * network_flops_per_state(vf) / 1e9)
+    figures["same_shape_gflops"] = same_shape / 1e9
     figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
+    figures["same_shape_share"] = figures["network_gflops"] / figures["same_shape_gflops"]
     if ppo_steps:
         figures["ppo_none"] = ppo_steps_per_second("none", ppo_steps)
         figures["ppo_adaptive"] = ppo_steps_per_second("adaptive", ppo_steps)
@@ -175,6 +179,8 @@ def main() -> None:
         ("network FLOP rate (GFLOP/s)", "network_gflops", "{:.1f}"),
         ("dense float32 matmul, same run (GFLOP/s)", "dense_gflops", "{:.1f}"),
         ("**network / dense FLOP rate**", "flop_share", "{:.0%}"),
+        ("matmul of the network's shape (65,536 × 128 × 128), same run (GFLOP/s)", "same_shape_gflops", "{:.1f}"),
+        ("network / that matmul's FLOP rate", "same_shape_share", "{:.0%}"),
         ("PPO steps/s, no filter", "ppo_none", "{:.0f}"),
         ("PPO steps/s, adaptive filter", "ppo_adaptive", "{:.0f}"),
         ("**PPO under the filter / without**", "ppo_ratio", "{:.0%}"),

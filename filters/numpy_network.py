@@ -156,6 +156,10 @@ class NumpyValueNetwork:
         self.hidden_weights_t = [np.ascontiguousarray(w.T) for w in self.hidden_weights]
         self.output_weight = np.ascontiguousarray(output_weight, dtype=self.dtype)  # (H,)
         self.output_bias = self.dtype.type(output_bias)
+        # OpenBLAS splits a matmul over threads only once M·N·K exceeds 2^18: below this batch size
+        # the thread limit is not needed (and its ~3 µs are saved)
+        width = max(w.shape[1] for w in self.hidden_weights) if self.hidden_weights else self.first_bias.shape[0]
+        self._threaded_batch = max(1, (1 << 18) // (width * width))
         self._target_gradient: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = getattr(
             system, "target_gradient", None
         )
@@ -235,6 +239,8 @@ class NumpyValueNetwork:
     def value(self, states: Any, tau: Any, params: Any) -> np.ndarray:
         """V(x, τ; β) for states (N, n), tau (N,) or scalar, params (N, p) or (p,): shape (N,)."""
         states, tau, params = self._inputs(states, tau, params)
+        if len(states) < self._threaded_batch:  # OpenBLAS runs this size on one thread anyway
+            return self._value(states, tau, params)
         with self._blas_limit:
             return self._value(states, tau, params)
 
@@ -257,6 +263,8 @@ class NumpyValueNetwork:
         :meth:`target_and_gradient`.
         """
         states, tau, params = self._inputs(states, tau, params)
+        if len(states) < self._threaded_batch:
+            return self._value_and_gradient(states, tau, params)
         with self._blas_limit:
             return self._value_and_gradient(states, tau, params)
 

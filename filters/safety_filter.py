@@ -117,22 +117,29 @@ class SafetyFilter:
         replaces it (``invalid_action`` in the details).
         """
         first = cores[0]
-        states = np.stack([core.safety_state() for core in cores])
-        params = np.stack([self.params_used(core) for core in cores])
+        if len(cores) == 1:  # the per-step path of one wrapped env
+            states, params = first.safety_state()[None], self.params_used(first)[None]
+        else:
+            states = np.stack([core.safety_state() for core in cores])
+            params = np.stack([self.params_used(core) for core in cores])
         policy = np.asarray(policy_actions, dtype=np.float32)
         if policy.size != len(cores) * first.action_space.shape[0]:
             raise ValueError(
                 f"policy actions must have shape ({len(cores)}, {first.action_space.shape[0]}), got {policy.shape}"
             )
         policy = policy.reshape(len(cores), *first.action_space.shape)
-        invalid = ~np.all(np.isfinite(policy), axis=1)
+        invalid = ~np.isfinite(policy).all(axis=1)
         vf, horizon = self.value_function, first.safety_horizon
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         value = vf.value(states, params, horizon=horizon, clamp_params=True) - self.convention.offset
         margin = self.sign * value
-        reach = {"none": self.threshold, "blend": self.threshold + self.blend_width, "cbf": np.inf}[self.smoothing]
+        if self.smoothing == "none":
+            reach = self.threshold
+        else:
+            reach = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
         needed = np.flatnonzero((margin <= reach) | invalid)
         applied = policy.copy()
+        active = invalid.copy()
         if needed.size:
             sub_states, sub_params = states[needed], params[needed]
             _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=horizon, clamp_params=True)
@@ -148,7 +155,7 @@ class SafetyFilter:
             at_boundary = (sub_margin <= self.threshold) | invalid[needed]
             chosen[at_boundary] = safe[at_boundary]
             applied[needed] = chosen
-        active = np.any(applied != policy, axis=1) | invalid
+            active |= np.any(applied != policy, axis=1)
         details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
         details["invalid_action"] = invalid
         return applied, details

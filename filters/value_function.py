@@ -101,7 +101,15 @@ class ValueFunction:
         self.metadata = metadata
         # the torch-free copy for small batches, built now: building it later in a forked worker
         # would touch torch's thread pool there
-        self.small_network = NumpyValueNetwork.from_network(self.network) if self.device.type == "cpu" else None
+        self.small_network = self._numpy_copy()
+        self._param_low = self.system.param_low - 1e-9  # the range check's tolerance, computed once
+        self._param_high = self.system.param_high + 1e-9
+
+    def _numpy_copy(self) -> NumpyValueNetwork | None:
+        """float32, the network's own precision (it agrees with torch to ~1e-6 on V)."""
+        if self.device.type != "cpu":
+            return None
+        return NumpyValueNetwork.from_network(self.network, dtype=np.float32)
 
     # ----- description ------------------------------------------------------------------
     @property
@@ -144,39 +152,41 @@ class ValueFunction:
     def _prepare(
         self, states: Any, params: Any, horizon: float | None, clamp_params: bool
     ) -> tuple[np.ndarray, float, np.ndarray]:
-        """Checked float64 (wrapped states (N, n), τ, params (N, p))."""
-        states = _float_array("states", states)
+        """Checked float64 (wrapped states (N, n), τ, params (N, p)); cheap for one state, it runs every step."""
+        if not (type(states) is np.ndarray and states.dtype == np.float64):
+            states = _float_array("states", states)
+        if not (type(params) is np.ndarray and params.dtype == np.float64):
+            params = _float_array("params", params)
         n, p = self.system.state_dim, self.system.param_dim
         if states.ndim != 2 or states.shape[1] != n:
             raise ValueError(f"states must have shape (N, {n}) ({', '.join(self.state_names)}), got {states.shape}")
-        params = _float_array("params", params)
         if params.ndim == 1:
             if params.shape[0] != p:
                 raise ValueError(
                     f"params must have shape ({p},) or (N, {p}) ({', '.join(self.param_names)}), got {params.shape}"
                 )
-            params = np.repeat(params[None], states.shape[0], axis=0)
+            params = np.broadcast_to(params, (states.shape[0], p))
         elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
             raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
-        if not np.all(np.isfinite(states)):
-            raise ValueError("states contain NaN or infinite values")
-        if not np.all(np.isfinite(params)):
+        if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
+            if not np.isfinite(states).all():
+                raise ValueError("states contain NaN or infinite values")
+            raise ValueError("states beyond float32's range (the network computes in float32)")
+        if not np.isfinite(params).all():
             raise ValueError("params contain NaN or infinite values")
-        low, high = self.system.param_low, self.system.param_high
-        outside = (params < low - 1e-9) | (params > high + 1e-9)
-        if np.any(outside):
+        low, high = self._param_low, self._param_high
+        outside = (params < low) | (params > high)
+        if outside.any():
             if not clamp_params:
                 column = int(np.argwhere(outside)[0, 1])
                 bad = params[outside.any(axis=1)][0, column]
                 raise ValueError(
                     f"parameter {self.param_names[column]}={bad:g} is outside the trained range "
-                    f"[{low[column]:g}, {high[column]:g}]; pass clamp_params=True to clamp"
+                    f"[{self.system.param_low[column]:g}, {self.system.param_high[column]:g}]; "
+                    "pass clamp_params=True to clamp"
                 )
-            params = np.clip(params, low, high)
-        tau = self._check_horizon(horizon)
-        if np.any(np.abs(states) > FLOAT32_LIMIT):
-            raise ValueError("states beyond float32's range (the network computes in float32)")
-        return self.system.wrap_state(states), tau, params
+            params = np.clip(params, self.system.param_low, self.system.param_high)
+        return self.system.wrap_state(states), self._check_horizon(horizon), params
 
     def _check_horizon(self, horizon: Any) -> float:
         if horizon is None:
@@ -276,8 +286,7 @@ class ValueFunction:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        if self.device.type == "cpu":
-            self.small_network = NumpyValueNetwork.from_network(self.network)
+        self.small_network = self._numpy_copy()
 
     def __deepcopy__(self, memo: dict) -> ValueFunction:
         """A value function is immutable (frozen weights): copies share it (Gymnasium's

@@ -15,6 +15,8 @@ Sign conventions (time-to-go τ, V(x, 0; β) = l(x; β)):
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from abc import ABC, abstractmethod
 from typing import Any, Literal
 
@@ -35,6 +37,11 @@ class constant_bound:  # noqa: N801  (used like a function: constant_bound(3.0))
     def __call__(self, state: Array, params: Array) -> Array:
         xp = array_namespace(params)
         return xp.full(params.shape[:-1] + (self.dim,), self.value, dtype=params.dtype)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
 
 
 def _json_ready(value: Any) -> Any:
@@ -190,6 +197,14 @@ class ControlAffineSystem(ABC):
         """Bring periodic coordinates back to [−π, π)."""
         if not self.periodic_dims:
             return state
+        if isinstance(state, np.ndarray):  # the per-step path of envs and filters: no array-API dispatch
+            wrapped = np.array(state, dtype=np.result_type(state, np.float64))
+            for i in self.periodic_dims:
+                column = wrapped[..., i]
+                column += math.pi
+                np.remainder(column, 2 * math.pi, out=column)
+                column -= math.pi
+            return wrapped
         xp = array_namespace(state)
         columns = [
             wrap_angle(state[..., i]) if i in self.periodic_dims else state[..., i] for i in range(self.state_dim)
@@ -197,21 +212,21 @@ class ControlAffineSystem(ABC):
         return xp.stack(columns, axis=-1)
 
     # ----- bounds as arrays ---------------------------------------------------------------
-    @property
+    @functools.cached_property
     def state_low(self) -> np.ndarray:
-        return np.array([b[0] for b in self.state_bounds], dtype=np.float64)
+        return _read_only(np.array([b[0] for b in self.state_bounds], dtype=np.float64))
 
-    @property
+    @functools.cached_property
     def state_high(self) -> np.ndarray:
-        return np.array([b[1] for b in self.state_bounds], dtype=np.float64)
+        return _read_only(np.array([b[1] for b in self.state_bounds], dtype=np.float64))
 
-    @property
+    @functools.cached_property
     def param_low(self) -> np.ndarray:
-        return np.array([b[0] for b in self.param_bounds], dtype=np.float64)
+        return _read_only(np.array([b[0] for b in self.param_bounds], dtype=np.float64))
 
-    @property
+    @functools.cached_property
     def param_high(self) -> np.ndarray:
-        return np.array([b[1] for b in self.param_bounds], dtype=np.float64)
+        return _read_only(np.array([b[1] for b in self.param_bounds], dtype=np.float64))
 
     def describe(self) -> dict[str, Any]:
         """Everything a model's metadata records about the system."""
