@@ -83,6 +83,10 @@ def solve_brt_on_grid(
     ``times`` are times-to-go in [0, horizon] (default: 0 and the horizon). Solve on a box
     larger than the region you compare on: the tube reaches in from outside it.
     """
+    if system.has_constraint:
+        raise NotImplementedError(
+            f"{system.name} is a reach-avoid problem; the grid bridge solves avoid and reach only"
+        )
     hj, jnp = _import_hj()
     params = np.asarray(params, dtype=np.float64).reshape(system.param_dim)
     low = system.state_low if domain_low is None else np.asarray(domain_low, dtype=np.float64)

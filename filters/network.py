@@ -30,7 +30,7 @@ class SineLayer(nn.Module):
 
 
 class ValueNetwork(nn.Module):
-    """V(x, τ; β) = l(x; β) + (τ / T) · s · NN(encode(x, τ, β)).
+    """V(x, τ; β) = l(x; β) + (τ / T) · s · NN(encode(x, τ, β)) (max(l, g) in place of l for reach-avoid).
 
     The exact boundary condition makes V(x, 0; β) = l(x; β) hold by construction, so training
     needs only the HJI residual and no pretraining on the terminal condition. Inputs are
@@ -87,4 +87,4 @@ class ValueNetwork(nn.Module):
         """V at (state (N, n), tau (N,), params (N, p)), shape (N,)."""
         correction = self.output(self.layers(self.encode(state, tau, params)))[:, 0]
         weight = tau * (self.value_scale / self.system.horizon)
-        return torch.addcmul(self.system.target(state, params), weight, correction)
+        return torch.addcmul(self.system.terminal_value(state, params), weight, correction)

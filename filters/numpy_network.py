@@ -160,8 +160,8 @@ class NumpyValueNetwork:
         # the thread limit is not needed (and its ~3 µs are saved)
         width = max(w.shape[1] for w in self.hidden_weights) if self.hidden_weights else self.first_bias.shape[0]
         self._threaded_batch = max(1, (1 << 18) // (width * width))
-        self._target_gradient: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = getattr(
-            system, "target_gradient", None
+        self._target_gradient: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = (
+            None if system.has_constraint else getattr(system, "target_gradient", None)
         )
         # one (2n + 1, 1, n) block of offsets: row 0 is the point itself, then +h_i e_i, then −h_i e_i
         step = FD_RELATIVE_STEP * (np.asarray(system.state_high, np.float64) - np.asarray(system.state_low, np.float64))
@@ -251,7 +251,7 @@ class NumpyValueNetwork:
         for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
             h = np.sin(h @ weight + bias)
         correction = h @ self.output_weight + self.output_bias
-        return self.system.target(states, params) + tau * correction
+        return self.system.terminal_value(states, params) + tau * correction
 
     def value_and_gradient(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one forward and one backward pass.
@@ -294,7 +294,7 @@ class NumpyValueNetwork:
         if self._target_gradient is None:
             target, target_gradient = self.target_and_gradient(states, params)
         else:
-            target = self.system.target(states, params)
+            target = self.system.terminal_value(states, params)
             target_gradient = np.asarray(self._target_gradient(states, params), dtype=np.float64)
         network_gradient += target_gradient
         return target + tau * correction, network_gradient
@@ -312,7 +312,8 @@ class NumpyValueNetwork:
         """
         shifted = states[None] + self._fd_offsets  # (2n + 1, N, n)
         # np.repeat, not broadcast_to: a real (2n + 1, N, p) array, and ~2 µs cheaper per call
-        values = np.asarray(self.system.target(shifted, np.repeat(params[None], shifted.shape[0], axis=0)), np.float64)
+        repeated = np.repeat(params[None], shifted.shape[0], axis=0)
+        values = np.asarray(self.system.terminal_value(shifted, repeated), np.float64)
         n = self.state_dim
         gradient = (values[1 : n + 1] - values[n + 1 :]) * self._fd_inverse_width  # (n, N)
         return values[0], gradient.T

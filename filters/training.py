@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import math
 import os
 import subprocess
@@ -61,6 +62,9 @@ class TrainConfig:
     checkpoint_minutes: float = 3.0
     checkpoint_every_steps: int = 0  # also checkpoint every this many steps (0: only by the clock)
     log_every: int = 50
+    # constants of the system that differ from the code's defaults (a variant, e.g. the rocket's
+    # ground_avoidance); the model's JSON records them, and loading needs the code to agree
+    system_constants: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the run
 
     def __post_init__(self) -> None:
@@ -108,6 +112,8 @@ class TrainConfig:
             fail("device", "a torch device name such as 'cpu' or 'cuda'")
         if not isinstance(self.extra, dict):
             fail("extra", "a dict")
+        if not isinstance(self.system_constants, dict):
+            fail("system_constants", "a dict of the system's constants")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
@@ -126,6 +132,18 @@ class TrainConfig:
 SESSION_FIELDS = ("device", "threads", "checkpoint_minutes", "checkpoint_every_steps", "log_every")
 
 
+def system_for(config: TrainConfig) -> ControlAffineSystem:
+    """The scenario's system, with the configuration's ``system_constants`` in place of the defaults."""
+    system = get_system(config.scenario)
+    if not config.system_constants:
+        return system
+    known = {f.name for f in dataclasses.fields(system)} if dataclasses.is_dataclass(system) else set()
+    unknown = sorted(set(config.system_constants) - known)
+    if unknown:
+        raise ValueError(f"training option system_constants names {unknown}, not constants of {config.scenario}")
+    return dataclasses.replace(system, **config.system_constants)
+
+
 def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetwork:
     """The network a configuration describes."""
     return ValueNetwork(system, config.hidden_width, config.hidden_layers, config.omega0, config.value_scale)
@@ -133,8 +151,8 @@ def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetw
 
 def sample_uniform(low: np.ndarray, high: np.ndarray, count: int, generator: torch.Generator, device) -> torch.Tensor:
     """Uniform samples in a box, shape (count, len(low))."""
-    low_t = torch.as_tensor(low, dtype=torch.float32, device=device)
-    high_t = torch.as_tensor(high, dtype=torch.float32, device=device)
+    low_t = torch.tensor(np.asarray(low), dtype=torch.float32, device=device)
+    high_t = torch.tensor(np.asarray(high), dtype=torch.float32, device=device)
     unit = torch.rand(count, len(low), generator=generator, device=device)
     return low_t + unit * (high_t - low_t)
 
@@ -150,6 +168,8 @@ def hji_residual(
     grad_state, grad_tau = torch.autograd.grad(value.sum(), (state, tau), create_graph=True)
     hamiltonian = system.hamiltonian(state, grad_state, params)
     residual = torch.maximum(grad_tau - hamiltonian, value - system.target(state, params))
+    if system.has_constraint:  # reach-avoid: V never falls below the constraint g
+        residual = torch.minimum(residual, value - system.constraint(state, params))
     return residual, value
 
 
@@ -237,7 +257,7 @@ class Trainer:
         config.validate()  # again: the fields may have been changed since it was made
         self.config = config
         self.run_dir = Path(run_dir)
-        self.system = get_system(config.scenario)
+        self.system = system_for(config)
         self.device = torch.device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -282,8 +302,8 @@ class Trainer:
         return state, tau, params
 
     def _jitter(self, points: torch.Tensor, low: np.ndarray, high: np.ndarray) -> torch.Tensor:
-        low_t = torch.as_tensor(low, dtype=points.dtype, device=points.device)
-        high_t = torch.as_tensor(high, dtype=points.dtype, device=points.device)
+        low_t = torch.tensor(np.asarray(low), dtype=points.dtype, device=points.device)
+        high_t = torch.tensor(np.asarray(high), dtype=points.dtype, device=points.device)
         noise = torch.randn(points.shape, generator=self.generator, device=points.device)
         return torch.minimum(torch.maximum(points + noise * self.config.focus_noise * (high_t - low_t), low_t), high_t)
 
@@ -316,6 +336,7 @@ class Trainer:
         atomic_torch_save(
             {
                 "config": dataclasses.asdict(self.config),
+                "system": json.loads(json.dumps(self.system.describe())),
                 "step": self.step,
                 "elapsed": self.elapsed,
                 "model": self.network.state_dict(),
@@ -349,6 +370,22 @@ class Trainer:
         ]
         if differences:
             raise ValueError(f"checkpoint {path} is of another run: it has " + ", ".join(differences))
+        recorded = payload.get("system")
+        current = json.loads(json.dumps(self.system.describe()))
+        if recorded is not None and recorded != current:
+            changed = sorted(
+                key
+                for key in set(recorded) | set(current)
+                if key != "constants" and recorded.get(key) != current.get(key)
+            ) + sorted(
+                f"constant {name}"
+                for name in set(recorded.get("constants", {})) | set(current["constants"])
+                if recorded.get("constants", {}).get(name) != current["constants"].get(name)
+            )
+            raise ValueError(
+                f"checkpoint {path} was trained on another description of {self.system.name}: {', '.join(changed)} "
+                "differ from this code's"
+            )
         try:
             self.network.load_state_dict(payload["model"])
             self.optimizer.load_state_dict(payload["optimizer"])
@@ -474,7 +511,6 @@ CLI_FIELDS = ("steps", "batch_size", "hidden_width", "hidden_layers", "learning_
 def main(argv: list[str] | None = None) -> int:
     """Command line: ``python train_filter.py SCENARIO [options]``; see ``--help``."""
     import argparse
-    import json
 
     parser = argparse.ArgumentParser(
         description="Train a parameter-conditioned value function (DeepReach).",
@@ -498,6 +534,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, help="torch CPU threads (0: torch's default)")
+    parser.add_argument(
+        "--constant",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a system constant in place of the code's default (VALUE is JSON), e.g. ground_avoidance=true",
+    )
     parser.add_argument("--run-dir", help="checkpoints and losses.csv (default: runs/SCENARIO)")
     parser.add_argument("--out", help="model folder to write (default: RUN_DIR/model)")
     parser.add_argument("--overwrite", action="store_true", help=f"replace a model ({METADATA_FILE}) already in OUT")
@@ -523,6 +566,17 @@ def main(argv: list[str] | None = None) -> int:
         if from_file.pop("scenario", args.scenario) != args.scenario:
             parser.error(f"--config {args.config} is for another scenario than {args.scenario!r}")
     from_flags = {name: getattr(args, name) for name in CLI_FIELDS if getattr(args, name) is not None}
+    if args.constant:
+        constants = {}
+        for item in args.constant:
+            name, equals, text = item.partition("=")
+            try:
+                constants[name] = json.loads(text)
+            except json.JSONDecodeError:
+                equals = ""
+            if not equals or not name:
+                parser.error(f"--constant {item!r}: expected NAME=VALUE with a JSON value, e.g. ground_avoidance=true")
+        from_flags["system_constants"] = constants
     overrides = {**from_file, **from_flags}
 
     payload = None

@@ -38,7 +38,10 @@ def rollout_min_target(
 ) -> np.ndarray:
     """min over the horizon of l(x(t); β) under the model's optimal inputs, per sample (N,).
 
-    The inputs use the time-to-go left (τ = T − t), as the finite-horizon game prescribes.
+    For a reach-avoid problem the outcome is min_t max(l(x(t)), max_{s ≤ t} g(x(s))): ≤ 0 only
+    where the target is reached before the constraint is ever touched (a rocket that meets the
+    ground off the pad has failed, wherever it goes after). The inputs use the time-to-go left
+    (τ = T − t), as the finite-horizon game prescribes.
     """
     system = vf.system
     out = np.empty(len(states))
@@ -46,14 +49,20 @@ def rollout_min_target(
     for start in range(0, len(states), chunk):
         x = torch.as_tensor(states[start : start + chunk], dtype=torch.float32)
         beta = torch.as_tensor(params[start : start + chunk], dtype=torch.float32)
-        lowest = system.target(x, beta)
+        constrained = system.has_constraint
+        worst_constraint = system.constraint(x, beta) if constrained else None
+        lowest = torch.maximum(system.target(x, beta), worst_constraint) if constrained else system.target(x, beta)
         for k in range(steps):
             tau = torch.full((len(x),), vf.horizon - k * dt, dtype=torch.float32)
             _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), tau, beta)
             control = system.optimal_control(x, gradient, beta)
             disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
             x = system.wrap_state(x + dt * system.dynamics(x, control, disturbance, beta))
-            lowest = torch.minimum(lowest, system.target(x, beta))
+            target = system.target(x, beta)
+            if constrained:
+                worst_constraint = torch.maximum(worst_constraint, system.constraint(x, beta))
+                target = torch.maximum(target, worst_constraint)
+            lowest = torch.minimum(lowest, target)
         out[start : start + chunk] = lowest.double().numpy()
     return out
 

@@ -1,5 +1,6 @@
 """The generic Hamiltonian and optimal inputs, derived from each system description."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -164,3 +165,62 @@ def test_ball_hamiltonian_has_finite_gradients_where_the_costate_misses_the_inpu
         costate[0] @ system.control_matrix(state, params)[0]
     )
     assert system.hamiltonian(state, costate, params).item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_reach_avoid_terminal_value_and_residual_follow_the_constraint():
+    """V(x, 0) = max(l, g); the residual is min(max(∂V/∂τ − H, V − l), V − g)."""
+    from filters.training import TrainConfig, Trainer, hji_residual
+
+    plain, grounded = (
+        get_system("rocket_landing"),
+        dataclasses.replace(get_system("rocket_landing"), ground_avoidance=True),
+    )
+    assert not plain.has_constraint and grounded.has_constraint
+    assert grounded.state_low[1] == -20.0 and plain.state_low[1] == 10.0
+    # over the pad, 5 m under the ground: in the pad's target set, but behind the constraint
+    under = torch.tensor([[0.0, -5.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    pad = torch.zeros(1, 1, dtype=torch.float64)
+    assert plain.terminal_value(under, pad).item() < 0 < grounded.terminal_value(under, pad).item()
+    assert grounded.terminal_value(under, pad).item() == pytest.approx(5.0 / 150)
+    trainer = Trainer(
+        TrainConfig(
+            "rocket_landing",
+            hidden_width=16,
+            hidden_layers=2,
+            steps=5,
+            batch_size=64,
+            system_constants={"ground_avoidance": True},
+        ),
+        "unused",
+    )
+    assert trainer.system.has_constraint
+    with torch.no_grad():
+        trainer.network.output.weight.zero_()
+        trainer.network.output.bias.zero_()
+    state = under.float().repeat(2, 1)
+    residual, value = hji_residual(trainer.network, state, torch.tensor([0.0, 0.5]), pad.float().repeat(2, 1))
+    # V = max(l, g) = g here: V − g = 0 and V − l > 0, so the residual vanishes
+    torch.testing.assert_close(value, torch.full((2,), 5.0 / 150), atol=1e-6, rtol=0)
+    torch.testing.assert_close(residual.detach(), torch.zeros(2), atol=1e-6, rtol=0)
+
+
+def test_reach_avoid_rollouts_fail_once_the_constraint_is_touched():
+    """A rocket falling fast towards the pad region reaches it underground: a reach success, a
+    reach-avoid failure."""
+    from filters.network import ValueNetwork
+    from filters.value_function import ValueFunction
+    from filters.verify import rollout_min_target
+
+    start = np.array([[60.0, 15.0, 0.0, -40.0, -200.0, 0.0]])  # 40 m beside the pad, 15 m up, falling at 200 m/s
+    outcomes = []
+    for avoid_ground in (False, True):
+        system = dataclasses.replace(get_system("rocket_landing"), ground_avoidance=avoid_ground)
+        torch.manual_seed(0)
+        network = ValueNetwork(system, hidden_width=8, hidden_layers=1)
+        with torch.no_grad():
+            network.output.weight.zero_()
+            network.output.bias.zero_()
+        outcomes.append(rollout_min_target(ValueFunction(network, {}), start, np.zeros((1, 1)), dt=0.005)[0])
+    plain, grounded = outcomes
+    assert plain <= 0, "without the ground the pad region is reached (underground)"
+    assert grounded > 0, "with the ground as a constraint that rollout fails"

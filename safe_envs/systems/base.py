@@ -10,6 +10,12 @@ support functions of the input sets, so no system writes its Hamiltonian by hand
 Sign conventions (time-to-go τ, V(x, 0; β) = l(x; β)):
   avoid: H = max_u min_d ⟨p, f⟩   (the control escapes, the disturbance attacks)
   reach: H = min_u max_d ⟨p, f⟩   (the control steers in, the disturbance pushes out)
+
+A reach problem may also have a *constraint* g(x; β), g > 0 on the set to avoid on the way
+(reach-avoid: reach {l ≤ 0} without touching {g > 0} before). Then V(x, 0) = max(l, g) and
+V(x, τ) = min over the game of min_{s ≤ τ} max(l(x(s)), max_{r ≤ s} g(x(r))); the dynamic
+programme V(x, τ + δ) = max(g, min(l, V(x + δf, τ))) gives the variational inequality
+min(max(∂V/∂τ − H, V − l), V − g) = 0.
 """
 
 from __future__ import annotations
@@ -92,6 +98,23 @@ class ControlAffineSystem(ABC):
     @abstractmethod
     def target(self, state: Array, params: Array) -> Array:
         """l(x; β), shape (...,); ≤ 0 on the target (unsafe or goal) set."""
+
+    def constraint(self, state: Array, params: Array) -> Array:
+        """g(x; β), shape (...,); > 0 on the set a reach-avoid problem must not touch on the way."""
+        raise NotImplementedError(f"{self.name} has no constraint")
+
+    @property
+    def has_constraint(self) -> bool:
+        """Whether the problem is reach-avoid (a subclass that overrides :meth:`constraint` has one)."""
+        return type(self).constraint is not ControlAffineSystem.constraint
+
+    def terminal_value(self, state: Array, params: Array) -> Array:
+        """V(x, 0; β): l, or max(l, g) for a reach-avoid problem."""
+        target = self.target(state, params)
+        if not self.has_constraint:
+            return target
+        xp = array_namespace(state)
+        return xp.maximum(target, self.constraint(state, params))
 
     def constants(self) -> dict[str, Any]:
         """Every physical constant (the dataclass fields), JSON-ready; stored in a model's metadata."""
@@ -243,4 +266,5 @@ class ControlAffineSystem(ABC):
             "periodic_dims": list(self.periodic_dims),
             "horizon": self.horizon,
             "constants": self.constants(),
+            **({"constraint": "reach-avoid"} if self.has_constraint else {}),
         }

@@ -18,6 +18,10 @@ class RocketLanding(ControlAffineSystem):
     ÿ = u1 cos θ − u2 sin θ,  z̈ = u1 sin θ + u2 cos θ − g,  θ̈ = α u1.
     Reach the pad {|y − β| ≤ 20, z ≤ 20}: l = max(|y − β| − 20, z − 20), scaled by 1/150 outside
     the pad and 1/10 inside so that both sides are of order one.
+
+    With ``ground_avoidance`` the problem is reach-avoid: reach the pad without touching the
+    ground on the way, g = −z / 150 > 0 below it (an env crashes the rocket there); the state box
+    then reaches below the ground (z ≥ −20 m) so that the training samples see the constraint.
     """
 
     name = "rocket_landing"
@@ -45,8 +49,14 @@ class RocketLanding(ControlAffineSystem):
     pad_height: float = 20.0
     outside_scale: float = 1.0 / 150.0
     inside_scale: float = 1.0 / 10.0
+    ground_avoidance: bool = False
+    lowest_altitude: float = -20.0
 
     def __post_init__(self) -> None:
+        if self.ground_avoidance:  # the box reaches below the ground, where g > 0 must be learned
+            bounds = list(type(self).state_bounds)
+            bounds[1] = (self.lowest_altitude, bounds[1][1])
+            self.state_bounds = tuple(bounds)
         self.control_set = Ball(radius=constant_bound(self.max_thrust), dim=2)
 
     def drift(self, state: Array, params: Array) -> Array:
@@ -67,6 +77,14 @@ class RocketLanding(ControlAffineSystem):
             [zero + self.alpha, zero],
         ]
         return xp.stack([xp.stack(row, axis=-1) for row in rows], axis=-2)
+
+    @property
+    def has_constraint(self) -> bool:
+        return bool(self.ground_avoidance)
+
+    def constraint(self, state: Array, params: Array) -> Array:
+        """g = −z / 150: positive below the ground (scaled as l is outside the pad)."""
+        return -state[..., 1] * self.outside_scale
 
     def target(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
