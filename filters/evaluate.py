@@ -21,7 +21,7 @@ from filters.agents import agent_policy
 from filters.cli import add_plugin_argument, load_plugins
 from filters.convention import check_threshold
 from filters.reporting import format_summary, write_outputs
-from filters.rollouts import MODES, Policy, run_batch
+from filters.rollouts import MODES, Policy, random_policy, run_batch
 from filters.statistics import EpisodeResult, summarize, wilson_interval
 from filters.value_function import ValueFunction, load_value_function
 from safe_envs.scenarios import get_scenario, scenario_names
@@ -40,9 +40,11 @@ def evaluate(
     progress: bool = True,
     policy: Policy | None = None,
     env_overrides: dict[str, Any] | None = None,
+    filter_kwargs: dict[str, Any] | None = None,
 ) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
     """Summaries per mode and all episode results (``policy``: e.g. a trained agent's;
-    ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``)."""
+    ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``;
+    ``filter_kwargs``: :class:`~filters.safety_filter.SafetyFilter` options, e.g. ``method``)."""
     from tqdm import tqdm
 
     spec = get_scenario(scenario)
@@ -64,7 +66,7 @@ def evaluate(
             results = []
             for start in range(0, episodes, batch_size):
                 chunk = seeds[start : start + batch_size]
-                results += run_batch(spec, vf, mode, chunk, threshold, policy, env_overrides)
+                results += run_batch(spec, vf, mode, chunk, threshold, policy, env_overrides, filter_kwargs)
                 bar.update(len(chunk))
             summaries[mode] = summarize(results)
             everything += results
@@ -82,6 +84,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threshold", type=float, default=None)
     parser.add_argument("--agent", default=None, help="a saved SB3 agent (zip) to evaluate instead of the task policy")
+    parser.add_argument(
+        "--policy", choices=["task", "random"], default="task", help="the scenario's task policy, or random actions"
+    )
+    parser.add_argument(
+        "--method", choices=["gradient", "lookahead"], default=None, help="the filter's action (default: the filter's)"
+    )
+    parser.add_argument("--pursuer", default=None, help="the envs' pursuer instead of the scenario's (games only)")
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s) instead of the scenario's")
     parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
     parser.add_argument("--out", default=None)
@@ -99,8 +108,10 @@ def main(argv: list[str] | None = None) -> None:
         if not (math.isfinite(args.max_time) and args.max_time > 0):
             parser.error("--max-time must be positive")
         overrides["max_time"] = args.max_time
+    if args.pursuer is not None:
+        overrides["pursuer"] = args.pursuer
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
-    policy = agent_policy(args.agent) if args.agent else None
+    policy = agent_policy(args.agent) if args.agent else (random_policy(args.seed) if args.policy == "random" else None)
     start = time.perf_counter()
     summaries, results = evaluate(
         args.scenario,
@@ -111,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         args.threshold,
         policy=policy,
         env_overrides=overrides,
+        filter_kwargs=None if args.method is None else {"method": args.method},
     )
     print(format_summary(args.scenario, summaries))
     out = Path(args.out or f"results/{args.scenario}")

@@ -23,6 +23,17 @@ MODES = ("none", "nominal", "adaptive")
 Policy = Callable[[list[Any], np.ndarray], np.ndarray]
 
 
+def random_policy(seed: int = 0) -> Policy:
+    """Uniformly random actions in each env's action space (a policy that knows nothing of safety)."""
+    rng = np.random.default_rng(seed)
+
+    def act(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+        space = cores[0].action_space
+        return rng.uniform(space.low, space.high, (len(cores), *space.shape)).astype(np.float32)
+
+    return act
+
+
 def run_batch(
     spec: ScenarioSpec,
     vf: ValueFunction,
@@ -31,6 +42,7 @@ def run_batch(
     threshold: float | None,
     policy: Policy | None = None,
     env_overrides: dict[str, Any] | None = None,
+    filter_kwargs: dict[str, Any] | None = None,
 ) -> list[EpisodeResult]:
     """Run one batch of episodes in lockstep under ``mode`` (``policy``: the scenario's task policy by default).
 
@@ -42,7 +54,7 @@ def run_batch(
     policy = policy or spec.task_policy
     envs = [spec.make_env(vf, **(env_overrides or {})) for _ in seeds]
     cores = [env.unwrapped for env in envs]
-    safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold)
+    safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold, **(filter_kwargs or {}))
     safety.check_env(cores[0])
     convention = safety_convention(vf, cores[0], threshold)
     results = [EpisodeResult(seed, mode) for seed in seeds]

@@ -1,7 +1,17 @@
 """A least-restrictive safety filter on a parameter-conditioned value function.
 
-The policy's action passes while the safety margin m = V (avoid) or −V (reach) at the current
-state exceeds ``threshold``; otherwise the value function's optimal safe action replaces it.
+Two ways to act (``method``):
+
+- ``"lookahead"`` (the default where the env's action is the system's control): a one-step
+  minimax on V itself. Candidate controls (the policy's own action, u*(∇V), the control set's
+  extreme points) are each scored by their worst margin after ``lookahead_time`` over candidate
+  disturbances (d*(∇V), the disturbance set's extreme points), all in one network query; the
+  policy's action passes if its score beats ``threshold``, else the best-scoring candidate is
+  applied. It does not rest on the sign of one gradient, which a learned V gets wrong often
+  enough near the boundary.
+- ``"gradient"`` (the human–robot env, and the smooth variants): the policy's action passes
+  while the safety margin m = V (avoid) or −V (reach) at the current state exceeds
+  ``threshold``; otherwise the value function's optimal safe action u*(∇V) replaces it.
 ``mode="adaptive"`` queries V at the environment's current β, ``mode="nominal"`` at a fixed β —
 the difference the paper is about. Two smoother variants reduce chattering:
 ``smoothing="blend"`` mixes policy and safe action as the margin shrinks, and ``smoothing="cbf"``
@@ -40,6 +50,8 @@ class SafetyFilter:
         smoothing: Literal["none", "blend", "cbf"] = "none",
         blend_width: float = 0.05,
         cbf_rate: float = 5.0,
+        method: Literal["gradient", "lookahead"] | None = None,
+        lookahead_time: float = 0.05,
     ):
         if not (hasattr(value_function, "value") and hasattr(value_function, "system")):
             raise TypeError(f"value_function must be a filters.ValueFunction, got {value_function!r}")
@@ -51,6 +63,12 @@ class SafetyFilter:
             raise ValueError(f"blend_width must be positive and finite, got {blend_width!r}")
         if not (math.isfinite(float(cbf_rate)) and cbf_rate >= 0):
             raise ValueError(f"cbf_rate must be non-negative and finite, got {cbf_rate!r}")
+        if method not in (None, "gradient", "lookahead"):
+            raise ValueError(f"method must be 'gradient', 'lookahead' or None (choose by the env), got {method!r}")
+        if method == "lookahead" and smoothing != "none":
+            raise ValueError("method='lookahead' chooses among candidate inputs itself: use smoothing='none'")
+        if not (math.isfinite(float(lookahead_time)) and lookahead_time > 0):
+            raise ValueError(f"lookahead_time must be positive and finite, got {lookahead_time!r}")
         self.value_function = value_function
         self.system = value_function.system
         self.mode = mode
@@ -60,6 +78,10 @@ class SafetyFilter:
         self.cbf_rate = float(cbf_rate)
         self.nominal_beta = None if nominal_beta is None else self._check_nominal_beta(nominal_beta)
         self.convention = safety_convention(value_function, None, self.requested_threshold)
+        self.requested_method = method
+        self.method = method or "gradient"  # None settles on the env in check_env
+        self.lookahead_time = float(lookahead_time)
+        self._lookahead_band: float | None = None
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
         beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)
@@ -99,6 +121,11 @@ class SafetyFilter:
             )
         if self.smoothing == "cbf" and not core.action_is_control:
             raise ValueError("smoothing='cbf' needs an env whose action is the system's control")
+        if self.requested_method == "lookahead" and not core.action_is_control:
+            raise ValueError("method='lookahead' needs an env whose action is the system's control")
+        if self.requested_method is None:
+            # the default, by the closed-loop numbers (README, benchmarks/filter_methods.py)
+            self.method = "lookahead" if core.action_is_control and self.smoothing == "none" else "gradient"
         # the margin's sign, offset and threshold for this env (filters.convention)
         self.convention = safety_convention(self.value_function, core, self.requested_threshold)
 
@@ -133,7 +160,9 @@ class SafetyFilter:
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         value = vf.value(states, params, horizon=horizon, clamp_params=True) - self.convention.offset
         margin = self.sign * value
-        if self.smoothing == "none":
+        if self.method == "lookahead":
+            reach = self.threshold + self.lookahead_band()
+        elif self.smoothing == "none":
             reach = self.threshold
         else:
             reach = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
@@ -143,9 +172,18 @@ class SafetyFilter:
         if needed.size:
             sub_states, sub_params = states[needed], params[needed]
             _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=horizon, clamp_params=True)
-            safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
             chosen = policy[needed]
             sub_margin = margin[needed]
+            if self.method == "lookahead":
+                safe, policy_safe = self._lookahead(first, sub_states, sub_params, gradient, chosen, horizon)
+                unsafe = ~policy_safe | invalid[needed]
+                chosen[unsafe] = safe[unsafe]
+                applied[needed] = chosen
+                active |= np.any(applied != policy, axis=1)
+                details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
+                details["invalid_action"] = invalid
+                return applied, details
+            safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
             if self.smoothing == "blend":
                 weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
                 chosen = ((1 - weight[:, None]) * chosen + weight[:, None] * safe).astype(np.float32)
@@ -159,6 +197,78 @@ class SafetyFilter:
         details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
         details["invalid_action"] = invalid
         return applied, details
+
+    # ----- the look-ahead filter -------------------------------------------------------------
+    def _candidate_inputs(
+        self, states: np.ndarray, params: np.ndarray, gradient: np.ndarray, policy: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Controls (n, K, m): the policy's (projected, first, if given), u*(∇V), the control set's
+        extreme points; disturbances (n, J, k): d*(∇V) and the disturbance set's extreme points."""
+        system, sign = self.system, self.sign
+        direction = sign * np.asarray(system._control_direction(states, gradient, params))
+        best = np.asarray(system.control_set.maximizer(direction, states, params), dtype=np.float64)
+        parts = [best[:, None], system.control_set.candidates(direction, states, params)]
+        if policy is not None:
+            policy = np.where(np.isfinite(policy).all(axis=1, keepdims=True), policy, best)  # NaN: scored as u*
+            own = np.asarray(system.control_set.project(policy.astype(np.float64), states, params), dtype=np.float64)
+            parts.insert(0, own[:, None])
+        controls = np.concatenate(parts, axis=1)
+        if not system.has_disturbance:
+            return controls, None
+        against = -sign * np.asarray(system._disturbance_direction(states, gradient, params))
+        worst = np.asarray(system.disturbance_set.maximizer(against, states, params), dtype=np.float64)
+        disturbances = np.concatenate([worst[:, None], system.disturbance_set.candidates(against, states, params)], 1)
+        return controls, disturbances
+
+    def _successor_margins(
+        self, states: np.ndarray, params: np.ndarray, controls: np.ndarray, disturbances: np.ndarray | None, horizon
+    ) -> np.ndarray:
+        """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one query."""
+        system, h = self.system, self.lookahead_time
+        n, k_count = controls.shape[:2]
+        j_count = 1 if disturbances is None else disturbances.shape[1]
+        shape = (n, k_count, j_count)
+        x = np.broadcast_to(states[:, None, None, :], shape + states.shape[1:])
+        beta = np.broadcast_to(params[:, None, None, :], shape + params.shape[1:])
+        u = np.broadcast_to(controls[:, :, None, :], shape + controls.shape[2:])
+        d = (
+            None
+            if disturbances is None
+            else np.broadcast_to(disturbances[:, None, :, :], shape + disturbances.shape[2:])
+        )
+        following = system.wrap_state(x + h * np.asarray(system.dynamics(x, u, d, beta)))
+        # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
+        later = None if horizon is None else max(float(horizon) - h, 0.0)
+        values = self.value_function.value(
+            following.reshape(-1, states.shape[1]), beta.reshape(-1, params.shape[1]), horizon=later, clamp_params=True
+        )
+        return self.convention.margins(values).reshape(shape)
+
+    def _lookahead(self, core: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
+        """(best safe action per env, whether the policy's own action keeps the margin) by a one-step
+        minimax on V: each candidate control is scored by its worst successor margin over the
+        candidate disturbances; the policy passes if its score beats the threshold."""
+        controls, disturbances = self._candidate_inputs(states, params, gradient, policy)
+        scores = self._successor_margins(states, params, controls, disturbances, horizon).min(axis=2)
+        best = controls[np.arange(len(states)), np.argmax(scores[:, 1:], axis=1) + 1]
+        low, high = core.action_space.low, core.action_space.high
+        safe = np.clip(best.reshape(len(states), *core.action_space.shape), low, high).astype(np.float32)
+        return safe, scores[:, 0] > self.threshold
+
+    def lookahead_band(self) -> float:
+        """How far beyond the threshold the look-ahead must start: twice the largest change of the
+        margin over one look-ahead step seen on 2,048 random states (computed once)."""
+        if self._lookahead_band is None:
+            system = self.system
+            rng = np.random.default_rng(0)
+            states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
+            params = rng.uniform(system.param_low, system.param_high, (2048, system.param_dim))
+            values, gradient = self.value_function.value_and_gradient(states, params)
+            controls, disturbances = self._candidate_inputs(states, params, gradient, None)
+            later = self._successor_margins(states, params, controls, disturbances, None)
+            change = np.abs(later - self.convention.margins(values)[:, None, None])
+            self._lookahead_band = float(2.0 * np.quantile(change.max(axis=(1, 2)), 0.999))
+        return self._lookahead_band
 
     def _safe_actions(self, cores: Sequence[Any], states: np.ndarray, params: np.ndarray, gradient: np.ndarray):
         """The value function's safe action for each env, from ∇V."""
@@ -208,6 +318,8 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         smoothing: Literal["none", "blend", "cbf"] = "none",
         blend_width: float = 0.05,
         cbf_rate: float = 5.0,
+        method: Literal["gradient", "lookahead"] | None = None,
+        lookahead_time: float = 0.05,
     ):
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -218,10 +330,12 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             smoothing=smoothing,
             blend_width=blend_width,
             cbf_rate=cbf_rate,
+            method=method,
+            lookahead_time=lookahead_time,
         )
         gym.Wrapper.__init__(self, env)
         self.safety_filter = SafetyFilter(
-            value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate
+            value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate, method, lookahead_time
         )
         self.safety_filter.check_env(env.unwrapped)  # also settles the margin's sign and the threshold
 

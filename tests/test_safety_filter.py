@@ -170,3 +170,55 @@ def test_human_robot_filter_keeps_the_robot_out_of_the_human_tube():
     env.reset(seed=0, options={"robot": (1.5, -1.5, np.pi / 2), "human": (-1.5, 0.0), "belief": 0.9})
     _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
     assert info["margin"] > 0 and not info["filter_active"]
+
+
+@pytest.mark.parametrize("scenario", ["air3d", "rocket_landing", "three_vehicle"])
+def test_lookahead_candidates_lie_in_the_input_sets(scenario):
+    model = load_value_function(scenario)
+    system = model.system
+    rng = np.random.default_rng(0)
+    states = rng.uniform(system.state_low, system.state_high, (20, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (20, system.param_dim))
+    _, gradient = model.value_and_gradient(states, params)
+    safety = SafetyFilter(model, method="lookahead")
+    policy = rng.uniform(-1e3, 1e3, (20, system.control_dim))  # far outside: it is projected
+    controls, disturbances = safety._candidate_inputs(states, params, gradient, policy)
+    for k in range(controls.shape[1]):
+        np.testing.assert_allclose(
+            system.control_set.project(controls[:, k], states, params), controls[:, k], atol=1e-9
+        )
+    np.testing.assert_allclose(controls[:, 1], system.optimal_control(states, gradient, params), atol=1e-9)
+    if disturbances is not None:
+        np.testing.assert_allclose(disturbances[:, 0], system.optimal_disturbance(states, gradient, params), atol=1e-9)
+
+
+def test_lookahead_passes_a_safe_policy_and_replaces_one_that_walks_into_the_tube(vf):
+    safety = SafetyFilterWrapper(air3d(vf, pursuer="random"), vf, method="lookahead", threshold=0.02)
+    safety.reset(seed=0, options={"evader": (0.0, 0.0, np.pi / 2), "relative": (-0.9, 0.0, 0.0)})
+    _, _, _, _, info = safety.step(np.array([1.234], dtype=np.float32))
+    assert not info["filter_active"]
+    np.testing.assert_allclose(info["control"], [1.234], rtol=1e-6)
+    # head-on at 0.5 m: going straight is unsafe; the override must do better than the policy
+    core = safety.unwrapped
+    safety.reset(seed=0, options={"evader": (0.0, 0.0, np.pi / 2), "relative": (0.5, 0.0, np.pi)})
+    state, beta = core.safety_state()[None], core.beta[None]
+    _, gradient = vf.value_and_gradient(state, beta)
+    f = safety.safety_filter
+    scores = f._successor_margins(state, beta, *f._candidate_inputs(state, beta, gradient, np.zeros((1, 1))), None)
+    worst = scores.min(axis=2)[0]
+    _, _, _, _, info = safety.step(np.zeros(1, dtype=np.float32))
+    assert worst[0] <= f.threshold and info["filter_active"]
+    chosen = info["applied_action"]
+    candidates = f._candidate_inputs(state, beta, gradient, np.zeros((1, 1)))[0][0]
+    index = int(np.argmin(np.abs(candidates[:, 0] - chosen[0])))
+    assert worst[index] == pytest.approx(worst[1:].max()) and worst[index] > worst[0]
+
+
+def test_lookahead_needs_a_control_action_and_no_smoothing(vf):
+    with pytest.raises(ValueError, match="smoothing"):
+        SafetyFilter(vf, method="lookahead", smoothing="cbf")
+    with pytest.raises(ValueError, match="method"):
+        SafetyFilter(vf, method="psychic")
+    hri = load_value_function("human_robot")
+    with pytest.raises(ValueError, match="control"):
+        SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), hri, method="lookahead")

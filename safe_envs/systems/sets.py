@@ -18,6 +18,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from array_api_compat import array_namespace
 
 Array = Any
@@ -57,6 +58,10 @@ class InputSet(ABC):
         """
 
 
+def _as_numpy(*arrays: Array) -> list[np.ndarray]:
+    return [np.asarray(a, dtype=np.float64) for a in arrays]
+
+
 class Box(InputSet):
     """Axis-aligned box low ≤ u ≤ high."""
 
@@ -80,6 +85,17 @@ class Box(InputSet):
     def project(self, inputs: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(inputs)
         return xp.clip(inputs, self.low(state, params), self.high(state, params))
+
+    def candidates(self, direction: Array, state: Array, params: Array) -> np.ndarray:
+        """The {low, centre, high}^dim grid (vertices, edge midpoints, centre), (..., 3^dim, dim)."""
+        low, high = _as_numpy(self.low(state, params), self.high(state, params))
+        levels = np.stack([low, (low + high) / 2, high], axis=-2)  # (..., 3, dim)
+        choice = np.array(np.meshgrid(*([np.arange(3)] * self.dim), indexing="ij")).reshape(self.dim, -1).T
+        return np.take_along_axis(
+            np.broadcast_to(levels[..., None, :, :], levels.shape[:-2] + (len(choice), 3, self.dim)),
+            np.broadcast_to(choice[:, None, :], levels.shape[:-2] + (len(choice), 1, self.dim)),
+            axis=-2,
+        )[..., 0, :]
 
     def sample_dense(self, count: int, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
@@ -137,6 +153,20 @@ class Ball(InputSet):
         scale = xp.where(norm > radius, radius / xp.where(norm > 0, norm, xp.ones_like(norm)), 1.0)
         return center + offset * scale
 
+    def candidates(self, direction: Array, state: Array, params: Array, count: int = 8) -> np.ndarray:
+        """The maximiser along ``direction``, ``count − 1`` boundary points around it and the centre,
+        (..., count + 1, dim)."""
+        if self.dim != 2:
+            raise NotImplementedError("candidates are implemented for 2D balls")
+        (direction,) = _as_numpy(direction)
+        best = np.asarray(self.maximizer(direction, state, params), dtype=np.float64)
+        center = np.asarray(self._center(state, params, direction), dtype=np.float64)
+        radius = np.asarray(self.radius(state, params), dtype=np.float64)[..., None, :]
+        heading = np.arctan2(best[..., 1] - center[..., 1], best[..., 0] - center[..., 0])[..., None]
+        around = heading + np.linspace(0.0, 2 * math.pi, count, endpoint=False)[1:] if count > 1 else heading[..., :0]
+        ring = center[..., None, :] + radius * np.stack([np.cos(around), np.sin(around)], axis=-1)
+        return np.concatenate([best[..., None, :], ring, center[..., None, :]], axis=-2)
+
     def sample_dense(self, count: int, state: Array, params: Array) -> Array:
         if self.dim != 2:
             raise NotImplementedError("dense sampling is implemented for 2D balls")
@@ -185,6 +215,12 @@ class HeadingArc(InputSet):
     def project(self, inputs: Array, state: Array, params: Array) -> Array:
         # The nearest point of the arc to a velocity is at the clipped heading of that velocity.
         return self.maximizer(inputs, state, params)
+
+    def candidates(self, direction: Array, state: Array, params: Array, count: int = 5) -> np.ndarray:
+        """The maximiser and ``count`` headings spread over the arc, (..., count + 1, 2)."""
+        best = np.asarray(self.maximizer(direction, state, params), dtype=np.float64)
+        spread = np.asarray(self.sample_dense(count, np.asarray(state, dtype=np.float64), params), dtype=np.float64)
+        return np.concatenate([best[..., None, :], spread], axis=-2)
 
     def sample_dense(self, count: int, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
