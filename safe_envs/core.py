@@ -105,6 +105,8 @@ class ParamEnv(gym.Env, SafetyInterfaceMixin):
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     #: reset options the env understands: name → vector length (0: a scalar) or array shape
     reset_options: Mapping[str, int | tuple[int, ...]] = {}
+    #: where a reset option's entries may lie: name → (low, high), broadcast to its shape
+    reset_option_bounds: Mapping[str, tuple[Any, Any]] = {}
     screen_size: tuple[int, int] = (500, 500)
 
     def _setup(
@@ -204,6 +206,17 @@ class ParamEnv(gym.Env, SafetyInterfaceMixin):
             raise ValueError(f"reset option {key!r} must have shape {expected}, got {value.shape}")
         if not np.all(np.isfinite(value)):
             raise ValueError(f"reset option {key!r} contains NaN or infinite values: {value}")
+        if key in self.reset_option_bounds:
+            low, high = (
+                np.broadcast_to(np.asarray(b, dtype=np.float64), value.shape) for b in self.reset_option_bounds[key]
+            )
+            outside = (value < low) | (value > high)
+            if np.any(outside):
+                index = np.argwhere(outside)[0]
+                raise ValueError(
+                    f"reset option {key!r} has {value[tuple(index)]:g} at {tuple(int(i) for i in index)}, outside "
+                    f"[{low[tuple(index)]:g}, {high[tuple(index)]:g}] (the region this env simulates)"
+                )
         return float(value) if expected == () else value.copy()
 
     def _check_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:

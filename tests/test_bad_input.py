@@ -68,6 +68,8 @@ def test_env_reset_options_are_checked(scenario):
         env.reset(seed=0, options={key: "here"})
     with pytest.raises(TypeError, match="dict"):
         env.reset(seed=0, options=[1, 2])
+    with pytest.raises(ValueError, match=f"reset option '{key}' has 1e\\+06"):
+        env.reset(seed=0, options={key: np.full(size, 1e6)})
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

@@ -190,6 +190,10 @@ class ParamAir3DEnv(ParamEnv):
         low = -high
         low[8] = self.system.param_low[0]
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.reset_option_bounds = {
+            "relative": ((-relative_reach, -relative_reach, -np.inf), (relative_reach, relative_reach, np.inf)),
+            "evader": ((-absolute_reach, -absolute_reach, -np.inf), (absolute_reach, absolute_reach, np.inf)),
+        }
 
         self.relative = np.zeros(3)
         self.evader = np.zeros(3)

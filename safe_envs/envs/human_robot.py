@@ -218,6 +218,11 @@ class ParamHumanRobotEnv(ParamEnv):
         low[-1] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.screen_dim = self.screen_size[0]
+        self.reset_option_bounds = {
+            "robot": ((-WORKSPACE, -WORKSPACE, -np.inf), (WORKSPACE, WORKSPACE, np.inf)),
+            "human": (-WORKSPACE, WORKSPACE),
+            "belief": (0.0, 1.0),
+        }
 
     # ----- simulation ---------------------------------------------------------------------
     def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:

@@ -125,6 +125,10 @@ class ParamRocketLandingEnv(ParamEnv):
 
         self.state = np.zeros(6)
         self.last_control = np.zeros(2)
+        edge, top = self.box_half_width, self.box_height
+        self.reset_option_bounds = {
+            "state": ((-edge, 0.0, -np.inf, -500, -500, -50), (edge, top, np.inf, 500, 500, 50))
+        }
 
     def safety_state(self) -> np.ndarray:
         """The state (y, z, θ, ẏ, ż, θ̇), the value function's coordinates."""

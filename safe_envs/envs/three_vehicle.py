@@ -164,6 +164,8 @@ class ParamThreeVehicleEnv(ParamEnv):
         low[16:18] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.screen_dim = self.screen_size[0]
+        pose_low, pose_high = (-ARENA, -ARENA, -np.inf) * 3, (ARENA, ARENA, np.inf) * 3
+        self.reset_option_bounds = {"state": (pose_low, pose_high), "goals": (-ARENA, ARENA)}
 
     # ----- simulation ---------------------------------------------------------------------
     def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
