@@ -15,9 +15,9 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
     """A Markdown table, one row per filter mode."""
     failure = get_scenario(scenario).failure_key
     lines = [
-        f"| filter | {failure} rate (95% CI) | {failure} rate, safe starts (95% CI) | task success | "
-        "steps overridden | mean min clearance |",
-        "|---|---|---|---|---|---|",
+        f"| filter | {failure} rate (95% CI) | {failure} rate, safe starts (95% CI) | "
+        f"{failure} rate, recoverable (95% CI) | task success | steps overridden | mean min clearance |",
+        "|---|---|---|---|---|---|---|",
     ]
     for mode, s in summaries.items():
         lines.append(
@@ -25,6 +25,8 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
             f"({100 * s['failure_ci_low']:.1f}–{100 * s['failure_ci_high']:.1f}) "
             f"| {100 * s['safe_start_failure_rate']:.1f} % ({100 * s['safe_start_ci_low']:.1f}–"
             f"{100 * s['safe_start_ci_high']:.1f}) of {s['safe_start_episodes']} "
+            f"| {100 * s['recoverable_failure_rate']:.1f} % ({100 * s['recoverable_ci_low']:.1f}–"
+            f"{100 * s['recoverable_ci_high']:.1f}) of {s['recoverable_episodes']} "
             f"| {100 * s['success_rate']:.1f} % | {100 * s['override_fraction']:.1f} % "
             f"| {s['mean_min_clearance']:.3f} |"
         )
@@ -40,7 +42,18 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
     with open(out / "episodes.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(
-            ["seed", "mode", "failure", "success", "started_safe", "steps", "filtered_steps", "min_clearance", "return"]
+            [
+                "seed",
+                "mode",
+                "failure",
+                "success",
+                "started_safe",
+                "recoverable",
+                "steps",
+                "filtered_steps",
+                "min_clearance",
+                "return",
+            ]
         )
         for r in results:
             writer.writerow(
@@ -50,6 +63,7 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
                     int(r.failure),
                     int(r.success),
                     int(r.started_safe),
+                    int(r.recoverable),
                     r.steps,
                     r.filtered_steps,
                     f"{r.min_clearance:.5f}",

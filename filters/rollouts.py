@@ -43,11 +43,14 @@ def run_batch(
     policy: Policy | None = None,
     env_overrides: dict[str, Any] | None = None,
     filter_kwargs: dict[str, Any] | None = None,
+    reset_options: list[dict[str, Any] | None] | None = None,
 ) -> list[EpisodeResult]:
     """Run one batch of episodes in lockstep under ``mode`` (``policy``: the scenario's task policy by default).
 
     ``started_safe`` marks the episodes whose start the model calls safe at the true β (the
-    convention of :mod:`filters.convention`, the same for every mode).
+    convention of :mod:`filters.convention`, the same for every mode). ``recoverable`` is False
+    once a β change puts the state inside the new tube while it was outside the old one
+    (V ≤ 0 at the new β, V > 0 at the previous β, after the same step): no filter can save that.
     """
     if mode not in MODES:
         raise ValueError(f"unknown filter mode {mode!r}; expected one of {MODES}")
@@ -58,7 +61,8 @@ def run_batch(
     safety.check_env(cores[0])
     convention = safety_convention(vf, cores[0], threshold)
     results = [EpisodeResult(seed, mode) for seed in seeds]
-    resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds, strict=True)]
+    options = reset_options if reset_options is not None else [None] * len(seeds)
+    resets = [env.reset(seed=seed, options=o) for env, seed, o in zip(envs, seeds, options, strict=True)]
     observations = [obs for obs, _ in resets]
     _, margins = convention.query(vf, cores)
     for result, margin, (_, info) in zip(results, margins, resets, strict=True):
@@ -71,6 +75,7 @@ def run_batch(
         if mode != "none":
             actions, details = safety.filter(live, actions)
         plan_opponents(live)
+        before = np.stack([np.asarray(core.beta, dtype=np.float64) for core in live])
         still = []
         for j, i in enumerate(active):
             observations[i], reward, terminated, truncated, info = envs[i].step(actions[j])
@@ -83,6 +88,14 @@ def run_batch(
             result.min_clearance = min(result.min_clearance, info.get("clearance", math.inf))
             if not (terminated or truncated):
                 still.append(i)
+        after = np.stack([np.asarray(core.beta, dtype=np.float64) for core in live])
+        changed = np.flatnonzero(np.any(after != before, axis=1))
+        if changed.size:
+            moved = [live[j] for j in changed]
+            _, new_margin = convention.query(vf, moved)
+            _, old_margin = convention.query(vf, moved, before[changed])
+            for j in changed[(new_margin <= 0) & (old_margin > 0)]:
+                results[active[j]].recoverable = False
         active = still
     for env in envs:
         env.close()

@@ -21,6 +21,8 @@ class EpisodeResult:
     min_clearance: float = math.inf
     return_: float = 0.0
     started_safe: bool = True
+    #: no β change put the state inside the new tube (it was outside the old one, and inside the new)
+    recoverable: bool = True
     extra: dict[str, float] = field(default_factory=dict)
 
 
@@ -45,6 +47,11 @@ def summarize(results: list[EpisodeResult]) -> dict[str, float]:
     safe_failures = sum(r.failure for r in safe_starts)
     low, high = wilson_interval(failures, total)
     safe_low, safe_high = wilson_interval(safe_failures, len(safe_starts))
+    # what a filter can save: safe starts whose every β change left the state outside the new tube
+    savable = [r for r in safe_starts if r.recoverable]
+    savable_failures = sum(r.failure for r in savable)
+    savable_low, savable_high = wilson_interval(savable_failures, len(savable))
+    lost = [r for r in results if not (r.started_safe and r.recoverable)]
     return {
         "episodes": total,
         "failure_rate": failures / total,
@@ -54,6 +61,12 @@ def summarize(results: list[EpisodeResult]) -> dict[str, float]:
         "safe_start_failure_rate": safe_failures / max(1, len(safe_starts)),
         "safe_start_ci_low": safe_low,
         "safe_start_ci_high": safe_high,
+        "recoverable_episodes": len(savable),
+        "recoverable_failure_rate": savable_failures / max(1, len(savable)),
+        "recoverable_ci_low": savable_low,
+        "recoverable_ci_high": savable_high,
+        "unrecoverable_episodes": len(lost),
+        "unrecoverable_failure_rate": sum(r.failure for r in lost) / max(1, len(lost)),
         "success_rate": sum(r.success for r in results) / total,
         "override_fraction": sum(r.filtered_steps for r in results) / max(1, sum(r.steps for r in results)),
         "mean_min_clearance": float(np.mean([r.min_clearance for r in results])),

@@ -8,7 +8,7 @@ import torch
 
 from filters import load_value_function
 from filters.demos import run_air3d_engine_failure
-from filters.evaluate import evaluate, wilson_interval
+from filters.evaluate import evaluate, summarize, wilson_interval
 
 torch.set_num_threads(1)
 
@@ -58,3 +58,34 @@ def test_env_overrides_change_the_episodes_and_leave_the_scenario_alone():
     _, results = evaluate("rocket_landing", 3, rocket, progress=False, modes=("none",), env_overrides={"max_time": 0.3})
     assert all(r.steps == 30 and r.failure for r in results)  # the blind descent misses a 0.3 s episode
     assert "max_time" not in get_scenario("rocket_landing").eval_env_kwargs
+
+
+def test_a_beta_drop_into_the_grown_tube_marks_the_episode_unrecoverable(vf):
+    """Engine failure from a state that is safe at β = 1 but inside the tube at β = −1.5: no filter
+    can save it, and the evaluation counts it apart."""
+    from filters.convention import safety_convention
+    from filters.rollouts import run_batch
+    from safe_envs import get_scenario
+    from safe_envs.schedules import FunctionSchedule
+
+    spec = get_scenario("air3d")
+    rng = np.random.default_rng(4)
+    states = rng.uniform([-1, -1, -np.pi], [1, 1, np.pi], (20_000, 3))
+    strong, weak = vf.value(states, [1.0]), vf.value(states, [-1.5])
+    between = states[(strong > 0.05) & (weak < -0.02)][0]  # safe before the failure, inside after it
+    system = vf.system
+    drop = FunctionSchedule(
+        system.param_low, system.param_high, system.nominal_params, lambda t: [1.0 if t < 0.004 else -1.5]
+    )
+    keep = FunctionSchedule(system.param_low, system.param_high, system.nominal_params, lambda t: [1.0])
+    outcomes = {}
+    for name, schedule in (("drop", drop), ("keep", keep)):
+        start = {"relative": between, "evader": np.zeros(3)}
+        overrides = {"beta_schedule": schedule, "max_time": 0.05}
+        (result,) = run_batch(spec, vf, "adaptive", [0], None, env_overrides=overrides, reset_options=[start])
+        outcomes[name] = result
+    assert outcomes["drop"].started_safe and not outcomes["drop"].recoverable
+    assert outcomes["keep"].recoverable
+    assert safety_convention(vf, spec.make_env(vf).unwrapped).threshold < 0.05
+    summary = summarize([outcomes["drop"], outcomes["keep"]])
+    assert summary["recoverable_episodes"] == 1 and summary["unrecoverable_episodes"] == 1
