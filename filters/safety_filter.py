@@ -158,7 +158,9 @@ class SafetyFilter:
         invalid = ~np.isfinite(policy).all(axis=1)
         vf, horizon = self.value_function, first.safety_horizon
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
-        value = vf.value(states, params, horizon=horizon, clamp_params=True) - self.convention.offset
+        # beyond the trained box the network extrapolates; the details flag it (``outside_domain``)
+        value = vf.value(states, params, horizon=horizon, clamp_params=True, outside_states="extrapolate")
+        value = value - self.convention.offset
         margin = self.sign * value
         if self.method == "lookahead":
             reach = self.threshold + self.lookahead_band()
@@ -171,7 +173,9 @@ class SafetyFilter:
         active = invalid.copy()
         if needed.size:
             sub_states, sub_params = states[needed], params[needed]
-            _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=horizon, clamp_params=True)
+            _, gradient = vf.value_and_gradient(
+                sub_states, sub_params, horizon=horizon, clamp_params=True, outside_states="extrapolate"
+            )
             chosen = policy[needed]
             sub_margin = margin[needed]
             if self.method == "lookahead":
@@ -182,6 +186,7 @@ class SafetyFilter:
                 active |= np.any(applied != policy, axis=1)
                 details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
                 details["invalid_action"] = invalid
+                details["outside_domain"] = ~vf.in_domain(states)
                 return applied, details
             safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
             if self.smoothing == "blend":
@@ -196,6 +201,7 @@ class SafetyFilter:
             active |= np.any(applied != policy, axis=1)
         details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
         details["invalid_action"] = invalid
+        details["outside_domain"] = ~vf.in_domain(states)
         return applied, details
 
     # ----- the look-ahead filter -------------------------------------------------------------
@@ -240,7 +246,11 @@ class SafetyFilter:
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
         later = None if horizon is None else max(float(horizon) - h, 0.0)
         values = self.value_function.value(
-            following.reshape(-1, states.shape[1]), beta.reshape(-1, params.shape[1]), horizon=later, clamp_params=True
+            following.reshape(-1, states.shape[1]),
+            beta.reshape(-1, params.shape[1]),
+            horizon=later,
+            clamp_params=True,
+            outside_states="extrapolate",
         )
         return self.convention.margins(values).reshape(shape)
 
@@ -357,6 +367,7 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             margin=float(details["margin"][0]),
             beta_used=details["beta_used"][0],
             invalid_action=bool(details["invalid_action"][0]),
+            outside_domain=bool(details["outside_domain"][0]),
             policy_action=policy,
             applied_action=applied[0],
         )

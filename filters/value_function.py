@@ -37,6 +37,9 @@ SMALL_BATCH = 32
 #: larger batches are evaluated in chunks of this size, so memory stays bounded whatever N is
 CHUNK = 65_536
 FLOAT32_LIMIT = 3.0e38
+#: what a query does with states beyond the trained box: refuse (default), clamp them to it, or
+#: use the network beyond it (the closed-loop tools do, and flag it)
+OUTSIDE_STATES = ("raise", "clamp", "extrapolate")
 
 
 def _float_array(name: str, values: Any) -> np.ndarray:
@@ -104,6 +107,9 @@ class ValueFunction:
         self.small_network = self._numpy_copy()
         self._param_low = self.system.param_low - 1e-9  # the range check's tolerance, computed once
         self._param_high = self.system.param_high + 1e-9
+        linear = np.array([i not in self.system.periodic_dims for i in range(self.system.state_dim)])
+        self._state_low = np.where(linear, self.system.state_low - 1e-9, -np.inf)
+        self._state_high = np.where(linear, self.system.state_high + 1e-9, np.inf)
 
     def _numpy_copy(self) -> NumpyValueNetwork | None:
         """float32, the network's own precision (it agrees with torch to ~1e-6 on V)."""
@@ -150,7 +156,7 @@ class ValueFunction:
 
     # ----- input checks -----------------------------------------------------------------
     def _prepare(
-        self, states: Any, params: Any, horizon: float | None, clamp_params: bool
+        self, states: Any, params: Any, horizon: float | None, clamp_params: bool, outside_states: str = "raise"
     ) -> tuple[np.ndarray, float, np.ndarray]:
         """Checked float64 (wrapped states (N, n), τ, params (N, p)); cheap for one state, it runs every step."""
         if not (type(states) is np.ndarray and states.dtype == np.float64):
@@ -186,7 +192,32 @@ class ValueFunction:
                     "pass clamp_params=True to clamp"
                 )
             params = np.clip(params, self.system.param_low, self.system.param_high)
-        return self.system.wrap_state(states), self._check_horizon(horizon), params
+        if outside_states not in OUTSIDE_STATES:
+            raise ValueError(f"outside_states must be one of {OUTSIDE_STATES}, got {outside_states!r}")
+        states = self.system.wrap_state(states)
+        if outside_states != "extrapolate":
+            states = self._check_domain(states, outside_states)
+        return states, self._check_horizon(horizon), params
+
+    def in_domain(self, states: Any) -> np.ndarray:
+        """Whether each state (N, n) lies in the trained box (periodic coordinates always do)."""
+        states = np.asarray(states, dtype=np.float64)
+        return ~np.any((states < self._state_low) | (states > self._state_high), axis=-1)
+
+    def _check_domain(self, states: np.ndarray, outside_states: str) -> np.ndarray:
+        """States beyond the trained box (non-periodic coordinates) raise, or are clamped to it."""
+        low, high = self._state_low, self._state_high
+        outside = (states < low) | (states > high)
+        if not outside.any():
+            return states
+        if outside_states == "clamp":
+            return np.clip(states, self.system.state_low, self.system.state_high)
+        row, column = (int(i) for i in np.argwhere(outside)[0])
+        raise ValueError(
+            f"state {self.state_names[column]}={states[row, column]:g} is outside the trained box "
+            f"[{self.system.state_low[column]:g}, {self.system.state_high[column]:g}]; pass outside_states='clamp' "
+            "to clamp it to the box, or 'extrapolate' to use the network beyond it"
+        )
 
     def _check_horizon(self, horizon: Any) -> float:
         if horizon is None:
@@ -214,9 +245,16 @@ class ValueFunction:
         return range(0, count, CHUNK)
 
     # ----- queries ----------------------------------------------------------------------
-    def value(self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False) -> np.ndarray:
+    def value(
+        self,
+        states: Any,
+        params: Any,
+        horizon: float | None = None,
+        clamp_params: bool = False,
+        outside_states: str = "raise",
+    ) -> np.ndarray:
         """V(x, τ; β), shape (N,)."""
-        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
         if self._small(len(states)):
             return self.small_network.value(states, tau, params)
         out = np.empty(len(states))
@@ -237,10 +275,15 @@ class ValueFunction:
         return value.detach(), gradient
 
     def value_and_gradient(
-        self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
+        self,
+        states: Any,
+        params: Any,
+        horizon: float | None = None,
+        clamp_params: bool = False,
+        outside_states: str = "raise",
     ) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one network pass (in chunks for large N)."""
-        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
         return self._value_and_gradient(states, tau, params)
 
     def _value_and_gradient(self, states: np.ndarray, tau: float, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -255,26 +298,41 @@ class ValueFunction:
         return values, gradients
 
     def gradient(
-        self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
+        self,
+        states: Any,
+        params: Any,
+        horizon: float | None = None,
+        clamp_params: bool = False,
+        outside_states: str = "raise",
     ) -> np.ndarray:
         """∂V/∂x in physical units, shape (N, n)."""
-        return self.value_and_gradient(states, params, horizon, clamp_params)[1]
+        return self.value_and_gradient(states, params, horizon, clamp_params, outside_states)[1]
 
     def optimal_control(
-        self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
+        self,
+        states: Any,
+        params: Any,
+        horizon: float | None = None,
+        clamp_params: bool = False,
+        outside_states: str = "raise",
     ) -> np.ndarray:
         """The control that is optimal for the problem (escape for avoid, steer in for reach), (N, m)."""
-        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
         _, gradient = self._value_and_gradient(states, tau, params)
         return np.asarray(self.system.optimal_control(states, gradient, params), dtype=np.float64)
 
     def optimal_disturbance(
-        self, states: Any, params: Any, horizon: float | None = None, clamp_params: bool = False
+        self,
+        states: Any,
+        params: Any,
+        horizon: float | None = None,
+        clamp_params: bool = False,
+        outside_states: str = "raise",
     ) -> np.ndarray:
         """The worst-case disturbance, (N, k); a ValueError for systems without disturbance."""
         if not self.system.has_disturbance:
             raise ValueError(f"{self.scenario} has no disturbance")
-        states, tau, params = self._prepare(states, params, horizon, clamp_params)
+        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
         _, gradient = self._value_and_gradient(states, tau, params)
         return np.asarray(self.system.optimal_disturbance(states, gradient, params), dtype=np.float64)
 

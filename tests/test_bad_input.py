@@ -241,3 +241,15 @@ def test_command_lines_refuse_bad_arguments_with_a_usage_error(module, argv, cap
         importlib.import_module(module).main(argv)
     assert exit_info.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(air3d_vf):
+    outside = np.array([[1.5, 0.0, 0.0], [0.2, 0.1, 7.0]])  # x1 beyond [−1, 1]; an angle of 7 rad is fine
+    with pytest.raises(ValueError, match="x1=1.5 is outside the trained box"):
+        air3d_vf.value(outside, [0.0])
+    clamped = air3d_vf.value(outside, [0.0], outside_states="clamp")
+    np.testing.assert_allclose(clamped[0], air3d_vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0], atol=1e-6)
+    assert np.isfinite(air3d_vf.value(outside, [0.0], outside_states="extrapolate")).all()
+    assert air3d_vf.in_domain(outside).tolist() == [False, True]
+    with pytest.raises(ValueError, match="outside_states"):
+        air3d_vf.value(outside, [0.0], outside_states="ignore")

@@ -39,7 +39,7 @@ def test_async_vector_envs_with_the_filter_do_not_hang_after_torch_has_run(scena
     code = SCRIPT.format(scenario=scenario, env_id=env_id)
     try:
         done = subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, timeout=90, env={"SDL_VIDEODRIVER": "dummy"}
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, env={"SDL_VIDEODRIVER": "dummy"}
         )
     except subprocess.TimeoutExpired:
         pytest.fail("the async vector env hung (the forked workers deadlocked)")

@@ -32,7 +32,9 @@ def run_rocket_drift(vf: ValueFunction, mode: str, start: tuple[float, ...] = RO
     def reach_controller(env: gym.Env, observation: np.ndarray) -> np.ndarray:
         core = env.unwrapped
         beta = core.beta if mode == "adaptive" else core.nominal_params()
-        control = vf.optimal_control(core.state[None], beta, horizon=core.safety_horizon, clamp_params=True)[0]
+        control = vf.optimal_control(
+            core.state[None], beta, horizon=core.safety_horizon, clamp_params=True, outside_states="extrapolate"
+        )[0]
         return control.astype(np.float32)
 
     return run_episode(env, reach_controller, mode, seed=0, options={"state": start})

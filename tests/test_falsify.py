@@ -1,0 +1,136 @@
+"""The search-based falsifier of the filtered closed loop (filters.falsify)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from filters import load_value_function
+from filters.falsify import falsify, optimal_policy, rollout
+from filters.verify import _sample_accepted
+from safe_envs.systems.air3d import Air3D
+
+torch.set_num_threads(1)
+
+LOOP = {"horizon_s": 1.0, "dt": 0.01}
+
+
+@pytest.fixture(scope="module")
+def air3d():
+    return load_value_function("air3d")
+
+
+def _inside_tube(vf, count: int, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """States the model calls unsafe (V < −0.03) that have not failed yet (l > 0.1)."""
+    rng = np.random.default_rng(seed)
+    states = rng.uniform(vf.system.state_low, vf.system.state_high, (4000, 3))
+    params = rng.uniform(vf.system.param_low, vf.system.param_high, (4000, 1))
+    keep = (vf.value(states, params) < -0.03) & (vf.system.target(states, params) > 0.1)
+    return states[keep][:count], params[keep][:count]
+
+
+def test_unfiltered_loop_inside_the_tube_fails_and_cem_beats_random_shooting(air3d):
+    """With the filter off and the model's own u* as the evader, the search finds the tube's failures;
+    CEM is never worse for the attacker than random shooting's round, and beats it on an equal budget."""
+    starts, params = _inside_tube(air3d, 12)
+    common = {**LOOP, "filter": None, "policy": optimal_policy(air3d), "model_adversary": False, "seed": 0}
+    shooting = falsify(air3d, starts, params, method="random", samples=8, **common)
+    same_budget = falsify(air3d, starts, params, method="random", samples=24, **common)
+    cem = falsify(air3d, starts, params, method="cem", samples=8, iterations=3, **common)
+    assert cem.violations >= 0.75 * len(starts) and cem.failed.sum() == np.sum(cem.outcome <= 0)
+    assert np.all(cem.outcome <= shooting.outcome + 1e-12)  # CEM's first round is random shooting's
+    assert cem.outcome.mean() <= same_budget.outcome.mean()
+    assert np.all(np.diff(cem.worst_by_round, axis=0) <= 1e-12)  # the best so far is kept
+    assert cem.rollouts == same_budget.rollouts == 24 * len(starts) and not cem.filtered
+
+
+def test_worst_case_is_at_least_as_strong_as_the_models_own_adversary(air3d):
+    """From certified starts, the found worst case is ≤ the outcome under d* feedback and under zero
+    disturbance, d*'s candidate agrees with a separate d* rollout, and the found sequence replays."""
+    starts, params = _sample_accepted(air3d, 6, air3d.certified_level, np.random.default_rng(1))
+    result = falsify(air3d, starts, params, policy="zero", samples=8, iterations=2, **LOOP)
+    model = rollout(air3d, starts, params, "model", policy="zero", **LOOP).outcome
+    zero = rollout(air3d, starts, params, None, policy="zero", **LOOP).outcome
+    assert result.filtered and np.all(result.start_margin > result.threshold)
+    assert result.model_adversary_outcome == pytest.approx(model, abs=1e-5)
+    assert np.all(result.outcome <= result.model_adversary_outcome + 1e-12)
+    assert np.all(result.outcome <= zero + 1e-9)
+    assert result.outcome.mean() < zero.mean()
+    replay = rollout(air3d, starts, params, result.disturbances, policy="zero", **LOOP)
+    assert replay.outcome == pytest.approx(result.outcome, abs=1e-5)
+    assert np.all(np.abs(result.disturbances) <= air3d.system.pursuer_turn_rate + 1e-12)
+    low, high = result.ci
+    assert low <= result.rate <= high and result.summary()["starts"] == 6
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+def test_pursuer_behind_with_the_same_heading_keeps_its_distance(air3d, filtered):
+    """Closed form: both go straight at the same speed and heading, so the distance stays 0.8 (l = 0.55)."""
+    start, beta = np.array([[-0.8, 0.0, 0.0]]), np.array([1.0])
+    kwargs = {**LOOP, "policy": "zero", "filter": "default" if filtered else None}
+    for disturbance in (None, np.zeros((1, 1, 1))):
+        result = rollout(air3d, start, beta, disturbance, **kwargs)
+        assert result.targets == pytest.approx(np.full((1, 101), 0.55), abs=1e-12)
+    # the falsifier itself, against a pursuer whose turn-rate bound is 0 (the disturbance fixed at 0)
+    fixed = copy.copy(air3d)
+    fixed.system = Air3D(pursuer_turn_rate=0.0)
+    found = falsify(fixed, start, beta, policy="zero", filter=None, samples=4, iterations=2, **LOOP)
+    assert found.outcome == pytest.approx([0.55], abs=1e-12) and not found.failed.any()
+    assert np.all(found.disturbances == 0.0)
+
+
+def test_reach_problem_with_an_adversarial_pad_schedule():
+    """Rocket (reach, no disturbance): β varies within its bounds after the first segment, failure is a
+    miss (outcome > 0), and the found schedule replays under the same random policy."""
+    vf = load_value_function("rocket_landing")
+    starts, params = _sample_accepted(vf, 3, -vf.certified_level, np.random.default_rng(1))
+    result = falsify(vf, starts, params, samples=6, iterations=2, segments=4, vary_beta=True, seed=5, **LOOP)
+    assert result.disturbances is None and result.model_adversary_outcome is None
+    assert np.all(result.betas >= vf.system.param_low) and np.all(result.betas <= vf.system.param_high)
+    assert np.allclose(result.betas[:, :25, 0], params[:, :1])  # the first segment keeps the certified β
+    assert np.array_equal(result.failed, result.outcome > 0)
+    replay = rollout(vf, starts, params, None, betas=result.betas, policy="random", seed=5, **LOOP)
+    assert replay.outcome == pytest.approx(result.outcome, abs=1e-5)
+
+
+def test_chunks_do_not_change_the_result(air3d):
+    starts, params = _inside_tube(air3d, 5, seed=4)
+    common = {**LOOP, "filter": None, "samples": 4, "iterations": 2, "seed": 2}
+    whole = falsify(air3d, starts, params, **common)
+    pieces = falsify(air3d, starts, params, chunk_rows=4, **common)
+    assert pieces.outcome == pytest.approx(whole.outcome, abs=1e-6)
+
+
+def test_bad_input_names_the_argument(air3d):
+    starts, params = np.zeros((4, 3)) + [0.6, 0.0, 0.0], np.ones((4, 1))
+    with pytest.raises(ValueError, match="starts"):
+        falsify(air3d, np.zeros((4, 2)), params, **LOOP)
+    with pytest.raises(ValueError, match="starts"):
+        falsify(air3d, np.zeros(3), params, **LOOP)
+    with pytest.raises(ValueError, match="starts"):
+        falsify(air3d, np.full((4, 3), np.nan), params, **LOOP)
+    with pytest.raises(ValueError, match="params"):
+        falsify(air3d, starts, np.ones((4, 2)), **LOOP)
+    with pytest.raises(ValueError, match="params"):
+        falsify(air3d, starts, np.full((4, 1), 3.0), **LOOP)
+    with pytest.raises(TypeError, match="starts"):
+        falsify(air3d, "states", params, **LOOP)
+    for name, value in [("method", "grid"), ("samples", 0), ("segments", 500), ("elite_fraction", 0.0)]:
+        with pytest.raises(ValueError, match=name):
+            falsify(air3d, starts, params, **{**LOOP, name: value})
+    with pytest.raises(ValueError, match="policy"):
+        falsify(air3d, starts, params, policy="greedy", **LOOP)
+    with pytest.raises(ValueError, match="filter"):
+        falsify(air3d, starts, params, filter="on", **LOOP)
+    with pytest.raises(ValueError, match="dt"):
+        falsify(air3d, starts, params, horizon_s=1.0, dt=-0.01)
+    with pytest.raises(ValueError, match="disturbance"):
+        rollout(air3d, starts, params, np.zeros((4, 2, 3)), **LOOP)
+    with pytest.raises(ValueError, match="policy"):
+        rollout(air3d, starts, params, policy=lambda x, b, t: np.zeros((1, 5)), filter=None, **LOOP)
+    rocket = load_value_function("rocket_landing")
+    with pytest.raises(ValueError, match="vary_beta"):
+        falsify(rocket, np.tile(rocket.system.state_low, (2, 1)), np.zeros((2, 1)), **LOOP)
