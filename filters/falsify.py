@@ -23,8 +23,8 @@ batched over (starts × candidate sequences), and looks for the disturbance sequ
   ``method="cem"``: ``iterations`` rounds; after each, a diagonal Gaussian per start over the
   piecewise-constant values (clipped to the set) is refitted to the elite fraction of the lowest
   outcomes (this round's and the elites kept from before). Its first round is random shooting's
-  round with the same seed, so CEM's worst case is never better for the defender... never worse
-  for the attacker than random shooting's with the same ``samples`` and ``seed``.
+  round with the same seed, so CEM's worst case is never worse for the attacker than random
+  shooting's with the same ``samples`` and ``seed``.
 - The first round includes, per start, the model's own adversary d*(∇V) as a feedback (where the
   system has a disturbance), constant extreme sequences, and random ones whose values are
   uniform or at the box's extremes (bang-bang play is often the worst for affine dynamics).
@@ -39,7 +39,6 @@ Memory stays bounded: starts are processed in chunks of at most ``chunk_rows`` r
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable
@@ -70,9 +69,9 @@ RECORD_LIMIT = 8_000_000
 
 
 def _beyond_box(vf: Any) -> dict[str, str]:
-    """Query options that let V extrapolate beyond the trained box (a closed loop leaves it, as the filter's
-    queries allow), where this version of the value function has the option."""
-    return {"outside_states": "extrapolate"} if "outside_states" in inspect.signature(vf.value).parameters else {}
+    """Query options that let V extrapolate beyond the trained box: a closed loop leaves it, as the
+    filter's own queries allow."""
+    return {"outside_states": "extrapolate"}
 
 
 # ----- input sets in unit coordinates ---------------------------------------------------------

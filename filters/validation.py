@@ -61,7 +61,56 @@ def compare_with_grid(
     states = solution.states()[index]
     grid_values = solution.values[-1][index]
     network_values = values_on_grid(vf, states, solution.params)
-    return compare_sets(network_values, grid_values, band)
+    return {**compare_sets(network_values, grid_values, band), **control_agreement(vf, solution, low, high)}
+
+
+def grid_gradient(solution: GridSolution, time_index: int = -1) -> np.ndarray:
+    """∂V/∂x of a grid solution by central differences (periodic dimensions wrap), shape grid + (n,)."""
+    values = solution.values[time_index]
+    columns = []
+    for dim, axis in enumerate(solution.coordinates):
+        spacing = axis[1] - axis[0]
+        if np.isclose(axis[-1] + spacing - axis[0], 2 * np.pi):
+            columns.append((np.roll(values, -1, axis=dim) - np.roll(values, 1, axis=dim)) / (2 * spacing))
+        else:
+            columns.append(np.gradient(values, spacing, axis=dim))
+    return np.stack(columns, axis=-1)
+
+
+def control_agreement(
+    vf: ValueFunction,
+    solution: GridSolution,
+    region_low: np.ndarray | None = None,
+    region_high: np.ndarray | None = None,
+    boundary_band: float = 0.05,
+    tolerance: float = 0.05,
+) -> dict[str, float]:
+    """How often the model's optimal control agrees with the grid's near the boundary (|V_grid| < band).
+
+    Both controls come from the same system description, u*(x, ∇V), with the model's ∇V and the
+    grid's central differences. They agree where they differ by at most ``tolerance`` of the
+    control set's extent: for a bang-bang control that is the sign of the switching function
+    Gᵀ∇V, which is what decides the filter's action.
+    """
+    system = vf.system
+    low = system.state_low if region_low is None else np.asarray(region_low)
+    high = system.state_high if region_high is None else np.asarray(region_high)
+    index = crop_mask(solution, low, high)
+    states = solution.states()[index].reshape(-1, system.state_dim)
+    grid_values = solution.values[-1][index].reshape(-1)
+    near = np.abs(grid_values) < boundary_band
+    if not near.any():
+        return {"control_agreement": float("nan"), "boundary_points": 0}
+    states = states[near]
+    params = np.broadcast_to(np.asarray(solution.params, dtype=np.float64), (len(states), system.param_dim))
+    gradient = grid_gradient(solution)[index].reshape(-1, system.state_dim)[near]
+    grid_control = np.asarray(system.optimal_control(states, gradient, params), dtype=np.float64)
+    network_control = np.concatenate(
+        [vf.optimal_control(states[i : i + 65_536], params[i : i + 65_536]) for i in range(0, len(states), 65_536)]
+    )
+    extent = np.max(np.abs(np.asarray(system.control_set.candidates(gradient[:1], states[:1], params[:1]))))
+    agree = np.all(np.abs(grid_control - network_control) <= tolerance * max(extent, 1e-12), axis=1)
+    return {"control_agreement": float(agree.mean()), "boundary_points": int(near.sum())}
 
 
 # The Air3D check of the foundation issue: these β, the tube at τ = T on x1, x2 ∈ [−1, 1],

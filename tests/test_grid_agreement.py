@@ -69,3 +69,23 @@ def test_adapter_reproduces_hj_reachabilitys_own_air3d():
     settings = hj.SolverSettings.with_accuracy("high", hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
     reference = hj.solve(settings, reference_dynamics, grid, jnp.array([0.0, -0.5]), initial, progress_bar=False)
     np.testing.assert_allclose(ours.values[-1], np.asarray(reference[-1]), atol=1e-5)
+
+
+def test_control_agreement_is_measured_near_the_boundary(coarse_rows):
+    """The metric itself: a grid built from the model's own V agrees with the model everywhere,
+    and the shipped model agrees with the coarse grid in most boundary states (the fine-grid
+    figures per β are in the README)."""
+    from filters.grid_solver import GridSolution
+    from filters.validation import control_agreement
+
+    rows, solutions = coarse_rows
+    for row in rows:
+        assert row["boundary_points"] > 100 and 0.7 <= row["control_agreement"] <= 1.0, row
+    vf = load_value_function("air3d")
+    axes = [np.linspace(-1, 1, 81), np.linspace(-1, 1, 81), np.linspace(-np.pi, np.pi, 48, endpoint=False)]
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    own = vf.value(mesh.reshape(-1, 3), [0.0]).reshape(mesh.shape[:-1])
+    itself = GridSolution(axes, np.array([0.0, 1.0]), np.stack([own, own]), np.array([0.0]))
+    assert control_agreement(vf, itself)["control_agreement"] >= 0.97  # central differences vs autograd
+    flipped = GridSolution(axes, np.array([0.0, 1.0]), np.stack([-own, -own]), np.array([0.0]))
+    assert control_agreement(vf, flipped)["control_agreement"] <= 0.1  # the opposite gradient: opposite controls
