@@ -23,6 +23,7 @@ import argparse
 import math
 import time
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -191,6 +192,64 @@ def certify(
     )
 
 
+def certify_closed_loop(
+    vf: ValueFunction,
+    epsilon: float = 1e-2,
+    confidence: float = 1e-3,
+    seed: int = 0,
+    horizon_s: float | None = None,
+    dt: float = 0.01,
+    samples: int = 16,
+    iterations: int = 3,
+    segments: int = 8,
+) -> dict[str, Any]:
+    """A certificate of the *filtered closed loop* against the search-based falsifier.
+
+    Fresh states are drawn from the model's certified set {margin > δ}; from each, a random
+    policy under the default safety filter faces the falsifier's worst disturbance sequence
+    (CEM over piecewise-constant sequences, :func:`filters.falsify.falsify`) for one horizon. The
+    violations k among N starts give ε by the same binomial tail bound as :func:`certify`: with
+    confidence 1 − β, at most ε of the certified set fails against this adversary.
+    """
+    from filters.falsify import falsify
+
+    if vf.certified_level is None:
+        raise ValueError(
+            f"{vf.scenario}: certify the model first (filters.verify --certify), the starts come from its set"
+        )
+    start = time.perf_counter()
+    count = samples_needed(epsilon, confidence)
+    sign = safety_convention(vf).sign
+    states, params = _sample_accepted(vf, count, sign * vf.certified_level, np.random.default_rng(seed))
+    horizon_s = vf.horizon if horizon_s is None else horizon_s
+    result = falsify(
+        vf,
+        states,
+        params,
+        horizon_s=horizon_s,
+        dt=dt,
+        policy="random",
+        method="cem",
+        samples=samples,
+        iterations=iterations,
+        segments=segments,
+        seed=seed,
+    )
+    return {
+        "adversary": f"falsifier: CEM, {samples} sequences x {iterations} rounds, {segments} segments",
+        "policy": "random, under the default safety filter",
+        "level": vf.certified_level,
+        "horizon_s": horizon_s,
+        "dt": dt,
+        "samples": count,
+        "violations": int(result.violations),
+        "epsilon": binomial_tail_epsilon(count, int(result.violations), confidence),
+        "confidence": 1 - confidence,
+        "worst_outcome": float(result.outcome.min()),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+
+
 def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random.Generator):
     """Uniform samples of the set the model accepts at ``level`` (rejection sampling)."""
     sign = safety_convention(vf).sign
@@ -216,6 +275,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epsilon", type=float, default=1e-3)
     parser.add_argument("--confidence", type=float, default=1e-10, help="β: the guarantee holds with 1 − β")
     parser.add_argument("--allowed-violations", type=int, default=0)
+    parser.add_argument(
+        "--adversary",
+        choices=["model", "falsifier"],
+        default="model",
+        help="certify against the model's own d* (rollouts of u*, d*) or, for the filtered closed loop, "
+        "against the search-based falsifier (needs a stored certified level)",
+    )
     parser.add_argument("--write", action="store_true", help="store the results in the model's JSON")
     args = parser.parse_args(argv)
     if args.samples < 1:
@@ -227,6 +293,17 @@ def main(argv: list[str] | None = None) -> None:
     if args.allowed_violations < 0:
         parser.error("--allowed-violations must be non-negative")
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
+    if args.adversary == "falsifier":
+        closed = certify_closed_loop(vf, args.epsilon, args.confidence, dt=max(args.dt, 0.01))
+        print(
+            f"closed loop of {vf.scenario} against the falsifier: {closed['violations']} violations in "
+            f"{closed['samples']:,} certified-safe starts; with confidence 1 − {args.confidence:g}, at most "
+            f"ε = {closed['epsilon']:.2e} of the certified set fails ({closed['seconds']:.0f} s)"
+        )
+        if args.write:
+            update_metadata(vf.directory, closed_loop_certification=closed)
+            print(f"stored in {vf.directory}/model.json")
+        return
     validation = rollout_validation(vf, args.samples, dt=args.dt)
     print(f"rollout validation of {vf.scenario} ({args.samples:,} uniform samples, dt = {args.dt}):")
     accepted, rejected = ("safe", "unsafe") if vf.problem == "avoid" else ("reachable", "unreachable")
@@ -252,7 +329,7 @@ def main(argv: list[str] | None = None) -> None:
             f"| {100 * certificate.learned_safe_fraction:.2f} % | {100 * certificate.certified_safe_fraction:.2f} % "
             f"| {100 * certificate.fresh_violation_rate:.3f} % |"
         )
-        entries["certification"] = asdict(certificate)
+        entries["certification"] = {**asdict(certificate), "adversary": "the model's own d* (rollouts of u*, d*)"}
     if args.write:
         update_metadata(vf.directory, **entries)
         print(f"stored in {vf.directory}/model.json")

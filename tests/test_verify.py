@@ -62,3 +62,13 @@ def test_stored_certificate_holds_on_fresh_rollouts(scenario):
     bad = violations(vf, vf.value(states, params), outcome, vf.certified_level)
     # ε = 10⁻³ makes 1.5 violations the expectation at worst; 1 % would mean a broken certificate
     assert bad.mean() <= 0.01
+
+
+def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
+    from filters.verify import certify_closed_loop
+
+    vf = load_value_function("air3d")
+    assert "d*" in vf.metadata["certification"]["adversary"]
+    closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
+    assert "falsifier" in closed["adversary"] and closed["samples"] == samples_needed(0.25, 0.1)
+    assert closed["violations"] == 0 and 0.15 < closed["epsilon"] <= 0.25
