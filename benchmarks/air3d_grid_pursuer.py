@@ -51,6 +51,7 @@ def main() -> None:
     parser.add_argument("--grid", type=int, nargs=3, default=(61, 61, 32))
     parser.add_argument("--starts-per-beta", type=int, default=200)
     parser.add_argument("--method", choices=["gradient", "lookahead"], default="lookahead")
+    parser.add_argument("--lookahead-time", type=float, default=0.05)
     parser.add_argument("--policy", choices=["random", "zero"], default="random")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -79,14 +80,17 @@ def main() -> None:
         horizon_s=1.0,
         dt=0.005,
         policy=args.policy,
-        filter_kwargs={"method": args.method},
+        filter_kwargs={"method": args.method}
+        if args.method == "gradient"
+        else {"method": "lookahead", "lookahead_time": args.lookahead_time},
         seed=args.seed,
     )
     simulated = time.perf_counter() - begin
     collided = result.outcome <= 0
     print(
         f"grid {tuple(args.grid)} ({solved:.0f} s to solve or load), {len(starts)} grid-safe starts, "
-        f"{args.policy} policy, {args.method} filter, grid worst-case pursuer, 1 s at dt 0.005 ({simulated:.0f} s)"
+        f"{args.policy} policy, {args.method} filter (look-ahead {args.lookahead_time} s), grid worst-case pursuer, "
+        f"1 s at dt 0.005 ({simulated:.0f} s)"
     )
     print("| β | collisions (95 % CI) |\n|---|---|")
     for beta in BETAS:

@@ -1,0 +1,94 @@
+"""The rocket model's promise, checked by a simulator it did not write: RK4, fine steps, the ground.
+
+    python benchmarks/rocket_rk4_check.py [--model PATH] [--starts 3000] [--dt 0.001]
+
+From states the model certifies as reachable (V < δ at τ = 1 s, the certified level), the
+rocket flies the model's own reach controller u*(∇V) at the time left (zero-order hold over each
+step) with a classical RK4 integrator of the planar-rocket equations written out here (not the
+system description's). A start counts as a **miss** if the rocket touches the ground (z ≤ 0)
+outside the pad region before it reaches the target set, or has not reached it after 1 s.
+Reported: misses with a 95 % Wilson interval, split by cause.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from filters import load_value_function
+from filters.statistics import wilson_interval
+from filters.verify import _sample_accepted
+
+GRAVITY, ALPHA, HALF_WIDTH, PAD_HEIGHT = 9.81, 0.3, 20.0, 20.0
+
+
+def rocket_rates(state: np.ndarray, thrust: np.ndarray) -> np.ndarray:
+    """ÿ = u1 cos θ − u2 sin θ, z̈ = u1 sin θ + u2 cos θ − g, θ̈ = α u1 (SCENARIOS.md)."""
+    theta = state[:, 2]
+    u1, u2 = thrust[:, 0], thrust[:, 1]
+    return np.stack(
+        [
+            state[:, 3],
+            state[:, 4],
+            state[:, 5],
+            u1 * np.cos(theta) - u2 * np.sin(theta),
+            u1 * np.sin(theta) + u2 * np.cos(theta) - GRAVITY,
+            ALPHA * u1,
+        ],
+        axis=1,
+    )
+
+
+def rk4_step(state: np.ndarray, thrust: np.ndarray, dt: float) -> np.ndarray:
+    k1 = rocket_rates(state, thrust)
+    k2 = rocket_rates(state + 0.5 * dt * k1, thrust)
+    k3 = rocket_rates(state + 0.5 * dt * k2, thrust)
+    k4 = rocket_rates(state + dt * k3, thrust)
+    return state + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="rocket_landing")
+    parser.add_argument("--starts", type=int, default=3000)
+    parser.add_argument("--dt", type=float, default=0.001)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    vf = load_value_function(args.model, expected_scenario="rocket_landing")
+    if vf.certified_level is None:
+        parser.error("the model has no certified level: run python -m filters.verify rocket_landing --certify first")
+    begin = time.perf_counter()
+    states, params = _sample_accepted(vf, args.starts, -vf.certified_level, np.random.default_rng(args.seed))
+    pad = params[:, 0]
+    x = states.copy()
+    reached = np.zeros(len(x), dtype=bool)
+    grounded = np.zeros(len(x), dtype=bool)
+    steps = int(round(vf.horizon / args.dt))
+    for k in range(steps):
+        live = ~(reached | grounded)
+        if not live.any():
+            break
+        tau = max(vf.horizon - k * args.dt, 0.0)
+        thrust = vf.optimal_control(x[live], params[live], horizon=tau, outside_states="extrapolate")
+        x[live] = rk4_step(x[live], thrust, args.dt)
+        x[:, 2] = (x[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        on_pad = (np.abs(x[:, 0] - pad) <= HALF_WIDTH) & (x[:, 1] <= PAD_HEIGHT)
+        touched = x[:, 1] <= 0
+        reached |= live & on_pad & ~(touched & (np.abs(x[:, 0] - pad) > HALF_WIDTH))
+        grounded |= live & ~reached & touched
+    late = ~(reached | grounded)
+    misses = grounded | late
+    k, n = int(misses.sum()), len(misses)
+    low, high = wilson_interval(k, n)
+    print(
+        f"{n} certified-reachable starts (V < {vf.certified_level:+.3f}), u* at the time left, RK4 at dt = {args.dt}: "
+        f"misses {k} ({100 * k / n:.2f} %, 95 % CI {100 * low:.2f}–{100 * high:.2f} %): "
+        f"{int(grounded.sum())} on the ground off the pad, {int(late.sum())} not there after {vf.horizon:g} s "
+        f"({time.perf_counter() - begin:.0f} s)"
+    )
+
+
+if __name__ == "__main__":
+    main()
