@@ -266,8 +266,9 @@ class SafetyFilter:
         return safe, scores[:, 0] > self.threshold
 
     def lookahead_band(self) -> float:
-        """How far beyond the threshold the look-ahead must start: twice the largest change of the
-        margin over one look-ahead step seen on 2,048 random states (computed once)."""
+        """How far beyond the threshold the look-ahead must start: a quarter more than the largest
+        change of the margin over one look-ahead step seen on 2,048 random states (computed once).
+        A state farther from the threshold cannot reach it before the next step's look-ahead."""
         if self._lookahead_band is None:
             system = self.system
             rng = np.random.default_rng(0)
@@ -277,7 +278,7 @@ class SafetyFilter:
             controls, disturbances = self._candidate_inputs(states, params, gradient, None)
             later = self._successor_margins(states, params, controls, disturbances, None)
             change = np.abs(later - self.convention.margins(values)[:, None, None])
-            self._lookahead_band = float(2.0 * np.quantile(change.max(axis=(1, 2)), 0.999))
+            self._lookahead_band = float(1.25 * change.max())
         return self._lookahead_band
 
     def _safe_actions(self, cores: Sequence[Any], states: np.ndarray, params: np.ndarray, gradient: np.ndarray):

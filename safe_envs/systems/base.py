@@ -27,9 +27,9 @@ from abc import ABC, abstractmethod
 from typing import Any, Literal
 
 import numpy as np
-from array_api_compat import array_namespace
 
 from safe_envs.systems.sets import InputSet, wrap_angle
+from safe_envs.systems.xp import array_namespace
 
 Array = Any
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from array_api_compat import array_namespace
 
 from safe_envs.systems.base import Array, ControlAffineSystem
 from safe_envs.systems.sets import HeadingArc
+from safe_envs.systems.xp import array_namespace
 
 HUMAN_SPEED = 0.6
 HUMAN_GOAL = (1.8, 0.0)

@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from array_api_compat import array_namespace
-
 from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
 from safe_envs.systems.sets import Ball
+from safe_envs.systems.xp import array_namespace
 
 
 @dataclass(eq=False)

@@ -19,7 +19,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from array_api_compat import array_namespace
+
+from safe_envs.systems.xp import array_namespace
 
 Array = Any
 BoundFn = Callable[[Array, Array], Array]
