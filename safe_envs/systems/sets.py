@@ -59,6 +59,9 @@ class InputSet(ABC):
         """
 
 
+_LEVEL_CHOICES: dict[int, np.ndarray] = {}  # dim → the (3^dim, dim) index grid of a box's candidates
+
+
 def _as_numpy(*arrays: Array) -> list[np.ndarray]:
     return [np.asarray(a, dtype=np.float64) for a in arrays]
 
@@ -91,12 +94,11 @@ class Box(InputSet):
         """The {low, centre, high}^dim grid (vertices, edge midpoints, centre), (..., 3^dim, dim)."""
         low, high = _as_numpy(self.low(state, params), self.high(state, params))
         levels = np.stack([low, (low + high) / 2, high], axis=-2)  # (..., 3, dim)
-        choice = np.array(np.meshgrid(*([np.arange(3)] * self.dim), indexing="ij")).reshape(self.dim, -1).T
-        return np.take_along_axis(
-            np.broadcast_to(levels[..., None, :, :], levels.shape[:-2] + (len(choice), 3, self.dim)),
-            np.broadcast_to(choice[:, None, :], levels.shape[:-2] + (len(choice), 1, self.dim)),
-            axis=-2,
-        )[..., 0, :]
+        choice = _LEVEL_CHOICES.get(self.dim)
+        if choice is None:
+            grid = np.meshgrid(*([np.arange(3)] * self.dim), indexing="ij")
+            choice = _LEVEL_CHOICES[self.dim] = np.stack([g.ravel() for g in grid], axis=-1)
+        return levels[..., choice, np.arange(self.dim)]  # (..., 3^dim, dim)
 
     def sample_dense(self, count: int, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
