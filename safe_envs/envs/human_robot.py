@@ -399,12 +399,30 @@ class ParamHumanRobotEnv(ParamEnv):
         return surf
 
 
+#: the task policy passes behind a human that is ahead and nearer than this (m) ...
+PASS_BEHIND_RANGE = 2.0
+#: ... aiming this far behind it, along its last observed heading (m)
+PASS_BEHIND_OFFSET = 1.0
+
+
 def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
-    """Each robot turns towards its goal (gain 4, saturated), batched over env cores."""
+    """Drive to the goal, passing *behind* the human: while the human is ahead (towards the goal)
+    and within 2 m, steer for a point 1 m behind it along its last observed heading, else for
+    the goal (gain 4, saturated), batched over env cores.
+
+    A robot that cannot stop and aims straight at its goal meets the human's tube head-on and
+    circles until the human has passed (it reached its goal in 0.6 % of the default crossings
+    within 8 s); going round behind the walker arrives (see the README for the figures).
+    """
     robots = np.stack([core.robot for core in cores])
+    humans = np.stack([core.human for core in cores])
     goals = np.stack([core.robot_goal for core in cores])
-    to_goal = goals - robots[:, :2]
-    desired = np.arctan2(to_goal[:, 1], to_goal[:, 0])
+    walking = np.array([core.human_heading for core in cores])
+    behind = humans - PASS_BEHIND_OFFSET * np.stack([np.cos(walking), np.sin(walking)], axis=1)
+    to_goal, to_human = goals - robots[:, :2], humans - robots[:, :2]
+    ahead = (np.sum(to_goal * to_human, axis=1) > 0) & (np.hypot(to_human[:, 0], to_human[:, 1]) < PASS_BEHIND_RANGE)
+    offset = np.where(ahead[:, None], behind, goals) - robots[:, :2]
+    desired = np.arctan2(offset[:, 1], offset[:, 0])
     turn = np.clip(TURN_GAIN * wrap_angle(desired - robots[:, 2]), -MAX_TURN_RATE, MAX_TURN_RATE)
     return turn.astype(np.float32)[:, None]
 
