@@ -103,3 +103,9 @@ def check_threshold(threshold: Any) -> float:
     if not math.isfinite(value):
         raise ValueError(f"threshold must be finite, got {threshold!r} (NaN or inf would disable the filter)")
     return value
+
+
+def rollout_contradicts(sign: float, outcome: np.ndarray) -> np.ndarray:
+    """Whether a rollout's min l contradicts "accepted": it enters the target (avoid, sign +1)
+    or misses it (reach, sign −1)."""
+    return outcome <= 0 if sign > 0 else outcome > 0

@@ -48,10 +48,10 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from filters.convention import rollout_contradicts
 from filters.safety_filter import SafetyFilter
 from filters.statistics import wilson_interval
 from filters.value_function import ValueFunction, _float_array
-from filters.verify import rollout_contradicts
 from safe_envs.systems.base import ControlAffineSystem
 from safe_envs.systems.sets import Ball, Box, InputSet
 

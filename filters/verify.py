@@ -29,7 +29,8 @@ import numpy as np
 import torch
 
 from filters.cli import add_plugin_argument, load_plugins
-from filters.convention import safety_convention
+from filters.convention import rollout_contradicts, safety_convention
+from filters.falsify import falsify
 from filters.value_function import ValueFunction, load_value_function, update_metadata
 from safe_envs.scenarios import scenario_names
 
@@ -81,12 +82,6 @@ def violations(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level
     rollout contradicts it (enters the target for avoid, misses it for reach)."""
     sign = safety_convention(vf).sign
     return (sign * values > sign * level) & rollout_contradicts(sign, outcome)
-
-
-def rollout_contradicts(sign: float, outcome: np.ndarray) -> np.ndarray:
-    """Whether a rollout's min l contradicts "accepted": it enters the target (avoid, sign +1)
-    or misses it (reach, sign −1)."""
-    return outcome <= 0 if sign > 0 else outcome > 0
 
 
 def rollout_validation(vf: ValueFunction, samples: int, seed: int = 0, dt: float = 0.005) -> dict[str, float]:
@@ -211,8 +206,6 @@ def certify_closed_loop(
     violations k among N starts give ε by the same binomial tail bound as :func:`certify`: with
     confidence 1 − β, at most ε of the certified set fails against this adversary.
     """
-    from filters.falsify import falsify
-
     if vf.certified_level is None:
         raise ValueError(
             f"{vf.scenario}: certify the model first (filters.verify --certify), the starts come from its set"
