@@ -6,7 +6,8 @@ Every figure is measured twice in the same run: on an idle machine, and while a 
 started by this benchmark keeps one core busy (as SB3 training or another env process does).
 
 1. The time the filter adds to one ``ParamAir3D-v0`` step (random pursuer, so that only the
-   filter queries the network), raw env vs the env in ``SafetyFilterWrapper``.
+   filter queries the network), raw env vs the env in ``SafetyFilterWrapper``, for the
+   gradient and the look-ahead filter.
 2. Batched value and gradient: states/s on 65,536 states, and the network's FLOP rate as a
    share of the same run's dense float32 matmul rate (the limit on this machine).
 3. PPO steps/s under the adaptive filter and without it (``filters.train_agent.train``).
@@ -62,11 +63,11 @@ def per_step_seconds(env: gym.Env, steps: int) -> float:
     return float(np.median(rounds))
 
 
-def filter_added_ms(vf: ValueFunction, steps: int) -> tuple[float, float]:
-    """(raw step, filtered step) in ms."""
+def filter_added_ms(vf: ValueFunction, steps: int, method: str = "gradient") -> tuple[float, float]:
+    """(raw step, filtered step) in ms, for the filter's ``method``."""
     make = lambda: gym.make("ParamAir3D-v0", beta_schedule="random", pursuer="random", dt=0.005, max_time=2.0)  # noqa: E731
     raw = per_step_seconds(make(), steps)
-    filtered = per_step_seconds(SafetyFilterWrapper(make(), vf), steps)
+    filtered = per_step_seconds(SafetyFilterWrapper(make(), vf, method=method), steps)
     return 1e3 * raw, 1e3 * filtered
 
 
@@ -118,11 +119,13 @@ def ppo_steps_per_second(filter_mode: str, timesteps: int) -> float:
 
 def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     raw, filtered = filter_added_ms(vf, steps)
+    _, looking = filter_added_ms(vf, steps, "lookahead")
     rate = batched_rate(vf)
     dense = dense_matmul_flops()
     width = vf.network.hidden_width
     same_shape = dense_matmul_flops(65_536, width, width, repeats=10)  # the network's own matmul shape
     figures = {"raw_step_ms": raw, "filtered_step_ms": filtered, "added_ms": filtered - raw}
+    figures["lookahead_added_ms"] = looking - raw
     figures.update(states_per_s=rate, dense_gflops=dense / 1e9, network_gflops=rate * network_flops_per_state(vf) / 1e9)
     figures["same_shape_gflops"] = same_shape / 1e9
     figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
@@ -174,7 +177,8 @@ def main() -> None:
     rows = [
         ("raw ParamAir3D-v0 step (ms)", "raw_step_ms", "{:.3f}"),
         ("the same in SafetyFilterWrapper (ms)", "filtered_step_ms", "{:.3f}"),
-        ("**the filter adds (ms per step)**", "added_ms", "{:.3f}"),
+        ("**the gradient filter adds (ms per step)**", "added_ms", "{:.3f}"),
+        ("the look-ahead filter (the default) adds (ms per step)", "lookahead_added_ms", "{:.3f}"),
         ("batched value+gradient, 65,536 states (states/s)", "states_per_s", "{:,.0f}"),
         ("network FLOP rate (GFLOP/s)", "network_gflops", "{:.1f}"),
         ("dense float32 matmul, same run (GFLOP/s)", "dense_gflops", "{:.1f}"),
