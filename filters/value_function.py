@@ -42,6 +42,19 @@ FLOAT32_LIMIT = 3.0e38
 OUTSIDE_STATES = ("raise", "clamp", "extrapolate")
 
 
+_IN_FORKED_CHILD = False
+
+
+def _mark_forked_child() -> None:
+    # torch's thread pool does not survive a fork: a forked child (gymnasium's async vector envs)
+    # that queried through torch could deadlock, so there every query takes the numpy path
+    global _IN_FORKED_CHILD
+    _IN_FORKED_CHILD = True
+
+
+os.register_at_fork(after_in_child=_mark_forked_child)
+
+
 def _float_array(name: str, values: Any) -> np.ndarray:
     """``values`` as a float64 array, or an error that names the argument."""
     if isinstance(values, (str, bytes)):
@@ -238,8 +251,9 @@ class ValueFunction:
         )
 
     def _small(self, count: int) -> bool:
-        """Whether a batch of ``count`` states goes through the numpy path (see SMALL_BATCH)."""
-        return self.small_network is not None and count <= SMALL_BATCH
+        """Whether a batch of ``count`` states goes through the numpy path: up to SMALL_BATCH, or
+        any size in a forked child process (where torch could deadlock)."""
+        return self.small_network is not None and (count <= SMALL_BATCH or _IN_FORKED_CHILD)
 
     def _chunks(self, count: int):
         return range(0, count, CHUNK)
