@@ -68,10 +68,9 @@ MIN_STD = 0.05
 RECORD_LIMIT = 8_000_000
 
 
-def _beyond_box(vf: Any) -> dict[str, str]:
-    """Query options that let V extrapolate beyond the trained box: a closed loop leaves it, as the
-    filter's own queries allow."""
-    return {"outside_states": "extrapolate"}
+#: query options that let V extrapolate beyond the trained box: a closed loop leaves it, as the
+#: filter's own queries allow
+BEYOND_BOX = {"outside_states": "extrapolate"}
 
 
 # ----- input sets in unit coordinates ---------------------------------------------------------
@@ -264,9 +263,7 @@ class _Loop:
 
     def model_disturbance(self, step: int, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """d*(∇V) of the model at the filter's time-to-go: the model's own adversary."""
-        _, gradient = self.vf.value_and_gradient(
-            x, beta, horizon=self.tau(step), clamp_params=True, **_beyond_box(self.vf)
-        )
+        _, gradient = self.vf.value_and_gradient(x, beta, horizon=self.tau(step), clamp_params=True, **BEYOND_BOX)
         return np.asarray(self.system.optimal_disturbance(x, gradient, beta), dtype=np.float64)
 
 
@@ -440,7 +437,7 @@ class RolloutResult:
 def _start_margins(loop: _Loop, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, float | None]:
     """sign · (V − offset) at the starts, at the filter's τ, and the filter's threshold (None: no filter)."""
     sf = loop.safety_filter
-    values = loop.vf.value(states, params, horizon=loop.tau(0), clamp_params=True, **_beyond_box(loop.vf))
+    values = loop.vf.value(states, params, horizon=loop.tau(0), clamp_params=True, **BEYOND_BOX)
     if sf is None:
         return (1.0 if loop.system.problem == "avoid" else -1.0) * values, None
     return sf.convention.margins(values), sf.threshold
@@ -512,7 +509,7 @@ def optimal_policy(vf: ValueFunction, horizon: float | None = None) -> PolicyFn:
     model's verdict itself with the filter off."""
 
     def policy(states: np.ndarray, params: np.ndarray, t: float) -> np.ndarray:
-        return vf.optimal_control(states, params, horizon=horizon, clamp_params=True, **_beyond_box(vf))
+        return vf.optimal_control(states, params, horizon=horizon, clamp_params=True, **BEYOND_BOX)
 
     return policy
 

@@ -180,28 +180,28 @@ class SafetyFilter:
             sub_margin = margin[needed]
             if self.method == "lookahead":
                 safe, policy_safe = self._lookahead(first, sub_states, sub_params, gradient, chosen, horizon)
-                unsafe = ~policy_safe | invalid[needed]
-                chosen[unsafe] = safe[unsafe]
-                applied[needed] = chosen
-                active |= np.any(applied != policy, axis=1)
-                details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
-                details["invalid_action"] = invalid
-                details["outside_domain"] = ~vf.in_domain(states)
-                return applied, details
-            safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
-            if self.smoothing == "blend":
-                weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
-                chosen = ((1 - weight[:, None]) * chosen + weight[:, None] * safe).astype(np.float32)
-            elif self.smoothing == "cbf":
-                low, high = first.action_space.low, first.action_space.high
-                chosen = self._cbf_projection(sub_states, sub_params, gradient, sub_margin, chosen, low, high)
-            at_boundary = (sub_margin <= self.threshold) | invalid[needed]
-            chosen[at_boundary] = safe[at_boundary]
+                replace = ~policy_safe
+            else:
+                safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
+                if self.smoothing == "blend":
+                    weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
+                    chosen = ((1 - weight[:, None]) * chosen + weight[:, None] * safe).astype(np.float32)
+                elif self.smoothing == "cbf":
+                    low, high = first.action_space.low, first.action_space.high
+                    chosen = self._cbf_projection(sub_states, sub_params, gradient, sub_margin, chosen, low, high)
+                replace = sub_margin <= self.threshold
+            replace |= invalid[needed]
+            chosen[replace] = safe[replace]
             applied[needed] = chosen
             active |= np.any(applied != policy, axis=1)
-        details = {"filter_active": active, "value": value, "margin": margin, "beta_used": params}
-        details["invalid_action"] = invalid
-        details["outside_domain"] = ~vf.in_domain(states)
+        details = {
+            "filter_active": active,
+            "value": value,
+            "margin": margin,
+            "beta_used": params,
+            "invalid_action": invalid,
+            "outside_domain": ~vf.in_domain(states),
+        }
         return applied, details
 
     # ----- the look-ahead filter -------------------------------------------------------------
