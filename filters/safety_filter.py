@@ -82,6 +82,7 @@ class SafetyFilter:
         self.method = method or "gradient"  # None settles on the env in check_env
         self.lookahead_time = float(lookahead_time)
         self._lookahead_band: float | None = None
+        self._gradient_free: bool | None = None
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
         beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)
@@ -173,9 +174,12 @@ class SafetyFilter:
         active = invalid.copy()
         if needed.size:
             sub_states, sub_params = states[needed], params[needed]
-            _, gradient = vf.value_and_gradient(
-                sub_states, sub_params, horizon=horizon, clamp_params=True, outside_states="extrapolate"
-            )
+            if self.method == "lookahead" and self.gradient_free:
+                gradient = None  # the look-ahead over box inputs needs V alone
+            else:
+                _, gradient = vf.value_and_gradient(
+                    sub_states, sub_params, horizon=horizon, clamp_params=True, outside_states="extrapolate"
+                )
             chosen = policy[needed]
             sub_margin = margin[needed]
             if self.method == "lookahead":
@@ -194,64 +198,85 @@ class SafetyFilter:
             chosen[replace] = safe[replace]
             applied[needed] = chosen
             active |= np.any(applied != policy, axis=1)
-        details = {
+        return applied, self._details(active, value, margin, params, invalid, states)
+
+    def _details(self, active, value, margin, params, invalid, states) -> dict[str, np.ndarray]:
+        return {
             "filter_active": active,
             "value": value,
             "margin": margin,
             "beta_used": params,
             "invalid_action": invalid,
-            "outside_domain": ~vf.in_domain(states),
+            "outside_domain": ~self.value_function.in_domain(states),
         }
-        return applied, details
+
+    @property
+    def gradient_free(self) -> bool:
+        """Whether the look-ahead's candidates need no ∇V: every input set is a box, whose extreme
+        points contain the optimal input of every direction (u*(∇V) and d*(∇V) among them)."""
+        if self._gradient_free is None:
+            system = self.system
+            sets = [system.control_set] + ([system.disturbance_set] if system.has_disturbance else [])
+            self._gradient_free = not any(input_set.candidates_need_direction for input_set in sets)
+        return self._gradient_free
 
     # ----- the look-ahead filter -------------------------------------------------------------
     def _candidate_inputs(
-        self, states: np.ndarray, params: np.ndarray, gradient: np.ndarray, policy: np.ndarray | None
+        self, states: np.ndarray, params: np.ndarray, gradient: np.ndarray | None, policy: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Controls (n, K, m): the policy's (projected, first, if given), u*(∇V), the control set's
-        extreme points; disturbances (n, J, k): d*(∇V) and the disturbance set's extreme points."""
+        extreme points; disturbances (n, J, k): d*(∇V) and the disturbance set's extreme points.
+        Without ``gradient`` (box sets only, see :attr:`gradient_free`) the extreme points alone,
+        which contain u*(∇V) and d*(∇V) whatever ∇V is."""
         system, sign = self.system, self.sign
-        direction = sign * np.asarray(system._control_direction(states, gradient, params))
-        best = np.asarray(system.control_set.maximizer(direction, states, params), dtype=np.float64)
-        parts = [best[:, None], system.control_set.candidates(direction, states, params)]
+        if gradient is None:
+            if not self.gradient_free:
+                raise ValueError("the look-ahead over non-box input sets needs ∇V")
+            control_direction = disturbance_direction = None
+        else:
+            control_direction = sign * np.asarray(system._control_direction(states, gradient, params))
+        parts = [np.asarray(system.control_set.candidates(control_direction, states, params), dtype=np.float64)]
+        if gradient is not None:
+            best = np.asarray(system.control_set.maximizer(control_direction, states, params), dtype=np.float64)
+            parts.insert(0, best[:, None])
         if policy is not None:
-            policy = np.where(np.isfinite(policy).all(axis=1, keepdims=True), policy, best)  # NaN: scored as u*
+            fallback = parts[0][:, 0]
+            policy = np.where(np.isfinite(policy).all(axis=1, keepdims=True), policy, fallback)  # NaN: scored as u*
             own = np.asarray(system.control_set.project(policy.astype(np.float64), states, params), dtype=np.float64)
             parts.insert(0, own[:, None])
         controls = np.concatenate(parts, axis=1)
         if not system.has_disturbance:
             return controls, None
-        against = -sign * np.asarray(system._disturbance_direction(states, gradient, params))
-        worst = np.asarray(system.disturbance_set.maximizer(against, states, params), dtype=np.float64)
-        disturbances = np.concatenate([worst[:, None], system.disturbance_set.candidates(against, states, params)], 1)
-        return controls, disturbances
+        if gradient is not None:
+            disturbance_direction = -sign * np.asarray(system._disturbance_direction(states, gradient, params))
+        extremes = system.disturbance_set.candidates(disturbance_direction, states, params)
+        parts = [np.asarray(extremes, dtype=np.float64)]
+        if gradient is not None:
+            worst = system.disturbance_set.maximizer(disturbance_direction, states, params)
+            parts.insert(0, np.asarray(worst, dtype=np.float64)[:, None])
+        return controls, np.concatenate(parts, axis=1)
 
     def _successor_margins(
         self, states: np.ndarray, params: np.ndarray, controls: np.ndarray, disturbances: np.ndarray | None, horizon
     ) -> np.ndarray:
         """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one query."""
         system, h = self.system, self.lookahead_time
-        n, k_count = controls.shape[:2]
-        j_count = 1 if disturbances is None else disturbances.shape[1]
-        shape = (n, k_count, j_count)
-        x = np.broadcast_to(states[:, None, None, :], shape + states.shape[1:])
-        beta = np.broadcast_to(params[:, None, None, :], shape + params.shape[1:])
-        u = np.broadcast_to(controls[:, :, None, :], shape + controls.shape[2:])
-        d = (
-            None
-            if disturbances is None
-            else np.broadcast_to(disturbances[:, None, :, :], shape + disturbances.shape[2:])
-        )
-        following = system.wrap_state(x + h * np.asarray(system.dynamics(x, u, d, beta)))
+        # ẋ = f0 + G u + D d: the three terms once per state, combined for every (u, d) pair
+        rate = np.asarray(system.drift(states, params), dtype=np.float64)[:, None, None, :]
+        control_matrix = np.asarray(system.control_matrix(states, params), dtype=np.float64)
+        rate = rate + np.einsum("nim,nkm->nki", control_matrix, controls)[:, :, None, :]
+        if disturbances is not None:
+            disturbance_matrix = np.asarray(system.disturbance_matrix(states, params), dtype=np.float64)
+            rate = rate + np.einsum("nij,nkj->nki", disturbance_matrix, disturbances)[:, None, :, :]
+        following = system.wrap_state(states[:, None, None, :] + h * rate)  # (n, K, J, state_dim)
+        shape = following.shape[:3]
+        # β clamped to the trained range, as the filter's other queries do (clamp_params=True)
+        beta = np.repeat(np.clip(params, system.param_low, system.param_high), shape[1] * shape[2], axis=0)
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
         later = None if horizon is None else max(float(horizon) - h, 0.0)
-        values = self.value_function.value(
-            following.reshape(-1, states.shape[1]),
-            beta.reshape(-1, params.shape[1]),
-            horizon=later,
-            clamp_params=True,
-            outside_states="extrapolate",
-        )
+        # successors of checked states, wrapped above: the per-call checks are skipped
+        vf = self.value_function
+        values = vf._trusted_value(following.reshape(-1, states.shape[1]), vf._check_horizon(later), beta)
         return self.convention.margins(values).reshape(shape)
 
     def _lookahead(self, core: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +299,10 @@ class SafetyFilter:
             rng = np.random.default_rng(0)
             states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
             params = rng.uniform(system.param_low, system.param_high, (2048, system.param_dim))
-            values, gradient = self.value_function.value_and_gradient(states, params)
+            if self.gradient_free:
+                values, gradient = self.value_function.value(states, params), None
+            else:
+                values, gradient = self.value_function.value_and_gradient(states, params)
             controls, disturbances = self._candidate_inputs(states, params, gradient, None)
             later = self._successor_margins(states, params, controls, disturbances, None)
             change = np.abs(later - self.convention.margins(values)[:, None, None])

@@ -269,6 +269,11 @@ class ValueFunction:
     ) -> np.ndarray:
         """V(x, τ; β), shape (N,)."""
         states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
+        return self._trusted_value(states, tau, params)
+
+    def _trusted_value(self, states: np.ndarray, tau: float, params: np.ndarray) -> np.ndarray:
+        """V for float64 arrays already checked and wrapped (states (N, n), params (N, p)), e.g.
+        successors the filter computed from checked states: the per-call checks are skipped."""
         if self._small(len(states)):
             return self.small_network.value(states, tau, params)
         out = np.empty(len(states))

@@ -222,3 +222,37 @@ def test_lookahead_needs_a_control_action_and_no_smoothing(vf):
     hri = load_value_function("human_robot")
     with pytest.raises(ValueError, match="control"):
         SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), hri, method="lookahead")
+
+
+@pytest.mark.parametrize("scenario", ["air3d", "three_vehicle"])
+def test_box_lookahead_without_gradient_decides_as_with_it(scenario):
+    """A box's vertices contain u*(∇V) and d*(∇V) for every ∇V, so dropping the gradient from the
+    candidates changes no decision: the same verdict on the policy and the same best score."""
+    model = load_value_function(scenario)
+    system = model.system
+    env_id = {"air3d": "ParamAir3D-v0", "three_vehicle": "ParamThreeVehicle-v0"}[scenario]
+    safety = SafetyFilterWrapper(gym.make(env_id), model, method="lookahead").safety_filter
+    assert safety.gradient_free
+    rng = np.random.default_rng(1)
+    states = rng.uniform(system.state_low, system.state_high, (400, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (400, system.param_dim))
+    policy = rng.uniform(system.control_set.low(states, params), system.control_set.high(states, params))
+    _, gradient = model.value_and_gradient(states, params)
+    scores = {}
+    for name, grad in (("with", gradient), ("without", None)):
+        controls, disturbances = safety._candidate_inputs(states, params, grad, policy)
+        scores[name] = safety._successor_margins(states, params, controls, disturbances, None).min(axis=2)
+    np.testing.assert_allclose(scores["with"][:, 0], scores["without"][:, 0], atol=1e-9)  # the policy's own
+    np.testing.assert_allclose(scores["with"][:, 1:].max(axis=1), scores["without"][:, 1:].max(axis=1), atol=1e-9)
+    # and the filter asks for no gradient at all on this path
+    called = []
+    safety._lookahead_band = np.inf  # the look-ahead runs whatever the state's margin
+    original = model.value_and_gradient
+    model.value_and_gradient = lambda *a, **k: called.append(1) or original(*a, **k)
+    try:
+        core = gym.make(env_id).unwrapped
+        core.reset(seed=0)
+        safety.filter([core], np.zeros((1, system.control_dim), np.float32))
+    finally:
+        del model.value_and_gradient
+    assert not called

@@ -38,6 +38,10 @@ class InputSet(ABC):
     """A compact convex (or arc-shaped) set of inputs, possibly depending on state and β."""
 
     dim: int
+    candidates_need_direction: bool = True
+    """Whether ``candidates`` needs the direction (∇V) to include a maximiser. A box's vertices
+    contain a maximiser of every linear function, so a box's candidates do not: a look-ahead
+    filter over box inputs needs V alone, not ∇V."""
 
     @abstractmethod
     def support(self, direction: Array, state: Array, params: Array) -> Array:
@@ -69,6 +73,8 @@ def _as_numpy(*arrays: Array) -> list[np.ndarray]:
 class Box(InputSet):
     """Axis-aligned box low ≤ u ≤ high."""
 
+    candidates_need_direction = False
+
     def __init__(self, low: BoundFn, high: BoundFn, dim: int):
         self.low, self.high, self.dim = low, high, dim
 
@@ -88,7 +94,8 @@ class Box(InputSet):
 
     def project(self, inputs: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(inputs)
-        return xp.clip(inputs, self.low(state, params), self.high(state, params))
+        # maximum/minimum, not clip: the same result, and array_api_compat's clip costs ~30 µs a call
+        return xp.minimum(xp.maximum(inputs, self.low(state, params)), self.high(state, params))
 
     def candidates(self, direction: Array, state: Array, params: Array) -> np.ndarray:
         """The {low, centre, high}^dim grid (vertices, edge midpoints, centre), (..., 3^dim, dim)."""
