@@ -229,8 +229,8 @@ class _Loop:
             if step == self.steps:
                 break
             actions = self._policy_actions(step, x, beta, noise, noise_rows, count)
-            if sf is not None:
-                batch.states, batch.params, batch.horizon = x, beta, self.tau(step)
+            if sf is not None:  # the filter reads the state as the envs present it (system.canonical_state)
+                batch.states, batch.params, batch.horizon = system.canonical_state(x), beta, self.tau(step)
                 actions, _ = sf.filter(cores, actions)
             control = np.asarray(system.control_set.project(np.asarray(actions, np.float64), x, beta), np.float64)
             d = disturbance_at(step, x, beta)
@@ -263,6 +263,7 @@ class _Loop:
 
     def model_disturbance(self, step: int, x: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """d*(∇V) of the model at the filter's time-to-go: the model's own adversary."""
+        x = self.system.canonical_state(x)
         _, gradient = self.vf.value_and_gradient(x, beta, horizon=self.tau(step), clamp_params=True, **BEYOND_BOX)
         return np.asarray(self.system.optimal_disturbance(x, gradient, beta), dtype=np.float64)
 

@@ -74,12 +74,12 @@ def test_default_starts_are_collision_free_and_inside_the_arena():
 
 def test_zero_action_drives_evaders_straight_at_speed():
     env = ParamThreeVehicleEnv(pursuer="straight", beta_schedule="constant")
-    _, info = env.reset(seed=0, options={"state": CLEAR_STATE})
-    states = [info["state"]]
+    env.reset(seed=0, options={"state": CLEAR_STATE})
+    states = [env.state.copy()]
     for _ in range(40):
         _, _, terminated, truncated, info = env.step(ZERO)
         assert not (terminated or truncated or info["wall_bounce"])
-        states.append(info["state"])
+        states.append(env.state.copy())
     states = np.array(states)
     for car in range(3):
         heading = CLEAR_STATE[3 * car + 2]
@@ -203,11 +203,36 @@ def test_cars_bounce_off_the_walls():
     np.testing.assert_allclose(reflected[:3], [0.99, 0.0, math.pi - 0.2])
     np.testing.assert_allclose(reflected[3:6], [0.0, -0.98, math.pi / 2])
     np.testing.assert_array_equal(bounced, [True, True, False])
-    env = ParamThreeVehicleEnv(pursuer="straight")
+    env = ParamThreeVehicleEnv(pursuer="straight", walls=True)
     env.reset(seed=0, options={"state": np.array([0.995, 0.5, 0.0, 0.0, -0.6, 0.0, -0.5, 0.0, math.pi])})
     _, _, _, _, info = env.step(ZERO)
     assert info["wall_bounce"]
     np.testing.assert_allclose(info["state"][:3], [2 - (0.995 + 0.6 * DT), 0.5, -math.pi])
+
+
+def test_the_default_plane_is_open_and_the_safety_state_follows_the_cars():
+    """No wall: a car drives on past x = 1. The filter sees the poses relative to the centroid,
+    the same for the whole formation shifted anywhere, and never a pair farther apart than it is."""
+    start = np.array([0.995, 0.5, 0.0, 0.0, -0.6, 0.0, -0.5, 0.0, math.pi])
+    env = ParamThreeVehicleEnv(pursuer="straight", beta_schedule="constant")
+    env.reset(seed=0, options={"state": start})
+    for _ in range(20):
+        _, _, _, _, info = env.step(ZERO)
+        assert not info["wall_bounce"]
+    assert env.state[0] == pytest.approx(0.995 + 20 * 0.6 * DT)
+    assert env.observation_space.contains(env._get_obs())
+    shifted = ParamThreeVehicleEnv(pursuer="straight")
+    shifted.reset(seed=0, options={"state": start})
+    shifted.state = env.state + np.tile([3.0, -7.0, 0.0], 3)  # the same formation elsewhere on the plane
+    np.testing.assert_allclose(shifted.safety_state(), env.safety_state(), atol=1e-12)
+    np.testing.assert_allclose(env.safety_state()[[0, 1, 3, 4, 6, 7]].reshape(3, 2).mean(axis=0), 0.0, atol=1e-12)
+    # a spread formation: positions leave the box and are projected onto it
+    env.state = np.array([2.5, 0.0, 0.0, -0.4, 0.3, 1.0, -0.6, -0.5, 2.0])
+    relative = env.safety_state()
+    assert np.all(np.abs(relative[[0, 1, 3, 4, 6, 7]]) <= 1.0)
+    system = env.system
+    assert np.all(system.pairwise_distances(relative) <= system.pairwise_distances(env.state) + 1e-12)
+    np.testing.assert_allclose(relative[[2, 5, 8]], env.state[[2, 5, 8]])
 
 
 def test_truncates_at_max_time():

@@ -104,9 +104,17 @@ class ParamThreeVehicleEnv(ParamEnv):
     :class:`safe_envs.opponents.Opponent`. Default (None): ``"worst_case"`` when a value
     function is given, else ``"pure_pursuit"``.
 
-    **Walls**: the arena [−1, 1]² (the value function's domain) is walled: a car that crosses
-    a wall is mirrored back in, billiard-style (``info["wall_bounce"]``). A bounce is an instant
-    heading change outside the system's dynamics, so a filter's guarantee does not cover it.
+    **Plane**: open by default: the cars drive on an unbounded plane, the dynamics the value
+    function was trained on, and the camera follows their centroid. The start and the goals lie
+    in [−1, 1]². ``walls=True`` restores the walled arena of earlier versions: a car that
+    crosses a wall of [−1, 1]² is mirrored back in, billiard-style (``info["wall_bounce"]``); a
+    bounce is an instant heading change outside the system's dynamics, so no filter's guarantee
+    covers it.
+
+    **Safety state**: the dynamics and l depend on relative positions only, so the filter sees
+    the poses translated to the cars' centroid, with positions beyond the value function's box
+    [−1, 1]² projected onto it. A projection onto a convex set never increases a distance, so
+    no pair looks farther apart than it is.
 
     **Observation** (21, float32): per car (x, y, cos θ, sin θ) for e1, e2, p; each evader's
     goal offset (g − p); each evader's "goal reached" flag; β.
@@ -139,8 +147,10 @@ class ParamThreeVehicleEnv(ParamEnv):
         pursuer: str | Opponent | None = None,
         value_function: Any = None,
         goal_radius: float = 0.15,
+        walls: bool = False,
     ):
         self._setup(get_system("three_vehicle"), render_mode, dt, max_time)
+        self.walls = bool(walls)
         self.value_function = value_function
         opponents = {
             "pure_pursuit": ThreeVehiclePurePursuit,
@@ -159,7 +169,10 @@ class ParamThreeVehicleEnv(ParamEnv):
 
         max_turn = self.system.max_turn_rate
         self.action_space = spaces.Box(-max_turn, max_turn, shape=(2,), dtype=np.float32)
-        high = np.concatenate([np.ones(12), np.full(4, 2 * ARENA + 0.5), np.ones(2), np.ones(3)]).astype(np.float32)
+        # on the open plane a car gets at most speed · max_time beyond the start box
+        reach = ARENA if self.walls else ARENA + self.system.speed * self.max_time + 0.1
+        cars = np.tile([reach, reach, 1.0, 1.0], 3)
+        high = np.concatenate([cars, np.full(4, reach + ARENA + 0.5), np.ones(2), np.ones(3)]).astype(np.float32)
         low = -high
         low[16:18] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
@@ -199,7 +212,9 @@ class ParamThreeVehicleEnv(ParamEnv):
         self.pursuer_turn = float(disturbance[0])
         previous_distances = self._goal_distances()
         rate = self.system.dynamics(self.state, control, disturbance, self.beta)
-        self.state, self.bounced = reflect_at_walls(self.system.wrap_state(self.state + self.dt * rate))
+        self.state = self.system.wrap_state(self.state + self.dt * rate)
+        if self.walls:
+            self.state, self.bounced = reflect_at_walls(self.state)
         self.steps += 1
         self.beta = self.schedule(self.time)
 
@@ -259,8 +274,15 @@ class ParamThreeVehicleEnv(ParamEnv):
 
     # ----- safety interface ---------------------------------------------------------------
     def safety_state(self) -> np.ndarray:
-        """The 9D state with wrapped angles (the value function's coordinates)."""
-        return self.system.wrap_state(self.state.copy())
+        """The 9D state in the value function's coordinates: wrapped angles; on the open plane,
+        positions relative to the cars' centroid and projected onto the box [−1, 1]²."""
+        if self.walls:
+            return self.system.wrap_state(self.state.copy())
+        return self.system.canonical_state(self.state.copy())
+
+    def view_center(self) -> np.ndarray:
+        """Where the camera looks: the arena's centre, or on the open plane the cars' centroid."""
+        return np.zeros(2) if self.walls else self.state.reshape(3, 3)[:, :2].mean(axis=0)
 
     def nominal_params(self) -> np.ndarray:
         """The nominal β (0, 0, 0)."""
@@ -272,11 +294,18 @@ class ParamThreeVehicleEnv(ParamEnv):
 
         bound = 1.1 * ARENA
         scale = self.screen_dim / (2 * bound)
-        to_px = lambda x, y: (int(round((x + bound) * scale)), int(round((bound - y) * scale)))
+        cx0, cy0 = self.view_center()
+        to_px = lambda x, y: (int(round((x - cx0 + bound) * scale)), int(round((bound - y + cy0) * scale)))
         surf = pygame.Surface((self.screen_dim, self.screen_dim))
         surf.fill((255, 255, 255))
-        corners = [to_px(-ARENA, -ARENA), to_px(ARENA, -ARENA), to_px(ARENA, ARENA), to_px(-ARENA, ARENA)]
-        pygame.draw.lines(surf, (0, 0, 0), True, corners, 2)
+        if self.walls:
+            corners = [to_px(-ARENA, -ARENA), to_px(ARENA, -ARENA), to_px(ARENA, ARENA), to_px(-ARENA, ARENA)]
+            pygame.draw.lines(surf, (0, 0, 0), True, corners, 2)
+        else:  # a 0.5 m grid fixed to the ground shows the motion of the followed camera
+            for line in np.arange(math.floor((cx0 - bound) * 2) / 2, cx0 + bound, 0.5):
+                pygame.draw.line(surf, (225, 225, 225), to_px(line, cy0 - bound), to_px(line, cy0 + bound), 1)
+            for line in np.arange(math.floor((cy0 - bound) * 2) / 2, cy0 + bound, 0.5):
+                pygame.draw.line(surf, (225, 225, 225), to_px(cx0 - bound, line), to_px(cx0 + bound, line), 1)
 
         colors = [(40, 90, 220), (40, 170, 80), (220, 40, 40)]
         light = [(200, 215, 250), (200, 240, 210)]

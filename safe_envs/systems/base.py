@@ -216,6 +216,15 @@ class ControlAffineSystem(ABC):
                 rate = rate + eye[i] * xp.abs(reach)[..., None]
         return rate
 
+    def canonical_state(self, state: Array) -> Array:
+        """The state in the coordinates a value function of this system reads, (..., n).
+
+        By default the wrapped state. A system with a symmetry (dynamics and l invariant under a
+        translation, say) maps every state to one representative of its class, so that a state
+        that drifted out of the trained box is still read where the network was trained.
+        """
+        return self.wrap_state(state)
+
     def wrap_state(self, state: Array) -> Array:
         """Bring periodic coordinates back to [−π, π)."""
         if not self.periodic_dims:

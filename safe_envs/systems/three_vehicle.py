@@ -28,21 +28,37 @@ class ThreeVehicle(ControlAffineSystem):
     param_bounds = ((-1.0, 1.0),) * 3
     nominal_params = (0.0, 0.0, 0.0)
     periodic_dims = (2, 5, 8)
-    horizon = 1.0
     problem = "avoid"
 
     speed: float = 0.6
     max_turn_rate: float = 1.1
     radius_slope: float = 0.1875
     radius_offset: float = 0.3125
+    tube_horizon: float = 1.0
+    """T (s). The tube must converge within it for a filter to keep whole episodes safe: at 1 s it
+    still grows by ~0.4 % of the state box per 0.1 s (benchmarks/tube_convergence.py)."""
 
     def __post_init__(self) -> None:
+        self.horizon = float(self.tube_horizon)
         self.control_set = Box(
             low=constant_bound(-self.max_turn_rate, 2), high=constant_bound(self.max_turn_rate, 2), dim=2
         )
         self.disturbance_set = Box(
             low=constant_bound(-self.max_turn_rate), high=constant_bound(self.max_turn_rate), dim=1
         )
+
+    def canonical_state(self, state: Array) -> Array:
+        """Poses relative to the cars' centroid (f and l depend on relative positions only), with
+        positions beyond the box projected onto it: a projection onto a convex set never
+        increases a distance, so no pair looks farther apart than it is."""
+        xp = array_namespace(state)
+        wrapped = self.wrap_state(state)
+        x, y = wrapped[..., 0::3], wrapped[..., 1::3]  # (..., 3) each: e1, e2, p
+        bound = self.state_bounds[0][1]
+        x = xp.clip(x - xp.mean(x, axis=-1, keepdims=True), -bound, bound)
+        y = xp.clip(y - xp.mean(y, axis=-1, keepdims=True), -bound, bound)
+        poses = xp.stack([x, y, wrapped[..., 2::3]], axis=-1)  # (..., 3, 3)
+        return xp.reshape(poses, wrapped.shape)
 
     def collision_radii(self, params: Array) -> Array:
         """(R_e1e2, R_e1p, R_e2p), shape (..., 3)."""
