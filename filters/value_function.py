@@ -34,8 +34,10 @@ MODELS_DIR = Path(__file__).resolve().parent.parent / "trained_models"
 #: batches up to this size go through the torch-free numpy copy of the network (measured with
 #: ``benchmarks/small_batch_cost.py``: faster than torch up to N ≈ 32, idle and with a core busy)
 SMALL_BATCH = 32
-#: larger batches are evaluated in chunks of this size, so memory stays bounded whatever N is
-CHUNK = 65_536
+#: larger batches are evaluated in chunks of this size, so memory stays bounded whatever N is. At
+#: 16,384 states a chunk's activations (16,384 × 128–192 float32, 8–12 MB per layer) stay near the
+#: caches: value+gradient ran ~2× faster than at 65,536 (benchmarks/filter_cost.py, 2-core CPU)
+CHUNK = 16_384
 FLOAT32_LIMIT = 3.0e38
 #: what a query does with states beyond the trained box: refuse (default), clamp them to it, or
 #: use the network beyond it (the closed-loop tools do, and flag it)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -150,8 +151,11 @@ def certify(
     calibration_samples: int = 100_000,
     seed: int = 0,
     dt: float = 0.005,
+    progress: Callable[[str], None] | None = None,
 ) -> Certificate:
-    """Find a level δ with a probabilistic guarantee (see the module docstring)."""
+    """Find a level δ with a probabilistic guarantee (see the module docstring).
+
+    ``progress`` receives one line per round of fresh samples (a run can take many rounds)."""
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
     sign = safety_convention(vf).sign
@@ -168,6 +172,11 @@ def certify(
         fresh_values = vf.value(fresh_states, fresh_params)
         fresh_outcome = rollout_min_target(vf, fresh_states, fresh_params, dt)
         count = int(np.sum(violations(vf, fresh_values, fresh_outcome, sign * level)))
+        if progress is not None:
+            progress(
+                f"  level {sign * level:+.4f}: {count} violations in {needed:,} fresh rollouts "
+                f"({time.perf_counter() - start:.0f} s)"
+            )
         if count <= allowed_violations:
             break
         worst = violations(vf, fresh_values, fresh_outcome, sign * level)
@@ -243,17 +252,34 @@ def certify_closed_loop(
     }
 
 
+#: rejection sampling gives up (with an error) once it has drawn this many states at an acceptance
+#: rate that would need more than twice as many
+MAX_REJECTION_DRAWS = 20_000_000
+
+
 def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random.Generator):
     """Uniform samples of the set the model accepts at ``level`` (rejection sampling)."""
     sign = safety_convention(vf).sign
-    kept_states, kept_params, total = [], [], 0
+    kept_states, kept_params, total, drawn = [], [], 0, 0
+    batch = max(4 * count, 10_000)
     while total < count:
-        states, params = sample_domain(vf, max(4 * count, 10_000), rng)
+        if drawn >= MAX_REJECTION_DRAWS and total < count * drawn / MAX_REJECTION_DRAWS / 2:
+            raise RuntimeError(
+                f"the set the model accepts at level {sign * level:+.4f} is {total / drawn:.2e} of the box: "
+                f"{count:,} samples of it would take ~{count * drawn / max(total, 1):,.0f} draws. The level sits "
+                "beyond almost all of the model's values (a violation deep inside the model's set raised it there)"
+            )
+        states, params = sample_domain(vf, batch, rng)
         keep = sign * vf.value(states, params) > level
         kept_states.append(states[keep])
         kept_params.append(params[keep])
         total += int(keep.sum())
+        drawn += batch
     return np.concatenate(kept_states)[:count], np.concatenate(kept_params)[:count]
+
+
+def _print_flushed(line: str) -> None:
+    print(line, flush=True)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -310,7 +336,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     entries = {"validation": {**vf.metadata.get("validation", {}), "rollouts": validation}}
     if args.certify:
-        certificate = certify(vf, args.epsilon, args.confidence, args.allowed_violations, dt=args.dt)
+        certificate = certify(
+            vf, args.epsilon, args.confidence, args.allowed_violations, dt=args.dt, progress=_print_flushed
+        )
         print(
             f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.confidence:g}, at most "
             f"ε = {certificate.epsilon:.2e} of {{V {'>' if vf.problem == 'avoid' else '<'} δ}} is unsafe "

@@ -181,7 +181,7 @@ def test_reach_avoid_terminal_value_and_residual_follow_the_constraint():
     under = torch.tensor([[0.0, -5.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
     pad = torch.zeros(1, 1, dtype=torch.float64)
     assert plain.terminal_value(under, pad).item() < 0 < grounded.terminal_value(under, pad).item()
-    assert grounded.terminal_value(under, pad).item() == pytest.approx(5.0 / 150)
+    assert grounded.terminal_value(under, pad).item() == pytest.approx(5.0 * grounded.ground_scale)
     trainer = Trainer(
         TrainConfig(
             "rocket_landing",
@@ -200,7 +200,7 @@ def test_reach_avoid_terminal_value_and_residual_follow_the_constraint():
     state = under.float().repeat(2, 1)
     residual, value = hji_residual(trainer.network, state, torch.tensor([0.0, 0.5]), pad.float().repeat(2, 1))
     # V = max(l, g) = g here: V − g = 0 and V − l > 0, so the residual vanishes
-    torch.testing.assert_close(value, torch.full((2,), 5.0 / 150), atol=1e-6, rtol=0)
+    torch.testing.assert_close(value, torch.full((2,), 5.0 * grounded.ground_scale), atol=1e-6, rtol=0)
     torch.testing.assert_close(residual.detach(), torch.zeros(2), atol=1e-6, rtol=0)
 
 

@@ -72,3 +72,13 @@ def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
     closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
     assert "falsifier" in closed["adversary"] and closed["samples"] == samples_needed(0.25, 0.1)
     assert closed["violations"] == 0 and 0.15 < closed["epsilon"] <= 0.25
+
+
+def test_sampling_a_vanishing_accepted_set_fails_with_a_reason(monkeypatch):
+    """A level beyond almost all of the model's values must not loop for ever."""
+    import filters.verify as verify
+
+    vf = load_value_function("air3d")
+    monkeypatch.setattr(verify, "MAX_REJECTION_DRAWS", 50_000)
+    with pytest.raises(RuntimeError, match="of the box"):
+        verify._sample_accepted(vf, 1000, 50.0, np.random.default_rng(0))  # V never exceeds 50

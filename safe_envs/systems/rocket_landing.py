@@ -19,8 +19,16 @@ class RocketLanding(ControlAffineSystem):
     the pad and 1/10 inside so that both sides are of order one.
 
     With ``ground_avoidance`` the problem is reach-avoid: reach the pad without touching the
-    ground on the way, g = −z / 150 > 0 below it (an env crashes the rocket there); the state box
-    then reaches below the ground (z ≥ −20 m) so that the training samples see the constraint.
+    ground on the way, g = −z · ``ground_scale`` > 0 below it (an env crashes the rocket there);
+    the state box then reaches below the ground (z ≥ −20 m) so that the training samples see
+    the constraint.
+
+    The scale of g sets how deep V can go: V = min_t max(l, max_{s ≤ t} g) is at best where a
+    descent over the pad balances l = (z − 20) / 10 against g = −z · ground_scale. With the
+    outside scale 1/150 that floor is −0.125 (at z = 18.75 m): the whole reachable set has
+    |V| < 0.13, and a network error of 0.3 swamps it (a first candidate model had exactly this
+    problem, and its certificate could not settle). With 1/10, the inside scale, it is −1 (at
+    z = 10 m), as deep as the pure-reach value.
     """
 
     name = "rocket_landing"
@@ -50,6 +58,7 @@ class RocketLanding(ControlAffineSystem):
     inside_scale: float = 1.0 / 10.0
     ground_avoidance: bool = False
     lowest_altitude: float = -20.0
+    ground_scale: float = 1.0 / 10.0
 
     def __post_init__(self) -> None:
         if self.ground_avoidance:  # the box reaches below the ground, where g > 0 must be learned
@@ -82,8 +91,8 @@ class RocketLanding(ControlAffineSystem):
         return bool(self.ground_avoidance)
 
     def constraint(self, state: Array, params: Array) -> Array:
-        """g = −z / 150: positive below the ground (scaled as l is outside the pad)."""
-        return -state[..., 1] * self.outside_scale
+        """g = −z · ground_scale: positive below the ground (scaled as l is inside the pad)."""
+        return -state[..., 1] * self.ground_scale
 
     def target(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
