@@ -46,29 +46,46 @@ def one_core_busy():
         spinner.wait()
 
 
-def per_step_seconds(env: gym.Env, steps: int) -> float:
-    """Median over 5 rounds of the mean time of one step (resets excluded)."""
-    env.reset(seed=0)
+def _round_seconds(env: gym.Env, steps: int) -> float:
+    """Mean time of one step over ``steps`` steps (resets excluded); the env keeps its episode."""
     action = np.zeros(env.action_space.shape, dtype=np.float32)
-    rounds = []
-    for _ in range(5):
-        elapsed = 0.0
-        for _ in range(steps // 5):
-            start = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(action)
-            elapsed += time.perf_counter() - start
-            if terminated or truncated:
-                env.reset()
-        rounds.append(elapsed / (steps // 5))
-    return float(np.median(rounds))
+    elapsed = 0.0
+    for _ in range(steps):
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        elapsed += time.perf_counter() - start
+        if terminated or truncated:
+            env.reset()
+    return elapsed / steps
 
 
-def filter_added_ms(vf: ValueFunction, steps: int, method: str = "gradient") -> tuple[float, float]:
-    """(raw step, filtered step) in ms, for the filter's ``method``."""
+def step_times_ms(vf: ValueFunction, steps: int, rounds: int = 9) -> dict[str, float]:
+    """Median ms per step of the raw env and of the env under the gradient and the look-ahead
+    filter. The three are measured in interleaved rounds, so that a change of the machine's load
+    during the run shifts all three alike; the added time is the median of the per-round
+    differences."""
     make = lambda: gym.make("ParamAir3D-v0", beta_schedule="random", pursuer="random", dt=0.005, max_time=2.0)  # noqa: E731
-    raw = per_step_seconds(make(), steps)
-    filtered = per_step_seconds(SafetyFilterWrapper(make(), vf, method=method), steps)
-    return 1e3 * raw, 1e3 * filtered
+    envs = {
+        "raw": make(),
+        "gradient": SafetyFilterWrapper(make(), vf, method="gradient"),
+        "lookahead": SafetyFilterWrapper(make(), vf, method="lookahead"),
+    }
+    for env in envs.values():
+        env.reset(seed=0)
+        _round_seconds(env, 200)  # warm-up (the look-ahead measures its band on the first call)
+    times = {name: [] for name in envs}
+    per_round = max(1, steps // rounds)
+    for _ in range(rounds):
+        for name, env in envs.items():
+            times[name].append(1e3 * _round_seconds(env, per_round))
+    raw = np.array(times["raw"])
+    return {
+        "raw_step_ms": float(np.median(raw)),
+        "filtered_step_ms": float(np.median(times["gradient"])),
+        "added_ms": float(np.median(np.array(times["gradient"]) - raw)),
+        "lookahead_step_ms": float(np.median(times["lookahead"])),
+        "lookahead_added_ms": float(np.median(np.array(times["lookahead"]) - raw)),
+    }
 
 
 def network_flops_per_state(vf: ValueFunction) -> float:
@@ -118,14 +135,11 @@ def ppo_steps_per_second(filter_mode: str, timesteps: int) -> float:
 
 
 def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
-    raw, filtered = filter_added_ms(vf, steps)
-    _, looking = filter_added_ms(vf, steps, "lookahead")
+    figures = step_times_ms(vf, steps)
     rate = batched_rate(vf)
     dense = dense_matmul_flops()
     width = vf.network.hidden_width
     same_shape = dense_matmul_flops(65_536, width, width, repeats=10)  # the network's own matmul shape
-    figures = {"raw_step_ms": raw, "filtered_step_ms": filtered, "added_ms": filtered - raw}
-    figures["lookahead_added_ms"] = looking - raw
     figures.update(states_per_s=rate, dense_gflops=dense / 1e9, network_gflops=rate * network_flops_per_state(vf) / 1e9)
     figures["same_shape_gflops"] = same_shape / 1e9
     figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
@@ -164,7 +178,7 @@ def grid_solver_comparison(vf: ValueFunction, grid_shape: tuple[int, int, int]) 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="air3d")
-    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--steps", type=int, default=5400, help="steps per env, over 9 interleaved rounds")
     parser.add_argument("--ppo-steps", type=int, default=4096, help="0 skips the PPO figures")
     parser.add_argument("--grid-solver", action="store_true")
     parser.add_argument("--grid", type=int, nargs=3, default=(61, 61, 32))
@@ -176,9 +190,10 @@ def main() -> None:
         results["one core busy"] = measure(vf, args.steps, args.ppo_steps)
     rows = [
         ("raw ParamAir3D-v0 step (ms)", "raw_step_ms", "{:.3f}"),
-        ("the same in SafetyFilterWrapper (ms)", "filtered_step_ms", "{:.3f}"),
-        ("**the gradient filter adds (ms per step)**", "added_ms", "{:.3f}"),
-        ("the look-ahead filter (the default) adds (ms per step)", "lookahead_added_ms", "{:.3f}"),
+        ("the gradient filter in SafetyFilterWrapper (ms)", "filtered_step_ms", "{:.3f}"),
+        ("the gradient filter adds (ms per step)", "added_ms", "{:.3f}"),
+        ("the look-ahead filter (the default) in SafetyFilterWrapper (ms)", "lookahead_step_ms", "{:.3f}"),
+        ("**the look-ahead filter (the default) adds (ms per step)**", "lookahead_added_ms", "{:.3f}"),
         ("batched value+gradient, 65,536 states (states/s)", "states_per_s", "{:,.0f}"),
         ("network FLOP rate (GFLOP/s)", "network_gflops", "{:.1f}"),
         ("dense float32 matmul, same run (GFLOP/s)", "dense_gflops", "{:.1f}"),

@@ -193,11 +193,12 @@ class ValueFunction:
             if not np.isfinite(states).all():
                 raise ValueError("states contain NaN or infinite values")
             raise ValueError("states beyond float32's range (the network computes in float32)")
-        if not np.isfinite(params).all():
-            raise ValueError("params contain NaN or infinite values")
         low, high = self._param_low, self._param_high
-        outside = (params < low) | (params > high)
-        if outside.any():
+        inside = (params >= low) & (params <= high)  # False for NaN too: one pass in the common case
+        if not inside.all():
+            if not np.isfinite(params).all():
+                raise ValueError("params contain NaN or infinite values")
+            outside = ~inside
             if not clamp_params:
                 column = int(np.argwhere(outside)[0, 1])
                 bad = params[outside.any(axis=1)][0, column]
