@@ -211,8 +211,8 @@ def test_cars_bounce_off_the_walls():
 
 
 def test_the_default_plane_is_open_and_the_safety_state_follows_the_cars():
-    """No wall: a car drives on past x = 1. The filter sees the poses relative to the centroid,
-    the same for the whole formation shifted anywhere, and never a pair farther apart than it is."""
+    """No wall: a car drives on past x = 1. The filter sees the poses relative to the closest
+    pair, the same for the whole formation shifted anywhere, and never a pair farther apart than it is."""
     start = np.array([0.995, 0.5, 0.0, 0.0, -0.6, 0.0, -0.5, 0.0, math.pi])
     env = ParamThreeVehicleEnv(pursuer="straight", beta_schedule="constant")
     env.reset(seed=0, options={"state": start})
@@ -225,13 +225,17 @@ def test_the_default_plane_is_open_and_the_safety_state_follows_the_cars():
     shifted.reset(seed=0, options={"state": start})
     shifted.state = env.state + np.tile([3.0, -7.0, 0.0], 3)  # the same formation elsewhere on the plane
     np.testing.assert_allclose(shifted.safety_state(), env.safety_state(), atol=1e-12)
-    np.testing.assert_allclose(env.safety_state()[[0, 1, 3, 4, 6, 7]].reshape(3, 2).mean(axis=0), 0.0, atol=1e-12)
-    # a spread formation: positions leave the box and are projected onto it
+    system = env.system
+    seen, true = system.pairwise_distances(env.safety_state()), system.pairwise_distances(env.state)
+    assert seen.min() == pytest.approx(true.min()) and np.all(seen <= true + 1e-12)
+    # a spread formation: the closest pair (e2, p) is centred and seen as it is, the far car is
+    # projected onto the box: never farther from the others than it is, and never onto one of them
     env.state = np.array([2.5, 0.0, 0.0, -0.4, 0.3, 1.0, -0.6, -0.5, 2.0])
     relative = env.safety_state()
     assert np.all(np.abs(relative[[0, 1, 3, 4, 6, 7]]) <= 1.0)
-    system = env.system
-    assert np.all(system.pairwise_distances(relative) <= system.pairwise_distances(env.state) + 1e-12)
+    np.testing.assert_allclose(relative[[3, 4]] + relative[[6, 7]], 0.0, atol=1e-12)
+    true, seen = system.pairwise_distances(env.state), system.pairwise_distances(relative)
+    assert seen[2] == pytest.approx(true[2]) and np.all(seen <= true + 1e-12) and np.all(seen[:2] > 0.5)
     np.testing.assert_allclose(relative[[2, 5, 8]], env.state[[2, 5, 8]])
 
 

@@ -112,9 +112,9 @@ class ParamThreeVehicleEnv(ParamEnv):
     covers it.
 
     **Safety state**: the dynamics and l depend on relative positions only, so the filter sees
-    the poses translated to the cars' centroid, with positions beyond the value function's box
-    [−1, 1]² projected onto it. A projection onto a convex set never increases a distance, so
-    no pair looks farther apart than it is.
+    the poses translated to the midpoint of the closest pair, with positions beyond the value
+    function's box [−1, 1]² projected onto it (``system.canonical_state``). A projection onto a
+    convex set never increases a distance, so no pair looks farther apart than it is.
 
     **Observation** (21, float32): per car (x, y, cos θ, sin θ) for e1, e2, p; each evader's
     goal offset (g − p); each evader's "goal reached" flag; β.
@@ -275,7 +275,7 @@ class ParamThreeVehicleEnv(ParamEnv):
     # ----- safety interface ---------------------------------------------------------------
     def safety_state(self) -> np.ndarray:
         """The 9D state in the value function's coordinates: wrapped angles; on the open plane,
-        positions relative to the cars' centroid and projected onto the box [−1, 1]²."""
+        positions relative to the closest pair and projected onto the box [−1, 1]²."""
         if self.walls:
             return self.system.wrap_state(self.state.copy())
         return self.system.canonical_state(self.state.copy())

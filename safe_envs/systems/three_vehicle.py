@@ -5,9 +5,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
-from safe_envs.systems.sets import Box
+from safe_envs.systems.sets import Box, euclidean_norm
 from safe_envs.systems.xp import array_namespace
+
+#: the cars of each pair, in the order of ``pairwise_distances`` (e1e2, e1p, e2p)
+PAIR_FIRST = np.array([0, 0, 1])
+PAIR_SECOND = np.array([1, 2, 2])
 
 
 @dataclass(eq=False)
@@ -48,17 +54,25 @@ class ThreeVehicle(ControlAffineSystem):
         )
 
     def canonical_state(self, state: Array) -> Array:
-        """Poses relative to the cars' centroid (f and l depend on relative positions only), with
-        positions beyond the box projected onto it: a projection onto a convex set never
-        increases a distance, so no pair looks farther apart than it is."""
-        xp = array_namespace(state)
-        wrapped = self.wrap_state(state)
-        x, y = wrapped[..., 0::3], wrapped[..., 1::3]  # (..., 3) each: e1, e2, p
+        """Poses relative to the midpoint of the closest pair (f and l depend on relative positions
+        only), with positions beyond the box projected onto it (numpy, (..., 9)).
+
+        The closest pair, the one that matters first, is always seen as it is while it lies within
+        2 m (the box's width). A projection onto a convex set never increases a distance, so no
+        pair looks farther apart than it is; a projected car stays at least 1 − d/2 from each
+        car of a closest pair d apart, so it cannot land on one of them. (Centring on the
+        centroid instead could project two close cars far from the third onto one corner.)
+        """
+        wrapped = np.asarray(self.wrap_state(np.asarray(state, dtype=np.float64)))
+        positions = np.stack([wrapped[..., 0::3], wrapped[..., 1::3]], axis=-1)  # (..., 3 cars, 2)
+        closest = np.argmin(self.pairwise_distances(wrapped), axis=-1)[..., None, None]  # pair index
+        first = np.take_along_axis(positions, PAIR_FIRST[closest], axis=-2)
+        second = np.take_along_axis(positions, PAIR_SECOND[closest], axis=-2)
         bound = self.state_bounds[0][1]
-        x = xp.clip(x - xp.mean(x, axis=-1, keepdims=True), -bound, bound)
-        y = xp.clip(y - xp.mean(y, axis=-1, keepdims=True), -bound, bound)
-        poses = xp.stack([x, y, wrapped[..., 2::3]], axis=-1)  # (..., 3, 3)
-        return xp.reshape(poses, wrapped.shape)
+        relative = np.clip(positions - (first + second) / 2, -bound, bound)
+        out = wrapped.copy()
+        out[..., 0::3], out[..., 1::3] = relative[..., 0], relative[..., 1]
+        return out
 
     def collision_radii(self, params: Array) -> Array:
         """(R_e1e2, R_e1p, R_e2p), shape (..., 3)."""
@@ -93,9 +107,10 @@ class ThreeVehicle(ControlAffineSystem):
         xp = array_namespace(state)
 
         def distance(i: int, j: int) -> Array:
-            return xp.sqrt(
-                (state[..., 3 * i] - state[..., 3 * j]) ** 2 + (state[..., 3 * i + 1] - state[..., 3 * j + 1]) ** 2
+            offset = xp.stack(
+                [state[..., 3 * i] - state[..., 3 * j], state[..., 3 * i + 1] - state[..., 3 * j + 1]], -1
             )
+            return euclidean_norm(offset)  # a zero (not NaN) derivative where two cars coincide
 
         return xp.stack([distance(0, 1), distance(0, 2), distance(1, 2)], axis=-1)
 
