@@ -47,9 +47,10 @@ def torch_value_and_gradient(network, states, tau, params, dtype):
 
 
 def target_gradient_autograd(system, states, params) -> np.ndarray:
-    """∇l by torch autograd in float64: the exact one-sided derivative, also at kinks."""
+    """∇ of V(·, 0) (l, or max(l, g) for reach-avoid) by torch autograd in float64: the exact
+    one-sided derivative, also at kinks."""
     state = torch.tensor(states, requires_grad=True)
-    (gradient,) = torch.autograd.grad(system.target(state, torch.tensor(params)).sum(), state)
+    (gradient,) = torch.autograd.grad(system.terminal_value(state, torch.tensor(params)).sum(), state)
     return gradient.numpy()
 
 
@@ -59,7 +60,8 @@ def relative_error(actual: np.ndarray, expected: np.ndarray) -> np.ndarray:
 
 
 def near_kink(system, network: NumpyValueNetwork, states, params) -> np.ndarray:
-    """Points within about one finite-difference step of a kink of l, where ∇l_fd is a two-sided average."""
+    """Points within about one finite-difference step of a kink of V(·, 0), where the finite-difference
+    gradient is a two-sided average."""
     _, fd = network.target_and_gradient(states, params)
     exact = target_gradient_autograd(system, states, params)
     return relative_error(fd, exact) > 1e-6
@@ -107,7 +109,7 @@ def test_matches_value_function_at_a_common_horizon(model, fraction):
     kinks = near_kink(vf.system, network, states, params)
     assert np.all(relative_error(gradient, expected_gradient)[~kinks] <= 1e-4)
     if fraction == 0.0:
-        np.testing.assert_array_equal(value, vf.system.target(states, params))
+        np.testing.assert_array_equal(value, vf.system.terminal_value(states, params))  # l, or max(l, g)
 
 
 def test_value_is_the_value_of_value_and_gradient(model):

@@ -172,8 +172,8 @@ def test_reach_avoid_terminal_value_and_residual_follow_the_constraint():
     from filters.training import TrainConfig, Trainer, hji_residual
 
     plain, grounded = (
-        get_system("rocket_landing"),
-        dataclasses.replace(get_system("rocket_landing"), ground_avoidance=True),
+        dataclasses.replace(get_system("rocket_landing"), ground_avoidance=False),
+        get_system("rocket_landing"),  # the shipped problem is reach-avoid
     )
     assert not plain.has_constraint and grounded.has_constraint
     assert grounded.state_low[1] == -20.0 and plain.state_low[1] == 10.0

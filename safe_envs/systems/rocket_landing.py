@@ -56,7 +56,7 @@ class RocketLanding(ControlAffineSystem):
     pad_height: float = 20.0
     outside_scale: float = 1.0 / 150.0
     inside_scale: float = 1.0 / 10.0
-    ground_avoidance: bool = False
+    ground_avoidance: bool = True
     lowest_altitude: float = -20.0
     ground_scale: float = 1.0 / 10.0
 
