@@ -8,7 +8,8 @@ Two ways to act (``method``):
   disturbances (d*(∇V), the disturbance set's extreme points), all in one network query; the
   policy's action passes if its score beats ``threshold``, else the best-scoring candidate is
   applied. It does not rest on the sign of one gradient, which a learned V gets wrong often
-  enough near the boundary.
+  enough near the boundary. Where every input set is a box, the extreme points already contain
+  u*(∇V) and d*(∇V) for any ∇V, so the look-ahead asks for V alone (:attr:`SafetyFilter.gradient_free`).
 - ``"gradient"`` (the human–robot env, and the smooth variants): the policy's action passes
   while the safety margin m = V (avoid) or −V (reach) at the current state exceeds
   ``threshold``; otherwise the value function's optimal safe action u*(∇V) replaces it.
@@ -241,7 +242,9 @@ class SafetyFilter:
             parts.insert(0, best[:, None])
         if policy is not None:
             fallback = parts[0][:, 0]
-            policy = np.where(np.isfinite(policy).all(axis=1, keepdims=True), policy, fallback)  # NaN: scored as u*
+            policy = np.where(
+                np.isfinite(policy).all(axis=1, keepdims=True), policy, fallback
+            )  # NaN: scored as u* (or a vertex)
             own = np.asarray(system.control_set.project(policy.astype(np.float64), states, params), dtype=np.float64)
             parts.insert(0, own[:, None])
         controls = np.concatenate(parts, axis=1)
