@@ -5,7 +5,8 @@
 A receding-horizon filter keeps whole episodes safe only if its tube is (nearly) invariant, i.e.
 if the BRT has stopped growing by T: then {V(·, T) > 0} is a controlled-invariant set. For each
 model this prints, on uniform samples of the state box and β, the share of the box inside the
-tube at several τ and the share that joins it between T − ΔT and T (zero for a converged tube).
+tube {V ≤ 0} (unsafe for avoid, reachable for reach problems) at several τ and the share that
+joins it between T − ΔT and T (zero for a converged tube).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import argparse
 import numpy as np
 
 from filters import load_value_function
-from filters.convention import safety_convention
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -35,9 +35,8 @@ def main(argv: list[str] | None = None) -> None:
         rng = np.random.default_rng(args.seed)
         states = rng.uniform(system.state_low, system.state_high, (args.samples, system.state_dim))
         params = rng.uniform(system.param_low, system.param_high, (args.samples, system.param_dim))
-        sign = safety_convention(vf).sign
-        inside = {tau: sign * vf.value(states, params, horizon=tau) <= 0 for tau in np.linspace(0.25, 1, 4) * horizon}
-        before = sign * vf.value(states, params, horizon=horizon - args.delta) <= 0
+        inside = {tau: vf.value(states, params, horizon=tau) <= 0 for tau in np.linspace(0.25, 1, 4) * horizon}
+        before = vf.value(states, params, horizon=horizon - args.delta) <= 0
         joined = float(np.mean(inside[horizon] & ~before))
         shares = ", ".join(f"{100 * np.mean(v):.2f} %" for v in inside.values())
         print(
