@@ -26,6 +26,7 @@ batched evaluation); :class:`SafetyFilterWrapper` is the Gymnasium wrapper aroun
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any, Literal
@@ -83,7 +84,6 @@ class SafetyFilter:
         self.method = method or "gradient"  # None settles on the env in check_env
         self.lookahead_time = float(lookahead_time)
         self._lookahead_band: float | None = None
-        self._gradient_free: bool | None = None
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
         beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)
@@ -211,15 +211,13 @@ class SafetyFilter:
             "outside_domain": ~self.value_function.in_domain(states),
         }
 
-    @property
+    @functools.cached_property
     def gradient_free(self) -> bool:
         """Whether the look-ahead's candidates need no ∇V: every input set is a box, whose extreme
         points contain the optimal input of every direction (u*(∇V) and d*(∇V) among them)."""
-        if self._gradient_free is None:
-            system = self.system
-            sets = [system.control_set] + ([system.disturbance_set] if system.has_disturbance else [])
-            self._gradient_free = not any(input_set.candidates_need_direction for input_set in sets)
-        return self._gradient_free
+        system = self.system
+        sets = [system.control_set] + ([system.disturbance_set] if system.has_disturbance else [])
+        return not any(input_set.candidates_need_direction for input_set in sets)
 
     # ----- the look-ahead filter -------------------------------------------------------------
     def _candidate_inputs(
@@ -236,28 +234,20 @@ class SafetyFilter:
             control_direction = disturbance_direction = None
         else:
             control_direction = sign * np.asarray(system._control_direction(states, gradient, params))
-        parts = [np.asarray(system.control_set.candidates(control_direction, states, params), dtype=np.float64)]
-        if gradient is not None:
-            best = np.asarray(system.control_set.maximizer(control_direction, states, params), dtype=np.float64)
-            parts.insert(0, best[:, None])
+            disturbance_direction = (
+                -sign * np.asarray(system._disturbance_direction(states, gradient, params))
+                if system.has_disturbance
+                else None
+            )
+        controls = _set_candidates(system.control_set, control_direction, states, params)
         if policy is not None:
-            fallback = parts[0][:, 0]
-            policy = np.where(
-                np.isfinite(policy).all(axis=1, keepdims=True), policy, fallback
-            )  # NaN: scored as u* (or a vertex)
+            finite = np.isfinite(policy).all(axis=1, keepdims=True)
+            policy = np.where(finite, policy, controls[:, 0])  # NaN: scored as u* (or the first vertex)
             own = np.asarray(system.control_set.project(policy.astype(np.float64), states, params), dtype=np.float64)
-            parts.insert(0, own[:, None])
-        controls = np.concatenate(parts, axis=1)
+            controls = np.concatenate([own[:, None], controls], axis=1)
         if not system.has_disturbance:
             return controls, None
-        if gradient is not None:
-            disturbance_direction = -sign * np.asarray(system._disturbance_direction(states, gradient, params))
-        extremes = system.disturbance_set.candidates(disturbance_direction, states, params)
-        parts = [np.asarray(extremes, dtype=np.float64)]
-        if gradient is not None:
-            worst = system.disturbance_set.maximizer(disturbance_direction, states, params)
-            parts.insert(0, np.asarray(worst, dtype=np.float64)[:, None])
-        return controls, np.concatenate(parts, axis=1)
+        return controls, _set_candidates(system.disturbance_set, disturbance_direction, states, params)
 
     def _successor_margins(
         self, states: np.ndarray, params: np.ndarray, controls: np.ndarray, disturbances: np.ndarray | None, horizon
@@ -337,6 +327,16 @@ class SafetyFilter:
         step = np.where((shortfall > 0) & (norm > 0), shortfall / np.where(norm > 0, norm, 1.0), 0.0)
         controls = system.control_set.project(controls + step[:, None] * direction, states, params)
         return np.clip(controls.reshape(policy.shape), low, high).astype(np.float32)
+
+
+def _set_candidates(input_set: Any, direction: np.ndarray | None, states: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """(n, K, dim): the maximiser along ``direction`` first (where one is given), then the set's
+    own candidates (its extreme points)."""
+    extremes = np.asarray(input_set.candidates(direction, states, params), dtype=np.float64)
+    if direction is None:
+        return extremes
+    best = np.asarray(input_set.maximizer(direction, states, params), dtype=np.float64)
+    return np.concatenate([best[:, None], extremes], axis=1)
 
 
 class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):

@@ -171,7 +171,8 @@ def certify(
         fresh_states, fresh_params = _sample_accepted(vf, needed, level, rng)
         fresh_values = vf.value(fresh_states, fresh_params)
         fresh_outcome = rollout_min_target(vf, fresh_states, fresh_params, dt)
-        count = int(np.sum(violations(vf, fresh_values, fresh_outcome, sign * level)))
+        worst = violations(vf, fresh_values, fresh_outcome, sign * level)
+        count = int(np.sum(worst))
         if progress is not None:
             progress(
                 f"  level {sign * level:+.4f}: {count} violations in {needed:,} fresh rollouts "
@@ -179,7 +180,6 @@ def certify(
             )
         if count <= allowed_violations:
             break
-        worst = violations(vf, fresh_values, fresh_outcome, sign * level)
         level = float(np.max(sign * fresh_values[worst]))  # raise δ past the new contradictions
     return Certificate(
         level=sign * level,
