@@ -31,7 +31,7 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
-from filters.value_function import ValueFunction
+from filters.value_function import GRADIENT_CHUNK, ValueFunction
 
 
 @contextmanager
@@ -139,7 +139,8 @@ def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     rate = batched_rate(vf)
     dense = dense_matmul_flops()
     width = vf.network.hidden_width
-    same_shape = dense_matmul_flops(65_536, width, width, repeats=10)  # the network's own matmul shape
+    # the matmul the network runs: one chunk of the batched pass times a hidden layer
+    same_shape = dense_matmul_flops(GRADIENT_CHUNK, width, width, repeats=50)
     figures.update(states_per_s=rate, dense_gflops=dense / 1e9, network_gflops=rate * network_flops_per_state(vf) / 1e9)
     figures["same_shape_gflops"] = same_shape / 1e9
     figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
@@ -198,7 +199,7 @@ def main() -> None:
         ("network FLOP rate (GFLOP/s)", "network_gflops", "{:.1f}"),
         ("dense float32 matmul, same run (GFLOP/s)", "dense_gflops", "{:.1f}"),
         ("**network / dense FLOP rate**", "flop_share", "{:.0%}"),
-        ("matmul of the network's shape (65,536 × 128 × 128), same run (GFLOP/s)", "same_shape_gflops", "{:.1f}"),
+        (f"matmul of one chunk's layer ({GRADIENT_CHUNK:,} × 128 × 128) (GFLOP/s)", "same_shape_gflops", "{:.1f}"),
         ("network / that matmul's FLOP rate", "same_shape_share", "{:.0%}"),
         ("PPO steps/s, no filter", "ppo_none", "{:.0f}"),
         ("PPO steps/s, adaptive filter", "ppo_adaptive", "{:.0f}"),

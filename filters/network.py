@@ -88,3 +88,63 @@ class ValueNetwork(nn.Module):
         correction = self.output(self.layers(self.encode(state, tau, params)))[:, 0]
         weight = tau * (self.value_scale / self.system.horizon)
         return torch.addcmul(self.system.terminal_value(state, params), weight, correction)
+
+    def value_and_state_gradient(
+        self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor, chunk: int = 2_048
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """V (N,) and ∂V/∂x (N, n) for inference, 2–3× faster than autograd through :meth:`forward`.
+
+        Why: autograd records every layer, allocates each activation afresh (page faults on every
+        1 MB tensor) and replays the graph with generic kernels. Here the SIREN core runs on
+        folded weights (ω0 W, ω0 b) in chunks of ``chunk`` states through buffers reused from one
+        chunk to the next, is backpropagated by hand (g ← (g · cos z) · ω0 W per layer, the
+        cosines kept from the forward pass), and the encoding's chain rule is written out. Only
+        ∇l comes from autograd, through the target alone, so any system's l (and reach-avoid's
+        max(l, g)) stays exact. No graph is kept: not for training.
+        """
+        count, width = state.shape[0], self.hidden_width
+        size = min(chunk, count)
+        new = lambda *shape: torch.empty(*shape, dtype=state.dtype, device=state.device)  # noqa: E731
+        corrections, feature_gradients = new(count), new(count, self.input_dim)
+        pre_activations = [new(size, width) for _ in self.layers]
+        cosines = [new(size, width) for _ in self.layers]
+        backward = [new(size, width), new(size, width)]
+        with torch.inference_mode(False), torch.enable_grad():  # callable under inference_mode too
+            leaf = state.clone().requires_grad_(True)
+            target = self.system.terminal_value(leaf, params)
+            (target_gradient,) = torch.autograd.grad(target.sum(), leaf)
+        with torch.no_grad():
+            weights = [layer.linear.weight * layer.omega0 for layer in self.layers]
+            weights_t = [weight.t().contiguous() for weight in weights]
+            biases = [layer.linear.bias * layer.omega0 for layer in self.layers]
+            output_weight, output_bias = self.output.weight[0], self.output.bias
+            features = self.encode(state, tau, params)
+            for begin in range(0, count, chunk):
+                end = min(begin + chunk, count)
+                rows = end - begin
+                h = features[begin:end]
+                for k in range(len(self.layers)):
+                    z = torch.addmm(biases[k], h, weights_t[k], out=pre_activations[k][:rows])
+                    torch.cos(z, out=cosines[k][:rows])
+                    h = z.sin_()
+                torch.addmv(output_bias, h, output_weight, out=corrections[begin:end])
+                g, spare = backward[0][:rows], backward[1][:rows]
+                torch.mul(cosines[-1][:rows], output_weight, out=g)
+                for k in range(len(self.layers) - 1, 0, -1):
+                    torch.mm(g, weights[k], out=spare).mul_(cosines[k - 1][:rows])
+                    g, spare = spare, g
+                torch.mm(g, weights[0], out=feature_gradients[begin:end])
+            # the encoding's chain rule: features = shift + scale · [x_linear, sin x_p, cos x_p, τ, β]
+            raw = feature_gradients.mul_(self.feature_scale)
+            n_linear, n_periodic = len(self.linear_index), len(self.periodic_index)
+            gradient = torch.empty_like(state)
+            gradient[:, self.linear_index] = raw[:, :n_linear]
+            if n_periodic:
+                angles = state[:, self.periodic_index]
+                sine_part = raw[:, n_linear : n_linear + n_periodic]
+                cosine_part = raw[:, n_linear + n_periodic : n_linear + 2 * n_periodic]
+                gradient[:, self.periodic_index] = sine_part * torch.cos(angles) - cosine_part * torch.sin(angles)
+            weight = tau * (self.value_scale / self.system.horizon)
+            values = torch.addcmul(target.detach(), weight, corrections)
+            gradient = torch.addcmul(target_gradient, gradient, weight[:, None])
+        return values, gradient

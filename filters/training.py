@@ -55,6 +55,11 @@ class TrainConfig:
     final_learning_rate: float = 1e-5
     focus_fraction: float = 0.0
     focus_noise: float = 0.03
+    # sample β from its range widened by this fraction of its width on each side, and τ up to
+    # (1 + horizon_margin)·T: a network fits worst at the edges of what it saw, and the filter
+    # queries τ = T and the β extremes. Only for systems whose dynamics hold beyond the β range.
+    param_margin: float = 0.0
+    horizon_margin: float = 0.0
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
@@ -104,6 +109,9 @@ class TrainConfig:
             fail("focus_fraction", "in [0, 1)")
         if not (math.isfinite(number("focus_noise")) and number("focus_noise") >= 0):
             fail("focus_noise", "finite and >= 0")
+        for name in ("param_margin", "horizon_margin"):
+            if not 0 <= number(name) <= 0.5:
+                fail(name, "in [0, 0.5]")
         if not number("checkpoint_minutes") > 0:
             fail("checkpoint_minutes", "> 0")
         if self.loss not in ("l1", "l2"):
@@ -280,9 +288,16 @@ class Trainer:
         return low + 0.5 * (high - low) * (1 + math.cos(math.pi * progress))
 
     def tau_max(self, step: int) -> float:
-        """Upper end of the sampled time-to-go: grows linearly to the horizon, then stays."""
+        """Upper end of the sampled time-to-go: grows linearly to (1 + horizon_margin)·T, then stays."""
         curriculum = max(1, int(self.config.curriculum_fraction * self.config.steps))
-        return self.system.horizon * min(1.0, (step + 1) / curriculum)
+        return self.system.horizon * (1 + self.config.horizon_margin) * min(1.0, (step + 1) / curriculum)
+
+    @property
+    def param_sampling_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The β range training samples from: the system's, widened by ``param_margin``."""
+        low, high = np.asarray(self.system.param_low, float), np.asarray(self.system.param_high, float)
+        widening = self.config.param_margin * (high - low)
+        return low - widening, high + widening
 
     def sample_batch(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Uniform samples, plus (with ``focus_fraction``) jittered copies of the last batch's
@@ -290,12 +305,13 @@ class Trainer:
         n = self.config.batch_size
         n_focus = int(self.config.focus_fraction * n) if self._focus is not None else 0
         state = sample_uniform(self.system.state_low, self.system.state_high, n - n_focus, self.generator, self.device)
-        params = sample_uniform(self.system.param_low, self.system.param_high, n - n_focus, self.generator, self.device)
+        param_low, param_high = self.param_sampling_bounds
+        params = sample_uniform(param_low, param_high, n - n_focus, self.generator, self.device)
         tau = torch.rand(n - n_focus, generator=self.generator, device=self.device) * self.tau_max(step)
         if n_focus:
             focus_state, focus_tau, focus_params = (t[:n_focus] for t in self._focus)
             state = torch.cat([state, self._jitter(focus_state, self.system.state_low, self.system.state_high)])
-            params = torch.cat([params, self._jitter(focus_params, self.system.param_low, self.system.param_high)])
+            params = torch.cat([params, self._jitter(focus_params, param_low, param_high)])
             spread = self.config.focus_noise * self.system.horizon
             noise = torch.randn(n_focus, generator=self.generator, device=self.device) * spread
             tau = torch.cat([tau, (focus_tau + noise).clamp(0.0, self.tau_max(step))])

@@ -36,8 +36,11 @@ MODELS_DIR = Path(__file__).resolve().parent.parent / "trained_models"
 SMALL_BATCH = 32
 #: larger batches are evaluated in chunks of this size, so memory stays bounded whatever N is. At
 #: 16,384 states a chunk's activations (16,384 × 128–192 float32, 8–12 MB per layer) stay near the
-#: caches: value+gradient ran ~2× faster than at 65,536 (benchmarks/filter_cost.py, 2-core CPU)
+#: caches: values ran ~2× faster than at 65,536 (benchmarks/filter_cost.py, 2-core CPU)
 CHUNK = 16_384
+#: value+gradient keeps every layer's cosines for the backward pass, so its chunks are smaller:
+#: at 2,048 states (1 MB per layer) the hand-written pass ran fastest (1,024–8,192 tried)
+GRADIENT_CHUNK = 2_048
 FLOAT32_LIMIT = 3.0e38
 #: what a query does with states beyond the trained box: refuse (default), clamp them to it, or
 #: use the network beyond it (the closed-loop tools do, and flag it)
@@ -290,11 +293,7 @@ class ValueFunction:
         self, state: torch.Tensor, tau: torch.Tensor, beta: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """V and ∂V/∂x for tensors already on the model's device (no input checks: for batched tools)."""
-        with torch.enable_grad():
-            state = state.detach().requires_grad_(True)
-            value = self.network(state, tau, beta)
-            (gradient,) = torch.autograd.grad(value.sum(), state)
-        return value.detach(), gradient
+        return self.network.value_and_state_gradient(state, tau, beta)
 
     def value_and_gradient(
         self,
@@ -311,13 +310,8 @@ class ValueFunction:
     def _value_and_gradient(self, states: np.ndarray, tau: float, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._small(len(states)):
             return self.small_network.value_and_gradient(states, tau, params)
-        values, gradients = np.empty(len(states)), np.empty(states.shape)
-        for start in self._chunks(len(states)):
-            part = self._tensors(states[start : start + CHUNK], tau, params[start : start + CHUNK])
-            value, gradient = self.value_and_gradient_tensors(*part)
-            values[start : start + CHUNK] = value.double().cpu().numpy()
-            gradients[start : start + CHUNK] = gradient.double().cpu().numpy()
-        return values, gradients
+        value, gradient = self.network.value_and_state_gradient(*self._tensors(states, tau, params), GRADIENT_CHUNK)
+        return value.double().cpu().numpy(), gradient.double().cpu().numpy()
 
     def gradient(
         self,

@@ -281,3 +281,47 @@ def test_forked_child_queries_after_the_parent_used_torch_threads():
         """
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+@pytest.mark.parametrize("chunk", [97, 2048])
+def test_hand_written_gradient_pass_equals_autograd(model, chunk):
+    """The batched inference pass (hand backpropagation, reused buffers, chunks that do not divide
+    N) gives autograd's V and ∂V/∂x through the same network, in float64 to 1e-10."""
+    vf, _ = model
+    states, tau, params = sample(vf, 500, seed=7)
+    expected_value, expected_gradient = torch_value_and_gradient(vf.network, states, tau, params, torch.float64)
+    network = copy.deepcopy(vf.network).double()
+    with torch.inference_mode():  # a user's context must not break the target's autograd
+        value, gradient = network.value_and_state_gradient(
+            torch.tensor(states), torch.tensor(tau), torch.tensor(params), chunk=chunk
+        )
+    np.testing.assert_allclose(value.numpy(), expected_value, rtol=0, atol=1e-10)
+    assert relative_error(gradient.numpy(), expected_gradient).max() < 1e-10
+
+
+def test_batched_value_and_gradient_matches_float64_autograd(model):
+    """ValueFunction.value_and_gradient on a large batch (the float32 torch path) agrees with float64
+    autograd to float32 accuracy."""
+    vf, _ = model
+    states, _, params = sample(vf, 5000, seed=8)
+    value, gradient = vf.value_and_gradient(states, params)
+    tau = np.full(len(states), vf.horizon)
+    expected_value, expected_gradient = torch_value_and_gradient(
+        vf.network, vf.system.wrap_state(states), tau, params, torch.float64
+    )
+    np.testing.assert_allclose(value, expected_value, rtol=0, atol=1e-4)
+    assert np.quantile(relative_error(gradient, expected_gradient), 0.99) < 1e-3
+
+
+@pytest.mark.parametrize("scenario", ["air3d", "human_robot"])
+def test_gradient_is_finite_at_the_apex_of_a_distance_target(scenario):
+    """l = ‖p‖ − r has no derivative at p = 0; autograd of a plain sqrt gives NaN there, which
+    the batched path would hand to the filter."""
+    vf = load_value_function(scenario)
+    system = vf.system
+    states = np.zeros((64, system.state_dim))
+    params = np.tile(np.asarray(system.nominal_params, float), (64, 1))
+    if scenario == "human_robot":
+        states[:, :2] = params[:, :2]
+    _, gradient = vf.value_and_gradient(states, params)
+    assert np.isfinite(gradient).all()

@@ -82,6 +82,23 @@ def test_curriculum_and_learning_rate_schedule():
     assert trainer.learning_rate(100) == pytest.approx(trainer.config.final_learning_rate)
 
 
+def test_margins_widen_the_sampled_beta_and_tau_ranges_only():
+    """param_margin / horizon_margin move the edges of what training sees beyond the served ranges
+    (β ∈ [−1.5, 1.5] widened by 0.1 · 3 on each side, τ up to 1.1 T), without changing the states."""
+    trainer = Trainer(
+        small_config(steps=10, curriculum_fraction=0.1, batch_size=20_000, param_margin=0.1, horizon_margin=0.1),
+        "unused",
+    )
+    state, tau, params = trainer.sample_batch(step=5)
+    assert params.min() < -1.5 - 0.2 and params.max() > 1.5 + 0.2
+    assert params.min() >= -1.8 and params.max() <= 1.8
+    assert tau.max() > 1.05 and tau.max() <= 1.1 + 1e-6
+    assert state[:, :2].abs().max() <= 1.0
+    plain = Trainer(small_config(steps=10, curriculum_fraction=0.1, batch_size=20_000), "unused")
+    _, plain_tau, plain_params = plain.sample_batch(step=5)
+    assert plain_params.abs().max() <= 1.5 and plain_tau.max() <= 1.0
+
+
 def test_residual_vanishes_for_the_exact_value_of_a_static_target():
     """At τ = 0 the exact-BC network equals l; with a zero correction, V ≡ l for all τ, and the
     residual is max(−H(x, ∇l), 0): zero exactly where the evader can keep the distance from shrinking."""
@@ -310,6 +327,8 @@ def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
         ("loss", "l3"),
         ("seed", 1.5),
         ("extra", []),
+        ("param_margin", -0.1),
+        ("horizon_margin", 0.6),
     ],
 )
 def test_invalid_settings_are_refused_naming_the_field(name, value):

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
-from safe_envs.systems.sets import Box
+from safe_envs.systems.sets import Box, euclidean_norm
 from safe_envs.systems.xp import array_namespace
 
 
@@ -79,5 +79,4 @@ class Air3D(ControlAffineSystem):
         return xp.stack([zero, zero, zero + 1.0], axis=-1)[..., None]
 
     def target(self, state: Array, params: Array) -> Array:
-        xp = array_namespace(state)
-        return xp.sqrt(state[..., 0] ** 2 + state[..., 1] ** 2) - self.collision_radius
+        return euclidean_norm(state[..., :2]) - self.collision_radius  # a zero (not NaN) derivative at 0
