@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from filters.validation import air3d_grid_agreement, format_table
+from filters.validation import AIR3D_BETAS, air3d_grid_agreement, format_table
 from filters.value_function import load_value_function, update_metadata
 
 SLICE_HEADING = np.pi / 2
@@ -27,12 +27,15 @@ def main() -> None:
     parser.add_argument("--model", default="air3d")
     parser.add_argument("--grid", type=int, nargs=3, default=(121, 121, 64))
     parser.add_argument("--cache", default=str(Path(__file__).parent / ".cache"))
+    parser.add_argument(
+        "--betas", type=float, nargs="+", default=AIR3D_BETAS, help="β values (default: the five of the stored table)"
+    )
     parser.add_argument("--write", action="store_true", help="store the table in the model's JSON")
     args = parser.parse_args()
 
     vf = load_value_function(args.model, expected_scenario="air3d")
     start = time.perf_counter()
-    rows, solutions = air3d_grid_agreement(vf, tuple(args.grid), cache_dir=args.cache)
+    rows, solutions = air3d_grid_agreement(vf, tuple(args.grid), betas=tuple(args.betas), cache_dir=args.cache)
     columns = [
         "beta",
         "iou",
@@ -40,6 +43,7 @@ def main() -> None:
         "false_safe",
         "false_unsafe",
         "mse",
+        "control_agreement",
         "grid_volume_fraction",
         "network_volume_fraction",
     ]

@@ -1,6 +1,12 @@
-"""Falsifying the filtered closed loop of the avoid games from certified-safe starts.
+"""Falsifying the filtered closed loop from certified starts.
 
     python benchmarks/falsify.py [--scenarios air3d three_vehicle] [--starts 400] [--samples 16] [--iterations 3]
+    python benchmarks/falsify.py --scenarios rocket_landing --vary-beta --recoverable-only
+
+The rocket has no disturbance: its adversary is the pad's schedule (``--vary-beta``), and with
+``--recoverable-only`` a pad move is refused where it would leave the rocket outside the
+certified set at the new pad position (the evaluation's "recoverable" episodes). "worst outcome"
+is min l over the rollout for avoid games and, for reach, the largest final min l (> 0: a miss).
 
 For each scenario, starts are drawn uniformly from the set the model certifies ({V > δ}, δ the
 certified level), and :func:`filters.falsify.falsify` searches (CEM by default) for pursuer
@@ -23,6 +29,7 @@ import numpy as np
 import torch
 
 from filters import load_value_function
+from filters.convention import default_threshold
 from filters.falsify import falsify
 from filters.verify import _sample_accepted
 
@@ -37,6 +44,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--method", choices=["cem", "random"], default="cem")
     parser.add_argument("--horizon", type=float, default=1.0, help="simulated time (s)")
     parser.add_argument("--dt", type=float, default=0.01)
+    parser.add_argument(
+        "--vary-beta", action="store_true", help="the adversary also picks β per segment (within the trained box)"
+    )
+    parser.add_argument(
+        "--recoverable-only",
+        action="store_true",
+        help="with --vary-beta: refuse β changes that leave the state outside the certified set at the new β",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the default spares busy cores)")
     args = parser.parse_args(argv)
@@ -50,16 +65,19 @@ def main(argv: list[str] | None = None) -> None:
         f"round(s) per start, {args.segments} segments, horizon {args.horizon:g} s, dt {args.dt:g} s, "
         "random policy, default (look-ahead) filter"
     )
-    columns = ["scenario", "starts", "violations", "rate (95 % CI)", "certificate ε", "worst min l", "search beat d*"]
+    columns = ["scenario", "starts", "violations", "rate (95 % CI)", "certificate ε", "worst outcome", "search beat d*"]
     print("| " + " | ".join([*columns, "wall-clock"]) + " |")
     print("|---|---|---|---|---|---|---|---|")
     for scenario in args.scenarios:
         begin = time.perf_counter()
         vf = load_value_function(scenario)
-        if vf.problem != "avoid" or vf.certified_level is None:
-            parser.error(f"{scenario}: the benchmark covers certified avoid games")
+        if vf.certified_level is None:
+            parser.error(f"{scenario}: the benchmark starts from a model's certified set, and this one has none")
+        if not vf.system.has_disturbance and not args.vary_beta:
+            parser.error(f"{scenario} has no disturbance: its adversary is a β schedule (--vary-beta)")
         rng = np.random.default_rng(args.seed)
-        starts, params = _sample_accepted(vf, args.starts, vf.certified_level, rng)
+        # the certified set as a margin level: V > δ (avoid), V < δ (reach)
+        starts, params = _sample_accepted(vf, args.starts, default_threshold(vf), rng)
         result = falsify(
             vf,
             starts,
@@ -71,15 +89,21 @@ def main(argv: list[str] | None = None) -> None:
             samples=args.samples,
             iterations=args.iterations,
             segments=args.segments,
+            vary_beta=args.vary_beta,
+            recoverable_only=args.recoverable_only,
             seed=args.seed,
         )
         low, high = result.ci
         epsilon = vf.metadata["certification"]["epsilon"]
-        beaten = np.mean(result.outcome < result.model_adversary_outcome - 1e-9)
+        if result.model_adversary_outcome is None:
+            beaten = "– (no d*)"
+        else:
+            beaten = f"{100 * np.mean(result.outcome < result.model_adversary_outcome - 1e-9):.0f} % of starts"
+        worst = result.outcome.min() if vf.problem == "avoid" else result.outcome.max()
         print(
             f"| {scenario} | {result.count} | {result.violations} | {100 * result.rate:.2f} % "
-            f"({100 * low:.2f}–{100 * high:.2f} %) | {epsilon:.1e} | {result.outcome.min():.4f} "
-            f"| {100 * beaten:.0f} % of starts | {time.perf_counter() - begin:.0f} s |",
+            f"({100 * low:.2f}–{100 * high:.2f} %) | {epsilon:.1e} | {worst:.4f} "
+            f"| {beaten} | {time.perf_counter() - begin:.0f} s |",
             flush=True,
         )
 

@@ -8,6 +8,12 @@ workspace [−2, 2]², solved on [−2.5, 2.5]². ``--grid 501`` gives the 0.01 
 At τ = T it also reports how often the model's optimal heading agrees with the grid's near the
 tube's boundary (|V_grid| < 0.05; within 5 % of the speed, ``filters.validation.control_agreement``).
 ``false_safe`` here is the share of the true tube the model calls unreachable.
+
+The grid itself is checked with something it did not compute: forward human trajectories from
+the initial disc, with headings drawn inside the predicted arc (piecewise constant, a third of
+them held at an edge or the centre of the arc, so the tube's front and flanks are reached), Euler
+at dt = 2 ms. Every point they visit by τ is reachable; ``grid_misses`` / ``model_misses`` are the
+shares of those points that the grid / the model calls unreachable (V > 0).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import argparse
 
 import numpy as np
 
-from filters.grid_solver import solve_brt_on_grid
+from filters.grid_solver import interpolate_grid, solve_brt_on_grid
 from filters.validation import compare_sets, control_agreement, crop_mask, format_table
 from filters.value_function import load_value_function, update_metadata
 
@@ -34,6 +40,30 @@ PARAMS = (
     (1.2, 1.0, 0.2),
 )
 TIMES = (1.0, 1.5)
+TRAJECTORIES = 4000
+DT = 0.002
+
+
+def sampled_reachable_points(system, params, tau: float, rng: np.random.Generator) -> np.ndarray:
+    """Points (M, 2) that forward human trajectories from the initial disc visit within ``tau``."""
+    count = TRAJECTORIES
+    angle, radius = rng.uniform(-np.pi, np.pi, count), system.initial_radius * np.sqrt(rng.uniform(0, 1, count))
+    position = np.asarray(params[:2], float) + radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    fixed = rng.choice([-1.0, 0.0, 1.0], count)
+    held = rng.uniform(0, 1, count) < 1 / 3  # a third hold an arc edge or its centre throughout
+    param_rows = np.broadcast_to(np.asarray(params, float), (count, 3))
+    steps, switch_every = round(tau / DT), round(0.1 / DT)
+    visited = [position.copy()]
+    for step in range(steps):
+        if step % switch_every == 0:
+            fraction = np.where(held, fixed, rng.uniform(-1, 1, count))
+        heading = system.goal_heading(position) + fraction * system._half_width(position, param_rows)
+        position = position + DT * system.speed * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        if (step + 1) % 10 == 0:
+            visited.append(position.copy())
+    points = np.concatenate(visited)
+    inside = np.all(np.abs(points) <= 2.0, axis=1)  # the model's workspace
+    return points[inside]
 
 
 def main() -> None:
@@ -54,6 +84,9 @@ def main() -> None:
             flat = states.reshape(-1, 2)
             network = vf.value(flat, params, horizon=tau).reshape(states.shape[:-1])
             metrics = compare_sets(network, solution.values[k][index])
+            points = sampled_reachable_points(vf.system, params, tau, np.random.default_rng(k))
+            metrics["grid_misses"] = float(np.mean(interpolate_grid(solution, points, k) > 0))
+            metrics["model_misses"] = float(np.mean(vf.value(points, params, horizon=tau) > 0))
             if np.isclose(tau, vf.horizon):
                 metrics.update(control_agreement(vf, solution, vf.system.state_low, vf.system.state_high))
             else:
@@ -71,6 +104,8 @@ def main() -> None:
         "grid_volume_fraction",
         "network_volume_fraction",
         "control_agreement",
+        "grid_misses",
+        "model_misses",
     ]
     print(f"human_robot FRT model vs hj_reachability {args.grid}x{args.grid} grid, workspace [-2, 2]^2")
     print(format_table(rows, columns))

@@ -48,7 +48,7 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
-from filters.convention import rollout_contradicts
+from filters.convention import rollout_contradicts, safety_convention
 from filters.safety_filter import SafetyFilter
 from filters.statistics import wilson_interval
 from filters.value_function import ValueFunction, _float_array
@@ -176,6 +176,7 @@ class _Loop:
     dt: float
     horizon_s: float
     countdown: bool
+    recoverable_only: bool = False
 
     def tau(self, step: int) -> float | None:
         """The time-to-go at which the filter (and d*) query V at ``step``."""
@@ -216,8 +217,12 @@ class _Loop:
         targets = np.empty((count, self.steps + 1)) if record else None
         worst_constraint = None
         outcome = np.full(count, np.inf)
+        previous_beta = None
         for step in range(self.steps + 1):
             beta = params_at(step)
+            if self.recoverable_only and previous_beta is not None:
+                beta = self._recoverable(x, beta, previous_beta, step)
+            previous_beta = beta
             l_now = np.asarray(system.target(x, beta), dtype=np.float64)
             if system.has_constraint:
                 g_now = np.asarray(system.constraint(x, beta), dtype=np.float64)
@@ -241,6 +246,25 @@ class _Loop:
                 betas[:, step] = beta
             x = system.wrap_state(x + self.dt * np.asarray(system.dynamics(x, control, d, beta), dtype=np.float64))
         return outcome, disturbances, betas, targets
+
+    def _recoverable(self, x: np.ndarray, beta: np.ndarray, previous: np.ndarray, step: int) -> np.ndarray:
+        """β where a change keeps the state on the certified side at the new β, else the previous β:
+        an adversary that may move β only in ways a filter can still answer (the evaluation's
+        "recoverable" episodes, here as a constraint on the search)."""
+        changed = np.flatnonzero(np.any(beta != previous, axis=1))
+        if not changed.size:
+            return beta
+        states = self.system.canonical_state(x[changed])
+        values = self.vf.value(states, beta[changed], horizon=self.tau(step), clamp_params=True, **BEYOND_BOX)
+        if self.safety_filter is None:
+            convention = safety_convention(self.vf)
+            certified = convention.is_safe(convention.margins(values))
+        else:
+            convention = self.safety_filter.convention
+            certified = convention.margins(values) > self.safety_filter.threshold
+        beta = np.array(beta, dtype=np.float64)
+        beta[changed[~certified]] = previous[changed[~certified]]
+        return beta
 
     def _policy_actions(
         self,
@@ -585,6 +609,7 @@ def falsify(
     segments: int = 8,
     elite_fraction: float = 0.25,
     vary_beta: bool = False,
+    recoverable_only: bool = False,
     model_adversary: bool = True,
     countdown: bool | None = None,
     chunk_rows: int = 4096,
@@ -597,7 +622,9 @@ def falsify(
     None (no filter). ``model_adversary``: include the model's d* feedback as one first-round
     candidate per start. ``countdown``: the filter queries V at the time left of ``horizon_s``
     (None: yes for reach problems, as the rocket env does; else at the model's horizon, receding).
-    ``iterations`` counts CEM rounds (random shooting has one).
+    ``iterations`` counts CEM rounds (random shooting has one). ``recoverable_only`` (with
+    ``vary_beta``): a β change that would leave the state outside the certified set at the new β
+    is refused (β stays), so the search attacks the filter, not the certificate's fixed β.
     """
     begin = time.perf_counter()
     states, beta0, horizon_s, dt, steps = _check_inputs(vf, starts, params, horizon_s, dt)
@@ -610,9 +637,12 @@ def falsify(
     if not (isinstance(elite_fraction, (int, float)) and 0 < elite_fraction <= 1):
         raise ValueError(f"elite_fraction must lie in (0, 1], got {elite_fraction!r}")
     system = vf.system
+    if recoverable_only and not vary_beta:
+        raise ValueError("recoverable_only restricts β schedules: it needs vary_beta=True")
     if not system.has_disturbance and not vary_beta:
         raise ValueError(f"{system.name} has no disturbance: the adversary needs vary_beta=True (a β schedule)")
     loop = _make_loop(vf, policy, filter, filter_kwargs, horizon_s, dt, steps, countdown)
+    loop.recoverable_only = bool(recoverable_only)
     rounds = iterations if method == "cem" else 1
     sign = 1.0 if system.problem == "avoid" else -1.0
     d_map = _UnitMap(system.disturbance_set, "disturbance") if system.has_disturbance else None

@@ -58,8 +58,13 @@ class TrainConfig:
     # sample β from its range widened by this fraction of its width on each side, and τ up to
     # (1 + horizon_margin)·T: a network fits worst at the edges of what it saw, and the filter
     # queries τ = T and the β extremes. Only for systems whose dynamics hold beyond the β range.
-    param_margin: float = 0.0
+    param_margin: float | list[float] = 0.0  # one number, or one per parameter
     horizon_margin: float = 0.0
+    # draw this fraction of the uniform samples from where V(x, 0; β) = l ≤ near_target_level
+    # (rejection from the uniform box): where the tube lives when it is a small part of the box,
+    # as the human's forward reachable tube is (|p − p_H| ≤ r0 + v T)
+    near_target_fraction: float = 0.0
+    near_target_level: float = 0.0
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
@@ -109,9 +114,15 @@ class TrainConfig:
             fail("focus_fraction", "in [0, 1)")
         if not (math.isfinite(number("focus_noise")) and number("focus_noise") >= 0):
             fail("focus_noise", "finite and >= 0")
-        for name in ("param_margin", "horizon_margin"):
-            if not 0 <= number(name) <= 0.5:
-                fail(name, "in [0, 0.5]")
+        if not 0 <= number("horizon_margin") <= 0.5:
+            fail("horizon_margin", "in [0, 0.5]")
+        margins = self.param_margin if isinstance(self.param_margin, (list, tuple)) else [self.param_margin]
+        if not all(isinstance(m, (int, float)) and not isinstance(m, bool) and 0 <= m <= 0.5 for m in margins):
+            fail("param_margin", "in [0, 0.5], or a list of such numbers (one per parameter)")
+        if not 0 <= number("near_target_fraction") < 1:
+            fail("near_target_fraction", "in [0, 1)")
+        if not math.isfinite(number("near_target_level")):
+            fail("near_target_level", "finite")
         if not number("checkpoint_minutes") > 0:
             fail("checkpoint_minutes", "> 0")
         if self.loss not in ("l1", "l2"):
@@ -266,6 +277,7 @@ class Trainer:
         self.config = config
         self.run_dir = Path(run_dir)
         self.system = system_for(config)
+        self.param_sampling_bounds  # noqa: B018  (fails here, not mid-run, on a margin per parameter of the wrong length)
         self.device = torch.device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -296,8 +308,33 @@ class Trainer:
     def param_sampling_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The β range training samples from: the system's, widened by ``param_margin``."""
         low, high = np.asarray(self.system.param_low, float), np.asarray(self.system.param_high, float)
-        widening = self.config.param_margin * (high - low)
+        margin = np.asarray(self.config.param_margin, float)
+        if margin.ndim and margin.shape != low.shape:
+            raise ValueError(
+                f"training option param_margin has {margin.size} entries; {self.system.name} has "
+                f"{low.size} parameters {self.system.param_names}"
+            )
+        widening = margin * (high - low)
         return low - widening, high + widening
+
+    def _sample_near_target(self, count: int, param_low: np.ndarray, param_high: np.ndarray):
+        """``count`` uniform (state, β) pairs conditioned on l(x; β) ≤ near_target_level."""
+        states, params, found, drawn = [], [], 0, 0
+        while found < count:
+            state = sample_uniform(
+                self.system.state_low, self.system.state_high, 4 * count, self.generator, self.device
+            )
+            param = sample_uniform(param_low, param_high, 4 * count, self.generator, self.device)
+            keep = self.system.terminal_value(state, param) <= self.config.near_target_level
+            states.append(state[keep])
+            params.append(param[keep])
+            found, drawn = found + int(keep.sum()), drawn + 4 * count
+            if drawn > 1000 * count and found < count:
+                raise RuntimeError(
+                    f"near-target sampling accepted {found} of {drawn} draws: l <= "
+                    f"{self.config.near_target_level} is too small a part of the box; raise near_target_level"
+                )
+        return torch.cat(states)[:count], torch.cat(params)[:count]
 
     def sample_batch(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Uniform samples, plus (with ``focus_fraction``) jittered copies of the last batch's
@@ -307,6 +344,9 @@ class Trainer:
         state = sample_uniform(self.system.state_low, self.system.state_high, n - n_focus, self.generator, self.device)
         param_low, param_high = self.param_sampling_bounds
         params = sample_uniform(param_low, param_high, n - n_focus, self.generator, self.device)
+        n_near = int(self.config.near_target_fraction * (n - n_focus))
+        if n_near:
+            state[:n_near], params[:n_near] = self._sample_near_target(n_near, param_low, param_high)
         tau = torch.rand(n - n_focus, generator=self.generator, device=self.device) * self.tau_max(step)
         if n_focus:
             focus_state, focus_tau, focus_params = (t[:n_focus] for t in self._focus)

@@ -96,6 +96,39 @@ def test_reach_problem_with_an_adversarial_pad_schedule():
     assert replay.outcome == pytest.approx(result.outcome, abs=1e-5)
 
 
+def test_recoverable_only_keeps_every_realised_pad_move_inside_the_certified_set():
+    """With recoverable_only, every pad move the search realises leaves the rocket certified-reachable
+    at the time left (V < δ at the new β); an unrestricted search from the same starts moves the pad
+    where V ≥ δ. States along the replay are read through a recording policy (zero actions)."""
+    vf = load_value_function("rocket_landing")
+    starts, params = _sample_accepted(vf, 4, -vf.certified_level, np.random.default_rng(2))
+    kwargs = dict(samples=6, iterations=2, segments=4, vary_beta=True, policy="zero", seed=3, **LOOP)
+
+    def worst_value_after_moves(betas) -> float:
+        visited = []
+
+        def recording_policy(states, beta, t):
+            visited.append((t, states, beta))
+            return np.zeros((len(states), 2))
+
+        rollout(vf, starts, params, None, betas=betas, policy=recording_policy, **LOOP)
+        worst = -np.inf
+        for (_, _, before), (t, states, after) in zip(visited[:-1], visited[1:], strict=True):
+            moved = np.any(after != before, axis=1)
+            if moved.any():
+                tau = max(LOOP["horizon_s"] - t, 0.0)
+                values = vf.value(states[moved], after[moved], horizon=tau, outside_states="extrapolate")
+                worst = max(worst, float(values.max()))
+        return worst
+
+    restricted = falsify(vf, starts, params, recoverable_only=True, **kwargs)
+    free = falsify(vf, starts, params, **kwargs)
+    assert worst_value_after_moves(restricted.betas) < vf.certified_level
+    assert worst_value_after_moves(free.betas) >= vf.certified_level
+    with pytest.raises(ValueError, match="recoverable_only restricts β schedules"):
+        falsify(vf, starts, params, recoverable_only=True, **LOOP)
+
+
 def test_chunks_do_not_change_the_result(air3d):
     starts, params = _inside_tube(air3d, 5, seed=4)
     common = {**LOOP, "filter": None, "samples": 4, "iterations": 2, "seed": 2}

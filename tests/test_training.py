@@ -99,6 +99,21 @@ def test_margins_widen_the_sampled_beta_and_tau_ranges_only():
     assert plain_params.abs().max() <= 1.5 and plain_tau.max() <= 1.0
 
 
+def test_near_target_samples_lie_where_the_target_says():
+    """near_target_fraction of the uniform samples satisfy l ≤ near_target_level (Air3D: ‖(x1, x2)‖
+    ≤ 0.5, 20 % of the box's area), the rest stay uniform; per-parameter margins must match the count."""
+    trainer = Trainer(small_config(batch_size=4000, near_target_fraction=0.5, near_target_level=0.25), "unused")
+    state, _, params = trainer.sample_batch(step=0)
+    radius = state[:, :2].norm(dim=1)
+    assert (radius[:2000] <= 0.5 + 1e-6).all()
+    assert 0.1 < (radius[2000:] <= 0.5).float().mean() < 0.3
+    assert Trainer(small_config(param_margin=[0.2]), "unused").param_sampling_bounds[0] == pytest.approx([-2.1])
+    with pytest.raises(ValueError, match="param_margin has 2 entries; air3d has 1 parameters"):
+        Trainer(small_config(param_margin=[0.1, 0.1]), "unused")
+    with pytest.raises(RuntimeError, match="raise near_target_level"):
+        Trainer(small_config(near_target_fraction=0.5, near_target_level=-0.3), "unused").sample_batch(step=0)
+
+
 def test_residual_vanishes_for_the_exact_value_of_a_static_target():
     """At τ = 0 the exact-BC network equals l; with a zero correction, V ≡ l for all τ, and the
     residual is max(−H(x, ∇l), 0): zero exactly where the evader can keep the distance from shrinking."""
@@ -329,6 +344,9 @@ def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
         ("extra", []),
         ("param_margin", -0.1),
         ("horizon_margin", 0.6),
+        ("param_margin", [0.1, "x"]),
+        ("near_target_fraction", 1.0),
+        ("near_target_level", float("nan")),
     ],
 )
 def test_invalid_settings_are_refused_naming_the_field(name, value):

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
-from safe_envs.systems.sets import Box, euclidean_norm
+from safe_envs.systems.sets import Box
 from safe_envs.systems.xp import array_namespace
 
 
@@ -79,4 +79,7 @@ class Air3D(ControlAffineSystem):
         return xp.stack([zero, zero, zero + 1.0], axis=-1)[..., None]
 
     def target(self, state: Array, params: Array) -> Array:
-        return euclidean_norm(state[..., :2]) - self.collision_radius  # a zero (not NaN) derivative at 0
+        xp = array_namespace(state)
+        # + 1e-12 under the root: a zero (not NaN) derivative at the origin, l moved by ≤ 1e-6 there and
+        # by < 1e-11 at the collision radius; 4× cheaper in numpy than euclidean_norm (filter step path)
+        return xp.sqrt(state[..., 0] ** 2 + state[..., 1] ** 2 + 1e-12) - self.collision_radius

@@ -19,7 +19,7 @@ from functools import lru_cache
 import numpy as np
 
 from safe_envs.systems.base import Array, ControlAffineSystem
-from safe_envs.systems.sets import HeadingArc, euclidean_norm
+from safe_envs.systems.sets import HeadingArc
 from safe_envs.systems.xp import array_namespace
 
 HUMAN_SPEED = 0.6
@@ -146,4 +146,7 @@ class HumanFRT(ControlAffineSystem):
         return xp.stack([xp.stack([zero - 1.0, zero], axis=-1), xp.stack([zero, zero - 1.0], axis=-1)], axis=-2)
 
     def target(self, state: Array, params: Array) -> Array:
-        return euclidean_norm(state[..., :2] - params[..., :2]) - self.initial_radius  # zero derivative at 0
+        xp = array_namespace(state)
+        # + 1e-12 under the root: a zero (not NaN) derivative at the human's position (l moved by ≤ 1e-6)
+        offset_x, offset_y = state[..., 0] - params[..., 0], state[..., 1] - params[..., 1]
+        return xp.sqrt(offset_x**2 + offset_y**2 + 1e-12) - self.initial_radius
