@@ -213,7 +213,9 @@ def certify_closed_loop(
     policy under the default safety filter faces the falsifier's worst disturbance sequence
     (CEM over piecewise-constant sequences, :func:`filters.falsify.falsify`) for one horizon. The
     violations k among N starts give ε by the same binomial tail bound as :func:`certify`: with
-    confidence 1 − β, at most ε of the certified set fails against this adversary.
+    confidence 1 − β, at most ε of the certified set fails against this adversary. A system without
+    a disturbance (the rocket) faces an adversarial β schedule instead, restricted to moves that keep
+    the state certified at the new β (``recoverable_only``): no filter answers for the others.
     """
     if vf.certified_level is None:
         raise ValueError(
@@ -224,6 +226,7 @@ def certify_closed_loop(
     sign = safety_convention(vf).sign
     states, params = _sample_accepted(vf, count, sign * vf.certified_level, np.random.default_rng(seed))
     horizon_s = vf.horizon if horizon_s is None else horizon_s
+    schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
     result = falsify(
         vf,
         states,
@@ -235,10 +238,13 @@ def certify_closed_loop(
         samples=samples,
         iterations=iterations,
         segments=segments,
+        vary_beta=schedule,
+        recoverable_only=schedule,
         seed=seed,
     )
+    searched = "recoverable β schedules" if schedule else "disturbance sequences"
     return {
-        "adversary": f"falsifier: CEM, {samples} sequences x {iterations} rounds, {segments} segments",
+        "adversary": f"falsifier: CEM over {searched}, {samples} sequences x {iterations} rounds, {segments} segments",
         "policy": "random, under the default safety filter",
         "level": vf.certified_level,
         "horizon_s": horizon_s,
@@ -247,7 +253,7 @@ def certify_closed_loop(
         "violations": int(result.violations),
         "epsilon": binomial_tail_epsilon(count, int(result.violations), confidence),
         "confidence": 1 - confidence,
-        "worst_outcome": float(result.outcome.min()),
+        "worst_outcome": float(result.outcome.min() if vf.problem == "avoid" else result.outcome.max()),
         "seconds": round(time.perf_counter() - start, 1),
     }
 

@@ -74,6 +74,17 @@ def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
     assert closed["violations"] == 0 and 0.15 < closed["epsilon"] <= 0.25
 
 
+def test_the_rockets_closed_loop_certificate_faces_a_recoverable_pad_schedule():
+    """No disturbance: the adversary is the pad's schedule, restricted to moves the filter can answer;
+    the certificate says so, and a miss (final min l > 0) would be a violation."""
+    from filters.verify import certify_closed_loop
+
+    vf = load_value_function("rocket_landing")
+    closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
+    assert "recoverable β schedules" in closed["adversary"]
+    assert closed["violations"] == 0 and closed["worst_outcome"] <= 0
+
+
 def test_sampling_a_vanishing_accepted_set_fails_with_a_reason(monkeypatch):
     """A level beyond almost all of the model's values must not loop for ever."""
     import filters.verify as verify
