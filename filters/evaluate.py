@@ -90,7 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--method", choices=["gradient", "lookahead"], default=None, help="the filter's action (default: the filter's)"
     )
-    parser.add_argument("--pursuer", default=None, help="the envs' pursuer instead of the scenario's (games only)")
+    parser.add_argument(
+        "--pursuer", default=None, help="the envs' pursuer instead of the scenario's (games; human_robot: arc_pursuit)"
+    )
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s) instead of the scenario's")
     parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
     parser.add_argument("--out", default=None)

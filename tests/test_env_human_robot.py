@@ -205,3 +205,36 @@ def test_rgb_render_shape_and_frt_overlay():
     assert np.any(overlay != frame)
     plain.close()
     with_vf.close()
+
+
+def test_arc_pursuit_walker_heads_for_the_robot_within_the_predicted_arc():
+    """pursuer="arc_pursuit": every heading lies within ±w(b) of the goal direction at the belief the
+    env held before the step; it is the bearing to the robot where that is inside the arc, else the
+    arc's nearer edge (a robot ahead of the walker, and one beside it)."""
+    from safe_envs.systems.human_robot import arc_half_width
+    from safe_envs.systems.sets import wrap_angle
+
+    env = ParamHumanRobotEnv(pursuer="arc_pursuit")
+    system = env.system
+    seen = {"inside": 0, "clipped": 0}
+    for robot in ([0.0, 0.3, 0.0], [-1.0, 1.5, math.pi / 2]):
+        env.reset(seed=0, options={"robot": np.array(robot), "human": np.array([-1.0, 0.0]), "belief": 0.9})
+        for _ in range(20):
+            human, belief, position = env.human.copy(), env.belief, env.robot[:2].copy()
+            _, _, terminated, _, _ = env.step(np.array([0.0], dtype=np.float32))
+            heading = math.atan2(*(env.human - human)[::-1])
+            goal = float(system.goal_heading(human))
+            width = float(arc_half_width(np.array(belief)))
+            offset = wrap_angle(math.atan2(*(position - human)[::-1]) - goal)
+            if abs(offset) < width:
+                seen["inside"] += 1
+                assert abs(wrap_angle(heading - goal - offset)) < 1e-9
+            else:
+                seen["clipped"] += 1
+                assert abs(wrap_angle(heading - goal - math.copysign(width, offset))) < 1e-9
+            if terminated:
+                break
+    assert seen["inside"] and seen["clipped"]
+    with pytest.raises(ValueError, match="pursuer must be one of"):
+        ParamHumanRobotEnv(pursuer="greedy")
+    check_env(ParamHumanRobotEnv(pursuer="arc_pursuit"), skip_render_check=True)

@@ -28,6 +28,9 @@ COLLISION_RADIUS = 0.3
 WORKSPACE = 2.0
 BELIEF_FLOOR = 1e-3
 HUMAN_ARRIVAL_RADIUS = 0.1
+#: the walker's policy: None (towards its goal, von Mises headings, round the obstacle) or
+#: "arc_pursuit" (towards the robot, within the FRT's predicted heading arc at the current belief)
+HUMAN_PURSUERS = (None, "arc_pursuit")
 TURN_GAIN = 4.0
 # The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
 # to turn away once it meets the tube. Over the 40 walks of `python -m filters.demos human_robot`
@@ -110,6 +113,11 @@ class ParamHumanRobotEnv(ParamEnv):
     (think of a spill): the robot may drive across it, ``info["robot_in_obstacle"]`` flags that,
     at no cost.
 
+    ``pursuer="arc_pursuit"`` replaces that walker by an adversary the model admits: each step it
+    heads for the robot, its bearing clipped to the arc of headings the FRT predicts at the env's
+    current belief (the arc is centred on the goal direction, ±w(b)), ignoring the obstacle. Its
+    off-goal headings lower the belief and so widen the arc, as the robot's own update does.
+
     **Belief and β**: the env keeps b = P(κ = κ_high) over the two hypotheses (κ_low, κ_high)
     of the HumanFRT, updated each step from the observed heading of the human's displacement
     with ``update_belief`` (goal direction taken from the position the human stepped from),
@@ -174,8 +182,12 @@ class ParamHumanRobotEnv(ParamEnv):
         initial_belief: float = 0.9,
         lookahead: float = 1.0,
         value_function: Any = None,
+        pursuer: str | None = None,
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
+        if pursuer not in HUMAN_PURSUERS:
+            raise ValueError(f"pursuer must be one of {HUMAN_PURSUERS}, got {pursuer!r}")
+        self.pursuer = pursuer
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
@@ -225,6 +237,14 @@ class ParamHumanRobotEnv(ParamEnv):
         }
 
     # ----- simulation ---------------------------------------------------------------------
+    def _arc_pursuit_heading(self, goal_heading: float) -> float:
+        """The bearing to the robot, clipped to the heading arc the FRT predicts at the robot's
+        current belief: the walker that closes on the robot fastest without leaving the prediction."""
+        offset = self.robot[:2] - self.human
+        bearing = math.atan2(offset[1], offset[0])
+        half_width = float(self.system._half_width(self.human, self.beta))
+        return goal_heading + float(np.clip(wrap_angle(bearing - goal_heading), -half_width, half_width))
+
     def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
         """Start the robot and the human near their default starts (or exactly at ``options``)."""
         robot_noise = self.np_random.uniform([-0.1, -0.1, -0.15], [0.1, 0.1, 0.15])
@@ -257,6 +277,8 @@ class ParamHumanRobotEnv(ParamEnv):
             self.detour_trigger_range,
         )
         heading = float(self.np_random.vonmises(float(intended), self.concentration))
+        if self.pursuer == "arc_pursuit":
+            heading = self._arc_pursuit_heading(goal_heading)
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
         speed = 0.0 if arrived else self.system.speed
         velocity = speed * np.array([math.cos(heading), math.sin(heading)])
