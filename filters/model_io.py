@@ -54,6 +54,7 @@ def network_description(network: ValueNetwork) -> dict[str, Any]:
         "hidden_layers": network.hidden_layers,
         "omega0": network.omega0,
         "value_scale": network.value_scale,
+        "param_encoding": network.param_encoding,
         "formula": "V = l(x; beta) + (tau / T) * value_scale * NN(x, tau, beta)",
     }
 
@@ -159,6 +160,7 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
         hidden_layers=_field(entry, "hidden_layers", int, meta_path),
         omega0=float(_field(entry, "omega0", float, meta_path)),
         value_scale=float(_field(entry, "value_scale", float, meta_path)),
+        param_encoding=_param_encoding(entry, meta_path),
     )
     try:
         tensors = load_file(str(weights_path))
@@ -169,6 +171,18 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
     except RuntimeError as error:
         raise ValueError(f"weights {weights_path} do not match the network in {meta_path}: {error}") from error
     return network
+
+
+def _param_encoding(entry: dict[str, Any], meta_path: Path) -> str:
+    """The network's β encoding; models from before it existed read β as given ("raw")."""
+    from filters.network import PARAM_ENCODINGS
+
+    encoding = entry.get("param_encoding", "raw")
+    if encoding not in PARAM_ENCODINGS:
+        raise ValueError(
+            f"model metadata {meta_path}: network param_encoding must be one of {PARAM_ENCODINGS}, got {encoding!r}"
+        )
+    return encoding
 
 
 __all__ = [

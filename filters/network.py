@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
 from safe_envs.systems import ControlAffineSystem
+
+#: how the network reads β: "raw" (as given) or "system" (``system.network_params(β)``)
+PARAM_ENCODINGS = ("raw", "system")
 
 
 class SineLayer(nn.Module):
@@ -45,8 +49,12 @@ class ValueNetwork(nn.Module):
         hidden_layers: int = 3,
         omega0: float = 30.0,
         value_scale: float = 1.0,
+        param_encoding: str = "raw",
     ):
         super().__init__()
+        if param_encoding not in PARAM_ENCODINGS:
+            raise ValueError(f"param_encoding must be one of {PARAM_ENCODINGS}, got {param_encoding!r}")
+        self.param_encoding = param_encoding
         self.system = system
         self.hidden_width = int(hidden_width)
         self.hidden_layers = int(hidden_layers)
@@ -58,9 +66,12 @@ class ValueNetwork(nn.Module):
         self.register_buffer("linear_index", torch.tensor(linear, dtype=torch.long), persistent=False)
         self.input_dim = system.state_dim + len(periodic) + 1 + system.param_dim
         # raw features [linear states, sin, cos, τ, β] map to [−1, 1] by one affine map: scale · f + shift
-        low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *system.param_low]
+        param_bounds = np.asarray(
+            system.network_param_bounds if param_encoding == "system" else system.param_bounds, dtype=float
+        ).reshape(-1, 2)
+        low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *param_bounds[:, 0]]
         high = [system.state_high[i] for i in linear] + [1.0] * 2 * len(periodic)
-        high += [system.horizon, *system.param_high]
+        high += [system.horizon, *param_bounds[:, 1]]
         low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
         self.register_buffer("feature_scale", 2 / (high_t - low_t), persistent=False)
         self.register_buffer("feature_shift", -1 - 2 * low_t / (high_t - low_t), persistent=False)
@@ -74,8 +85,13 @@ class ValueNetwork(nn.Module):
             self.output.weight.uniform_(-bound, bound)
             self.output.bias.zero_()
 
+    def network_params(self, params: torch.Tensor) -> torch.Tensor:
+        """β as the first layer reads it: as given, or the system's features of it."""
+        return self.system.network_params(params) if self.param_encoding == "system" else params
+
     def encode(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """Network input features, each in about [−1, 1]."""
+        params = self.network_params(params)
         angles = state.index_select(1, self.periodic_index)
         raw = torch.cat(
             [state.index_select(1, self.linear_index), torch.sin(angles), torch.cos(angles), tau[:, None], params],

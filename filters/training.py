@@ -48,6 +48,7 @@ class TrainConfig:
     hidden_layers: int = 3
     omega0: float = 30.0
     value_scale: float = 1.0
+    param_encoding: str = "raw"  # "system": the network reads system.network_params(β)
     steps: int = 20_000
     curriculum_fraction: float = 0.6
     batch_size: int = 8192
@@ -125,6 +126,8 @@ class TrainConfig:
             fail("near_target_level", "finite")
         if not number("checkpoint_minutes") > 0:
             fail("checkpoint_minutes", "> 0")
+        if self.param_encoding not in ("raw", "system"):
+            fail("param_encoding", "'raw' or 'system'")
         if self.loss not in ("l1", "l2"):
             fail("loss", "'l1' or 'l2'")
         if not isinstance(self.device, str) or not self.device:
@@ -165,7 +168,9 @@ def system_for(config: TrainConfig) -> ControlAffineSystem:
 
 def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetwork:
     """The network a configuration describes."""
-    return ValueNetwork(system, config.hidden_width, config.hidden_layers, config.omega0, config.value_scale)
+    return ValueNetwork(
+        system, config.hidden_width, config.hidden_layers, config.omega0, config.value_scale, config.param_encoding
+    )
 
 
 def sample_uniform(low: np.ndarray, high: np.ndarray, count: int, generator: torch.Generator, device) -> torch.Tensor:

@@ -155,6 +155,7 @@ def test_a_nonsense_device_is_named():
         (lambda meta: {k: v for k, v in meta.items() if k != "network"}, "network"),
         (lambda meta: {**meta, "scenario": "air4d"}, "unknown scenario"),
         (lambda meta: {**meta, "system": "air3d"}, "system"),
+        (lambda meta: {**meta, "network": {**meta["network"], "param_encoding": "log"}}, "param_encoding"),
     ],
 )
 def test_a_malformed_model_json_names_the_file_and_the_field(tmp_path, edit, names):

@@ -325,3 +325,34 @@ def test_gradient_is_finite_at_the_apex_of_a_distance_target(scenario):
         states[:, :2] = params[:, :2]
     _, gradient = vf.value_and_gradient(states, params)
     assert np.isfinite(gradient).all()
+
+
+def test_a_network_reading_the_systems_features_of_beta_round_trips(tmp_path):
+    """param_encoding="system": the human's belief enters as the arc half-width w(b). The numpy copy,
+    the hand-written batched pass and a saved-and-loaded model agree with autograd; the encoded
+    feature stays in [−1, 1] over the whole belief range; the default reads β as given."""
+    from filters.model_io import save_model
+    from filters.network import ValueNetwork
+    from safe_envs import get_system
+
+    system = get_system("human_robot")
+    torch.manual_seed(0)
+    network = ValueNetwork(system, hidden_width=32, hidden_layers=2, param_encoding="system")
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-2, 2, (300, 2))
+    params = np.c_[rng.uniform(-2, 2, (300, 2)), rng.uniform(0, 1, 300)]
+    tau = rng.uniform(0, system.horizon, 300)
+    expected_value, expected_gradient = torch_value_and_gradient(network, states, tau, params, torch.float64)
+    value, gradient = NumpyValueNetwork.from_network(network).value_and_gradient(states, tau, params)
+    np.testing.assert_allclose(value, expected_value, atol=1e-9)
+    assert relative_error(gradient, expected_gradient).max() < 1e-8
+    features = network.encode(torch.zeros(300, 2), torch.zeros(300), torch.tensor(params, dtype=torch.float32))
+    assert features[:, -1].abs().max() <= 1 + 1e-6 and features[:, -1].std() > 0.3
+    save_model(tmp_path / "model", network, {"scenario": "human_robot", "system": system.describe()})
+    loaded = load_value_function(tmp_path / "model")
+    assert loaded.network.param_encoding == "system"
+    big = np.c_[rng.uniform(-2, 2, (600, 2))]
+    big_params = np.tile([0.0, 0.0, 0.9], (600, 1))
+    expected, _ = torch_value_and_gradient(network, big, np.full(600, system.horizon), big_params, torch.float64)
+    np.testing.assert_allclose(loaded.value(big, big_params), expected, atol=1e-5)
+    assert ValueNetwork(system, hidden_width=8, hidden_layers=1).param_encoding == "raw"

@@ -108,6 +108,20 @@ class ControlAffineSystem(ABC):
         """Whether the problem is reach-avoid (a subclass that overrides :meth:`constraint` has one)."""
         return type(self).constraint is not ControlAffineSystem.constraint
 
+    def network_params(self, params: Array) -> Array:
+        """β as a value network with ``param_encoding="system"`` reads it; the identity here.
+
+        A system whose V depends on a parameter through a steep function of it overrides this to
+        feed that function instead (the human's belief through its arc width, which falls from
+        2.0 to 0.8 rad between b = 0.85 and 0.95), so the network need not resolve the step.
+        """
+        return params
+
+    @property
+    def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
+        """Bounds of :meth:`network_params` over the parameter box (for the input normalisation)."""
+        return tuple(tuple(bound) for bound in self.param_bounds)
+
     def terminal_value(self, state: Array, params: Array) -> Array:
         """V(x, 0; β): l, or max(l, g) for a reach-avoid problem."""
         target = self.target(state, params)

@@ -123,6 +123,16 @@ class HumanFRT(ControlAffineSystem):
     def _half_width(self, state: Array, params: Array) -> Array:
         return arc_half_width(params[..., 2], self.arc_table)
 
+    def network_params(self, params: Array) -> Array:
+        """(h_x, h_y, w(b)): V depends on the belief only through the arc's half-width w(b)."""
+        xp = array_namespace(params)
+        return xp.concat([params[..., :2], self._half_width(params, params)[..., None]], axis=-1)
+
+    @property
+    def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
+        widths = self.arc_table[1]
+        return (*self.param_bounds[:2], (float(widths.min()), float(widths.max())))
+
     def update_belief(self, belief: float, observed_heading: float, goal_heading: float) -> float:
         """One Bayesian update of b = P(κ_high) under this system's two hypotheses."""
         return update_belief(belief, observed_heading, goal_heading, self.confidence_low, self.confidence_high)
