@@ -460,7 +460,19 @@ SCENARIO = register_scenario(
         success_key="goal_reached",
         # no residual focus here: it piled samples onto the singular heading at the human's goal and
         # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
-        train_defaults={"hidden_width": 128, "hidden_layers": 3, "steps": 20_000, "batch_size": 8192},
+        # half of each batch within 1.1 of the human (where its tube lives), β's belief read as the arc
+        # half-width, and the sampled belief and τ ranges widened past their served edges
+        train_defaults={
+            "hidden_width": 128,
+            "hidden_layers": 3,
+            "steps": 30_000,
+            "batch_size": 8192,
+            "near_target_fraction": 0.5,
+            "near_target_level": 1.1,
+            "param_margin": [0.0, 0.0, 0.1],
+            "horizon_margin": 0.1,
+            "param_encoding": "system",
+        },
         demo="filters.demos.human_robot:run_demo",
         demo_figure="figures/human_robot_detour.png",
         description="a robot crosses a walking human's path; β = the human's position and the confidence b",
