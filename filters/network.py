@@ -108,7 +108,7 @@ class ValueNetwork(nn.Module):
     def value_and_state_gradient(
         self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor, chunk: int = 2_048
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """V (N,) and ∂V/∂x (N, n) for inference, 2–3× faster than autograd through :meth:`forward`.
+        """V (N,) and ∂V/∂x (N, n) for inference, about twice as fast as autograd through :meth:`forward`.
 
         Why: autograd records every layer, allocates each activation afresh (page faults on every
         1 MB tensor) and replays the graph with generic kernels. Here the SIREN core runs on

@@ -34,7 +34,7 @@ import torch
 
 from filters.cli import add_plugin_argument, load_plugins
 from filters.model_io import METADATA_FILE, network_description, save_model
-from filters.network import ValueNetwork
+from filters.network import PARAM_ENCODINGS, ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
@@ -126,8 +126,8 @@ class TrainConfig:
             fail("near_target_level", "finite")
         if not number("checkpoint_minutes") > 0:
             fail("checkpoint_minutes", "> 0")
-        if self.param_encoding not in ("raw", "system"):
-            fail("param_encoding", "'raw' or 'system'")
+        if self.param_encoding not in PARAM_ENCODINGS:
+            fail("param_encoding", f"one of {PARAM_ENCODINGS}")
         if self.loss not in ("l1", "l2"):
             fail("loss", "'l1' or 'l2'")
         if not isinstance(self.device, str) or not self.device:
