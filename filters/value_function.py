@@ -293,7 +293,7 @@ class ValueFunction:
         self, state: torch.Tensor, tau: torch.Tensor, beta: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """V and ∂V/∂x for tensors already on the model's device (no input checks: for batched tools)."""
-        return self.network.value_and_state_gradient(state, tau, beta)
+        return self.network.value_and_state_gradient(state, tau, beta, GRADIENT_CHUNK)
 
     def value_and_gradient(
         self,
