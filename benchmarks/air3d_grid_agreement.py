@@ -44,6 +44,7 @@ def main() -> None:
         "false_unsafe",
         "mse",
         "control_agreement",
+        "weighted_control_agreement",
         "grid_volume_fraction",
         "network_volume_fraction",
     ]

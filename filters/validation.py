@@ -91,6 +91,13 @@ def control_agreement(
     grid's central differences. They agree where they differ by at most ``tolerance`` of the
     control set's extent: for a bang-bang control that is the sign of the switching function
     Gᵀ∇V, which is what decides the filter's action.
+
+    Where Gᵀ∇V ≈ 0 (a flat stretch of V, as on Air3D's plateau just inside the tube) every control
+    is nearly optimal and that sign is noise in both. ``weighted_control_agreement`` therefore
+    also reports the share of the best achievable control effect that the model's control
+    attains, measured with the grid's gradient: 1 − Σ (c(u_grid) − c(u_model)) / Σ (c(u_grid) −
+    min_u c(u)), where c(u) = ±⟨∇V_grid, G u⟩ is the control's part of the Hamiltonian. For a
+    scalar bang-bang control this is the sign agreement weighted by |Gᵀ∇V_grid|.
     """
     system = vf.system
     low = system.state_low if region_low is None else np.asarray(region_low)
@@ -100,7 +107,7 @@ def control_agreement(
     grid_values = solution.values[-1][index].reshape(-1)
     near = np.abs(grid_values) < boundary_band
     if not near.any():
-        return {"control_agreement": float("nan"), "boundary_points": 0}
+        return {"control_agreement": float("nan"), "weighted_control_agreement": float("nan"), "boundary_points": 0}
     states = states[near]
     params = np.broadcast_to(np.asarray(solution.params, dtype=np.float64), (len(states), system.param_dim))
     gradient = grid_gradient(solution)[index].reshape(-1, system.state_dim)[near]
@@ -110,7 +117,17 @@ def control_agreement(
     )
     extent = np.max(np.abs(np.asarray(system.control_set.candidates(gradient[:1], states[:1], params[:1]))))
     agree = np.all(np.abs(grid_control - network_control) <= tolerance * max(extent, 1e-12), axis=1)
-    return {"control_agreement": float(agree.mean()), "boundary_points": int(near.sum())}
+    direction = system._sign * np.asarray(system._control_direction(states, gradient, params), dtype=np.float64)
+    best = np.sum(direction * grid_control, axis=-1)
+    worst = -np.asarray(system.control_set.support(-direction, states, params), dtype=np.float64)
+    lost = np.clip(best - np.sum(direction * network_control, axis=-1), 0.0, None)
+    attainable = np.sum(best - worst)
+    weighted = 1.0 - lost.sum() / attainable if attainable > 0 else float("nan")
+    return {
+        "control_agreement": float(agree.mean()),
+        "weighted_control_agreement": float(weighted),
+        "boundary_points": int(near.sum()),
+    }
 
 
 # The Air3D check of the foundation issue: these β, the tube at τ = T on x1, x2 ∈ [−1, 1],

@@ -86,6 +86,9 @@ def test_control_agreement_is_measured_near_the_boundary(coarse_rows):
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     own = vf.value(mesh.reshape(-1, 3), [0.0]).reshape(mesh.shape[:-1])
     itself = GridSolution(axes, np.array([0.0, 1.0]), np.stack([own, own]), np.array([0.0]))
-    assert control_agreement(vf, itself)["control_agreement"] >= 0.97  # central differences vs autograd
-    flipped = GridSolution(axes, np.array([0.0, 1.0]), np.stack([-own, -own]), np.array([0.0]))
-    assert control_agreement(vf, flipped)["control_agreement"] <= 0.1  # the opposite gradient: opposite controls
+    same = control_agreement(vf, itself)
+    assert same["control_agreement"] >= 0.97  # central differences vs autograd
+    assert same["weighted_control_agreement"] >= 0.99  # the few sign flips sit where Gᵀ∇V ≈ 0
+    flipped = control_agreement(vf, GridSolution(axes, np.array([0.0, 1.0]), np.stack([-own, -own]), np.array([0.0])))
+    assert flipped["control_agreement"] <= 0.1  # the opposite gradient: opposite controls
+    assert flipped["weighted_control_agreement"] <= 0.05  # ... which attain the worst control effect

@@ -25,7 +25,7 @@ def run_air3d_engine_failure(vf: ValueFunction, mode: str | None, dt: float = 0.
     """
     env = gym.make("ParamAir3D-v0", beta_schedule="engine_failure", dt=dt, pursuer="worst_case", value_function=vf)
     if mode is not None:
-        env = SafetyFilterWrapper(env, vf, mode=mode, threshold=1e-3)
+        env = SafetyFilterWrapper(env, vf, mode=mode)  # the filter's defaults: certified level, look-ahead
 
     def head_north(env: gym.Env, observation: np.ndarray) -> np.ndarray:
         core = env.unwrapped

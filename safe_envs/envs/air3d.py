@@ -399,9 +399,13 @@ SCENARIO = register_scenario(
         train_defaults={
             "hidden_width": 128,
             "hidden_layers": 3,
-            "steps": 24_000,
+            "steps": 36_000,
             "batch_size": 8192,
             "focus_fraction": 0.5,
+            # β and τ sampled 0.1 past their served edges, so the weakest evader (β = −1.5) is not
+            # learned at the rim of the sampled box (IoU 0.907 → 0.967 there; 27 min on 2 cores).
+            "param_margin": 0.1,
+            "horizon_margin": 0.1,
         },
         demo="filters.demos.air3d:run_demo",
         demo_figure="figures/air3d_engine_failure.png",
