@@ -52,12 +52,21 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="with --vary-beta: refuse β changes that leave the state outside the certified set at the new β",
     )
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="the filter's level (as a margin), and the starts' (default: the certified level)",
+    )
+    parser.add_argument("--model", default=None, help="model folder (one scenario; default: the shipped model)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the default spares busy cores)")
     args = parser.parse_args(argv)
     for name in ("starts", "samples", "iterations", "segments", "threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1")
+    if args.model is not None and len(args.scenarios) != 1:
+        parser.error("--model names one model: pass one scenario with it")
     torch.set_num_threads(args.threads)
 
     print(
@@ -70,14 +79,15 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|---|---|")
     for scenario in args.scenarios:
         begin = time.perf_counter()
-        vf = load_value_function(scenario)
+        vf = load_value_function(scenario if args.model is None else args.model, expected_scenario=scenario)
         if vf.certified_level is None:
             parser.error(f"{scenario}: the benchmark starts from a model's certified set, and this one has none")
         if not vf.system.has_disturbance and not args.vary_beta:
             parser.error(f"{scenario} has no disturbance: its adversary is a β schedule (--vary-beta)")
         rng = np.random.default_rng(args.seed)
         # the certified set as a margin level: V > δ (avoid), V < δ (reach)
-        starts, params = _sample_accepted(vf, args.starts, default_threshold(vf), rng)
+        threshold = default_threshold(vf) if args.threshold is None else args.threshold
+        starts, params = _sample_accepted(vf, args.starts, threshold, rng)
         result = falsify(
             vf,
             starts,
@@ -91,6 +101,7 @@ def main(argv: list[str] | None = None) -> None:
             segments=args.segments,
             vary_beta=args.vary_beta,
             recoverable_only=args.recoverable_only,
+            filter_kwargs=None if args.threshold is None else {"threshold": args.threshold},
             seed=args.seed,
         )
         low, high = result.ci

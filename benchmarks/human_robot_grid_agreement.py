@@ -90,7 +90,9 @@ def main() -> None:
             if np.isclose(tau, vf.horizon):
                 metrics.update(control_agreement(vf, solution, vf.system.state_low, vf.system.state_high))
             else:
-                metrics.update(control_agreement=float("nan"), weighted_control_agreement=float("nan"), boundary_points=0)
+                metrics.update(
+                    control_agreement=float("nan"), weighted_control_agreement=float("nan"), boundary_points=0
+                )
             rows.append({"human_x": params[0], "human_y": params[1], "belief": params[2], "tau": tau, **metrics})
     columns = [
         "human_x",

@@ -8,8 +8,9 @@ override), the RL statistics and the evaluation (whether an episode started safe
 - ``sign`` is +1 where the tube {V ≤ 0} is unsafe (avoid problems, and an env that keeps out of
   a reach tube such as the human's FRT) and −1 where the tube is the goal (reach problems);
 - ``offset`` is the env's ``safety_offset`` (e.g. a collision radius added to an FRT);
-- ``threshold`` is the model's certified level where its certificate covers this use, else a
-  small margin, plus the env's ``reaction_margin``; an explicit threshold replaces all of it;
+- ``threshold`` is the model's certified level where its certificate covers this use (the
+  stricter of the model-adversary and the closed-loop certificate's levels), else a small
+  margin, plus the env's ``reaction_margin``; an explicit threshold replaces all of it;
 - V is queried at the env's ``safety_horizon`` (None: the model's horizon).
 """
 
@@ -36,11 +37,16 @@ def default_threshold(value_function: Any, tube_is_unsafe: bool | None = None) -
     unsafe = (value_function.problem == "avoid") if tube_is_unsafe is None else tube_is_unsafe
     if level is None:
         return DEFAULT_MARGIN
-    if value_function.problem == "avoid" and unsafe:
-        return float(level)
-    if value_function.problem == "reach" and not unsafe:
-        return -float(level)
-    return DEFAULT_MARGIN
+    covered = (value_function.problem == "avoid" and unsafe) or (value_function.problem == "reach" and not unsafe)
+    if not covered:
+        return DEFAULT_MARGIN
+    sign = 1.0 if unsafe else -1.0
+    # a closed-loop certificate may have needed a stricter level (e.g. one that holds over whole
+    # episodes, longer than the model's horizon): the filter keeps the stricter of the two
+    closed_loop = getattr(value_function, "metadata", {}).get("closed_loop_certification") or {}
+    closed_level = closed_loop.get("level")
+    margin = sign * float(level)
+    return margin if closed_level is None else max(margin, sign * float(closed_level))
 
 
 @dataclass(frozen=True)

@@ -206,6 +206,7 @@ def certify_closed_loop(
     samples: int = 16,
     iterations: int = 3,
     segments: int = 8,
+    level: float | None = None,
 ) -> dict[str, Any]:
     """A certificate of the *filtered closed loop* against the search-based falsifier.
 
@@ -216,6 +217,10 @@ def certify_closed_loop(
     confidence 1 − β, at most ε of the certified set fails against this adversary. A system without
     a disturbance (the rocket) faces an adversarial β schedule instead, restricted to moves that keep
     the state certified at the new β (``recoverable_only``): no filter answers for the others.
+
+    ``level`` (default: the model's certified δ) is both the filter's threshold and the starts'
+    level, so a stricter level can be certified for episodes longer than the model's horizon
+    (``horizon_s``), where a tube that has not quite converged lets the state drift in.
     """
     if vf.certified_level is None:
         raise ValueError(
@@ -224,7 +229,13 @@ def certify_closed_loop(
     start = time.perf_counter()
     count = samples_needed(epsilon, confidence)
     sign = safety_convention(vf).sign
-    states, params = _sample_accepted(vf, count, sign * vf.certified_level, np.random.default_rng(seed))
+    level = vf.certified_level if level is None else float(level)
+    if not math.isfinite(level) or sign * level < sign * vf.certified_level:
+        raise ValueError(
+            f"level {level!r} must be finite and no laxer than the certified level {vf.certified_level:+.4f}: "
+            "the starts must lie in the certified set"
+        )
+    states, params = _sample_accepted(vf, count, sign * level, np.random.default_rng(seed))
     horizon_s = vf.horizon if horizon_s is None else horizon_s
     schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
     result = falsify(
@@ -240,13 +251,14 @@ def certify_closed_loop(
         segments=segments,
         vary_beta=schedule,
         recoverable_only=schedule,
+        filter_kwargs={"threshold": sign * level},
         seed=seed,
     )
     searched = "recoverable β schedules" if schedule else "disturbance sequences"
     return {
         "adversary": f"falsifier: CEM over {searched}, {samples} sequences x {iterations} rounds, {segments} segments",
-        "policy": "random, under the default safety filter",
-        "level": vf.certified_level,
+        "policy": "random, under the default safety filter at this level",
+        "level": level,
         "horizon_s": horizon_s,
         "dt": dt,
         "samples": count,
@@ -307,6 +319,18 @@ def main(argv: list[str] | None = None) -> None:
         help="certify against the model's own d* (rollouts of u*, d*) or, for the filtered closed loop, "
         "against the search-based falsifier (needs a stored certified level)",
     )
+    parser.add_argument(
+        "--horizon", type=float, default=None, help="with --adversary falsifier: episode length (s; default: T)"
+    )
+    parser.add_argument(
+        "--segments", type=int, default=8, help="with --adversary falsifier: pieces of the searched sequences"
+    )
+    parser.add_argument(
+        "--level",
+        type=float,
+        default=None,
+        help="with --adversary falsifier: the level to certify (filter threshold and starts; default: δ)",
+    )
     parser.add_argument("--write", action="store_true", help="store the results in the model's JSON")
     args = parser.parse_args(argv)
     if args.samples < 1:
@@ -317,13 +341,31 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--epsilon and --confidence must lie in (0, 1)")
     if args.allowed_violations < 0:
         parser.error("--allowed-violations must be non-negative")
+    if args.adversary != "falsifier" and (args.horizon, args.level) != (None, None):
+        parser.error("--horizon and --level are options of --adversary falsifier")
+    if args.horizon is not None and not (math.isfinite(args.horizon) and args.horizon > 0):
+        parser.error(f"--horizon must be positive, got {args.horizon}")
+    if args.segments < 1:
+        parser.error(f"--segments must be at least 1, got {args.segments}")
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     if args.adversary == "falsifier":
-        closed = certify_closed_loop(vf, args.epsilon, args.confidence, dt=max(args.dt, 0.01))
+        try:
+            closed = certify_closed_loop(
+                vf,
+                args.epsilon,
+                args.confidence,
+                horizon_s=args.horizon,
+                dt=max(args.dt, 0.01),
+                segments=args.segments,
+                level=args.level,
+            )
+        except ValueError as error:
+            parser.error(str(error))
         print(
             f"closed loop of {vf.scenario} against the falsifier: {closed['violations']} violations in "
-            f"{closed['samples']:,} certified-safe starts; with confidence 1 − {args.confidence:g}, at most "
-            f"ε = {closed['epsilon']:.2e} of the certified set fails ({closed['seconds']:.0f} s)"
+            f"{closed['samples']:,} starts at level {closed['level']:+.4f} over {closed['horizon_s']:g} s; with "
+            f"confidence 1 − {args.confidence:g}, at most ε = {closed['epsilon']:.2e} of that set fails "
+            f"({closed['seconds']:.0f} s)"
         )
         if args.write:
             update_metadata(vf.directory, closed_loop_certification=closed)

@@ -93,3 +93,31 @@ def test_sampling_a_vanishing_accepted_set_fails_with_a_reason(monkeypatch):
     monkeypatch.setattr(verify, "MAX_REJECTION_DRAWS", 50_000)
     with pytest.raises(RuntimeError, match="of the box"):
         verify._sample_accepted(vf, 1000, 50.0, np.random.default_rng(0))  # V never exceeds 50
+
+
+def test_a_stricter_closed_loop_level_becomes_the_filters_default_threshold():
+    """A closed-loop certificate at a level above δ (one that held over longer episodes) raises the
+    filter's default threshold; one at δ or below it changes nothing."""
+    from filters.convention import default_threshold
+
+    vf = load_value_function("air3d")
+    delta = vf.certified_level
+    vf.metadata["closed_loop_certification"] = {"level": delta + 0.05}
+    assert default_threshold(vf) == pytest.approx(delta + 0.05)
+    vf.metadata["closed_loop_certification"] = {"level": delta - 0.01}
+    assert default_threshold(vf) == pytest.approx(delta)
+    reach = load_value_function("rocket_landing")  # reach: the margin is −V, a stricter level is more negative
+    reach.metadata["closed_loop_certification"] = {"level": reach.certified_level - 0.1}
+    assert default_threshold(reach) == pytest.approx(-(reach.certified_level - 0.1))
+
+
+def test_a_closed_loop_certificate_at_a_stricter_level_and_a_longer_horizon():
+    from filters.verify import certify_closed_loop
+
+    vf = load_value_function("air3d")
+    closed = certify_closed_loop(
+        vf, epsilon=0.25, confidence=0.1, samples=4, iterations=1, segments=4, horizon_s=1.5, level=0.1
+    )
+    assert closed["level"] == 0.1 and closed["horizon_s"] == 1.5 and closed["violations"] == 0
+    with pytest.raises(ValueError, match="no laxer than the certified level"):
+        certify_closed_loop(vf, epsilon=0.25, confidence=0.1, level=vf.certified_level - 0.01)
