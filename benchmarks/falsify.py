@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         rng = np.random.default_rng(args.seed)
         # the certified set as a margin level: V > δ (avoid), V < δ (reach)
         threshold = default_threshold(vf) if args.threshold is None else args.threshold
-        starts, params = _sample_accepted(vf, args.starts, threshold, rng)
+        starts, params = _sample_accepted(vf, args.starts, threshold, rng, as_filtered=True)
         result = falsify(
             vf,
             starts,

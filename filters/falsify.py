@@ -460,9 +460,11 @@ class RolloutResult:
 
 
 def _start_margins(loop: _Loop, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, float | None]:
-    """sign · (V − offset) at the starts, at the filter's τ, and the filter's threshold (None: no filter)."""
+    """sign · (V − offset) at the starts as the filter reads them (system.canonical_state), at the
+    filter's τ, and the filter's threshold (None: no filter)."""
     sf = loop.safety_filter
-    values = loop.vf.value(states, params, horizon=loop.tau(0), clamp_params=True, **BEYOND_BOX)
+    canonical = loop.system.canonical_state(np.asarray(states, dtype=np.float64))
+    values = loop.vf.value(canonical, params, horizon=loop.tau(0), clamp_params=True, **BEYOND_BOX)
     if sf is None:
         return (1.0 if loop.system.problem == "avoid" else -1.0) * values, None
     return sf.convention.margins(values), sf.threshold

@@ -235,7 +235,7 @@ def certify_closed_loop(
             f"level {level!r} must be finite and no laxer than the certified level {vf.certified_level:+.4f}: "
             "the starts must lie in the certified set"
         )
-    states, params = _sample_accepted(vf, count, sign * level, np.random.default_rng(seed))
+    states, params = _sample_accepted(vf, count, sign * level, np.random.default_rng(seed), as_filtered=True)
     horizon_s = vf.horizon if horizon_s is None else horizon_s
     schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
     result = falsify(
@@ -275,8 +275,16 @@ def certify_closed_loop(
 MAX_REJECTION_DRAWS = 20_000_000
 
 
-def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random.Generator):
-    """Uniform samples of the set the model accepts at ``level`` (rejection sampling)."""
+def _sample_accepted(
+    vf: ValueFunction, count: int, level: float, rng: np.random.Generator, as_filtered: bool = False
+):
+    """Uniform samples of the set the model accepts at ``level`` (rejection sampling).
+
+    ``as_filtered``: judge each sample as a filter reads it, V at ``system.canonical_state(x)``. For
+    a system with a symmetry (three vehicles) that representative can differ from the sample
+    itself (a car beyond the box is projected onto it), and the network is only nearly invariant,
+    so a closed loop must start from states its filter calls safe.
+    """
     sign = safety_convention(vf).sign
     kept_states, kept_params, total, drawn = [], [], 0, 0
     batch = max(4 * count, 10_000)
@@ -288,7 +296,8 @@ def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random
                 "beyond almost all of the model's values (a violation deep inside the model's set raised it there)"
             )
         states, params = sample_domain(vf, batch, rng)
-        keep = sign * vf.value(states, params) > level
+        judged = vf.system.canonical_state(states) if as_filtered else states
+        keep = sign * vf.value(judged, params, outside_states="extrapolate") > level
         kept_states.append(states[keep])
         kept_params.append(params[keep])
         total += int(keep.sum())

@@ -167,3 +167,27 @@ def test_bad_input_names_the_argument(air3d):
     rocket = load_value_function("rocket_landing")
     with pytest.raises(ValueError, match="vary_beta"):
         falsify(rocket, np.tile(rocket.system.state_low, (2, 1)), np.zeros((2, 1)), **LOOP)
+
+
+def test_closed_loop_starts_are_judged_as_the_filter_reads_them():
+    """Three vehicles: the filter reads the canonical pose (closest pair centred, the third car
+    projected onto the box), where V can be lower than at the sampled pose itself. A start that
+    only the raw pose calls safe is one the filter already calls unsafe: the falsifier reports it
+    as not accepted, and the certified starts exclude it."""
+    from filters.verify import sample_domain
+
+    vf = load_value_function("three_vehicle")
+    level = vf.certified_level
+    states, params = sample_domain(vf, 4000, np.random.default_rng(0))
+    canonical = vf.system.canonical_state(states)
+    raw_safe = vf.value(states, params) > level
+    filter_safe = vf.value(canonical, params, outside_states="extrapolate") > level
+    fooled = np.flatnonzero(raw_safe & ~filter_safe)
+    assert fooled.size > 20  # a few per cent of the raw-safe starts
+    result = falsify(
+        vf, states[fooled[:3]], params[fooled[:3]], horizon_s=0.1, dt=0.02, samples=2, iterations=1, segments=1
+    )
+    assert not result.accepted.any()
+    picked, picked_params = _sample_accepted(vf, 200, level, np.random.default_rng(1), as_filtered=True)
+    judged = vf.value(vf.system.canonical_state(picked), picked_params, outside_states="extrapolate")
+    assert np.all(judged > level)
