@@ -275,9 +275,7 @@ def certify_closed_loop(
 MAX_REJECTION_DRAWS = 20_000_000
 
 
-def _sample_accepted(
-    vf: ValueFunction, count: int, level: float, rng: np.random.Generator, as_filtered: bool = False
-):
+def _sample_accepted(vf: ValueFunction, count: int, level: float, rng: np.random.Generator, as_filtered: bool = False):
     """Uniform samples of the set the model accepts at ``level`` (rejection sampling).
 
     ``as_filtered``: judge each sample as a filter reads it, V at ``system.canonical_state(x)``. For
