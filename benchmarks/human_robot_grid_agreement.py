@@ -13,7 +13,9 @@ The grid itself is checked with something it did not compute: forward human traj
 the initial disc, with headings drawn inside the predicted arc (piecewise constant, a third of
 them held at an edge or the centre of the arc, so the tube's front and flanks are reached), Euler
 at dt = 2 ms. Every point they visit by τ is reachable; ``grid_misses`` / ``model_misses`` are the
-shares of those points that the grid / the model calls unreachable (V > 0).
+shares of those points that the grid / the model calls unreachable (V > 0). ``--finer 1001``
+also solves every case at half the spacing and reports the coarse grid and the model against it
+(whether the truth is finer than the error; about 2 minutes per case).
 """
 
 from __future__ import annotations
@@ -66,14 +68,48 @@ def sampled_reachable_points(system, params, tau: float, rng: np.random.Generato
     return points[inside]
 
 
+def _against_finer(vf, params, coarse, points: int) -> list[dict[str, float]]:
+    """The coarse truth and the model, each against a grid with half the spacing, per τ."""
+    fine = solve_brt_on_grid(vf.system, params, (points, points), [-2.5, -2.5], [2.5, 2.5], times=coarse.times)
+    coarse_index = crop_mask(coarse, vf.system.state_low, vf.system.state_high)
+    fine_index = crop_mask(fine, vf.system.state_low, vf.system.state_high)
+    fine_states = fine.states()[fine_index].reshape(-1, 2)
+    rows = []
+    for k, tau in enumerate(TIMES, start=1):
+        truth_on_coarse = fine.values[k][::2, ::2][coarse_index]
+        grid = compare_sets(coarse.values[k][coarse_index], truth_on_coarse)
+        model = compare_sets(vf.value(fine_states, params, horizon=tau), fine.values[k][fine_index].reshape(-1))
+        rows.append(
+            {
+                "human_x": params[0],
+                "human_y": params[1],
+                "belief": params[2],
+                "tau": tau,
+                "grid_iou": grid["iou"],
+                "grid_false_safe": grid["false_safe"],
+                "model_iou": model["iou"],
+                "model_false_safe": model["false_safe"],
+            }
+        )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="human_robot")
     parser.add_argument("--grid", type=int, default=201)
     parser.add_argument("--write", action="store_true")
+    parser.add_argument(
+        "--finer",
+        type=int,
+        default=None,
+        help="also solve at this resolution (2·grid − 1, e.g. 1001) and report how far the truth itself moves",
+    )
     args = parser.parse_args()
+    if args.finer is not None and args.finer != 2 * args.grid - 1:
+        parser.error(f"--finer must be 2·grid − 1 = {2 * args.grid - 1}, so that its every other point is the grid's")
     vf = load_value_function(args.model, expected_scenario="human_robot")
-    rows = []
+    rows, finer_rows = [], []
     for params in PARAMS:
         solution = solve_brt_on_grid(
             vf.system, params, (args.grid, args.grid), [-2.5, -2.5], [2.5, 2.5], times=np.array([0.0, *TIMES])
@@ -94,6 +130,8 @@ def main() -> None:
                     control_agreement=float("nan"), weighted_control_agreement=float("nan"), boundary_points=0
                 )
             rows.append({"human_x": params[0], "human_y": params[1], "belief": params[2], "tau": tau, **metrics})
+        if args.finer is not None:
+            finer_rows.extend(_against_finer(vf, params, solution, args.finer))
     columns = [
         "human_x",
         "human_y",
@@ -112,6 +150,9 @@ def main() -> None:
     ]
     print(f"human_robot FRT model vs hj_reachability {args.grid}x{args.grid} grid, workspace [-2, 2]^2")
     print(format_table(rows, columns))
+    if finer_rows:
+        print(f"\nthe {args.grid}-point grid and the model against a {args.finer}-point grid (the same box)")
+        print(format_table(finer_rows, list(finer_rows[0])))
     if args.write:
         validation = dict(vf.metadata.get("validation", {}))
         validation["grid"] = {
