@@ -247,6 +247,17 @@ class _Loop:
             x = system.wrap_state(x + self.dt * np.asarray(system.dynamics(x, control, d, beta), dtype=np.float64))
         return outcome, disturbances, betas, targets
 
+    def margins_as_filtered(self, states: np.ndarray, params: np.ndarray, step: int) -> tuple[np.ndarray, float]:
+        """sign · (V − offset) at ``states`` as the filter reads them (system.canonical_state, the
+        filter's τ at ``step``), and the level a margin must exceed to count as certified: the
+        filter's threshold, or the model's certified level when no filter runs."""
+        canonical = self.system.canonical_state(np.asarray(states, dtype=np.float64))
+        values = self.vf.value(canonical, params, horizon=self.tau(step), clamp_params=True, **BEYOND_BOX)
+        if self.safety_filter is None:
+            convention = safety_convention(self.vf)
+            return convention.margins(values), convention.threshold
+        return self.safety_filter.convention.margins(values), self.safety_filter.threshold
+
     def _recoverable(self, x: np.ndarray, beta: np.ndarray, previous: np.ndarray, step: int) -> np.ndarray:
         """β where a change keeps the state on the certified side at the new β, else the previous β:
         an adversary that may move β only in ways a filter can still answer (the evaluation's
@@ -254,14 +265,8 @@ class _Loop:
         changed = np.flatnonzero(np.any(beta != previous, axis=1))
         if not changed.size:
             return beta
-        states = self.system.canonical_state(x[changed])
-        values = self.vf.value(states, beta[changed], horizon=self.tau(step), clamp_params=True, **BEYOND_BOX)
-        if self.safety_filter is None:
-            convention = safety_convention(self.vf)
-            certified = convention.is_safe(convention.margins(values))
-        else:
-            convention = self.safety_filter.convention
-            certified = convention.margins(values) > self.safety_filter.threshold
+        margins, threshold = self.margins_as_filtered(x[changed], beta[changed], step)
+        certified = margins > threshold
         beta = np.array(beta, dtype=np.float64)
         beta[changed[~certified]] = previous[changed[~certified]]
         return beta
@@ -460,14 +465,9 @@ class RolloutResult:
 
 
 def _start_margins(loop: _Loop, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, float | None]:
-    """sign · (V − offset) at the starts as the filter reads them (system.canonical_state), at the
-    filter's τ, and the filter's threshold (None: no filter)."""
-    sf = loop.safety_filter
-    canonical = loop.system.canonical_state(np.asarray(states, dtype=np.float64))
-    values = loop.vf.value(canonical, params, horizon=loop.tau(0), clamp_params=True, **BEYOND_BOX)
-    if sf is None:
-        return (1.0 if loop.system.problem == "avoid" else -1.0) * values, None
-    return sf.convention.margins(values), sf.threshold
+    """The starts' margins as the filter reads them, and its threshold (None: no filter)."""
+    margins, threshold = loop.margins_as_filtered(states, params, 0)
+    return margins, (None if loop.safety_filter is None else threshold)
 
 
 def _piecewise(values: np.ndarray, steps: int) -> np.ndarray:

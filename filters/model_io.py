@@ -77,10 +77,12 @@ def save_model(directory: str | Path, network: ValueNetwork, metadata: dict[str,
     return directory
 
 
-def update_metadata(directory: str | Path, **entries: Any) -> dict[str, Any]:
-    """Merge entries (e.g. validation metrics) into a model's JSON."""
+def update_metadata(directory: str | Path, *, remove: tuple[str, ...] = (), **entries: Any) -> dict[str, Any]:
+    """Merge entries (e.g. validation metrics) into a model's JSON, and drop the keys in ``remove``."""
     path = Path(directory) / METADATA_FILE
     metadata = json.loads(path.read_text())
+    for key in remove:
+        metadata.pop(key, None)
     metadata.update(entries)
     write_json_atomic(path, metadata)
     return metadata

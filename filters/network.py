@@ -50,6 +50,7 @@ class ValueNetwork(nn.Module):
         omega0: float = 30.0,
         value_scale: float = 1.0,
         param_encoding: str = "raw",
+        relative_inputs: bool = False,
     ):
         super().__init__()
         if param_encoding not in PARAM_ENCODINGS:
@@ -75,6 +76,11 @@ class ValueNetwork(nn.Module):
         low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
         self.register_buffer("feature_scale", 2 / (high_t - low_t), persistent=False)
         self.register_buffer("feature_shift", -1 - 2 * low_t / (high_t - low_t), persistent=False)
+        self.relative_inputs = bool(relative_inputs)
+        if self.relative_inputs:
+            mixing, offset = self._relative_mixing(system, len(linear), len(periodic), param_bounds)
+            self.register_buffer("input_mixing", mixing, persistent=False)
+            self.register_buffer("input_offset", offset, persistent=False)
         widths = [self.input_dim] + [hidden_width] * hidden_layers
         self.layers = nn.Sequential(
             *[SineLayer(widths[i], widths[i + 1], omega0, first=i == 0) for i in range(hidden_layers)]
@@ -84,6 +90,56 @@ class ValueNetwork(nn.Module):
             bound = math.sqrt(6 / hidden_width) / omega0
             self.output.weight.uniform_(-bound, bound)
             self.output.bias.zero_()
+
+    def _relative_mixing(
+        self, system: ControlAffineSystem, n_linear: int, n_periodic: int, param_bounds: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M, m0) with M f + m0 = the features with each state of ``system.state_origins`` measured
+        from its parameter (x_i − β_j, centred, at x_i's scale) in place of x_i.
+
+        Why: the human's tube is a disc around β = p_H that grows; read from p_H it always sits
+        at the origin, so the first layer need not learn to cancel p against p_H. The map is
+        linear in the features, so it folds exactly into the first layer (:meth:`folded`).
+        """
+        pairs = dict(system.state_origins)
+        linear = [i for i in range(system.state_dim) if i not in system.periodic_dims]
+        if not pairs or not set(pairs) <= set(linear):
+            raise ValueError(
+                f"relative_inputs needs the system to name non-periodic states measured from a parameter "
+                f"(state_origins); {system.name} names {system.state_origins!r}"
+            )
+        scale, shift = self.feature_scale.double(), self.feature_shift.double()
+        mixing = torch.eye(self.input_dim, dtype=torch.float64)
+        offset = torch.zeros(self.input_dim, dtype=torch.float64)
+        first_param = n_linear + 2 * n_periodic + 1
+        for state_index, param_index in pairs.items():
+            i, j = linear.index(state_index), first_param + param_index
+            # x − β spans [x_low − β_high, x_high − β_low]: centre it, at x's own scale, so the first
+            # layer resolves it as finely as x (features up to ±2 at the far corners; the tube is near 0)
+            low = system.state_low[state_index] - param_bounds[param_index, 1]
+            high = system.state_high[state_index] - param_bounds[param_index, 0]
+            relative_scale = float(scale[i])
+            relative_shift = -relative_scale * (low + high) / 2
+            # x = (f_i − shift_i) / scale_i and β = (f_j − shift_j) / scale_j, so x − β is affine in (f_i, f_j)
+            mixing[i, i] = relative_scale / scale[i]
+            mixing[i, j] = -relative_scale / scale[j]
+            offset[i] = relative_scale * (shift[j] / scale[j] - shift[i] / scale[i]) + relative_shift
+        return mixing.float(), offset.float()
+
+    def folded(self) -> ValueNetwork:
+        """This network with its relative-input map folded into the first layer: the same V, read
+        by the plain encoding (what is saved, and what every inference path expects)."""
+        plain = ValueNetwork(
+            self.system, self.hidden_width, self.hidden_layers, self.omega0, self.value_scale, self.param_encoding
+        ).to(self.feature_scale.device)
+        plain.load_state_dict(self.state_dict())
+        if self.relative_inputs:
+            first = plain.layers[0].linear
+            with torch.no_grad():
+                weight = self.layers[0].linear.weight.double()
+                first.bias.copy_(self.layers[0].linear.bias.double() + weight @ self.input_offset.double())
+                first.weight.copy_(weight @ self.input_mixing.double())
+        return plain
 
     def network_params(self, params: torch.Tensor) -> torch.Tensor:
         """β as the first layer reads it: as given, or the system's features of it."""
@@ -97,7 +153,10 @@ class ValueNetwork(nn.Module):
             [state.index_select(1, self.linear_index), torch.sin(angles), torch.cos(angles), tau[:, None], params],
             dim=1,
         )
-        return torch.addcmul(self.feature_shift, raw, self.feature_scale)
+        features = torch.addcmul(self.feature_shift, raw, self.feature_scale)
+        if self.relative_inputs:
+            features = torch.addmm(self.input_offset, features, self.input_mixing.t())
+        return features
 
     def forward(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """V at (state (N, n), tau (N,), params (N, p)), shape (N,)."""
@@ -150,7 +209,9 @@ class ValueNetwork(nn.Module):
                     torch.mm(g, weights[k], out=spare).mul_(cosines[k - 1][:rows])
                     g, spare = spare, g
                 torch.mm(g, weights[0], out=feature_gradients[begin:end])
-            # the encoding's chain rule: features = shift + scale · [x_linear, sin x_p, cos x_p, τ, β]
+            if self.relative_inputs:  # features = M f + m0
+                feature_gradients = feature_gradients @ self.input_mixing
+            # the encoding's chain rule: f = shift + scale · [x_linear, sin x_p, cos x_p, τ, β]
             raw = feature_gradients.mul_(self.feature_scale)
             n_linear, n_periodic = len(self.linear_index), len(self.periodic_index)
             gradient = torch.empty_like(state)

@@ -233,9 +233,9 @@ class SafetyFilter:
                 raise ValueError("the look-ahead over non-box input sets needs ∇V")
             control_direction = disturbance_direction = None
         else:
-            control_direction = sign * np.asarray(system._control_direction(states, gradient, params))
+            control_direction = sign * np.asarray(system.control_effect(states, gradient, params))
             disturbance_direction = (
-                -sign * np.asarray(system._disturbance_direction(states, gradient, params))
+                -sign * np.asarray(system.disturbance_effect(states, gradient, params))
                 if system.has_disturbance
                 else None
             )

@@ -49,6 +49,9 @@ class TrainConfig:
     omega0: float = 30.0
     value_scale: float = 1.0
     param_encoding: str = "raw"  # "system": the network reads system.network_params(β)
+    # the first layer reads the states the system names in state_origins measured from their
+    # parameter (folded into a plain network on export, so inference is unchanged)
+    relative_inputs: bool = False
     steps: int = 20_000
     curriculum_fraction: float = 0.6
     batch_size: int = 8192
@@ -66,6 +69,10 @@ class TrainConfig:
     # as the human's forward reachable tube is (|p − p_H| ≤ r0 + v T)
     near_target_fraction: float = 0.0
     near_target_level: float = 0.0
+    # draw this fraction of β uniformly over what the network reads (system.network_params),
+    # mapped back by system.params_from_network: the human's arc width w(b) changes from 2.0 to
+    # 0.8 rad between b = 0.85 and 0.95, which uniform b covers with 8 % of its samples
+    encoded_param_fraction: float = 0.0
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
@@ -122,6 +129,10 @@ class TrainConfig:
             fail("param_margin", "in [0, 0.5], or a list of such numbers (one per parameter)")
         if not 0 <= number("near_target_fraction") < 1:
             fail("near_target_fraction", "in [0, 1)")
+        if not 0 <= number("encoded_param_fraction") <= 1:
+            fail("encoded_param_fraction", "in [0, 1]")
+        if not isinstance(self.relative_inputs, bool):
+            fail("relative_inputs", "true or false")
         if not math.isfinite(number("near_target_level")):
             fail("near_target_level", "finite")
         if not number("checkpoint_minutes") > 0:
@@ -169,7 +180,13 @@ def system_for(config: TrainConfig) -> ControlAffineSystem:
 def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetwork:
     """The network a configuration describes."""
     return ValueNetwork(
-        system, config.hidden_width, config.hidden_layers, config.omega0, config.value_scale, config.param_encoding
+        system,
+        config.hidden_width,
+        config.hidden_layers,
+        config.omega0,
+        config.value_scale,
+        config.param_encoding,
+        relative_inputs=config.relative_inputs,
     )
 
 
@@ -329,7 +346,7 @@ class Trainer:
             state = sample_uniform(
                 self.system.state_low, self.system.state_high, 4 * count, self.generator, self.device
             )
-            param = sample_uniform(param_low, param_high, 4 * count, self.generator, self.device)
+            param = self._sample_params(4 * count, param_low, param_high)
             keep = self.system.terminal_value(state, param) <= self.config.near_target_level
             states.append(state[keep])
             params.append(param[keep])
@@ -341,6 +358,17 @@ class Trainer:
                 )
         return torch.cat(states)[:count], torch.cat(params)[:count]
 
+    def _sample_params(self, count: int, param_low: np.ndarray, param_high: np.ndarray) -> torch.Tensor:
+        """β uniform over the (widened) box, ``encoded_param_fraction`` of it uniform over the
+        network's reading of β instead (over the unwidened range: beyond it the reading is clipped)."""
+        params = sample_uniform(param_low, param_high, count, self.generator, self.device)
+        encoded = int(round(self.config.encoded_param_fraction * count))
+        if encoded:
+            bounds = np.asarray(self.system.network_param_bounds, float)
+            readings = sample_uniform(bounds[:, 0], bounds[:, 1], encoded, self.generator, self.device)
+            params[:encoded] = self.system.params_from_network(readings)
+        return params
+
     def sample_batch(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Uniform samples, plus (with ``focus_fraction``) jittered copies of the last batch's
         points of largest residual, where the fit is worst (residual-based adaptive refinement)."""
@@ -348,7 +376,7 @@ class Trainer:
         n_focus = int(self.config.focus_fraction * n) if self._focus is not None else 0
         state = sample_uniform(self.system.state_low, self.system.state_high, n - n_focus, self.generator, self.device)
         param_low, param_high = self.param_sampling_bounds
-        params = sample_uniform(param_low, param_high, n - n_focus, self.generator, self.device)
+        params = self._sample_params(n - n_focus, param_low, param_high)
         n_near = int(self.config.near_target_fraction * (n - n_focus))
         if n_near:
             state[:n_near], params[:n_near] = self._sample_near_target(n_near, param_low, param_high)
@@ -551,18 +579,19 @@ def _residual_summary(trainer: Trainer, samples: int = 32_768) -> dict[str, floa
 
 
 def export_model(trainer: Trainer, out_dir: str | Path, summary: dict[str, Any]) -> Path:
-    """Write the trained network and its self-describing JSON to ``out_dir``."""
+    """Write the trained network (any relative-input map folded in) and its self-describing JSON."""
+    network = trainer.network.folded()
     metadata = {
         "scenario": trainer.system.name,
         "system": trainer.system.describe(),
         "horizon": trainer.system.horizon,
-        "network": network_description(trainer.network),
+        "network": network_description(network),
         "training_config": dataclasses.asdict(trainer.config),
         "training": {**summary, "torch": torch.__version__, "threads": torch.get_num_threads()},
         "code_version": code_version(),
         "validation": {"residual": _residual_summary(trainer)},
     }
-    return save_model(out_dir, trainer.network, metadata)
+    return save_model(out_dir, network, metadata)
 
 
 # Command-line options that set TrainConfig fields of the same name (dashes for underscores).

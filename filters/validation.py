@@ -117,7 +117,7 @@ def control_agreement(
     )
     extent = np.max(np.abs(np.asarray(system.control_set.candidates(gradient[:1], states[:1], params[:1]))))
     agree = np.all(np.abs(grid_control - network_control) <= tolerance * max(extent, 1e-12), axis=1)
-    direction = system._sign * np.asarray(system._control_direction(states, gradient, params), dtype=np.float64)
+    direction = system.game_sign * np.asarray(system.control_effect(states, gradient, params), dtype=np.float64)
     best = np.asarray(system.control_set.support(direction, states, params), dtype=np.float64)  # c(u_grid)
     worst = -np.asarray(system.control_set.support(-direction, states, params), dtype=np.float64)
     lost = np.clip(best - np.sum(direction * network_control, axis=-1), 0.0, None)

@@ -405,10 +405,37 @@ def main(argv: list[str] | None = None) -> None:
             f"| {100 * certificate.learned_safe_fraction:.2f} % | {100 * certificate.certified_safe_fraction:.2f} % "
             f"| {100 * certificate.fresh_violation_rate:.3f} % |"
         )
-        entries["certification"] = {**asdict(certificate), "adversary": "the model's own d* (rollouts of u*, d*)"}
+        entries["certification"] = {**asdict(certificate), "adversary": model_adversary(vf.system)}
+    stale = ()
+    if args.certify and stale_closed_loop(vf.metadata, entries["certification"]["level"]):
+        stale = ("closed_loop_certification",)
     if args.write:
-        update_metadata(vf.directory, **entries)
+        update_metadata(vf.directory, remove=stale, **entries)
         print(f"stored in {vf.directory}/model.json")
+        if stale:
+            print(
+                "removed the closed-loop certificate: it was made at the previous δ; rerun "
+                f"`python -m filters.verify {vf.scenario} --adversary falsifier --write`"
+            )
+
+
+def model_adversary(system: Any) -> str:
+    """How the model-adversary certificate's rollouts play, in words (stored with it)."""
+    if system.has_disturbance:
+        return "the model's own d* (rollouts of u*, d*)"
+    return "none: the system has no disturbance (rollouts of u*)"
+
+
+def stale_closed_loop(metadata: dict[str, Any], new_level: float) -> bool:
+    """Whether a stored closed-loop certificate was made at the model certificate's level (its
+    default) and that level is about to change: it would then speak about a set no filter uses."""
+    closed = metadata.get("closed_loop_certification")
+    old_level = metadata.get("certification", {}).get("level")
+    if not closed or old_level is None:
+        return False
+    return math.isclose(closed["level"], old_level, abs_tol=1e-9) and not math.isclose(
+        new_level, old_level, abs_tol=1e-9
+    )
 
 
 if __name__ == "__main__":

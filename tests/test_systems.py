@@ -138,6 +138,34 @@ def test_human_arc_holds_95_percent_of_the_mixture():
     assert np.all(np.diff(widths) < 0), "more confidence must narrow the predicted headings"
 
 
+@pytest.mark.parametrize("name", scenario_names())
+def test_params_from_network_inverts_what_the_network_reads(name):
+    """Training samples β evenly over network_params and maps back: the round trip is the identity
+    (numpy and torch), and the human's belief comes back from its arc width however flat w(b) is."""
+    system = get_system(name)
+    rng = np.random.default_rng(1)
+    params = rng.uniform(system.param_low, system.param_high, (2000, system.param_dim))
+    for array in (params, torch.as_tensor(params)):
+        back = system.params_from_network(system.network_params(array))
+        np.testing.assert_allclose(np.asarray(back), params, atol=1e-9)
+    if name == "human_robot":
+        widths = np.linspace(*system.network_param_bounds[2], 7)
+        beliefs = system.params_from_network(np.c_[np.zeros((7, 2)), widths])[:, 2]
+        assert np.all(np.diff(beliefs) < 0) and beliefs[0] == pytest.approx(1) and beliefs[-1] == pytest.approx(0)
+        np.testing.assert_allclose(arc_half_width(beliefs), widths, atol=1e-9)
+
+
+def test_a_system_reading_beta_its_own_way_must_say_how_to_invert_it():
+    air3d = type(get_system("air3d"))
+
+    class Squared(air3d):
+        def network_params(self, params):
+            return params**2
+
+    with pytest.raises(NotImplementedError, match="params_from_network"):
+        Squared().params_from_network(np.zeros((1, 1)))
+
+
 def test_belief_update_drops_when_the_human_turns_away_from_its_goal():
     belief = 0.9
     for _ in range(3):

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -112,6 +113,80 @@ def test_near_target_samples_lie_where_the_target_says():
         Trainer(small_config(param_margin=[0.1, 0.1]), "unused")
     with pytest.raises(RuntimeError, match="raise near_target_level"):
         Trainer(small_config(near_target_fraction=0.5, near_target_level=-0.3), "unused").sample_batch(step=0)
+
+
+def test_encoded_param_samples_cover_the_human_arc_width_evenly():
+    """With encoded_param_fraction = 1 the human's arc half-width w(b) is uniform over its range,
+    where uniform b leaves the steep part (w from 0.8 to 2.0 rad, b in 0.85–0.95) nearly empty."""
+    encoded = Trainer(
+        TrainConfig(
+            "human_robot",
+            hidden_width=16,
+            hidden_layers=1,
+            batch_size=20_000,
+            param_encoding="system",
+            encoded_param_fraction=1.0,
+        ),
+        "unused",
+    )
+    _, _, params = encoded.sample_batch(step=0)
+    widths = encoded.system.network_params(params)[:, 2]
+    low, high = encoded.system.network_param_bounds[2]
+    assert params[:, 2].min() >= 0 and params[:, 2].max() <= 1
+    counts = torch.histc(widths, bins=4, min=low, max=high)
+    assert (counts / len(widths) - 0.25).abs().max() < 0.02
+    steep = ((widths > 0.8) & (widths < 2.0)).float().mean()
+    assert steep == pytest.approx((2.0 - 0.8) / (high - low), abs=0.02)
+    plain = Trainer(TrainConfig("human_robot", hidden_width=16, hidden_layers=1, batch_size=20_000), "unused")
+    _, _, plain_params = plain.sample_batch(step=0)
+    plain_widths = plain.system.network_params(plain_params)[:, 2]
+    assert ((plain_widths > 0.8) & (plain_widths < 2.0)).float().mean() < 0.12
+    with pytest.raises(ValueError, match="state_origins"):
+        Trainer(small_config(relative_inputs=True), "unused")  # Air3D names no state measured from β
+
+
+def test_relative_inputs_fold_into_the_saved_network_exactly(tmp_path):
+    """A network that reads p − p_H is saved as a plain one with the map folded into its first
+    layer: the loaded model gives the trained network's V and ∇V, and every input path agrees."""
+    from filters import load_value_function
+    from filters.training import export_model
+
+    config = TrainConfig(
+        "human_robot",
+        hidden_width=32,
+        hidden_layers=2,
+        steps=5,
+        batch_size=256,
+        param_encoding="system",
+        relative_inputs=True,
+        checkpoint_minutes=60,
+    )
+    trainer = Trainer(config, tmp_path / "run")
+    trainer.train(progress=False)
+    generator = torch.Generator().manual_seed(3)
+    state = torch.rand(400, 2, generator=generator) * 4 - 2
+    params = torch.rand(400, 3, generator=generator) * torch.tensor([4.0, 4.0, 1.0]) - torch.tensor([2.0, 2.0, 0.0])
+    tau = torch.rand(400, generator=generator) * 1.5
+    # the relative feature is x − p_H, centred, at x's scale: features (x − h) / 2 for the human
+    features = trainer.network.encode(state, tau, params)
+    torch.testing.assert_close(features[:, :2], (state - params[:, :2]) / 2)
+    leaf = state.clone().requires_grad_(True)
+    value = trainer.network(leaf, tau, params)
+    (gradient,) = torch.autograd.grad(value.sum(), leaf)
+    fast_value, fast_gradient = trainer.network.value_and_state_gradient(state, tau, params)
+    torch.testing.assert_close(fast_value, value.detach(), atol=1e-6, rtol=0)
+    torch.testing.assert_close(fast_gradient, gradient, atol=1e-5, rtol=0)
+    export_model(trainer, tmp_path / "model", {})
+    loaded = load_value_function(tmp_path / "model")
+    assert not loaded.network.relative_inputs
+    at_horizon = torch.full((400,), 1.2)
+    leaf = state.clone().requires_grad_(True)
+    value = trainer.network(leaf, at_horizon, params)
+    (gradient,) = torch.autograd.grad(value.sum(), leaf)
+    for rows in (1, 400):  # the numpy path (small batches) and torch (large)
+        ours, ours_gradient = loaded.value_and_gradient(state[:rows].numpy(), params[:rows].numpy(), horizon=1.2)
+        np.testing.assert_allclose(ours, value.detach().numpy()[:rows], atol=2e-6)
+        np.testing.assert_allclose(ours_gradient, gradient.numpy()[:rows], atol=2e-5)
 
 
 def test_residual_vanishes_for_the_exact_value_of_a_static_target():
@@ -347,6 +422,8 @@ def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
         ("param_margin", [0.1, "x"]),
         ("near_target_fraction", 1.0),
         ("near_target_level", float("nan")),
+        ("encoded_param_fraction", 1.5),
+        ("relative_inputs", 1),
     ],
 )
 def test_invalid_settings_are_refused_naming_the_field(name, value):

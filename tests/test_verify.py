@@ -121,3 +121,29 @@ def test_a_closed_loop_certificate_at_a_stricter_level_and_a_longer_horizon():
     assert closed["level"] == 0.1 and closed["horizon_s"] == 1.5 and closed["violations"] == 0
     with pytest.raises(ValueError, match="no laxer than the certified level"):
         certify_closed_loop(vf, epsilon=0.25, confidence=0.1, level=vf.certified_level - 0.01)
+
+
+def test_a_new_model_certificate_retires_a_closed_loop_one_made_at_the_old_level(tmp_path):
+    """`verify --certify --write` moves δ; a closed-loop certificate made at the old δ then speaks
+    about a set no filter uses and is dropped, while one made at its own stricter level stays."""
+    import json
+    import shutil
+
+    from filters.model_io import update_metadata
+    from filters.verify import model_adversary, stale_closed_loop
+
+    at_delta = {"certification": {"level": 0.016}, "closed_loop_certification": {"level": 0.016}}
+    assert stale_closed_loop(at_delta, new_level=0.020)
+    assert not stale_closed_loop(at_delta, new_level=0.016)
+    stricter = {"certification": {"level": 0.016}, "closed_loop_certification": {"level": 0.2}}
+    assert not stale_closed_loop(stricter, new_level=0.020)
+    assert not stale_closed_loop({"certification": {"level": 0.016}}, new_level=0.020)
+    model = tmp_path / "model"
+    shutil.copytree(load_value_function("air3d").directory, model)
+    update_metadata(model, remove=("closed_loop_certification",), note="kept")
+    stored = json.loads((model / "model.json").read_text())
+    assert "closed_loop_certification" not in stored and stored["note"] == "kept" and "certification" in stored
+    from safe_envs import get_system
+
+    assert "d*" in model_adversary(get_system("air3d"))
+    assert "no disturbance" in model_adversary(get_system("rocket_landing"))

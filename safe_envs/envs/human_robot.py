@@ -461,7 +461,8 @@ SCENARIO = register_scenario(
         # no residual focus here: it piled samples onto the singular heading at the human's goal and
         # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
         # half of each batch within 1.1 of the human (where its tube lives), β's belief read as the arc
-        # half-width, and the sampled belief and τ ranges widened past their served edges
+        # half-width, and the sampled belief and τ ranges widened past their served edges; the
+        # position read from the human (relative_inputs), and half the beliefs drawn evenly in w(b)
         train_defaults={
             "hidden_width": 128,
             "hidden_layers": 3,
@@ -472,6 +473,8 @@ SCENARIO = register_scenario(
             "param_margin": [0.0, 0.0, 0.1],
             "horizon_margin": 0.1,
             "param_encoding": "system",
+            "relative_inputs": True,
+            "encoded_param_fraction": 0.5,
         },
         demo="filters.demos.human_robot:run_demo",
         demo_figure="figures/human_robot_detour.png",

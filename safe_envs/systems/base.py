@@ -77,6 +77,9 @@ class ControlAffineSystem(ABC):
     param_bounds: tuple[tuple[float, float], ...]
     nominal_params: tuple[float, ...]
     periodic_dims: tuple[int, ...] = ()
+    # (state index, param index) pairs: states a network may read measured from a parameter
+    # (``relative_inputs``), as the human's tube is a disc around the parameter p_H
+    state_origins: tuple[tuple[int, int], ...] = ()
     horizon: float
     problem: Literal["avoid", "reach"]
     control_set: InputSet
@@ -122,6 +125,13 @@ class ControlAffineSystem(ABC):
         """Bounds of :meth:`network_params` over the parameter box (for the input normalisation)."""
         return tuple(tuple(bound) for bound in self.param_bounds)
 
+    def params_from_network(self, network_params: Array) -> Array:
+        """The β whose :meth:`network_params` are these (its inverse); training uses it to sample
+        evenly over what the network reads. The identity here, as :meth:`network_params` is."""
+        if type(self).network_params is not ControlAffineSystem.network_params:
+            raise NotImplementedError(f"{self.name} overrides network_params but not its inverse params_from_network")
+        return network_params
+
     def terminal_value(self, state: Array, params: Array) -> Array:
         """V(x, 0; β): l, or max(l, g) for a reach-avoid problem."""
         target = self.target(state, params)
@@ -162,7 +172,7 @@ class ControlAffineSystem(ABC):
         return self.disturbance_set is not None
 
     @property
-    def _sign(self) -> float:
+    def game_sign(self) -> float:
         """+1 where the control maximises ⟨p, f⟩ (avoid), −1 where it minimises (reach)."""
         return 1.0 if self.problem == "avoid" else -1.0
 
@@ -174,37 +184,39 @@ class ControlAffineSystem(ABC):
             rate = rate + xp.sum(self.disturbance_matrix(state, params) * disturbance[..., None, :], axis=-1)
         return rate
 
-    def _control_direction(self, state: Array, costate: Array, params: Array) -> Array:
-        """Gᵀp, shape (..., m)."""
+    def control_effect(self, state: Array, costate: Array, params: Array) -> Array:
+        """Gᵀp, shape (..., m): ⟨p, ẋ⟩ changes by ⟨Gᵀp, u⟩ with the control u (for filters and metrics
+        that score controls against a costate, e.g. a grid's gradient)."""
         xp = array_namespace(costate)
         return xp.sum(self.control_matrix(state, params) * costate[..., :, None], axis=-2)
 
-    def _disturbance_direction(self, state: Array, costate: Array, params: Array) -> Array:
+    def disturbance_effect(self, state: Array, costate: Array, params: Array) -> Array:
+        """Dᵀp, shape (..., k): ⟨p, ẋ⟩ changes by ⟨Dᵀp, d⟩ with the disturbance d."""
         xp = array_namespace(costate)
         return xp.sum(self.disturbance_matrix(state, params) * costate[..., :, None], axis=-2)
 
     def hamiltonian(self, state: Array, costate: Array, params: Array) -> Array:
         """H(x, p; β) of the problem's game, shape (...,)."""
         xp = array_namespace(costate)
-        s = self._sign
+        s = self.game_sign
         value = xp.sum(costate * self.drift(state, params), axis=-1)
-        value = value + s * self.control_set.support(s * self._control_direction(state, costate, params), state, params)
+        value = value + s * self.control_set.support(s * self.control_effect(state, costate, params), state, params)
         if self.has_disturbance:
-            direction = -s * self._disturbance_direction(state, costate, params)
+            direction = -s * self.disturbance_effect(state, costate, params)
             value = value - s * self.disturbance_set.support(direction, state, params)
         return value
 
     def optimal_control(self, state: Array, costate: Array, params: Array) -> Array:
         """u* attaining the Hamiltonian, shape (..., m)."""
-        s = self._sign
-        return self.control_set.maximizer(s * self._control_direction(state, costate, params), state, params)
+        s = self.game_sign
+        return self.control_set.maximizer(s * self.control_effect(state, costate, params), state, params)
 
     def optimal_disturbance(self, state: Array, costate: Array, params: Array) -> Array:
         """d* attaining the Hamiltonian, shape (..., k)."""
         if not self.has_disturbance:
             raise ValueError(f"{self.name} has no disturbance")
-        s = self._sign
-        return self.disturbance_set.maximizer(-s * self._disturbance_direction(state, costate, params), state, params)
+        s = self.game_sign
+        return self.disturbance_set.maximizer(-s * self.disturbance_effect(state, costate, params), state, params)
 
     def max_rate_magnitudes(self, state: Array, params: Array) -> Array:
         """max over inputs of |ẋ_i|, per dimension (the dissipation a Lax–Friedrichs grid scheme needs)."""

@@ -100,6 +100,7 @@ class HumanFRT(ControlAffineSystem):
     nominal_params = (0.0, 0.0, 1.0)
     horizon = 1.5
     problem = "reach"
+    state_origins = ((0, 0), (1, 1))  # p read from p_H: the tube is a disc round the human that grows
 
     speed: float = HUMAN_SPEED
     goal: tuple[float, float] = HUMAN_GOAL
@@ -127,6 +128,21 @@ class HumanFRT(ControlAffineSystem):
         """(h_x, h_y, w(b)): V depends on the belief only through the arc's half-width w(b)."""
         xp = array_namespace(params)
         return xp.concat([params[..., :2], self._half_width(params, params)[..., None]], axis=-1)
+
+    def params_from_network(self, network_params: Array) -> Array:
+        """(h_x, h_y, b) from (h_x, h_y, w): the belief whose arc half-width is w (w(b) falls strictly)."""
+        xp = array_namespace(network_params)
+        beliefs, widths = self.arc_table
+        # w falls with b: search the reversed table, which rises
+        rising = xp.asarray(widths[::-1].copy(), dtype=network_params.dtype)
+        rising_beliefs = xp.asarray(beliefs[::-1].copy(), dtype=network_params.dtype)
+        width = xp.clip(network_params[..., 2], rising[0], rising[-1])
+        right = xp.clip(xp.searchsorted(rising, xp.reshape(width, (-1,))), 1, len(beliefs) - 1)
+        left = right - 1
+        take = lambda values, index: xp.reshape(xp.take(values, index, axis=0), width.shape)  # noqa: E731
+        fraction = (width - take(rising, left)) / (take(rising, right) - take(rising, left))
+        belief = take(rising_beliefs, left) + fraction * (take(rising_beliefs, right) - take(rising_beliefs, left))
+        return xp.concat([network_params[..., :2], belief[..., None]], axis=-1)
 
     @property
     def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
