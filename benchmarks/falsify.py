@@ -13,7 +13,8 @@ certified level), and :func:`filters.falsify.falsify` searches (CEM by default) 
 turn-rate sequences, piecewise constant over ``--segments`` pieces, that drive the loop
 "random policy → default safety filter → dynamics" into collision within one horizon. The
 model's own d* feedback is one of the candidates. Reported: violations among the starts with
-the 95 % Wilson interval, next to the certificate's ε (a bound on the share of the certified set
+the 95 % Wilson interval and the one-sided 95 % bound (the smallest rate that so few
+violations rule out: what to hold against ε), next to the certificate's ε (a bound on the share of the certified set
 from which the *model's own* optimal play fails: a different claim, shown for scale), the worst
 min l found, the share of starts where the search found a worse outcome than d*, and wall-clock.
 
@@ -31,7 +32,7 @@ import torch
 from filters import load_value_function
 from filters.convention import default_threshold
 from filters.falsify import falsify
-from filters.verify import _sample_accepted
+from filters.verify import _sample_accepted, binomial_tail_epsilon
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -74,9 +75,10 @@ def main(argv: list[str] | None = None) -> None:
         f"round(s) per start, {args.segments} segments, horizon {args.horizon:g} s, dt {args.dt:g} s, "
         "random policy, default (look-ahead) filter"
     )
-    columns = ["scenario", "starts", "violations", "rate (95 % CI)", "certificate ε", "worst outcome", "search beat d*"]
-    print("| " + " | ".join([*columns, "wall-clock"]) + " |")
-    print("|---|---|---|---|---|---|---|---|")
+    columns = ["scenario", "starts", "violations", "rate (95 % CI)", "one-sided 95 % bound", "certificate ε"]
+    columns += ["worst outcome", "search beat d*", "wall-clock"]
+    print("| " + " | ".join(columns) + " |")
+    print("|" + "---|" * len(columns))
     for scenario in args.scenarios:
         begin = time.perf_counter()
         vf = load_value_function(scenario if args.model is None else args.model, expected_scenario=scenario)
@@ -105,6 +107,8 @@ def main(argv: list[str] | None = None) -> None:
             seed=args.seed,
         )
         low, high = result.ci
+        # the rate that this many violations rules out with 95 % confidence: comparable to ε
+        bound = binomial_tail_epsilon(result.count, result.violations, 0.05)
         epsilon = vf.metadata["certification"]["epsilon"]
         if result.model_adversary_outcome is None:
             beaten = "– (no d*)"
@@ -113,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
         worst = result.outcome.min() if vf.problem == "avoid" else result.outcome.max()
         print(
             f"| {scenario} | {result.count} | {result.violations} | {100 * result.rate:.2f} % "
-            f"({100 * low:.2f}–{100 * high:.2f} %) | {epsilon:.1e} | {worst:.4f} "
+            f"({100 * low:.2f}–{100 * high:.2f} %) | {100 * bound:.3f} % | {epsilon:.1e} | {worst:.4f} "
             f"| {beaten} | {time.perf_counter() - begin:.0f} s |",
             flush=True,
         )

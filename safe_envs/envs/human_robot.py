@@ -460,15 +460,15 @@ SCENARIO = register_scenario(
         success_key="goal_reached",
         # no residual focus here: it piled samples onto the singular heading at the human's goal and
         # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
-        # half of each batch within 1.1 of the human (where its tube lives), β's belief read as the arc
+        # 70 % of each batch within 1.1 of the human (where its tube lives), β's belief read as the arc
         # half-width, and the sampled belief and τ ranges widened past their served edges; the
         # position read from the human (relative_inputs), and half the beliefs drawn evenly in w(b)
         train_defaults={
             "hidden_width": 128,
             "hidden_layers": 3,
-            "steps": 30_000,
+            "steps": 40_000,
             "batch_size": 8192,
-            "near_target_fraction": 0.5,
+            "near_target_fraction": 0.7,
             "near_target_level": 1.1,
             "param_margin": [0.0, 0.0, 0.1],
             "horizon_margin": 0.1,
