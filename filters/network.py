@@ -118,12 +118,11 @@ class ValueNetwork(nn.Module):
             # layer resolves it as finely as x (features up to ±2 at the far corners; the tube is near 0)
             low = system.state_low[state_index] - param_bounds[param_index, 1]
             high = system.state_high[state_index] - param_bounds[param_index, 0]
-            relative_scale = float(scale[i])
-            relative_shift = -relative_scale * (low + high) / 2
-            # x = (f_i − shift_i) / scale_i and β = (f_j − shift_j) / scale_j, so x − β is affine in (f_i, f_j)
-            mixing[i, i] = relative_scale / scale[i]
-            mixing[i, j] = -relative_scale / scale[j]
-            offset[i] = relative_scale * (shift[j] / scale[j] - shift[i] / scale[i]) + relative_shift
+            middle = (low + high) / 2
+            # with f_i = s_i x + c_i and f_j = s_j β + c_j, the new feature s_i (x − β − middle) is
+            # f_i − (s_i / s_j) f_j + (s_i c_j / s_j − c_i − s_i middle)
+            mixing[i, j] = -scale[i] / scale[j]
+            offset[i] = scale[i] * shift[j] / scale[j] - shift[i] - scale[i] * middle
         return mixing.float(), offset.float()
 
     def folded(self) -> ValueNetwork:

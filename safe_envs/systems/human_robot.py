@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from array_api_compat import device as array_device
 
 from safe_envs.systems.base import Array, ControlAffineSystem
 from safe_envs.systems.sets import HeadingArc
@@ -62,7 +63,7 @@ def arc_half_width(belief: Array, table: tuple[np.ndarray, np.ndarray] | None = 
     """w(b): half-width (rad) of the human's predicted heading interval, piecewise linear in b."""
     beliefs, widths = arc_half_width_table() if table is None else table
     xp = array_namespace(belief)
-    values = xp.asarray(widths, dtype=belief.dtype)
+    values = xp.asarray(widths, dtype=belief.dtype, device=array_device(belief))
     position = xp.clip(belief, 0.0, 1.0) * (len(beliefs) - 1)
     index = xp.astype(xp.clip(xp.floor(position), 0, len(beliefs) - 2), xp.int32)
     fraction = position - xp.astype(index, belief.dtype)
@@ -134,8 +135,9 @@ class HumanFRT(ControlAffineSystem):
         xp = array_namespace(network_params)
         beliefs, widths = self.arc_table
         # w falls with b: search the reversed table, which rises
-        rising = xp.asarray(widths[::-1].copy(), dtype=network_params.dtype)
-        rising_beliefs = xp.asarray(beliefs[::-1].copy(), dtype=network_params.dtype)
+        on = {"dtype": network_params.dtype, "device": array_device(network_params)}
+        rising = xp.asarray(widths[::-1].copy(), **on)
+        rising_beliefs = xp.asarray(beliefs[::-1].copy(), **on)
         width = xp.clip(network_params[..., 2], rising[0], rising[-1])
         right = xp.clip(xp.searchsorted(rising, xp.reshape(width, (-1,))), 1, len(beliefs) - 1)
         left = right - 1
