@@ -14,9 +14,10 @@ turn-rate sequences, piecewise constant over ``--segments`` pieces, that drive t
 "random policy → default safety filter → dynamics" into collision within one horizon. The
 model's own d* feedback is one of the candidates. Reported: violations among the starts with
 the 95 % Wilson interval and the one-sided 95 % bound (the smallest rate that so few
-violations rule out: what to hold against ε), next to the certificate's ε (a bound on the share of the certified set
-from which the *model's own* optimal play fails: a different claim, shown for scale), the worst
-min l found, the share of starts where the search found a worse outcome than d*, and wall-clock.
+violations rule out: what to hold against ε), next to the certificate's ε (a bound on the
+share of the certified set from which the *model's own* optimal play fails: a different claim,
+shown for scale), the worst min l found, the share of starts where the search found a worse
+outcome than d*, and wall-clock.
 
 The defaults take about two minutes per scenario on a busy core; scale up with the flags.
 """

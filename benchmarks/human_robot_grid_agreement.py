@@ -68,10 +68,10 @@ def sampled_reachable_points(system, params, tau: float, rng: np.random.Generato
     return points[inside]
 
 
-def _against_finer(vf, params, coarse, points: int) -> list[dict[str, float]]:
-    """The coarse truth and the model, each against a grid with half the spacing, per τ."""
+def _against_finer(vf, params, coarse, coarse_index, points: int) -> list[dict[str, float]]:
+    """The coarse truth (cropped by ``coarse_index``) and the model, each against a grid with half
+    the spacing, per τ."""
     fine = solve_brt_on_grid(vf.system, params, (points, points), [-2.5, -2.5], [2.5, 2.5], times=coarse.times)
-    coarse_index = crop_mask(coarse, vf.system.state_low, vf.system.state_high)
     fine_index = crop_mask(fine, vf.system.state_low, vf.system.state_high)
     fine_states = fine.states()[fine_index].reshape(-1, 2)
     rows = []
@@ -131,7 +131,7 @@ def main() -> None:
                 )
             rows.append({"human_x": params[0], "human_y": params[1], "belief": params[2], "tau": tau, **metrics})
         if args.finer is not None:
-            finer_rows.extend(_against_finer(vf, params, solution, args.finer))
+            finer_rows.extend(_against_finer(vf, params, solution, index, args.finer))
     columns = [
         "human_x",
         "human_y",

@@ -318,7 +318,7 @@ class SafetyFilter:
         if system.has_disturbance:
             disturbance = system.optimal_disturbance(states, gradient, params)
             drift = drift + np.einsum("nik,nk->ni", system.disturbance_matrix(states, params), disturbance)
-        direction = self.sign * np.einsum("nim,ni->nm", system.control_matrix(states, params), gradient)
+        direction = self.sign * np.asarray(system.control_effect(states, gradient, params))
         offset = self.sign * np.sum(gradient * drift, axis=1)
         required = -self.cbf_rate * (margin - self.threshold) - offset
         controls = policy.astype(np.float64).reshape(len(states), system.control_dim)
