@@ -140,6 +140,18 @@ class ValueNetwork(nn.Module):
                 first.weight.copy_(weight @ self.input_mixing.double())
         return plain
 
+    def load_folded(self, plain: ValueNetwork) -> None:
+        """Take the weights of a saved (folded, plain-encoding) network of the same shape, undoing the
+        fold where this network reads relative inputs, so that it computes the same V (to start a
+        run from a saved model)."""
+        self.load_state_dict(plain.state_dict())
+        if self.relative_inputs:
+            first = self.layers[0].linear
+            with torch.no_grad():
+                weight = plain.layers[0].linear.weight.double() @ torch.linalg.inv(self.input_mixing.double())
+                first.weight.copy_(weight)
+                first.bias.copy_(plain.layers[0].linear.bias.double() - weight @ self.input_offset.double())
+
     def network_params(self, params: torch.Tensor) -> torch.Tensor:
         """β as the first layer reads it: as given, or the system's features of it."""
         return self.system.network_params(params) if self.param_encoding == "system" else params

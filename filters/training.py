@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from filters.cli import add_plugin_argument, load_plugins
-from filters.model_io import METADATA_FILE, network_description, save_model
+from filters.model_io import METADATA_FILE, check_system, load_network, network_description, read_metadata, save_model
 from filters.network import PARAM_ENCODINGS, ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system, scenario_names
 from safe_envs.systems import ControlAffineSystem
@@ -57,6 +57,9 @@ class TrainConfig:
     batch_size: int = 8192
     learning_rate: float = 2e-4
     final_learning_rate: float = 1e-5
+    # grow the learning rate linearly from 0 over this many steps: Adam's first updates, before its
+    # moments settle, are as large as the learning rate in every weight, which a warm start undoes
+    warmup_steps: int = 0
     focus_fraction: float = 0.0
     focus_noise: float = 0.03
     # sample β from its range widened by this fraction of its width on each side, and τ up to
@@ -73,6 +76,9 @@ class TrainConfig:
     # mapped back by system.params_from_network: the human's arc width w(b) changes from 2.0 to
     # 0.8 rad between b = 0.85 and 0.95, which uniform b covers with 8 % of its samples
     encoded_param_fraction: float = 0.0
+    # a model folder whose weights start the run (fine-tuning a finished model with a new
+    # schedule); it must be of this scenario, system description and network shape
+    init_from: str = ""
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
@@ -109,7 +115,7 @@ class TrainConfig:
             fail("scenario", "a scenario name")
         for name in ("hidden_width", "hidden_layers", "steps", "batch_size", "log_every"):
             integer(name, 1)
-        for name in ("threads", "checkpoint_every_steps"):
+        for name in ("threads", "checkpoint_every_steps", "warmup_steps"):
             integer(name, 0)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             fail("seed", "an integer")
@@ -145,6 +151,8 @@ class TrainConfig:
             fail("device", "a torch device name such as 'cpu' or 'cuda'")
         if not isinstance(self.extra, dict):
             fail("extra", "a dict")
+        if not isinstance(self.init_from, str):
+            fail("init_from", "a model folder (a string; empty for random weights)")
         if not isinstance(self.system_constants, dict):
             fail("system_constants", "a dict of the system's constants")
 
@@ -310,16 +318,19 @@ class Trainer:
         self.step = 0
         self.elapsed = 0.0
         self._focus: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        self.parent: dict[str, Any] | None = None  # what init_from's model records of its training
 
     @property
     def checkpoint_path(self) -> Path:
         return self.run_dir / "checkpoint.pt"
 
     def learning_rate(self, step: int) -> float:
-        """Cosine decay from the initial to the final learning rate."""
+        """Cosine decay from the initial to the final learning rate, after ``warmup_steps`` of linear growth."""
         progress = min(1.0, step / max(1, self.config.steps))
         low, high = self.config.final_learning_rate, self.config.learning_rate
-        return low + 0.5 * (high - low) * (1 + math.cos(math.pi * progress))
+        rate = low + 0.5 * (high - low) * (1 + math.cos(math.pi * progress))
+        warmup = self.config.warmup_steps
+        return rate * min(1.0, (step + 1) / warmup) if warmup else rate
 
     def tau_max(self, step: int) -> float:
         """Upper end of the sampled time-to-go: grows linearly to (1 + horizon_margin)·T, then stays."""
@@ -420,6 +431,42 @@ class Trainer:
         self.step += 1
         return float(loss.detach())
 
+    def initialise_from_model(self, directory: str | Path) -> dict[str, Any]:
+        """Start from a saved model's weights (safetensors, hash-checked); returns what it records of
+        its own training, kept as ``self.parent`` for the exported JSON.
+
+        Refuses a model of another scenario, system description (constants included) or network
+        shape, naming what differs.
+        """
+        directory = Path(directory)
+        metadata = read_metadata(directory)
+        if metadata.get("scenario") != self.system.name:
+            raise ValueError(
+                f"init_from {directory}: the model is of {metadata.get('scenario')!r}, the run of {self.system.name!r}"
+            )
+        check_system(metadata, self.system, directory)
+        mine = network_description(self.network)
+        theirs = metadata.get("network", {})
+        differing = sorted(
+            k for k in mine if k != "formula" and theirs.get(k, "raw" if k == "param_encoding" else None) != mine[k]
+        )
+        if differing:
+            raise ValueError(
+                f"init_from {directory}: the network differs from the run's in "
+                + ", ".join(f"{k} ({theirs.get(k)!r} there, {mine[k]!r} here)" for k in differing)
+            )
+        loaded = load_network(directory, metadata, self.system)
+        self.network.load_folded(loaded.to(self.device))
+        training = metadata.get("training", {})
+        self.parent = {
+            "path": str(directory),
+            "weights_sha256": metadata.get("weights_sha256"),
+            "steps": training.get("steps"),
+            "wall_clock_s": training.get("wall_clock_s"),
+            "parent": metadata.get("initialised_from"),
+        }
+        return self.parent
+
     # ----- checkpoints ------------------------------------------------------------------
     def save_checkpoint(self) -> None:
         atomic_torch_save(
@@ -434,6 +481,7 @@ class Trainer:
                 "torch_rng": torch.get_rng_state(),
                 # the last batch's worst points, which the next batch resamples (None before step 1)
                 "focus": None if self._focus is None else tuple(t.cpu() for t in self._focus),
+                "parent": json.dumps(self.parent),
             },
             self.checkpoint_path,
         )
@@ -489,6 +537,8 @@ class Trainer:
         self._focus = None if focus is None else tuple(t.to(self.device) for t in focus)
         self.step = int(payload["step"])
         self.elapsed = float(payload["elapsed"])
+        parent = payload.get("parent")
+        self.parent = json.loads(parent) if isinstance(parent, str) else None
 
     # ----- the loop ---------------------------------------------------------------------
     def train(self, progress: bool = True) -> dict[str, float]:
@@ -496,6 +546,8 @@ class Trainer:
         ``checkpoint_every_steps``, if set) and at the end; returns throughput figures."""
         from tqdm import tqdm
 
+        if self.step == 0 and self.config.init_from and self.parent is None:
+            self.initialise_from_model(self.config.init_from)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.run_dir / "losses.csv"
         new_log = not log_path.exists() or self.step == 0
@@ -588,6 +640,7 @@ def export_model(trainer: Trainer, out_dir: str | Path, summary: dict[str, Any])
         "network": network_description(network),
         "training_config": dataclasses.asdict(trainer.config),
         "training": {**summary, "torch": torch.__version__, "threads": torch.get_num_threads()},
+        **({"initialised_from": trainer.parent} if trainer.parent else {}),
         "code_version": code_version(),
         "validation": {"residual": _residual_summary(trainer)},
     }
@@ -595,7 +648,17 @@ def export_model(trainer: Trainer, out_dir: str | Path, summary: dict[str, Any])
 
 
 # Command-line options that set TrainConfig fields of the same name (dashes for underscores).
-CLI_FIELDS = ("steps", "batch_size", "hidden_width", "hidden_layers", "learning_rate", "seed", "device", "threads")
+CLI_FIELDS = (
+    "steps",
+    "batch_size",
+    "hidden_width",
+    "hidden_layers",
+    "learning_rate",
+    "seed",
+    "device",
+    "threads",
+    "init_from",
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -624,6 +687,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, help="torch CPU threads (0: torch's default)")
+    parser.add_argument(
+        "--init-from",
+        metavar="MODEL_DIR",
+        help="start from this model's weights (same scenario, constants and network shape), e.g. to fine-tune it",
+    )
     parser.add_argument(
         "--constant",
         action="append",
@@ -721,6 +789,11 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as error:
             parser.error(f"--resume: {error}")
         print(f"resumed {run_dir} at step {trainer.step}/{config.steps}")
+    elif config.init_from:
+        try:
+            trainer.initialise_from_model(config.init_from)
+        except (FileNotFoundError, ValueError) as error:
+            parser.error(f"--init-from: {error}")
     summary = trainer.train(progress=not args.no_progress)
     out = export_model(trainer, out_dir, summary)
     print(

@@ -83,6 +83,60 @@ def test_curriculum_and_learning_rate_schedule():
     assert trainer.learning_rate(100) == pytest.approx(trainer.config.final_learning_rate)
 
 
+def test_warmup_grows_the_learning_rate_linearly_then_decays_it():
+    trainer = Trainer(small_config(steps=100, warmup_steps=10), "unused")
+    cosine = Trainer(small_config(steps=100), "unused")
+    assert trainer.learning_rate(0) == pytest.approx(0.1 * cosine.learning_rate(0))
+    assert trainer.learning_rate(4) == pytest.approx(0.5 * cosine.learning_rate(4))
+    assert trainer.learning_rate(50) == pytest.approx(cosine.learning_rate(50))
+
+
+def test_a_run_started_from_a_saved_model_computes_its_value_and_records_it(tmp_path):
+    """init_from loads the shipped human model (relative inputs: the fold is undone) so that the
+    fresh network gives the saved V; the exported model names its parent, also after a resume."""
+    from filters import load_value_function
+    from filters.training import export_model
+
+    shipped = REPO / "trained_models" / "human_robot"
+    saved = json.loads((shipped / "model.json").read_text())
+    config = default_config("human_robot", steps=4, batch_size=64, checkpoint_minutes=60, init_from=str(shipped))
+    trainer = Trainer(config, tmp_path / "run")
+    assert trainer.network.relative_inputs
+    trainer.initialise_from_model(shipped)
+    generator = torch.Generator().manual_seed(5)
+    state = torch.rand(300, 2, generator=generator) * 4 - 2
+    params = torch.rand(300, 3, generator=generator) * torch.tensor([4.0, 4.0, 1.0]) - torch.tensor([2.0, 2.0, 0.0])
+    tau = torch.rand(300, generator=generator) * 1.5
+    reference = load_value_function(shipped).network
+    with torch.no_grad():
+        torch.testing.assert_close(
+            trainer.network(state, tau, params), reference(state, tau, params), atol=2e-5, rtol=0
+        )
+    trainer.train_step()
+    trainer.save_checkpoint()
+    resumed = Trainer(config, tmp_path / "run")
+    resumed.load_checkpoint()
+    resumed.train(progress=False)  # does not load the parent again over the trained weights
+    export_model(resumed, tmp_path / "model", {})
+    parent = json.loads((tmp_path / "model" / "model.json").read_text())["initialised_from"]
+    assert parent["weights_sha256"] == saved["weights_sha256"]
+    assert parent["steps"] == saved["training"]["steps"]
+
+
+def test_a_start_from_a_model_of_another_shape_or_scenario_is_refused(tmp_path, monkeypatch, capsys):
+    shipped = REPO / "trained_models" / "air3d"
+    with pytest.raises(ValueError, match="hidden_width"):
+        Trainer(small_config(init_from=str(shipped)), tmp_path / "a").initialise_from_model(shipped)
+    human = TrainConfig("human_robot", steps=2, batch_size=64, checkpoint_minutes=60)
+    with pytest.raises(ValueError, match="of 'air3d', the run of 'human_robot'"):
+        Trainer(human, tmp_path / "b").initialise_from_model(shipped)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit):
+        main([*SMALL_CLI, "--init-from", str(tmp_path / "nothing"), "--no-progress"])
+    error = capsys.readouterr().err
+    assert "--init-from" in error and "is missing" in error
+
+
 def test_margins_widen_the_sampled_beta_and_tau_ranges_only():
     """param_margin / horizon_margin move the edges of what training sees beyond the served ranges
     (β ∈ [−1.5, 1.5] widened by 0.1 · 3 on each side, τ up to 1.1 T), without changing the states."""
@@ -424,6 +478,8 @@ def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
         ("near_target_level", float("nan")),
         ("encoded_param_fraction", 1.5),
         ("relative_inputs", 1),
+        ("warmup_steps", -1),
+        ("init_from", 3),
     ],
 )
 def test_invalid_settings_are_refused_naming_the_field(name, value):
