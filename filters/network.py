@@ -204,6 +204,9 @@ class ValueNetwork(nn.Module):
             weights_t = [weight.t().contiguous() for weight in weights]
             biases = [layer.linear.bias * layer.omega0 for layer in self.layers]
             output_weight, output_bias = self.output.weight[0], self.output.bias
+            # the backward pass starts from cos(z_last) · w_out: folded into the last layer's
+            # weights, (cos z ⊙ w) W = cos z · (diag(w) W), so no chunk pays that product
+            last_backward = output_weight[:, None] * weights[-1]
             features = self.encode(state, tau, params)
             for begin in range(0, count, chunk):
                 end = min(begin + chunk, count)
@@ -214,12 +217,12 @@ class ValueNetwork(nn.Module):
                     torch.cos(z, out=cosines[k][:rows])
                     h = z.sin_()
                 torch.addmv(output_bias, h, output_weight, out=corrections[begin:end])
-                g, spare = backward[0][:rows], backward[1][:rows]
-                torch.mul(cosines[-1][:rows], output_weight, out=g)
-                for k in range(len(self.layers) - 1, 0, -1):
-                    torch.mm(g, weights[k], out=spare).mul_(cosines[k - 1][:rows])
-                    g, spare = spare, g
-                torch.mm(g, weights[0], out=feature_gradients[begin:end])
+                g, last = cosines[-1][:rows], len(self.layers) - 1
+                for k in range(last, 0, -1):
+                    out = backward[k % 2][:rows]  # never the buffer g is read from
+                    torch.mm(g, last_backward if k == last else weights[k], out=out).mul_(cosines[k - 1][:rows])
+                    g = out
+                torch.mm(g, last_backward if last == 0 else weights[0], out=feature_gradients[begin:end])
             if self.relative_inputs:  # features = M f + m0
                 feature_gradients = feature_gradients @ self.input_mixing
             # the encoding's chain rule: f = shift + scale · [x_linear, sin x_p, cos x_p, τ, β]

@@ -356,3 +356,22 @@ def test_a_network_reading_the_systems_features_of_beta_round_trips(tmp_path):
     expected, _ = torch_value_and_gradient(network, big, np.full(600, system.horizon), big_params, torch.float64)
     np.testing.assert_allclose(loaded.value(big, big_params), expected, atol=1e-5)
     assert ValueNetwork(system, hidden_width=8, hidden_layers=1).param_encoding == "raw"
+
+
+@pytest.mark.parametrize("layers", [1, 2, 4])
+def test_hand_written_gradient_pass_holds_for_any_depth(layers):
+    """The output weight is folded into the last layer's backward product: exact for every depth."""
+    from filters.network import ValueNetwork
+    from safe_envs.scenarios import get_system
+
+    network = ValueNetwork(get_system("air3d"), 32, layers).double()
+    generator = torch.Generator().manual_seed(layers)
+    states = torch.rand(300, 3, generator=generator, dtype=torch.float64) * 2 - 1
+    tau = torch.rand(300, generator=generator, dtype=torch.float64)
+    params = torch.rand(300, 1, generator=generator, dtype=torch.float64) * 3 - 1.5
+    leaf = states.clone().requires_grad_(True)
+    expected = network(leaf, tau, params)
+    (expected_gradient,) = torch.autograd.grad(expected.sum(), leaf)
+    value, gradient = network.value_and_state_gradient(states, tau, params, chunk=97)
+    torch.testing.assert_close(value, expected.detach(), rtol=0, atol=1e-12)
+    torch.testing.assert_close(gradient, expected_gradient, rtol=0, atol=1e-12)
