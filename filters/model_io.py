@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from filters.network import ValueNetwork
+from filters.network import DEFAULT_PARAM_ENCODING, PARAM_ENCODINGS, ValueNetwork
 from safe_envs.systems import ControlAffineSystem
 
 WEIGHTS_FILE = "model.safetensors"
@@ -175,11 +175,14 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
     return network
 
 
-def _param_encoding(entry: dict[str, Any], meta_path: Path) -> str:
-    """The network's β encoding; models from before it existed read β as given ("raw")."""
-    from filters.network import PARAM_ENCODINGS
+def stored_description(entry: dict[str, Any]) -> dict[str, Any]:
+    """A stored network description with the defaults of fields older models lack filled in."""
+    return {"param_encoding": DEFAULT_PARAM_ENCODING, **entry}
 
-    encoding = entry.get("param_encoding", "raw")
+
+def _param_encoding(entry: dict[str, Any], meta_path: Path) -> str:
+    """The network's β encoding (see :func:`stored_description` for models from before it existed)."""
+    encoding = stored_description(entry)["param_encoding"]
     if encoding not in PARAM_ENCODINGS:
         raise ValueError(
             f"model metadata {meta_path}: network param_encoding must be one of {PARAM_ENCODINGS}, got {encoding!r}"
@@ -197,6 +200,7 @@ __all__ = [
     "read_metadata",
     "save_model",
     "sha256_of",
+    "stored_description",
     "update_metadata",
     "write_json_atomic",
 ]

@@ -12,6 +12,8 @@ from safe_envs.systems import ControlAffineSystem
 
 #: how the network reads β: "raw" (as given) or "system" (``system.network_params(β)``)
 PARAM_ENCODINGS = ("raw", "system")
+# what a stored network description without the field means: models from before it read β as given
+DEFAULT_PARAM_ENCODING = "raw"
 
 
 class SineLayer(nn.Module):
@@ -192,9 +194,11 @@ class ValueNetwork(nn.Module):
         size = min(chunk, count)
         new = lambda *shape: torch.empty(*shape, dtype=state.dtype, device=state.device)  # noqa: E731
         corrections, feature_gradients = new(count), new(count, self.input_dim)
-        pre_activations = [new(size, width) for _ in self.layers]
+        # the working set stays small (cache-resident for the chunk): each layer's sines overwrite
+        # its pre-activations in one of two alternating buffers, which the backward pass reuses
+        # once the output has read the last layer; only the cosines are kept per layer
+        scratch = [new(size, width), new(size, width)]
         cosines = [new(size, width) for _ in self.layers]
-        backward = [new(size, width), new(size, width)]
         with torch.inference_mode(False), torch.enable_grad():  # callable under inference_mode too
             leaf = state.clone().requires_grad_(True)
             target = self.system.terminal_value(leaf, params)
@@ -207,20 +211,30 @@ class ValueNetwork(nn.Module):
             # the backward pass starts from cos(z_last) · w_out: folded into the last layer's
             # weights, (cos z ⊙ w) W = cos z · (diag(w) W), so no chunk pays that product
             last_backward = output_weight[:, None] * weights[-1]
+            # the first layer's bias rides in the matmul on a column of ones (its K is only the
+            # input width, where addmm's separate bias pass costs as much as the product)
             features = self.encode(state, tau, params)
+            features = torch.cat([features, torch.ones_like(features[:, :1])], dim=1)
+            first = torch.cat([weights_t[0], biases[0][None, :]], dim=0)
+
+            def buffers(rows: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+                return [b[:rows] for b in scratch], [c[:rows] for c in cosines]
+
+            full, last = buffers(size), len(self.layers) - 1
             for begin in range(0, count, chunk):
                 end = min(begin + chunk, count)
-                rows = end - begin
-                h = features[begin:end]
+                work, cos = full if end - begin == size else buffers(end - begin)
+                h = torch.mm(features[begin:end], first, out=work[0])
                 for k in range(len(self.layers)):
-                    z = torch.addmm(biases[k], h, weights_t[k], out=pre_activations[k][:rows])
-                    torch.cos(z, out=cosines[k][:rows])
-                    h = z.sin_()
+                    if k:
+                        h = torch.addmm(biases[k], h, weights_t[k], out=work[k % 2])
+                    torch.cos(h, out=cos[k])
+                    h.sin_()
                 torch.addmv(output_bias, h, output_weight, out=corrections[begin:end])
-                g, last = cosines[-1][:rows], len(self.layers) - 1
+                g = cos[last]
                 for k in range(last, 0, -1):
-                    out = backward[k % 2][:rows]  # never the buffer g is read from
-                    torch.mm(g, last_backward if k == last else weights[k], out=out).mul_(cosines[k - 1][:rows])
+                    out = work[k % 2]  # never the buffer g is read from (g: a cosine, then the other one)
+                    torch.mm(g, last_backward if k == last else weights[k], out=out).mul_(cos[k - 1])
                     g = out
                 torch.mm(g, last_backward if last == 0 else weights[0], out=feature_gradients[begin:end])
             if self.relative_inputs:  # features = M f + m0

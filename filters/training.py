@@ -33,7 +33,15 @@ import numpy as np
 import torch
 
 from filters.cli import add_plugin_argument, load_plugins
-from filters.model_io import METADATA_FILE, check_system, load_network, network_description, read_metadata, save_model
+from filters.model_io import (
+    METADATA_FILE,
+    check_system,
+    load_network,
+    network_description,
+    read_metadata,
+    save_model,
+    stored_description,
+)
 from filters.network import PARAM_ENCODINGS, ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system, scenario_names
 from safe_envs.systems import ControlAffineSystem
@@ -446,10 +454,8 @@ class Trainer:
             )
         check_system(metadata, self.system, directory)
         mine = network_description(self.network)
-        theirs = metadata.get("network", {})
-        differing = sorted(
-            k for k in mine if k != "formula" and theirs.get(k, "raw" if k == "param_encoding" else None) != mine[k]
-        )
+        theirs = stored_description(metadata.get("network", {}))
+        differing = sorted(k for k in mine if k != "formula" and theirs.get(k) != mine[k])
         if differing:
             raise ValueError(
                 f"init_from {directory}: the network differs from the run's in "
