@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 
 import gymnasium as gym
@@ -96,31 +97,44 @@ def network_flops_per_state(vf: ValueFunction) -> float:
     return 2.0 * forward
 
 
-def dense_matmul_flops(rows: int = 2048, inner: int = 2048, columns: int = 2048, repeats: int = 5) -> float:
-    """float32 matmul FLOP/s of torch on this machine now (the best of a few runs)."""
-    a, b = torch.randn(rows, inner), torch.randn(inner, columns)
-    torch.mm(a, b)
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        torch.mm(a, b)
-        best = min(best, time.perf_counter() - start)
-    return 2.0 * rows * inner * columns / best
+def best_seconds(timers: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
+    """The fastest of ``rounds`` runs of each timer, the timers interleaved round by round, so that
+    a change of load (or of a virtual machine's stolen time) during the run touches all alike."""
+    for run in timers.values():
+        run()
+    best = dict.fromkeys(timers, np.inf)
+    for _ in range(rounds):
+        for key, run in timers.items():
+            start = time.perf_counter()
+            run()
+            best[key] = min(best[key], time.perf_counter() - start)
+    return best
 
 
-def batched_rate(vf: ValueFunction, count: int = 65_536) -> float:
-    """States/s of value and gradient on ``count`` random states (the best of 3)."""
+def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int = 7) -> dict[str, float]:
+    """States/s of value and gradient on ``count`` random states, and the FLOP/s of float32 torch
+    matmuls in the same rounds: dense 2048³ (the machine's limit) and one chunk's hidden layer."""
     rng = np.random.default_rng(0)
     system = vf.system
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
     params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
-    vf.value_and_gradient(states[:4096], params[:4096])
-    best = np.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        vf.value_and_gradient(states, params)
-        best = min(best, time.perf_counter() - start)
-    return count / best
+    width = vf.network.hidden_width
+    dense_a, dense_b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    chunk_a, chunk_b = torch.randn(GRADIENT_CHUNK, width), torch.randn(width, width)
+    chunk_repeats = 20
+    best = best_seconds(
+        {
+            "batched": lambda: vf.value_and_gradient(states, params),
+            "dense": lambda: torch.mm(dense_a, dense_b),
+            "chunk": lambda: [torch.mm(chunk_a, chunk_b) for _ in range(chunk_repeats)],
+        },
+        rounds,
+    )
+    return {
+        "states_per_s": count / best["batched"],
+        "dense_flops": 2.0 * 2048**3 / best["dense"],
+        "same_shape_flops": 2.0 * GRADIENT_CHUNK * width * width * chunk_repeats / best["chunk"],
+    }
 
 
 def ppo_steps_per_second(filter_mode: str, timesteps: int) -> float:
@@ -136,13 +150,14 @@ def ppo_steps_per_second(filter_mode: str, timesteps: int) -> float:
 
 def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     figures = step_times_ms(vf, steps)
-    rate = batched_rate(vf)
-    dense = dense_matmul_flops()
-    width = vf.network.hidden_width
-    # the matmul the network runs: one chunk of the batched pass times a hidden layer
-    same_shape = dense_matmul_flops(GRADIENT_CHUNK, width, width, repeats=50)
-    figures.update(states_per_s=rate, dense_gflops=dense / 1e9, network_gflops=rate * network_flops_per_state(vf) / 1e9)
-    figures["same_shape_gflops"] = same_shape / 1e9
+    rates = batched_and_dense_rates(vf)
+    rate = rates["states_per_s"]
+    figures.update(
+        states_per_s=rate,
+        dense_gflops=rates["dense_flops"] / 1e9,
+        network_gflops=rate * network_flops_per_state(vf) / 1e9,
+        same_shape_gflops=rates["same_shape_flops"] / 1e9,
+    )
     figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
     figures["same_shape_share"] = figures["network_gflops"] / figures["same_shape_gflops"]
     if ppo_steps:

@@ -5,7 +5,9 @@
 The FRT's ground truth is cheap: for fixed (human position, belief) it is a 2D reachability
 problem. Compares the tube {V < 0} at τ = T (and at the filter's 1 s look-ahead) on the
 workspace [−2, 2]², solved on [−2.5, 2.5]². ``--grid 501`` gives the 0.01 m truth (slower).
-At τ = T it also reports how often the model's optimal heading agrees with the grid's near the
+A second table says where the model and the truth disagree (angle off the human's bearing to its
+goal, distance from the human, share near the goal, depth). At τ = T it also reports how often
+the model's optimal heading agrees with the grid's near the
 tube's boundary (|V_grid| < 0.05; within 5 % of the speed, ``filters.validation.control_agreement``).
 ``false_safe`` here is the share of the true tube the model calls unreachable.
 
@@ -25,7 +27,7 @@ import argparse
 import numpy as np
 
 from filters.grid_solver import interpolate_grid, solve_brt_on_grid
-from filters.validation import compare_sets, control_agreement, crop_mask, format_table
+from filters.validation import compare_sets, control_agreement, crop_mask, format_table, frt_disagreement_locations
 from filters.value_function import load_value_function, update_metadata
 
 # (human x, human y, belief): the confident end (b = 1) at several positions, where the tube is
@@ -42,6 +44,7 @@ PARAMS = (
     (1.2, 1.0, 0.2),
 )
 TIMES = (1.0, 1.5)
+NEAR_GOAL = 0.3  # m: the disc round the human's goal where the predicted arc's centre turns fast
 TRAJECTORIES = 4000
 DT = 0.002
 
@@ -109,7 +112,7 @@ def main() -> None:
     if args.finer is not None and args.finer != 2 * args.grid - 1:
         parser.error(f"--finer must be 2·grid − 1 = {2 * args.grid - 1}, so that its every other point is the grid's")
     vf = load_value_function(args.model, expected_scenario="human_robot")
-    rows, finer_rows = [], []
+    rows, finer_rows, where_rows = [], [], []
     for params in PARAMS:
         solution = solve_brt_on_grid(
             vf.system, params, (args.grid, args.grid), [-2.5, -2.5], [2.5, 2.5], times=np.array([0.0, *TIMES])
@@ -120,6 +123,9 @@ def main() -> None:
             flat = states.reshape(-1, 2)
             network = vf.value(flat, params, horizon=tau).reshape(states.shape[:-1])
             metrics = compare_sets(network, solution.values[k][index])
+            truth = solution.values[k][index].reshape(-1)
+            where = frt_disagreement_locations(vf.system, params, flat, truth, network.reshape(-1), NEAR_GOAL)
+            where_rows.append({"human_x": params[0], "human_y": params[1], "belief": params[2], "tau": tau, **where})
             points = sampled_reachable_points(vf.system, params, tau, np.random.default_rng(k))
             metrics["grid_misses"] = float(np.mean(interpolate_grid(solution, points, k) > 0))
             metrics["model_misses"] = float(np.mean(vf.value(points, params, horizon=tau) > 0))
@@ -150,6 +156,12 @@ def main() -> None:
     ]
     print(f"human_robot FRT model vs hj_reachability {args.grid}x{args.grid} grid, workspace [-2, 2]^2")
     print(format_table(rows, columns))
+    print(
+        "\nwhere they disagree: missed (truly reachable, called unreachable) and extra cells; median |angle| off"
+        f" the human's bearing to its goal (deg), median distance from the human (m), share within {NEAR_GOAL} m"
+        " of the goal (tube_near_goal: the tube's own share), median |V_model − V_grid|"
+    )
+    print(format_table(where_rows, list(where_rows[0])))
     if finer_rows:
         print(f"\nthe {args.grid}-point grid and the model against a {args.finer}-point grid (the same box)")
         print(format_table(finer_rows, list(finer_rows[0])))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from filters.grid_solver import GridSolution
@@ -166,3 +168,29 @@ def format_table(rows: list[dict[str, float]], columns: list[str]) -> str:
     for row in rows:
         lines.append(" | ".join(f"{row[c]:>12.4g}" for c in columns))
     return "\n".join(lines)
+
+
+def frt_disagreement_locations(
+    system: Any, params: Any, states: np.ndarray, truth: np.ndarray, model: np.ndarray, near_goal_radius: float = 0.3
+) -> dict[str, float]:
+    """Where a human-FRT model and the truth (values on the same ``states``) disagree, in the
+    frame of the human's walk. For the missed cells (truly reachable, V_model > 0) and the extra
+    cells (V_model ≤ 0, truly unreachable): the median |angle| off the human's bearing to its goal
+    (deg), the median distance from the human, the share within ``near_goal_radius`` of the goal
+    (where the arc's centre turns fastest) and the median |V_model − V_grid| (the error's depth,
+    in metres of the FRT's distance). ``tube_near_goal``: the true tube's own share near the goal."""
+    human, goal = np.asarray(params[:2], float), np.asarray(system.goal, float)
+    bearing = np.arctan2(goal[1] - human[1], goal[0] - human[0])
+    offset = states - human
+    angle = np.degrees(np.abs(np.angle(np.exp(1j * (np.arctan2(offset[:, 1], offset[:, 0]) - bearing)))))
+    from_human = np.linalg.norm(offset, axis=1)
+    near_goal = np.linalg.norm(states - goal, axis=1) < near_goal_radius
+    tube = truth < 0
+    out = {}
+    for name, cells in (("missed", tube & (model > 0)), ("extra", ~tube & (model <= 0))):
+        some = bool(cells.any())
+        for key, values in (("angle", angle), ("from_human", from_human), ("depth", np.abs(model - truth))):
+            out[f"{name}_{key}"] = float(np.median(values[cells])) if some else float("nan")
+        out[f"{name}_near_goal"] = float(np.mean(near_goal[cells])) if some else float("nan")
+    out["tube_near_goal"] = float(np.mean(near_goal[tube])) if tube.any() else float("nan")
+    return out

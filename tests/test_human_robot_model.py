@@ -49,3 +49,25 @@ def test_detour_demo_adaptive_robot_keeps_clear_where_the_nominal_one_collides()
         if nominal.collided:
             # the nominal collisions happen during the detour, while the evidence says "not confident"
             assert nominal.series("belief")[-1] < 0.5
+
+
+def test_disagreement_locations_name_the_front_and_the_back_of_the_walk():
+    """A truth disc ahead of the human and a model disc shifted back: the missed cells form a
+    crescent ahead (small angles off the bearing to the goal, 0.6–0.8 m out), the extra ones a
+    crescent behind, and both are at most the 0.1 m shift deep."""
+    from filters.validation import frt_disagreement_locations
+    from safe_envs import get_system
+
+    system = get_system("human_robot")
+    human = np.array([0.0, 0.0])
+    bearing = np.array(system.goal) - human
+    bearing /= np.linalg.norm(bearing)
+    axis = np.linspace(-1.5, 1.5, 301)
+    states = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    truth = np.linalg.norm(states - 0.3 * bearing, axis=1) - 0.5  # a disc of 0.5 m centred 0.3 m ahead
+    model = np.linalg.norm(states - 0.2 * bearing, axis=1) - 0.5  # the same disc 0.1 m further back
+    where = frt_disagreement_locations(system, (*human, 1.0), states, truth, model)
+    assert where["missed_angle"] < 30 and where["extra_angle"] > 110  # crescents: thickest on the axis
+    assert 0.6 < where["missed_from_human"] <= 0.8 and 0.2 <= where["extra_from_human"] < 0.4
+    assert 0 < where["missed_depth"] <= 0.1 + 1e-9 and 0 < where["extra_depth"] <= 0.1 + 1e-9
+    assert where["missed_near_goal"] == 0 and where["tube_near_goal"] == 0  # the goal is 1.8 m away
