@@ -67,11 +67,13 @@ class ValueNetwork(nn.Module):
         linear = [i for i in range(system.state_dim) if i not in system.periodic_dims]
         self.register_buffer("periodic_index", torch.tensor(periodic, dtype=torch.long), persistent=False)
         self.register_buffer("linear_index", torch.tensor(linear, dtype=torch.long), persistent=False)
-        self.input_dim = system.state_dim + len(periodic) + 1 + system.param_dim
         # raw features [linear states, sin, cos, τ, β] map to [−1, 1] by one affine map: scale · f + shift
+        # (β as the network reads it: with the "system" encoding, system.network_params(β), whose
+        # length may differ from β's)
         param_bounds = np.asarray(
             system.network_param_bounds if param_encoding == "system" else system.param_bounds, dtype=float
         ).reshape(-1, 2)
+        self.input_dim = system.state_dim + len(periodic) + 1 + len(param_bounds)
         low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *param_bounds[:, 0]]
         high = [system.state_high[i] for i in linear] + [1.0] * 2 * len(periodic)
         high += [system.horizon, *param_bounds[:, 1]]

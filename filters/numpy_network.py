@@ -191,8 +191,10 @@ class NumpyValueNetwork:
             return tensor.detach().to("cpu", torch.float64).numpy().copy()
 
         system = network.system
-        n, p = system.state_dim, system.param_dim
+        n = system.state_dim
         layers = list(network.layers)
+        # β's features as the network reads them (system.network_params may hold more than β)
+        p = network.input_dim - (len(network.linear_index) + 2 * len(network.periodic_index) + 1)
         omega = [float(layer.omega0) for layer in layers]
         scale, shift = array(network.feature_scale), array(network.feature_shift)
         periodic, linear = np.array(network.periodic_index.tolist(), int), np.array(network.linear_index.tolist(), int)
