@@ -190,6 +190,8 @@ class NumpyValueNetwork:
         def array(tensor: torch.Tensor) -> np.ndarray:
             return tensor.detach().to("cpu", torch.float64).numpy().copy()
 
+        if network.relative_inputs:  # a training-form network: read it as the plain one it exports
+            network = network.folded()
         system = network.system
         n = system.state_dim
         layers = list(network.layers)

@@ -375,3 +375,48 @@ def test_hand_written_gradient_pass_holds_for_any_depth(layers):
     value, gradient = network.value_and_state_gradient(states, tau, params, chunk=97)
     torch.testing.assert_close(value, expected.detach(), rtol=0, atol=1e-12)
     torch.testing.assert_close(gradient, expected_gradient, rtol=0, atol=1e-12)
+
+
+def test_a_network_reading_more_beta_features_than_beta_has():
+    """system.network_params may return more features than β (here the human's arc width and
+    max(0, −cos w)): the network sizes its input from them, and the numpy copy (which folds a
+    relative-input network itself), the hand-written batched pass and autograd agree."""
+    import math
+    from dataclasses import dataclass
+
+    from filters.network import ValueNetwork
+    from safe_envs.systems.human_robot import HumanFRT
+    from safe_envs.systems.xp import array_namespace
+
+    @dataclass(eq=False)
+    class WithKinkFeature(HumanFRT):
+        def network_params(self, params):
+            xp = array_namespace(params)
+            width = self._half_width(params, params)
+            kink = xp.maximum(-xp.cos(width), 0 * width)
+            return xp.concat([params[..., :2], width[..., None], kink[..., None]], axis=-1)
+
+        @property
+        def network_param_bounds(self):
+            bounds = super().network_param_bounds
+            return (*bounds, (0.0, max(0.0, -math.cos(bounds[2][1]))))
+
+    system = WithKinkFeature()
+    torch.manual_seed(0)
+    network = ValueNetwork(system, 32, 2, param_encoding="system", relative_inputs=True).double()
+    assert network.input_dim == 2 + 1 + 4
+    rng = np.random.default_rng(3)
+    states = rng.uniform(-2, 2, (300, 2))
+    tau = rng.uniform(0, system.horizon, 300)
+    params = np.column_stack([rng.uniform(-2, 2, (300, 2)), rng.uniform(0, 1, 300)])
+    expected_value, expected_gradient = torch_value_and_gradient(network, states, tau, params, torch.float64)
+    fast = NumpyValueNetwork.from_network(network)
+    value, gradient = fast.value_and_gradient(states, tau, params)
+    # the fold's map is stored in float32: ~1e-9 off, where an unfolded read would be off by ~1e-2
+    np.testing.assert_allclose(value, expected_value, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(gradient, expected_gradient, rtol=0, atol=1e-6)
+    batched_value, batched_gradient = network.value_and_state_gradient(
+        torch.tensor(states), torch.tensor(tau), torch.tensor(params), chunk=97
+    )
+    np.testing.assert_allclose(batched_value.numpy(), expected_value, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(batched_gradient.numpy(), expected_gradient, rtol=0, atol=1e-8)
