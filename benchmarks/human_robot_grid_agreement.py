@@ -7,8 +7,8 @@ problem. Compares the tube {V < 0} at τ = T (and at the filter's 1 s look-ahead
 workspace [−2, 2]², solved on [−2.5, 2.5]². ``--grid 501`` gives the 0.01 m truth (slower).
 A second table says where the model and the truth disagree (angle off the human's bearing to its
 goal, distance from the human, share near the goal, depth). At τ = T it also reports how often
-the model's optimal heading agrees with the grid's near the
-tube's boundary (|V_grid| < 0.05; within 5 % of the speed, ``filters.validation.control_agreement``).
+the model's optimal heading agrees with the grid's near the tube's boundary (|V_grid| < 0.05;
+within 5 % of the speed, ``filters.validation.control_agreement``).
 ``false_safe`` here is the share of the true tube the model calls unreachable.
 
 The grid itself is checked with something it did not compute: forward human trajectories from
@@ -122,9 +122,11 @@ def main() -> None:
         for k, tau in enumerate(TIMES, start=1):
             flat = states.reshape(-1, 2)
             network = vf.value(flat, params, horizon=tau).reshape(states.shape[:-1])
-            metrics = compare_sets(network, solution.values[k][index])
-            truth = solution.values[k][index].reshape(-1)
-            where = frt_disagreement_locations(vf.system, params, flat, truth, network.reshape(-1), NEAR_GOAL)
+            truth = solution.values[k][index]
+            metrics = compare_sets(network, truth)
+            where = frt_disagreement_locations(
+                vf.system, params, flat, truth.reshape(-1), network.reshape(-1), NEAR_GOAL
+            )
             where_rows.append({"human_x": params[0], "human_y": params[1], "belief": params[2], "tau": tau, **where})
             points = sampled_reachable_points(vf.system, params, tau, np.random.default_rng(k))
             metrics["grid_misses"] = float(np.mean(interpolate_grid(solution, points, k) > 0))
