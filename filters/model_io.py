@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from filters.network import DEFAULT_PARAM_ENCODING, PARAM_ENCODINGS, ValueNetwork
+from filters.network import DEFAULT_PARAM_ENCODING, ValueNetwork, param_encodings
 from safe_envs.systems import ControlAffineSystem
 
 WEIGHTS_FILE = "model.safetensors"
@@ -162,7 +162,7 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
         hidden_layers=_field(entry, "hidden_layers", int, meta_path),
         omega0=float(_field(entry, "omega0", float, meta_path)),
         value_scale=float(_field(entry, "value_scale", float, meta_path)),
-        param_encoding=_param_encoding(entry, meta_path),
+        param_encoding=_param_encoding(entry, meta_path, system),
     )
     try:
         tensors = load_file(str(weights_path))
@@ -180,12 +180,13 @@ def stored_description(entry: dict[str, Any]) -> dict[str, Any]:
     return {"param_encoding": DEFAULT_PARAM_ENCODING, **entry}
 
 
-def _param_encoding(entry: dict[str, Any], meta_path: Path) -> str:
+def _param_encoding(entry: dict[str, Any], meta_path: Path, system: ControlAffineSystem) -> str:
     """The network's β encoding (see :func:`stored_description` for models from before it existed)."""
     encoding = stored_description(entry)["param_encoding"]
-    if encoding not in PARAM_ENCODINGS:
+    choices = param_encodings(system)
+    if encoding not in choices:
         raise ValueError(
-            f"model metadata {meta_path}: network param_encoding must be one of {PARAM_ENCODINGS}, got {encoding!r}"
+            f"model metadata {meta_path}: network param_encoding must be one of {choices}, got {encoding!r}"
         )
     return encoding
 

@@ -10,10 +10,15 @@ from torch import nn
 
 from safe_envs.systems import ControlAffineSystem
 
-#: how the network reads β: "raw" (as given) or "system" (``system.network_params(β)``)
-PARAM_ENCODINGS = ("raw", "system")
+# how a network reads β: "raw" (as given) or one of the system's encodings (``system.network_encodings``,
+# "system" in every system: ``system.network_params(β)``); see :func:`param_encodings`
 # what a stored network description without the field means: models from before it read β as given
 DEFAULT_PARAM_ENCODING = "raw"
+
+
+def param_encodings(system: ControlAffineSystem) -> tuple[str, ...]:
+    """The β encodings a network of this system may read: "raw" and the system's own."""
+    return ("raw", *system.network_encodings)
 
 
 class SineLayer(nn.Module):
@@ -55,8 +60,8 @@ class ValueNetwork(nn.Module):
         relative_inputs: bool = False,
     ):
         super().__init__()
-        if param_encoding not in PARAM_ENCODINGS:
-            raise ValueError(f"param_encoding must be one of {PARAM_ENCODINGS}, got {param_encoding!r}")
+        if param_encoding not in param_encodings(system):
+            raise ValueError(f"param_encoding must be one of {param_encodings(system)}, got {param_encoding!r}")
         self.param_encoding = param_encoding
         self.system = system
         self.hidden_width = int(hidden_width)
@@ -68,10 +73,11 @@ class ValueNetwork(nn.Module):
         self.register_buffer("periodic_index", torch.tensor(periodic, dtype=torch.long), persistent=False)
         self.register_buffer("linear_index", torch.tensor(linear, dtype=torch.long), persistent=False)
         # raw features [linear states, sin, cos, τ, β] map to [−1, 1] by one affine map: scale · f + shift
-        # (β as the network reads it: with the "system" encoding, system.network_params(β), whose
-        # length may differ from β's)
+        # (β as the network reads it: with a system encoding, system.network_params(β, encoding),
+        # whose length may differ from β's)
         param_bounds = np.asarray(
-            system.network_param_bounds if param_encoding == "system" else system.param_bounds, dtype=float
+            system.param_bounds if param_encoding == "raw" else system.network_param_bounds_for(param_encoding),
+            dtype=float,
         ).reshape(-1, 2)
         self.input_dim = system.state_dim + len(periodic) + 1 + len(param_bounds)
         low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *param_bounds[:, 0]]
@@ -158,7 +164,7 @@ class ValueNetwork(nn.Module):
 
     def network_params(self, params: torch.Tensor) -> torch.Tensor:
         """β as the first layer reads it: as given, or the system's features of it."""
-        return self.system.network_params(params) if self.param_encoding == "system" else params
+        return params if self.param_encoding == "raw" else self.system.network_params(params, self.param_encoding)
 
     def encode(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """Network input features, each in about [−1, 1]."""

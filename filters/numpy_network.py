@@ -135,7 +135,7 @@ class NumpyValueNetwork:
         output_bias: float,
         dtype: type[np.floating] = np.float64,
         single_thread_blas: bool = True,
-        system_param_encoding: bool = False,
+        param_encoding: str = "raw",
     ):
         """Take already folded weight arrays (see the class docstring); use :meth:`from_network`.
 
@@ -143,7 +143,9 @@ class NumpyValueNetwork:
         module docstring); pass False to leave its thread count alone.
         """
         self.system = system
-        self.system_param_encoding = bool(system_param_encoding)  # β enters as system.network_params(β)
+        if param_encoding != "raw":
+            system.check_network_encoding(param_encoding)
+        self.param_encoding = param_encoding  # not "raw": β enters as system.network_params(β, param_encoding)
         self.dtype = np.dtype(dtype)
         self._blas_limit = numpy_blas_limit() if single_thread_blas else contextlib.nullcontext()
         self.state_dim = int(system.state_dim)
@@ -222,7 +224,7 @@ class NumpyValueNetwork:
             output_bias,
             dtype,
             single_thread_blas,
-            network.param_encoding == "system",
+            network.param_encoding,
         )
 
     # ----- queries ------------------------------------------------------------------------
@@ -230,8 +232,8 @@ class NumpyValueNetwork:
         self, states: np.ndarray, sin_x: np.ndarray, cos_x: np.ndarray, tau: np.ndarray, params: np.ndarray
     ) -> np.ndarray:
         """F = [x, sin x, cos x, τ, β] in the network's dtype, shape (N, 3n + 1 + p) (β as the network reads it)."""
-        if self.system_param_encoding:
-            params = np.asarray(self.system.network_params(params), dtype=np.float64)
+        if self.param_encoding != "raw":
+            params = np.asarray(self.system.network_params(params, self.param_encoding), dtype=np.float64)
         return np.concatenate([states, sin_x, cos_x, tau[:, None], params], axis=1, dtype=self.dtype)
 
     def _inputs(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -42,7 +42,7 @@ from filters.model_io import (
     save_model,
     stored_description,
 )
-from filters.network import PARAM_ENCODINGS, ValueNetwork
+from filters.network import ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
@@ -56,7 +56,8 @@ class TrainConfig:
     hidden_layers: int = 3
     omega0: float = 30.0
     value_scale: float = 1.0
-    param_encoding: str = "raw"  # "system": the network reads system.network_params(β)
+    # "system" (or another of system.network_encodings): the network reads system.network_params(β, ·)
+    param_encoding: str = "raw"
     # the first layer reads the states the system names in state_origins measured from their
     # parameter (folded into a plain network on export, so inference is unchanged)
     relative_inputs: bool = False
@@ -84,6 +85,12 @@ class TrainConfig:
     # mapped back by system.params_from_network: the human's arc width w(b) changes from 2.0 to
     # 0.8 rad between b = 0.85 and 0.95, which uniform b covers with 8 % of its samples
     encoded_param_fraction: float = 0.0
+    # draw this fraction of the batch with the state uniform in near_state_box ([low, high], each a
+    # state) and β where l ≤ near_target_level: a small region whose front needs more samples than
+    # its share of the box gives it (the human's goal, where the arc's centre turns round a
+    # singular point)
+    near_state_fraction: float = 0.0
+    near_state_box: list = field(default_factory=list)
     # a model folder whose weights start the run (fine-tuning a finished model with a new
     # schedule); it must be of this scenario, system description and network shape
     init_from: str = ""
@@ -143,6 +150,12 @@ class TrainConfig:
             fail("param_margin", "in [0, 0.5], or a list of such numbers (one per parameter)")
         if not 0 <= number("near_target_fraction") < 1:
             fail("near_target_fraction", "in [0, 1)")
+        if not 0 <= number("near_state_fraction") < 1 - number("near_target_fraction"):
+            fail("near_state_fraction", "in [0, 1 − near_target_fraction)")
+        if not isinstance(self.near_state_box, (list, tuple)):
+            fail("near_state_box", "a list [low, high] of two states")
+        if self.near_state_fraction and len(self.near_state_box) != 2:
+            fail("near_state_box", "[low, high], two states, when near_state_fraction > 0")
         if not 0 <= number("encoded_param_fraction") <= 1:
             fail("encoded_param_fraction", "in [0, 1]")
         if not isinstance(self.relative_inputs, bool):
@@ -151,8 +164,8 @@ class TrainConfig:
             fail("near_target_level", "finite")
         if not number("checkpoint_minutes") > 0:
             fail("checkpoint_minutes", "> 0")
-        if self.param_encoding not in PARAM_ENCODINGS:
-            fail("param_encoding", f"one of {PARAM_ENCODINGS}")
+        if not isinstance(self.param_encoding, str) or not self.param_encoding:
+            fail("param_encoding", "'raw' or one of the system's network_encodings")
         if self.loss not in ("l1", "l2"):
             fail("loss", "'l1' or 'l2'")
         if not isinstance(self.device, str) or not self.device:
@@ -316,6 +329,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.system = system_for(config)
         self.param_sampling_bounds  # noqa: B018  (fails here, not mid-run, on a margin per parameter of the wrong length)
+        self.near_state_bounds  # noqa: B018  (the same for a box of the wrong shape)
         self.device = torch.device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -358,13 +372,36 @@ class Trainer:
         widening = margin * (high - low)
         return low - widening, high + widening
 
-    def _sample_near_target(self, count: int, param_low: np.ndarray, param_high: np.ndarray):
-        """``count`` uniform (state, β) pairs conditioned on l(x; β) ≤ near_target_level."""
+    @property
+    def near_state_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The box of states ``near_state_fraction`` draws from, cut to the state box (None: none)."""
+        if not self.config.near_state_fraction:
+            return None
+        low, high = (np.asarray(bound, float) for bound in self.config.near_state_box)
+        state_low, state_high = np.asarray(self.system.state_low, float), np.asarray(self.system.state_high, float)
+        if low.shape != state_low.shape or high.shape != state_low.shape:
+            raise ValueError(
+                f"training option near_state_box must be [low, high] with {self.system.state_dim} entries each "
+                f"({self.system.state_names}), got {self.config.near_state_box!r}"
+            )
+        low, high = np.maximum(low, state_low), np.minimum(high, state_high)
+        if not np.all(low < high):
+            raise ValueError(f"training option near_state_box {self.config.near_state_box!r} misses the state box")
+        return low, high
+
+    def _sample_near_target(
+        self,
+        count: int,
+        param_low: np.ndarray,
+        param_high: np.ndarray,
+        state_bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
+        """``count`` uniform (state, β) pairs conditioned on l(x; β) ≤ near_target_level (states
+        from ``state_bounds``, the whole state box by default)."""
+        state_low, state_high = state_bounds or (self.system.state_low, self.system.state_high)
         states, params, found, drawn = [], [], 0, 0
         while found < count:
-            state = sample_uniform(
-                self.system.state_low, self.system.state_high, 4 * count, self.generator, self.device
-            )
+            state = sample_uniform(state_low, state_high, 4 * count, self.generator, self.device)
             param = self._sample_params(4 * count, param_low, param_high)
             keep = self.system.terminal_value(state, param) <= self.config.near_target_level
             states.append(state[keep])
@@ -383,7 +420,7 @@ class Trainer:
         params = sample_uniform(param_low, param_high, count, self.generator, self.device)
         encoded = int(round(self.config.encoded_param_fraction * count))
         if encoded:
-            bounds = np.asarray(self.system.network_param_bounds, float)
+            bounds = np.asarray(self.system.network_param_bounds, float)  # the leading ("system") features
             readings = sample_uniform(bounds[:, 0], bounds[:, 1], encoded, self.generator, self.device)
             params[:encoded] = self.system.params_from_network(readings)
         return params
@@ -399,6 +436,12 @@ class Trainer:
         n_near = int(self.config.near_target_fraction * (n - n_focus))
         if n_near:
             state[:n_near], params[:n_near] = self._sample_near_target(n_near, param_low, param_high)
+        n_near_state = int(self.config.near_state_fraction * (n - n_focus))
+        if n_near_state:
+            near = slice(n_near, n_near + n_near_state)
+            state[near], params[near] = self._sample_near_target(
+                n_near_state, param_low, param_high, self.near_state_bounds
+            )
         tau = torch.rand(n - n_focus, generator=self.generator, device=self.device) * self.tau_max(step)
         if n_focus:
             focus_state, focus_tau, focus_params = (t[:n_focus] for t in self._focus)

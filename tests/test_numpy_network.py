@@ -377,33 +377,20 @@ def test_hand_written_gradient_pass_holds_for_any_depth(layers):
     torch.testing.assert_close(gradient, expected_gradient, rtol=0, atol=1e-12)
 
 
-def test_a_network_reading_more_beta_features_than_beta_has():
-    """system.network_params may return more features than β (here the human's arc width and
-    max(0, −cos w)): the network sizes its input from them, and the numpy copy (which folds a
-    relative-input network itself), the hand-written batched pass and autograd agree."""
-    import math
-    from dataclasses import dataclass
-
+def test_a_network_reading_more_beta_features_than_beta_has(tmp_path):
+    """The human's "system_backward_reach" encoding reads the arc width w and max(0, −cos w), four
+    features for three parameters: the network sizes its input from them, and the numpy copy
+    (which folds a relative-input network itself), the hand-written batched pass and autograd
+    agree. An encoding the system does not name is refused by name."""
     from filters.network import ValueNetwork
     from safe_envs.systems.human_robot import HumanFRT
-    from safe_envs.systems.xp import array_namespace
 
-    @dataclass(eq=False)
-    class WithKinkFeature(HumanFRT):
-        def network_params(self, params):
-            xp = array_namespace(params)
-            width = self._half_width(params, params)
-            kink = xp.maximum(-xp.cos(width), 0 * width)
-            return xp.concat([params[..., :2], width[..., None], kink[..., None]], axis=-1)
-
-        @property
-        def network_param_bounds(self):
-            bounds = super().network_param_bounds
-            return (*bounds, (0.0, max(0.0, -math.cos(bounds[2][1]))))
-
-    system = WithKinkFeature()
+    system = HumanFRT()
+    assert system.network_param_bounds_for("system_backward_reach")[3] == pytest.approx((0.0, 0.9849), abs=1e-4)
+    with pytest.raises(ValueError, match="param_encoding must be one of"):
+        ValueNetwork(system, 8, 1, param_encoding="system_kink")
     torch.manual_seed(0)
-    network = ValueNetwork(system, 32, 2, param_encoding="system", relative_inputs=True).double()
+    network = ValueNetwork(system, 32, 2, param_encoding="system_backward_reach", relative_inputs=True).double()
     assert network.input_dim == 2 + 1 + 4
     rng = np.random.default_rng(3)
     states = rng.uniform(-2, 2, (300, 2))
@@ -420,3 +407,10 @@ def test_a_network_reading_more_beta_features_than_beta_has():
     )
     np.testing.assert_allclose(batched_value.numpy(), expected_value, rtol=0, atol=1e-10)
     np.testing.assert_allclose(batched_gradient.numpy(), expected_gradient, rtol=0, atol=1e-8)
+    # saved and loaded, the model reads β the same way (its JSON names the encoding)
+    from filters.model_io import save_model
+
+    save_model(tmp_path / "model", network.folded().float(), {"scenario": "human_robot", "system": system.describe()})
+    loaded = load_value_function(tmp_path / "model")
+    assert loaded.network.param_encoding == "system_backward_reach"
+    np.testing.assert_allclose(loaded.value(states, params, horizon=1.0), fast.value(states, 1.0, params), atol=1e-5)

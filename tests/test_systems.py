@@ -146,8 +146,9 @@ def test_params_from_network_inverts_what_the_network_reads(name):
     rng = np.random.default_rng(1)
     params = rng.uniform(system.param_low, system.param_high, (2000, system.param_dim))
     for array in (params, torch.as_tensor(params)):
-        back = system.params_from_network(system.network_params(array))
-        np.testing.assert_allclose(np.asarray(back), params, atol=1e-9)
+        for encoding in system.network_encodings:  # every encoding starts with the "system" features
+            back = system.params_from_network(system.network_params(array, encoding))
+            np.testing.assert_allclose(np.asarray(back), params, atol=1e-9)
     if name == "human_robot":
         widths = np.linspace(*system.network_param_bounds[2], 7)
         beliefs = system.params_from_network(np.c_[np.zeros((7, 2)), widths])[:, 2]

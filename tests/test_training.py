@@ -169,6 +169,30 @@ def test_near_target_samples_lie_where_the_target_says():
         Trainer(small_config(near_target_fraction=0.5, near_target_level=-0.3), "unused").sample_batch(step=0)
 
 
+def test_near_state_samples_lie_in_their_box_and_near_the_target():
+    """near_state_fraction of the batch has its state in near_state_box (cut to the state box) and
+    l ≤ near_target_level; the near-target samples before it and the uniform ones after stay
+    as they were; a box of the wrong shape, or outside the state box, is refused by name."""
+    options = {"hidden_width": 16, "hidden_layers": 1, "batch_size": 4000, "near_target_fraction": 0.5}
+    box = [[1.5, -0.3], [2.1, 0.3]]
+    config = TrainConfig("human_robot", near_target_level=1.1, near_state_fraction=0.25, near_state_box=box, **options)
+    trainer = Trainer(config, "unused")
+    state, _, params = trainer.sample_batch(step=0)
+    near = state[2000:3000]
+    assert (near[:, 0] >= 1.5).all() and (near[:, 0] <= 2.0).all() and (near[:, 1].abs() <= 0.3).all()
+    assert (trainer.system.terminal_value(near, params[2000:3000]) <= 1.1).all()
+    in_box = lambda s: ((s[:, 0] >= 1.5) & (s[:, 1].abs() <= 0.3)).float().mean()  # noqa: E731
+    assert in_box(state[:2000]) < 0.1 and in_box(state[3000:]) < 0.1  # 2.25 % of the box's area
+    assert (trainer.system.terminal_value(state[:2000], params[:2000]) <= 1.1).all()
+    for wrong, names in (([[1.5, -0.3, 0.0], [2.1, 0.3, 1.0]], "2 entries each"), ([[3, 3], [4, 4]], "misses")):
+        with pytest.raises(ValueError, match=names):
+            Trainer(TrainConfig("human_robot", near_state_fraction=0.1, near_state_box=wrong, **options), "unused")
+    with pytest.raises(ValueError, match="near_state_box"):
+        TrainConfig("human_robot", near_state_fraction=0.1, **options)  # a fraction needs a box
+    with pytest.raises(ValueError, match="near_state_fraction"):
+        TrainConfig("human_robot", near_state_fraction=0.5, near_state_box=box, **options)  # 0.5 + 0.5 ≥ 1
+
+
 def test_encoded_param_samples_cover_the_human_arc_width_evenly():
     """With encoded_param_fraction = 1 the human's arc half-width w(b) is uniform over its range,
     where uniform b leaves the steep part (w from 0.8 to 2.0 rad, b in 0.85–0.95) nearly empty."""
@@ -477,6 +501,9 @@ def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
         ("near_target_fraction", 1.0),
         ("near_target_level", float("nan")),
         ("encoded_param_fraction", 1.5),
+        ("near_state_fraction", 1.0),
+        ("near_state_box", "the goal"),
+        ("param_encoding", ""),
         ("relative_inputs", 1),
         ("warmup_steps", -1),
         ("init_from", 3),

@@ -111,23 +111,43 @@ class ControlAffineSystem(ABC):
         """Whether the problem is reach-avoid (a subclass that overrides :meth:`constraint` has one)."""
         return type(self).constraint is not ControlAffineSystem.constraint
 
-    def network_params(self, params: Array) -> Array:
-        """β as a value network with ``param_encoding="system"`` reads it; the identity here.
+    #: the β encodings (besides "raw") a value network may read; "system" is the one every system has
+    network_encodings: tuple[str, ...] = ("system",)
+
+    def network_params(self, params: Array, encoding: str = "system") -> Array:
+        """β as a value network with ``param_encoding=encoding`` reads it; the identity here.
 
         A system whose V depends on a parameter through a steep function of it overrides this to
         feed that function instead (the human's belief through its arc width, which falls from
-        2.0 to 0.8 rad between b = 0.85 and 0.95), so the network need not resolve the step.
+        2.0 to 0.8 rad between b = 0.85 and 0.95), so the network need not resolve the step. It
+        may name further encodings in :attr:`network_encodings`; a stored model records which it
+        reads, so a new encoding never changes what an older model sees.
         """
+        self.check_network_encoding(encoding)
         return params
+
+    def check_network_encoding(self, encoding: str) -> None:
+        """Raise ValueError naming the choices when this system has no β encoding of that name."""
+        if encoding not in self.network_encodings:
+            raise ValueError(
+                f"{self.name} has no β encoding {encoding!r}; param_encoding must be one of "
+                f"{('raw', *self.network_encodings)}"
+            )
 
     @property
     def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
-        """Bounds of :meth:`network_params` over the parameter box (for the input normalisation)."""
+        """Bounds of :meth:`network_params` ("system" encoding) over the parameter box."""
         return tuple(tuple(bound) for bound in self.param_bounds)
 
+    def network_param_bounds_for(self, encoding: str) -> tuple[tuple[float, float], ...]:
+        """Bounds of :meth:`network_params` in the given encoding (for the input normalisation)."""
+        self.check_network_encoding(encoding)
+        return self.network_param_bounds
+
     def params_from_network(self, network_params: Array) -> Array:
-        """The β whose :meth:`network_params` are these (its inverse); training uses it to sample
-        evenly over what the network reads. The identity here, as :meth:`network_params` is."""
+        """The β whose :meth:`network_params` are these (its inverse; it reads the leading
+        features, those of the "system" encoding, which every other encoding starts with);
+        training uses it to sample evenly over what the network reads. The identity here."""
         if type(self).network_params is not ControlAffineSystem.network_params:
             raise NotImplementedError(f"{self.name} overrides network_params but not its inverse params_from_network")
         return network_params

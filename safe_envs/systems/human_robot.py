@@ -125,10 +125,20 @@ class HumanFRT(ControlAffineSystem):
     def _half_width(self, state: Array, params: Array) -> Array:
         return arc_half_width(params[..., 2], self.arc_table)
 
-    def network_params(self, params: Array) -> Array:
-        """(h_x, h_y, w(b)): V depends on the belief only through the arc's half-width w(b)."""
+    #: "system": (h_x, h_y, w(b)); "system_backward_reach": the same and max(0, −cos w), the
+    #: backward reach of the arc, whose kink at w = 90° a smooth network would otherwise round
+    network_encodings = ("system", "system_backward_reach")
+
+    def network_params(self, params: Array, encoding: str = "system") -> Array:
+        """(h_x, h_y, w(b)), and max(0, −cos w) with "system_backward_reach": V depends on the
+        belief only through the arc's half-width w(b)."""
+        self.check_network_encoding(encoding)
         xp = array_namespace(params)
-        return xp.concat([params[..., :2], self._half_width(params, params)[..., None]], axis=-1)
+        width = self._half_width(params, params)[..., None]
+        features = [params[..., :2], width]
+        if encoding == "system_backward_reach":
+            features.append(xp.clip(-xp.cos(width), 0.0, None))
+        return xp.concat(features, axis=-1)
 
     def params_from_network(self, network_params: Array) -> Array:
         """(h_x, h_y, b) from (h_x, h_y, w): the belief whose arc half-width is w (w(b) falls strictly)."""
@@ -150,6 +160,13 @@ class HumanFRT(ControlAffineSystem):
     def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
         widths = self.arc_table[1]
         return (*self.param_bounds[:2], (float(widths.min()), float(widths.max())))
+
+    def network_param_bounds_for(self, encoding: str) -> tuple[tuple[float, float], ...]:
+        bounds = super().network_param_bounds_for(encoding)
+        if encoding == "system_backward_reach":  # max(0, −cos w) rises with w
+            low, high = (max(0.0, -math.cos(width)) for width in bounds[2])
+            bounds = (*bounds, (low, high))
+        return bounds
 
     def update_belief(self, belief: float, observed_heading: float, goal_heading: float) -> float:
         """One Bayesian update of b = P(κ_high) under this system's two hypotheses."""
