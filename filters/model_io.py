@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from filters.network import DEFAULT_PARAM_ENCODING, ValueNetwork, param_encodings
+from filters.network import DEFAULT_PARAM_ENCODING, ValueNetwork
 from safe_envs.systems import ControlAffineSystem
 
 WEIGHTS_FILE = "model.safetensors"
@@ -183,11 +183,11 @@ def stored_description(entry: dict[str, Any]) -> dict[str, Any]:
 def _param_encoding(entry: dict[str, Any], meta_path: Path, system: ControlAffineSystem) -> str:
     """The network's β encoding (see :func:`stored_description` for models from before it existed)."""
     encoding = stored_description(entry)["param_encoding"]
-    choices = param_encodings(system)
-    if encoding not in choices:
-        raise ValueError(
-            f"model metadata {meta_path}: network param_encoding must be one of {choices}, got {encoding!r}"
-        )
+    if encoding != "raw":
+        try:
+            system.check_network_encoding(encoding)
+        except ValueError as error:
+            raise ValueError(f"model metadata {meta_path}: network {error}") from error
     return encoding
 
 

@@ -11,14 +11,9 @@ from torch import nn
 from safe_envs.systems import ControlAffineSystem
 
 # how a network reads β: "raw" (as given) or one of the system's encodings (``system.network_encodings``,
-# "system" in every system: ``system.network_params(β)``); see :func:`param_encodings`
+# "system" in every system: ``system.network_params(β)``), which the system checks
 # what a stored network description without the field means: models from before it read β as given
 DEFAULT_PARAM_ENCODING = "raw"
-
-
-def param_encodings(system: ControlAffineSystem) -> tuple[str, ...]:
-    """The β encodings a network of this system may read: "raw" and the system's own."""
-    return ("raw", *system.network_encodings)
 
 
 class SineLayer(nn.Module):
@@ -60,8 +55,8 @@ class ValueNetwork(nn.Module):
         relative_inputs: bool = False,
     ):
         super().__init__()
-        if param_encoding not in param_encodings(system):
-            raise ValueError(f"param_encoding must be one of {param_encodings(system)}, got {param_encoding!r}")
+        if param_encoding != "raw":
+            system.check_network_encoding(param_encoding)
         self.param_encoding = param_encoding
         self.system = system
         self.hidden_width = int(hidden_width)
