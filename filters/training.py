@@ -91,6 +91,11 @@ class TrainConfig:
     # singular point)
     near_state_fraction: float = 0.0
     near_state_box: list = field(default_factory=list)
+    # the same samples may also be held to a box of β ([low, high] in the system's own β, cut to
+    # the sampled range) and to τ ≤ near_tau_max (0: the whole sampled range): where an error is
+    # born early in τ at a few β (the human's arc at w ≈ 90°, b ≈ 0.9) and is then carried along
+    near_param_box: list = field(default_factory=list)
+    near_tau_max: float = 0.0
     # a model folder whose weights start the run (fine-tuning a finished model with a new
     # schedule); it must be of this scenario, system description and network shape
     init_from: str = ""
@@ -154,8 +159,18 @@ class TrainConfig:
             fail("near_state_fraction", "in [0, 1 − near_target_fraction)")
         if not isinstance(self.near_state_box, (list, tuple)):
             fail("near_state_box", "a list [low, high] of two states")
-        if self.near_state_fraction and len(self.near_state_box) != 2:
-            fail("near_state_box", "[low, high], two states, when near_state_fraction > 0")
+        if not isinstance(self.near_param_box, (list, tuple)) or len(self.near_param_box) not in (0, 2):
+            fail("near_param_box", "a list [low, high] of two parameter vectors (or empty)")
+        if not (math.isfinite(number("near_tau_max")) and number("near_tau_max") >= 0):
+            fail("near_tau_max", "finite and >= 0")
+        focused = len(self.near_state_box) == 2 or len(self.near_param_box) == 2 or self.near_tau_max > 0
+        if self.near_state_fraction and len(self.near_state_box) not in (0, 2):
+            fail("near_state_box", "[low, high], two states")
+        if self.near_state_fraction and not focused:
+            fail(
+                "near_state_box",
+                "[low, high], two states, when near_state_fraction > 0 (or name near_param_box or near_tau_max)",
+            )
         if not 0 <= number("encoded_param_fraction") <= 1:
             fail("encoded_param_fraction", "in [0, 1]")
         if not isinstance(self.relative_inputs, bool):
@@ -330,6 +345,7 @@ class Trainer:
         self.system = system_for(config)
         self.param_sampling_bounds  # noqa: B018  (fails here, not mid-run, on a margin per parameter of the wrong length)
         self.near_state_bounds  # noqa: B018  (the same for a box of the wrong shape)
+        self.near_param_bounds  # noqa: B018
         self.device = torch.device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -377,6 +393,8 @@ class Trainer:
         """The box of states ``near_state_fraction`` draws from, cut to the state box (None: none)."""
         if not self.config.near_state_fraction:
             return None
+        if not self.config.near_state_box:
+            return np.asarray(self.system.state_low, float), np.asarray(self.system.state_high, float)
         low, high = (np.asarray(bound, float) for bound in self.config.near_state_box)
         state_low, state_high = np.asarray(self.system.state_low, float), np.asarray(self.system.state_high, float)
         if low.shape != state_low.shape or high.shape != state_low.shape:
@@ -387,6 +405,23 @@ class Trainer:
         low, high = np.maximum(low, state_low), np.minimum(high, state_high)
         if not np.all(low < high):
             raise ValueError(f"training option near_state_box {self.config.near_state_box!r} misses the state box")
+        return low, high
+
+    @property
+    def near_param_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The β box the ``near_state_fraction`` samples draw from: ``near_param_box`` cut to the sampled range."""
+        sample_low, sample_high = self.param_sampling_bounds
+        if not self.config.near_param_box:
+            return sample_low, sample_high
+        low, high = (np.asarray(bound, float) for bound in self.config.near_param_box)
+        if low.shape != sample_low.shape or high.shape != sample_low.shape:
+            raise ValueError(
+                f"training option near_param_box must be [low, high] with {len(sample_low)} entries each "
+                f"({self.system.param_names}), got {self.config.near_param_box!r}"
+            )
+        low, high = np.maximum(low, sample_low), np.minimum(high, sample_high)
+        if not np.all(low < high):
+            raise ValueError(f"training option near_param_box {self.config.near_param_box!r} misses the β range")
         return low, high
 
     def _sample_near_target(
@@ -404,6 +439,11 @@ class Trainer:
             state = sample_uniform(state_low, state_high, 4 * count, self.generator, self.device)
             param = self._sample_params(4 * count, param_low, param_high)
             keep = self.system.terminal_value(state, param) <= self.config.near_target_level
+            # the share of β drawn even in the network's reading comes from the whole range: hold it to the box
+            low_t, high_t = (
+                torch.as_tensor(bound, dtype=param.dtype, device=param.device) for bound in (param_low, param_high)
+            )
+            keep &= ((param >= low_t) & (param <= high_t)).all(dim=-1)
             states.append(state[keep])
             params.append(param[keep])
             found, drawn = found + int(keep.sum()), drawn + 4 * count
@@ -440,9 +480,11 @@ class Trainer:
         if n_near_state:
             near = slice(n_near, n_near + n_near_state)
             state[near], params[near] = self._sample_near_target(
-                n_near_state, param_low, param_high, self.near_state_bounds
+                n_near_state, *self.near_param_bounds, self.near_state_bounds
             )
         tau = torch.rand(n - n_focus, generator=self.generator, device=self.device) * self.tau_max(step)
+        if n_near_state and self.config.near_tau_max:
+            tau[near] *= min(1.0, self.config.near_tau_max / self.tau_max(step))
         if n_focus:
             focus_state, focus_tau, focus_params = (t[:n_focus] for t in self._focus)
             state = torch.cat([state, self._jitter(focus_state, self.system.state_low, self.system.state_high)])

@@ -193,6 +193,31 @@ def test_near_state_samples_lie_in_their_box_and_near_the_target():
         TrainConfig("human_robot", near_state_fraction=0.5, near_state_box=box, **options)  # 0.5 + 0.5 ≥ 1
 
 
+def test_near_state_samples_may_be_held_to_a_param_box_and_early_tau():
+    """With near_param_box and near_tau_max (and no state box) the near samples keep their β in
+    the box, the evenly-in-w share included, and τ ≤ near_tau_max, over the whole state box; the
+    other samples still cover the whole β range and τ up to the curriculum's; a box of the wrong
+    shape or outside the β range is refused by name."""
+    options = {"hidden_width": 16, "hidden_layers": 1, "batch_size": 4000, "near_target_fraction": 0.5}
+    focus = {"near_param_box": [[-2.0, -2.0, 0.84], [2.0, 2.0, 0.95]], "near_tau_max": 0.4}
+    config = TrainConfig(
+        "human_robot", near_target_level=1.1, near_state_fraction=0.25, encoded_param_fraction=0.5, **options, **focus
+    )
+    trainer = Trainer(config, "unused")
+    state, tau, params = trainer.sample_batch(step=10**6)
+    near = slice(2000, 3000)
+    assert (params[near, 2] >= 0.84).all() and (params[near, 2] <= 0.95).all()
+    assert (tau[near] <= 0.4).all() and tau[near].max() > 0.35
+    assert (trainer.system.terminal_value(state[near], params[near]) <= 1.1).all()
+    assert ((params[:2000, 2] < 0.84) | (params[:2000, 2] > 0.95)).float().mean() > 0.5
+    assert tau[:2000].max() > 1.0 and tau[3000:].max() > 1.0
+    for wrong, names in (([[0.8], [0.9]], "3 entries each"), ([[-2, -2, 1.5], [2, 2, 2.0]], "misses the β range")):
+        with pytest.raises(ValueError, match=names):
+            Trainer(TrainConfig("human_robot", near_state_fraction=0.1, near_param_box=wrong, **options), "unused")
+    with pytest.raises(ValueError, match="near_tau_max"):
+        TrainConfig("human_robot", near_state_fraction=0.1, near_tau_max=-1.0, **options)
+
+
 def test_encoded_param_samples_cover_the_human_arc_width_evenly():
     """With encoded_param_fraction = 1 the human's arc half-width w(b) is uniform over its range,
     where uniform b leaves the steep part (w from 0.8 to 2.0 rad, b in 0.85–0.95) nearly empty."""
@@ -503,6 +528,8 @@ def test_cli_names_a_corrupt_checkpoint(tmp_path, monkeypatch, capsys, damage):
         ("encoded_param_fraction", 1.5),
         ("near_state_fraction", 1.0),
         ("near_state_box", "the goal"),
+        ("near_param_box", [[0.0]]),
+        ("near_tau_max", float("inf")),
         ("param_encoding", ""),
         ("relative_inputs", 1),
         ("warmup_steps", -1),
