@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from filters.network import DEFAULT_PARAM_ENCODING, ValueNetwork
+from filters.network import DEFAULT_PARAM_ENCODING, ValueNetwork, check_param_encoding
 from safe_envs.systems import ControlAffineSystem
 
 WEIGHTS_FILE = "model.safetensors"
@@ -183,11 +183,10 @@ def stored_description(entry: dict[str, Any]) -> dict[str, Any]:
 def _param_encoding(entry: dict[str, Any], meta_path: Path, system: ControlAffineSystem) -> str:
     """The network's β encoding (see :func:`stored_description` for models from before it existed)."""
     encoding = stored_description(entry)["param_encoding"]
-    if encoding != "raw":
-        try:
-            system.check_network_encoding(encoding)
-        except ValueError as error:
-            raise ValueError(f"model metadata {meta_path}: network {error}") from error
+    try:
+        check_param_encoding(system, encoding)
+    except ValueError as error:
+        raise ValueError(f"model metadata {meta_path}: network {error}") from error
     return encoding
 
 

@@ -16,6 +16,13 @@ from safe_envs.systems import ControlAffineSystem
 DEFAULT_PARAM_ENCODING = "raw"
 
 
+def check_param_encoding(system: ControlAffineSystem, encoding: str) -> None:
+    """Raise ValueError unless a network of ``system`` can read β as ``encoding``: "raw", or one
+    the system names (the system's own check words the error)."""
+    if encoding != "raw":
+        system.check_network_encoding(encoding)
+
+
 class SineLayer(nn.Module):
     """Linear layer followed by sin(ω0 ·), with SIREN initialisation (Sitzmann et al., 2020)."""
 
@@ -55,8 +62,7 @@ class ValueNetwork(nn.Module):
         relative_inputs: bool = False,
     ):
         super().__init__()
-        if param_encoding != "raw":
-            system.check_network_encoding(param_encoding)
+        check_param_encoding(system, param_encoding)
         self.param_encoding = param_encoding
         self.system = system
         self.hidden_width = int(hidden_width)

@@ -163,14 +163,14 @@ class TrainConfig:
             fail("near_param_box", "a list [low, high] of two parameter vectors (or empty)")
         if not (math.isfinite(number("near_tau_max")) and number("near_tau_max") >= 0):
             fail("near_tau_max", "finite and >= 0")
-        focused = len(self.near_state_box) == 2 or len(self.near_param_box) == 2 or self.near_tau_max > 0
-        if self.near_state_fraction and len(self.near_state_box) not in (0, 2):
-            fail("near_state_box", "[low, high], two states")
-        if self.near_state_fraction and not focused:
-            fail(
-                "near_state_box",
-                "[low, high], two states, when near_state_fraction > 0 (or name near_param_box or near_tau_max)",
-            )
+        if self.near_state_fraction:
+            if len(self.near_state_box) not in (0, 2):
+                fail("near_state_box", "[low, high], two states")
+            if not (self.near_state_box or self.near_param_box or self.near_tau_max > 0):
+                fail(
+                    "near_state_box",
+                    "[low, high], two states, when near_state_fraction > 0 (or name near_param_box or near_tau_max)",
+                )
         if not 0 <= number("encoded_param_fraction") <= 1:
             fail("encoded_param_fraction", "in [0, 1]")
         if not isinstance(self.relative_inputs, bool):
@@ -393,35 +393,30 @@ class Trainer:
         """The box of states ``near_state_fraction`` draws from, cut to the state box (None: none)."""
         if not self.config.near_state_fraction:
             return None
-        if not self.config.near_state_box:
-            return np.asarray(self.system.state_low, float), np.asarray(self.system.state_high, float)
-        low, high = (np.asarray(bound, float) for bound in self.config.near_state_box)
-        state_low, state_high = np.asarray(self.system.state_low, float), np.asarray(self.system.state_high, float)
-        if low.shape != state_low.shape or high.shape != state_low.shape:
-            raise ValueError(
-                f"training option near_state_box must be [low, high] with {self.system.state_dim} entries each "
-                f"({self.system.state_names}), got {self.config.near_state_box!r}"
-            )
-        low, high = np.maximum(low, state_low), np.minimum(high, state_high)
-        if not np.all(low < high):
-            raise ValueError(f"training option near_state_box {self.config.near_state_box!r} misses the state box")
-        return low, high
+        state_box = np.asarray(self.system.state_low, float), np.asarray(self.system.state_high, float)
+        return self._option_box("near_state_box", state_box, self.system.state_names, "the state box")
 
     @property
     def near_param_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The β box the ``near_state_fraction`` samples draw from: ``near_param_box`` cut to the sampled range."""
-        sample_low, sample_high = self.param_sampling_bounds
-        if not self.config.near_param_box:
-            return sample_low, sample_high
-        low, high = (np.asarray(bound, float) for bound in self.config.near_param_box)
-        if low.shape != sample_low.shape or high.shape != sample_low.shape:
+        return self._option_box("near_param_box", self.param_sampling_bounds, self.system.param_names, "the β range")
+
+    def _option_box(
+        self, name: str, outer: tuple[np.ndarray, np.ndarray], names: tuple[str, ...], outer_name: str
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The configured [low, high] box ``name`` cut to ``outer`` (``outer`` itself when the box is
+        empty); a box of the wrong shape, or one that misses ``outer``, is refused by name."""
+        box = getattr(self.config, name)
+        if not box:
+            return outer
+        low, high = (np.asarray(bound, float) for bound in box)
+        if low.shape != outer[0].shape or high.shape != outer[0].shape:
             raise ValueError(
-                f"training option near_param_box must be [low, high] with {len(sample_low)} entries each "
-                f"({self.system.param_names}), got {self.config.near_param_box!r}"
+                f"training option {name} must be [low, high] with {len(outer[0])} entries each ({names}), got {box!r}"
             )
-        low, high = np.maximum(low, sample_low), np.minimum(high, sample_high)
+        low, high = np.maximum(low, outer[0]), np.minimum(high, outer[1])
         if not np.all(low < high):
-            raise ValueError(f"training option near_param_box {self.config.near_param_box!r} misses the β range")
+            raise ValueError(f"training option {name} {box!r} misses {outer_name}")
         return low, high
 
     def _sample_near_target(
