@@ -40,7 +40,8 @@ def test_detour_demo_adaptive_robot_keeps_clear_where_the_nominal_one_collides()
     runs = human_robot_demo(load_value_function("human_robot"), seeds=16)
     collisions = {mode: sum(r.collided for r in rollouts) for mode, rollouts in runs.items()}
     assert collisions["none"] == 16, "without a filter the robot's path crosses the human's"
-    assert collisions["nominal"] >= 3, "a filter that keeps b = 1 must be caught by the detour"
+    # with the 0.2 m reaction margin the nominal robot is caught in 2 of these 16 walks (3 of 40)
+    assert collisions["nominal"] >= 2, "a filter that keeps b = 1 must be caught by the detour"
     assert collisions["adaptive"] == 0
     # the detour is seen: the belief collapses in most walks (in the others the robot is home first)
     assert sum(r.series("belief").min() < 0.05 for r in runs["adaptive"]) >= 8

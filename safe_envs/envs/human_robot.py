@@ -33,9 +33,11 @@ HUMAN_ARRIVAL_RADIUS = 0.1
 HUMAN_PURSUERS = (None, "arc_pursuit")
 TURN_GAIN = 4.0
 # The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
-# to turn away once it meets the tube. Over the 40 walks of `python -m filters.demos human_robot`
-# the adaptive filter collided 4 times with 0.1 m and never with 0.15 m (half the turning radius).
-REACTION_MARGIN = 0.15
+# to turn away once it meets the tube. Against a walker who heads for the robot within the
+# predicted arc (`python -m filters.evaluate --scenario human_robot --pursuer arc_pursuit`, 500
+# episodes, the shipped model) the adaptive filter collides in 40 % of them with 0.15 m, 0.4 %
+# with 0.175 m and never with 0.2 m; the default crossing's arrivals fall from 88.6 % to 83.2 %.
+REACTION_MARGIN = 0.2
 
 
 def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = ROBOT_SPEED) -> np.ndarray:
@@ -152,7 +154,7 @@ class ParamHumanRobotEnv(ParamEnv):
     **Safety interface**: ``safety_state()`` is the robot position; ``safety_value`` is V of the
     FRT there at time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's
     predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. The filter's default
-    threshold adds ``reaction_margin`` (0.15 m): the tube knows nothing of the robot's turning.
+    threshold adds ``reaction_margin`` (0.2 m): the tube knows nothing of the robot's turning.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
