@@ -1,6 +1,7 @@
 """Agreement of the human–robot FRT model with a 2D grid solve per parameter value.
 
     python benchmarks/human_robot_grid_agreement.py [--model human_robot] [--grid 201] [--write]
+    python benchmarks/human_robot_grid_agreement.py --random-cases 20 [--seed 0] [--grid 301]
 
 The FRT's ground truth is cheap: for fixed (human position, belief) it is a 2D reachability
 problem. Compares the tube {V < 0} at τ = T (and at the filter's 1 s look-ahead) on the
@@ -18,6 +19,11 @@ at dt = 2 ms. Every point they visit by τ is reachable; ``grid_misses`` / ``mod
 shares of those points that the grid / the model calls unreachable (V > 0). ``--finer 1001``
 also solves every case at half the spacing and reports the coarse grid and the model against it
 (whether the truth is finer than the error; about 2 minutes per case).
+
+The nine cases below are the ones the training recipes were tuned against. ``--random-cases N``
+replaces them by N cases none of them was chosen for: human positions uniform in [−1.5, 1.5]²
+and beliefs uniform in [0.85, 1] (the confident end, where the tube is hardest) for the first
+half, in [0, 1] for the rest; it reports the worst case of each metric as well.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ PARAMS = (
     (1.2, 1.0, 0.2),
 )
 TIMES = (1.0, 1.5)
+HARD_BELIEFS = (0.85, 1.0)  # the random cases' confident half: the arc's step in w(b) and its narrow end
 NEAR_GOAL = 0.3  # m: the disc round the human's goal where the predicted arc's centre turns fast
 TRAJECTORIES = 4000
 DT = 0.002
@@ -97,6 +104,17 @@ def _against_finer(vf, params, coarse, coarse_index, points: int) -> list[dict[s
     return rows
 
 
+def random_cases(count: int, seed: int) -> list[tuple[float, float, float]]:
+    """Held-out (human x, human y, belief) cases: positions uniform in [−1.5, 1.5]², beliefs
+    uniform in ``HARD_BELIEFS`` for the first half and in [0, 1] for the rest."""
+    rng = np.random.default_rng(seed)
+    positions = rng.uniform(-1.5, 1.5, (count, 2))
+    hard = np.arange(count) < (count + 1) // 2
+    beliefs = np.where(hard, rng.uniform(*HARD_BELIEFS, count), rng.uniform(0.0, 1.0, count))
+    rows = np.round(np.column_stack([positions, beliefs]), 3)
+    return [(float(x), float(y), float(b)) for x, y, b in rows]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="human_robot")
@@ -108,12 +126,19 @@ def main() -> None:
         default=None,
         help="also solve at this resolution (2·grid − 1, e.g. 1001) and report how far the truth itself moves",
     )
+    parser.add_argument("--random-cases", type=int, default=0, help="N held-out random cases instead of the nine")
+    parser.add_argument("--seed", type=int, default=0, help="seed of --random-cases")
     args = parser.parse_args()
+    if args.random_cases < 0:
+        parser.error(f"--random-cases must be ≥ 0, got {args.random_cases}")
+    if args.random_cases and args.write:
+        parser.error("--write stores the nine fixed cases; run --random-cases without it")
     if args.finer is not None and args.finer != 2 * args.grid - 1:
         parser.error(f"--finer must be 2·grid − 1 = {2 * args.grid - 1}, so that its every other point is the grid's")
     vf = load_value_function(args.model, expected_scenario="human_robot")
     rows, finer_rows, where_rows = [], [], []
-    for params in PARAMS:
+    cases = random_cases(args.random_cases, args.seed) if args.random_cases else PARAMS
+    for params in cases:
         solution = solve_brt_on_grid(
             vf.system, params, (args.grid, args.grid), [-2.5, -2.5], [2.5, 2.5], times=np.array([0.0, *TIMES])
         )
@@ -164,6 +189,19 @@ def main() -> None:
         " of the goal (tube_near_goal: the tube's own share), median |V_model − V_grid|"
     )
     print(format_table(where_rows, list(where_rows[0])))
+    if args.random_cases:
+        for tau in TIMES:
+            at = [row for row in rows if row["tau"] == tau]
+            worst_iou = min(at, key=lambda row: row["iou"])
+            worst_missed = max(at, key=lambda row: row["false_safe"])
+            print(
+                f"τ = {tau} s, {len(at)} held-out cases: lowest IoU {worst_iou['iou']:.3f} at"
+                f" {worst_iou['human_x'], worst_iou['human_y'], worst_iou['belief']};"
+                f" most of the true tube called unreachable {worst_missed['false_safe']:.2%} at"
+                f" {worst_missed['human_x'], worst_missed['human_y'], worst_missed['belief']};"
+                f" cases meeting IoU ≥ 0.95 and ≤ 1 % missed: "
+                f"{sum(row['iou'] >= 0.95 and row['false_safe'] <= 0.01 for row in at)} of {len(at)}"
+            )
     if finer_rows:
         print(f"\nthe {args.grid}-point grid and the model against a {args.finer}-point grid (the same box)")
         print(format_table(finer_rows, list(finer_rows[0])))
