@@ -97,7 +97,8 @@ class TrainConfig:
     near_param_box: list = field(default_factory=list)
     near_tau_max: float = 0.0
     # a model folder whose weights start the run (fine-tuning a finished model with a new
-    # schedule); it must be of this scenario, system description and network shape
+    # schedule); it must be of this scenario, system description and network shape, except that a
+    # wider hidden_width grows the model into the run's width (the same V to start: ValueNetwork.widened)
     init_from: str = ""
     loss: str = "l1"
     seed: int = 0
@@ -524,7 +525,8 @@ class Trainer:
         its own training, kept as ``self.parent`` for the exported JSON.
 
         Refuses a model of another scenario, system description (constants included) or network
-        shape, naming what differs.
+        shape, naming what differs; a model narrower than the run is grown into its width
+        (:meth:`ValueNetwork.widened`, the same V to start), which the parent records.
         """
         directory = Path(directory)
         metadata = read_metadata(directory)
@@ -536,13 +538,20 @@ class Trainer:
         mine = network_description(self.network)
         theirs = stored_description(metadata.get("network", {}))
         differing = sorted(k for k in mine if k != "formula" and theirs.get(k) != mine[k])
+        # a wider run grows the model (ValueNetwork.widened: the same V, new units at zero)
+        narrower = isinstance(theirs.get("hidden_width"), int) and theirs["hidden_width"] < mine["hidden_width"]
+        if narrower:
+            differing.remove("hidden_width")
         if differing:
             raise ValueError(
                 f"init_from {directory}: the network differs from the run's in "
                 + ", ".join(f"{k} ({theirs.get(k)!r} there, {mine[k]!r} here)" for k in differing)
+                + " (only a wider hidden_width than the model's can be grown into)"
             )
-        loaded = load_network(directory, metadata, self.system)
-        self.network.load_folded(loaded.to(self.device))
+        loaded = load_network(directory, metadata, self.system).to(self.device)
+        if narrower:
+            loaded = loaded.widened(self.network.hidden_width, self.generator)
+        self.network.load_folded(loaded)
         training = metadata.get("training", {})
         self.parent = {
             "path": str(directory),
@@ -551,6 +560,8 @@ class Trainer:
             "wall_clock_s": training.get("wall_clock_s"),
             "parent": metadata.get("initialised_from"),
         }
+        if narrower:
+            self.parent["widened_from_hidden_width"] = theirs["hidden_width"]
         return self.parent
 
     # ----- checkpoints ------------------------------------------------------------------
@@ -776,7 +787,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--init-from",
         metavar="MODEL_DIR",
-        help="start from this model's weights (same scenario, constants and network shape), e.g. to fine-tune it",
+        help=(
+            "start from this model's weights (same scenario, constants and network shape, or a wider "
+            "--hidden-width, which grows the model into the same V), e.g. to fine-tune it"
+        ),
     )
     parser.add_argument(
         "--constant",

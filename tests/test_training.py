@@ -123,6 +123,39 @@ def test_a_run_started_from_a_saved_model_computes_its_value_and_records_it(tmp_
     assert parent["steps"] == saved["training"]["steps"]
 
 
+def test_a_wider_run_grows_the_saved_model_into_the_same_value_and_then_trains_the_new_units(tmp_path):
+    """init_from a 3 × 128 model into a 3 × 160 run: V and ∇V are the saved model's (the new units'
+    outgoing weights are zero), the parent records the growth, and one step moves the new units."""
+    from filters import load_value_function
+
+    shipped = REPO / "trained_models" / "human_robot"
+    config = default_config(
+        "human_robot", hidden_width=160, steps=2, batch_size=256, checkpoint_minutes=60, init_from=str(shipped)
+    )
+    trainer = Trainer(config, tmp_path / "run")
+    parent = trainer.initialise_from_model(shipped)
+    assert parent["widened_from_hidden_width"] == 128
+    generator = torch.Generator().manual_seed(3)
+    state = torch.rand(400, 2, generator=generator) * 4 - 2
+    params = torch.rand(400, 3, generator=generator) * torch.tensor([4.0, 4.0, 1.0]) - torch.tensor([2.0, 2.0, 0.0])
+    tau = torch.rand(400, generator=generator) * 1.5
+    reference = load_value_function(shipped).network
+    grown = trainer.network.folded()
+    with torch.no_grad():
+        torch.testing.assert_close(
+            trainer.network(state, tau, params), reference(state, tau, params), atol=2e-5, rtol=0
+        )
+    values, gradient = grown.value_and_state_gradient(state, tau, params)
+    expected_values, expected_gradient = reference.value_and_state_gradient(state, tau, params)
+    torch.testing.assert_close(values, expected_values, atol=2e-5, rtol=0)
+    torch.testing.assert_close(gradient, expected_gradient, atol=2e-4, rtol=0)
+    assert torch.count_nonzero(trainer.network.output.weight[0, 128:]) == 0
+    trainer.train_step()
+    assert torch.count_nonzero(trainer.network.output.weight[0, 128:]) > 0
+    with pytest.raises(ValueError, match="below the network's 160"):
+        grown.widened(128)
+
+
 def test_a_start_from_a_model_of_another_shape_or_scenario_is_refused(tmp_path, monkeypatch, capsys):
     shipped = REPO / "trained_models" / "air3d"
     with pytest.raises(ValueError, match="hidden_width"):
