@@ -53,8 +53,7 @@ def main() -> None:
     print(f"({time.perf_counter() - start:.0f} s)")
     if args.write:
         model_dir = vf.directory
-        validation = dict(vf.metadata.get("validation", {}))
-        validation["grid"] = {
+        grid = {
             "solver": "hj_reachability, accuracy 'high' (WENO3, TVD-RK3)",
             "grid_shape": list(args.grid),
             "solve_box": [[-1.5, 1.5], [-1.5, 1.5], [-np.pi, np.pi]],
@@ -62,7 +61,7 @@ def main() -> None:
             "band_left_out": 1e-3,
             "rows": rows,
         }
-        update_metadata(model_dir, validation=validation)
+        update_metadata(model_dir, merge=("validation",), validation={"grid": grid})
         first = next(iter(solutions.values()))
         heading_index = int(np.argmin(np.abs(first.coordinates[2] - SLICE_HEADING)))
         np.savez_compressed(

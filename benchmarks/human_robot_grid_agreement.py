@@ -206,14 +206,13 @@ def main() -> None:
         print(f"\nthe {args.grid}-point grid and the model against a {args.finer}-point grid (the same box)")
         print(format_table(finer_rows, list(finer_rows[0])))
     if args.write:
-        validation = dict(vf.metadata.get("validation", {}))
-        validation["grid"] = {
+        grid = {
             "solver": "hj_reachability, accuracy 'high'",
             "grid_shape": [args.grid, args.grid],
             "solve_box": [[-2.5, 2.5], [-2.5, 2.5]],
             "rows": rows,
         }
-        update_metadata(vf.directory, validation=validation)
+        update_metadata(vf.directory, merge=("validation",), validation={"grid": grid})
         print(f"stored in {vf.directory}/model.json")
 
 

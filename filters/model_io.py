@@ -77,12 +77,23 @@ def save_model(directory: str | Path, network: ValueNetwork, metadata: dict[str,
     return directory
 
 
-def update_metadata(directory: str | Path, *, remove: tuple[str, ...] = (), **entries: Any) -> dict[str, Any]:
-    """Merge entries (e.g. validation metrics) into a model's JSON, and drop the keys in ``remove``."""
+def update_metadata(
+    directory: str | Path, *, remove: tuple[str, ...] = (), merge: tuple[str, ...] = (), **entries: Any
+) -> dict[str, Any]:
+    """Merge entries (e.g. validation metrics) into a model's JSON, and drop the keys in ``remove``.
+
+    An entry named in ``merge`` (a dict) is merged into the file's dict of that name as the file
+    stands at the write, not replaced: two benchmarks that each add a section of ``validation``
+    (the rollouts, the grid) keep each other's, however their runs overlap.
+    """
     path = Path(directory) / METADATA_FILE
     metadata = json.loads(path.read_text())
     for key in remove:
         metadata.pop(key, None)
+    for key in merge:
+        if not isinstance(entries.get(key), dict):
+            raise ValueError(f"update_metadata: merge names {key!r}, which is not a dict entry")
+        entries[key] = {**metadata.get(key, {}), **entries[key]}
     metadata.update(entries)
     write_json_atomic(path, metadata)
     return metadata

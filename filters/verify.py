@@ -389,7 +389,7 @@ def main(argv: list[str] | None = None) -> None:
         f"  called {rejected} but contradicted by the rollout: {100 * validation['false_unsafe_rate']:.2f} % "
         f"of the called-{rejected}"
     )
-    entries = {"validation": {**vf.metadata.get("validation", {}), "rollouts": validation}}
+    entries = {"validation": {"rollouts": validation}}
     if args.certify:
         certificate = certify(
             vf, args.epsilon, args.confidence, args.allowed_violations, dt=args.dt, progress=_print_flushed
@@ -410,7 +410,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.certify and stale_closed_loop(vf.metadata, entries["certification"]["level"]):
         stale = ("closed_loop_certification",)
     if args.write:
-        update_metadata(vf.directory, remove=stale, **entries)
+        update_metadata(vf.directory, remove=stale, merge=("validation",), **entries)
         print(f"stored in {vf.directory}/model.json")
         if stale:
             print(

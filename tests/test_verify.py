@@ -147,3 +147,22 @@ def test_a_new_model_certificate_retires_a_closed_loop_one_made_at_the_old_level
 
     assert "d*" in model_adversary(get_system("air3d"))
     assert "no disturbance" in model_adversary(get_system("rocket_landing"))
+
+
+def test_two_writers_of_a_models_validation_keep_each_others_sections(tmp_path):
+    """The grid benchmark and verify each add a section of "validation"; run side by side, the one
+    that finished last used to write back the whole entry as it had read it, dropping the other's."""
+    import json
+    import shutil
+
+    from filters.model_io import update_metadata
+
+    model = tmp_path / "model"
+    shutil.copytree(load_value_function("air3d").directory, model)
+    update_metadata(model, merge=("validation",), validation={"grid": {"rows": []}})
+    update_metadata(model, merge=("validation",), validation={"rollouts": {"false_safe_rate": 0.0}})
+    validation = json.loads((model / "model.json").read_text())["validation"]
+    assert validation["grid"] == {"rows": []} and validation["rollouts"] == {"false_safe_rate": 0.0}
+    assert "residual" in validation
+    with pytest.raises(ValueError, match="'note', which is not a dict"):
+        update_metadata(model, merge=("note",), note="text")
