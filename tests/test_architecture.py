@@ -132,12 +132,12 @@ def test_a_model_json_without_weights_hash_warns(tmp_path):
 
 def test_one_convention_gives_the_human_robot_margin_its_sign_offset_and_reaction_margin():
     """The robot keeps *out* of the human's reach tube: V − 0.3 m must exceed the default margin
-    plus the env's 0.2 m reaction margin."""
+    plus the env's 0.225 m reaction margin."""
     vf = load_value_function("human_robot")
     env = safe_envs.get_scenario("human_robot").make_env(vf).unwrapped
     convention = safety_convention(vf, env)
     assert convention.sign == 1.0 and convention.offset == pytest.approx(0.3)
-    assert convention.threshold == pytest.approx(1e-3 + 0.2)
+    assert convention.threshold == pytest.approx(1e-3 + 0.225)
     # the model alone is a reach problem: its own verdicts ("reachable") sit on the other side
     assert safety_convention(vf).sign == -1.0
     env.reset(seed=0, options={"robot": (0.0, -1.6, np.pi / 2), "human": (-1.6, 0.0), "belief": 0.9})

@@ -99,7 +99,10 @@ def test_a_run_started_from_a_saved_model_computes_its_value_and_records_it(tmp_
 
     shipped = REPO / "trained_models" / "human_robot"
     saved = json.loads((shipped / "model.json").read_text())
-    config = default_config("human_robot", steps=4, batch_size=64, checkpoint_minutes=60, init_from=str(shipped))
+    width = saved["network"]["hidden_width"]  # grown past the default recipe's (see the next test)
+    config = default_config(
+        "human_robot", hidden_width=width, steps=4, batch_size=64, checkpoint_minutes=60, init_from=str(shipped)
+    )
     trainer = Trainer(config, tmp_path / "run")
     assert trainer.network.relative_inputs
     trainer.initialise_from_model(shipped)
@@ -124,17 +127,18 @@ def test_a_run_started_from_a_saved_model_computes_its_value_and_records_it(tmp_
 
 
 def test_a_wider_run_grows_the_saved_model_into_the_same_value_and_then_trains_the_new_units(tmp_path):
-    """init_from a 3 × 128 model into a 3 × 160 run: V and ∇V are the saved model's (the new units'
-    outgoing weights are zero), the parent records the growth, and one step moves the new units."""
+    """init_from the shipped model into a run 32 units wider: V and ∇V are the saved model's (the new
+    units' outgoing weights are zero), the parent records the growth, and one step moves the new units."""
     from filters import load_value_function
 
     shipped = REPO / "trained_models" / "human_robot"
+    old = json.loads((shipped / "model.json").read_text())["network"]["hidden_width"]
     config = default_config(
-        "human_robot", hidden_width=160, steps=2, batch_size=256, checkpoint_minutes=60, init_from=str(shipped)
+        "human_robot", hidden_width=old + 32, steps=2, batch_size=256, checkpoint_minutes=60, init_from=str(shipped)
     )
     trainer = Trainer(config, tmp_path / "run")
     parent = trainer.initialise_from_model(shipped)
-    assert parent["widened_from_hidden_width"] == 128
+    assert parent["widened_from_hidden_width"] == old
     generator = torch.Generator().manual_seed(3)
     state = torch.rand(400, 2, generator=generator) * 4 - 2
     params = torch.rand(400, 3, generator=generator) * torch.tensor([4.0, 4.0, 1.0]) - torch.tensor([2.0, 2.0, 0.0])
@@ -149,11 +153,11 @@ def test_a_wider_run_grows_the_saved_model_into_the_same_value_and_then_trains_t
     expected_values, expected_gradient = reference.value_and_state_gradient(state, tau, params)
     torch.testing.assert_close(values, expected_values, atol=2e-5, rtol=0)
     torch.testing.assert_close(gradient, expected_gradient, atol=2e-4, rtol=0)
-    assert torch.count_nonzero(trainer.network.output.weight[0, 128:]) == 0
+    assert torch.count_nonzero(trainer.network.output.weight[0, old:]) == 0
     trainer.train_step()
-    assert torch.count_nonzero(trainer.network.output.weight[0, 128:]) > 0
-    with pytest.raises(ValueError, match="below the network's 160"):
-        grown.widened(128)
+    assert torch.count_nonzero(trainer.network.output.weight[0, old:]) > 0
+    with pytest.raises(ValueError, match=f"below the network's {old + 32}"):
+        grown.widened(old)
 
 
 def test_a_start_from_a_model_of_another_shape_or_scenario_is_refused(tmp_path, monkeypatch, capsys):

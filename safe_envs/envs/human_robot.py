@@ -35,9 +35,11 @@ TURN_GAIN = 4.0
 # The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
 # to turn away once it meets the tube. Against a walker who heads for the robot within the
 # predicted arc (`python -m filters.evaluate --scenario human_robot --pursuer arc_pursuit`, 500
-# episodes, the shipped model) the adaptive filter collides in 40 % of them with 0.15 m, 0.4 %
-# with 0.175 m and never with 0.2 m; the default crossing's arrivals fall from 88.6 % to 83.2 %.
-REACTION_MARGIN = 0.2
+# episodes, the shipped 3 × 256 model) the adaptive filter collides in 76 % of them with 0.15 m,
+# 29 % with 0.175 m, 6.8 % with 0.19 m and in none with 0.2 m or 0.225 m: the more accurate the
+# tube, the less of this room it holds by itself. 0.225 m keeps 0.035 m above that cliff; the
+# default crossing's arrivals are 83.4 % at 0.2 m and 80.6 % at 0.225 m.
+REACTION_MARGIN = 0.225
 
 
 def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = ROBOT_SPEED) -> np.ndarray:
@@ -154,7 +156,7 @@ class ParamHumanRobotEnv(ParamEnv):
     **Safety interface**: ``safety_state()`` is the robot position; ``safety_value`` is V of the
     FRT there at time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's
     predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. The filter's default
-    threshold adds ``reaction_margin`` (0.2 m): the tube knows nothing of the robot's turning.
+    threshold adds ``reaction_margin`` (0.225 m): the tube knows nothing of the robot's turning.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
