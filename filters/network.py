@@ -163,10 +163,11 @@ class ValueNetwork(nn.Module):
                 first.weight.copy_(weight)
                 first.bias.copy_(plain.layers[0].linear.bias.double() - weight @ self.input_offset.double())
 
-    def widened(self, hidden_width: int, generator: torch.Generator | None = None) -> ValueNetwork:
+    def widened(self, hidden_width: int) -> ValueNetwork:
         """A plain (folded) copy of this network with ``hidden_width`` ≥ its own units per hidden
-        layer that computes the same V: every new unit starts with SIREN-initialised incoming
-        weights and zero outgoing weights, so it adds nothing until training moves it.
+        layer that computes the same V: every new unit keeps the fresh network's SIREN
+        initialisation for its incoming weights and gets zero outgoing weights, so it adds nothing
+        until training moves it.
 
         Why: to test whether capacity limits a trained model, grow it and fine-tune from where it
         stands rather than train a wider network from scratch (hours on a CPU).
@@ -174,30 +175,15 @@ class ValueNetwork(nn.Module):
         width = int(hidden_width)
         if width < self.hidden_width:
             raise ValueError(f"widened: hidden_width {width} is below the network's {self.hidden_width}")
-        source = self.folded()
-        wide = ValueNetwork(
-            self.system, width, self.hidden_layers, self.omega0, self.value_scale, self.param_encoding
-        ).to(self.feature_scale.device)
-        old = self.hidden_width
-        device = self.feature_scale.device
-
-        def uniform(shape: tuple[int, ...], bound: float) -> torch.Tensor:
-            where = device if generator is None else generator.device
-            values = torch.rand(shape, generator=generator, dtype=torch.float32, device=where)
-            return (values * (2 * bound) - bound).to(device)
-
+        source, old = self.folded(), self.hidden_width
+        wide = ValueNetwork(self.system, width, self.hidden_layers, self.omega0, self.value_scale, self.param_encoding)
+        wide = wide.to(self.feature_scale.device)
         with torch.no_grad():
-            for index, (big, small) in enumerate(zip(wide.layers, source.layers, strict=True)):
-                fan_in = big.linear.in_features
-                bound = 1 / fan_in if index == 0 else math.sqrt(6 / fan_in) / self.omega0
-                weight = uniform(tuple(big.linear.weight.shape), bound)
-                bias = uniform((width,), 1 / math.sqrt(fan_in))
-                inputs_kept = small.linear.in_features
-                weight[:old, :inputs_kept] = small.linear.weight
-                weight[:old, inputs_kept:] = 0.0  # the old units do not hear the new ones
-                bias[:old] = small.linear.bias
-                big.linear.weight.copy_(weight)
-                big.linear.bias.copy_(bias)
+            for big, small in zip(wide.layers, source.layers, strict=True):
+                kept_inputs = small.linear.in_features
+                big.linear.weight[:old, :kept_inputs] = small.linear.weight
+                big.linear.weight[:old, kept_inputs:] = 0.0  # the old units do not hear the new ones
+                big.linear.bias[:old] = small.linear.bias
             wide.output.weight.zero_()
             wide.output.weight[:, :old] = source.output.weight
             wide.output.bias.copy_(source.output.bias)

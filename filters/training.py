@@ -550,7 +550,7 @@ class Trainer:
             )
         loaded = load_network(directory, metadata, self.system).to(self.device)
         if narrower:
-            loaded = loaded.widened(self.network.hidden_width, self.generator)
+            loaded = loaded.widened(self.network.hidden_width)
         self.network.load_folded(loaded)
         training = metadata.get("training", {})
         self.parent = {
