@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, default=3, help="CEM rounds")
     parser.add_argument("--segments", type=int, default=8, help="pieces of a piecewise-constant sequence")
     parser.add_argument("--method", choices=["cem", "random"], default="cem")
-    parser.add_argument("--horizon", type=float, default=1.0, help="simulated time (s)")
+    parser.add_argument(
+        "--horizon", type=float, default=None, help="simulated time (s; default: the model's horizon T)"
+    )
     parser.add_argument("--dt", type=float, default=0.01)
     parser.add_argument(
         "--vary-beta", action="store_true", help="the adversary also picks β per segment (within the trained box)"
@@ -71,9 +73,10 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--model names one model: pass one scenario with it")
     torch.set_num_threads(args.threads)
 
+    horizon = "the model's T" if args.horizon is None else f"{args.horizon:g} s"
     print(
         f"falsifier: {args.method}, {args.samples} sequences × {args.iterations if args.method == 'cem' else 1} "
-        f"round(s) per start, {args.segments} segments, horizon {args.horizon:g} s, dt {args.dt:g} s, "
+        f"round(s) per start, {args.segments} segments, horizon {horizon}, dt {args.dt:g} s, "
         "random policy, default (look-ahead) filter"
     )
     columns = ["scenario", "starts", "violations", "rate (95 % CI)", "one-sided 95 % bound", "certificate ε"]
@@ -95,7 +98,9 @@ def main(argv: list[str] | None = None) -> None:
             vf,
             starts,
             params,
-            horizon_s=args.horizon,
+            # the starts are judged by V at the model's T: an episode shorter than that would count a
+            # start that needs all of T to arrive as a miss
+            horizon_s=vf.horizon if args.horizon is None else args.horizon,
             dt=args.dt,
             policy="random",
             method=args.method,

@@ -191,3 +191,18 @@ def test_closed_loop_starts_are_judged_as_the_filter_reads_them():
     picked, picked_params = _sample_accepted(vf, 200, level, np.random.default_rng(1), as_filtered=True)
     judged = vf.value(vf.system.canonical_state(picked), picked_params, outside_states="extrapolate")
     assert np.all(judged > level)
+
+
+def test_the_human_reach_claim_holds_under_moving_beta_over_the_models_horizon_not_a_shorter_episode():
+    """Human FRT (reach, 1.5 s): from starts certified reachable (V < δ at τ = T), a random heading
+    under the filter arrives within T against recoverable position/belief schedules, while a 1 s
+    episode misses from many of the same starts (they need the whole T): an episode shorter than the
+    model's horizon is not a test of its reach claim."""
+    vf = load_value_function("human_robot")
+    starts, params = _sample_accepted(vf, 24, -vf.certified_level, np.random.default_rng(3), as_filtered=True)
+    kwargs = dict(dt=0.01, samples=6, iterations=2, segments=4, vary_beta=True, recoverable_only=True, seed=4)
+    over_horizon = falsify(vf, starts, params, horizon_s=vf.horizon, **kwargs)
+    shorter = falsify(vf, starts, params, horizon_s=1.0, **kwargs)
+    assert vf.horizon == pytest.approx(1.5)
+    assert over_horizon.violations == 0 and over_horizon.outcome.max() < 0
+    assert shorter.violations >= 6
