@@ -18,6 +18,13 @@ numpy's own BLAS has the same weakness from N ≈ 32 on (OpenBLAS splits a matmu
 threads once M·N·K > 2^18, and a busy core makes such a query ~2× slower), so by default each
 query holds numpy's OpenBLAS at one thread and restores the previous count after it (see
 :class:`BlasThreadLimit`; a no-op where numpy uses another BLAS).
+
+Large batches are split into chunks that worker threads take from a shared counter, each
+through its own reused buffers, with OpenBLAS held at one thread. numpy releases the GIL in its
+matmuls and ufunc loops, so the threads run in parallel; taking chunks one at a time balances
+the load: when another process keeps a core busy, the thread on that core simply takes fewer
+chunks, where a pass split evenly over threads (torch's intra-op pool) waits for the slowest
+thread at every operation.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import glob
 import os
 import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -111,6 +119,94 @@ def numpy_blas_limit() -> contextlib.AbstractContextManager:
     return contextlib.nullcontext() if _BLAS_LIMIT is None else _BLAS_LIMIT
 
 
+#: batches of more states than this are split into chunks of this many (value and gradient keep
+#: every layer's cosines: at 1,024 states a layer is 0.5 MB of float32, cache-resident)
+GRADIENT_CHUNK = 1_024
+#: the forward pass alone keeps two layers: larger chunks
+VALUE_CHUNK = 4_096
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+_FORKED_CHILD = False
+
+
+def _forget_pool_in_child() -> None:
+    # a forked child has none of the parent's threads; it runs its chunks in the calling thread,
+    # so that many env worker processes do not each start a pool
+    global _POOL, _POOL_LOCK, _FORKED_CHILD
+    _POOL, _POOL_LOCK, _FORKED_CHILD = None, threading.Lock(), True
+
+
+os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
+def worker_count() -> int:
+    """How many threads a large batch runs on: the CPU cores this process may use (1 in a forked child)."""
+    if _FORKED_CHILD:
+        return 1
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers < workers:
+            _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="value-chunks")
+        return _POOL
+
+
+def run_in_chunks(count: int, chunk: int, kernel: Callable[[int, int], None]) -> None:
+    """Call ``kernel(begin, end)`` for consecutive chunks of ``range(count)``, on up to
+    :func:`worker_count` threads that each take the next chunk when done with one (the calling
+    thread among them). The first error raised in any chunk is raised here."""
+    starts = range(0, count, chunk)
+    workers = min(worker_count(), len(starts))
+    if workers <= 1:
+        for begin in starts:
+            kernel(begin, min(begin + chunk, count))
+        return
+    remaining, lock = iter(starts), threading.Lock()
+    failed = threading.Event()
+
+    def take_chunks() -> None:
+        while not failed.is_set():
+            with lock:
+                begin = next(remaining, None)
+            if begin is None:
+                return
+            try:
+                kernel(begin, min(begin + chunk, count))
+            except BaseException:
+                failed.set()
+                raise
+
+    helpers = [_pool(workers - 1).submit(take_chunks) for _ in range(workers - 1)]
+    try:
+        take_chunks()
+    finally:
+        errors = [helper.exception() for helper in helpers]  # waits for every helper
+    for error in errors:
+        if error is not None:
+            raise error
+
+
+class _ChunkBuffers:
+    """One thread's scratch arrays for chunks of up to ``rows`` states, reused from chunk to chunk.
+
+    The feature and hidden-activation buffers carry a last column of ones, so that each layer's
+    bias rides in its matmul (one pass over the activations fewer per layer)."""
+
+    def __init__(self, rows: int, feature_dim: int, width: int, layers: int, dtype: np.dtype, gradient: bool):
+        self.features = np.zeros((rows, feature_dim + 1), dtype)
+        self.features[:, -1] = 1.0
+        self.hidden = [np.ones((rows, width + 1), dtype) for _ in range(2)]
+        self.work = [np.empty((rows, width), dtype) for _ in range(2 if gradient else 1)]
+        self.cosines = [np.empty((rows, width), dtype) for _ in range(layers if gradient else 0)]
+
+
 class NumpyValueNetwork:
     """V and ∂V/∂x of a ValueNetwork in numpy (float64 unless told otherwise), vectorised over the batch.
 
@@ -174,6 +270,21 @@ class NumpyValueNetwork:
         offsets[n + 1 :, 0] = -np.diag(step)
         self._fd_offsets = offsets
         self._fd_inverse_width = (0.5 / step)[:, None]  # (n, 1): 1 / (2 h_i)
+        # the large-batch path (chunks over threads): the biases as a last row of each weight (the
+        # buffers carry a column of ones), the output weight folded into the first backward product
+        # ((cos z ⊙ w) Wᵀ = cos z (diag(w) Wᵀ)), and per-thread buffers
+        widths = {self.first_bias.shape[0]} | {w.shape[1] for w in self.hidden_weights}
+        self._uniform_width = len(widths) == 1 and all(w.shape[0] == w.shape[1] for w in self.hidden_weights)
+        self._first_weight_ext = np.ascontiguousarray(np.vstack([self.first_weight, self.first_bias]))
+        self._hidden_weights_ext = [
+            np.ascontiguousarray(np.vstack([w, b]))
+            for w, b in zip(self.hidden_weights, self.hidden_biases, strict=True)
+        ]
+        self._output_ext = np.append(self.output_weight, self.output_bias).astype(self.dtype)
+        last = self.hidden_weights_t[-1] if self.hidden_weights else self.first_weight_state_t
+        self._last_backward = np.ascontiguousarray(self.output_weight[:, None] * last)
+        self._periodic = tuple(int(i) for i in system.periodic_dims)
+        self._thread_buffers = threading.local()
 
     @classmethod
     def from_network(
@@ -242,7 +353,7 @@ class NumpyValueNetwork:
         tau = np.asarray(tau, dtype=np.float64)
         params = np.asarray(params, dtype=np.float64)
         if tau.ndim == 0:
-            tau = np.full(states.shape[0], tau)
+            tau = np.repeat(tau, states.shape[0])  # np.full costs ~4 µs, a third of a one-state query
         if params.ndim == 1:
             params = np.repeat(params[None], states.shape[0], axis=0)
         return states, tau, params
@@ -253,7 +364,15 @@ class NumpyValueNetwork:
         if len(states) < self._threaded_batch:  # OpenBLAS runs this size on one thread anyway
             return self._value(states, tau, params)
         with self._blas_limit:
-            return self._value(states, tau, params)
+            if len(states) <= VALUE_CHUNK or not self._uniform_width:
+                return self._value(states, tau, params)
+            value = np.empty(len(states))
+            run_in_chunks(
+                len(states),
+                VALUE_CHUNK,
+                lambda begin, end: self._chunk_value(states, tau, params, begin, end, value),
+            )
+            return value
 
     def _value(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
         h = np.sin(
@@ -277,7 +396,106 @@ class NumpyValueNetwork:
         if len(states) < self._threaded_batch:
             return self._value_and_gradient(states, tau, params)
         with self._blas_limit:
-            return self._value_and_gradient(states, tau, params)
+            if len(states) <= GRADIENT_CHUNK or not self._uniform_width:
+                return self._value_and_gradient(states, tau, params)
+            value, gradient = np.empty(len(states)), np.empty(states.shape)
+            run_in_chunks(
+                len(states),
+                GRADIENT_CHUNK,
+                lambda begin, end: self._chunk_value_and_gradient(states, tau, params, begin, end, value, gradient),
+            )
+            return value, gradient
+
+    # ----- the large-batch path: one chunk in one thread's buffers ---------------------------
+    def _buffers(self, rows: int, gradient: bool) -> _ChunkBuffers:
+        """This thread's buffers for chunks of ``rows`` states (made on first use)."""
+        key = (rows, gradient)
+        cache = getattr(self._thread_buffers, "cache", None)
+        if cache is None:
+            cache = self._thread_buffers.cache = {}
+        buffers = cache.get(key)
+        if buffers is None:
+            width, layers = self.first_bias.shape[0], 1 + len(self.hidden_weights)
+            feature_dim = self.first_weight.shape[0]
+            buffers = cache[key] = _ChunkBuffers(rows, feature_dim, width, layers, self.dtype, gradient)
+        return buffers
+
+    def _fill_features(
+        self, buffers: _ChunkBuffers, states: np.ndarray, tau: np.ndarray, params: np.ndarray
+    ) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
+        """The chunk's F = [x, sin x, cos x, τ, β, 1] in the buffer (sin/cos of the periodic states
+        only: the other columns' weight rows are zero, and their buffer columns stay zero), and
+        the periodic columns' float64 sin and cos."""
+        rows, n = len(states), self.state_dim
+        features = buffers.features[:rows]
+        features[:, :n] = states
+        trig = {}
+        for i in self._periodic:
+            sin_i, cos_i = np.sin(states[:, i]), np.cos(states[:, i])
+            features[:, n + i], features[:, 2 * n + i] = sin_i, cos_i
+            trig[i] = (sin_i, cos_i)
+        features[:, 3 * n] = tau
+        if self.param_encoding != "raw":
+            params = np.asarray(self.system.network_params(params, self.param_encoding), dtype=np.float64)
+        features[:, 3 * n + 1 : -1] = params
+        return features, trig
+
+    def _chunk_value(self, states, tau, params, begin: int, end: int, value: np.ndarray) -> None:
+        """V of states[begin:end] into value[begin:end]."""
+        x, t, p = states[begin:end], tau[begin:end], params[begin:end]
+        buffers = self._buffers(VALUE_CHUNK, gradient=False)
+        rows, width = end - begin, self.first_bias.shape[0]
+        features, _ = self._fill_features(buffers, x, t, p)
+        work = buffers.work[0][:rows]
+        np.matmul(features, self._first_weight_ext, out=work)
+        h = buffers.hidden[0][:rows]
+        np.sin(work, out=h[:, :width])
+        for k, weight in enumerate(self._hidden_weights_ext, start=1):
+            np.matmul(h, weight, out=work)
+            h = buffers.hidden[k % 2][:rows]
+            np.sin(work, out=h[:, :width])
+        correction = h @ self._output_ext
+        value[begin:end] = self.system.terminal_value(x, p) + t * correction
+
+    def _chunk_value_and_gradient(
+        self, states, tau, params, begin: int, end: int, value: np.ndarray, gradient: np.ndarray
+    ) -> None:
+        """V and ∂V/∂x of states[begin:end] into value[begin:end] and gradient[begin:end]."""
+        x, t, p = states[begin:end], tau[begin:end], params[begin:end]
+        buffers = self._buffers(GRADIENT_CHUNK, gradient=True)
+        rows, width, n = end - begin, self.first_bias.shape[0], self.state_dim
+        features, trig = self._fill_features(buffers, x, t, p)
+        work, cosines = buffers.work[0][:rows], [c[:rows] for c in buffers.cosines]
+        np.matmul(features, self._first_weight_ext, out=work)
+        np.cos(work, out=cosines[0])
+        h = buffers.hidden[0][:rows]
+        np.sin(work, out=h[:, :width])
+        for k, weight in enumerate(self._hidden_weights_ext, start=1):
+            np.matmul(h, weight, out=work)
+            np.cos(work, out=cosines[k])
+            h = buffers.hidden[k % 2][:rows]
+            np.sin(work, out=h[:, :width])
+        correction = h @ self._output_ext
+        # backward: g ← (g Wᵀ) ⊙ cos z of the layer below, starting from cos z_last (w_out folded)
+        g = cosines[-1]
+        backward = [self._last_backward] + self.hidden_weights_t[-2::-1]
+        for k, matrix in enumerate(backward[: len(self.hidden_weights)]):
+            out = buffers.work[k % 2][:rows]
+            np.matmul(g, matrix, out=out)
+            out *= cosines[-2 - k]
+            g = out
+        raw = g @ (self.first_weight_state_t if self.hidden_weights else self._last_backward)  # (rows, 3n)
+        network_gradient = raw[:, :n].astype(np.float64)
+        for i, (sin_i, cos_i) in trig.items():
+            network_gradient[:, i] += raw[:, n + i] * cos_i - raw[:, 2 * n + i] * sin_i
+        network_gradient *= t[:, None]
+        if self._target_gradient is None:
+            target, target_gradient = self.target_and_gradient(x, p)
+        else:
+            target = self.system.terminal_value(x, p)
+            target_gradient = np.asarray(self._target_gradient(x, p), dtype=np.float64)
+        value[begin:end] = target + t * correction
+        np.add(network_gradient, target_gradient, out=gradient[begin:end])
 
     def _value_and_gradient(
         self, states: np.ndarray, tau: np.ndarray, params: np.ndarray

@@ -31,33 +31,15 @@ from safe_envs.scenarios import get_system, is_scenario, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "trained_models"
-#: batches up to this size go through the torch-free numpy copy of the network (measured with
-#: ``benchmarks/small_batch_cost.py``: faster than torch up to N ≈ 32, idle and with a core busy)
-SMALL_BATCH = 32
-#: larger batches are evaluated in chunks of this size, so memory stays bounded whatever N is. At
-#: 16,384 states a chunk's activations (16,384 × 128–192 float32, 8–12 MB per layer) stay near the
-#: caches: values ran ~2× faster than at 65,536 (benchmarks/filter_cost.py, 2-core CPU)
+#: on an accelerator, batches are evaluated through torch in chunks of this size, so memory stays
+#: bounded whatever N is (on the CPU every query takes the numpy copy, see ValueFunction)
 CHUNK = 16_384
-#: value+gradient keeps every layer's cosines for the backward pass, so its chunks are smaller:
-#: at 2,048 states (1 MB per layer) the hand-written pass ran fastest (1,024–8,192 tried)
+#: torch's value+gradient keeps every layer's cosines for the backward pass, so its chunks are smaller
 GRADIENT_CHUNK = 2_048
 FLOAT32_LIMIT = 3.0e38
 #: what a query does with states beyond the trained box: refuse (default), clamp them to it, or
 #: use the network beyond it (the closed-loop tools do, and flag it)
 OUTSIDE_STATES = ("raise", "clamp", "extrapolate")
-
-
-_IN_FORKED_CHILD = False
-
-
-def _mark_forked_child() -> None:
-    # torch's thread pool does not survive a fork: a forked child (gymnasium's async vector envs)
-    # that queried through torch could deadlock, so there every query takes the numpy path
-    global _IN_FORKED_CHILD
-    _IN_FORKED_CHILD = True
-
-
-os.register_at_fork(after_in_child=_mark_forked_child)
 
 
 def _float_array(name: str, values: Any) -> np.ndarray:
@@ -120,14 +102,19 @@ class ValueFunction:
             parameter.requires_grad_(False)
         self.system: ControlAffineSystem = network.system
         self.metadata = metadata
-        # the torch-free copy for small batches, built now: building it later in a forked worker
-        # would touch torch's thread pool there
-        self.small_network = self._numpy_copy()
+        # the torch-free copy every CPU query goes through, built now: building it later in a forked
+        # worker would touch torch's thread pool there. Small batches run in the calling thread,
+        # large ones in chunks over threads (filters.numpy_network): faster than torch's intra-op
+        # pool at every size, idle and with a core busy (benchmarks/filter_cost.py), and a process
+        # forked after torch has run (gymnasium's async vector envs) cannot deadlock in it
+        self.numpy_network = self._numpy_copy()
         self._param_low = self.system.param_low - 1e-9  # the range check's tolerance, computed once
         self._param_high = self.system.param_high + 1e-9
         linear = np.array([i not in self.system.periodic_dims for i in range(self.system.state_dim)])
         self._state_low = np.where(linear, self.system.state_low - 1e-9, -np.inf)
         self._state_high = np.where(linear, self.system.state_high + 1e-9, np.inf)
+        self._param_low_list, self._param_high_list = self._param_low.tolist(), self._param_high.tolist()
+        self._state_low_list, self._state_high_list = self._state_low.tolist(), self._state_high.tolist()
 
     def _numpy_copy(self) -> NumpyValueNetwork | None:
         """float32, the network's own precision (it agrees with torch to ~1e-6 on V)."""
@@ -192,6 +179,14 @@ class ValueFunction:
             params = np.broadcast_to(params, (states.shape[0], p))
         elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
             raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
+        if states.shape[0] == 1 and self._one_state_is_plain(states, params):
+            # the per-step path: the checks passed on Python floats; only the wrap is left
+            if outside_states not in OUTSIDE_STATES:
+                raise ValueError(f"outside_states must be one of {OUTSIDE_STATES}, got {outside_states!r}")
+            states = self.system.wrap_state(states)
+            if outside_states != "extrapolate":
+                states = self._check_domain(states, outside_states)
+            return states, self._check_horizon(horizon), params
         if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
             if not np.isfinite(states).all():
                 raise ValueError("states contain NaN or infinite values")
@@ -218,9 +213,27 @@ class ValueFunction:
             states = self._check_domain(states, outside_states)
         return states, self._check_horizon(horizon), params
 
+    def _one_state_is_plain(self, states: np.ndarray, params: np.ndarray) -> bool:
+        """Whether one state (1, n) and its β (1, p) need nothing from the general checks: finite,
+        within float32's range, β inside the trained range (False sends them through the
+        general checks, which raise or clamp)."""
+        limit = FLOAT32_LIMIT
+        if not all(-limit <= v <= limit for v in states[0].tolist()):  # False for NaN too
+            return False
+        return all(
+            low <= b <= high
+            for b, low, high in zip(params[0].tolist(), self._param_low_list, self._param_high_list, strict=True)
+        )
+
     def in_domain(self, states: Any) -> np.ndarray:
         """Whether each state (N, n) lies in the trained box (periodic coordinates always do)."""
         states = np.asarray(states, dtype=np.float64)
+        if states.shape[:-1] == (1,):  # the per-step path, on Python floats
+            outside = any(
+                v < low or v > high
+                for v, low, high in zip(states[0].tolist(), self._state_low_list, self._state_high_list, strict=True)
+            )
+            return np.array([not outside])
         return ~np.any((states < self._state_low) | (states > self._state_high), axis=-1)
 
     def _check_domain(self, states: np.ndarray, outside_states: str) -> np.ndarray:
@@ -256,10 +269,9 @@ class ValueFunction:
             to_tensor(params),
         )
 
-    def _small(self, count: int) -> bool:
-        """Whether a batch of ``count`` states goes through the numpy path: up to SMALL_BATCH, or
-        any size in a forked child process (where torch could deadlock)."""
-        return self.small_network is not None and (count <= SMALL_BATCH or _IN_FORKED_CHILD)
+    def _numpy_path(self) -> bool:
+        """Whether queries go through the numpy copy (on the CPU) rather than torch (an accelerator)."""
+        return self.numpy_network is not None
 
     def _chunks(self, count: int):
         return range(0, count, CHUNK)
@@ -280,8 +292,8 @@ class ValueFunction:
     def _trusted_value(self, states: np.ndarray, tau: float, params: np.ndarray) -> np.ndarray:
         """V for float64 arrays already checked and wrapped (states (N, n), params (N, p)), e.g.
         successors the filter computed from checked states: the per-call checks are skipped."""
-        if self._small(len(states)):
-            return self.small_network.value(states, tau, params)
+        if self._numpy_path():
+            return self.numpy_network.value(states, tau, params)
         out = np.empty(len(states))
         with torch.inference_mode():
             for start in self._chunks(len(states)):
@@ -308,8 +320,8 @@ class ValueFunction:
         return self._value_and_gradient(states, tau, params)
 
     def _value_and_gradient(self, states: np.ndarray, tau: float, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._small(len(states)):
-            return self.small_network.value_and_gradient(states, tau, params)
+        if self._numpy_path():
+            return self.numpy_network.value_and_gradient(states, tau, params)
         value, gradient = self.network.value_and_state_gradient(*self._tensors(states, tau, params), GRADIENT_CHUNK)
         return value.double().cpu().numpy(), gradient.double().cpu().numpy()
 
@@ -355,12 +367,12 @@ class ValueFunction:
     def __getstate__(self) -> dict[str, Any]:
         """Pickles without the numpy copy (rebuilt on unpickling), for spawn-based workers."""
         state = dict(self.__dict__)
-        state["small_network"] = None
+        state["numpy_network"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self.small_network = self._numpy_copy()
+        self.numpy_network = self._numpy_copy()
 
     def __deepcopy__(self, memo: dict) -> ValueFunction:
         """A value function is immutable (frozen weights): copies share it (Gymnasium's

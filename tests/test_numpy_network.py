@@ -15,7 +15,14 @@ import torch
 
 import filters
 from filters import load_value_function
-from filters.numpy_network import BlasThreadLimit, NumpyValueNetwork, numpy_blas_limit
+from filters.numpy_network import (
+    GRADIENT_CHUNK,
+    VALUE_CHUNK,
+    BlasThreadLimit,
+    NumpyValueNetwork,
+    numpy_blas_limit,
+    run_in_chunks,
+)
 
 SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
 ROOT = Path(filters.__file__).resolve().parent.parent
@@ -261,8 +268,10 @@ def test_forked_child_queries_after_the_parent_used_torch_threads():
         system, rng = vf.system, np.random.default_rng(0)
         big = rng.uniform(system.state_low, system.state_high, (8192, 3))
         torch.set_num_threads(2)
-        vf.value_and_gradient(big, np.ones((8192, 1)))  # runs torch's intra-op thread pool
-        network.value_and_gradient(big[:512], np.full(512, 0.5), np.ones((512, 1)))  # and numpy's BLAS threads
+        vf.network.value_and_state_gradient(*vf._tensors(big, 1.0, np.ones((8192, 1))))  # torch's intra-op pool
+        free = NumpyValueNetwork.from_network(vf.network, single_thread_blas=False)
+        free.value_and_gradient(big[:512], np.full(512, 0.5), np.ones((512, 1)))  # numpy's BLAS threads
+        expected_big = network.value_and_gradient(big, np.full(8192, 0.5), np.ones((8192, 1)))  # chunk threads
         states, tau, params = big[:4], np.full(4, 0.5), np.zeros((4, 1))
         expected = network.value_and_gradient(states, tau, params)
         pid = os.fork()
@@ -271,6 +280,8 @@ def test_forked_child_queries_after_the_parent_used_torch_threads():
             try:
                 value, gradient = network.value_and_gradient(states, tau, params)
                 ok = np.array_equal(value, expected[0]) and np.array_equal(gradient, expected[1])
+                value, gradient = network.value_and_gradient(big, np.full(8192, 0.5), np.ones((8192, 1)))
+                ok = ok and np.array_equal(value, expected_big[0]) and np.array_equal(gradient, expected_big[1])
                 os._exit(0 if ok else 3)
             except BaseException:
                 os._exit(4)
@@ -414,3 +425,51 @@ def test_a_network_reading_more_beta_features_than_beta_has(tmp_path):
     loaded = load_value_function(tmp_path / "model")
     assert loaded.network.param_encoding == "system_backward_reach"
     np.testing.assert_allclose(loaded.value(states, params, horizon=1.0), fast.value(states, 1.0, params), atol=1e-5)
+
+
+def test_the_chunked_pass_over_threads_equals_autograd(model):
+    """Batches larger than a chunk run in chunks over threads (biases folded into the matmuls,
+    reused buffers, a ragged last chunk): V and ∂V/∂x equal float64 autograd to 1e-10, and V
+    alone equals the forward pass."""
+    vf, network = model
+    count = 2 * GRADIENT_CHUNK + 5
+    states, tau, params = sample(vf, count, seed=11)
+    expected_value, expected_gradient = torch_value_and_gradient(vf.network, states, tau, params, torch.float64)
+    value, gradient = network.value_and_gradient(states, tau, params)
+    np.testing.assert_allclose(value, expected_value, rtol=0, atol=1e-10)
+    assert relative_error(gradient, expected_gradient).max() < 1e-8
+    states, tau, params = sample(vf, VALUE_CHUNK + 7, seed=12)
+    expected_value, _ = torch_value_and_gradient(vf.network, states, tau, params, torch.float64)
+    np.testing.assert_allclose(network.value(states, tau, params), expected_value, rtol=0, atol=1e-10)
+
+
+def test_chunks_cover_every_row_once_and_a_failing_chunk_raises_its_error():
+    covered = np.zeros(10_001, int)
+
+    def count_rows(begin: int, end: int) -> None:
+        covered[begin:end] += 1
+
+    run_in_chunks(len(covered), 1_000, count_rows)
+    assert (covered == 1).all()
+
+    def fail_at_the_seventh_chunk(begin: int, end: int) -> None:
+        if begin == 6_000:
+            raise ValueError("chunk 6000 failed")
+
+    with pytest.raises(ValueError, match="chunk 6000 failed"):
+        run_in_chunks(len(covered), 1_000, fail_at_the_seventh_chunk)
+
+
+def test_concurrent_large_queries_from_several_threads_agree_with_one_serial_query():
+    """Each thread has its own chunk buffers: four user threads querying at once get exactly the
+    serial answers."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    vf = load_value_function("air3d")
+    network = vf.numpy_network
+    batches = [sample(vf, 3 * GRADIENT_CHUNK + 1, seed=20 + k) for k in range(4)]
+    serial = [network.value_and_gradient(*batch) for batch in batches]
+    with ThreadPoolExecutor(4) as users:
+        concurrent = list(users.map(lambda batch: network.value_and_gradient(*batch), batches))
+    for (value, gradient), (expected_value, expected_gradient) in zip(concurrent, serial, strict=True):
+        assert np.array_equal(value, expected_value) and np.array_equal(gradient, expected_gradient)

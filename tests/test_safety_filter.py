@@ -242,8 +242,10 @@ def test_box_lookahead_without_gradient_decides_as_with_it(scenario):
     for name, grad in (("with", gradient), ("without", None)):
         controls, disturbances = safety._candidate_inputs(states, params, grad, policy)
         scores[name] = safety._successor_margins(states, params, controls, disturbances, None).min(axis=2)
-    np.testing.assert_allclose(scores["with"][:, 0], scores["without"][:, 0], atol=1e-9)  # the policy's own
-    np.testing.assert_allclose(scores["with"][:, 1:].max(axis=1), scores["without"][:, 1:].max(axis=1), atol=1e-9)
+    # the network computes in float32, and a row's last bits depend on its place in the batch
+    # (BLAS blocks rows): the two batches differ in size, so agreement is to float32 rounding
+    np.testing.assert_allclose(scores["with"][:, 0], scores["without"][:, 0], atol=1e-6)  # the policy's own
+    np.testing.assert_allclose(scores["with"][:, 1:].max(axis=1), scores["without"][:, 1:].max(axis=1), atol=1e-6)
     # and the filter asks for no gradient at all on this path
     called = []
     safety._lookahead_band = np.inf  # the look-ahead runs whatever the state's margin

@@ -1,9 +1,9 @@
 """Gymnasium's async vector envs (fork on Linux) after the parent has used torch's thread pool.
 
 The forked workers query the value function every step (the worst-case pursuer, the filter).
-Through torch they deadlock once the parent's pool has started; the small-batch numpy path
-never touches torch. The check runs in a subprocess under a timeout, so that it fails rather
-than hangs.
+Through torch they deadlock once the parent's pool has started; the numpy path every CPU query
+takes never touches torch, and its chunk threads are not inherited by a forked child. The check
+runs in a subprocess under a timeout, so that it fails rather than hangs.
 """
 
 import subprocess
@@ -13,13 +13,15 @@ import numpy as np
 import pytest
 
 from filters import load_value_function
-from filters.value_function import SMALL_BATCH
+from filters.numpy_network import GRADIENT_CHUNK
 
 SCRIPT = """
 import numpy as np, gymnasium as gym, safe_envs
 from filters import SafetyFilterWrapper, load_value_function
+import torch
 vf = load_value_function({scenario!r})
-vf.value(np.zeros((4096, vf.system.state_dim)), vf.system.nominal_params)  # torch's pool is running now
+torch.mm(torch.ones(512, 512), torch.ones(512, 512))  # torch's pool is running now
+vf.value(np.zeros((40_000, vf.system.state_dim)), vf.system.nominal_params)  # and the chunk threads
 envs = gym.make_vec(
     {env_id!r}, num_envs=2, vectorization_mode="async", value_function=vf,
     wrappers=[lambda env: SafetyFilterWrapper(env, vf)],
@@ -47,20 +49,22 @@ def test_async_vector_envs_with_the_filter_do_not_hang_after_torch_has_run(scena
 
 
 @pytest.mark.parametrize("scenario", ["air3d", "human_robot", "rocket_landing", "three_vehicle"])
-def test_the_small_batch_path_agrees_with_the_torch_path(scenario, monkeypatch):
-    """Values, gradients and optimal inputs of the numpy path match torch's to 1e-5."""
-    import filters.value_function as module
-
+@pytest.mark.parametrize("count", [32, 3 * GRADIENT_CHUNK + 17], ids=["small batch", "chunks over threads"])
+def test_the_numpy_path_agrees_with_the_torch_path(scenario, count, monkeypatch):
+    """Values, gradients and optimal inputs of the numpy path (in the calling thread, and in
+    chunks over threads with a ragged last chunk) match torch's to 1e-5."""
     vf = load_value_function(scenario)
     system = vf.system
     rng = np.random.default_rng(3)
-    states = rng.uniform(system.state_low, system.state_high, (SMALL_BATCH, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (SMALL_BATCH, system.param_dim))
+    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
     fast_value, fast_gradient = vf.value_and_gradient(states, params, horizon=0.7 * vf.horizon)
+    fast_only_value = vf.value(states, params, horizon=0.7 * vf.horizon)
     fast_control = vf.optimal_control(states, params)
-    monkeypatch.setattr(module, "SMALL_BATCH", 0)  # everything through torch
+    monkeypatch.setattr(vf, "numpy_network", None)  # everything through torch
     value, gradient = vf.value_and_gradient(states, params, horizon=0.7 * vf.horizon)
     np.testing.assert_allclose(fast_value, value, atol=1e-5)
+    np.testing.assert_allclose(fast_only_value, vf.value(states, params, horizon=0.7 * vf.horizon), atol=1e-5)
     np.testing.assert_allclose(fast_gradient, gradient, atol=1e-5 * (1 + np.abs(gradient).max()))
     control = vf.optimal_control(states, params)
     agree = np.all(np.isclose(fast_control, control, atol=1e-4 * (1 + np.abs(control).max())), axis=1)

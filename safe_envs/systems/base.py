@@ -276,6 +276,13 @@ class ControlAffineSystem(ABC):
         if not self.periodic_dims:
             return state
         if isinstance(state, np.ndarray):  # the per-step path of envs and filters: no array-API dispatch
+            if state.shape[:-1] in ((), (1,)) and state.dtype == np.float64:
+                # one state: the same IEEE operations on Python floats (Python's % is numpy's
+                # remainder, bit for bit), ~4× cheaper than numpy calls on three numbers
+                row = state.reshape(-1).tolist()
+                for i in self.periodic_dims:
+                    row[i] = (row[i] + math.pi) % (2 * math.pi) - math.pi
+                return np.array(row if state.ndim == 1 else [row])
             wrapped = np.array(state, dtype=np.result_type(state, np.float64))
             for i in self.periodic_dims:
                 column = wrapped[..., i]

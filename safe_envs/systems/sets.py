@@ -100,7 +100,10 @@ class Box(InputSet):
     def candidates(self, direction: Array, state: Array, params: Array) -> np.ndarray:
         """The {low, centre, high}^dim grid (vertices, edge midpoints, centre), (..., 3^dim, dim)."""
         low, high = _as_numpy(self.low(state, params), self.high(state, params))
-        levels = np.stack([low, (low + high) / 2, high], axis=-2)  # (..., 3, dim)
+        # (..., 3, dim); concatenate, not np.stack, whose Python-level checks cost ~5 µs on a filter step
+        levels = np.concatenate([low[..., None, :], ((low + high) / 2)[..., None, :], high[..., None, :]], axis=-2)
+        if self.dim == 1:
+            return levels  # the 3^1 grid is the levels themselves
         choice = _LEVEL_CHOICES.get(self.dim)
         if choice is None:
             grid = np.meshgrid(*([np.arange(3)] * self.dim), indexing="ij")
