@@ -9,7 +9,8 @@ started by this benchmark keeps one core busy (as SB3 training or another env pr
    filter queries the network), raw env vs the env in ``SafetyFilterWrapper``, for the
    gradient and the look-ahead filter.
 2. Batched value and gradient: states/s on 65,536 states, and the network's FLOP rate as a
-   share of the same run's dense float32 matmul rate (the limit on this machine).
+   share of the same run's dense float32 matmul rate (the limit on this machine), for the
+   library's CPU path (numpy, chunks over threads) and for torch's pass.
 3. PPO steps/s under the adaptive filter and without it (``filters.train_agent.train``).
 4. With ``--grid-solver`` (idle only): updating the assurance for a new β by one network query
    vs recomputing the BRT with hj_reachability.
@@ -112,28 +113,32 @@ def best_seconds(timers: dict[str, Callable[[], object]], rounds: int) -> dict[s
 
 
 def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int = 7) -> dict[str, float]:
-    """States/s of value and gradient on ``count`` random states, and the FLOP/s of float32 torch
-    matmuls in the same rounds: dense 2048³ (the machine's limit) and one chunk's hidden layer."""
+    """States/s of value and gradient on ``count`` random states through the library's CPU path
+    (the numpy copy, in chunks over threads) and through torch's hand-written pass (the CPU path
+    before), and the FLOP/s of a dense float32 2048³ torch matmul (the machine's limit), all in
+    the same interleaved rounds."""
     rng = np.random.default_rng(0)
     system = vf.system
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
     params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
-    width = vf.network.hidden_width
     dense_a, dense_b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    chunk_a, chunk_b = torch.randn(GRADIENT_CHUNK, width), torch.randn(width, width)
-    chunk_repeats = 20
+
+    def through_torch() -> None:
+        with torch.inference_mode():
+            vf.network.value_and_state_gradient(*vf._tensors(states, vf.horizon, params), GRADIENT_CHUNK)
+
     best = best_seconds(
         {
             "batched": lambda: vf.value_and_gradient(states, params),
+            "torch": through_torch,
             "dense": lambda: torch.mm(dense_a, dense_b),
-            "chunk": lambda: [torch.mm(chunk_a, chunk_b) for _ in range(chunk_repeats)],
         },
         rounds,
     )
     return {
         "states_per_s": count / best["batched"],
+        "torch_states_per_s": count / best["torch"],
         "dense_flops": 2.0 * 2048**3 / best["dense"],
-        "same_shape_flops": 2.0 * GRADIENT_CHUNK * width * width * chunk_repeats / best["chunk"],
     }
 
 
@@ -154,12 +159,12 @@ def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     rate = rates["states_per_s"]
     figures.update(
         states_per_s=rate,
+        torch_states_per_s=rates["torch_states_per_s"],
         dense_gflops=rates["dense_flops"] / 1e9,
         network_gflops=rate * network_flops_per_state(vf) / 1e9,
-        same_shape_gflops=rates["same_shape_flops"] / 1e9,
     )
     figures["flop_share"] = figures["network_gflops"] / figures["dense_gflops"]
-    figures["same_shape_share"] = figures["network_gflops"] / figures["same_shape_gflops"]
+    figures["torch_flop_share"] = figures["flop_share"] * rates["torch_states_per_s"] / rate
     if ppo_steps:
         figures["ppo_none"] = ppo_steps_per_second("none", ppo_steps)
         figures["ppo_adaptive"] = ppo_steps_per_second("adaptive", ppo_steps)
@@ -214,8 +219,8 @@ def main() -> None:
         ("network FLOP rate (GFLOP/s)", "network_gflops", "{:.1f}"),
         ("dense float32 matmul, same run (GFLOP/s)", "dense_gflops", "{:.1f}"),
         ("**network / dense FLOP rate**", "flop_share", "{:.0%}"),
-        (f"matmul of one chunk's layer ({GRADIENT_CHUNK:,} × 128 × 128) (GFLOP/s)", "same_shape_gflops", "{:.1f}"),
-        ("network / that matmul's FLOP rate", "same_shape_share", "{:.0%}"),
+        ("through torch's hand-written pass instead (states/s)", "torch_states_per_s", "{:,.0f}"),
+        ("torch's pass / dense FLOP rate", "torch_flop_share", "{:.0%}"),
         ("PPO steps/s, no filter", "ppo_none", "{:.0f}"),
         ("PPO steps/s, adaptive filter", "ppo_adaptive", "{:.0f}"),
         ("**PPO under the filter / without**", "ppo_ratio", "{:.0%}"),

@@ -157,7 +157,10 @@ class SafetyFilter:
                 f"policy actions must have shape ({len(cores)}, {first.action_space.shape[0]}), got {policy.shape}"
             )
         policy = policy.reshape(len(cores), *first.action_space.shape)
-        invalid = ~np.isfinite(policy).all(axis=1)
+        if len(cores) == 1:  # on Python floats: a third of the numpy calls' cost on one row
+            invalid = np.array([not all(map(math.isfinite, policy[0].tolist()))])
+        else:
+            invalid = ~np.isfinite(policy).all(axis=1)
         vf, horizon = self.value_function, first.safety_horizon
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         # beyond the trained box the network extrapolates; the details flag it (``outside_domain``)
@@ -170,7 +173,10 @@ class SafetyFilter:
             reach = self.threshold
         else:
             reach = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
-        needed = np.flatnonzero((margin <= reach) | invalid)
+        if len(cores) == 1:
+            needed = _FIRST if (margin[0] <= reach or invalid[0]) else _NONE
+        else:
+            needed = np.flatnonzero((margin <= reach) | invalid)
         applied = policy.copy()
         active = invalid.copy()
         if needed.size:
@@ -255,16 +261,19 @@ class SafetyFilter:
         """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one query."""
         system, h = self.system, self.lookahead_time
         # ẋ = f0 + G u + D d: the three terms once per state, combined for every (u, d) pair
+        # (matmul, not einsum: the same sums, without einsum's ~10 µs of parsing per call)
         rate = np.asarray(system.drift(states, params), dtype=np.float64)[:, None, None, :]
         control_matrix = np.asarray(system.control_matrix(states, params), dtype=np.float64)
-        rate = rate + np.einsum("nim,nkm->nki", control_matrix, controls)[:, :, None, :]
+        rate = rate + np.matmul(controls, control_matrix.swapaxes(-1, -2))[:, :, None, :]
         if disturbances is not None:
             disturbance_matrix = np.asarray(system.disturbance_matrix(states, params), dtype=np.float64)
-            rate = rate + np.einsum("nij,nkj->nki", disturbance_matrix, disturbances)[:, None, :, :]
+            rate = rate + np.matmul(disturbances, disturbance_matrix.swapaxes(-1, -2))[:, None, :, :]
         following = system.wrap_state(states[:, None, None, :] + h * rate)  # (n, K, J, state_dim)
         shape = following.shape[:3]
-        # β clamped to the trained range, as the filter's other queries do (clamp_params=True)
-        beta = np.repeat(np.clip(params, system.param_low, system.param_high), shape[1] * shape[2], axis=0)
+        # β clamped to the trained range, as the filter's other queries do (clamp_params=True);
+        # maximum/minimum, not np.clip: the same numbers, a fifth of the cost on a few rows
+        clamped = np.minimum(np.maximum(params, system.param_low), system.param_high)
+        beta = np.repeat(clamped, shape[1] * shape[2], axis=0)
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
         later = None if horizon is None else max(float(horizon) - h, 0.0)
         # successors of checked states, wrapped above: the per-call checks are skipped
@@ -280,8 +289,8 @@ class SafetyFilter:
         scores = self._successor_margins(states, params, controls, disturbances, horizon).min(axis=2)
         best = controls[np.arange(len(states)), np.argmax(scores[:, 1:], axis=1) + 1]
         low, high = core.action_space.low, core.action_space.high
-        safe = np.clip(best.reshape(len(states), *core.action_space.shape), low, high).astype(np.float32)
-        return safe, scores[:, 0] > self.threshold
+        safe = np.minimum(np.maximum(best.reshape(len(states), *core.action_space.shape), low), high)
+        return safe.astype(np.float32), scores[:, 0] > self.threshold
 
     def lookahead_band(self) -> float:
         """How far beyond the threshold the look-ahead must start: a quarter more than the largest
@@ -327,6 +336,10 @@ class SafetyFilter:
         step = np.where((shortfall > 0) & (norm > 0), shortfall / np.where(norm > 0, norm, 1.0), 0.0)
         controls = system.control_set.project(controls + step[:, None] * direction, states, params)
         return np.clip(controls.reshape(policy.shape), low, high).astype(np.float32)
+
+
+_FIRST, _NONE = np.zeros(1, dtype=np.intp), np.zeros(0, dtype=np.intp)  # needed rows of a single env
+_FIRST.flags.writeable = _NONE.flags.writeable = False
 
 
 def _set_candidates(input_set: Any, direction: np.ndarray | None, states: np.ndarray, params: np.ndarray) -> np.ndarray:

@@ -253,3 +253,26 @@ def test_reach_avoid_rollouts_fail_once_the_constraint_is_touched():
     plain, grounded = outcomes
     assert plain <= 0, "without the ground the pad region is reached (underground)"
     assert grounded > 0, "with the ground as a constraint that rollout fails"
+
+
+def test_the_lean_numpy_namespace_computes_what_array_api_compat_does():
+    """The namespace the descriptions get for numpy inputs swaps in faster stack and clip: the
+    same arrays for every axis and shape, the same errors, NaN kept by clip."""
+    import array_api_compat.numpy as compat
+
+    from safe_envs.systems.xp import array_namespace
+
+    xp = array_namespace(np.zeros(2))
+    rng = np.random.default_rng(0)
+    for shape in [(), (1,), (5,), (4, 3), (2, 3, 4)]:
+        arrays = [rng.normal(size=shape) for _ in range(3)]
+        for axis in range(-len(shape) - 1, len(shape) + 1):
+            assert np.array_equal(xp.stack(arrays, axis=axis), compat.stack(arrays, axis=axis))
+    assert np.array_equal(xp.stack([np.ones(2), np.zeros(2, int)], -1), np.stack([np.ones(2), np.zeros(2, int)], -1))
+    with pytest.raises(ValueError, match="same shape"):
+        xp.stack([np.ones(2), np.ones(3)], axis=-1)
+    with pytest.raises(np.exceptions.AxisError):
+        xp.stack([np.ones(2), np.ones(2)], axis=3)
+    values = np.array([-2.0, 0.5, np.nan, 3.0])
+    for low, high in [(0.0, 1.0), (0.0, None), (None, 1.0), (np.zeros(4), np.full(4, 2.0))]:
+        np.testing.assert_array_equal(xp.clip(values, low, high), compat.clip(values, low, high))

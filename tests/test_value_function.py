@@ -128,3 +128,31 @@ def test_weights_of_another_network_shape_are_refused(tiny_model, tmp_path):
     (copy / METADATA_FILE).write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="do not match the network"):
         load_value_function(copy)
+
+
+@pytest.mark.parametrize("scenario", ["air3d", "human_robot", "rocket_landing", "three_vehicle"])
+def test_the_one_state_checks_agree_with_the_batch_checks(scenario):
+    """One state (the per-step path) is checked, wrapped and clamped on Python floats: the same
+    arrays as the same state checked in a batch, and the same errors."""
+    vf = load_value_function(scenario)
+    system = vf.system
+    rng = np.random.default_rng(4)
+    width = system.state_high - system.state_low
+    states = rng.uniform(system.state_low - 0.3 * width, system.state_high + 0.3 * width, (200, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (200, system.param_dim))
+    params[::7] = system.param_high + 0.1  # outside: clamped
+    for row in range(len(states)):
+        one, pair = states[row : row + 1], np.repeat(states[row : row + 1], 2, axis=0)
+        one_beta, pair_beta = params[row : row + 1], np.repeat(params[row : row + 1], 2, axis=0)
+        single = vf._prepare(one, one_beta, None, True, "extrapolate")
+        batch = vf._prepare(pair, pair_beta, None, True, "extrapolate")
+        assert np.array_equal(single[0], batch[0][:1]) and np.array_equal(single[2], batch[2][:1])
+        assert vf.in_domain(one)[0] == vf.in_domain(pair)[0]
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        vf.value(np.full((1, system.state_dim), np.nan), system.nominal_params)
+    with pytest.raises(ValueError, match="outside the trained range"):
+        vf.value(np.zeros((1, system.state_dim)), system.param_high + 0.1)
+    assert (
+        vf.in_domain(np.full((1, system.state_dim), np.nan))[0]
+        == vf.in_domain(np.full((2, system.state_dim), np.nan))[0]
+    )

@@ -1,0 +1,66 @@
+"""The filter decides as the release before the fast per-step path did (issue 12's "no regression").
+
+``tests/data/filter_decisions.npz`` holds, for each scenario, 1,500 steps of a seeded random policy
+through ``gym.make`` plus the default ``SafetyFilterWrapper``, recorded with the code of commit
+c22140d (before the numpy chunk path, the one-state checks on Python floats and the lean numpy
+namespace). The same rollouts now must apply the same actions, override at the same steps and
+report the same V. On the recording machine they agree bit for bit; the tolerances allow only for
+another CPU's BLAS kernels (float32 rounding). Rewrite the file with
+``python tests/test_filter_decisions.py --write`` only for an intended change of decisions.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_envs  # noqa: F401
+from filters import SafetyFilterWrapper, load_value_function
+
+REFERENCE = Path(__file__).resolve().parent / "data" / "filter_decisions.npz"
+STEPS = 1_500
+CASES = {
+    "air3d": ("air3d", "ParamAir3D-v0", {}),
+    "air3d_random_pursuer": ("air3d", "ParamAir3D-v0", {"pursuer": "random"}),
+    "three_vehicle": ("three_vehicle", "ParamThreeVehicle-v0", {}),
+    "human_robot": ("human_robot", "ParamHumanRobot-v0", {}),
+    "rocket_landing": ("rocket_landing", "ParamRocketLanding-v0", {}),
+}
+
+
+def rollout(case: str) -> dict[str, np.ndarray]:
+    """Applied actions, override flags and V of ``STEPS`` steps of a seeded random policy."""
+    scenario, env_id, kwargs = CASES[case]
+    env = SafetyFilterWrapper(gym.make(env_id, **kwargs), load_value_function(scenario))
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    applied, active, value = [], [], []
+    for _ in range(STEPS):
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        applied.append(info["applied_action"])
+        active.append(info["filter_active"])
+        value.append(info["value"])
+        if terminated or truncated:
+            env.reset()
+    return {"applied": np.array(applied), "active": np.array(active), "value": np.array(value)}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_filter_decides_as_before_the_fast_path(case):
+    reference = np.load(REFERENCE)
+    now = rollout(case)
+    assert 0 < now["active"].sum(), "the rollout must exercise the override"
+    np.testing.assert_array_equal(now["active"], reference[f"{case}/active"])
+    np.testing.assert_allclose(now["applied"], reference[f"{case}/applied"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(now["value"], reference[f"{case}/value"], rtol=0, atol=1e-5)
+
+
+if __name__ == "__main__" and "--write" in sys.argv:
+    records = {f"{case}/{key}": array for case in CASES for key, array in rollout(case).items()}
+    REFERENCE.parent.mkdir(exist_ok=True)
+    np.savez_compressed(REFERENCE, **records)
+    print(f"wrote {REFERENCE}: {', '.join(f'{k} {v.shape}' for k, v in records.items())}")
