@@ -33,7 +33,7 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
-from filters.value_function import GRADIENT_CHUNK, ValueFunction
+from filters.value_function import CHUNK, GRADIENT_CHUNK, ValueFunction
 
 
 @contextmanager
@@ -127,10 +127,17 @@ def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int 
         with torch.inference_mode():
             vf.network.value_and_state_gradient(*vf._tensors(states, vf.horizon, params), GRADIENT_CHUNK)
 
+    def values_through_torch() -> None:
+        with torch.inference_mode():
+            for begin in range(0, count, CHUNK):
+                vf.network(*vf._tensors(states[begin : begin + CHUNK], vf.horizon, params[begin : begin + CHUNK]))
+
     best = best_seconds(
         {
             "batched": lambda: vf.value_and_gradient(states, params),
             "torch": through_torch,
+            "values": lambda: vf.value(states, params),
+            "torch_values": values_through_torch,
             "dense": lambda: torch.mm(dense_a, dense_b),
         },
         rounds,
@@ -138,6 +145,8 @@ def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int 
     return {
         "states_per_s": count / best["batched"],
         "torch_states_per_s": count / best["torch"],
+        "values_per_s": count / best["values"],
+        "torch_values_per_s": count / best["torch_values"],
         "dense_flops": 2.0 * 2048**3 / best["dense"],
     }
 
@@ -160,6 +169,8 @@ def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     figures.update(
         states_per_s=rate,
         torch_states_per_s=rates["torch_states_per_s"],
+        values_per_s=rates["values_per_s"],
+        torch_values_per_s=rates["torch_values_per_s"],
         dense_gflops=rates["dense_flops"] / 1e9,
         network_gflops=rate * network_flops_per_state(vf) / 1e9,
     )
@@ -221,6 +232,8 @@ def main() -> None:
         ("**network / dense FLOP rate**", "flop_share", "{:.0%}"),
         ("through torch's hand-written pass instead (states/s)", "torch_states_per_s", "{:,.0f}"),
         ("torch's pass / dense FLOP rate", "torch_flop_share", "{:.0%}"),
+        ("batched value alone, 65,536 states (states/s)", "values_per_s", "{:,.0f}"),
+        ("batched value alone through torch (states/s)", "torch_values_per_s", "{:,.0f}"),
         ("PPO steps/s, no filter", "ppo_none", "{:.0f}"),
         ("PPO steps/s, adaptive filter", "ppo_adaptive", "{:.0f}"),
         ("**PPO under the filter / without**", "ppo_ratio", "{:.0%}"),

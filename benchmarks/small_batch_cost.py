@@ -6,7 +6,8 @@ A filter query of a single state costs ~0.3 ms with torch on an idle 2-core mach
 ms when another process keeps a core busy: torch splits the tiny matmuls over its OpenMP pool
 and waits for a thread that is not scheduled. This measures, per batch size N and per call,
 
-  (a) ``ValueFunction.value_and_gradient`` as it is (torch's default thread count),
+  (a) ``ValueFunction.value_and_gradient`` through torch (its default thread count; the library
+      now sends every CPU query through numpy, so this forces the torch path it took before),
   (b) the same with ``torch.set_num_threads(1)`` set before and restored after each call,
   (c) ``NumpyValueNetwork.value_and_gradient`` (float64 numpy, analytic backpropagation),
   (d) the same with the network arithmetic in float32 (``from_network(..., dtype=np.float32)``),
@@ -33,6 +34,7 @@ import torch
 
 from filters import load_value_function
 from filters.numpy_network import NumpyValueNetwork
+from filters.value_function import ValueFunction
 
 TORCH_METHODS = ("torch", "torch 1 thread")
 NUMPY_METHODS = ("numpy", "numpy float32")
@@ -63,6 +65,8 @@ def measure(
 ):
     """{(N, method): median seconds per call} over ``repeats`` interleaved rounds."""
     system = vf.system
+    through_torch = ValueFunction(vf.network, vf.metadata, "cpu")
+    through_torch.numpy_network = None  # the torch path, with the same input checks
     rng = np.random.default_rng(seed)
     data = {}
     for size in sizes:
@@ -81,14 +85,14 @@ def measure(
 
         def torch_as_is(i: int):
             states, params, tau = batches[i]
-            return vf.value_and_gradient(states, params, horizon=tau)
+            return through_torch.value_and_gradient(states, params, horizon=tau)
 
         def torch_one_thread(i: int):
             states, params, tau = batches[i]
             previous = torch.get_num_threads()
             torch.set_num_threads(1)
             try:
-                return vf.value_and_gradient(states, params, horizon=tau)
+                return through_torch.value_and_gradient(states, params, horizon=tau)
             finally:
                 torch.set_num_threads(previous)
 

@@ -392,7 +392,8 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.safety_filter = SafetyFilter(
             value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate, method, lookahead_time
         )
-        self.safety_filter.check_env(env.unwrapped)  # also settles the margin's sign and the threshold
+        self._core = env.unwrapped  # looked up once: the filter reads it every step
+        self.safety_filter.check_env(self._core)  # also settles the margin's sign and the threshold
 
     @property
     def mode(self) -> str:
@@ -404,7 +405,7 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         policy = np.asarray(action, dtype=np.float32)
-        applied, details = self.safety_filter.filter([self.env.unwrapped], policy[None])
+        applied, details = self.safety_filter.filter([self._core], policy[None])
         observation, reward, terminated, truncated, info = self.env.step(applied[0])
         info.update(
             filter_active=bool(details["filter_active"][0]),
@@ -420,5 +421,5 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
-        info.update(filter_active=False, beta_used=self.safety_filter.params_used(self.env.unwrapped))
+        info.update(filter_active=False, beta_used=self.safety_filter.params_used(self._core))
         return observation, info
