@@ -141,13 +141,19 @@ os.register_at_fork(after_in_child=_forget_pool_in_child)
 
 
 def worker_count() -> int:
-    """How many threads a large batch runs on: the CPU cores this process may use (1 in a forked child)."""
+    """How many threads a large batch runs on: the CPU cores this process may use, at most
+    ``OMP_NUM_THREADS`` where that is set (the usual way to keep numerical libraries from
+    threading), and 1 in a forked child."""
     if _FORKED_CHILD:
         return 1
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    limit = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if limit.isdigit() and int(limit) > 0:
+        cores = min(cores, int(limit))
+    return max(1, cores)
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:

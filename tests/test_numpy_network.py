@@ -22,6 +22,7 @@ from filters.numpy_network import (
     NumpyValueNetwork,
     numpy_blas_limit,
     run_in_chunks,
+    worker_count,
 )
 
 SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
@@ -473,3 +474,16 @@ def test_concurrent_large_queries_from_several_threads_agree_with_one_serial_que
         concurrent = list(users.map(lambda batch: network.value_and_gradient(*batch), batches))
     for (value, gradient), (expected_value, expected_gradient) in zip(concurrent, serial, strict=True):
         assert np.array_equal(value, expected_value) and np.array_equal(gradient, expected_gradient)
+
+
+def test_the_chunk_threads_respect_omp_num_threads(monkeypatch):
+    """A user who sets OMP_NUM_THREADS=1 gets every chunk in the calling thread."""
+    import threading
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert worker_count() == 1
+    threads = set()
+    run_in_chunks(10_000, 1_000, lambda begin, end: threads.add(threading.get_ident()))
+    assert threads == {threading.get_ident()}
+    monkeypatch.setenv("OMP_NUM_THREADS", "not a number")
+    assert worker_count() == len(os.sched_getaffinity(0))
