@@ -1,6 +1,6 @@
 """What the safety filter costs where users run it: idle, and with one core kept busy.
 
-    python benchmarks/filter_cost.py [--model air3d] [--steps 3000] [--ppo-steps 4096] [--grid-solver]
+    python benchmarks/filter_cost.py [--model air3d] [--steps 3000] [--ppo-steps 4096] [--grid-solver] [--chunk-parts]
 
 Every figure is measured twice in the same run: on an idle machine, and while a second process
 started by this benchmark keeps one core busy (as SB3 training or another env process does).
@@ -12,7 +12,9 @@ started by this benchmark keeps one core busy (as SB3 training or another env pr
    share of the same run's dense float32 matmul rate (the limit on this machine), for the
    library's CPU path (numpy, chunks over threads) and for torch's pass.
 3. PPO steps/s under the adaptive filter and without it (``filters.train_agent.train``).
-4. With ``--grid-solver`` (idle only): updating the assurance for a new β by one network query
+4. With ``--chunk-parts`` (and nothing else): one chunk of the batched numpy pass on one
+   thread, part by part, and the FLOP share its sines and cosines leave at most.
+5. With ``--grid-solver`` (idle only): updating the assurance for a new β by one network query
    vs recomputing the BRT with hj_reachability.
 """
 
@@ -183,6 +185,55 @@ def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
     return figures
 
 
+def chunk_parts(vf: ValueFunction, rounds: int = 7) -> None:
+    """One value+gradient chunk of the numpy path on one thread, part by part, and the ceiling of
+    the FLOP share that its sines and cosines leave: the counted FLOPs at the dense rate per
+    thread plus the transcendentals, with nothing else. The dense matmul is timed after the
+    parts, not between them (torch's OpenMP threads spin for a while after each op)."""
+    from filters.numpy_network import GRADIENT_CHUNK as ROWS
+    from filters.numpy_network import numpy_blas_limit
+
+    network, system = vf.numpy_network, vf.system
+    rng = np.random.default_rng(0)
+    states = rng.uniform(system.state_low, system.state_high, (ROWS, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (ROWS, system.param_dim))
+    states, tau, params = network._inputs(states, vf.horizon, params)
+    value, gradient = np.empty(ROWS), np.empty(states.shape)
+    buffers = network._buffers(ROWS, gradient=True)
+    features, _ = network._fill_features(buffers, states, tau, params)
+    hidden, work, cosine = buffers.hidden[0], buffers.work[0], buffers.cosines[0]
+    np.sin(rng.normal(0, 10, work.shape).astype(work.dtype), out=hidden[:, :-1])
+    np.matmul(hidden, network._hidden_weights_ext[0], out=work)
+    layers = 1 + len(network._hidden_weights_ext)
+    dense_a, dense_b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    with numpy_blas_limit():
+        best = best_seconds(
+            {
+                "chunk": lambda: network._chunk_value_and_gradient(states, tau, params, 0, ROWS, value, gradient),
+                "hidden matmul": lambda: np.matmul(hidden, network._hidden_weights_ext[0], out=work),
+                "first matmul": lambda: np.matmul(features, network._first_weight_ext, out=work),
+                "sine": lambda: np.sin(work, out=hidden[:, :-1]),
+                "cosine": lambda: np.cos(work, out=cosine),
+                "target gradient": lambda: network.target_and_gradient(states, params),
+            },
+            rounds,
+        )
+    # apart: torch's OpenMP threads spin for a while after each op and would slow the next timer
+    best.update(best_seconds({"dense": lambda: torch.mm(dense_a, dense_b)}, rounds))
+    dense_per_thread = 2.0 * 2048**3 / best["dense"] / max(1, torch.get_num_threads())
+    matmuls = 2 * (layers - 1) * best["hidden matmul"] + 2 * best["first matmul"]
+    transcendentals = layers * (best["sine"] + best["cosine"])
+    counted = ROWS * network_flops_per_state(vf) / dense_per_thread
+    print(f"\none {ROWS:,}-state value+gradient chunk on one thread (ms):")
+    print(f"  whole chunk {1e3 * best['chunk']:.2f}; matmuls {1e3 * matmuls:.2f}; {2 * layers} sine and cosine passes")
+    print(f"  {1e3 * transcendentals:.2f}; target gradient {1e3 * best['target gradient']:.2f}")
+    print(
+        f"  its counted FLOPs at the dense rate per thread ({dense_per_thread / 1e9:.0f} GFLOP/s): {1e3 * counted:.2f}"
+    )
+    print(f"  share of the dense rate: this chunk {counted / best['chunk']:.0%}; with only the counted FLOPs at")
+    print(f"  the dense rate and the transcendentals (the ceiling) {counted / (counted + transcendentals):.0%}")
+
+
 def grid_solver_comparison(vf: ValueFunction, grid_shape: tuple[int, int, int]) -> None:
     axes = [
         np.linspace(-1, 1, grid_shape[0]),
@@ -213,10 +264,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5400, help="steps per env, over 9 interleaved rounds")
     parser.add_argument("--ppo-steps", type=int, default=4096, help="0 skips the PPO figures")
     parser.add_argument("--grid-solver", action="store_true")
+    parser.add_argument("--chunk-parts", action="store_true", help="only the batched chunk, part by part")
     parser.add_argument("--grid", type=int, nargs=3, default=(61, 61, 32))
     args = parser.parse_args()
     vf = load_value_function(args.model, expected_scenario="air3d")
     print(f"{os.cpu_count()} CPU cores; torch threads {torch.get_num_threads()}; torch {torch.__version__}")
+    if args.chunk_parts:
+        chunk_parts(vf)
+        return
     results = {"idle": measure(vf, args.steps, args.ppo_steps)}
     with one_core_busy():
         results["one core busy"] = measure(vf, args.steps, args.ppo_steps)

@@ -545,11 +545,20 @@ class NumpyValueNetwork:
         returns the active side's (torch too averages on an exact tie of a max/min). Points that
         close to a kink are a ~1e-6 fraction of random ones.
         """
-        shifted = states[None] + self._fd_offsets  # (2n + 1, N, n)
+        # (2n + 1, N, n): the point, then +h_i e_i, then −h_i e_i (the same numbers either way). For
+        # many states, copies plus one column each: a broadcast add of the (2n + 1, 1, n) offsets
+        # runs an inner loop of n elements, ~10× slower on a 1,024-state chunk
+        n = self.state_dim
+        if len(states) <= 64:
+            shifted = states[None] + self._fd_offsets
+        else:
+            shifted = np.repeat(states[None], 2 * n + 1, axis=0)
+            for i in range(n):
+                shifted[1 + i, :, i] += self._fd_offsets[1 + i, 0, i]
+                shifted[1 + n + i, :, i] += self._fd_offsets[1 + n + i, 0, i]
         # np.repeat, not broadcast_to: a real (2n + 1, N, p) array, and ~2 µs cheaper per call
         repeated = np.repeat(params[None], shifted.shape[0], axis=0)
         values = np.asarray(self.system.terminal_value(shifted, repeated), np.float64)
-        n = self.state_dim
         gradient = (values[1 : n + 1] - values[n + 1 :]) * self._fd_inverse_width  # (n, N)
         return values[0], gradient.T
 
