@@ -126,6 +126,7 @@ GRADIENT_CHUNK = 1_024
 VALUE_CHUNK = 4_096
 
 _POOL: ThreadPoolExecutor | None = None
+_POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()
 _FORKED_CHILD = False
 
@@ -133,8 +134,8 @@ _FORKED_CHILD = False
 def _forget_pool_in_child() -> None:
     # a forked child has none of the parent's threads; it runs its chunks in the calling thread,
     # so that many env worker processes do not each start a pool
-    global _POOL, _POOL_LOCK, _FORKED_CHILD
-    _POOL, _POOL_LOCK, _FORKED_CHILD = None, threading.Lock(), True
+    global _POOL, _POOL_SIZE, _POOL_LOCK, _FORKED_CHILD
+    _POOL, _POOL_SIZE, _POOL_LOCK, _FORKED_CHILD = None, 0, threading.Lock(), True
 
 
 os.register_at_fork(after_in_child=_forget_pool_in_child)
@@ -157,10 +158,13 @@ def worker_count() -> int:
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
-    global _POOL
+    """The shared pool of helper threads, grown (replaced) when a query wants more of them."""
+    global _POOL, _POOL_SIZE
     with _POOL_LOCK:
-        if _POOL is None or _POOL._max_workers < workers:
-            _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="value-chunks")
+        if _POOL is None or _POOL_SIZE < workers:
+            if _POOL is not None:
+                _POOL.shutdown(wait=False)  # its threads end once their current tasks are done
+            _POOL, _POOL_SIZE = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="value-chunks"), workers
         return _POOL
 
 
@@ -381,6 +385,9 @@ class NumpyValueNetwork:
             return value
 
     def _value(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
+        # the small-batch pass (the filter's per-step query): plain operations, no buffers; the
+        # chunk pass below folds the biases into the matmuls, which changes V in its last float32
+        # bits, so the per-step decisions stay those of the releases before it
         h = np.sin(
             self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
         )
