@@ -1,9 +1,10 @@
-"""A torch-free copy of a trained ValueNetwork for small-batch queries (N = 1 … ~64), in numpy.
+"""A torch-free copy of a trained ValueNetwork, in numpy: every CPU query of a ValueFunction.
 
 Why: torch runs the tiny (N×128)·(128×128) matmuls of a single filter query on its OpenMP pool,
-which costs 2–7 ms instead of 0.3 ms when another process keeps a core busy, and a process
-forked after the parent used that pool (gymnasium's async vector envs) can deadlock inside
-torch. This module evaluates the same function with numpy, so neither applies:
+which costs 2–7 ms instead of 0.3 ms when another process keeps a core busy; its pool splits a
+large batch evenly and waits for the slowest thread at every op; and a process forked after the
+parent used that pool (gymnasium's async vector envs) can deadlock inside torch. This module
+evaluates the same function with numpy, so none of that applies:
 
     V(x, τ; β) = l(x; β) + (τ / T) · s · NN(encode(x, τ, β))
 
