@@ -503,11 +503,7 @@ class NumpyValueNetwork:
         for i, (sin_i, cos_i) in trig.items():
             network_gradient[:, i] += raw[:, n + i] * cos_i - raw[:, 2 * n + i] * sin_i
         network_gradient *= t[:, None]
-        if self._target_gradient is None:
-            target, target_gradient = self.target_and_gradient(x, p)
-        else:
-            target = self.system.terminal_value(x, p)
-            target_gradient = np.asarray(self._target_gradient(x, p), dtype=np.float64)
+        target, target_gradient = self._target_with_gradient(x, p)
         value[begin:end] = target + t * correction
         np.add(network_gradient, target_gradient, out=gradient[begin:end])
 
@@ -534,13 +530,17 @@ class NumpyValueNetwork:
         n = self.state_dim
         network_gradient = raw[:, :n] + raw[:, n : 2 * n] * cos_x - raw[:, 2 * n :] * sin_x
         network_gradient *= tau[:, None]
-        if self._target_gradient is None:
-            target, target_gradient = self.target_and_gradient(states, params)
-        else:
-            target = self.system.terminal_value(states, params)
-            target_gradient = np.asarray(self._target_gradient(states, params), dtype=np.float64)
+        target, target_gradient = self._target_with_gradient(states, params)
         network_gradient += target_gradient
         return target + tau * correction, network_gradient
+
+    def _target_with_gradient(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """l and ∇l: the system's ``target_gradient`` where it had one at construction, else
+        :meth:`target_and_gradient` (central differences)."""
+        if self._target_gradient is None:
+            return self.target_and_gradient(states, params)
+        gradient = np.asarray(self._target_gradient(states, params), dtype=np.float64)
+        return self.system.terminal_value(states, params), gradient
 
     def target_and_gradient(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """l (N,) and ∇l (N, n) by central differences in float64, in one batched target call.

@@ -179,14 +179,20 @@ class ValueFunction:
             params = np.broadcast_to(params, (states.shape[0], p))
         elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
             raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
-        if states.shape[0] == 1 and self._one_state_is_plain(states, params):
-            # the per-step path: the checks passed on Python floats; only the wrap is left
-            if outside_states not in OUTSIDE_STATES:
-                raise ValueError(f"outside_states must be one of {OUTSIDE_STATES}, got {outside_states!r}")
-            states = self.system.wrap_state(states)
-            if outside_states != "extrapolate":
-                states = self._check_domain(states, outside_states)
-            return states, self._check_horizon(horizon), params
+        # one state (the per-step path) is checked on Python floats first; anything it does not pass
+        # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
+        if not (states.shape[0] == 1 and self._one_state_is_plain(states, params)):
+            params = self._checked_values(states, params, clamp_params)
+        if outside_states not in OUTSIDE_STATES:
+            raise ValueError(f"outside_states must be one of {OUTSIDE_STATES}, got {outside_states!r}")
+        states = self.system.wrap_state(states)
+        if outside_states != "extrapolate":
+            states = self._check_domain(states, outside_states)
+        return states, self._check_horizon(horizon), params
+
+    def _checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
+        """The general value checks (finite, in float32's range, β in the trained range): raise, or
+        return β clamped where ``clamp_params``."""
         if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
             if not np.isfinite(states).all():
                 raise ValueError("states contain NaN or infinite values")
@@ -206,12 +212,7 @@ class ValueFunction:
                     "pass clamp_params=True to clamp"
                 )
             params = np.clip(params, self.system.param_low, self.system.param_high)
-        if outside_states not in OUTSIDE_STATES:
-            raise ValueError(f"outside_states must be one of {OUTSIDE_STATES}, got {outside_states!r}")
-        states = self.system.wrap_state(states)
-        if outside_states != "extrapolate":
-            states = self._check_domain(states, outside_states)
-        return states, self._check_horizon(horizon), params
+        return params
 
     def _one_state_is_plain(self, states: np.ndarray, params: np.ndarray) -> bool:
         """Whether one state (1, n) and its β (1, p) need nothing from the general checks: finite,
