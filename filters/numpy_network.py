@@ -458,18 +458,24 @@ class NumpyValueNetwork:
         """V of states[begin:end] into value[begin:end]."""
         x, t, p = states[begin:end], tau[begin:end], params[begin:end]
         buffers = self._buffers(VALUE_CHUNK, gradient=False)
-        rows, width = end - begin, self.first_bias.shape[0]
         features, _ = self._fill_features(buffers, x, t, p)
-        work = buffers.work[0][:rows]
-        np.matmul(features, self._first_weight_ext, out=work)
-        h = buffers.hidden[0][:rows]
-        np.sin(work, out=h[:, :width])
-        for k, weight in enumerate(self._hidden_weights_ext, start=1):
-            np.matmul(h, weight, out=work)
-            h = buffers.hidden[k % 2][:rows]
-            np.sin(work, out=h[:, :width])
-        correction = h @ self._output_ext
+        correction = self._chunk_forward(buffers, features, end - begin) @ self._output_ext
         value[begin:end] = self.system.terminal_value(x, p) + t * correction
+
+    def _chunk_forward(
+        self, buffers: _ChunkBuffers, features: np.ndarray, rows: int, cosines: list[np.ndarray] | None = None
+    ) -> np.ndarray:
+        """The chunk's last hidden layer (rows, H + 1: the sines and the column of ones), computed
+        through the buffers; each layer's cos z into ``cosines`` where given (the backward pass)."""
+        width, work = self.first_bias.shape[0], buffers.work[0][:rows]
+        inputs = features
+        for k, weight in enumerate([self._first_weight_ext, *self._hidden_weights_ext]):
+            np.matmul(inputs, weight, out=work)
+            if cosines is not None:
+                np.cos(work, out=cosines[k])
+            inputs = buffers.hidden[k % 2][:rows]
+            np.sin(work, out=inputs[:, :width])
+        return inputs
 
     def _chunk_value_and_gradient(
         self, states, tau, params, begin: int, end: int, value: np.ndarray, gradient: np.ndarray
@@ -477,19 +483,10 @@ class NumpyValueNetwork:
         """V and ∂V/∂x of states[begin:end] into value[begin:end] and gradient[begin:end]."""
         x, t, p = states[begin:end], tau[begin:end], params[begin:end]
         buffers = self._buffers(GRADIENT_CHUNK, gradient=True)
-        rows, width, n = end - begin, self.first_bias.shape[0], self.state_dim
+        rows, n = end - begin, self.state_dim
         features, trig = self._fill_features(buffers, x, t, p)
-        work, cosines = buffers.work[0][:rows], [c[:rows] for c in buffers.cosines]
-        np.matmul(features, self._first_weight_ext, out=work)
-        np.cos(work, out=cosines[0])
-        h = buffers.hidden[0][:rows]
-        np.sin(work, out=h[:, :width])
-        for k, weight in enumerate(self._hidden_weights_ext, start=1):
-            np.matmul(h, weight, out=work)
-            np.cos(work, out=cosines[k])
-            h = buffers.hidden[k % 2][:rows]
-            np.sin(work, out=h[:, :width])
-        correction = h @ self._output_ext
+        cosines = [c[:rows] for c in buffers.cosines]
+        correction = self._chunk_forward(buffers, features, rows, cosines) @ self._output_ext
         # backward: g ← (g Wᵀ) ⊙ cos z of the layer below, starting from cos z_last (w_out folded)
         g = cosines[-1]
         backward = [self._last_backward] + self.hidden_weights_t[-2::-1]
