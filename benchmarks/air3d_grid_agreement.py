@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from filters.validation import AIR3D_BETAS, air3d_grid_agreement, format_table
-from filters.value_function import load_value_function, update_metadata
+from filters.assurance.grid_agreement import AIR3D_BETAS, air3d_grid_agreement, format_table
+from filters.model.value_function import load_value_function, update_metadata
 
 SLICE_HEADING = np.pi / 2
 

@@ -19,10 +19,10 @@ import time
 import numpy as np
 
 from filters import load_value_function
-from filters.falsify import rollout
-from filters.grid_solver import GridSolution, interpolate_grid, solve_brt_on_grid_cached
-from filters.statistics import wilson_interval
-from filters.validation import grid_gradient
+from filters.assurance.falsify import rollout
+from filters.assurance.grid_agreement import grid_gradient
+from filters.assurance.grid_solver import GridSolution, interpolate_grid, solve_brt_on_grid_cached
+from filters.assurance.statistics import wilson_interval
 
 BETAS = (-1.5, -1.125, -0.75, -0.375, 0.0, 0.375, 0.75, 1.125, 1.5)
 BOX = 1.5

@@ -9,7 +9,7 @@ certified set at the new pad position (the evaluation's "recoverable" episodes).
 is min l over the rollout for avoid games and, for reach, the largest final min l (> 0: a miss).
 
 For each scenario, starts are drawn uniformly from the set the model certifies ({V > δ}, δ the
-certified level), and :func:`filters.falsify.falsify` searches (CEM by default) for pursuer
+certified level), and :func:`filters.assurance.falsify.falsify` searches (CEM by default) for pursuer
 turn-rate sequences, piecewise constant over ``--segments`` pieces, that drive the loop
 "random policy → default safety filter → dynamics" into collision within one horizon. The
 model's own d* feedback is one of the candidates. Reported: violations among the starts with
@@ -31,9 +31,9 @@ import numpy as np
 import torch
 
 from filters import load_value_function
-from filters.convention import default_threshold
-from filters.falsify import falsify
-from filters.verify import _sample_accepted, binomial_tail_epsilon
+from filters.assurance.falsify import falsify
+from filters.assurance.verify import _sample_accepted, binomial_tail_epsilon
+from filters.guard.convention import default_threshold
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -11,7 +11,7 @@ started by this benchmark keeps one core busy (as SB3 training or another env pr
 2. Batched value and gradient: states/s on 65,536 states, and the network's FLOP rate as a
    share of the same run's dense float32 matmul rate (the limit on this machine), for the
    library's CPU path (numpy, chunks over threads) and for torch's pass.
-3. PPO steps/s under the adaptive filter and without it (``filters.train_agent.train``).
+3. PPO steps/s under the adaptive filter and without it (``filters.rl.train_agent.train``).
 4. With ``--chunk-parts`` (and nothing else): one chunk of the batched numpy pass on one
    thread, part by part, and the FLOP share its sines and cosines leave at most.
 5. With ``--grid-solver`` (idle only): updating the assurance for a new β by one network query
@@ -35,7 +35,7 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
-from filters.value_function import CHUNK, GRADIENT_CHUNK, ValueFunction
+from filters.model.value_function import CHUNK, GRADIENT_CHUNK, ValueFunction
 
 
 @contextmanager
@@ -155,7 +155,7 @@ def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int 
 
 def ppo_steps_per_second(filter_mode: str, timesteps: int) -> float:
     """PPO (4 envs, the evaluation's Air3D settings) steps/s with ``filter_mode``."""
-    from filters.train_agent import train
+    from filters.rl.train_agent import train
 
     with tempfile.TemporaryDirectory() as folder:
         summary = train(
@@ -190,8 +190,8 @@ def chunk_parts(vf: ValueFunction, rounds: int = 7) -> None:
     the FLOP share that its sines and cosines leave: the counted FLOPs at the dense rate per
     thread plus the transcendentals, with nothing else. The dense matmul is timed after the
     parts, not between them (torch's OpenMP threads spin for a while after each op)."""
-    from filters.numpy_network import GRADIENT_CHUNK as ROWS
-    from filters.numpy_network import numpy_blas_limit
+    from filters.model.numpy_network import GRADIENT_CHUNK as ROWS
+    from filters.model.numpy_network import numpy_blas_limit
 
     network, system = vf.numpy_network, vf.system
     rng = np.random.default_rng(0)
@@ -248,7 +248,7 @@ def grid_solver_comparison(vf: ValueFunction, grid_shape: tuple[int, int, int]) 
     for _ in range(200):
         vf.value(grid_states[:1], [-0.5])
     single_query = (time.perf_counter() - start) / 200
-    from filters.grid_solver import solve_brt_on_grid
+    from filters.assurance.grid_solver import solve_brt_on_grid
 
     start = time.perf_counter()
     solve_brt_on_grid(vf.system, [-0.5], grid_shape, np.array([-1.5, -1.5, -np.pi]), np.array([1.5, 1.5, np.pi]))

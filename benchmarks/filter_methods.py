@@ -19,9 +19,9 @@ import argparse
 import time
 
 from filters import load_value_function
-from filters.evaluate import evaluate
-from filters.rollouts import random_policy
-from filters.statistics import wilson_interval
+from filters.assurance.evaluate import evaluate
+from filters.assurance.rollouts import random_policy
+from filters.assurance.statistics import wilson_interval
 
 
 def main() -> None:

@@ -9,7 +9,7 @@ workspace [−2, 2]², solved on [−2.5, 2.5]². ``--grid 501`` gives the 0.01 
 A second table says where the model and the truth disagree (angle off the human's bearing to its
 goal, distance from the human, share near the goal, depth). At τ = T it also reports how often
 the model's optimal heading agrees with the grid's near the tube's boundary (|V_grid| < 0.05;
-within 5 % of the speed, ``filters.validation.control_agreement``).
+within 5 % of the speed, ``filters.assurance.grid_agreement.control_agreement``).
 ``false_safe`` here is the share of the true tube the model calls unreachable.
 
 The grid itself is checked with something it did not compute: forward human trajectories from
@@ -32,9 +32,15 @@ import argparse
 
 import numpy as np
 
-from filters.grid_solver import interpolate_grid, solve_brt_on_grid
-from filters.validation import compare_sets, control_agreement, crop_mask, format_table, frt_disagreement_locations
-from filters.value_function import load_value_function, update_metadata
+from filters.assurance.grid_agreement import (
+    compare_sets,
+    control_agreement,
+    crop_mask,
+    format_table,
+    frt_disagreement_locations,
+)
+from filters.assurance.grid_solver import interpolate_grid, solve_brt_on_grid
+from filters.model.value_function import load_value_function, update_metadata
 
 # (human x, human y, belief): the confident end (b = 1) at several positions, where the tube is
 # narrowest and its leading edge hardest, and the wide end

@@ -12,10 +12,10 @@ import argparse
 import json
 from pathlib import Path
 
-from filters.agents import agent_policy
-from filters.evaluate import MODES, evaluate
-from filters.train_agent import train
-from filters.value_function import load_value_function
+from filters.assurance.evaluate import MODES, evaluate
+from filters.model.value_function import load_value_function
+from filters.rl.agents import agent_policy
+from filters.rl.train_agent import train
 from safe_envs import get_scenario, scenario_names
 
 

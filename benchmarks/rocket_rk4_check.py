@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from filters import load_value_function
-from filters.statistics import wilson_interval
-from filters.verify import _sample_accepted
+from filters.assurance.statistics import wilson_interval
+from filters.assurance.verify import _sample_accepted
 
 GRAVITY, ALPHA, HALF_WIDTH, PAD_HEIGHT = 9.81, 0.3, 20.0, 20.0
 
@@ -58,7 +58,9 @@ def main() -> None:
     args = parser.parse_args()
     vf = load_value_function(args.model, expected_scenario="rocket_landing")
     if vf.certified_level is None:
-        parser.error("the model has no certified level: run python -m filters.verify rocket_landing --certify first")
+        parser.error(
+            "the model has no certified level: run python -m filters.assurance.verify rocket_landing --certify first"
+        )
     begin = time.perf_counter()
     states, params = _sample_accepted(vf, args.starts, -vf.certified_level, np.random.default_rng(args.seed))
     pad = params[:, 0]

@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from filters import load_value_function
-from filters.numpy_network import NumpyValueNetwork
-from filters.value_function import ValueFunction
+from filters.model.numpy_network import NumpyValueNetwork
+from filters.model.value_function import ValueFunction
 
 TORCH_METHODS = ("torch", "torch 1 thread")
 NUMPY_METHODS = ("numpy", "numpy float32")

@@ -1,6 +1,14 @@
-"""Parameter-conditioned value functions and the safety filter built on them."""
+"""Parameter-conditioned value functions and the safety filter built on them.
 
-from filters.safety_filter import SafetyFilterWrapper
-from filters.value_function import ValueFunction, load_value_function
+The subpackages, from the bottom up: ``model`` (the value function), ``training`` (learning it),
+``guard`` (the safety filter), ``viz`` (figures), ``rl`` (agents under the filter), ``demos``, and
+``assurance`` (rollouts, the falsifier, certificates, grid agreement, evaluation) on top.
+"""
 
-__all__ = ["SafetyFilterWrapper", "ValueFunction", "load_value_function"]
+from filters import _legacy
+from filters.guard.safety_filter import SafetyFilter, SafetyFilterWrapper
+from filters.model.value_function import ValueFunction, load_value_function
+
+_legacy.install()
+
+__all__ = ["SafetyFilter", "SafetyFilterWrapper", "ValueFunction", "load_value_function"]

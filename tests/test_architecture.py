@@ -16,7 +16,7 @@ import pytest
 
 import safe_envs
 from filters import load_value_function
-from filters.convention import safety_convention
+from filters.guard.convention import safety_convention
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("safe_envs", "filters")
@@ -147,7 +147,7 @@ def test_one_convention_gives_the_human_robot_margin_its_sign_offset_and_reactio
 
 def test_started_safe_follows_the_env_convention_for_human_robot():
     """The old statistics used the model's reach sign and ignored the offset: far meant unsafe."""
-    from filters.train_agent import make_env
+    from filters.rl.train_agent import make_env
 
     vf = load_value_function("human_robot")
     env = make_env("human_robot", "adaptive", vf)

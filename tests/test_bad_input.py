@@ -129,7 +129,7 @@ def test_value_function_accepts_every_good_form(air3d_vf):
 
 
 def test_large_batches_are_evaluated_in_chunks_with_the_same_result(air3d_vf, monkeypatch):
-    import filters.value_function as module
+    import filters.model.value_function as module
 
     states = np.random.default_rng(1).uniform(-1, 1, (300, 3))
     whole = air3d_vf.value_and_gradient(states, [0.0])
@@ -220,18 +220,18 @@ def test_the_wrapper_passes_gymnasiums_checker_and_records_its_arguments(air3d_v
 @pytest.mark.parametrize(
     ("module", "argv"),
     [
-        ("filters.evaluate", ["--episodes", "0"]),
-        ("filters.evaluate", ["--batch-size", "0"]),
-        ("filters.evaluate", ["--threshold", "nan"]),
-        ("filters.evaluate", ["--max-time", "-1"]),
-        ("filters.evaluate", ["--scenario", "air4d"]),
-        ("filters.verify", ["air3d", "--samples", "0"]),
-        ("filters.verify", ["air3d", "--dt", "0"]),
-        ("filters.verify", ["air3d", "--dt", "-0.01"]),
-        ("filters.verify", ["air4d"]),
-        ("filters.train_agent", ["--out", "unused", "--n-envs", "0"]),
-        ("filters.train_agent", ["--out", "unused", "--timesteps", "-5"]),
-        ("filters.train_agent", ["--out", "unused", "--threshold", "nan"]),
+        ("filters.assurance.evaluate", ["--episodes", "0"]),
+        ("filters.assurance.evaluate", ["--batch-size", "0"]),
+        ("filters.assurance.evaluate", ["--threshold", "nan"]),
+        ("filters.assurance.evaluate", ["--max-time", "-1"]),
+        ("filters.assurance.evaluate", ["--scenario", "air4d"]),
+        ("filters.assurance.verify", ["air3d", "--samples", "0"]),
+        ("filters.assurance.verify", ["air3d", "--dt", "0"]),
+        ("filters.assurance.verify", ["air3d", "--dt", "-0.01"]),
+        ("filters.assurance.verify", ["air4d"]),
+        ("filters.rl.train_agent", ["--out", "unused", "--n-envs", "0"]),
+        ("filters.rl.train_agent", ["--out", "unused", "--timesteps", "-5"]),
+        ("filters.rl.train_agent", ["--out", "unused", "--threshold", "nan"]),
         ("filters.demos.__main__", ["air3d", "--seeds", "0"]),
     ],
 )

@@ -25,10 +25,10 @@ from gymnasium.utils.env_checker import check_env
 import filters
 import safe_envs
 from filters import SafetyFilterWrapper, load_value_function
-from filters.evaluate import evaluate
+from filters.assurance.evaluate import evaluate
+from filters.assurance.verify import certify, rollout_validation
 from filters.training import Trainer, default_config, export_model
 from filters.training import main as train_main
-from filters.verify import certify, rollout_validation
 from safe_envs.systems import Box, ControlAffineSystem, wrap_angle
 from safe_envs.systems.base import constant_bound
 

@@ -10,8 +10,8 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401  (registers the envs)
+from filters.model.value_function import ValueFunction
 from filters.training import TrainConfig, build_network
-from filters.value_function import ValueFunction
 from safe_envs import get_system
 from safe_envs.envs.air3d import ParamAir3DEnv, heading_controller
 from safe_envs.schedules import FunctionSchedule

@@ -11,8 +11,8 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401  (registers the environments)
-from filters.network import ValueNetwork
-from filters.value_function import ValueFunction
+from filters.model.network import ValueNetwork
+from filters.model.value_function import ValueFunction
 from safe_envs import get_system
 from safe_envs.envs.human_robot import ParamHumanRobotEnv, goal_seeking_action
 from safe_envs.systems.human_robot import HUMAN_GOAL, HUMAN_SPEED

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from filters import load_value_function
+from filters.assurance.evaluate import evaluate, summarize, wilson_interval
 from filters.demos import run_air3d_engine_failure
-from filters.evaluate import evaluate, summarize, wilson_interval
 
 torch.set_num_threads(1)
 
@@ -63,8 +63,8 @@ def test_env_overrides_change_the_episodes_and_leave_the_scenario_alone():
 def test_a_beta_drop_into_the_grown_tube_marks_the_episode_unrecoverable(vf):
     """Engine failure from a state that is safe at β = 1 but inside the tube at β = −1.5: no filter
     can save it, and the evaluation counts it apart."""
-    from filters.convention import safety_convention
-    from filters.rollouts import run_batch
+    from filters.assurance.rollouts import run_batch
+    from filters.guard.convention import safety_convention
     from safe_envs import get_scenario
     from safe_envs.schedules import FunctionSchedule
 

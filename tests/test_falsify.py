@@ -1,4 +1,4 @@
-"""The search-based falsifier of the filtered closed loop (filters.falsify)."""
+"""The search-based falsifier of the filtered closed loop (filters.assurance.falsify)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.falsify import falsify, optimal_policy, rollout
-from filters.verify import _sample_accepted
+from filters.assurance.falsify import falsify, optimal_policy, rollout
+from filters.assurance.verify import _sample_accepted
 from safe_envs.systems.air3d import Air3D
 
 torch.set_num_threads(1)
@@ -174,7 +174,7 @@ def test_closed_loop_starts_are_judged_as_the_filter_reads_them():
     projected onto the box), where V can be lower than at the sampled pose itself. A start that
     only the raw pose calls safe is one the filter already calls unsafe: the falsifier reports it
     as not accepted, and the certified starts exclude it."""
-    from filters.verify import sample_domain
+    from filters.assurance.verify import sample_domain
 
     vf = load_value_function("three_vehicle")
     level = vf.certified_level

@@ -4,8 +4,10 @@
 through ``gym.make`` plus the default ``SafetyFilterWrapper``, recorded with the code of commit
 c22140d (before the numpy chunk path, the one-state checks on Python floats and the lean numpy
 namespace). The same rollouts now must apply the same actions, override at the same steps and
-report the same V. On the recording machine they agree bit for bit; the tolerances allow only for
-another CPU's BLAS kernels (float32 rounding). Rewrite the file with
+report the same V. On the recording machine they agree bit for bit. Elsewhere another CPU's BLAS
+kernels round ∇V differently in float32, which moves an action taken from ∇V by up to about 5e-7
+of the action's range (2.3e-4 of the rocket's ±250 N, seen on an Intel Xeon host): the tolerance
+on applied actions is 1e-6 of the range (at least 1e-5), and override flags must agree exactly. Rewrite the file with
 ``python tests/test_filter_decisions.py --write`` only for an intended change of decisions.
 """
 
@@ -32,6 +34,12 @@ CASES = {
 }
 
 
+def action_tolerance(case: str) -> float:
+    """1e-6 of the env's action range, at least 1e-5: float32 rounding of ∇V, not a new decision."""
+    space = gym.make(CASES[case][1]).action_space
+    return max(1e-5, 1e-6 * float(np.max(space.high - space.low)))
+
+
 def rollout(case: str) -> dict[str, np.ndarray]:
     """Applied actions, override flags and V of ``STEPS`` steps of a seeded random policy."""
     scenario, env_id, kwargs = CASES[case]
@@ -55,7 +63,7 @@ def test_the_filter_decides_as_before_the_fast_path(case):
     now = rollout(case)
     assert 0 < now["active"].sum(), "the rollout must exercise the override"
     np.testing.assert_array_equal(now["active"], reference[f"{case}/active"])
-    np.testing.assert_allclose(now["applied"], reference[f"{case}/applied"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(now["applied"], reference[f"{case}/applied"], rtol=0, atol=action_tolerance(case))
     np.testing.assert_allclose(now["value"], reference[f"{case}/value"], rtol=0, atol=1e-5)
 
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.validation import AIR3D_BETAS, air3d_grid_agreement
+from filters.assurance.grid_agreement import AIR3D_BETAS, air3d_grid_agreement
 from safe_envs import get_system
 
 hj = pytest.importorskip("hj_reachability", reason="needs the 'verify' extra")
@@ -56,7 +56,7 @@ def test_adapter_reproduces_hj_reachabilitys_own_air3d():
     """The description-driven dynamics give the grid solver what its hand-written Air3d gives it."""
     import jax.numpy as jnp
 
-    from filters.grid_solver import solve_brt_on_grid
+    from filters.assurance.grid_solver import solve_brt_on_grid
 
     beta, shape = 0.5, (31, 31, 16)
     low, high = np.array([-1.5, -1.5, -np.pi]), np.array([1.5, 1.5, np.pi])
@@ -75,8 +75,8 @@ def test_control_agreement_is_measured_near_the_boundary(coarse_rows):
     """The metric itself: a grid built from the model's own V agrees with the model everywhere,
     and the shipped model agrees with the coarse grid in most boundary states (the fine-grid
     figures per β are in the README)."""
-    from filters.grid_solver import GridSolution
-    from filters.validation import control_agreement
+    from filters.assurance.grid_agreement import control_agreement
+    from filters.assurance.grid_solver import GridSolution
 
     rows, solutions = coarse_rows
     for row in rows:

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.validation import compare_with_grid
+from filters.assurance.grid_agreement import compare_with_grid
 
 torch.set_num_threads(1)
 MIN_IOU, MAX_FALSE_SAFE = 0.8, 0.03  # the 201×201 benchmark: IoU 0.83–1.00, false-safe ≤ 1.8 %
@@ -14,7 +14,7 @@ pytest.importorskip("hj_reachability", reason="needs the 'verify' extra")
 
 @pytest.mark.parametrize("params", [(-1.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.5, -0.5, 0.9)])
 def test_frt_agrees_with_the_grid_solver(params):
-    from filters.grid_solver import solve_brt_on_grid
+    from filters.assurance.grid_solver import solve_brt_on_grid
 
     vf = load_value_function("human_robot")
     solution = solve_brt_on_grid(vf.system, params, (81, 81), [-2.5, -2.5], [2.5, 2.5])
@@ -59,7 +59,7 @@ def test_disagreement_locations_name_the_front_and_the_back_of_the_walk():
     """A truth disc ahead of the human and a model disc shifted back: the missed cells form a
     crescent ahead (small angles off the bearing to the goal, 0.6–0.8 m out), the extra ones a
     crescent behind, and both are at most the 0.1 m shift deep."""
-    from filters.validation import frt_disagreement_locations
+    from filters.assurance.grid_agreement import frt_disagreement_locations
     from safe_envs import get_system
 
     system = get_system("human_robot")

@@ -15,7 +15,7 @@ import torch
 
 import filters
 from filters import load_value_function
-from filters.numpy_network import (
+from filters.model.numpy_network import (
     GRADIENT_CHUNK,
     VALUE_CHUNK,
     BlasThreadLimit,
@@ -231,7 +231,7 @@ def test_query_path_never_imports_torch(tmp_path):
         import importlib.util, sys
         import numpy as np
         from safe_envs import get_system
-        spec = importlib.util.spec_from_file_location("numpy_network", {str(ROOT / "filters" / "numpy_network.py")!r})
+        spec = importlib.util.spec_from_file_location("numpy_network", {str(ROOT / "filters" / "model" / "numpy_network.py")!r})
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         data = np.load({str(tmp_path / "model.npz")!r})
@@ -262,7 +262,7 @@ def test_forked_child_queries_after_the_parent_used_torch_threads():
         import numpy as np
         import torch
         from filters import load_value_function
-        from filters.numpy_network import BlasThreadLimit, NumpyValueNetwork, numpy_blas_limit
+        from filters.model.numpy_network import BlasThreadLimit, NumpyValueNetwork, numpy_blas_limit
 
         vf = load_value_function("air3d")
         network = NumpyValueNetwork.from_network(vf.network)
@@ -343,8 +343,8 @@ def test_a_network_reading_the_systems_features_of_beta_round_trips(tmp_path):
     """param_encoding="system": the human's belief enters as the arc half-width w(b). The numpy copy,
     the hand-written batched pass and a saved-and-loaded model agree with autograd; the encoded
     feature stays in [−1, 1] over the whole belief range; the default reads β as given."""
-    from filters.model_io import save_model
-    from filters.network import ValueNetwork
+    from filters.model.file_format import save_model
+    from filters.model.network import ValueNetwork
     from safe_envs import get_system
 
     system = get_system("human_robot")
@@ -373,7 +373,7 @@ def test_a_network_reading_the_systems_features_of_beta_round_trips(tmp_path):
 @pytest.mark.parametrize("layers", [1, 2, 4])
 def test_hand_written_gradient_pass_holds_for_any_depth(layers):
     """The output weight is folded into the last layer's backward product: exact for every depth."""
-    from filters.network import ValueNetwork
+    from filters.model.network import ValueNetwork
     from safe_envs.scenarios import get_system
 
     network = ValueNetwork(get_system("air3d"), 32, layers).double()
@@ -394,7 +394,7 @@ def test_a_network_reading_more_beta_features_than_beta_has(tmp_path):
     features for three parameters: the network sizes its input from them, and the numpy copy
     (which folds a relative-input network itself), the hand-written batched pass and autograd
     agree. An encoding the system does not name is refused by name."""
-    from filters.network import ValueNetwork
+    from filters.model.network import ValueNetwork
     from safe_envs.systems.human_robot import HumanFRT
 
     system = HumanFRT()
@@ -420,7 +420,7 @@ def test_a_network_reading_more_beta_features_than_beta_has(tmp_path):
     np.testing.assert_allclose(batched_value.numpy(), expected_value, rtol=0, atol=1e-10)
     np.testing.assert_allclose(batched_gradient.numpy(), expected_gradient, rtol=0, atol=1e-8)
     # saved and loaded, the model reads β the same way (its JSON names the encoding)
-    from filters.model_io import save_model
+    from filters.model.file_format import save_model
 
     save_model(tmp_path / "model", network.folded().float(), {"scenario": "human_robot", "system": system.describe()})
     loaded = load_value_function(tmp_path / "model")

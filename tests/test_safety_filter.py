@@ -7,7 +7,7 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
-from filters.safety_filter import SafetyFilter
+from filters.guard.safety_filter import SafetyFilter
 
 torch.set_num_threads(1)
 

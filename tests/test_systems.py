@@ -236,9 +236,9 @@ def test_reach_avoid_terminal_value_and_residual_follow_the_constraint():
 def test_reach_avoid_rollouts_fail_once_the_constraint_is_touched():
     """A rocket falling fast towards the pad region reaches it underground: a reach success, a
     reach-avoid failure."""
-    from filters.network import ValueNetwork
-    from filters.value_function import ValueFunction
-    from filters.verify import rollout_min_target
+    from filters.assurance.verify import rollout_min_target
+    from filters.model.network import ValueNetwork
+    from filters.model.value_function import ValueFunction
 
     start = np.array([[60.0, 15.0, 0.0, -40.0, -200.0, 0.0]])  # 40 m beside the pad, 15 m up, falling at 200 m/s
     outcomes = []

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.train_agent import SafetyEpisodeStats, load_agent, make_env, train
+from filters.rl.train_agent import SafetyEpisodeStats, load_agent, make_env, train
 
 torch.set_num_threads(1)
 
@@ -56,7 +56,7 @@ def test_train_writes_agent_summary_and_logs(tmp_path, algo):
 def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from filters.train_agent import algorithm_class
+    from filters.rl.train_agent import algorithm_class
 
     env = DummyVecEnv([lambda: make_env("air3d", "adaptive", vf, threshold=0.3)])  # a wide margin: it intervenes
     agent = algorithm_class("sac")("MlpPolicy", env, learning_starts=10_000, seed=0, device="cpu")
@@ -79,7 +79,7 @@ def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf):
 
 
 def test_ppo_acts_in_the_unit_box_and_the_env_sees_physical_thrust():
-    from filters.train_agent import rescale_from_unit_box
+    from filters.rl.train_agent import rescale_from_unit_box
 
     vf = load_value_function("rocket_landing")
     env = make_env("rocket_landing", "adaptive", vf, normalize_actions=True)

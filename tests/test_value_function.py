@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from filters import load_value_function
+from filters.model.value_function import METADATA_FILE, WEIGHTS_FILE
 from filters.training import TrainConfig, Trainer, export_model
-from filters.value_function import METADATA_FILE, WEIGHTS_FILE
 
 torch.set_num_threads(1)
 

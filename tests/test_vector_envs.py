@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from filters import load_value_function
-from filters.numpy_network import GRADIENT_CHUNK
+from filters.model.numpy_network import GRADIENT_CHUNK
 
 SCRIPT = """
 import numpy as np, gymnasium as gym, safe_envs

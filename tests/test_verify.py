@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.verify import binomial_tail_epsilon, certify, rollout_min_target, samples_needed
+from filters.assurance.verify import binomial_tail_epsilon, certify, rollout_min_target, samples_needed
 
 torch.set_num_threads(1)
 
@@ -48,7 +48,7 @@ def test_certificate_of_the_shipped_model():
 @pytest.mark.parametrize("scenario", ["air3d", "human_robot", "rocket_landing", "three_vehicle"])
 def test_stored_certificate_holds_on_fresh_rollouts(scenario):
     """Every shipped model carries its certificate, and fresh samples of the certified set agree."""
-    from filters.verify import _sample_accepted, violations
+    from filters.assurance.verify import _sample_accepted, violations
 
     vf = load_value_function(scenario)
     certificate = vf.metadata["certification"]
@@ -65,7 +65,7 @@ def test_stored_certificate_holds_on_fresh_rollouts(scenario):
 
 
 def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
-    from filters.verify import certify_closed_loop
+    from filters.assurance.verify import certify_closed_loop
 
     vf = load_value_function("air3d")
     assert "d*" in vf.metadata["certification"]["adversary"]
@@ -77,7 +77,7 @@ def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
 def test_the_rockets_closed_loop_certificate_faces_a_recoverable_pad_schedule():
     """No disturbance: the adversary is the pad's schedule, restricted to moves the filter can answer;
     the certificate says so, and a miss (final min l > 0) would be a violation."""
-    from filters.verify import certify_closed_loop
+    from filters.assurance.verify import certify_closed_loop
 
     vf = load_value_function("rocket_landing")
     closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
@@ -87,7 +87,7 @@ def test_the_rockets_closed_loop_certificate_faces_a_recoverable_pad_schedule():
 
 def test_sampling_a_vanishing_accepted_set_fails_with_a_reason(monkeypatch):
     """A level beyond almost all of the model's values must not loop for ever."""
-    import filters.verify as verify
+    import filters.assurance.verify as verify
 
     vf = load_value_function("air3d")
     monkeypatch.setattr(verify, "MAX_REJECTION_DRAWS", 50_000)
@@ -98,7 +98,7 @@ def test_sampling_a_vanishing_accepted_set_fails_with_a_reason(monkeypatch):
 def test_a_stricter_closed_loop_level_becomes_the_filters_default_threshold():
     """A closed-loop certificate at a level above δ (one that held over longer episodes) raises the
     filter's default threshold; one at δ or below it changes nothing."""
-    from filters.convention import default_threshold
+    from filters.guard.convention import default_threshold
 
     vf = load_value_function("air3d")
     delta = vf.certified_level
@@ -112,7 +112,7 @@ def test_a_stricter_closed_loop_level_becomes_the_filters_default_threshold():
 
 
 def test_a_closed_loop_certificate_at_a_stricter_level_and_a_longer_horizon():
-    from filters.verify import certify_closed_loop
+    from filters.assurance.verify import certify_closed_loop
 
     vf = load_value_function("air3d")
     closed = certify_closed_loop(
@@ -129,8 +129,8 @@ def test_a_new_model_certificate_retires_a_closed_loop_one_made_at_the_old_level
     import json
     import shutil
 
-    from filters.model_io import update_metadata
-    from filters.verify import model_adversary, stale_closed_loop
+    from filters.assurance.verify import model_adversary, stale_closed_loop
+    from filters.model.file_format import update_metadata
 
     at_delta = {"certification": {"level": 0.016}, "closed_loop_certification": {"level": 0.016}}
     assert stale_closed_loop(at_delta, new_level=0.020)
@@ -155,7 +155,7 @@ def test_two_writers_of_a_models_validation_keep_each_others_sections(tmp_path):
     import json
     import shutil
 
-    from filters.model_io import update_metadata
+    from filters.model.file_format import update_metadata
 
     model = tmp_path / "model"
     shutil.copytree(load_value_function("air3d").directory, model)

@@ -8,7 +8,7 @@ from pathlib import Path
 import safe_envs  # noqa: F401  (registers the scenarios)
 from filters.cli import add_plugin_argument, load_plugins
 from filters.demos import __doc__ as DEMOS_DOC
-from filters.value_function import load_value_function
+from filters.model.value_function import load_value_function
 from safe_envs.scenarios import get_scenario, scenario_names
 
 

@@ -8,9 +8,9 @@ import gymnasium as gym
 import numpy as np
 
 from filters.demos.recording import Rollout, run_episode
-from filters.plotting import pyplot, save_figure
-from filters.safety_filter import SafetyFilterWrapper
-from filters.value_function import ValueFunction
+from filters.guard.safety_filter import SafetyFilterWrapper
+from filters.model.value_function import ValueFunction
+from filters.viz.plotting import pyplot, save_figure
 from safe_envs.envs.air3d import heading_controller
 
 AIR3D_DEMO_START = {"evader": (0.25, -0.25, np.pi / 2), "relative": (0.6, -0.3, np.pi / 2)}

@@ -8,9 +8,9 @@ import gymnasium as gym
 import numpy as np
 
 from filters.demos.recording import COLORS, MODES, Rollout, run_episode
-from filters.plotting import pyplot, save_figure
-from filters.safety_filter import SafetyFilterWrapper
-from filters.value_function import ValueFunction
+from filters.guard.safety_filter import SafetyFilterWrapper
+from filters.model.value_function import ValueFunction
+from filters.viz.plotting import pyplot, save_figure
 from safe_envs.envs.human_robot import goal_seeking_action
 
 # ----- human–robot: the human detours, the confidence drops, the robot swerves ------------------

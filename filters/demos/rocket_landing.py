@@ -8,8 +8,8 @@ import gymnasium as gym
 import numpy as np
 
 from filters.demos.recording import COLORS, Rollout, run_episode
-from filters.plotting import pyplot, save_figure
-from filters.value_function import ValueFunction
+from filters.model.value_function import ValueFunction
+from filters.viz.plotting import pyplot, save_figure
 
 # ----- rocket: the pad drifts during the descent ----------------------------------------------
 # SCENARIOS.md starts at (30, 60, 0, 0, −10, 0); from there u* reaches the target at t = 0.61 s,
@@ -25,7 +25,7 @@ def run_rocket_drift(vf: ValueFunction, mode: str, start: tuple[float, ...] = RO
 
     The time-to-go is what is left until the 1 s landing deadline, so V ≤ 0 at the start means
     the pad can be reached by then (the paper's controller; the filter variant is evaluated by
-    ``filters.evaluate``).
+    ``filters.assurance.evaluate``).
     """
     env = gym.make("ParamRocketLanding-v0", beta_schedule="drift", dt=0.01)
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from filters.plotting import pyplot, save_figure
-from filters.value_function import ValueFunction
+from filters.model.value_function import ValueFunction
+from filters.viz.plotting import pyplot, save_figure
 
 # ----- three vehicles: BRT slices over the pursuer's position ----------------------------------
 THREE_VEHICLE_EVADERS = ((-0.4, 0.0, np.pi / 2), (0.4, 0.0, np.pi / 2))

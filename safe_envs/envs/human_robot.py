@@ -34,7 +34,7 @@ HUMAN_PURSUERS = (None, "arc_pursuit")
 TURN_GAIN = 4.0
 # The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
 # to turn away once it meets the tube. Against a walker who heads for the robot within the
-# predicted arc (`python -m filters.evaluate --scenario human_robot --pursuer arc_pursuit`, 500
+# predicted arc (`python -m filters.assurance.evaluate --scenario human_robot --pursuer arc_pursuit`, 500
 # episodes, the shipped 3 × 256 model) the adaptive filter collides in 76 % of them with 0.15 m,
 # 29 % with 0.175 m, 6.8 % with 0.19 m and in none with 0.2 m or 0.225 m: the more accurate the
 # tube, the less of this room it holds by itself. 0.225 m keeps 0.035 m above that cliff; the

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from filters.cli import add_plugin_argument, load_plugins
-from filters.model_io import (
+from filters.model.file_format import (
     METADATA_FILE,
     check_system,
     load_network,
@@ -42,7 +42,7 @@ from filters.model_io import (
     save_model,
     stored_description,
 )
-from filters.network import ValueNetwork
+from filters.model.network import ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
@@ -261,7 +261,7 @@ def hji_residual(
 
 def code_version() -> str:
     """The git commit of the code (with a mark for uncommitted changes), or 'unknown'."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True

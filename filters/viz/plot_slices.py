@@ -1,6 +1,6 @@
 """BRT slices of a parameter-conditioned model for several β (the paper's "BRT slices" figure).
 
-    python -m filters.plot_slices [--model air3d] [--out figures/air3d_brt_slices.png]
+    python -m filters.viz.plot_slices [--model air3d] [--out figures/air3d_brt_slices.png]
 
 Draws the network's tube {V < 0} at τ = T and heading x3 = π/2 for β = 1.5 … −1.5 and, where
 the model folder has ``grid_slices.npz`` (written by benchmarks/air3d_grid_agreement.py), the
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from filters.value_function import ValueFunction, load_value_function
+from filters.model.value_function import ValueFunction, load_value_function
 
 BETAS = (1.5, 0.75, 0.0, -0.75, -1.5)
 

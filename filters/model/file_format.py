@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from filters.network import DEFAULT_PARAM_ENCODING, ValueNetwork, check_param_encoding
+from filters.model.network import DEFAULT_PARAM_ENCODING, ValueNetwork, check_param_encoding
 from safe_envs.systems import ControlAffineSystem
 
 WEIGHTS_FILE = "model.safetensors"

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from filters.model_io import (
+from filters.model.file_format import (
     METADATA_FILE,
     WEIGHTS_FILE,
     check_system,
@@ -25,12 +25,12 @@ from filters.model_io import (
     update_metadata,
     write_json_atomic,
 )
-from filters.network import ValueNetwork
-from filters.numpy_network import NumpyValueNetwork
+from filters.model.network import ValueNetwork
+from filters.model.numpy_network import NumpyValueNetwork
 from safe_envs.scenarios import get_system, is_scenario, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "trained_models"
+MODELS_DIR = Path(__file__).resolve().parents[2] / "trained_models"
 #: on an accelerator, batches are evaluated through torch in chunks of this size, so memory stays
 #: bounded whatever N is (on the CPU every query takes the numpy copy, see ValueFunction)
 CHUNK = 16_384
@@ -104,7 +104,7 @@ class ValueFunction:
         self.metadata = metadata
         # the torch-free copy every CPU query goes through, built now: building it later in a forked
         # worker would touch torch's thread pool there. Small batches run in the calling thread,
-        # large ones in chunks over threads (filters.numpy_network): faster than torch's intra-op
+        # large ones in chunks over threads (filters.model.numpy_network): faster than torch's intra-op
         # pool at every size, idle and with a core busy (benchmarks/filter_cost.py), and a process
         # forked after torch has run (gymnasium's async vector envs) cannot deadlock in it
         self.numpy_network = self._numpy_copy()

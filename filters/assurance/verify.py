@@ -1,6 +1,6 @@
 """Validation by rollouts and certification of a safe level (scenario optimisation).
 
-    python -m filters.verify air3d [--samples 100000] [--certify --epsilon 1e-3 --confidence 1e-10 --write]
+    python -m filters.assurance.verify air3d [--samples 100000] [--certify --epsilon 1e-3 --confidence 1e-10 --write]
 
 A learned value function is checked against what its own policy achieves: states and
 parameters are sampled uniformly in the domain, each is rolled out for the horizon with the
@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from filters.assurance.falsify import falsify
 from filters.cli import add_plugin_argument, load_plugins
-from filters.convention import rollout_contradicts, safety_convention
-from filters.falsify import falsify
-from filters.value_function import ValueFunction, load_value_function, update_metadata
+from filters.guard.convention import rollout_contradicts, safety_convention
+from filters.model.value_function import ValueFunction, load_value_function, update_metadata
 from safe_envs.scenarios import scenario_names
 
 
@@ -212,7 +212,7 @@ def certify_closed_loop(
 
     Fresh states are drawn from the model's certified set {margin > δ}; from each, a random
     policy under the default safety filter faces the falsifier's worst disturbance sequence
-    (CEM over piecewise-constant sequences, :func:`filters.falsify.falsify`) for one horizon. The
+    (CEM over piecewise-constant sequences, :func:`filters.assurance.falsify.falsify`) for one horizon. The
     violations k among N starts give ε by the same binomial tail bound as :func:`certify`: with
     confidence 1 − β, at most ε of the certified set fails against this adversary. A system without
     a disturbance (the rocket) faces an adversarial β schedule instead, restricted to moves that keep
@@ -224,7 +224,7 @@ def certify_closed_loop(
     """
     if vf.certified_level is None:
         raise ValueError(
-            f"{vf.scenario}: certify the model first (filters.verify --certify), the starts come from its set"
+            f"{vf.scenario}: certify the model first (filters.assurance.verify --certify), the starts come from its set"
         )
     start = time.perf_counter()
     count = samples_needed(epsilon, confidence)
@@ -415,7 +415,7 @@ def main(argv: list[str] | None = None) -> None:
         if stale:
             print(
                 "removed the closed-loop certificate: it was made at the previous δ; rerun "
-                f"`python -m filters.verify {vf.scenario} --adversary falsifier --write`"
+                f"`python -m filters.assurance.verify {vf.scenario} --adversary falsifier --write`"
             )
 
 

@@ -1,6 +1,6 @@
 """Train a Stable-Baselines3 agent under the safety filter.
 
-    python -m filters.train_agent --scenario air3d --algo ppo --filter adaptive --timesteps 100000 --out DIR
+    python -m filters.rl.train_agent --scenario air3d --algo ppo --filter adaptive --timesteps 100000 --out DIR
 
 The agent acts in the scenario's environment (the same settings as the rollout evaluation),
 wrapped by :class:`~filters.SafetyFilterWrapper` in ``nominal`` or ``adaptive`` mode, or not at
@@ -9,7 +9,7 @@ cost, collisions (or crashes), and the fraction of filtered steps. Checkpoints g
 ``DIR/checkpoints``; the final agent to ``DIR/agent.zip``; a summary to ``DIR/summary.json``.
 
 How the learner sees the filtered action: PPO learns from the policy's own sample; SAC stores
-the action the filter applied (:class:`filters.agents.FilteredSAC`).
+the action the filter applied (:class:`filters.rl.agents.FilteredSAC`).
 ``--intervention-penalty c`` subtracts c from the reward on every step the filter overrides,
 which teaches the policy to stay away from the tube's boundary itself (off by default).
 """
@@ -28,7 +28,11 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
 import safe_envs  # noqa: F401  (registers the scenarios)
-from filters.agents import (
+from filters.cli import add_plugin_argument, load_plugins
+from filters.guard.convention import check_threshold, safety_convention
+from filters.guard.safety_filter import SafetyFilterWrapper
+from filters.model.value_function import ValueFunction, load_value_function
+from filters.rl.agents import (
     ALGORITHMS,
     FilteredSAC,
     acts_in_unit_box,
@@ -37,10 +41,6 @@ from filters.agents import (
     load_agent,
     rescale_from_unit_box,
 )
-from filters.cli import add_plugin_argument, load_plugins
-from filters.convention import check_threshold, safety_convention
-from filters.safety_filter import SafetyFilterWrapper
-from filters.value_function import ValueFunction, load_value_function
 from safe_envs.scenarios import get_scenario, scenario_names
 
 __all__ = [

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from filters.convention import safety_convention
-from filters.safety_filter import SafetyFilter
-from filters.statistics import EpisodeResult
-from filters.value_function import ValueFunction
+from filters.assurance.statistics import EpisodeResult
+from filters.guard.convention import safety_convention
+from filters.guard.safety_filter import SafetyFilter
+from filters.model.value_function import ValueFunction
 from safe_envs.opponents import plan_opponents
 from safe_envs.scenarios import ScenarioSpec
 
@@ -48,7 +48,7 @@ def run_batch(
     """Run one batch of episodes in lockstep under ``mode`` (``policy``: the scenario's task policy by default).
 
     ``started_safe`` marks the episodes whose start the model calls safe at the true β (the
-    convention of :mod:`filters.convention`, the same for every mode). ``recoverable`` is False
+    convention of :mod:`filters.guard.convention`, the same for every mode). ``recoverable`` is False
     once a β change puts the state inside the new tube while it was outside the old one
     (V ≤ 0 at the new β, V > 0 at the previous β, after the same step): no filter can save that.
     """

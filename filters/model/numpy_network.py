@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from filters.network import ValueNetwork
+    from filters.model.network import ValueNetwork
     from safe_envs.systems import ControlAffineSystem
 
 FD_RELATIVE_STEP = 1e-6

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from filters.statistics import EpisodeResult
+from filters.assurance.statistics import EpisodeResult
 from safe_envs.scenarios import get_scenario
 
 
@@ -35,7 +35,7 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
 
 def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResult]) -> None:
     """``episodes.csv``, ``summary.csv`` and ``summary.png`` under ``out``."""
-    from filters.plotting import pyplot
+    from filters.viz.plotting import pyplot
 
     plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)

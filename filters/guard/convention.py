@@ -2,7 +2,7 @@
 
 Every tool that turns a value into a verdict asks :func:`safety_convention`: the filter (when to
 override), the RL statistics and the evaluation (whether an episode started safe) and
-``filters.verify`` (which samples the model accepts). The rules:
+``filters.assurance.verify`` (which samples the model accepts). The rules:
 
 - the *margin* is ``sign · (V − offset)``; the safe side is ``margin > threshold``;
 - ``sign`` is +1 where the tube {V ≤ 0} is unsafe (avoid problems, and an env that keeps out of

@@ -34,8 +34,8 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
-from filters.convention import DEFAULT_MARGIN, check_threshold, default_threshold, safety_convention
-from filters.value_function import ValueFunction
+from filters.guard.convention import DEFAULT_MARGIN, check_threshold, default_threshold, safety_convention
+from filters.model.value_function import ValueFunction
 
 __all__ = ["DEFAULT_MARGIN", "SafetyFilter", "SafetyFilterWrapper", "default_threshold"]
 
@@ -128,7 +128,7 @@ class SafetyFilter:
         if self.requested_method is None:
             # the default, by the closed-loop numbers (README, benchmarks/filter_methods.py)
             self.method = "lookahead" if core.action_is_control and self.smoothing == "none" else "gradient"
-        # the margin's sign, offset and threshold for this env (filters.convention)
+        # the margin's sign, offset and threshold for this env (filters.guard.convention)
         self.convention = safety_convention(self.value_function, core, self.requested_threshold)
 
     def params_used(self, core: Any) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Search-based falsification of a filtered closed loop: adversarial disturbances and β schedules.
 
-A certificate (``filters.verify``) bounds how often the model's own optimal play contradicts its
+A certificate (``filters.assurance.verify``) bounds how often the model's own optimal play contradicts its
 verdict; it says nothing about a filtered loop driven by a policy that knows nothing of safety
 against an adversary that is *not* the model's d*. The falsifier searches for such adversaries:
 from states the model accepts, it simulates the closed loop
@@ -16,7 +16,7 @@ batched over (starts × candidate sequences), and looks for the disturbance sequ
   ``vary_beta`` the first segment keeps the start's β (the start is the one the model certified)
   and the others pick β anywhere in the trained box.
 - The outcome of a rollout is min over time of l(x(t); β(t)) (for reach-avoid problems
-  min_t max(l, max_{s ≤ t} g), see :func:`filters.verify.rollout_min_target`). Failure: outcome
+  min_t max(l, max_{s ≤ t} g), see :func:`filters.assurance.verify.rollout_min_target`). Failure: outcome
   ≤ 0 for avoid problems (the unsafe set was entered), outcome > 0 for reach problems (the goal
   was missed). The attacker minimises ``sign · outcome`` (sign +1 avoid, −1 reach).
 - ``method="random"``: one round of ``samples`` sequences per start (random shooting).
@@ -48,10 +48,10 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
-from filters.convention import rollout_contradicts, safety_convention
-from filters.safety_filter import SafetyFilter
-from filters.statistics import wilson_interval
-from filters.value_function import ValueFunction, _float_array
+from filters.assurance.statistics import wilson_interval
+from filters.guard.convention import rollout_contradicts, safety_convention
+from filters.guard.safety_filter import SafetyFilter
+from filters.model.value_function import ValueFunction, _float_array
 from safe_envs.systems.base import ControlAffineSystem
 from safe_envs.systems.sets import Ball, Box, InputSet
 

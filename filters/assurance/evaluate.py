@@ -1,9 +1,9 @@
 """Rollout evaluation: no filter vs the nominal filter vs the adaptive filter.
 
-    python -m filters.evaluate --scenario air3d --episodes 500 [--out results/air3d]
+    python -m filters.assurance.evaluate --scenario air3d --episodes 500 [--out results/air3d]
 
 Every mode sees the same episodes (the same seeds: initial states and β schedules). Episodes run
-in lockstep batches (:mod:`filters.rollouts`), and each step's filter decision for the whole
+in lockstep batches (:mod:`filters.assurance.rollouts`), and each step's filter decision for the whole
 batch is one network query. Prints the table, writes ``episodes.csv``, ``summary.csv`` and
 ``summary.png`` under ``--out``. The scenario's env, task policy and failure/success keys come
 from its registered :class:`safe_envs.ScenarioSpec`.
@@ -17,13 +17,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from filters.agents import agent_policy
+from filters.assurance.reporting import format_summary, write_outputs
+from filters.assurance.rollouts import MODES, Policy, random_policy, run_batch
+from filters.assurance.statistics import EpisodeResult, summarize, wilson_interval
 from filters.cli import add_plugin_argument, load_plugins
-from filters.convention import check_threshold
-from filters.reporting import format_summary, write_outputs
-from filters.rollouts import MODES, Policy, random_policy, run_batch
-from filters.statistics import EpisodeResult, summarize, wilson_interval
-from filters.value_function import ValueFunction, load_value_function
+from filters.guard.convention import check_threshold
+from filters.model.value_function import ValueFunction, load_value_function
+from filters.rl.agents import agent_policy
 from safe_envs.scenarios import get_scenario, scenario_names
 
 __all__ = ["MODES", "EpisodeResult", "evaluate", "format_summary", "summarize", "wilson_interval"]
@@ -44,7 +44,7 @@ def evaluate(
 ) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
     """Summaries per mode and all episode results (``policy``: e.g. a trained agent's;
     ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``;
-    ``filter_kwargs``: :class:`~filters.safety_filter.SafetyFilter` options, e.g. ``method``)."""
+    ``filter_kwargs``: :class:`~filters.guard.safety_filter.SafetyFilter` options, e.g. ``method``)."""
     from tqdm import tqdm
 
     spec = get_scenario(scenario)

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from filters.grid_solver import GridSolution
-from filters.value_function import ValueFunction
+from filters.assurance.grid_solver import GridSolution
+from filters.model.value_function import ValueFunction
 
 
 def values_on_grid(vf: ValueFunction, states: np.ndarray, params: np.ndarray, chunk: int = 65_536) -> np.ndarray:
@@ -146,7 +146,7 @@ def air3d_grid_agreement(
     band: float = 1e-3,
 ) -> tuple[list[dict[str, float]], dict[float, GridSolution]]:
     """Per-β agreement of an Air3D model with hj_reachability; also returns the grid solutions."""
-    from filters.grid_solver import solve_brt_on_grid, solve_brt_on_grid_cached
+    from filters.assurance.grid_solver import solve_brt_on_grid, solve_brt_on_grid_cached
 
     low = np.array([-AIR3D_SOLVE_BOX[0], -AIR3D_SOLVE_BOX[1], -np.pi])
     high = np.array([AIR3D_SOLVE_BOX[0], AIR3D_SOLVE_BOX[1], np.pi])

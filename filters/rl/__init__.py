@@ -1,0 +1,1 @@
+"""Stable-Baselines3 agents trained and run under the safety filter."""

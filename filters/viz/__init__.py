@@ -1,0 +1,1 @@
+"""Figures: the shared matplotlib set-up and slices of a value function."""
