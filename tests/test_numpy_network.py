@@ -216,6 +216,7 @@ def _run(script: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 def test_query_path_never_imports_torch(tmp_path):
     """Load the module by file (not through the ``filters`` package, which imports torch) and query it."""
+    numpy_network_file = ROOT / "filters" / "model" / "numpy_network.py"
     vf = load_value_function("three_vehicle")
     network = NumpyValueNetwork.from_network(vf.network)
     states, tau, params = sample(vf, 8, seed=7)
@@ -231,7 +232,7 @@ def test_query_path_never_imports_torch(tmp_path):
         import importlib.util, sys
         import numpy as np
         from safe_envs import get_system
-        spec = importlib.util.spec_from_file_location("numpy_network", {str(ROOT / "filters" / "model" / "numpy_network.py")!r})
+        spec = importlib.util.spec_from_file_location("numpy_network", {str(numpy_network_file)!r})
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         data = np.load({str(tmp_path / "model.npz")!r})
