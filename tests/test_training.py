@@ -18,6 +18,8 @@ import torch
 from safetensors.torch import load_file
 
 from filters.training import TrainConfig, Trainer, default_config, hji_residual, main
+from filters.training.checkpoint import changed_training_fields
+from filters.training.settings import unknown_fields
 
 torch.set_num_threads(1)
 
@@ -612,6 +614,13 @@ def test_cli_refuses_invalid_settings(tmp_path, monkeypatch, capsys, option, fie
 def test_unknown_options_are_refused():
     with pytest.raises(ValueError, match="unknown training options"):
         default_config("air3d", hidden_widht=3)
+    assert unknown_fields({"scenario": "air3d", "zz": 1, "hidden_widht": 3}) == ["hidden_widht", "zz"]
+
+
+def test_the_same_run_rule_lets_only_the_session_settings_differ():
+    saved = {"scenario": "air3d", "steps": 40, "seed": 0, "device": "cpu", "threads": 0}
+    asked = {"seed": 1, "steps": 40, "device": "cuda", "threads": 2, "focus_noise": 0.05}
+    assert changed_training_fields(saved, asked) == ["seed", "focus_noise"]  # in asked's order; absent counts
 
 
 def test_a_non_finite_loss_stops_training_without_touching_the_weights(tmp_path):

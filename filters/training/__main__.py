@@ -1,5 +1,5 @@
 """``python -m filters.training``: train one value function (the same as ``train_filter.py``)."""
 
-from filters.training.trainer import main
+from filters.training.cli import main
 
 raise SystemExit(main())

@@ -1,0 +1,71 @@
+"""Starting a run from a saved model's weights (``init_from``), e.g. to fine-tune a finished model.
+
+The model must be of the run's scenario, system description (constants included) and network
+shape, except that a model narrower than the run is grown into its width
+(:meth:`ValueNetwork.widened`: the same V to start, the new units at zero).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from filters.model.file_format import check_system, load_network, network_description, read_metadata, stored_description
+from filters.model.network import ValueNetwork
+from safe_envs.systems import ControlAffineSystem
+
+
+def starting_network(
+    directory: str | Path, system: ControlAffineSystem, network: ValueNetwork, device: torch.device
+) -> tuple[ValueNetwork, dict[str, Any]]:
+    """The saved model in ``directory`` (safetensors, hash-checked) as a network of ``network``'s
+    width on ``device``, and what it records of its own training (the run's parent).
+
+    Refuses, naming what differs, a model of another scenario, system description or network shape.
+    """
+    directory = Path(directory)
+    metadata = read_metadata(directory)
+    if metadata.get("scenario") != system.name:
+        raise ValueError(
+            f"init_from {directory}: the model is of {metadata.get('scenario')!r}, the run of {system.name!r}"
+        )
+    check_system(metadata, system, directory)
+    theirs = stored_description(metadata.get("network", {}))
+    narrower = _check_shape(directory, theirs, network_description(network))
+    loaded = load_network(directory, metadata, system).to(device)
+    if narrower:
+        loaded = loaded.widened(network.hidden_width)
+    parent = _parent_record(directory, metadata)
+    if narrower:
+        parent["widened_from_hidden_width"] = theirs["hidden_width"]
+    return loaded, parent
+
+
+def _check_shape(directory: Path, theirs: dict[str, Any], mine: dict[str, Any]) -> bool:
+    """Refuse a stored network whose description differs from the run's in anything but a
+    narrower ``hidden_width``; returns whether it is narrower (and so is to be widened)."""
+    differing = sorted(k for k in mine if k != "formula" and theirs.get(k) != mine[k])
+    narrower = isinstance(theirs.get("hidden_width"), int) and theirs["hidden_width"] < mine["hidden_width"]
+    if narrower:
+        differing.remove("hidden_width")
+    if differing:
+        raise ValueError(
+            f"init_from {directory}: the network differs from the run's in "
+            + ", ".join(f"{k} ({theirs.get(k)!r} there, {mine[k]!r} here)" for k in differing)
+            + " (only a wider hidden_width than the model's can be grown into)"
+        )
+    return narrower
+
+
+def _parent_record(directory: Path, metadata: dict[str, Any]) -> dict[str, Any]:
+    """What the run's model JSON records of the model it started from (and, nested, of that one's parent)."""
+    training = metadata.get("training", {})
+    return {
+        "path": str(directory),
+        "weights_sha256": metadata.get("weights_sha256"),
+        "steps": training.get("steps"),
+        "wall_clock_s": training.get("wall_clock_s"),
+        "parent": metadata.get("initialised_from"),
+    }

@@ -1,0 +1,186 @@
+"""Where training samples the HJI residual: states, β and time-to-go τ for each batch.
+
+States, β and τ are drawn uniformly in their bounds, with optional shares drawn where the tube
+lives (near the target, in a box of states and β), uniformly in the network's reading of β, and
+around the last batch's points of largest residual. τ follows a curriculum that grows the sampled
+range from 0 to the horizon, so the solution is learned outwards from the boundary condition.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from filters.training.settings import TrainConfig
+from safe_envs.systems import ControlAffineSystem
+
+Box = tuple[np.ndarray, np.ndarray]
+# the (state, τ, β) of the last batch's points of largest residual, worst first
+FocusPoints = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def sample_uniform(low: np.ndarray, high: np.ndarray, count: int, generator: torch.Generator, device) -> torch.Tensor:
+    """Uniform samples in a box, shape (count, len(low))."""
+    low_t = torch.tensor(np.asarray(low), dtype=torch.float32, device=device)
+    high_t = torch.tensor(np.asarray(high), dtype=torch.float32, device=device)
+    unit = torch.rand(count, len(low), generator=generator, device=device)
+    return low_t + unit * (high_t - low_t)
+
+
+def _option_box(config: TrainConfig, name: str, outer: Box, names: tuple[str, ...], outer_name: str) -> Box:
+    """The configured [low, high] box ``name`` cut to ``outer`` (``outer`` itself when the box is
+    empty); a box of the wrong shape, or one that misses ``outer``, is refused by name."""
+    box = getattr(config, name)
+    if not box:
+        return outer
+    low, high = (np.asarray(bound, float) for bound in box)
+    if low.shape != outer[0].shape or high.shape != outer[0].shape:
+        raise ValueError(
+            f"training option {name} must be [low, high] with {len(outer[0])} entries each ({names}), got {box!r}"
+        )
+    low, high = np.maximum(low, outer[0]), np.minimum(high, outer[1])
+    if not np.all(low < high):
+        raise ValueError(f"training option {name} {box!r} misses {outer_name}")
+    return low, high
+
+
+@dataclass(frozen=True)
+class SamplingBounds:
+    """The boxes a configuration samples from, checked against the system's shapes."""
+
+    params: Box  # the β range: the system's, widened by param_margin
+    near_state: Box | None  # the states near_state_fraction draws from, cut to the state box (None: none)
+    near_params: Box  # the β the near_state_fraction samples draw from: near_param_box cut to ``params``
+
+    @classmethod
+    def of(cls, system: ControlAffineSystem, config: TrainConfig) -> SamplingBounds:
+        """The bounds of ``config`` for ``system``; ValueError, naming the option, for a margin or box
+        of the wrong shape (so that a run fails when it is made, not mid-run)."""
+        low, high = np.asarray(system.param_low, float), np.asarray(system.param_high, float)
+        margin = np.asarray(config.param_margin, float)
+        if margin.ndim and margin.shape != low.shape:
+            raise ValueError(
+                f"training option param_margin has {margin.size} entries; {system.name} has "
+                f"{low.size} parameters {system.param_names}"
+            )
+        widening = margin * (high - low)
+        params = low - widening, high + widening
+        near_state = None
+        if config.near_state_fraction:
+            state_box = np.asarray(system.state_low, float), np.asarray(system.state_high, float)
+            near_state = _option_box(config, "near_state_box", state_box, system.state_names, "the state box")
+        near_params = _option_box(config, "near_param_box", params, system.param_names, "the β range")
+        return cls(params, near_state, near_params)
+
+
+class BatchSampler:
+    """Draws the training batches of one run from its generator (whose state the checkpoint keeps)."""
+
+    def __init__(
+        self,
+        system: ControlAffineSystem,
+        config: TrainConfig,
+        bounds: SamplingBounds,
+        generator: torch.Generator,
+        device: torch.device,
+    ):
+        self.system = system
+        self.config = config
+        self.bounds = bounds
+        self.generator = generator
+        self.device = device
+
+    def tau_max(self, step: int) -> float:
+        """Upper end of the sampled time-to-go: grows linearly to (1 + horizon_margin)·T, then stays."""
+        curriculum = max(1, int(self.config.curriculum_fraction * self.config.steps))
+        return self.system.horizon * (1 + self.config.horizon_margin) * min(1.0, (step + 1) / curriculum)
+
+    def sample_batch(self, step: int, focus: FocusPoints | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Uniform samples, plus (with ``focus_fraction``) jittered copies of ``focus``, the last
+        batch's points of largest residual, where the fit is worst (residual-based adaptive refinement)."""
+        n = self.config.batch_size
+        n_focus = int(self.config.focus_fraction * n) if focus is not None else 0
+        state, tau, params = self._spread_samples(n - n_focus, step)
+        if n_focus:
+            focus_state, focus_tau, focus_params = self._around_focus(focus, n_focus, step)
+            state = torch.cat([state, focus_state])
+            params = torch.cat([params, focus_params])
+            tau = torch.cat([tau, focus_tau])
+        return state, tau, params
+
+    def _spread_samples(self, count: int, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``count`` samples over the whole box, the near-target and near-state shares first."""
+        state = sample_uniform(self.system.state_low, self.system.state_high, count, self.generator, self.device)
+        param_low, param_high = self.bounds.params
+        params = self._sample_params(count, param_low, param_high)
+        n_near = int(self.config.near_target_fraction * count)
+        if n_near:
+            state[:n_near], params[:n_near] = self._sample_near_target(n_near, param_low, param_high)
+        n_near_state = int(self.config.near_state_fraction * count)
+        if n_near_state:
+            near = slice(n_near, n_near + n_near_state)
+            state[near], params[near] = self._sample_near_target(
+                n_near_state, *self.bounds.near_params, self.bounds.near_state
+            )
+        tau = torch.rand(count, generator=self.generator, device=self.device) * self.tau_max(step)
+        if n_near_state and self.config.near_tau_max:
+            tau[near] *= min(1.0, self.config.near_tau_max / self.tau_max(step))
+        return state, tau, params
+
+    def _around_focus(
+        self, focus: FocusPoints, count: int, step: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Jittered copies of the first ``count`` focus points, held to the sampled box and τ range."""
+        focus_state, focus_tau, focus_params = (t[:count] for t in focus)
+        state = self._jitter(focus_state, self.system.state_low, self.system.state_high)
+        params = self._jitter(focus_params, *self.bounds.params)
+        spread = self.config.focus_noise * self.system.horizon
+        noise = torch.randn(count, generator=self.generator, device=self.device) * spread
+        tau = (focus_tau + noise).clamp(0.0, self.tau_max(step))
+        return state, tau, params
+
+    def _sample_near_target(
+        self, count: int, param_low: np.ndarray, param_high: np.ndarray, state_bounds: Box | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``count`` uniform (state, β) pairs conditioned on l(x; β) ≤ near_target_level (states
+        from ``state_bounds``, the whole state box by default)."""
+        state_low, state_high = state_bounds or (self.system.state_low, self.system.state_high)
+        states, params, found, drawn = [], [], 0, 0
+        while found < count:
+            state = sample_uniform(state_low, state_high, 4 * count, self.generator, self.device)
+            param = self._sample_params(4 * count, param_low, param_high)
+            keep = self.system.terminal_value(state, param) <= self.config.near_target_level
+            # the share of β drawn even in the network's reading comes from the whole range: hold it to the box
+            low_t, high_t = (
+                torch.as_tensor(bound, dtype=param.dtype, device=param.device) for bound in (param_low, param_high)
+            )
+            keep &= ((param >= low_t) & (param <= high_t)).all(dim=-1)
+            states.append(state[keep])
+            params.append(param[keep])
+            found, drawn = found + int(keep.sum()), drawn + 4 * count
+            if drawn > 1000 * count and found < count:
+                raise RuntimeError(
+                    f"near-target sampling accepted {found} of {drawn} draws: l <= "
+                    f"{self.config.near_target_level} is too small a part of the box; raise near_target_level"
+                )
+        return torch.cat(states)[:count], torch.cat(params)[:count]
+
+    def _sample_params(self, count: int, param_low: np.ndarray, param_high: np.ndarray) -> torch.Tensor:
+        """β uniform over the (widened) box, ``encoded_param_fraction`` of it uniform over the
+        network's reading of β instead (over the unwidened range: beyond it the reading is clipped)."""
+        params = sample_uniform(param_low, param_high, count, self.generator, self.device)
+        encoded = int(round(self.config.encoded_param_fraction * count))
+        if encoded:
+            bounds = np.asarray(self.system.network_param_bounds, float)  # the leading ("system") features
+            readings = sample_uniform(bounds[:, 0], bounds[:, 1], encoded, self.generator, self.device)
+            params[:encoded] = self.system.params_from_network(readings)
+        return params
+
+    def _jitter(self, points: torch.Tensor, low: np.ndarray, high: np.ndarray) -> torch.Tensor:
+        """``points`` moved by Gaussian noise of ``focus_noise`` times the box's width, held to the box."""
+        low_t = torch.tensor(np.asarray(low), dtype=points.dtype, device=points.device)
+        high_t = torch.tensor(np.asarray(high), dtype=points.dtype, device=points.device)
+        noise = torch.randn(points.shape, generator=self.generator, device=points.device)
+        return torch.minimum(torch.maximum(points + noise * self.config.focus_noise * (high_t - low_t), low_t), high_t)
