@@ -190,8 +190,8 @@ def chunk_parts(vf: ValueFunction, rounds: int = 7) -> None:
     the FLOP share that its sines and cosines leave: the counted FLOPs at the dense rate per
     thread plus the transcendentals, with nothing else. The dense matmul is timed after the
     parts, not between them (torch's OpenMP threads spin for a while after each op)."""
+    from filters.model.blas_threads import numpy_blas_limit
     from filters.model.numpy_network import GRADIENT_CHUNK as ROWS
-    from filters.model.numpy_network import numpy_blas_limit
 
     network, system = vf.numpy_network, vf.system
     rng = np.random.default_rng(0)

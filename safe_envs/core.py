@@ -69,9 +69,8 @@ class SafetyInterfaceMixin:
     def query_safety(self, value_function: Any, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """(V − offset, ∇V, safe action) at the current state, from one network pass."""
         params = np.asarray(params, dtype=np.float64).reshape(1, -1)
-        value, gradient = value_function.value_and_gradient(
-            self.safety_state()[None], params, horizon=self.safety_horizon, clamp_params=True
-        )
+        query = value_function.with_options(clamp_params=True)
+        value, gradient = query.value_and_gradient(self.safety_state()[None], params, horizon=self.safety_horizon)
         return float(value[0]) - self.safety_offset, gradient[0], self.action_from_gradient(gradient[0], params[0])
 
     def safety_value(self, value_function: Any, params: np.ndarray) -> float:

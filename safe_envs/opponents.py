@@ -37,11 +37,13 @@ class ValueFunctionOpponent:
     """
 
     def __init__(self, value_function: Any, fallback: Opponent, horizon: float | None = None):
-        if not hasattr(value_function, "optimal_disturbance"):
+        if not (hasattr(value_function, "optimal_disturbance") and hasattr(value_function, "with_options")):
             raise TypeError(
-                f"value_function must offer optimal_disturbance (a filters.ValueFunction), got {value_function!r}"
+                "value_function must offer with_options and optimal_disturbance (a filters.ValueFunction), "
+                f"got {value_function!r}"
             )
         self.value_function = value_function
+        self._query = value_function.with_options(clamp_params=True)  # β clamped to the trained range
         self.fallback = fallback
         self.horizon = horizon
         self._queued: np.ndarray | None = None
@@ -73,7 +75,7 @@ class ValueFunctionOpponent:
         if queued is not None:
             return queued
         state, params = env.safety_state()[None], np.asarray(env.beta, dtype=np.float64)[None]
-        return self.value_function.optimal_disturbance(state, params, self.horizon, clamp_params=True)[0]
+        return self._query.optimal_disturbance(state, params, self.horizon)[0]
 
 
 def plan_opponents(cores: Sequence[Any]) -> None:
@@ -87,6 +89,6 @@ def plan_opponents(cores: Sequence[Any]) -> None:
         first = members[0].opponent
         states = np.stack([core.safety_state() for core in members])
         params = np.stack([np.asarray(core.beta, dtype=np.float64) for core in members])
-        moves = first.value_function.optimal_disturbance(states, params, first.horizon, clamp_params=True)
+        moves = first._query.optimal_disturbance(states, params, first.horizon)
         for core, move in zip(members, moves, strict=True):
             core.opponent.queue(move)

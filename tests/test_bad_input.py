@@ -248,9 +248,32 @@ def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(air
     outside = np.array([[1.5, 0.0, 0.0], [0.2, 0.1, 7.0]])  # x1 beyond [−1, 1]; an angle of 7 rad is fine
     with pytest.raises(ValueError, match="x1=1.5 is outside the trained box"):
         air3d_vf.value(outside, [0.0])
-    clamped = air3d_vf.value(outside, [0.0], outside_states="clamp")
+    clamped = air3d_vf.with_options(outside_states="clamp").value(outside, [0.0])
     np.testing.assert_allclose(clamped[0], air3d_vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0], atol=1e-6)
-    assert np.isfinite(air3d_vf.value(outside, [0.0], outside_states="extrapolate")).all()
+    assert np.isfinite(air3d_vf.with_options(outside_states="extrapolate").value(outside, [0.0])).all()
     assert air3d_vf.in_domain(outside).tolist() == [False, True]
     with pytest.raises(ValueError, match="outside_states"):
-        air3d_vf.value(outside, [0.0], outside_states="ignore")
+        air3d_vf.with_options(outside_states="ignore")
+
+
+@pytest.mark.parametrize(
+    ("options", "changes", "error", "names"),
+    [
+        (None, {"outside_states": "ignore"}, ValueError, "outside_states must be one of"),
+        (None, {"outside_states": None}, ValueError, "outside_states must be one of"),
+        (None, {"clamp_params": "yes"}, TypeError, "clamp_params must be True or False"),
+        (None, {"clamp_params": 1}, TypeError, "clamp_params must be True or False"),
+        (None, {"clamp_beta": True}, TypeError, "unknown query option 'clamp_beta'"),
+        ({"clamp_params": True}, {}, TypeError, "options must be a QueryOptions"),
+    ],
+)
+def test_bad_query_options_are_named_when_the_view_is_made(air3d_vf, options, changes, error, names):
+    with pytest.raises(error, match=names):
+        air3d_vf.with_options(options, **changes)
+
+
+def test_query_methods_take_no_option_keywords(air3d_vf):
+    with pytest.raises(TypeError, match="clamp_params"):
+        air3d_vf.value(np.zeros((1, 3)), [0.0], clamp_params=True)
+    with pytest.raises(TypeError, match="outside_states"):
+        air3d_vf.optimal_disturbance(np.zeros((1, 3)), [0.0], outside_states="extrapolate")

@@ -40,7 +40,10 @@ class StubValueFunction:
         self.disturbance = disturbance
         self.params = []
 
-    def optimal_disturbance(self, states, params, horizon=None, clamp_params=False):
+    def with_options(self, **options):
+        return self
+
+    def optimal_disturbance(self, states, params, horizon=None):
         assert np.asarray(states).shape == (1, 9)
         self.params.append(np.array(params).reshape(-1))
         return np.full((1, 1), self.disturbance)

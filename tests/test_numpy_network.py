@@ -15,15 +15,9 @@ import torch
 
 import filters
 from filters import load_value_function
-from filters.model.numpy_network import (
-    GRADIENT_CHUNK,
-    VALUE_CHUNK,
-    BlasThreadLimit,
-    NumpyValueNetwork,
-    numpy_blas_limit,
-    run_in_chunks,
-    worker_count,
-)
+from filters.model.blas_threads import BlasThreadLimit, numpy_blas_limit
+from filters.model.chunk_pool import run_in_chunks, worker_count
+from filters.model.numpy_network import GRADIENT_CHUNK, VALUE_CHUNK, NumpyValueNetwork
 
 SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
 ROOT = Path(filters.__file__).resolve().parent.parent
@@ -215,26 +209,35 @@ def _run(script: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 
 def test_query_path_never_imports_torch(tmp_path):
-    """Load the module by file (not through the ``filters`` package, which imports torch) and query it."""
-    numpy_network_file = ROOT / "filters" / "model" / "numpy_network.py"
+    """Import the numpy network, and the modules it imports, from bare ``filters`` and
+    ``filters.model`` packages (their ``__init__`` files, which import torch, are not run), query
+    it on a small batch and on one large enough for the chunk threads and the BLAS limit, and
+    check that torch was never imported."""
+    package = ROOT / "filters"
     vf = load_value_function("three_vehicle")
     network = NumpyValueNetwork.from_network(vf.network)
     states, tau, params = sample(vf, 8, seed=7)
     expected = network.value_and_gradient(states, tau, params)
+    big_states, big_tau, big_params = sample(vf, 3 * GRADIENT_CHUNK + 5, seed=8)
+    big_expected = network.value_and_gradient(big_states, big_tau, big_params)
     arrays = {"first_weight": network.first_weight, "first_bias": network.first_bias}
     arrays |= {f"hidden_weight_{i}": w for i, w in enumerate(network.hidden_weights)}
     arrays |= {f"hidden_bias_{i}": b for i, b in enumerate(network.hidden_biases)}
     arrays |= {"output_weight": network.output_weight, "output_bias": np.array(network.output_bias)}
     arrays |= {"states": states, "tau": tau, "params": params, "value": expected[0], "gradient": expected[1]}
+    arrays |= {"big_states": big_states, "big_tau": big_tau, "big_params": big_params}
+    arrays |= {"big_value": big_expected[0], "big_gradient": big_expected[1]}
     np.savez(tmp_path / "model.npz", **arrays)
     result = _run(
         f"""
-        import importlib.util, sys
+        import importlib, sys, types
         import numpy as np
         from safe_envs import get_system
-        spec = importlib.util.spec_from_file_location("numpy_network", {str(numpy_network_file)!r})
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        for name, folder in (("filters", {str(package)!r}), ("filters.model", {str(package / "model")!r})):
+            sys.modules[name] = types.ModuleType(name)
+            sys.modules[name].__path__ = [folder]
+        module = importlib.import_module("filters.model.numpy_network")
+        assert {{"filters.model.blas_threads", "filters.model.chunk_pool"}} <= set(sys.modules)
         data = np.load({str(tmp_path / "model.npz")!r})
         layers = sum(name.startswith("hidden_weight_") for name in data.files)
         network = module.NumpyValueNetwork(
@@ -244,6 +247,8 @@ def test_query_path_never_imports_torch(tmp_path):
         )
         value, gradient = network.value_and_gradient(data["states"], data["tau"], data["params"])
         assert np.array_equal(value, data["value"]) and np.array_equal(gradient, data["gradient"])
+        value, gradient = network.value_and_gradient(data["big_states"], data["big_tau"], data["big_params"])
+        assert np.array_equal(value, data["big_value"]) and np.array_equal(gradient, data["big_gradient"])
         assert "torch" not in sys.modules, "torch was imported"
         print("ok")
         """
@@ -263,7 +268,7 @@ def test_forked_child_queries_after_the_parent_used_torch_threads():
         import numpy as np
         import torch
         from filters import load_value_function
-        from filters.model.numpy_network import BlasThreadLimit, NumpyValueNetwork, numpy_blas_limit
+        from filters.model.numpy_network import NumpyValueNetwork
 
         vf = load_value_function("air3d")
         network = NumpyValueNetwork.from_network(vf.network)

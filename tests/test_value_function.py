@@ -1,6 +1,8 @@
 """The value-function API: shapes, physical-unit gradients, optimal inputs and clear errors."""
 
+import copy
 import json
+import pickle
 import shutil
 
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.model.value_function import METADATA_FILE, WEIGHTS_FILE
+from filters.model.value_function import METADATA_FILE, WEIGHTS_FILE, QueryOptions
 from filters.training import TrainConfig, Trainer, export_model
 
 torch.set_num_threads(1)
@@ -86,9 +88,40 @@ def test_bad_input_raises_a_clear_error(tiny_model, states, params, message):
 def test_out_of_range_beta_can_be_clamped(tiny_model):
     vf = load_value_function(tiny_model)
     states = np.zeros((2, 3)) + 0.5
-    np.testing.assert_allclose(vf.value(states, [9.0], clamp_params=True), vf.value(states, [1.5]))
+    np.testing.assert_allclose(vf.with_options(clamp_params=True).value(states, [9.0]), vf.value(states, [1.5]))
     with pytest.raises(ValueError, match="horizon"):
         vf.value(states, [0.0], horizon=2.0)
+
+
+def test_a_view_with_other_options_shares_the_network_and_its_numpy_copy(tiny_model):
+    vf = load_value_function(tiny_model)
+    query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+    assert query.options == QueryOptions(clamp_params=True, outside_states="extrapolate")
+    assert vf.options == QueryOptions()  # the viewed value function keeps its own options
+    assert query.network is vf.network and query.numpy_network is vf.numpy_network
+    assert vf.with_options() is vf and query.with_options(clamp_params=True) is query
+    assert vf.with_options(clamp_params=True, outside_states="extrapolate") is query  # asked again: the same view
+    with pytest.raises(TypeError, match="clamp_params must be True or False"):
+        vf.with_options(clamp_params=1, outside_states="extrapolate")  # equal to True, yet refused
+    assert query.with_options(QueryOptions()).options == QueryOptions()
+    states = np.zeros((2, 3)) + 0.5
+    with pytest.raises(ValueError, match="with_options\\(clamp_params=True\\)"):
+        vf.value(states, [9.0])
+    np.testing.assert_array_equal(query.value(states, [9.0]), vf.value(states, [1.5]))
+    assert copy.deepcopy(query) is query  # immutable, like the value function itself
+    assert "clamp_params=True" in repr(query) and "options" not in repr(vf)
+
+
+def test_a_pickled_view_shares_the_numpy_copy_of_the_value_function_it_views(tiny_model):
+    vf = load_value_function(tiny_model)
+    query = vf.with_options(clamp_params=True)
+    view, base = pickle.loads(pickle.dumps((query, vf)))
+    assert view.numpy_network is base.numpy_network is not None and view.network is base.network
+    assert view.options == query.options and base.options == QueryOptions()
+    states = np.zeros((2, 3)) + 0.5
+    np.testing.assert_array_equal(view.value(states, [9.0]), query.value(states, [9.0]))
+    alone = pickle.loads(pickle.dumps(query))
+    np.testing.assert_array_equal(alone.value(states, [9.0]), query.value(states, [9.0]))
 
 
 def test_loading_errors_name_the_problem(tiny_model, tmp_path):
@@ -141,11 +174,12 @@ def test_the_one_state_checks_agree_with_the_batch_checks(scenario):
     states = rng.uniform(system.state_low - 0.3 * width, system.state_high + 0.3 * width, (200, system.state_dim))
     params = rng.uniform(system.param_low, system.param_high, (200, system.param_dim))
     params[::7] = system.param_high + 0.1  # outside: clamped
+    query = vf.with_options(clamp_params=True, outside_states="extrapolate")
     for row in range(len(states)):
         one, pair = states[row : row + 1], np.repeat(states[row : row + 1], 2, axis=0)
         one_beta, pair_beta = params[row : row + 1], np.repeat(params[row : row + 1], 2, axis=0)
-        single = vf._prepare(one, one_beta, None, True, "extrapolate")
-        batch = vf._prepare(pair, pair_beta, None, True, "extrapolate")
+        single = query._prepare(one, one_beta, None)
+        batch = query._prepare(pair, pair_beta, None)
         assert np.array_equal(single[0], batch[0][:1]) and np.array_equal(single[2], batch[2][:1])
         assert vf.in_domain(one)[0] == vf.in_domain(pair)[0]
     with pytest.raises(ValueError, match="NaN or infinite"):

@@ -29,12 +29,12 @@ def run_rocket_drift(vf: ValueFunction, mode: str, start: tuple[float, ...] = RO
     """
     env = gym.make("ParamRocketLanding-v0", beta_schedule="drift", dt=0.01)
 
+    query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+
     def reach_controller(env: gym.Env, observation: np.ndarray) -> np.ndarray:
         core = env.unwrapped
         beta = core.beta if mode == "adaptive" else core.nominal_params()
-        control = vf.optimal_control(
-            core.state[None], beta, horizon=core.safety_horizon, clamp_params=True, outside_states="extrapolate"
-        )[0]
+        control = query.optimal_control(core.state[None], beta, horizon=core.safety_horizon)[0]
         return control.astype(np.float32)
 
     return run_episode(env, reach_controller, mode, seed=0, options={"state": start})

@@ -81,9 +81,8 @@ class SafetyConvention:
         states = np.stack([core.safety_state() for core in cores])
         if params is None:
             params = np.stack([np.asarray(core.beta, dtype=np.float64) for core in cores])
-        raw = value_function.value(
-            states, params, horizon=self.horizon(cores[0]), clamp_params=True, outside_states="extrapolate"
-        )
+        query = value_function.with_options(clamp_params=True, outside_states="extrapolate")
+        raw = query.value(states, params, horizon=self.horizon(cores[0]))
         return raw - self.offset, self.margins(raw)
 
 

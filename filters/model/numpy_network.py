@@ -15,31 +15,25 @@ Like ``ValueNetwork.forward``, the queries take states as they are (no wrapping 
 coordinates: the network sees them through sin/cos, and no shipped target depends on them).
 torch is imported only inside :meth:`NumpyValueNetwork.from_network`, to read the weights.
 
-numpy's own BLAS has the same weakness from N ≈ 32 on (OpenBLAS splits a matmul over its
-threads once M·N·K > 2^18, and a busy core makes such a query ~2× slower), so by default each
-query holds numpy's OpenBLAS at one thread and restores the previous count after it (see
-:class:`BlasThreadLimit`; a no-op where numpy uses another BLAS).
+Each query holds numpy's OpenBLAS at one thread, which has the same weakness from N ≈ 32 on
+(:mod:`filters.model.blas_threads`; ``single_thread_blas=False`` leaves it alone). Large batches
+are split into chunks that worker threads take one at a time (:mod:`filters.model.chunk_pool`),
+each through its own reused buffers.
 
-Large batches are split into chunks that worker threads take from a shared counter, each
-through its own reused buffers, with OpenBLAS held at one thread. numpy releases the GIL in its
-matmuls and ufunc loops, so the threads run in parallel; taking chunks one at a time balances
-the load: when another process keeps a core busy, the thread on that core simply takes fewer
-chunks, where a pass split evenly over threads (torch's intra-op pool) waits for the slowest
-thread at every operation.
+At run time this module and those two import only numpy, the standard library and each other.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import glob
-import os
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from filters.model.blas_threads import numpy_blas_limit
+from filters.model.chunk_pool import run_in_chunks
 
 if TYPE_CHECKING:
     from filters.model.network import ValueNetwork
@@ -48,160 +42,11 @@ if TYPE_CHECKING:
 FD_RELATIVE_STEP = 1e-6
 """Central-difference step for ∇l, as a fraction of each state's range (high − low)."""
 
-
-class BlasThreadLimit:
-    """Context manager that holds numpy's OpenBLAS at one thread while any query is inside it.
-
-    OpenBLAS's thread count is process-wide, so this is re-entrant and thread-safe: the first
-    query to enter saves the count and sets 1, the last to leave restores it (a concurrent big
-    numpy matmul in another thread runs single-threaded meanwhile). ~1 µs per query.
-    """
-
-    def __init__(self, get_threads: Callable[[], int], set_threads: Callable[[int], None]):
-        self._get, self._set = get_threads, set_threads
-        self._lock = threading.Lock()
-        self._depth, self._saved = 0, 1
-        os.register_at_fork(after_in_child=self._reset)  # a lock held by another thread at fork stays held
-
-    def _reset(self) -> None:
-        self._lock, self._depth = threading.Lock(), 0
-
-    def __enter__(self) -> None:
-        with self._lock:
-            if self._depth == 0:
-                self._saved = self._get()
-                if self._saved != 1:
-                    self._set(1)
-            self._depth += 1
-
-    def __exit__(self, *exc_info: object) -> None:
-        with self._lock:
-            self._depth -= 1
-            if self._depth == 0 and self._saved != 1:
-                self._set(self._saved)
-
-
-def _numpy_openblas_limit() -> BlasThreadLimit | None:
-    """The thread limit for the OpenBLAS that numpy's wheel bundles (or one mapped into this process)."""
-    root = os.path.dirname(np.__file__)
-    paths = glob.glob(os.path.join(root, os.pardir, "numpy.libs", "*openblas*")) + glob.glob(
-        os.path.join(root, ".dylibs", "*openblas*")
-    )
-    if not paths and os.path.exists("/proc/self/maps"):
-        with open("/proc/self/maps") as maps:
-            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.rsplit("/", 1)[-1].lower()})
-    for path in paths:
-        try:
-            library = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for prefix in ("scipy_openblas", "openblas"):
-            for suffix in ("64_", "_64", ""):
-                getter = getattr(library, f"{prefix}_get_num_threads{suffix}", None)
-                setter = getattr(library, f"{prefix}_set_num_threads{suffix}", None)
-                if getter is None or setter is None:
-                    continue
-                getter.argtypes, getter.restype = [], ctypes.c_int
-                setter.argtypes, setter.restype = [ctypes.c_int], None
-                if getter() >= 1:
-                    return BlasThreadLimit(getter, setter)
-    return None
-
-
-_BLAS_LIMIT: BlasThreadLimit | None = None
-_BLAS_SEARCHED = False
-
-
-def numpy_blas_limit() -> contextlib.AbstractContextManager:
-    """The shared :class:`BlasThreadLimit` for numpy's BLAS, or a no-op where it is not OpenBLAS."""
-    global _BLAS_LIMIT, _BLAS_SEARCHED
-    if not _BLAS_SEARCHED:
-        _BLAS_LIMIT, _BLAS_SEARCHED = _numpy_openblas_limit(), True
-    return contextlib.nullcontext() if _BLAS_LIMIT is None else _BLAS_LIMIT
-
-
 #: batches of more states than this are split into chunks of this many (value and gradient keep
 #: every layer's cosines: at 1,024 states a layer is 0.5 MB of float32, cache-resident)
 GRADIENT_CHUNK = 1_024
 #: the forward pass alone keeps two layers: larger chunks
 VALUE_CHUNK = 4_096
-
-_POOL: ThreadPoolExecutor | None = None
-_POOL_SIZE = 0
-_POOL_LOCK = threading.Lock()
-_FORKED_CHILD = False
-
-
-def _forget_pool_in_child() -> None:
-    # a forked child has none of the parent's threads; it runs its chunks in the calling thread,
-    # so that many env worker processes do not each start a pool
-    global _POOL, _POOL_SIZE, _POOL_LOCK, _FORKED_CHILD
-    _POOL, _POOL_SIZE, _POOL_LOCK, _FORKED_CHILD = None, 0, threading.Lock(), True
-
-
-os.register_at_fork(after_in_child=_forget_pool_in_child)
-
-
-def worker_count() -> int:
-    """How many threads a large batch runs on: the CPU cores this process may use, at most
-    ``OMP_NUM_THREADS`` where that is set (the usual way to keep numerical libraries from
-    threading), and 1 in a forked child."""
-    if _FORKED_CHILD:
-        return 1
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    limit = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if limit.isdigit() and int(limit) > 0:
-        cores = min(cores, int(limit))
-    return max(1, cores)
-
-
-def _pool(workers: int) -> ThreadPoolExecutor:
-    """The shared pool of helper threads, grown (replaced) when a query wants more of them."""
-    global _POOL, _POOL_SIZE
-    with _POOL_LOCK:
-        if _POOL is None or _POOL_SIZE < workers:
-            if _POOL is not None:
-                _POOL.shutdown(wait=False)  # its threads end once their current tasks are done
-            _POOL, _POOL_SIZE = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="value-chunks"), workers
-        return _POOL
-
-
-def run_in_chunks(count: int, chunk: int, kernel: Callable[[int, int], None]) -> None:
-    """Call ``kernel(begin, end)`` for consecutive chunks of ``range(count)``, on up to
-    :func:`worker_count` threads that each take the next chunk when done with one (the calling
-    thread among them). The first error raised in any chunk is raised here."""
-    starts = range(0, count, chunk)
-    workers = min(worker_count(), len(starts))
-    if workers <= 1:
-        for begin in starts:
-            kernel(begin, min(begin + chunk, count))
-        return
-    remaining, lock = iter(starts), threading.Lock()
-    failed = threading.Event()
-
-    def take_chunks() -> None:
-        while not failed.is_set():
-            with lock:
-                begin = next(remaining, None)
-            if begin is None:
-                return
-            try:
-                kernel(begin, min(begin + chunk, count))
-            except BaseException:
-                failed.set()
-                raise
-
-    helpers = [_pool(workers - 1).submit(take_chunks) for _ in range(workers - 1)]
-    try:
-        take_chunks()
-    finally:
-        errors = [helper.exception() for helper in helpers]  # waits for every helper
-    for error in errors:
-        if error is not None:
-            raise error
 
 
 class _ChunkBuffers:
@@ -386,9 +231,10 @@ class NumpyValueNetwork:
             return value
 
     def _value(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
-        # the small-batch pass (the filter's per-step query): plain operations, no buffers; the
+        # the small-batch pass (the filter's per-step query): plain operations, no buffers. The
         # chunk pass below folds the biases into the matmuls, which changes V in its last float32
-        # bits, so the per-step decisions stay those of the releases before it
+        # bits; this pass adds them apart, so the per-step decisions replay bit for bit
+        # (tests/test_filter_decisions.py)
         h = np.sin(
             self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
         )

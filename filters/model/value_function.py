@@ -27,19 +27,18 @@ from filters.model.file_format import (
 )
 from filters.model.network import ValueNetwork
 from filters.model.numpy_network import NumpyValueNetwork
+from filters.model.query_options import QueryOptions
+from filters.model.shipped_models import shipped_models_dir
 from safe_envs.scenarios import get_system, is_scenario, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "trained_models"
+MODELS_DIR = shipped_models_dir()
 #: on an accelerator, batches are evaluated through torch in chunks of this size, so memory stays
 #: bounded whatever N is (on the CPU every query takes the numpy copy, see ValueFunction)
 CHUNK = 16_384
 #: torch's value+gradient keeps every layer's cosines for the backward pass, so its chunks are smaller
 GRADIENT_CHUNK = 2_048
 FLOAT32_LIMIT = 3.0e38
-#: what a query does with states beyond the trained box: refuse (default), clamp them to it, or
-#: use the network beyond it (the closed-loop tools do, and flag it)
-OUTSIDE_STATES = ("raise", "clamp", "extrapolate")
 
 
 def _float_array(name: str, values: Any) -> np.ndarray:
@@ -61,6 +60,7 @@ __all__ = [
     "METADATA_FILE",
     "MODELS_DIR",
     "WEIGHTS_FILE",
+    "QueryOptions",
     "ValueFunction",
     "load_value_function",
     "resolve_model_dir",
@@ -83,7 +83,23 @@ def resolve_model_dir(name_or_path: str | Path) -> Path:
 
 
 class ValueFunction:
-    """V(x, τ; β) with its gradient and the optimal inputs it implies, batched over states."""
+    """V(x, τ; β) with its gradient and the optimal inputs it implies, batched over states.
+
+    Every query method takes ``(states, params, horizon=None)``; ``horizon`` is the time-to-go τ,
+    one number for all states or an array with one per state (None: the model's horizon T).
+    What a query does with β outside
+    the trained range and with states beyond the trained box is set by :attr:`options`, one
+    frozen :class:`QueryOptions` (by default both raise). :meth:`with_options` returns a view
+    with other options: a ValueFunction that shares this one's network and numpy copy, made
+    without copying either. A caller that queries often builds its view once::
+
+        query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+        query.value(states, params)
+
+    The options live on the object rather than in each call so that the five query methods do
+    not repeat them, and so that code which must not import ``filters`` (``safe_envs``) can
+    still choose them, by calling ``with_options`` on the value function it is handed.
+    """
 
     def __init__(
         self,
@@ -102,6 +118,10 @@ class ValueFunction:
             parameter.requires_grad_(False)
         self.system: ControlAffineSystem = network.system
         self.metadata = metadata
+        self.options = QueryOptions()
+        #: for a view (see :meth:`with_options`), the value function whose network it shares
+        self._viewed: ValueFunction | None = None
+        self._views: dict[tuple, ValueFunction] = {}  # the answers of with_options, by request
         # the torch-free copy every CPU query goes through, built now: building it later in a forked
         # worker would touch torch's thread pool there. Small batches run in the calling thread,
         # large ones in chunks over threads (filters.model.numpy_network): faster than torch's intra-op
@@ -159,11 +179,45 @@ class ValueFunction:
         certification = self.metadata.get("certification")
         return None if certification is None else float(certification["level"])
 
+    # ----- query options ----------------------------------------------------------------
+    def with_options(self, options: QueryOptions | None = None, /, **changes: Any) -> ValueFunction:
+        """This value function with other query options: ``options`` (default: the current ones)
+        with ``changes`` applied, e.g. ``vf.with_options(clamp_params=True)``.
+
+        The result is a view that shares the network and its numpy copy (no weights are copied),
+        or this object itself where the options do not change. Each request is answered once and
+        remembered, so a caller handed the value function anew at every step (as ``safe_envs``
+        is) gets the same view back for the cost of a dictionary lookup.
+        """
+        # the values' types are part of the key: True == 1, but clamp_params=1 is refused
+        key = (options, *changes.items(), *map(type, changes.values()))
+        try:
+            return self._views[key]
+        except (KeyError, TypeError):  # TypeError: an unhashable option, refused below
+            pass
+        if options is None:
+            options = self.options
+        elif not isinstance(options, QueryOptions):
+            raise TypeError(f"options must be a QueryOptions (filters.model.query_options), got {options!r}")
+        if changes:
+            options = options.replace(**changes)
+        if options == self.options:
+            view = self
+        else:
+            view = object.__new__(type(self))
+            view.__dict__.update(self.__dict__)
+            view.options, view._views = options, {}
+            view._viewed = self if self._viewed is None else self._viewed
+        self._views[key] = view
+        return view
+
     # ----- input checks -----------------------------------------------------------------
     def _prepare(
-        self, states: Any, params: Any, horizon: float | None, clamp_params: bool, outside_states: str = "raise"
-    ) -> tuple[np.ndarray, float, np.ndarray]:
-        """Checked float64 (wrapped states (N, n), τ, params (N, p)); cheap for one state, it runs every step."""
+        self, states: Any, params: Any, horizon: float | np.ndarray | None
+    ) -> tuple[np.ndarray, float | np.ndarray, np.ndarray]:
+        """Checked float64 (wrapped states (N, n), τ, params (N, p)) under :attr:`options`; cheap
+        for one state, it runs every step."""
+        options = self.options
         if not (type(states) is np.ndarray and states.dtype == np.float64):
             states = _float_array("states", states)
         if not (type(params) is np.ndarray and params.dtype == np.float64):
@@ -182,13 +236,11 @@ class ValueFunction:
         # one state (the per-step path) is checked on Python floats first; anything it does not pass
         # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
         if not (states.shape[0] == 1 and self._one_state_is_plain(states, params)):
-            params = self._checked_values(states, params, clamp_params)
-        if outside_states not in OUTSIDE_STATES:
-            raise ValueError(f"outside_states must be one of {OUTSIDE_STATES}, got {outside_states!r}")
+            params = self._checked_values(states, params, options.clamp_params)
         states = self.system.wrap_state(states)
-        if outside_states != "extrapolate":
-            states = self._check_domain(states, outside_states)
-        return states, self._check_horizon(horizon), params
+        if options.outside_states != "extrapolate":
+            states = self._check_domain(states, options.outside_states)
+        return states, self.check_horizon(horizon, states.shape[0]), params
 
     def _checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
         """The general value checks (finite, in float32's range, β in the trained range): raise, or
@@ -209,7 +261,7 @@ class ValueFunction:
                 raise ValueError(
                     f"parameter {self.param_names[column]}={bad:g} is outside the trained range "
                     f"[{self.system.param_low[column]:g}, {self.system.param_high[column]:g}]; "
-                    "pass clamp_params=True to clamp"
+                    "query through with_options(clamp_params=True) to clamp"
                 )
             params = np.clip(params, self.system.param_low, self.system.param_high)
         return params
@@ -248,27 +300,40 @@ class ValueFunction:
         row, column = (int(i) for i in np.argwhere(outside)[0])
         raise ValueError(
             f"state {self.state_names[column]}={states[row, column]:g} is outside the trained box "
-            f"[{self.system.state_low[column]:g}, {self.system.state_high[column]:g}]; pass outside_states='clamp' "
-            "to clamp it to the box, or 'extrapolate' to use the network beyond it"
+            f"[{self.system.state_low[column]:g}, {self.system.state_high[column]:g}]; query through "
+            "with_options(outside_states='clamp') to clamp it to the box, or 'extrapolate' to use the network beyond it"
         )
 
-    def _check_horizon(self, horizon: Any) -> float:
+    def check_horizon(self, horizon: Any, count: int | None = None) -> float | np.ndarray:
+        """The time-to-go τ a query uses: the model's horizon for None, else ``horizon`` checked
+        to be a number in [0, T], or, where ``count`` states are queried, an array of ``count``
+        such numbers (one time-to-go per state, e.g. the points of a predicted path)."""
         if horizon is None:
             return self.horizon
-        if isinstance(horizon, (bool, str, bytes)) or np.ndim(horizon) != 0:
+        if isinstance(horizon, (bool, str, bytes)):
             raise TypeError(f"horizon must be a number (the time-to-go in s), got {horizon!r}")
-        tau = float(horizon)
-        if not (0.0 <= tau <= self.horizon + 1e-9) or math.isnan(tau):
-            raise ValueError(f"horizon {tau:g} is outside the trained range [0, {self.horizon:g}]")
+        if np.ndim(horizon) == 0:
+            tau = float(horizon)
+            if not (0.0 <= tau <= self.horizon + 1e-9) or math.isnan(tau):
+                raise ValueError(f"horizon {tau:g} is outside the trained range [0, {self.horizon:g}]")
+            return tau
+        tau = _float_array("horizon", horizon)
+        if count is None or tau.shape != (count,):
+            expected = "a number" if count is None else f"a number or an array of shape ({count},), one per state"
+            raise TypeError(f"horizon must be {expected}, got shape {tau.shape}")
+        outside = ~((tau >= 0.0) & (tau <= self.horizon + 1e-9))
+        if np.any(outside):
+            raise ValueError(f"horizon {tau[np.argmax(outside)]:g} is outside the trained range [0, {self.horizon:g}]")
         return tau
 
-    def _tensors(self, states: np.ndarray, tau: float, params: np.ndarray):
+    def _tensors(self, states: np.ndarray, tau: float | np.ndarray, params: np.ndarray):
         to_tensor = lambda array: torch.as_tensor(np.ascontiguousarray(array), dtype=torch.float32, device=self.device)  # noqa: E731
-        return (
-            to_tensor(states),
-            torch.full((states.shape[0],), tau, dtype=torch.float32, device=self.device),
-            to_tensor(params),
+        times = (
+            torch.full((states.shape[0],), tau, dtype=torch.float32, device=self.device)
+            if np.ndim(tau) == 0
+            else to_tensor(tau)
         )
+        return to_tensor(states), times, to_tensor(params)
 
     def _numpy_path(self) -> bool:
         """Whether queries go through the numpy copy (on the CPU) rather than torch (an accelerator)."""
@@ -278,27 +343,22 @@ class ValueFunction:
         return range(0, count, CHUNK)
 
     # ----- queries ----------------------------------------------------------------------
-    def value(
-        self,
-        states: Any,
-        params: Any,
-        horizon: float | None = None,
-        clamp_params: bool = False,
-        outside_states: str = "raise",
-    ) -> np.ndarray:
+    def value(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """V(x, τ; β), shape (N,)."""
-        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
-        return self._trusted_value(states, tau, params)
+        states, tau, params = self._prepare(states, params, horizon)
+        return self.trusted_value(states, tau, params)
 
-    def _trusted_value(self, states: np.ndarray, tau: float, params: np.ndarray) -> np.ndarray:
-        """V for float64 arrays already checked and wrapped (states (N, n), params (N, p)), e.g.
-        successors the filter computed from checked states: the per-call checks are skipped."""
+    def trusted_value(self, states: np.ndarray, tau: float, params: np.ndarray) -> np.ndarray:
+        """V for float64 arrays already checked and wrapped (states (N, n), params (N, p)) and a τ
+        from :meth:`check_horizon`, e.g. successors the filter computed from checked states: the
+        per-call checks (and the options) are skipped."""
         if self._numpy_path():
             return self.numpy_network.value(states, tau, params)
         out = np.empty(len(states))
         with torch.inference_mode():
             for start in self._chunks(len(states)):
-                part = self._tensors(states[start : start + CHUNK], tau, params[start : start + CHUNK])
+                times = tau if np.ndim(tau) == 0 else tau[start : start + CHUNK]
+                part = self._tensors(states[start : start + CHUNK], times, params[start : start + CHUNK])
                 out[start : start + CHUNK] = self.network(*part).double().cpu().numpy()
         return out
 
@@ -309,15 +369,10 @@ class ValueFunction:
         return self.network.value_and_state_gradient(state, tau, beta, GRADIENT_CHUNK)
 
     def value_and_gradient(
-        self,
-        states: Any,
-        params: Any,
-        horizon: float | None = None,
-        clamp_params: bool = False,
-        outside_states: str = "raise",
+        self, states: Any, params: Any, horizon: float | np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one network pass (in chunks for large N)."""
-        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
+        states, tau, params = self._prepare(states, params, horizon)
         return self._value_and_gradient(states, tau, params)
 
     def _value_and_gradient(self, states: np.ndarray, tau: float, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -326,52 +381,39 @@ class ValueFunction:
         value, gradient = self.network.value_and_state_gradient(*self._tensors(states, tau, params), GRADIENT_CHUNK)
         return value.double().cpu().numpy(), gradient.double().cpu().numpy()
 
-    def gradient(
-        self,
-        states: Any,
-        params: Any,
-        horizon: float | None = None,
-        clamp_params: bool = False,
-        outside_states: str = "raise",
-    ) -> np.ndarray:
+    def gradient(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """∂V/∂x in physical units, shape (N, n)."""
-        return self.value_and_gradient(states, params, horizon, clamp_params, outside_states)[1]
+        return self.value_and_gradient(states, params, horizon)[1]
 
-    def optimal_control(
-        self,
-        states: Any,
-        params: Any,
-        horizon: float | None = None,
-        clamp_params: bool = False,
-        outside_states: str = "raise",
-    ) -> np.ndarray:
+    def optimal_control(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """The control that is optimal for the problem (escape for avoid, steer in for reach), (N, m)."""
-        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
+        states, tau, params = self._prepare(states, params, horizon)
         _, gradient = self._value_and_gradient(states, tau, params)
         return np.asarray(self.system.optimal_control(states, gradient, params), dtype=np.float64)
 
-    def optimal_disturbance(
-        self,
-        states: Any,
-        params: Any,
-        horizon: float | None = None,
-        clamp_params: bool = False,
-        outside_states: str = "raise",
-    ) -> np.ndarray:
+    def optimal_disturbance(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """The worst-case disturbance, (N, k); a ValueError for systems without disturbance."""
         if not self.system.has_disturbance:
             raise ValueError(f"{self.scenario} has no disturbance")
-        states, tau, params = self._prepare(states, params, horizon, clamp_params, outside_states)
+        states, tau, params = self._prepare(states, params, horizon)
         _, gradient = self._value_and_gradient(states, tau, params)
         return np.asarray(self.system.optimal_disturbance(states, gradient, params), dtype=np.float64)
 
     def __getstate__(self) -> dict[str, Any]:
-        """Pickles without the numpy copy (rebuilt on unpickling), for spawn-based workers."""
+        """Pickles without the numpy copy (rebuilt on unpickling), for spawn-based workers; a view
+        as the value function it views and its options, so that it shares that one's copy again."""
+        if self._viewed is not None:
+            return {"_viewed": self._viewed, "options": self.options}
         state = dict(self.__dict__)
-        state["numpy_network"] = None
+        state["numpy_network"], state["_views"] = None, {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        viewed = state.get("_viewed")
+        if viewed is not None:  # a view: the viewed value function is unpickled (complete) before it
+            self.__dict__.update(viewed.__dict__)
+            self.options, self._viewed, self._views = state["options"], viewed, {}
+            return
         self.__dict__.update(state)
         self.numpy_network = self._numpy_copy()
 
@@ -381,7 +423,8 @@ class ValueFunction:
         return self
 
     def __repr__(self) -> str:
-        return f"ValueFunction(scenario={self.scenario!r}, horizon={self.horizon}, params={self.param_names})"
+        options = "" if self._viewed is None else f", options={self.options}"
+        return f"ValueFunction(scenario={self.scenario!r}, horizon={self.horizon}, params={self.param_names}{options})"
 
 
 def load_value_function(
