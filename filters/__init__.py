@@ -6,9 +6,18 @@ The subpackages, from the bottom up: ``model`` (the value function), ``training`
 """
 
 from filters import _legacy
+from filters.guard.config import FilterConfig
 from filters.guard.safety_filter import SafetyFilter, SafetyFilterWrapper
+from filters.model.query_options import QueryOptions
 from filters.model.value_function import ValueFunction, load_value_function
 
 _legacy.install()
 
-__all__ = ["SafetyFilter", "SafetyFilterWrapper", "ValueFunction", "load_value_function"]
+__all__ = [
+    "FilterConfig",
+    "QueryOptions",
+    "SafetyFilter",
+    "SafetyFilterWrapper",
+    "ValueFunction",
+    "load_value_function",
+]

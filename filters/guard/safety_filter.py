@@ -29,61 +29,43 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from filters.guard.convention import DEFAULT_MARGIN, check_threshold, default_threshold, safety_convention
+from filters.guard.action_chain import action_chain
+from filters.guard.config import FilterConfig
+from filters.guard.convention import DEFAULT_MARGIN, default_threshold, safety_convention
 from filters.model.value_function import ValueFunction
 
-__all__ = ["DEFAULT_MARGIN", "SafetyFilter", "SafetyFilterWrapper", "default_threshold"]
+__all__ = ["DEFAULT_MARGIN", "FilterConfig", "SafetyFilter", "SafetyFilterWrapper", "default_threshold"]
 
 
 class SafetyFilter:
     """The filter's decision for one or many environments (their ``unwrapped`` cores)."""
 
-    def __init__(
-        self,
-        value_function: ValueFunction,
-        mode: Literal["adaptive", "nominal"] = "adaptive",
-        threshold: float | None = None,
-        nominal_beta: np.ndarray | None = None,
-        smoothing: Literal["none", "blend", "cbf"] = "none",
-        blend_width: float = 0.05,
-        cbf_rate: float = 5.0,
-        method: Literal["gradient", "lookahead"] | None = None,
-        lookahead_time: float = 0.05,
-    ):
+    def __init__(self, value_function: ValueFunction, config: FilterConfig | None = None, **options: Any):
+        """``config`` (a :class:`FilterConfig`) with ``options`` replacing its fields, e.g.
+        ``SafetyFilter(vf, mode="nominal")``."""
         if not (hasattr(value_function, "value") and hasattr(value_function, "system")):
             raise TypeError(f"value_function must be a filters.ValueFunction, got {value_function!r}")
-        if mode not in ("adaptive", "nominal"):
-            raise ValueError(f"mode must be 'adaptive' or 'nominal', got {mode!r}")
-        if smoothing not in ("none", "blend", "cbf"):
-            raise ValueError(f"smoothing must be 'none', 'blend' or 'cbf', got {smoothing!r}")
-        if not (math.isfinite(float(blend_width)) and blend_width > 0):
-            raise ValueError(f"blend_width must be positive and finite, got {blend_width!r}")
-        if not (math.isfinite(float(cbf_rate)) and cbf_rate >= 0):
-            raise ValueError(f"cbf_rate must be non-negative and finite, got {cbf_rate!r}")
-        if method not in (None, "gradient", "lookahead"):
-            raise ValueError(f"method must be 'gradient', 'lookahead' or None (choose by the env), got {method!r}")
-        if method == "lookahead" and smoothing != "none":
-            raise ValueError("method='lookahead' chooses among candidate inputs itself: use smoothing='none'")
-        if not (math.isfinite(float(lookahead_time)) and lookahead_time > 0):
-            raise ValueError(f"lookahead_time must be positive and finite, got {lookahead_time!r}")
+        config = FilterConfig.build(config, **options)
+        self.config = config
         self.value_function = value_function
         self.system = value_function.system
-        self.mode = mode
-        self.requested_threshold = None if threshold is None else check_threshold(threshold)
-        self.smoothing = smoothing
-        self.blend_width = float(blend_width)
-        self.cbf_rate = float(cbf_rate)
-        self.nominal_beta = None if nominal_beta is None else self._check_nominal_beta(nominal_beta)
+        self.mode = config.mode
+        self.requested_threshold = config.threshold
+        self.smoothing = config.smoothing
+        self.blend_width = config.blend_width
+        self.cbf_rate = config.cbf_rate
+        self.nominal_beta = None if config.nominal_beta is None else self._check_nominal_beta(config.nominal_beta)
         self.convention = safety_convention(value_function, None, self.requested_threshold)
-        self.requested_method = method
-        self.method = method or "gradient"  # None settles on the env in check_env
-        self.lookahead_time = float(lookahead_time)
+        self.requested_method = config.method
+        self.method = config.method or "gradient"  # None settles on the env in check_env
+        self.lookahead_time = config.lookahead_time
         self._lookahead_band: float | None = None
+        self._query = value_function.with_options(clamp_params=True, outside_states="extrapolate")
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
         beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)
@@ -161,22 +143,23 @@ class SafetyFilter:
             invalid = np.array([not all(map(math.isfinite, policy[0].tolist()))])
         else:
             invalid = ~np.isfinite(policy).all(axis=1)
-        vf, horizon = self.value_function, first.safety_horizon
+        vf, horizon = self._query, first.safety_horizon
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         # beyond the trained box the network extrapolates; the details flag it (``outside_domain``)
-        value = vf.value(states, params, horizon=horizon, clamp_params=True, outside_states="extrapolate")
+        value = vf.value(states, params, horizon=horizon)
         value = value - self.convention.offset
         margin = self.sign * value
+        # rows whose margin is at or below check_below get the closer look (∇V, candidates)
         if self.method == "lookahead":
-            reach = self.threshold + self.lookahead_band()
+            check_below = self.threshold + self.lookahead_band()
         elif self.smoothing == "none":
-            reach = self.threshold
+            check_below = self.threshold
         else:
-            reach = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
+            check_below = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
         if len(cores) == 1:
-            needed = _FIRST if (margin[0] <= reach or invalid[0]) else _NONE
+            needed = _FIRST if (margin[0] <= check_below or invalid[0]) else _NONE
         else:
-            needed = np.flatnonzero((margin <= reach) | invalid)
+            needed = np.flatnonzero((margin <= check_below) | invalid)
         applied = policy.copy()
         active = invalid.copy()
         if needed.size:
@@ -184,9 +167,7 @@ class SafetyFilter:
             if self.method == "lookahead" and self.gradient_free:
                 gradient = None  # the look-ahead over box inputs needs V alone
             else:
-                _, gradient = vf.value_and_gradient(
-                    sub_states, sub_params, horizon=horizon, clamp_params=True, outside_states="extrapolate"
-                )
+                _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=horizon)
             chosen = policy[needed]
             sub_margin = margin[needed]
             if self.method == "lookahead":
@@ -278,7 +259,7 @@ class SafetyFilter:
         later = None if horizon is None else max(float(horizon) - h, 0.0)
         # successors of checked states, wrapped above: the per-call checks are skipped
         vf = self.value_function
-        values = vf._trusted_value(following.reshape(-1, states.shape[1]), vf._check_horizon(later), beta)
+        values = vf.trusted_value(following.reshape(-1, states.shape[1]), vf.check_horizon(later), beta)
         return self.convention.margins(values).reshape(shape)
 
     def _lookahead(self, core: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
@@ -355,45 +336,38 @@ def _set_candidates(input_set: Any, direction: np.ndarray | None, states: np.nda
 class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Gymnasium wrapper: override the policy at the tube's boundary with the value function's safe action.
 
+    The settings are a :class:`FilterConfig` (``config``) and/or its fields as keywords, e.g.
+    ``SafetyFilterWrapper(env, vf, mode="nominal")``.
+
+    The filter judges the action the env core will apply. Action wrappers below the filter are
+    followed (``RescaleAction``, ``ClipAction``, an ``ActionWrapper`` with ``reverse_action``): the
+    policy's action is mapped down to the core's units before the check, and a safe action back up.
+    A wrapper the filter cannot follow, or one that holds actions over several steps, is refused at
+    construction with an error naming it (:mod:`filters.guard.action_chain`); place such wrappers
+    above the filter.
+
     A non-finite policy action is treated as unsafe: the safe action is applied instead and
     ``info["invalid_action"]`` is True.
 
     ``info`` gains ``filter_active`` (the applied action differs from the policy's), ``value``
     (V minus the env's offset, at the state the action was chosen in), ``margin`` (V for
-    avoid, −V for reach), ``beta_used``, ``policy_action`` and ``applied_action``.
+    avoid, −V for reach), ``beta_used``, ``policy_action`` (as the policy gave it, in this
+    wrapper's action space), ``filtered_action`` (what this wrapper passed to the env below it, in
+    the same units) and ``applied_action`` (the action the core applies, in the core's units: the
+    one the filter judged).
     """
 
-    def __init__(
-        self,
-        env: gym.Env,
-        value_function: ValueFunction,
-        mode: Literal["adaptive", "nominal"] = "adaptive",
-        threshold: float | None = None,
-        nominal_beta: np.ndarray | None = None,
-        smoothing: Literal["none", "blend", "cbf"] = "none",
-        blend_width: float = 0.05,
-        cbf_rate: float = 5.0,
-        method: Literal["gradient", "lookahead"] | None = None,
-        lookahead_time: float = 0.05,
-    ):
-        gym.utils.RecordConstructorArgs.__init__(
-            self,
-            value_function=value_function,
-            mode=mode,
-            threshold=threshold,
-            nominal_beta=nominal_beta,
-            smoothing=smoothing,
-            blend_width=blend_width,
-            cbf_rate=cbf_rate,
-            method=method,
-            lookahead_time=lookahead_time,
-        )
+    def __init__(self, env: gym.Env, value_function: ValueFunction, config: FilterConfig | None = None, **options):
+        gym.utils.RecordConstructorArgs.__init__(self, value_function=value_function, config=config, **options)
         gym.Wrapper.__init__(self, env)
-        self.safety_filter = SafetyFilter(
-            value_function, mode, threshold, nominal_beta, smoothing, blend_width, cbf_rate, method, lookahead_time
-        )
+        self.safety_filter = SafetyFilter(value_function, config, **options)
         self._core = env.unwrapped  # looked up once: the filter reads it every step
         self.safety_filter.check_env(self._core)  # also settles the margin's sign and the threshold
+        self.action_chain = action_chain(env)
+
+    @property
+    def config(self) -> FilterConfig:
+        return self.safety_filter.config
 
     @property
     def mode(self) -> str:
@@ -405,8 +379,16 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         policy = np.asarray(action, dtype=np.float32)
-        applied, details = self.safety_filter.filter([self._core], policy[None])
-        observation, reward, terminated, truncated, info = self.env.step(applied[0])
+        chain = self.action_chain
+        if chain.is_identity:
+            applied, details = self.safety_filter.filter([self._core], policy[None])
+            passed_down = applied_core = applied[0]
+        else:
+            core_policy = np.asarray(chain.to_core(policy), dtype=np.float32)
+            applied, details = self.safety_filter.filter([self._core], core_policy[None])
+            passed_down = chain.from_core(applied[0]) if details["filter_active"][0] else policy
+            applied_core = np.asarray(chain.to_core(passed_down), dtype=np.float32)
+        observation, reward, terminated, truncated, info = self.env.step(passed_down)
         info.update(
             filter_active=bool(details["filter_active"][0]),
             value=float(details["value"][0]),
@@ -415,7 +397,8 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             invalid_action=bool(details["invalid_action"][0]),
             outside_domain=bool(details["outside_domain"][0]),
             policy_action=policy,
-            applied_action=applied[0],
+            filtered_action=passed_down,
+            applied_action=applied_core,
         )
         return observation, reward, terminated, truncated, info
 
