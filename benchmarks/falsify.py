@@ -1,11 +1,11 @@
 """Falsifying the filtered closed loop from certified starts.
 
     python benchmarks/falsify.py [--scenarios air3d three_vehicle] [--starts 400] [--samples 16] [--iterations 3]
-    python benchmarks/falsify.py --scenarios rocket_landing --vary-beta --recoverable-only
+    python benchmarks/falsify.py --scenarios rocket_landing --vary-beta --certified-moves-only
 
 The rocket has no disturbance: its adversary is the pad's schedule (``--vary-beta``), and with
-``--recoverable-only`` a pad move is refused where it would leave the rocket outside the
-certified set at the new pad position (the evaluation's "recoverable" episodes). "worst outcome"
+``--certified-moves-only`` (also spelled ``--recoverable-only``) a pad move is refused where it
+would leave the rocket outside the certified set at the new pad position. "worst outcome"
 is min l over the rollout for avoid games and, for reach, the largest final min l (> 0: a miss).
 
 For each scenario, starts are drawn uniformly from the set the model certifies ({V > δ}, δ the
@@ -32,7 +32,8 @@ import torch
 
 from filters import load_value_function
 from filters.assurance.falsify import falsify
-from filters.assurance.verify import _sample_accepted, binomial_tail_epsilon
+from filters.assurance.sampling import sample_accepted
+from filters.assurance.statistics import binomial_tail_epsilon
 from filters.guard.convention import default_threshold
 
 
@@ -52,6 +53,7 @@ def main(argv: list[str] | None = None) -> None:
         "--vary-beta", action="store_true", help="the adversary also picks β per segment (within the trained box)"
     )
     parser.add_argument(
+        "--certified-moves-only",
         "--recoverable-only",
         action="store_true",
         help="with --vary-beta: refuse β changes that leave the state outside the certified set at the new β",
@@ -93,7 +95,7 @@ def main(argv: list[str] | None = None) -> None:
         rng = np.random.default_rng(args.seed)
         # the certified set as a margin level: V > δ (avoid), V < δ (reach)
         threshold = default_threshold(vf) if args.threshold is None else args.threshold
-        starts, params = _sample_accepted(vf, args.starts, threshold, rng, as_filtered=True)
+        starts, params = sample_accepted(vf, args.starts, threshold, rng, as_filtered=True)
         result = falsify(
             vf,
             starts,
@@ -108,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
             iterations=args.iterations,
             segments=args.segments,
             vary_beta=args.vary_beta,
-            recoverable_only=args.recoverable_only,
+            certified_moves_only=args.certified_moves_only,
             filter_kwargs=None if args.threshold is None else {"threshold": args.threshold},
             seed=args.seed,
         )

@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from filters import load_value_function
+from filters.assurance.sampling import sample_accepted
 from filters.assurance.statistics import wilson_interval
-from filters.assurance.verify import _sample_accepted
 
 GRAVITY, ALPHA, HALF_WIDTH, PAD_HEIGHT = 9.81, 0.3, 20.0, 20.0
 
@@ -62,18 +62,19 @@ def main() -> None:
             "the model has no certified level: run python -m filters.assurance.verify rocket_landing --certify first"
         )
     begin = time.perf_counter()
-    states, params = _sample_accepted(vf, args.starts, -vf.certified_level, np.random.default_rng(args.seed))
+    states, params = sample_accepted(vf, args.starts, -vf.certified_level, np.random.default_rng(args.seed))
     pad = params[:, 0]
     x = states.copy()
     reached = np.zeros(len(x), dtype=bool)
     grounded = np.zeros(len(x), dtype=bool)
     steps = int(round(vf.horizon / args.dt))
+    query = vf.with_options(outside_states="extrapolate")
     for k in range(steps):
         live = ~(reached | grounded)
         if not live.any():
             break
         tau = max(vf.horizon - k * args.dt, 0.0)
-        thrust = vf.optimal_control(x[live], params[live], horizon=tau, outside_states="extrapolate")
+        thrust = query.optimal_control(x[live], params[live], horizon=tau)
         x[live] = rk4_step(x[live], thrust, args.dt)
         x[:, 2] = (x[:, 2] + np.pi) % (2 * np.pi) - np.pi
         on_pad = (np.abs(x[:, 0] - pad) <= HALF_WIDTH) & (x[:, 1] <= PAD_HEIGHT)

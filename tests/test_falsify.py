@@ -10,7 +10,7 @@ import torch
 
 from filters import load_value_function
 from filters.assurance.falsify import falsify, optimal_policy, rollout
-from filters.assurance.verify import _sample_accepted
+from filters.assurance.sampling import sample_accepted, sample_domain
 from safe_envs.systems.air3d import Air3D
 
 torch.set_num_threads(1)
@@ -50,7 +50,7 @@ def test_unfiltered_loop_inside_the_tube_fails_and_cem_beats_random_shooting(air
 def test_worst_case_is_at_least_as_strong_as_the_models_own_adversary(air3d):
     """From certified starts, the found worst case is ≤ the outcome under d* feedback and under zero
     disturbance, d*'s candidate agrees with a separate d* rollout, and the found sequence replays."""
-    starts, params = _sample_accepted(air3d, 6, air3d.certified_level, np.random.default_rng(1))
+    starts, params = sample_accepted(air3d, 6, air3d.certified_level, np.random.default_rng(1))
     result = falsify(air3d, starts, params, policy="zero", samples=8, iterations=2, **LOOP)
     model = rollout(air3d, starts, params, "model", policy="zero", **LOOP).outcome
     zero = rollout(air3d, starts, params, None, policy="zero", **LOOP).outcome
@@ -86,7 +86,7 @@ def test_reach_problem_with_an_adversarial_pad_schedule():
     """Rocket (reach, no disturbance): β varies within its bounds after the first segment, failure is a
     miss (outcome > 0), and the found schedule replays under the same random policy."""
     vf = load_value_function("rocket_landing")
-    starts, params = _sample_accepted(vf, 3, -vf.certified_level, np.random.default_rng(1))
+    starts, params = sample_accepted(vf, 3, -vf.certified_level, np.random.default_rng(1))
     result = falsify(vf, starts, params, samples=6, iterations=2, segments=4, vary_beta=True, seed=5, **LOOP)
     assert result.disturbances is None and result.model_adversary_outcome is None
     assert np.all(result.betas >= vf.system.param_low) and np.all(result.betas <= vf.system.param_high)
@@ -96,12 +96,12 @@ def test_reach_problem_with_an_adversarial_pad_schedule():
     assert replay.outcome == pytest.approx(result.outcome, abs=1e-5)
 
 
-def test_recoverable_only_keeps_every_realised_pad_move_inside_the_certified_set():
-    """With recoverable_only, every pad move the search realises leaves the rocket certified-reachable
+def test_certified_moves_only_keeps_every_realised_pad_move_inside_the_certified_set():
+    """With certified_moves_only, every pad move the search realises leaves the rocket certified-reachable
     at the time left (V < δ at the new β); an unrestricted search from the same starts moves the pad
     where V ≥ δ. States along the replay are read through a recording policy (zero actions)."""
     vf = load_value_function("rocket_landing")
-    starts, params = _sample_accepted(vf, 4, -vf.certified_level, np.random.default_rng(2))
+    starts, params = sample_accepted(vf, 4, -vf.certified_level, np.random.default_rng(2))
     kwargs = dict(samples=6, iterations=2, segments=4, vary_beta=True, policy="zero", seed=3, **LOOP)
 
     def worst_value_after_moves(betas) -> float:
@@ -117,16 +117,16 @@ def test_recoverable_only_keeps_every_realised_pad_move_inside_the_certified_set
             moved = np.any(after != before, axis=1)
             if moved.any():
                 tau = max(LOOP["horizon_s"] - t, 0.0)
-                values = vf.value(states[moved], after[moved], horizon=tau, outside_states="extrapolate")
+                values = vf.with_options(outside_states="extrapolate").value(states[moved], after[moved], horizon=tau)
                 worst = max(worst, float(values.max()))
         return worst
 
-    restricted = falsify(vf, starts, params, recoverable_only=True, **kwargs)
+    restricted = falsify(vf, starts, params, certified_moves_only=True, **kwargs)
     free = falsify(vf, starts, params, **kwargs)
     assert worst_value_after_moves(restricted.betas) < vf.certified_level
     assert worst_value_after_moves(free.betas) >= vf.certified_level
-    with pytest.raises(ValueError, match="recoverable_only restricts β schedules"):
-        falsify(vf, starts, params, recoverable_only=True, **LOOP)
+    with pytest.raises(ValueError, match="certified_moves_only restricts β schedules"):
+        falsify(vf, starts, params, certified_moves_only=True, **LOOP)
 
 
 def test_chunks_do_not_change_the_result(air3d):
@@ -174,33 +174,31 @@ def test_closed_loop_starts_are_judged_as_the_filter_reads_them():
     projected onto the box), where V can be lower than at the sampled pose itself. A start that
     only the raw pose calls safe is one the filter already calls unsafe: the falsifier reports it
     as not accepted, and the certified starts exclude it."""
-    from filters.assurance.verify import sample_domain
-
     vf = load_value_function("three_vehicle")
     level = vf.certified_level
     states, params = sample_domain(vf, 4000, np.random.default_rng(0))
     canonical = vf.system.canonical_state(states)
     raw_safe = vf.value(states, params) > level
-    filter_safe = vf.value(canonical, params, outside_states="extrapolate") > level
+    filter_safe = vf.with_options(outside_states="extrapolate").value(canonical, params) > level
     fooled = np.flatnonzero(raw_safe & ~filter_safe)
     assert fooled.size > 20  # a few per cent of the raw-safe starts
     result = falsify(
         vf, states[fooled[:3]], params[fooled[:3]], horizon_s=0.1, dt=0.02, samples=2, iterations=1, segments=1
     )
     assert not result.accepted.any()
-    picked, picked_params = _sample_accepted(vf, 200, level, np.random.default_rng(1), as_filtered=True)
-    judged = vf.value(vf.system.canonical_state(picked), picked_params, outside_states="extrapolate")
+    picked, picked_params = sample_accepted(vf, 200, level, np.random.default_rng(1), as_filtered=True)
+    judged = vf.with_options(outside_states="extrapolate").value(vf.system.canonical_state(picked), picked_params)
     assert np.all(judged > level)
 
 
 def test_the_human_reach_claim_holds_under_moving_beta_over_the_models_horizon_not_a_shorter_episode():
     """Human FRT (reach, 1.5 s): from starts certified reachable (V < δ at τ = T), a random heading
-    under the filter arrives within T against recoverable position/belief schedules, while a 1 s
+    under the filter arrives within T against position/belief schedules of certified moves, while a 1 s
     episode misses from many of the same starts (they need the whole T): an episode shorter than the
     model's horizon is not a test of its reach claim."""
     vf = load_value_function("human_robot")
-    starts, params = _sample_accepted(vf, 24, -vf.certified_level, np.random.default_rng(3), as_filtered=True)
-    kwargs = dict(dt=0.01, samples=6, iterations=2, segments=4, vary_beta=True, recoverable_only=True, seed=4)
+    starts, params = sample_accepted(vf, 24, -vf.certified_level, np.random.default_rng(3), as_filtered=True)
+    kwargs = dict(dt=0.01, samples=6, iterations=2, segments=4, vary_beta=True, certified_moves_only=True, seed=4)
     over_horizon = falsify(vf, starts, params, horizon_s=vf.horizon, **kwargs)
     shorter = falsify(vf, starts, params, horizon_s=1.0, **kwargs)
     assert vf.horizon == pytest.approx(1.5)

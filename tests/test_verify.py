@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.assurance.verify import binomial_tail_epsilon, certify, rollout_min_target, samples_needed
+from filters.assurance.certificates import certify
+from filters.assurance.model_rollouts import rollout_min_target
+from filters.assurance.statistics import binomial_tail_epsilon, samples_needed
 
 torch.set_num_threads(1)
 
@@ -48,7 +50,8 @@ def test_certificate_of_the_shipped_model():
 @pytest.mark.parametrize("scenario", ["air3d", "human_robot", "rocket_landing", "three_vehicle"])
 def test_stored_certificate_holds_on_fresh_rollouts(scenario):
     """Every shipped model carries its certificate, and fresh samples of the certified set agree."""
-    from filters.assurance.verify import _sample_accepted, violations
+    from filters.assurance.model_rollouts import accepted_but_contradicted
+    from filters.assurance.sampling import sample_accepted
 
     vf = load_value_function(scenario)
     certificate = vf.metadata["certification"]
@@ -57,15 +60,15 @@ def test_stored_certificate_holds_on_fresh_rollouts(scenario):
     assert certificate["samples"] >= samples_needed(1e-3, 1e-10, certificate["violations"])
     assert certificate["certified_safe_fraction"] <= certificate["learned_safe_fraction"]
     sign = 1.0 if vf.problem == "avoid" else -1.0
-    states, params = _sample_accepted(vf, 1500, sign * vf.certified_level, np.random.default_rng(7))
+    states, params = sample_accepted(vf, 1500, sign * vf.certified_level, np.random.default_rng(7))
     outcome = rollout_min_target(vf, states, params)
-    bad = violations(vf, vf.value(states, params), outcome, vf.certified_level)
+    bad = accepted_but_contradicted(vf, vf.value(states, params), outcome, vf.certified_level)
     # ε = 10⁻³ makes 1.5 violations the expectation at worst; 1 % would mean a broken certificate
     assert bad.mean() <= 0.01
 
 
 def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
-    from filters.assurance.verify import certify_closed_loop
+    from filters.assurance.certificates import certify_closed_loop
 
     vf = load_value_function("air3d")
     assert "d*" in vf.metadata["certification"]["adversary"]
@@ -74,25 +77,25 @@ def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
     assert closed["violations"] == 0 and 0.15 < closed["epsilon"] <= 0.25
 
 
-def test_the_rockets_closed_loop_certificate_faces_a_recoverable_pad_schedule():
+def test_the_rockets_closed_loop_certificate_faces_a_pad_schedule_of_certified_moves():
     """No disturbance: the adversary is the pad's schedule, restricted to moves the filter can answer;
     the certificate says so, and a miss (final min l > 0) would be a violation."""
-    from filters.assurance.verify import certify_closed_loop
+    from filters.assurance.certificates import certify_closed_loop
 
     vf = load_value_function("rocket_landing")
     closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
-    assert "recoverable β schedules" in closed["adversary"]
+    assert "β schedules of certified moves" in closed["adversary"]
     assert closed["violations"] == 0 and closed["worst_outcome"] <= 0
 
 
 def test_sampling_a_vanishing_accepted_set_fails_with_a_reason(monkeypatch):
     """A level beyond almost all of the model's values must not loop for ever."""
-    import filters.assurance.verify as verify
+    import filters.assurance.sampling as sampling
 
     vf = load_value_function("air3d")
-    monkeypatch.setattr(verify, "MAX_REJECTION_DRAWS", 50_000)
+    monkeypatch.setattr(sampling, "MAX_REJECTION_DRAWS", 50_000)
     with pytest.raises(RuntimeError, match="of the box"):
-        verify._sample_accepted(vf, 1000, 50.0, np.random.default_rng(0))  # V never exceeds 50
+        sampling.sample_accepted(vf, 1000, 50.0, np.random.default_rng(0))  # V never exceeds 50
 
 
 def test_a_stricter_closed_loop_level_becomes_the_filters_default_threshold():
@@ -112,7 +115,7 @@ def test_a_stricter_closed_loop_level_becomes_the_filters_default_threshold():
 
 
 def test_a_closed_loop_certificate_at_a_stricter_level_and_a_longer_horizon():
-    from filters.assurance.verify import certify_closed_loop
+    from filters.assurance.certificates import certify_closed_loop
 
     vf = load_value_function("air3d")
     closed = certify_closed_loop(
@@ -129,7 +132,7 @@ def test_a_new_model_certificate_retires_a_closed_loop_one_made_at_the_old_level
     import json
     import shutil
 
-    from filters.assurance.verify import model_adversary, stale_closed_loop
+    from filters.assurance.certificates import model_adversary, stale_closed_loop
     from filters.model.file_format import update_metadata
 
     at_delta = {"certification": {"level": 0.016}, "closed_loop_certification": {"level": 0.016}}

@@ -34,6 +34,13 @@ def random_policy(seed: int = 0) -> Policy:
     return act
 
 
+def entered_tube_by_beta_change(old_margins: np.ndarray, new_margins: np.ndarray) -> np.ndarray:
+    """Whether a β change put each state inside the new tube (margin ≤ 0 at the new β) while it was
+    outside the old one (margin > 0 at the previous β). No filter can save that: the episode is no
+    longer *recoverable*."""
+    return (np.asarray(new_margins) <= 0) & (np.asarray(old_margins) > 0)
+
+
 def run_batch(
     spec: ScenarioSpec,
     vf: ValueFunction,
@@ -49,8 +56,8 @@ def run_batch(
 
     ``started_safe`` marks the episodes whose start the model calls safe at the true β (the
     convention of :mod:`filters.guard.convention`, the same for every mode). ``recoverable`` is False
-    once a β change puts the state inside the new tube while it was outside the old one
-    (V ≤ 0 at the new β, V > 0 at the previous β, after the same step): no filter can save that.
+    once a β change puts the state inside the new tube while it was outside the old one, after the
+    same step (:func:`entered_tube_by_beta_change`): no filter can save that.
     """
     if mode not in MODES:
         raise ValueError(f"unknown filter mode {mode!r}; expected one of {MODES}")
@@ -94,7 +101,7 @@ def run_batch(
             moved = [live[j] for j in changed]
             _, new_margin = convention.query(vf, moved)
             _, old_margin = convention.query(vf, moved, before[changed])
-            for j in changed[(new_margin <= 0) & (old_margin > 0)]:
+            for j in changed[entered_tube_by_beta_change(old_margin, new_margin)]:
                 results[active[j]].recoverable = False
         active = still
     for env in envs:

@@ -1,4 +1,9 @@
-"""Episode records and their statistics: failure rates with 95 % Wilson intervals."""
+"""Episode records and the binomial statistics of the assurance tools.
+
+Failure rates of evaluation episodes with 95 % Wilson intervals, and the binomial tail bound of
+the scenario-optimisation certificates (:mod:`filters.assurance.certificates`): with k
+violations among N fresh samples, ε such that Σ_{i ≤ k} C(N, i) ε^i (1 − ε)^(N − i) ≤ β.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +26,8 @@ class EpisodeResult:
     min_clearance: float = math.inf
     return_: float = 0.0
     started_safe: bool = True
-    #: no β change put the state inside the new tube (it was outside the old one, and inside the new)
+    #: whether the episode is *recoverable*: no β change put the state inside the new tube from
+    #: outside the old one (:func:`filters.assurance.rollouts.entered_tube_by_beta_change`)
     recoverable: bool = True
     extra: dict[str, float] = field(default_factory=dict)
 
@@ -35,6 +41,30 @@ def wilson_interval(failures: int, total: int, z: float = 1.96) -> tuple[float, 
     center = (rate + z**2 / (2 * total)) / denominator
     half = z * math.sqrt(rate * (1 - rate) / total + z**2 / (4 * total**2)) / denominator
     return (max(0.0, center - half), min(1.0, center + half))
+
+
+def binomial_tail_epsilon(samples: int, violations: int, confidence: float) -> float:
+    """Smallest ε with P[Binomial(N, ε) ≤ k] ≤ β: the guaranteed violation rate."""
+    from scipy.stats import binom
+
+    low, high = 0.0, 1.0
+    for _ in range(100):
+        middle = (low + high) / 2
+        if binom.cdf(violations, samples, middle) > confidence:
+            low = middle
+        else:
+            high = middle
+    return high
+
+
+def samples_needed(epsilon: float, confidence: float, violations: int = 0) -> int:
+    """Smallest N for which k violations still certify ε at confidence 1 − β."""
+    from scipy.stats import binom
+
+    n = max(1, int(math.ceil(math.log(confidence) / math.log1p(-epsilon))))
+    while binom.cdf(violations, n, epsilon) > confidence:
+        n = int(n * 1.05) + 1
+    return n
 
 
 def summarize(results: list[EpisodeResult]) -> dict[str, float]:

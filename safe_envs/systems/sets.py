@@ -144,6 +144,11 @@ class Ball(InputSet):
             return xp.zeros(like.shape[:-1] + (self.dim,), dtype=like.dtype)
         return self.center(state, params)
 
+    def center_at(self, state: Array, params: Array, like: Array) -> Array:
+        """The centre at (state, β), shape (..., dim): zeros shaped and typed like the inputs ``like``
+        (..., dim) when the ball was given no centre."""
+        return self._center(state, params, like)
+
     def support(self, direction: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(direction)
         center = self._center(state, params, direction)

@@ -1,0 +1,196 @@
+"""Certificates of a safe level (scenario optimisation): against the model's own play, and of the
+filtered closed loop against the falsifier.
+
+Model-adversary certificate (Lin & Bansal, "Generating formal safety assurances for
+high-dimensional reachability"): pick the level δ above which the sampled states show no
+violation, then draw N fresh states from {V > δ} ({V < δ} for reach) and count the violations k
+(:mod:`filters.assurance.model_rollouts`). The binomial tail bound
+(:func:`filters.assurance.statistics.binomial_tail_epsilon`) gives ε such that, with confidence
+1 − β, at most a fraction ε of that set is unsafe. With k = 0, ε = 10⁻³ and β = 10⁻¹⁰ this needs
+N ≥ ln β / ln(1 − ε) ≈ 23,015 samples. The outlier-tolerant variant accepts k > 0 and grows N.
+
+Closed-loop certificate: the same bound over starts of the certified set from which a random
+policy under the default filter faces the falsifier (:func:`filters.assurance.falsify.falsify`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from filters.assurance.falsify import falsify
+from filters.assurance.model_rollouts import accepted_but_contradicted, rollout_min_target
+from filters.assurance.sampling import sample_accepted, sample_domain
+from filters.assurance.statistics import binomial_tail_epsilon, samples_needed
+from filters.guard.convention import rollout_contradicts, safety_convention
+from filters.model.value_function import ValueFunction
+
+__all__ = ["Certificate", "certify", "certify_closed_loop", "model_adversary", "stale_closed_loop"]
+
+
+@dataclass
+class Certificate:
+    """A model-adversary certificate, as stored under ``certification`` in the model's JSON."""
+
+    level: float
+    epsilon: float
+    confidence: float
+    samples: int
+    violations: int
+    allowed_violations: int
+    learned_safe_fraction: float
+    certified_safe_fraction: float
+    fresh_violation_rate: float
+    dt: float
+    seconds: float
+
+
+def certify(
+    vf: ValueFunction,
+    epsilon: float = 1e-3,
+    confidence: float = 1e-10,
+    allowed_violations: int = 0,
+    calibration_samples: int = 100_000,
+    seed: int = 0,
+    dt: float = 0.005,
+    progress: Callable[[str], None] | None = None,
+) -> Certificate:
+    """Find a level δ with a probabilistic guarantee (see the module docstring).
+
+    ``progress`` receives one line per round of fresh samples (a run can take many rounds)."""
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    sign = safety_convention(vf).sign
+    states, params = sample_domain(vf, calibration_samples, rng)
+    values = vf.value(states, params)
+    outcome = rollout_min_target(vf, states, params, dt)
+    bad = rollout_contradicts(sign, outcome)
+    # δ: beyond the worst sampled contradiction (in the accepting direction), at least 0
+    level = max(0.0, float(np.max(sign * values[bad]))) if bad.any() else 0.0
+    learned = float(np.mean(sign * values > 0))
+    needed = samples_needed(epsilon, confidence, allowed_violations)
+    while True:
+        fresh_states, fresh_params = sample_accepted(vf, needed, level, rng)
+        fresh_values = vf.value(fresh_states, fresh_params)
+        fresh_outcome = rollout_min_target(vf, fresh_states, fresh_params, dt)
+        violating = accepted_but_contradicted(vf, fresh_values, fresh_outcome, sign * level)
+        count = int(np.sum(violating))
+        if progress is not None:
+            progress(
+                f"  level {sign * level:+.4f}: {count} violations in {needed:,} fresh rollouts "
+                f"({time.perf_counter() - start:.0f} s)"
+            )
+        if count <= allowed_violations:
+            break
+        level = float(np.max(sign * fresh_values[violating]))  # raise δ past the new contradictions
+    return Certificate(
+        level=sign * level,
+        epsilon=binomial_tail_epsilon(needed, count, confidence),
+        confidence=1 - confidence,
+        samples=needed,
+        violations=count,
+        allowed_violations=allowed_violations,
+        learned_safe_fraction=learned,
+        certified_safe_fraction=float(np.mean(sign * values > level)),
+        fresh_violation_rate=count / needed,
+        dt=dt,
+        seconds=round(time.perf_counter() - start, 1),
+    )
+
+
+def certify_closed_loop(
+    vf: ValueFunction,
+    epsilon: float = 1e-2,
+    confidence: float = 1e-3,
+    seed: int = 0,
+    horizon_s: float | None = None,
+    dt: float = 0.01,
+    samples: int = 16,
+    iterations: int = 3,
+    segments: int = 8,
+    level: float | None = None,
+) -> dict[str, Any]:
+    """A certificate of the *filtered closed loop* against the search-based falsifier.
+
+    Fresh states are drawn from the model's certified set {margin > δ}; from each, a random
+    policy under the default safety filter faces the falsifier's worst disturbance sequence
+    (CEM over piecewise-constant sequences, :func:`filters.assurance.falsify.falsify`) for one horizon. The
+    violations k among N starts give ε by the same binomial tail bound as :func:`certify`: with
+    confidence 1 − β, at most ε of the certified set fails against this adversary. A system without
+    a disturbance (the rocket) faces an adversarial β schedule instead, restricted to moves that keep
+    the state certified at the new β (``certified_moves_only``): no filter answers for the others.
+
+    ``level`` (default: the model's certified δ) is both the filter's threshold and the starts'
+    level, so a stricter level can be certified for episodes longer than the model's horizon
+    (``horizon_s``), where a tube that has not quite converged lets the state drift in.
+    """
+    if vf.certified_level is None:
+        raise ValueError(
+            f"{vf.scenario}: certify the model first (filters.assurance.verify --certify), the starts come from its set"
+        )
+    start = time.perf_counter()
+    count = samples_needed(epsilon, confidence)
+    sign = safety_convention(vf).sign
+    level = vf.certified_level if level is None else float(level)
+    if not math.isfinite(level) or sign * level < sign * vf.certified_level:
+        raise ValueError(
+            f"level {level!r} must be finite and no laxer than the certified level {vf.certified_level:+.4f}: "
+            "the starts must lie in the certified set"
+        )
+    states, params = sample_accepted(vf, count, sign * level, np.random.default_rng(seed), as_filtered=True)
+    horizon_s = vf.horizon if horizon_s is None else horizon_s
+    schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
+    result = falsify(
+        vf,
+        states,
+        params,
+        horizon_s=horizon_s,
+        dt=dt,
+        policy="random",
+        method="cem",
+        samples=samples,
+        iterations=iterations,
+        segments=segments,
+        vary_beta=schedule,
+        certified_moves_only=schedule,
+        filter_kwargs={"threshold": sign * level},
+        seed=seed,
+    )
+    searched = "β schedules of certified moves" if schedule else "disturbance sequences"
+    return {
+        "adversary": f"falsifier: CEM over {searched}, {samples} sequences x {iterations} rounds, {segments} segments",
+        "policy": "random, under the default safety filter at this level",
+        "level": level,
+        "horizon_s": horizon_s,
+        "dt": dt,
+        "samples": count,
+        "violations": int(result.violations),
+        "epsilon": binomial_tail_epsilon(count, int(result.violations), confidence),
+        "confidence": 1 - confidence,
+        "worst_outcome": float(result.outcome.min() if vf.problem == "avoid" else result.outcome.max()),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+
+
+def model_adversary(system: Any) -> str:
+    """How the model-adversary certificate's rollouts play, in words (stored with it)."""
+    if system.has_disturbance:
+        return "the model's own d* (rollouts of u*, d*)"
+    return "none: the system has no disturbance (rollouts of u*)"
+
+
+def stale_closed_loop(metadata: dict[str, Any], new_level: float) -> bool:
+    """Whether a stored closed-loop certificate was made at the model certificate's level (its
+    default) and that level is about to change: it would then speak about a set no filter uses."""
+    closed = metadata.get("closed_loop_certification")
+    old_level = metadata.get("certification", {}).get("level")
+    if not closed or old_level is None:
+        return False
+    return math.isclose(closed["level"], old_level, abs_tol=1e-9) and not math.isclose(
+        new_level, old_level, abs_tol=1e-9
+    )

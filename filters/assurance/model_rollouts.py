@@ -1,0 +1,74 @@
+"""Rollouts under the model's own optimal play, and how often they contradict its verdict.
+
+A learned value function is checked against what its own policy achieves: each sampled state
+and parameter is rolled out for the horizon with the true dynamics under the model's optimal
+control (and, for games, the model's optimal disturbance), and the outcome
+(:mod:`filters.assurance.outcome`) is compared with the model's verdict. For an avoid problem a
+*violation* is a state the model calls safe (V > level) whose rollout enters the target; for a
+reach problem, a state the model calls reachable (V < level) whose rollout misses the target.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from filters.assurance.outcome import ClosedLoopOutcome
+from filters.assurance.sampling import sample_domain
+from filters.guard.convention import rollout_contradicts, safety_convention
+from filters.model.value_function import ValueFunction
+
+__all__ = ["accepted_but_contradicted", "rollout_min_target", "rollout_validation"]
+
+
+def rollout_min_target(
+    vf: ValueFunction, states: np.ndarray, params: np.ndarray, dt: float = 0.005, chunk: int = 32_768
+) -> np.ndarray:
+    """The closed-loop outcome (the lowest l, the constraint carried along) over the horizon under the
+    model's optimal inputs, per sample (N,).
+
+    The inputs use the time-to-go left (τ = T − t), as the finite-horizon game prescribes.
+    """
+    system = vf.system
+    out = np.empty(len(states))
+    steps = int(round(vf.horizon / dt))
+    for start in range(0, len(states), chunk):
+        x = torch.as_tensor(states[start : start + chunk], dtype=torch.float32)
+        beta = torch.as_tensor(params[start : start + chunk], dtype=torch.float32)
+        outcome = ClosedLoopOutcome(system)
+        outcome.observe(x, beta)
+        for k in range(steps):
+            tau = torch.full((len(x),), vf.horizon - k * dt, dtype=torch.float32)
+            _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), tau, beta)
+            control = system.optimal_control(x, gradient, beta)
+            disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
+            x = system.wrap_state(x + dt * system.dynamics(x, control, disturbance, beta))
+            outcome.observe(x, beta)
+        out[start : start + chunk] = outcome.lowest.double().numpy()
+    return out
+
+
+def accepted_but_contradicted(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level: float) -> np.ndarray:
+    """The violations: samples the model accepts at ``level`` (V > level for avoid, V < level for
+    reach) whose rollout contradicts it (enters the target for avoid, misses it for reach)."""
+    sign = safety_convention(vf).sign
+    return (sign * values > sign * level) & rollout_contradicts(sign, outcome)
+
+
+def rollout_validation(vf: ValueFunction, samples: int, seed: int = 0, dt: float = 0.005) -> dict[str, float]:
+    """How often rollouts contradict the model's verdict (V vs 0): ``false_safe_rate`` among the
+    states it accepts (safe for avoid, reachable for reach), ``false_unsafe_rate`` among the others."""
+    rng = np.random.default_rng(seed)
+    states, params = sample_domain(vf, samples, rng)
+    values = vf.value(states, params)
+    outcome = rollout_min_target(vf, states, params, dt)
+    sign = safety_convention(vf).sign
+    accepted = sign * values > 0
+    truly_good = ~rollout_contradicts(sign, outcome)
+    return {
+        "samples": samples,
+        "dt": dt,
+        "false_safe_rate": float(np.sum(accepted & ~truly_good) / max(1, accepted.sum())),
+        "false_unsafe_rate": float(np.sum(~accepted & truly_good) / max(1, (~accepted).sum())),
+        "accepted_fraction": float(accepted.mean()),
+    }

@@ -1,0 +1,54 @@
+"""Uniform samples of a model's trained domain, and of the set the model accepts at a level."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from filters.guard.convention import safety_convention
+from filters.model.value_function import ValueFunction
+
+__all__ = ["MAX_REJECTION_DRAWS", "sample_accepted", "sample_domain"]
+
+#: rejection sampling gives up (with an error) once it has drawn this many states at an acceptance
+#: rate that would need more than twice as many
+MAX_REJECTION_DRAWS = 20_000_000
+
+
+def sample_domain(vf: ValueFunction, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform states and parameters in the model's trained domain."""
+    system = vf.system
+    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    return states, params
+
+
+def sample_accepted(
+    vf: ValueFunction, count: int, level: float, rng: np.random.Generator, as_filtered: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform samples (states, params) of the set the model accepts at ``level``: sign · V > level,
+    sign +1 for avoid and −1 for reach (rejection sampling).
+
+    ``as_filtered``: judge each sample as a filter reads it, V at ``system.canonical_state(x)``. For
+    a system with a symmetry (three vehicles) that representative can differ from the sample
+    itself (a car beyond the box is projected onto it), and the network is only nearly invariant,
+    so a closed loop must start from states its filter calls safe.
+    """
+    sign = safety_convention(vf).sign
+    query = vf.with_options(outside_states="extrapolate")
+    kept_states, kept_params, total, drawn = [], [], 0, 0
+    batch = max(4 * count, 10_000)
+    while total < count:
+        if drawn >= MAX_REJECTION_DRAWS and total < count * drawn / MAX_REJECTION_DRAWS / 2:
+            raise RuntimeError(
+                f"the set the model accepts at level {sign * level:+.4f} is {total / drawn:.2e} of the box: "
+                f"{count:,} samples of it would take ~{count * drawn / max(total, 1):,.0f} draws. The level sits "
+                "beyond almost all of the model's values (a violation deep inside the model's set raised it there)"
+            )
+        states, params = sample_domain(vf, batch, rng)
+        judged = vf.system.canonical_state(states) if as_filtered else states
+        keep = sign * query.value(judged, params) > level
+        kept_states.append(states[keep])
+        kept_params.append(params[keep])
+        total += int(keep.sum())
+        drawn += batch
+    return np.concatenate(kept_states)[:count], np.concatenate(kept_params)[:count]
