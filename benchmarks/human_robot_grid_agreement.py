@@ -75,7 +75,7 @@ def sampled_reachable_points(system, params, tau: float, rng: np.random.Generato
     for step in range(steps):
         if step % switch_every == 0:
             fraction = np.where(held, fixed, rng.uniform(-1, 1, count))
-        heading = system.goal_heading(position) + fraction * system._half_width(position, param_rows)
+        heading = system.goal_heading(position) + fraction * system.heading_half_width(position, param_rows)
         position = position + DT * system.speed * np.stack([np.cos(heading), np.sin(heading)], axis=1)
         if (step + 1) % 10 == 0:
             visited.append(position.copy())

@@ -224,10 +224,39 @@ def test_evaluation_and_verification_run_on_the_new_scenario(scenario, trained):
     assert set(summaries) == {"none", "nominal", "adaptive"} and len(results) == 18
     assert all(r.steps >= 1 and math.isfinite(r.min_clearance) for r in results)
     assert summaries["none"]["override_fraction"] == 0.0
-    validation = rollout_validation(vf, 300, dt=0.01)
-    assert validation["samples"] == 300 and 0.0 <= validation["accepted_fraction"] <= 1.0
     certificate = certify(vf, epsilon=0.05, confidence=1e-2, calibration_samples=500, dt=0.01)
     assert certificate.violations == 0 and certificate.level >= 0.0
+
+
+def test_rollout_validation_agrees_with_what_the_car_can_reach(scenario, trained):
+    """The validation's rates bracketed by what holds whatever the car steers: a start inside the
+    disc has failed already, and a start farther from the disc than the car drives in the horizon
+    (β · T) cannot fail. The model (a few dozen training steps) may be wrong anywhere in between."""
+    vf = load_value_function(trained)
+    samples = 300
+    validation = rollout_validation(vf, samples, seed=0, dt=0.01)
+    assert validation["samples"] == samples and validation["dt"] == 0.01
+    # its samples: states, then β, uniform in the trained box, from default_rng(seed)
+    rng = np.random.default_rng(0)
+    system = vf.system
+    states = rng.uniform(system.state_low, system.state_high, (samples, system.state_dim))
+    speeds = rng.uniform(system.param_low, system.param_high, (samples, system.param_dim))
+    accepted = vf.value(states, speeds) > 0  # an avoid problem: V > 0 is the model's "safe"
+    assert validation["accepted_fraction"] == accepted.mean()
+    assert 0 < accepted.sum() < samples, "both verdicts must occur for the bounds to mean something"
+
+    clearance = np.hypot(states[:, 0], states[:, 1]) - 0.3  # l at the start
+    reach = speeds[:, 0] * vf.horizon  # the farthest the car drives within the horizon
+    failed_at_start, cannot_fail = clearance < -1e-4, clearance > reach + 1e-4
+    rejected = ~accepted
+    false_safe, false_unsafe = validation["false_safe_rate"], validation["false_unsafe_rate"]
+    # rates of whole samples: a count over the accepted, and over the rejected, states
+    assert false_safe * accepted.sum() == pytest.approx(round(false_safe * accepted.sum()), abs=1e-9)
+    assert false_unsafe * rejected.sum() == pytest.approx(round(false_unsafe * rejected.sum()), abs=1e-9)
+    assert (accepted & failed_at_start).sum() / accepted.sum() <= false_safe
+    assert false_safe <= (accepted & ~cannot_fail).sum() / accepted.sum()
+    assert (rejected & cannot_fail).sum() / rejected.sum() <= false_unsafe
+    assert false_unsafe <= (rejected & ~failed_at_start).sum() / rejected.sum()
 
 
 def test_a_scenario_registered_in_another_module_reaches_the_clis(tmp_path):

@@ -173,15 +173,28 @@ def test_options_set_the_exact_state():
     np.testing.assert_allclose(only_relative["state"], relative)
 
 
+def test_the_pursuers_pose_is_pursuer_pose_and_the_old_attribute_name_warns():
+    env = ParamAir3DEnv(pursuer="pure_pursuit")
+    _, info = env.reset(seed=0, options={"evader": (0.25, -0.25, math.pi / 2), "relative": (0.6, -0.3, math.pi / 2)})
+    np.testing.assert_array_equal(env.pursuer_pose, info["pursuer"])
+    with pytest.warns(DeprecationWarning, match="pursuer_pose"):
+        np.testing.assert_array_equal(env.pursuer, info["pursuer"])
+
+
 def test_worst_case_pursuer_plays_the_value_function_disturbance_at_the_true_beta(value_function):
     seen = []
 
     class Recording:
         horizon = value_function.horizon
+        query = value_function
 
-        def optimal_disturbance(self, states, params, horizon=None, clamp_params=False):
+        def with_options(self, **options):
+            self.query = value_function.with_options(**options)
+            return self
+
+        def optimal_disturbance(self, states, params, horizon=None):
             seen.append((np.array(states), np.array(params), horizon))
-            return value_function.optimal_disturbance(states, params, horizon, clamp_params)
+            return self.query.optimal_disturbance(states, params, horizon)
 
     env = ParamAir3DEnv(beta_schedule="engine_failure", value_function=Recording(), horizon=0.5)
     _, info = env.reset(seed=0, options={"evader": (0.0, 0.0, 0.0), "relative": (0.5, 0.3, 1.0)})
@@ -264,7 +277,10 @@ def test_rgb_render_shape_and_brt_slice_orientation():
     class AheadIsUnsafe:  # V < 0 where the pursuer would be more than 0.5 m ahead of the evader
         horizon = 1.0
 
-        def value(self, states, params, horizon=None, clamp_params=False):
+        def with_options(self, **options):
+            return self
+
+        def value(self, states, params, horizon=None):
             return 0.5 - states[:, 0]
 
     env = ParamAir3DEnv(pursuer="pure_pursuit", value_function=AheadIsUnsafe(), render_mode="rgb_array")

@@ -208,13 +208,13 @@ def test_rgb_render_shape_and_frt_overlay():
 
 
 def test_arc_pursuit_walker_heads_for_the_robot_within_the_predicted_arc():
-    """pursuer="arc_pursuit": every heading lies within ±w(b) of the goal direction at the belief the
+    """walker="arc_pursuit": every heading lies within ±w(b) of the goal direction at the belief the
     env held before the step; it is the bearing to the robot where that is inside the arc, else the
     arc's nearer edge (a robot ahead of the walker, and one beside it)."""
     from safe_envs.systems.human_robot import arc_half_width
     from safe_envs.systems.sets import wrap_angle
 
-    env = ParamHumanRobotEnv(pursuer="arc_pursuit")
+    env = ParamHumanRobotEnv(walker="arc_pursuit")
     system = env.system
     seen = {"inside": 0, "clipped": 0}
     for robot in ([0.0, 0.3, 0.0], [-1.0, 1.5, math.pi / 2]):
@@ -235,6 +235,25 @@ def test_arc_pursuit_walker_heads_for_the_robot_within_the_predicted_arc():
             if terminated:
                 break
     assert seen["inside"] and seen["clipped"]
-    with pytest.raises(ValueError, match="pursuer must be one of"):
+    with pytest.raises(ValueError, match="walker must be one of"):
+        ParamHumanRobotEnv(walker="greedy")
+    check_env(ParamHumanRobotEnv(walker="arc_pursuit"), skip_render_check=True)
+
+
+def test_the_walkers_old_keyword_pursuer_still_works_with_a_deprecation_warning():
+    """``pursuer=`` is the deprecated name of ``walker=``: same walk, same checks, a warning."""
+    with pytest.warns(DeprecationWarning, match="walker="):
+        old = ParamHumanRobotEnv(pursuer="arc_pursuit")
+    new = ParamHumanRobotEnv(walker="arc_pursuit")
+    assert old.walker == "arc_pursuit"
+    with pytest.warns(DeprecationWarning, match="read walker"):
+        assert old.pursuer == "arc_pursuit"
+    for env in (old, new):
+        env.reset(seed=3, options={"robot": np.array([0.0, 0.3, 0.0]), "human": np.array([-1.0, 0.0])})
+        for _ in range(10):
+            env.step(np.array([0.5], dtype=np.float32))
+    np.testing.assert_array_equal(old.human, new.human)
+    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="pursuer must be one of"):
         ParamHumanRobotEnv(pursuer="greedy")
-    check_env(ParamHumanRobotEnv(pursuer="arc_pursuit"), skip_render_check=True)
+    with pytest.warns(DeprecationWarning), pytest.raises(TypeError, match="walker=... only"):
+        ParamHumanRobotEnv(walker="arc_pursuit", pursuer="arc_pursuit")

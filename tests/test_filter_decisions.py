@@ -1,13 +1,12 @@
-"""The filter decides as the release before the fast per-step path did (issue 12's "no regression").
+"""The filter's decisions replay from a recording: no change of the code moves them unnoticed.
 
-``tests/data/filter_decisions.npz`` holds, for each scenario, 1,500 steps of a seeded random policy
-through ``gym.make`` plus the default ``SafetyFilterWrapper``, recorded with the code of commit
-c22140d (before the numpy chunk path, the one-state checks on Python floats and the lean numpy
-namespace). The same rollouts now must apply the same actions, override at the same steps and
-report the same V. On the recording machine they agree bit for bit. Elsewhere another CPU's BLAS
-kernels round ∇V differently in float32, which moves an action taken from ∇V by up to about 5e-7
-of the action's range (2.3e-4 of the rocket's ±250 N, seen on an Intel Xeon host): the tolerance
-on applied actions is 1e-6 of the range (at least 1e-5), and override flags must agree exactly. Rewrite the file with
+``tests/data/filter_decisions.npz`` records, for each case, 1,500 steps of a seeded random policy
+through ``gym.make`` plus the default ``SafetyFilterWrapper``: the action applied, whether the
+filter overrode the policy, and the V it reported. The same rollouts must apply the same actions,
+override at the same steps and report the same V. On the recording machine they agree bit for
+bit. Elsewhere another CPU's BLAS kernels round ∇V differently in float32, which moves an action
+taken from ∇V by up to about 5e-7 of the action's range: the tolerance on applied actions is 1e-6
+of the range (at least 1e-5), and override flags must agree exactly. Rewrite the file with
 ``python tests/test_filter_decisions.py --write`` only for an intended change of decisions.
 """
 

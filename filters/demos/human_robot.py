@@ -11,7 +11,7 @@ from filters.demos.recording import COLORS, MODES, Rollout, run_episode
 from filters.guard.safety_filter import SafetyFilterWrapper
 from filters.model.value_function import ValueFunction
 from filters.viz.plotting import pyplot, save_figure
-from safe_envs.envs.human_robot import goal_seeking_action
+from safe_envs.envs.human_robot_steering import goal_seeking_action
 
 # ----- human–robot: the human detours, the confidence drops, the robot swerves ------------------
 HRI_DEMO_START = {"robot": (1.62, 1.72, -2.36), "human": (-1.6, 0.0)}
@@ -102,7 +102,7 @@ def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> di
             if mode != "none":
                 info = rollout.infos[i]
                 beta = info["beta_used"]
-                values = vf.value(points, beta, horizon=lookahead, clamp_params=True).reshape(g1.shape)
+                values = vf.with_options(clamp_params=True).value(points, beta, horizon=lookahead).reshape(g1.shape)
                 style = "-" if mode == "adaptive" else "--"
                 ax.contour(g1, g2, values, levels=[0], colors=[color], linestyles=style)
                 ax.plot([], [], color=color, ls=style, label=f"FRT at {lookahead:g} s, b = {beta[2]:.2f}")

@@ -15,17 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from filters.model.value_function import ValueFunction, load_value_function
+from filters.viz.plotting import pyplot
 
 BETAS = (1.5, 0.75, 0.0, -0.75, -1.5)
 
 
 def air3d_slice_figure(vf: ValueFunction, out: Path, betas=BETAS, heading: float = np.pi / 2, resolution: int = 201):
     """Write the figure and return the tube's area fraction per β on the slice."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     reference = None
     if vf.directory is not None and (vf.directory / "grid_slices.npz").exists():
         with np.load(vf.directory / "grid_slices.npz") as data:

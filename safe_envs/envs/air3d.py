@@ -4,18 +4,21 @@ The safety-relevant part is the relative Dubins game of :class:`safe_envs.system
 parameter β shifts the evader's turn-rate bound to 4 + β and may change during an episode
 (e.g. an "engine failure"). The env simulates that relative game with the system description and
 keeps the evader's absolute pose alongside, so that the task (head north) and the rendering can
-live in the absolute frame.
+live in the absolute frame. The pursuer's simple players are in
+:mod:`safe_envs.envs.air3d_opponents`.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
+from safe_envs.envs.air3d_opponents import Air3DPurePursuit, Air3DRandomPursuer
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.schedules import BetaSchedule
@@ -38,32 +41,6 @@ def _engine_failure(t: float, t0: float = 0.0025, t1: float = 0.25) -> np.ndarra
     """
     failed = (t0 - 1e-9) <= t < (t1 - 1e-9)
     return np.array([-1.5 if failed else 1.0])
-
-
-class Air3DPurePursuit:
-    """Turns the pursuer towards the evader: ω_p = 6 · bearing error (saturated by the env)."""
-
-    gain = 6.0
-
-    def reset(self, env: Any, rng: np.random.Generator) -> None:
-        pass
-
-    def act(self, env: Any) -> np.ndarray:
-        x1, x2, x3 = env.relative
-        error = wrap_angle(math.atan2(-x2, -x1) - x3)  # bearing of the evader seen from the pursuer
-        return np.array([self.gain * float(error)])
-
-
-class Air3DRandomPursuer:
-    """ω_p uniform in the pursuer's set, drawn anew each step from the env's generator."""
-
-    def reset(self, env: Any, rng: np.random.Generator) -> None:
-        pass
-
-    def act(self, env: Any) -> np.ndarray:
-        low = env.system.disturbance_set.low(env.relative, env.beta)
-        high = env.system.disturbance_set.high(env.relative, env.beta)
-        return env.np_random.uniform(low, high)
 
 
 class ParamAir3DEnv(ParamEnv):
@@ -131,7 +108,7 @@ class ParamAir3DEnv(ParamEnv):
 
     ``beta`` (current true β), ``cost``, ``collision``, ``goal_reached``, ``distance``
     (‖(x1, x2)‖), ``clearance`` (distance − 0.25 m), ``state`` (x1, x2, x3), ``evader`` and
-    ``pursuer`` (absolute x, y, θ), ``time``;
+    ``pursuer`` (absolute x, y, θ: :attr:`evader` and :attr:`pursuer_pose`), ``time``;
     after a step also ``control`` (the saturated evader turn rate) and ``disturbance`` (ω_p).
 
     ## Arguments
@@ -202,12 +179,18 @@ class ParamAir3DEnv(ParamEnv):
 
     # ----- poses ------------------------------------------------------------------------
     @property
-    def pursuer(self) -> np.ndarray:
+    def pursuer_pose(self) -> np.ndarray:
         """The pursuer's absolute pose (x, y, θ), recovered from the evader's pose and x."""
         xe, ye, theta = self.evader
         x1, x2, x3 = self.relative
         cos, sin = math.cos(theta), math.sin(theta)
         return np.array([xe + cos * x1 - sin * x2, ye + sin * x1 + cos * x2, float(wrap_angle(theta + x3))])
+
+    @property
+    def pursuer(self) -> np.ndarray:
+        """Deprecated name of :attr:`pursuer_pose` (``pursuer=`` of the constructor names its player)."""
+        warnings.warn("ParamAir3DEnv.pursuer is deprecated: read pursuer_pose", DeprecationWarning, stacklevel=2)
+        return self.pursuer_pose
 
     def safety_state(self) -> np.ndarray:
         """The relative state (x1, x2, x3), the value function's coordinates."""
@@ -244,7 +227,7 @@ class ParamAir3DEnv(ParamEnv):
             "clearance": distance - self.system.collision_radius,
             "state": self.relative.copy(),
             "evader": self.evader.copy(),
-            "pursuer": self.pursuer,
+            "pursuer": self.pursuer_pose,
             "time": self.time,
         }
 
@@ -320,7 +303,7 @@ class ParamAir3DEnv(ParamEnv):
         axis2 = np.linspace(low[1], high[1], self.brt_grid)
         g1, g2 = np.meshgrid(axis, axis2, indexing="ij")
         states = np.stack([g1.ravel(), g2.ravel(), np.full(g1.size, key[0])], axis=1)
-        values = self.value_function.value(states, self.beta, self.horizon, clamp_params=True)
+        values = self.value_function.with_options(clamp_params=True).value(states, self.beta, self.horizon)
         result = (np.stack([axis, axis2]), values.reshape(g1.shape))
         self._brt_cache = (key, result)
         return result
@@ -372,7 +355,7 @@ class ParamAir3DEnv(ParamEnv):
             gfxdraw.filled_polygon(surf, points, color)
 
         car(self.evader, (40, 90, 200))
-        car(self.pursuer, (200, 30, 30))
+        car(self.pursuer_pose, (200, 30, 30))
 
         return pygame.transform.flip(surf, False, True)
 
@@ -395,7 +378,7 @@ SCENARIO = register_scenario(
         success_key="goal_reached",
         worst_case_opponent=True,
         eval_env_kwargs={"dt": 0.005, "max_time": 2.0, "beta_schedule": "random", "pursuer": "worst_case"},
-        # 24k steps of 8,192 samples: about 25 min on 2 CPU cores
+        # sized to a 2-core CPU
         train_defaults={
             "hidden_width": 128,
             "hidden_layers": 3,
@@ -403,7 +386,7 @@ SCENARIO = register_scenario(
             "batch_size": 8192,
             "focus_fraction": 0.5,
             # β and τ sampled 0.1 past their served edges, so the weakest evader (β = −1.5) is not
-            # learned at the rim of the sampled box (IoU 0.907 → 0.967 there; 27 min on 2 cores).
+            # learned at the rim of the sampled box
             "param_margin": 0.1,
             "horizon_margin": 0.1,
         },

@@ -5,40 +5,43 @@ The robot predicts the human with the parameter-conditioned forward reachable tu
 and on the robot's belief b = P(κ_high) that the human walks confidently to its goal. The
 human also steers round an obstacle that the robot's model does not know; the detour cannot be
 explained by the confident hypothesis, the belief drops and the FRT widens (the paper's demo).
+
+How the human walks is :mod:`safe_envs.envs.human_robot_walker`; how the robot is steered (and
+the scenario's task policies) is :mod:`safe_envs.envs.human_robot_steering`.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import warnings
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
+from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_policy, steer_towards
+from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
+from safe_envs.envs.human_robot_walker import (
+    HUMAN_ARRIVAL_RADIUS,
+    WALKERS,
+    arc_pursuit_heading,
+    detour_heading,
+    distracted_concentration,
+)
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.systems.human_robot import CONFIDENCE_HIGH, HumanFRT
 from safe_envs.systems.sets import wrap_angle
 
 ROBOT_SPEED = 0.6
-MAX_TURN_RATE = 2.0
 COLLISION_RADIUS = 0.3
 WORKSPACE = 2.0
 BELIEF_FLOOR = 1e-3
-HUMAN_ARRIVAL_RADIUS = 0.1
-#: the walker's policy: None (towards its goal, von Mises headings, round the obstacle) or
-#: "arc_pursuit" (towards the robot, within the FRT's predicted heading arc at the current belief)
-HUMAN_PURSUERS = (None, "arc_pursuit")
-TURN_GAIN = 4.0
 # The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
-# to turn away once it meets the tube. Against a walker who heads for the robot within the
-# predicted arc (`python -m filters.assurance.evaluate --scenario human_robot --pursuer arc_pursuit`, 500
-# episodes, the shipped 3 × 256 model) the adaptive filter collides in 76 % of them with 0.15 m,
-# 29 % with 0.175 m, 6.8 % with 0.19 m and in none with 0.2 m or 0.225 m: the more accurate the
-# tube, the less of this room it holds by itself. 0.225 m keeps 0.035 m above that cliff; the
-# default crossing's arrivals are 83.4 % at 0.2 m and 80.6 % at 0.225 m.
+# to turn away once it meets the tube, and the more accurate the tube, the less of that room it
+# holds by itself. 0.225 m lies above the margins at which the adaptive filter still lets the
+# "arc_pursuit" walker collide in the rollout evaluation, with room to spare.
 REACTION_MARGIN = 0.225
 
 
@@ -47,57 +50,6 @@ def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = 
     pose = np.asarray(pose, dtype=np.float64)
     heading = pose[..., 2]
     return np.stack([speed * np.cos(heading), speed * np.sin(heading), np.broadcast_to(turn_rate, heading.shape)], -1)
-
-
-def detour_heading(
-    position: np.ndarray,
-    goal_heading: np.ndarray,
-    obstacle_center: np.ndarray,
-    obstacle_radius: float,
-    clearance: float,
-    trigger_range: float,
-) -> np.ndarray:
-    """The heading the human intends: straight at its goal unless the obstacle blocks the way.
-
-    A tangent-following rule: when the human is within ``trigger_range`` of the obstacle
-    inflated by ``clearance`` and the goal direction points into that inflated disc, the human
-    heads along the tangent to it, on the side the goal direction already leans to (left on a
-    tie), pushing outwards if it is inside. Works on positions of shape (..., 2).
-    """
-    position = np.asarray(position, dtype=np.float64)
-    offset_vec = np.asarray(obstacle_center, dtype=np.float64) - position
-    distance = np.hypot(offset_vec[..., 0], offset_vec[..., 1])
-    bearing = np.arctan2(offset_vec[..., 1], offset_vec[..., 0])
-    inflated = obstacle_radius + clearance
-    tangent = np.arcsin(np.clip(inflated / np.maximum(distance, 1e-9), 0.0, 1.0))
-    offset = wrap_angle(goal_heading - bearing)
-    blocked = (obstacle_radius > 0) & (distance < inflated + trigger_range) & (np.abs(offset) < tangent)
-    side = np.where(offset >= 0, 1.0, -1.0)
-    push_out = 2.0 * np.maximum(inflated - distance, 0.0)
-    return np.where(blocked, bearing + side * (tangent + push_out), goal_heading)
-
-
-def distracted_concentration(t: float, nominal: float, erratic: float) -> np.ndarray:
-    """The "distracted" schedule of κ: nominal, erratic for 1 s ≤ t < 2.5 s, then nominal again."""
-    return np.array([erratic if 1.0 <= t < 2.5 else nominal])
-
-
-def goal_seeking_action(source: np.ndarray | gym.Env) -> np.ndarray:
-    """A task policy for demos: turn the robot towards its goal with gain 4, saturated at ±2 rad/s.
-
-    ``source`` is an observation (shape (13,) or (N, 13)) or the environment itself.
-    """
-    if isinstance(source, gym.Env):
-        env = source.unwrapped
-        to_goal = np.asarray(env.robot_goal) - env.robot[:2]
-        heading = env.robot[2]
-    else:
-        obs = np.asarray(source, dtype=np.float64)
-        to_goal = obs[..., 4:6]
-        heading = np.arctan2(obs[..., 3], obs[..., 2])
-    desired = np.arctan2(to_goal[..., 1], to_goal[..., 0])
-    turn = np.clip(TURN_GAIN * wrap_angle(desired - heading), -MAX_TURN_RATE, MAX_TURN_RATE)
-    return np.asarray(turn, dtype=np.float32)[..., None]
 
 
 class ParamHumanRobotEnv(ParamEnv):
@@ -117,10 +69,12 @@ class ParamHumanRobotEnv(ParamEnv):
     (think of a spill): the robot may drive across it, ``info["robot_in_obstacle"]`` flags that,
     at no cost.
 
-    ``pursuer="arc_pursuit"`` replaces that walker by an adversary the model admits: each step it
+    ``walker="arc_pursuit"`` replaces that walker by an adversary the model admits: each step it
     heads for the robot, its bearing clipped to the arc of headings the FRT predicts at the env's
     current belief (the arc is centred on the goal direction, ±w(b)), ignoring the obstacle. Its
     off-goal headings lower the belief and so widen the arc, as the robot's own update does.
+    (The keyword was ``pursuer=``; that name still works for one release, with a
+    DeprecationWarning, and so does the ``pursuer`` attribute.)
 
     **Belief and β**: the env keeps b = P(κ = κ_high) over the two hypotheses (κ_low, κ_high)
     of the HumanFRT, updated each step from the observed heading of the human's displacement
@@ -186,12 +140,24 @@ class ParamHumanRobotEnv(ParamEnv):
         initial_belief: float = 0.9,
         lookahead: float = 1.0,
         value_function: Any = None,
+        walker: str | None = None,
         pursuer: str | None = None,
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
-        if pursuer not in HUMAN_PURSUERS:
-            raise ValueError(f"pursuer must be one of {HUMAN_PURSUERS}, got {pursuer!r}")
-        self.pursuer = pursuer
+        if pursuer is not None:
+            warnings.warn(
+                "ParamHumanRobotEnv(pursuer=...) is deprecated: pass walker=... (how the human walks)",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            if walker is not None:
+                raise TypeError("pass walker=... only (pursuer=... is its deprecated name)")
+            if pursuer not in WALKERS:
+                raise ValueError(f"pursuer must be one of {WALKERS}, got {pursuer!r}")
+            walker = pursuer
+        if walker not in WALKERS:
+            raise ValueError(f"walker must be one of {WALKERS}, got {walker!r}")
+        self.walker = walker
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
@@ -240,15 +206,13 @@ class ParamHumanRobotEnv(ParamEnv):
             "belief": (0.0, 1.0),
         }
 
-    # ----- simulation ---------------------------------------------------------------------
-    def _arc_pursuit_heading(self, goal_heading: float) -> float:
-        """The bearing to the robot, clipped to the heading arc the FRT predicts at the robot's
-        current belief: the walker that closes on the robot fastest without leaving the prediction."""
-        offset = self.robot[:2] - self.human
-        bearing = math.atan2(offset[1], offset[0])
-        half_width = float(self.system._half_width(self.human, self.beta))
-        return goal_heading + float(np.clip(wrap_angle(bearing - goal_heading), -half_width, half_width))
+    @property
+    def pursuer(self) -> str | None:
+        """Deprecated name of :attr:`walker`."""
+        warnings.warn("ParamHumanRobotEnv.pursuer is deprecated: read walker", DeprecationWarning, stacklevel=2)
+        return self.walker
 
+    # ----- simulation ---------------------------------------------------------------------
     def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
         """Start the robot and the human near their default starts (or exactly at ``options``)."""
         robot_noise = self.np_random.uniform([-0.1, -0.1, -0.15], [0.1, 0.1, 0.15])
@@ -281,8 +245,9 @@ class ParamHumanRobotEnv(ParamEnv):
             self.detour_trigger_range,
         )
         heading = float(self.np_random.vonmises(float(intended), self.concentration))
-        if self.pursuer == "arc_pursuit":
-            heading = self._arc_pursuit_heading(goal_heading)
+        if self.walker == "arc_pursuit":  # within the arc the FRT predicts at the robot's current belief
+            half_width = float(self.system.heading_half_width(self.human, self.beta))
+            heading = arc_pursuit_heading(self.human, self.robot[:2], goal_heading, half_width)
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
         speed = 0.0 if arrived else self.system.speed
         velocity = speed * np.array([math.cos(heading), math.sin(heading)])
@@ -370,8 +335,7 @@ class ParamHumanRobotEnv(ParamEnv):
     def action_from_gradient(self, gradient: np.ndarray, params: np.ndarray) -> np.ndarray:
         """Turn towards increasing V: heading atan2(∇V), turn rate 4 · heading error, saturated."""
         desired = math.atan2(gradient[1], gradient[0])
-        turn = np.clip(TURN_GAIN * wrap_angle(desired - self.robot[2]), -MAX_TURN_RATE, MAX_TURN_RATE)
-        return np.array([turn], dtype=np.float32)
+        return np.array([steer_towards(desired, self.robot[2])], dtype=np.float32)
 
     # ----- rendering ----------------------------------------------------------------------
     def _frt_image(self) -> np.ndarray | None:
@@ -381,7 +345,7 @@ class ParamHumanRobotEnv(ParamEnv):
         axis = -WORKSPACE + (np.arange(41) + 0.5) * (2 * WORKSPACE / 41)  # cell centres
         grid_x, grid_y = np.meshgrid(axis, axis, indexing="ij")
         points = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
-        value = self.value_function.value(points, self.beta, horizon=self.lookahead, clamp_params=True)
+        value = self.value_function.with_options(clamp_params=True).value(points, self.beta, horizon=self.lookahead)
         inside = (value < 0).reshape(41, 41)
         unsure, confident = np.array([190.0, 215.0, 245.0]), np.array([60.0, 100.0, 200.0])
         tint = (1 - self.belief) * unsure + self.belief * confident
@@ -425,34 +389,6 @@ class ParamHumanRobotEnv(ParamEnv):
         return surf
 
 
-#: the task policy passes behind a human that is ahead and nearer than this (m) ...
-PASS_BEHIND_RANGE = 2.0
-#: ... aiming this far behind it, along its last observed heading (m)
-PASS_BEHIND_OFFSET = 1.0
-
-
-def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
-    """Drive to the goal, passing *behind* the human: while the human is ahead (towards the goal)
-    and within 2 m, steer for a point 1 m behind it along its last observed heading, else for
-    the goal (gain 4, saturated), batched over env cores.
-
-    A robot that cannot stop and aims straight at its goal meets the human's tube head-on and
-    circles until the human has passed (it reached its goal in 0.6 % of the default crossings
-    within 8 s); going round behind the walker arrives (see the README for the figures).
-    """
-    robots = np.stack([core.robot for core in cores])
-    humans = np.stack([core.human for core in cores])
-    goals = np.stack([core.robot_goal for core in cores])
-    walking = np.array([core.human_heading for core in cores])
-    behind = humans - PASS_BEHIND_OFFSET * np.stack([np.cos(walking), np.sin(walking)], axis=1)
-    to_goal, to_human = goals - robots[:, :2], humans - robots[:, :2]
-    ahead = (np.sum(to_goal * to_human, axis=1) > 0) & (np.hypot(to_human[:, 0], to_human[:, 1]) < PASS_BEHIND_RANGE)
-    offset = np.where(ahead[:, None], behind, goals) - robots[:, :2]
-    desired = np.arctan2(offset[:, 1], offset[:, 0])
-    turn = np.clip(TURN_GAIN * wrap_angle(desired - robots[:, 2]), -MAX_TURN_RATE, MAX_TURN_RATE)
-    return turn.astype(np.float32)[:, None]
-
-
 SCENARIO = register_scenario(
     ScenarioSpec(
         name="human_robot",
@@ -462,11 +398,11 @@ SCENARIO = register_scenario(
         task_policy=human_robot_task_policy,
         failure_key="collision",
         success_key="goal_reached",
-        # no residual focus here: it piled samples onto the singular heading at the human's goal and
-        # the cone of l at the human, and such a run hit a non-finite loss after ~1,000 steps
-        # 70 % of each batch within 1.1 of the human (where its tube lives), β's belief read as the arc
-        # half-width, and the sampled belief and τ ranges widened past their served edges; the
-        # position read from the human (relative_inputs), and half the beliefs drawn evenly in w(b)
+        # No residual focus: it piles samples onto the singular heading at the human's goal and the
+        # cone of l at the human, where the loss turns non-finite. Instead 70 % of each batch within
+        # 1.1 of the human (where its tube lives), β's belief read as the arc half-width, the sampled
+        # belief and τ ranges widened past their served edges, the position read from the human
+        # (relative_inputs), and half the beliefs drawn evenly in w(b).
         train_defaults={
             "hidden_width": 128,
             "hidden_layers": 3,

@@ -287,7 +287,7 @@ SCENARIO = register_scenario(
         failure_key="missed",
         success_key="landed",
         eval_env_kwargs={"dt": 0.01, "beta_schedule": "random"},
-        # sized to a 2-core CPU (about 75 min); on a GPU the reference scale is e.g.
+        # sized to a 2-core CPU; on a GPU the reference scale is e.g.
         # --hidden-width 512 --batch-size 32768 --steps 100000
         train_defaults={"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
         demo="filters.demos.rocket_landing:run_demo",

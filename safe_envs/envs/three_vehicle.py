@@ -106,7 +106,7 @@ class ParamThreeVehicleEnv(ParamEnv):
 
     **Plane**: open by default: the cars drive on an unbounded plane, the dynamics the value
     function was trained on, and the camera follows their centroid. The start and the goals lie
-    in [−1, 1]². ``walls=True`` restores the walled arena of earlier versions: a car that
+    in [−1, 1]². ``walls=True`` walls the arena in: a car that
     crosses a wall of [−1, 1]² is mirrored back in, billiard-style (``info["wall_bounce"]``); a
     bounce is an instant heading change outside the system's dynamics, so no filter's guarantee
     covers it.
@@ -352,7 +352,7 @@ SCENARIO = register_scenario(
         success_key="goal_reached",
         worst_case_opponent=True,
         eval_env_kwargs={"pursuer": "worst_case"},
-        # sized to a 2-core CPU (about 85 min on one core)
+        # sized to a 2-core CPU
         train_defaults={"hidden_width": 192, "hidden_layers": 3, "steps": 24_000, "batch_size": 8192},
         demo="filters.demos.three_vehicle:run_demo",
         demo_figure="figures/three_vehicle_slices.png",

@@ -116,13 +116,15 @@ class HumanFRT(ControlAffineSystem):
         self.control_set = HeadingArc(
             speed=self.speed,
             center_heading=self._center_heading,
-            half_width=self._half_width,
+            half_width=self.heading_half_width,
         )
 
     def _center_heading(self, state: Array, params: Array) -> Array:
         return self.goal_heading(state)
 
-    def _half_width(self, state: Array, params: Array) -> Array:
+    def heading_half_width(self, state: Array, params: Array) -> Array:
+        """w(b): half-width (rad) of the arc of headings the FRT predicts at the params' belief b
+        (the state is not used: the arc's width depends on the belief alone)."""
         return arc_half_width(params[..., 2], self.arc_table)
 
     #: "system": (h_x, h_y, w(b)); "system_backward_reach": the same and max(0, −cos w), the
@@ -134,7 +136,7 @@ class HumanFRT(ControlAffineSystem):
         belief only through the arc's half-width w(b)."""
         self.check_network_encoding(encoding)
         xp = array_namespace(params)
-        width = self._half_width(params, params)[..., None]
+        width = self.heading_half_width(params, params)[..., None]
         features = [params[..., :2], width]
         if encoding == "system_backward_reach":
             features.append(xp.clip(-xp.cos(width), 0.0, None))

@@ -1,11 +1,11 @@
 """The array namespace of the description's inputs, with a fast path for plain numpy arrays.
 
-``array_api_compat.array_namespace`` inspects every argument (≈ 8 µs a call); an env or filter
-step calls it dozens of times on small numpy arrays. For numpy inputs this returns at once a
-copy of ``array_api_compat.numpy`` in which the functions the system descriptions call on every
-step are numpy's own, or leaner equivalents of them (``stack``: ~4 µs → ~1 µs; ``clip``: ~14 µs
-→ ~1 µs; ``zeros_like``/``ones_like``/``full`` without the compatibility wrapper), with the
-same results. Anything else (torch, JAX, Python numbers) goes through array_api_compat as before.
+``array_api_compat.array_namespace`` inspects every argument of every call, and an env or
+filter step calls it dozens of times on small numpy arrays. For numpy inputs this returns at
+once a copy of ``array_api_compat.numpy`` in which the functions the system descriptions call on
+every step are numpy's own, or leaner equivalents of them (``stack``, ``clip``, and
+``zeros_like``/``ones_like``/``full`` without the compatibility wrapper), with the same results.
+Anything else (torch, JAX, Python numbers) goes through ``array_api_compat.array_namespace``.
 """
 
 from __future__ import annotations

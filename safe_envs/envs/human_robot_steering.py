@@ -1,0 +1,64 @@
+"""How the robot of the human–robot env is steered: its turn-rate bound, one steering rule (turn
+towards a desired heading with gain 4, saturated at ±2 rad/s), and the task policies built on it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from safe_envs.systems.sets import wrap_angle
+
+#: the robot's turn-rate bound (rad/s): its action space is [−2, 2]
+MAX_TURN_RATE = 2.0
+#: turn rate per radian of heading error
+TURN_GAIN = 4.0
+#: the task policy passes behind a human that is ahead and nearer than this (m) ...
+PASS_BEHIND_RANGE = 2.0
+#: ... aiming this far behind it, along its last observed heading (m)
+PASS_BEHIND_OFFSET = 1.0
+
+
+def steer_towards(desired: np.ndarray | float, heading: np.ndarray | float) -> np.ndarray:
+    """The turn rate that steers ``heading`` towards ``desired``: gain 4 on the wrapped error, saturated."""
+    return np.clip(TURN_GAIN * wrap_angle(desired - heading), -MAX_TURN_RATE, MAX_TURN_RATE)
+
+
+def goal_seeking_action(source: np.ndarray | gym.Env) -> np.ndarray:
+    """A task policy for demos: turn the robot towards its goal with gain 4, saturated at ±2 rad/s.
+
+    ``source`` is an observation (shape (13,) or (N, 13)) or the environment itself.
+    """
+    if isinstance(source, gym.Env):
+        env = source.unwrapped
+        to_goal = np.asarray(env.robot_goal) - env.robot[:2]
+        heading = env.robot[2]
+    else:
+        obs = np.asarray(source, dtype=np.float64)
+        to_goal = obs[..., 4:6]
+        heading = np.arctan2(obs[..., 3], obs[..., 2])
+    desired = np.arctan2(to_goal[..., 1], to_goal[..., 0])
+    return np.asarray(steer_towards(desired, heading), dtype=np.float32)[..., None]
+
+
+def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+    """Drive to the goal, passing *behind* the human: while the human is ahead (towards the goal)
+    and within 2 m, steer for a point 1 m behind it along its last observed heading, else for
+    the goal (gain 4, saturated), batched over env cores.
+
+    A robot that cannot stop and aims straight at its goal meets the human's tube head-on and
+    circles until the human has passed, and seldom arrives within the episode; going round behind
+    the walker arrives (the README has the figures).
+    """
+    robots = np.stack([core.robot for core in cores])
+    humans = np.stack([core.human for core in cores])
+    goals = np.stack([core.robot_goal for core in cores])
+    walking = np.array([core.human_heading for core in cores])
+    behind = humans - PASS_BEHIND_OFFSET * np.stack([np.cos(walking), np.sin(walking)], axis=1)
+    to_goal, to_human = goals - robots[:, :2], humans - robots[:, :2]
+    ahead = (np.sum(to_goal * to_human, axis=1) > 0) & (np.hypot(to_human[:, 0], to_human[:, 1]) < PASS_BEHIND_RANGE)
+    offset = np.where(ahead[:, None], behind, goals) - robots[:, :2]
+    desired = np.arctan2(offset[:, 1], offset[:, 0])
+    return steer_towards(desired, robots[:, 2]).astype(np.float32)[:, None]

@@ -1,0 +1,65 @@
+"""How the human of the human–robot env walks.
+
+The default walker heads for its goal and walks round a disc obstacle its observer does not know
+(:func:`detour_heading`); the env draws each step's heading from a von Mises distribution around
+that intended heading, with the concentration κ(t) of the episode's schedule (the "distracted"
+one: :func:`distracted_concentration`). The ``"arc_pursuit"`` walker is the adversary the robot's
+model still admits: it heads for the robot within the arc of headings the model predicts
+(:func:`arc_pursuit_heading`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from safe_envs.systems.sets import wrap_angle
+
+#: the walkers the env knows: None (towards its goal, von Mises headings, round the obstacle) or
+#: "arc_pursuit" (towards the robot, within the FRT's predicted heading arc at the current belief)
+WALKERS = (None, "arc_pursuit")
+#: within this distance (m) of its goal the human stands still
+HUMAN_ARRIVAL_RADIUS = 0.1
+
+
+def detour_heading(
+    position: np.ndarray,
+    goal_heading: np.ndarray,
+    obstacle_center: np.ndarray,
+    obstacle_radius: float,
+    clearance: float,
+    trigger_range: float,
+) -> np.ndarray:
+    """The heading the human intends: straight at its goal unless the obstacle blocks the way.
+
+    A tangent-following rule: when the human is within ``trigger_range`` of the obstacle
+    inflated by ``clearance`` and the goal direction points into that inflated disc, the human
+    heads along the tangent to it, on the side the goal direction already leans to (left on a
+    tie), pushing outwards if it is inside. Works on positions of shape (..., 2).
+    """
+    position = np.asarray(position, dtype=np.float64)
+    offset_vec = np.asarray(obstacle_center, dtype=np.float64) - position
+    distance = np.hypot(offset_vec[..., 0], offset_vec[..., 1])
+    bearing = np.arctan2(offset_vec[..., 1], offset_vec[..., 0])
+    inflated = obstacle_radius + clearance
+    tangent = np.arcsin(np.clip(inflated / np.maximum(distance, 1e-9), 0.0, 1.0))
+    offset = wrap_angle(goal_heading - bearing)
+    blocked = (obstacle_radius > 0) & (distance < inflated + trigger_range) & (np.abs(offset) < tangent)
+    side = np.where(offset >= 0, 1.0, -1.0)
+    push_out = 2.0 * np.maximum(inflated - distance, 0.0)
+    return np.where(blocked, bearing + side * (tangent + push_out), goal_heading)
+
+
+def distracted_concentration(t: float, nominal: float, erratic: float) -> np.ndarray:
+    """The "distracted" schedule of κ: nominal, erratic for 1 s ≤ t < 2.5 s, then nominal again."""
+    return np.array([erratic if 1.0 <= t < 2.5 else nominal])
+
+
+def arc_pursuit_heading(human: np.ndarray, robot: np.ndarray, goal_heading: float, half_width: float) -> float:
+    """The bearing from the human to the robot position ``robot``, clipped to the arc of
+    ``half_width`` round ``goal_heading``: the walker that closes on the robot fastest without
+    leaving the prediction."""
+    offset = robot - human
+    bearing = math.atan2(offset[1], offset[0])
+    return goal_heading + float(np.clip(wrap_angle(bearing - goal_heading), -half_width, half_width))
