@@ -2,7 +2,9 @@
 
 ``import filters.verify`` and ``python -m filters.verify`` still work: the old name resolves to the
 new module (the same module object, so patches and ``isinstance`` checks agree) with a
-:class:`DeprecationWarning` that names the new one. The aliases go in the release after 0.2.
+:class:`DeprecationWarning` that names the new one. Names that left an old module for another
+(:data:`MOVED_NAMES`) still resolve through the old module name, with the same warning. The
+aliases go in the release after 0.2.
 """
 
 from __future__ import annotations
@@ -38,6 +40,41 @@ RENAMED_MODULES: dict[str, str] = {
 }
 
 
+#: old module name → {name it no longer holds → where that name lives now ("module.name")}
+MOVED_NAMES: dict[str, dict[str, str]] = {
+    "filters.numpy_network": {
+        "BlasThreadLimit": "filters.model.blas_threads.BlasThreadLimit",
+        "worker_count": "filters.model.chunk_pool.worker_count",
+    },
+    "filters.verify": {
+        "MAX_REJECTION_DRAWS": "filters.assurance.sampling.MAX_REJECTION_DRAWS",
+        "violations": "filters.assurance.model_rollouts.accepted_but_contradicted",
+    },
+}
+
+
+def _serve_moved_names(module: ModuleType, old_name: str) -> None:
+    """Give ``module`` (the new home of ``old_name``) a module ``__getattr__`` that finds the names
+    listed for ``old_name`` in :data:`MOVED_NAMES` where they live now, with a DeprecationWarning."""
+    moved = MOVED_NAMES.get(old_name)
+    if not moved or "__getattr__" in vars(module):
+        return
+
+    def __getattr__(name: str):
+        target = moved.get(name)
+        if target is None:
+            raise AttributeError(f"module {module.__name__!r} has no attribute {name!r}")
+        warnings.warn(
+            f"{old_name}.{name} is now {target}; the old name goes in the release after 0.2",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        home, _, attribute = target.rpartition(".")
+        return getattr(importlib.import_module(home), attribute)
+
+    module.__getattr__ = __getattr__
+
+
 class _AliasLoader(importlib.abc.Loader):
     """Loads an old name as the module of its new name; ``get_code`` serves ``python -m OLD``."""
 
@@ -45,7 +82,9 @@ class _AliasLoader(importlib.abc.Loader):
         self.new_name = new_name
 
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType:
-        return importlib.import_module(self.new_name)
+        module = importlib.import_module(self.new_name)
+        _serve_moved_names(module, spec.name)
+        return module
 
     def exec_module(self, module: ModuleType) -> None:
         """Nothing to run: the new module ran when it was imported."""
@@ -65,7 +104,9 @@ class _RenamedModuleFinder(importlib.abc.MetaPathFinder):
             DeprecationWarning,
             stacklevel=2,
         )
-        return importlib.machinery.ModuleSpec(fullname, _AliasLoader(new_name))
+        # the new module's file as origin: ``python -m OLD`` puts it in sys.argv[0], where argparse reads its name
+        origin = importlib.util.find_spec(new_name).origin
+        return importlib.machinery.ModuleSpec(fullname, _AliasLoader(new_name), origin=origin)
 
 
 def install() -> None:

@@ -100,7 +100,7 @@ def test_good_actions_of_any_numeric_kind_pass(scenario):
     ("states", "params", "horizon", "error", "names"),
     [
         (np.zeros((2, 3)), [0.0], "1", TypeError, "horizon"),
-        (np.zeros((2, 3)), [0.0], np.array([0.5, 0.5]), TypeError, "horizon"),
+        (np.zeros((2, 3)), [0.0], np.array([0.5, 0.5, 0.5]), TypeError, "horizon"),  # one per state: 2, not 3
         (np.zeros((2, 3)), [0.0], True, TypeError, "horizon"),
         (np.zeros((2, 3)), [0.0], -0.1, ValueError, "horizon"),
         (np.zeros((2, 3)) + 1j, [0.0], None, TypeError, "states"),

@@ -57,7 +57,7 @@ def rollout(case: str) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_the_filter_decides_as_before_the_fast_path(case):
+def test_the_filter_decides_as_recorded(case):
     reference = np.load(REFERENCE)
     now = rollout(case)
     assert 0 < now["active"].sum(), "the rollout must exercise the override"

@@ -2,12 +2,15 @@
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-from filters import load_value_function
-from filters.rl.train_agent import SafetyEpisodeStats, load_agent, make_env, train
+from filters import SafetyFilterWrapper, load_value_function
+from filters.rl.agents import rescale_to_unit_box
+from filters.rl.train_agent import SafetyEpisodeStats, agent_policy, load_agent, make_env, train
+from safe_envs.scenarios import scenario_names
 
 torch.set_num_threads(1)
 
@@ -51,14 +54,22 @@ def test_train_writes_agent_summary_and_logs(tmp_path, algo):
     agent = load_agent(tmp_path)
     action, _ = agent.predict(np.zeros((3, 9), dtype=np.float32), deterministic=True)
     assert action.shape == (3, 1)
+    # both algorithms act in [−1, 1]; the saved agent's policy acts in the env's units
+    assert summary["normalized_actions"] is True
+    assert agent.action_space.low.tolist() == [-1.0] and agent.action_space.high.tolist() == [1.0]
+    core = gym.make("ParamAir3D-v0").unwrapped
+    physical = agent_policy(tmp_path)([core], np.zeros((3, 9), dtype=np.float32))
+    np.testing.assert_allclose(rescale_to_unit_box(physical, core.action_space), action, atol=1e-6)
 
 
-def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf):
+@pytest.mark.parametrize("normalize_actions", [False, True])
+def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf, normalize_actions):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from filters.rl.train_agent import algorithm_class
 
-    env = DummyVecEnv([lambda: make_env("air3d", "adaptive", vf, threshold=0.3)])  # a wide margin: it intervenes
+    # a wide margin (0.3): the filter intervenes
+    env = DummyVecEnv([lambda: make_env("air3d", "adaptive", vf, threshold=0.3, normalize_actions=normalize_actions)])
     agent = algorithm_class("sac")("MlpPolicy", env, learning_starts=10_000, seed=0, device="cpu")
     applied = []
 
@@ -74,8 +85,11 @@ def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf):
     stored = agent.replay_buffer.actions[:200, 0]
     active = [i for i, (flag, _, _) in enumerate(applied) if flag]
     assert active, "the filter never intervened: the test would prove nothing"
+    physical = env.envs[0].unwrapped.action_space
     for i in active:
-        np.testing.assert_allclose(stored[i], agent.policy.scale_action(applied[i][1]), atol=1e-5)
+        # the applied action is in the env's units; the buffer holds it in the agent's
+        in_agent_units = rescale_to_unit_box(applied[i][1], physical) if normalize_actions else applied[i][1]
+        np.testing.assert_allclose(stored[i], agent.policy.scale_action(in_agent_units), atol=1e-5)
 
 
 def test_ppo_acts_in_the_unit_box_and_the_env_sees_physical_thrust():
@@ -91,3 +105,18 @@ def test_ppo_acts_in_the_unit_box_and_the_env_sees_physical_thrust():
     np.testing.assert_allclose(rescale_from_unit_box([[-1, 0], [1, 0.5]], physical), [[-250, 0], [250, 125]])
     # Air3D's turn-rate box is not the unit box either: it is rescaled too
     assert make_env("air3d", "none", load_value_function("air3d"), normalize_actions=True).action_space.high[0] == 1.0
+
+
+@pytest.mark.parametrize("scenario", scenario_names())
+def test_every_scenario_acts_in_the_unit_box_above_the_filter(scenario):
+    """The RescaleAction sits above the filter, so that the filter judges the env's own units."""
+    env = make_env(scenario, "adaptive", load_value_function(scenario), normalize_actions=True)
+    assert np.all(env.action_space.low == -1.0) and np.all(env.action_space.high == 1.0)
+    stack = [env]
+    while isinstance(stack[-1], gym.Wrapper):
+        stack.append(stack[-1].env)
+    rescale = [i for i, layer in enumerate(stack) if isinstance(layer, gym.wrappers.RescaleAction)]
+    safety_filter = [i for i, layer in enumerate(stack) if isinstance(layer, SafetyFilterWrapper)]
+    assert len(rescale) == 1 and len(safety_filter) == 1
+    assert rescale[0] < safety_filter[0], [type(layer).__name__ for layer in stack]
+    assert not np.all(stack[safety_filter[0]].action_space.high == 1.0), "the filter sees the env's bounds"

@@ -12,10 +12,15 @@ from its registered :class:`safe_envs.ScenarioSpec`.
 from __future__ import annotations
 
 import argparse
+import inspect
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import Any
+
+import gymnasium as gym
+from gymnasium.envs.registration import load_env_creator
 
 from filters.assurance.reporting import format_summary, write_outputs
 from filters.assurance.rollouts import MODES, Policy, random_policy, run_batch
@@ -73,6 +78,13 @@ def evaluate(
     return summaries, everything
 
 
+def env_takes_walker(scenario: str) -> bool:
+    """Whether the scenario's env takes ``walker=`` (how a human walks) rather than a pursuer."""
+    entry_point = gym.spec(get_scenario(scenario).env_id).entry_point
+    creator = load_env_creator(entry_point) if isinstance(entry_point, str) else entry_point
+    return "walker" in inspect.signature(creator).parameters
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     load_plugins(argv)
@@ -91,7 +103,13 @@ def main(argv: list[str] | None = None) -> None:
         "--method", choices=["gradient", "lookahead"], default=None, help="the filter's action (default: the filter's)"
     )
     parser.add_argument(
-        "--pursuer", default=None, help="the envs' pursuer instead of the scenario's (games; human_robot: arc_pursuit)"
+        "--pursuer",
+        default=None,
+        help="the envs' pursuer instead of the scenario's (the games: air3d, three_vehicle); for an env whose "
+        "human walks (human_robot) a deprecated name of --walker, for one release",
+    )
+    parser.add_argument(
+        "--walker", default=None, help="how the human walks instead of the scenario's (human_robot: arc_pursuit)"
     )
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s) instead of the scenario's")
     parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
@@ -110,8 +128,23 @@ def main(argv: list[str] | None = None) -> None:
         if not (math.isfinite(args.max_time) and args.max_time > 0):
             parser.error("--max-time must be positive")
         overrides["max_time"] = args.max_time
-    if args.pursuer is not None:
-        overrides["pursuer"] = args.pursuer
+    pursuer, walker = args.pursuer, args.walker
+    takes_walker = env_takes_walker(args.scenario)
+    if walker is not None and not takes_walker:
+        parser.error(f"--walker is for an env whose human walks (human_robot); {args.scenario}'s env takes none")
+    if pursuer is not None and takes_walker:  # the deprecated name of --walker there
+        if walker is not None:
+            parser.error("pass --walker only (--pursuer is its deprecated name for this env)")
+        warnings.warn(
+            f"--pursuer for {args.scenario} is deprecated: pass --walker {pursuer} (how the human walks)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        pursuer, walker = None, pursuer
+    if pursuer is not None:
+        overrides["pursuer"] = pursuer
+    if walker is not None:
+        overrides["walker"] = walker
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     policy = agent_policy(args.agent) if args.agent else (random_policy(args.seed) if args.policy == "random" else None)
     start = time.perf_counter()

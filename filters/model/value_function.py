@@ -7,7 +7,6 @@ version, validation metrics and, once certified, the certified level).
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from filters.model.file_format import (
 )
 from filters.model.network import ValueNetwork
 from filters.model.numpy_network import NumpyValueNetwork
+from filters.model.query_checks import QueryChecks
 from filters.model.query_options import QueryOptions
 from filters.model.shipped_models import shipped_models_dir
 from safe_envs.scenarios import get_system, is_scenario, scenario_names
@@ -38,22 +38,6 @@ MODELS_DIR = shipped_models_dir()
 CHUNK = 16_384
 #: torch's value+gradient keeps every layer's cosines for the backward pass, so its chunks are smaller
 GRADIENT_CHUNK = 2_048
-FLOAT32_LIMIT = 3.0e38
-
-
-def _float_array(name: str, values: Any) -> np.ndarray:
-    """``values`` as a float64 array, or an error that names the argument."""
-    if isinstance(values, (str, bytes)):
-        raise TypeError(f"{name} must be numeric, got a string")
-    try:
-        array = np.asarray(values)
-    except ValueError:
-        raise ValueError(f"{name} must be a rectangular array (a ragged list was given)") from None
-    if np.iscomplexobj(array):
-        raise TypeError(f"{name} must be real, got complex values")
-    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
-        raise TypeError(f"{name} must be numeric, got an array of {array.dtype}")
-    return array.astype(np.float64, copy=False)
 
 
 __all__ = [
@@ -128,13 +112,8 @@ class ValueFunction:
         # pool at every size, idle and with a core busy (benchmarks/filter_cost.py), and a process
         # forked after torch has run (gymnasium's async vector envs) cannot deadlock in it
         self.numpy_network = self._numpy_copy()
-        self._param_low = self.system.param_low - 1e-9  # the range check's tolerance, computed once
-        self._param_high = self.system.param_high + 1e-9
-        linear = np.array([i not in self.system.periodic_dims for i in range(self.system.state_dim)])
-        self._state_low = np.where(linear, self.system.state_low - 1e-9, -np.inf)
-        self._state_high = np.where(linear, self.system.state_high + 1e-9, np.inf)
-        self._param_low_list, self._param_high_list = self._param_low.tolist(), self._param_high.tolist()
-        self._state_low_list, self._state_high_list = self._state_low.tolist(), self._state_high.tolist()
+        #: the input checks every query runs (shapes, values, trained ranges), shared by the views
+        self.checks = QueryChecks(self.system)
 
     def _numpy_copy(self) -> NumpyValueNetwork | None:
         """float32, the network's own precision (it agrees with torch to ~1e-6 on V)."""
@@ -215,116 +194,26 @@ class ValueFunction:
     def _prepare(
         self, states: Any, params: Any, horizon: float | np.ndarray | None
     ) -> tuple[np.ndarray, float | np.ndarray, np.ndarray]:
-        """Checked float64 (wrapped states (N, n), τ, params (N, p)) under :attr:`options`; cheap
-        for one state, it runs every step."""
-        options = self.options
-        if not (type(states) is np.ndarray and states.dtype == np.float64):
-            states = _float_array("states", states)
-        if not (type(params) is np.ndarray and params.dtype == np.float64):
-            params = _float_array("params", params)
-        n, p = self.system.state_dim, self.system.param_dim
-        if states.ndim != 2 or states.shape[1] != n:
-            raise ValueError(f"states must have shape (N, {n}) ({', '.join(self.state_names)}), got {states.shape}")
-        if params.ndim == 1:
-            if params.shape[0] != p:
-                raise ValueError(
-                    f"params must have shape ({p},) or (N, {p}) ({', '.join(self.param_names)}), got {params.shape}"
-                )
-            params = np.broadcast_to(params, (states.shape[0], p))
-        elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
-            raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
-        # one state (the per-step path) is checked on Python floats first; anything it does not pass
-        # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
-        if not (states.shape[0] == 1 and self._one_state_is_plain(states, params)):
-            params = self._checked_values(states, params, options.clamp_params)
-        states = self.system.wrap_state(states)
-        if options.outside_states != "extrapolate":
-            states = self._check_domain(states, options.outside_states)
-        return states, self.check_horizon(horizon, states.shape[0]), params
-
-    def _checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
-        """The general value checks (finite, in float32's range, β in the trained range): raise, or
-        return β clamped where ``clamp_params``."""
-        if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
-            if not np.isfinite(states).all():
-                raise ValueError("states contain NaN or infinite values")
-            raise ValueError("states beyond float32's range (the network computes in float32)")
-        low, high = self._param_low, self._param_high
-        inside = (params >= low) & (params <= high)  # False for NaN too: one pass in the common case
-        if not inside.all():
-            if not np.isfinite(params).all():
-                raise ValueError("params contain NaN or infinite values")
-            outside = ~inside
-            if not clamp_params:
-                column = int(np.argwhere(outside)[0, 1])
-                bad = params[outside.any(axis=1)][0, column]
-                raise ValueError(
-                    f"parameter {self.param_names[column]}={bad:g} is outside the trained range "
-                    f"[{self.system.param_low[column]:g}, {self.system.param_high[column]:g}]; "
-                    "query through with_options(clamp_params=True) to clamp"
-                )
-            params = np.clip(params, self.system.param_low, self.system.param_high)
-        return params
-
-    def _one_state_is_plain(self, states: np.ndarray, params: np.ndarray) -> bool:
-        """Whether one state (1, n) and its β (1, p) need nothing from the general checks: finite,
-        within float32's range, β inside the trained range (False sends them through the
-        general checks, which raise or clamp)."""
-        limit = FLOAT32_LIMIT
-        if not all(-limit <= v <= limit for v in states[0].tolist()):  # False for NaN too
-            return False
-        return all(
-            low <= b <= high
-            for b, low, high in zip(params[0].tolist(), self._param_low_list, self._param_high_list, strict=True)
-        )
+        """Checked float64 (wrapped states (N, n), τ, params (N, p)) under :attr:`options`."""
+        return self.checks.prepare(states, params, horizon, self.options)
 
     def in_domain(self, states: Any) -> np.ndarray:
         """Whether each state (N, n) lies in the trained box (periodic coordinates always do)."""
         states = np.asarray(states, dtype=np.float64)
+        checks = self.checks
         if states.shape[:-1] == (1,):  # the per-step path, on Python floats
             outside = any(
                 v < low or v > high
-                for v, low, high in zip(states[0].tolist(), self._state_low_list, self._state_high_list, strict=True)
+                for v, low, high in zip(states[0].tolist(), checks.state_low_list, checks.state_high_list, strict=True)
             )
             return np.array([not outside])
-        return ~np.any((states < self._state_low) | (states > self._state_high), axis=-1)
-
-    def _check_domain(self, states: np.ndarray, outside_states: str) -> np.ndarray:
-        """States beyond the trained box (non-periodic coordinates) raise, or are clamped to it."""
-        low, high = self._state_low, self._state_high
-        outside = (states < low) | (states > high)
-        if not outside.any():
-            return states
-        if outside_states == "clamp":
-            return np.clip(states, self.system.state_low, self.system.state_high)
-        row, column = (int(i) for i in np.argwhere(outside)[0])
-        raise ValueError(
-            f"state {self.state_names[column]}={states[row, column]:g} is outside the trained box "
-            f"[{self.system.state_low[column]:g}, {self.system.state_high[column]:g}]; query through "
-            "with_options(outside_states='clamp') to clamp it to the box, or 'extrapolate' to use the network beyond it"
-        )
+        return ~np.any((states < checks.state_low) | (states > checks.state_high), axis=-1)
 
     def check_horizon(self, horizon: Any, count: int | None = None) -> float | np.ndarray:
         """The time-to-go τ a query uses: the model's horizon for None, else ``horizon`` checked
         to be a number in [0, T], or, where ``count`` states are queried, an array of ``count``
         such numbers (one time-to-go per state, e.g. the points of a predicted path)."""
-        if horizon is None:
-            return self.horizon
-        if isinstance(horizon, (bool, str, bytes)):
-            raise TypeError(f"horizon must be a number (the time-to-go in s), got {horizon!r}")
-        if np.ndim(horizon) == 0:
-            tau = float(horizon)
-            if not (0.0 <= tau <= self.horizon + 1e-9) or math.isnan(tau):
-                raise ValueError(f"horizon {tau:g} is outside the trained range [0, {self.horizon:g}]")
-            return tau
-        tau = _float_array("horizon", horizon)
-        if count is None or tau.shape != (count,):
-            expected = "a number" if count is None else f"a number or an array of shape ({count},), one per state"
-            raise TypeError(f"horizon must be {expected}, got shape {tau.shape}")
-        outside = ~((tau >= 0.0) & (tau <= self.horizon + 1e-9))
-        if np.any(outside):
-            raise ValueError(f"horizon {tau[np.argmax(outside)]:g} is outside the trained range [0, {self.horizon:g}]")
-        return tau
+        return self.checks.check_horizon(horizon, count)
 
     def _tensors(self, states: np.ndarray, tau: float | np.ndarray, params: np.ndarray):
         to_tensor = lambda array: torch.as_tensor(np.ascontiguousarray(array), dtype=torch.float32, device=self.device)  # noqa: E731

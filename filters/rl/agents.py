@@ -22,13 +22,15 @@ ALGORITHMS = ("ppo", "sac")
 
 
 class FilteredSAC(SAC):
-    """SAC that stores the action the safety filter applied, where it intervened."""
+    """SAC that stores the action the safety filter applied, where it intervened: in the agent's
+    units, which are [−1, 1] where the agent acts through :class:`UnitBoxActions`."""
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
         buffer_action = np.array(buffer_action, copy=True)
         for index, info in enumerate(infos):
             if info.get("filter_active"):
-                buffer_action[index] = self.policy.scale_action(np.asarray(info["applied_action"]))
+                applied = info.get("agent_applied_action", info["applied_action"])
+                buffer_action[index] = self.policy.scale_action(np.asarray(applied))
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
 
@@ -50,6 +52,33 @@ def rescale_from_unit_box(actions: np.ndarray, space: gym.Space) -> np.ndarray:
     """Map actions in [−1, 1] onto the Box ``space`` (what ``RescaleAction`` does in training)."""
     unit = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
     return (space.low + (unit + 1.0) * 0.5 * (space.high - space.low)).astype(np.float32)
+
+
+def rescale_to_unit_box(actions: np.ndarray, space: gym.Space) -> np.ndarray:
+    """Map actions in the Box ``space`` onto [−1, 1], the inverse of :func:`rescale_from_unit_box`."""
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    unit = 2.0 * (np.asarray(actions, dtype=np.float64) - low) / (high - low) - 1.0
+    return np.clip(unit, -1.0, 1.0).astype(np.float32)
+
+
+class UnitBoxActions(gym.wrappers.RescaleAction):
+    """The agent acts in [−1, 1]ⁿ, rescaled onto the wrapped env's Box. Placed above a safety
+    filter, so that the filter judges actions in the env's units.
+
+    Where the filter reports its decision (``filtered_action``, in the wrapped env's units), the
+    step's info also gets ``agent_applied_action``: that decision in [−1, 1], the action an
+    off-policy learner stores (:class:`FilteredSAC`).
+    """
+
+    def __init__(self, env: gym.Env):
+        unit = np.ones(env.action_space.shape, dtype=np.float32)
+        super().__init__(env, -unit, unit)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = super().step(action)
+        if "filtered_action" in info:
+            info["agent_applied_action"] = rescale_to_unit_box(info["filtered_action"], self.env.action_space)
+        return observation, reward, terminated, truncated, info
 
 
 def _agent_file(path: str | Path) -> Path:

@@ -8,6 +8,8 @@ all (``none``). TensorBoard logs (``DIR/tb``) carry SB3's return and length plus
 cost, collisions (or crashes), and the fraction of filtered steps. Checkpoints go to
 ``DIR/checkpoints``; the final agent to ``DIR/agent.zip``; a summary to ``DIR/summary.json``.
 
+Both algorithms act in [−1, 1], rescaled onto the env's bounds above the filter
+(:class:`filters.rl.agents.UnitBoxActions`), so that the filter judges the action in the env's units.
 How the learner sees the filtered action: PPO learns from the policy's own sample; SAC stores
 the action the filter applied (:class:`filters.rl.agents.FilteredSAC`).
 ``--intervention-penalty c`` subtracts c from the reward on every step the filter overrides,
@@ -35,6 +37,7 @@ from filters.model.value_function import ValueFunction, load_value_function
 from filters.rl.agents import (
     ALGORITHMS,
     FilteredSAC,
+    UnitBoxActions,
     acts_in_unit_box,
     agent_policy,
     algorithm_class,
@@ -125,9 +128,10 @@ def make_env(
 ) -> gym.Env:
     """One training env: the scenario's env, the filter (unless ``none``), the safety statistics.
 
-    ``normalize_actions`` lets the agent act in [−1, 1] (rescaled to the env's bounds before the
-    filter sees the action): PPO's Gaussian policy starts with unit spread and cannot explore a
-    ±250 thrust box otherwise.
+    ``normalize_actions`` lets the agent act in [−1, 1] (:class:`~filters.rl.agents.UnitBoxActions`
+    above the filter: rescaled to the env's bounds before the filter sees the action), as SB3 asks
+    of both algorithms: PPO's Gaussian policy starts with unit spread and cannot explore a ±250
+    thrust box otherwise, and SAC's squashing maps onto [−1, 1].
     """
     from stable_baselines3.common.monitor import Monitor
 
@@ -137,8 +141,7 @@ def make_env(
         env = SafetyFilterWrapper(env, vf, mode=filter_mode, threshold=threshold)
     env = SafetyEpisodeStats(env, spec.failure_key, intervention_penalty, vf, spec.success_key)
     if normalize_actions and not acts_in_unit_box(env.action_space):
-        unit = np.ones(env.action_space.shape, dtype=np.float32)
-        env = gym.wrappers.RescaleAction(env, -unit, unit)
+        env = UnitBoxActions(env)
     return Monitor(env)
 
 
@@ -233,9 +236,8 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     needs_model = filter_mode != "none" or spec.worst_case_opponent
     vf = load_value_function(model or scenario, expected_scenario=scenario) if needs_model else None
-    normalize = algo == "ppo"  # SAC squashes into the bounds itself
     env = DummyVecEnv(
-        [lambda: make_env(scenario, filter_mode, vf, intervention_penalty, threshold, normalize)] * n_envs
+        [lambda: make_env(scenario, filter_mode, vf, intervention_penalty, threshold, normalize_actions=True)] * n_envs
     )
     env.seed(seed)
     cls = algorithm_class(algo)
@@ -273,7 +275,7 @@ def train(
         "intervention_penalty": intervention_penalty,
         "threshold": threshold,
         "value_function": None if vf is None else str(vf.directory),
-        "normalized_actions": normalize,
+        "normalized_actions": True,  # the agent acts in [−1, 1] (agent_policy rescales)
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     env.close()

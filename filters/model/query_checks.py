@@ -1,0 +1,162 @@
+"""The checks a value-function query puts its inputs through before the network sees them.
+
+Shapes, numeric and finite values within float32's range, β in the trained range, states in the
+trained box and τ in [0, T], each refused with an error that names the argument (or, where the
+query's :class:`~filters.model.query_options.QueryOptions` ask for it, β or the states clamped).
+One state, the path a filter takes at every step, is checked on Python floats first, which is
+several times cheaper than the array checks for one row.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from filters.model.query_options import QueryOptions
+from safe_envs.systems import ControlAffineSystem
+
+__all__ = ["FLOAT32_LIMIT", "RANGE_TOLERANCE", "QueryChecks", "float_array"]
+
+#: the largest magnitude a state may have: the network computes in float32
+FLOAT32_LIMIT = 3.0e38
+#: how far β, a state or τ may lie beyond its trained range and still pass as inside
+RANGE_TOLERANCE = 1e-9
+
+
+def float_array(name: str, values: Any) -> np.ndarray:
+    """``values`` as a float64 array, or an error that names the argument."""
+    if isinstance(values, (str, bytes)):
+        raise TypeError(f"{name} must be numeric, got a string")
+    try:
+        array = np.asarray(values)
+    except ValueError:
+        raise ValueError(f"{name} must be a rectangular array (a ragged list was given)") from None
+    if np.iscomplexobj(array):
+        raise TypeError(f"{name} must be real, got complex values")
+    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
+        raise TypeError(f"{name} must be numeric, got an array of {array.dtype}")
+    return array.astype(np.float64, copy=False)
+
+
+class QueryChecks:
+    """The input checks of the queries on one system's value function, with the trained ranges
+    (widened by :data:`RANGE_TOLERANCE`) computed once, as arrays and as Python floats.
+
+    ``state_low``/``state_high`` bound the trained box; periodic coordinates are unbounded.
+    """
+
+    def __init__(self, system: ControlAffineSystem):
+        self.system = system
+        self.horizon = float(system.horizon)
+        self.param_low = system.param_low - RANGE_TOLERANCE
+        self.param_high = system.param_high + RANGE_TOLERANCE
+        linear = np.array([i not in system.periodic_dims for i in range(system.state_dim)])
+        self.state_low = np.where(linear, system.state_low - RANGE_TOLERANCE, -np.inf)
+        self.state_high = np.where(linear, system.state_high + RANGE_TOLERANCE, np.inf)
+        self.param_low_list, self.param_high_list = self.param_low.tolist(), self.param_high.tolist()
+        self.state_low_list, self.state_high_list = self.state_low.tolist(), self.state_high.tolist()
+
+    def prepare(
+        self, states: Any, params: Any, horizon: Any, options: QueryOptions
+    ) -> tuple[np.ndarray, float | np.ndarray, np.ndarray]:
+        """Checked float64 (wrapped states (N, n), τ, params (N, p)) under ``options``; cheap for
+        one state, it runs every step."""
+        system = self.system
+        if not (type(states) is np.ndarray and states.dtype == np.float64):
+            states = float_array("states", states)
+        if not (type(params) is np.ndarray and params.dtype == np.float64):
+            params = float_array("params", params)
+        n, p = system.state_dim, system.param_dim
+        if states.ndim != 2 or states.shape[1] != n:
+            raise ValueError(f"states must have shape (N, {n}) ({', '.join(system.state_names)}), got {states.shape}")
+        if params.ndim == 1:
+            if params.shape[0] != p:
+                raise ValueError(
+                    f"params must have shape ({p},) or (N, {p}) ({', '.join(system.param_names)}), got {params.shape}"
+                )
+            params = np.broadcast_to(params, (states.shape[0], p))
+        elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
+            raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
+        # one state (the per-step path) is checked on Python floats first; anything it does not pass
+        # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
+        if not (states.shape[0] == 1 and self.one_state_is_plain(states, params)):
+            params = self.checked_values(states, params, options.clamp_params)
+        states = system.wrap_state(states)
+        if options.outside_states != "extrapolate":
+            states = self.checked_domain(states, options.outside_states)
+        return states, self.check_horizon(horizon, states.shape[0]), params
+
+    def checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
+        """The general value checks (finite, in float32's range, β in the trained range): raise, or
+        return β clamped where ``clamp_params``."""
+        if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
+            if not np.isfinite(states).all():
+                raise ValueError("states contain NaN or infinite values")
+            raise ValueError("states beyond float32's range (the network computes in float32)")
+        inside = (params >= self.param_low) & (params <= self.param_high)  # False for NaN too: one pass
+        if not inside.all():
+            if not np.isfinite(params).all():
+                raise ValueError("params contain NaN or infinite values")
+            outside = ~inside
+            system = self.system
+            if not clamp_params:
+                column = int(np.argwhere(outside)[0, 1])
+                bad = params[outside.any(axis=1)][0, column]
+                raise ValueError(
+                    f"parameter {system.param_names[column]}={bad:g} is outside the trained range "
+                    f"[{system.param_low[column]:g}, {system.param_high[column]:g}]; "
+                    "query through with_options(clamp_params=True) to clamp"
+                )
+            params = np.clip(params, system.param_low, system.param_high)
+        return params
+
+    def one_state_is_plain(self, states: np.ndarray, params: np.ndarray) -> bool:
+        """Whether one state (1, n) and its β (1, p) need nothing from the general checks: finite,
+        within float32's range, β inside the trained range (False sends them through the
+        general checks, which raise or clamp)."""
+        limit = FLOAT32_LIMIT
+        if not all(-limit <= v <= limit for v in states[0].tolist()):  # False for NaN too
+            return False
+        return all(
+            low <= b <= high
+            for b, low, high in zip(params[0].tolist(), self.param_low_list, self.param_high_list, strict=True)
+        )
+
+    def checked_domain(self, states: np.ndarray, outside_states: str) -> np.ndarray:
+        """States beyond the trained box (non-periodic coordinates) raise, or are clamped to it."""
+        outside = (states < self.state_low) | (states > self.state_high)
+        if not outside.any():
+            return states
+        system = self.system
+        if outside_states == "clamp":
+            return np.clip(states, system.state_low, system.state_high)
+        row, column = (int(i) for i in np.argwhere(outside)[0])
+        raise ValueError(
+            f"state {system.state_names[column]}={states[row, column]:g} is outside the trained box "
+            f"[{system.state_low[column]:g}, {system.state_high[column]:g}]; query through "
+            "with_options(outside_states='clamp') to clamp it to the box, or 'extrapolate' to use the network beyond it"
+        )
+
+    def check_horizon(self, horizon: Any, count: int | None = None) -> float | np.ndarray:
+        """The time-to-go τ a query uses: the model's horizon for None, else ``horizon`` checked
+        to be a number in [0, T], or, where ``count`` states are queried, an array of ``count``
+        such numbers (one time-to-go per state)."""
+        if horizon is None:
+            return self.horizon
+        if isinstance(horizon, (bool, str, bytes)):
+            raise TypeError(f"horizon must be a number (the time-to-go in s), got {horizon!r}")
+        if np.ndim(horizon) == 0:
+            tau = float(horizon)
+            if not (0.0 <= tau <= self.horizon + RANGE_TOLERANCE) or math.isnan(tau):
+                raise ValueError(f"horizon {tau:g} is outside the trained range [0, {self.horizon:g}]")
+            return tau
+        tau = float_array("horizon", horizon)
+        if count is None or tau.shape != (count,):
+            expected = "a number" if count is None else f"a number or an array of shape ({count},), one per state"
+            raise TypeError(f"horizon must be {expected}, got shape {tau.shape}")
+        outside = ~((tau >= 0.0) & (tau <= self.horizon + RANGE_TOLERANCE))
+        if np.any(outside):
+            raise ValueError(f"horizon {tau[np.argmax(outside)]:g} is outside the trained range [0, {self.horizon:g}]")
+        return tau
