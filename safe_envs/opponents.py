@@ -18,6 +18,15 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 
+def in_trained_box(system: Any, states: np.ndarray) -> np.ndarray:
+    """Whether each state (N, n) lies in the system's state box (periodic coordinates always do), (N,)."""
+    linear = [i for i in range(system.state_dim) if i not in system.periodic_dims]
+    center = 0.5 * (system.state_low[linear] + system.state_high[linear])
+    return np.all(
+        np.abs(states[:, linear] - center) <= 0.5 * (system.state_high[linear] - system.state_low[linear]), axis=1
+    )
+
+
 @runtime_checkable
 class Opponent(Protocol):
     """What an env needs of the player of its disturbance."""
@@ -54,15 +63,7 @@ class ValueFunctionOpponent:
 
     def in_domain(self, env: Any) -> bool:
         """Whether the env's state lies in the value function's trained box."""
-        system = env.system
-        state = env.safety_state()
-        linear = [i for i in range(system.state_dim) if i not in system.periodic_dims]
-        return bool(
-            np.all(
-                np.abs(state[linear] - 0.5 * (system.state_low[linear] + system.state_high[linear]))
-                <= 0.5 * (system.state_high[linear] - system.state_low[linear])
-            )
-        )
+        return bool(in_trained_box(env.system, env.safety_state()[None])[0])
 
     def queue(self, disturbance: np.ndarray) -> None:
         """Hand over the next d*, computed outside in one batch for many envs (used once)."""

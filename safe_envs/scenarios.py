@@ -45,6 +45,9 @@ class ScenarioSpec:
     - ``train_defaults``: :class:`filters.training.TrainConfig` fields of the default recipe.
     - ``demo``: ``"module:function"`` (or a callable) of the scenario's demo, called as
       ``demo(value_function, out_path, **options)``; ``demo_figure`` its default output.
+    - ``vector_entry_point``: the native vector env (a ``gymnasium.vector.VectorEnv`` taking
+      ``num_envs`` and the single env's keyword arguments), or None; with one,
+      ``gym.make_vec(env_id, num_envs=N)`` builds it, and "sync"/"async" still build N single envs.
     """
 
     name: str
@@ -60,6 +63,7 @@ class ScenarioSpec:
     demo: str | Callable[..., Any] | None = None
     demo_figure: str | None = None
     description: str = ""
+    vector_entry_point: Any = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -91,6 +95,13 @@ class ScenarioSpec:
         """``gym.make`` of the scenario's env with the evaluation's settings."""
         return gym.make(self.env_id, **self.env_kwargs(value_function, **overrides))
 
+    def make_vector_env(self, num_envs: int, value_function: Any = None, **overrides: Any) -> gym.vector.VectorEnv:
+        """``gym.make_vec`` of the scenario's native vector env with the evaluation's settings."""
+        if self.vector_entry_point is None:
+            raise ValueError(f"scenario {self.name!r} has no native vector env (vector_entry_point)")
+        kwargs = self.env_kwargs(value_function, **overrides)
+        return gym.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+
     def load_demo(self) -> Callable[..., Any]:
         """The demo function, imported on first use (the demos live with the learner)."""
         if self.demo is None:
@@ -118,7 +129,7 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
     spec.make_system()  # fail now, not at the first query, if the system does not fit
     _REGISTRY[spec.name] = spec
     if replace or spec.env_id not in gym.registry:
-        gym.register(id=spec.env_id, entry_point=spec.entry_point)
+        gym.register(id=spec.env_id, entry_point=spec.entry_point, vector_entry_point=spec.vector_entry_point)
     return spec
 
 

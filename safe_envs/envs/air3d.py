@@ -373,6 +373,7 @@ SCENARIO = register_scenario(
         system=Air3D,
         env_id="ParamAir3D-v0",
         entry_point="safe_envs.envs.air3d:ParamAir3DEnv",
+        vector_entry_point="safe_envs.vector.air3d:Air3DVectorEnv",
         task_policy=air3d_task_policy,
         failure_key="collision",
         success_key="goal_reached",

@@ -283,6 +283,7 @@ SCENARIO = register_scenario(
         system=RocketLanding,
         env_id="ParamRocketLanding-v0",
         entry_point="safe_envs.envs.rocket_landing:ParamRocketLandingEnv",
+        vector_entry_point="safe_envs.vector.rocket_landing:RocketLandingVectorEnv",
         task_policy=rocket_task_policy,
         failure_key="missed",
         success_key="landed",

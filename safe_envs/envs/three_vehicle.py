@@ -347,6 +347,7 @@ SCENARIO = register_scenario(
         system=ThreeVehicle,
         env_id="ParamThreeVehicle-v0",
         entry_point="safe_envs.envs.three_vehicle:ParamThreeVehicleEnv",
+        vector_entry_point="safe_envs.vector.three_vehicle:ThreeVehicleVectorEnv",
         task_policy=three_vehicle_task_policy,
         failure_key="collision",
         success_key="goal_reached",
