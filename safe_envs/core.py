@@ -47,9 +47,16 @@ class SafetyInterfaceMixin:
     tube_is_unsafe: bool | None = None
     #: added to the filter's default threshold where the tube ignores the agent's own dynamics
     reaction_margin: float = 0.0
+    #: where the tube describes something else than the agent (the human–robot env's human), the
+    #: agent's own motion (:class:`safe_envs.motion.MotionModel`) for the filter's trajectory check
+    motion_model: Any = None
 
     def safety_state(self) -> np.ndarray:
         """The state in the value function's coordinates, shape (n,)."""
+        raise NotImplementedError
+
+    def motion_state(self) -> np.ndarray:
+        """The agent's own state, from which ``motion_model`` predicts (envs that set one)."""
         raise NotImplementedError
 
     def nominal_params(self) -> np.ndarray:

@@ -12,14 +12,14 @@ from filters import load_value_function
 from filters.guard.convention import safety_convention
 
 
-def test_one_convention_gives_the_human_robot_margin_its_sign_offset_and_reaction_margin():
+def test_one_convention_gives_the_human_robot_margin_its_sign_and_offset():
     """The robot keeps *out* of the human's reach tube: V − 0.3 m must exceed the default margin
-    plus the env's 0.225 m reaction margin."""
+    (the robot's own motion is the trajectory check's, not a margin's)."""
     vf = load_value_function("human_robot")
     env = safe_envs.get_scenario("human_robot").make_env(vf).unwrapped
     convention = safety_convention(vf, env)
     assert convention.sign == 1.0 and convention.offset == pytest.approx(0.3)
-    assert convention.threshold == pytest.approx(1e-3 + 0.225)
+    assert convention.threshold == pytest.approx(1e-3)
     # the model alone is a reach problem: its own verdicts ("reachable") sit on the other side
     assert safety_convention(vf).sign == -1.0
     env.reset(seed=0, options={"robot": (0.0, -1.6, np.pi / 2), "human": (-1.6, 0.0), "belief": 0.9})

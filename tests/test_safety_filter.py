@@ -155,12 +155,11 @@ def test_bad_configurations_are_refused(vf):
 
 def test_human_robot_filter_keeps_the_robot_out_of_the_human_tube():
     """The FRT is a reach problem of the human but an unsafe set for the robot: margin = V − r, and
-    the reach certificate (about 'reachable' verdicts) does not set this filter's threshold; the
-    env's reaction margin (room for the robot to turn away) is added to the default."""
+    the reach certificate (about 'reachable' verdicts) does not set this filter's threshold."""
     hri = load_value_function("human_robot")
     env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0", beta_schedule="constant"), hri)
     assert env.safety_filter.sign == 1.0
-    assert env.threshold == pytest.approx(1e-3 + env.unwrapped.reaction_margin)
+    assert env.threshold == pytest.approx(1e-3) and env.safety_filter.method == "trajectory"
     assert SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), hri, threshold=0.05).threshold == 0.05
     # robot right in front of the human: inside the inflated tube, the filter must act
     env.reset(seed=0, options={"robot": (-0.7, 0.0, np.pi), "human": (-1.0, 0.0), "belief": 0.9})

@@ -15,7 +15,7 @@ __all__ = ["FilterConfig"]
 
 Mode = Literal["adaptive", "nominal"]
 Smoothing = Literal["none", "blend", "cbf"]
-Method = Literal["gradient", "lookahead"]
+Method = Literal["gradient", "lookahead", "trajectory"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,8 +29,10 @@ class FilterConfig:
       is checked against the model when the filter is built.
     - ``smoothing``: ``"none"``, ``"blend"`` (mix policy and safe action over ``blend_width`` of margin)
       or ``"cbf"`` (project onto ṁ ≥ −``cbf_rate`` (m − threshold)).
-    - ``method``: ``"lookahead"`` (one-step minimax on V), ``"gradient"`` (u*(∇V) at the threshold), or
-      ``None``: the look-ahead where the env's action is the system's control, else the gradient.
+    - ``method``: ``"lookahead"`` (one-step minimax on V), ``"trajectory"`` (the agent's own predicted
+      path against the time-indexed tube, :mod:`filters.guard.trajectory`), ``"gradient"`` (u*(∇V) at
+      the threshold), or ``None``: the trajectory check where the env declares its agent's motion
+      model, else the look-ahead where the env's action is the system's control, else the gradient.
     - ``lookahead_time``: the look-ahead's step (s).
     """
 
@@ -52,8 +54,10 @@ class FilterConfig:
             raise ValueError(f"blend_width must be positive and finite, got {self.blend_width!r}")
         if not (math.isfinite(float(self.cbf_rate)) and self.cbf_rate >= 0):
             raise ValueError(f"cbf_rate must be non-negative and finite, got {self.cbf_rate!r}")
-        if self.method not in (None, "gradient", "lookahead"):
-            raise ValueError(f"method must be 'gradient', 'lookahead' or None (choose by the env), got {self.method!r}")
+        if self.method not in (None, "gradient", "lookahead", "trajectory"):
+            raise ValueError(
+                f"method must be 'gradient', 'lookahead', 'trajectory' or None (choose by the env), got {self.method!r}"
+            )
         if self.method == "lookahead" and self.smoothing != "none":
             raise ValueError("method='lookahead' chooses among candidate inputs itself: use smoothing='none'")
         if not (math.isfinite(float(self.lookahead_time)) and self.lookahead_time > 0):

@@ -37,6 +37,7 @@ import numpy as np
 from filters.guard.action_chain import action_chain
 from filters.guard.config import FilterConfig
 from filters.guard.convention import DEFAULT_MARGIN, default_threshold, safety_convention
+from filters.guard.trajectory import TrajectoryCheck
 from filters.model.value_function import ValueFunction
 
 __all__ = ["DEFAULT_MARGIN", "FilterConfig", "SafetyFilter", "SafetyFilterWrapper", "default_threshold"]
@@ -107,11 +108,26 @@ class SafetyFilter:
             raise ValueError("smoothing='cbf' needs an env whose action is the system's control")
         if self.requested_method == "lookahead" and not core.action_is_control:
             raise ValueError("method='lookahead' needs an env whose action is the system's control")
+        motion_model = getattr(core, "motion_model", None)
+        if self.requested_method == "trajectory" and motion_model is None:
+            raise ValueError("method='trajectory' needs an env that declares its agent's motion_model")
+        if self.requested_method == "trajectory" and self.smoothing != "none":
+            raise ValueError("method='trajectory' chooses among candidate paths itself: use smoothing='none'")
         if self.requested_method is None:
-            # the default, by the closed-loop numbers (README, benchmarks/filter_methods.py)
-            self.method = "lookahead" if core.action_is_control and self.smoothing == "none" else "gradient"
+            # the default, by the closed-loop numbers (benchmarks/filter_methods.py): the agent's own
+            # path where the tube describes something else, else the one-step look-ahead on V
+            if self.smoothing != "none":
+                self.method = "gradient"
+            elif motion_model is not None:
+                self.method = "trajectory"
+            else:
+                self.method = "lookahead" if core.action_is_control else "gradient"
         # the margin's sign, offset and threshold for this env (filters.guard.convention)
         self.convention = safety_convention(self.value_function, core, self.requested_threshold)
+        if self.method == "trajectory":
+            horizon = core.safety_horizon if core.safety_horizon is not None else self.value_function.horizon
+            path_query = self.value_function.with_options(clamp_params=True, outside_states="clamp")
+            self._trajectory = TrajectoryCheck(path_query, self.convention, motion_model, horizon)
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""
@@ -152,6 +168,8 @@ class SafetyFilter:
         # rows whose margin is at or below check_below get the closer look (∇V, candidates)
         if self.method == "lookahead":
             check_below = self.threshold + self.lookahead_band()
+        elif self.method == "trajectory":
+            check_below = self.threshold + self._trajectory.skip_band(self.system)
         elif self.smoothing == "none":
             check_below = self.threshold
         else:
@@ -162,7 +180,16 @@ class SafetyFilter:
             needed = np.flatnonzero((margin <= check_below) | invalid)
         applied = policy.copy()
         active = invalid.copy()
-        if needed.size:
+        if needed.size and self.method == "trajectory":
+            chosen = policy[needed]
+            motion_states = np.stack([cores[i].motion_state() for i in needed])
+            finite = np.where(np.isfinite(chosen), chosen, 0.0)  # a NaN action is scored as 0, then replaced
+            safe, policy_safe = self._trajectory.decide(motion_states, params[needed], finite, self.threshold)
+            replace = ~policy_safe | invalid[needed]
+            chosen[replace] = safe[replace]
+            applied[needed] = chosen
+            active |= np.any(applied != policy, axis=1)
+        elif needed.size:
             sub_states, sub_params = states[needed], params[needed]
             if self.method == "lookahead" and self.gradient_free:
                 gradient = None  # the look-ahead over box inputs needs V alone

@@ -30,6 +30,7 @@ from safe_envs.envs.human_robot_walker import (
     detour_heading,
     distracted_concentration,
 )
+from safe_envs.motion import DubinsMotion
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.systems.human_robot import CONFIDENCE_HIGH, HumanFRT
 from safe_envs.systems.sets import wrap_angle
@@ -38,11 +39,6 @@ ROBOT_SPEED = 0.6
 COLLISION_RADIUS = 0.3
 WORKSPACE = 2.0
 BELIEF_FLOOR = 1e-3
-# The FRT predicts the human only: a robot that cannot stop and turns at most 2 rad/s needs room
-# to turn away once it meets the tube, and the more accurate the tube, the less of that room it
-# holds by itself. 0.225 m lies above the margins at which the adaptive filter still lets the
-# "arc_pursuit" walker collide in the rollout evaluation, with room to spare.
-REACTION_MARGIN = 0.225
 
 
 def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = ROBOT_SPEED) -> np.ndarray:
@@ -109,8 +105,11 @@ class ParamHumanRobotEnv(ParamEnv):
 
     **Safety interface**: ``safety_state()`` is the robot position; ``safety_value`` is V of the
     FRT there at time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's
-    predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. The filter's default
-    threshold adds ``reaction_margin`` (0.225 m): the tube knows nothing of the robot's turning.
+    predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. The tube knows
+    nothing of the robot's own motion, so the env declares it (``motion_model``, a
+    :class:`~safe_envs.motion.DubinsMotion`, and ``motion_state()``, the robot's pose): the
+    filter's default here is its trajectory check (``filters.guard.trajectory``), which keeps the
+    robot's predicted path over ``lookahead`` out of the tube at each time-to-go.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -173,7 +172,8 @@ class ParamHumanRobotEnv(ParamEnv):
         self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the tube inflated by the radius
         self.action_is_control = False  # the value function describes the human, not the robot
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
-        self.reaction_margin = REACTION_MARGIN  # added to the filter's default threshold
+        # the FRT predicts the human only: the filter predicts the robot's own path with this
+        self.motion_model = DubinsMotion(ROBOT_SPEED, MAX_TURN_RATE, self.dt)
         self.human_goal = np.asarray(self.system.goal, dtype=np.float64)
 
         nominal, erratic = self.human_concentration, self.system.confidence_low
@@ -328,6 +328,10 @@ class ParamHumanRobotEnv(ParamEnv):
         """The robot position (p_x, p_y): where the human's FRT is queried."""
         return self.robot[:2].copy()
 
+    def motion_state(self) -> np.ndarray:
+        """The robot's pose (x, y, θ), from which its motion model predicts its path."""
+        return self.robot.copy()
+
     def nominal_params(self) -> np.ndarray:
         """(h_x, h_y, 1.0): the current human position with the confidence frozen at b = 1."""
         return np.array([*self.human, 1.0])
@@ -395,6 +399,7 @@ SCENARIO = register_scenario(
         system=HumanFRT,
         env_id="ParamHumanRobot-v0",
         entry_point="safe_envs.envs.human_robot:ParamHumanRobotEnv",
+        vector_entry_point="safe_envs.vector.human_robot:HumanRobotVectorEnv",
         task_policy=human_robot_task_policy,
         failure_key="collision",
         success_key="goal_reached",

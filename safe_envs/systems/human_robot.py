@@ -31,9 +31,15 @@ PREDICTION_MASS = 0.95
 INITIAL_RADIUS = 0.1
 
 
+@lru_cache(maxsize=64)
+def _von_mises_normalizer(concentration: float) -> float:
+    """2π I0(κ), cached: the belief update asks for the same two κ every step, and I0 costs ~0.5 ms."""
+    return float(2 * math.pi * np.i0(concentration))
+
+
 def von_mises_density(offset: np.ndarray, concentration: float) -> np.ndarray:
     """Density of the von Mises distribution centred at 0."""
-    return np.exp(concentration * np.cos(offset)) / (2 * math.pi * np.i0(concentration))
+    return np.exp(concentration * np.cos(offset)) / _von_mises_normalizer(float(concentration))
 
 
 @lru_cache(maxsize=16)

@@ -1,0 +1,108 @@
+"""The trajectory check: the robot's own predicted path against the human's time-indexed tube."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_envs  # noqa: F401
+from filters import SafetyFilterWrapper, load_value_function
+from filters.guard.trajectory import disc_points
+from safe_envs.motion import DubinsMotion
+
+
+@pytest.fixture(scope="module")
+def hri():
+    return load_value_function("human_robot")
+
+
+def goal_seeker(env) -> np.ndarray:
+    """Turn towards the goal with gain 3, saturated at ±2 rad/s: knows nothing of the human."""
+    core = env.unwrapped
+    offset = core.robot_goal - core.robot[:2]
+    error = (np.arctan2(offset[1], offset[0]) - core.robot[2] + np.pi) % (2 * np.pi) - np.pi
+    return np.array([np.clip(3.0 * error, -2.0, 2.0)], dtype=np.float32)
+
+
+def test_the_motion_model_predicts_the_path_the_env_takes():
+    env = gym.make("ParamHumanRobot-v0")
+    env.reset(seed=3)
+    core = env.unwrapped
+    motion = core.motion_model
+    assert isinstance(motion, DubinsMotion) and motion.dt == core.dt
+    turns = np.random.default_rng(0).uniform(-2, 2, 30).astype(np.float32)  # as the env receives them
+    predicted = motion.predict(core.motion_state()[None], turns[None, None, :, None])[0, 0]
+    for step, turn in enumerate(turns):
+        env.step(np.array([turn], np.float32))
+        np.testing.assert_allclose(core.robot[:2], predicted[step], rtol=0, atol=1e-12)
+
+
+def test_the_disc_points_cover_the_collision_disc():
+    points = disc_points(0.3)
+    assert points.shape == (19, 2)
+    radii = np.sort(np.linalg.norm(points, axis=1))
+    np.testing.assert_allclose(radii, [0.0] + [0.15] * 6 + [0.3] * 12, atol=1e-12)
+    # every point of the disc lies within 0.1 m (the human tube's initial radius) of a test point
+    grid = np.stack(np.meshgrid(*2 * [np.linspace(-0.3, 0.3, 121)]), -1).reshape(-1, 2)
+    grid = grid[np.linalg.norm(grid, axis=1) <= 0.3]
+    nearest = np.min(np.linalg.norm(grid[:, None] - points[None], axis=2), axis=1)
+    assert nearest.max() <= 0.1 + 1e-9
+
+
+def test_the_trajectory_check_is_the_human_robot_default_and_needs_a_motion_model(hri):
+    env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), hri)
+    assert env.safety_filter.method == "trajectory"
+    tolerance = env.safety_filter._trajectory.tolerance
+    assert np.all(tolerance > 0) and np.all(np.diff(tolerance[:15]) >= 0)  # stored with the model, growing in τ
+    air3d = load_value_function("air3d")
+    with pytest.raises(ValueError, match="motion_model"):
+        SafetyFilterWrapper(gym.make("ParamAir3D-v0"), air3d, method="trajectory")
+
+
+def test_a_path_into_the_tube_is_refused_and_one_clear_of_it_passes(hri):
+    env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0", beta_schedule="constant"), hri)
+    # the human walks east along y = 0 towards its goal; the robot, 1.2 m ahead of it, drives at it
+    env.reset(seed=0, options={"robot": (0.2, 0.0, np.pi), "human": (-1.0, 0.0), "belief": 0.99})
+    _, _, _, _, info = env.step(np.zeros(1, np.float32))
+    assert info["filter_active"], "straight on meets the human within the second"
+    # the same robot 1.6 m to the side, heading away from the human's path: straight on passes
+    env.reset(seed=0, options={"robot": (0.2, 1.6, np.pi / 2), "human": (-1.0, 0.0), "belief": 0.99})
+    _, _, _, _, info = env.step(np.zeros(1, np.float32))
+    assert not info["filter_active"]
+
+
+def test_a_goal_seeking_robot_under_the_filter_neither_collides_nor_fails_to_arrive(hri):
+    """The default crossing, 4 episodes on seeds no tuning used: the robot that heads for its goal and
+    knows nothing of the human is caught without the filter in most of them."""
+    outcomes = {}
+    for label in ("none", "adaptive"):
+        collisions = arrivals = 0
+        for seed in range(70_000, 70_004):
+            env = gym.make("ParamHumanRobot-v0")
+            if label == "adaptive":
+                env = SafetyFilterWrapper(env, hri)
+            env.reset(seed=seed)
+            while True:
+                _, _, terminated, truncated, info = env.step(goal_seeker(env))
+                if terminated or truncated:
+                    break
+            collisions += info["collision"]
+            arrivals += info["goal_reached"]
+        outcomes[label] = (collisions, arrivals)
+    assert outcomes["none"][0] >= 2, outcomes
+    assert outcomes["adaptive"] == (0, 4), outcomes
+
+
+def test_a_query_takes_one_time_to_go_per_state(hri):
+    rng = np.random.default_rng(1)
+    states = rng.uniform(-2, 2, (64, 2))
+    params = np.column_stack([rng.uniform(-1.5, 1.5, (64, 2)), rng.uniform(0, 1, 64)])
+    tau = rng.uniform(0, 1.5, 64)
+    together = hri.value(states, params, horizon=tau)
+    apart = [hri.value(states[i : i + 1], params[i], horizon=float(tau[i]))[0] for i in range(64)]
+    np.testing.assert_allclose(together, apart, rtol=0, atol=1e-6)
+    with pytest.raises(TypeError, match=r"array of shape \(64,\), one per state"):
+        hri.value(states, params, horizon=tau[:10])
+    with pytest.raises(ValueError, match="outside the trained range"):
+        hri.value(states, params, horizon=np.full(64, 2.0))
