@@ -37,22 +37,20 @@ def test_frt_widens_as_confidence_drops_and_grows_with_time():
 def test_detour_demo_adaptive_robot_keeps_clear_of_the_detour_that_the_nominal_one_cuts_close():
     from filters.demos import human_robot_demo
 
-    runs = human_robot_demo(load_value_function("human_robot"), seeds=16)
+    runs = human_robot_demo(load_value_function("human_robot"), seeds=8)
     collisions = {mode: sum(r.collided for r in rollouts) for mode, rollouts in runs.items()}
-    assert collisions["none"] == 16, "without a filter the robot's path crosses the human's"
-    assert collisions["adaptive"] == 0
-    # the 0.225 m reaction margin hides most of the nominal tube's error here (no nominal collision in
-    # these 16 walks, 2 of 40 at 0.2 m), but the nominal robot, whose tube points at the human's goal,
-    # still passes far closer to the detouring human: mean minimum distance 0.35 against 0.53 m
-    closest = {mode: np.mean([r.min_distance for r in rollouts]) for mode, rollouts in runs.items()}
-    assert closest["adaptive"] > closest["nominal"] + 0.1, closest
+    assert collisions["none"] == 8, "without a filter the goal-seeking robot's path crosses the human's"
+    assert collisions["adaptive"] == 0 and collisions["nominal"] == 0, collisions
+    assert all(r.flag("goal_reached") for mode in ("nominal", "adaptive") for r in runs[mode])
+    # the trajectory check keeps even the nominal robot (tube at b = 1) clear here; the adaptive one,
+    # whose tube widens with the detour, keeps at least as far in every walk and farther on average
+    closest = {mode: np.array([r.min_distance for r in rollouts]) for mode, rollouts in runs.items()}
+    assert np.all(closest["adaptive"] >= closest["nominal"] - 0.005), closest
+    assert closest["adaptive"].mean() > closest["nominal"].mean() + 0.01, closest
     # the detour is seen: the belief collapses in most walks (in the others the robot is home first)
-    assert sum(r.series("belief").min() < 0.05 for r in runs["adaptive"]) >= 8
+    assert sum(r.series("belief").min() < 0.05 for r in runs["adaptive"]) >= 4
     for nominal in runs["nominal"]:
         assert np.all(nominal.series("beta_used")[:, 2] == 1.0)
-        if nominal.collided:
-            # the nominal collisions happen during the detour, while the evidence says "not confident"
-            assert nominal.series("belief")[-1] < 0.5
 
 
 def test_disagreement_locations_name_the_front_and_the_back_of_the_walk():

@@ -1,0 +1,79 @@
+"""What the human–robot filter (the trajectory check) adds to a step, idle and with one core busy.
+
+    python benchmarks/human_robot_filter_cost.py [--episodes 6] [--rounds 3]
+
+The robot heads for its goal (gain 3, ±2 rad/s) in the default crossing, so the check runs on
+most steps and overrides on some: the per-step cost a user of this env pays. The raw env and the
+filtered env run the same seeded episodes in interleaved rounds; the figure is the median over
+rounds of (filtered − raw) ms per step, idle and while a second process keeps one core busy, in the
+same run. It also prints the share of steps on which the check ran and on which it overrode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+from filter_cost import one_core_busy
+
+import safe_envs  # noqa: F401
+from filters import SafetyFilterWrapper, load_value_function
+
+
+def goal_seeker(core) -> np.ndarray:
+    offset = core.robot_goal - core.robot[:2]
+    error = (np.arctan2(offset[1], offset[0]) - core.robot[2] + np.pi) % (2 * np.pi) - np.pi
+    return np.array([np.clip(3.0 * error, -2.0, 2.0)], dtype=np.float32)
+
+
+def episodes_ms(env: gym.Env, seeds: range) -> tuple[float, int, int]:
+    """(ms per step, steps, overrides) over one episode per seed."""
+    core = env.unwrapped
+    elapsed, steps, overrides = 0.0, 0, 0
+    for seed in seeds:
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            action = goal_seeker(core)
+            start = time.perf_counter()
+            _, _, terminated, truncated, info = env.step(action)
+            elapsed += time.perf_counter() - start
+            steps += 1
+            overrides += bool(info.get("filter_active", False))
+            done = terminated or truncated
+    return 1e3 * elapsed / steps, steps, overrides
+
+
+def added_ms(vf, seeds: range, rounds: int) -> tuple[float, float]:
+    raw = gym.make("ParamHumanRobot-v0")
+    filtered = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf)
+    added, share = [], 0.0
+    for _ in range(rounds):
+        raw_ms, _, _ = episodes_ms(raw, seeds)
+        filtered_ms, steps, overrides = episodes_ms(filtered, seeds)
+        added.append(filtered_ms - raw_ms)
+        share = overrides / steps
+    return float(np.median(added)), share
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=6)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=80_000)
+    args = parser.parse_args()
+    vf = load_value_function("human_robot")
+    seeds = range(args.seed, args.seed + args.episodes)
+    idle, share = added_ms(vf, seeds, args.rounds)
+    with one_core_busy():
+        busy, _ = added_ms(vf, seeds, args.rounds)
+    print(f"trajectory check, goal-seeking robot, {args.episodes} default crossings x {args.rounds} rounds")
+    print(
+        f"  filter adds {idle:.3f} ms per step idle, {busy:.3f} ms with one core busy; {share:.1%} of steps overridden"
+    )
+
+
+if __name__ == "__main__":
+    main()
