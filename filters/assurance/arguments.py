@@ -12,6 +12,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from filters.model.query_checks import float_array
+
 __all__ = ["LoopInputs", "check_loop_inputs", "float_array", "positive_integer", "positive_number"]
 
 
@@ -28,21 +30,6 @@ class LoopInputs(NamedTuple):
     dt: float
     #: the number of steps, round(horizon_s / dt) ≥ 1
     steps: int
-
-
-def float_array(name: str, values: Any) -> np.ndarray:
-    """``values`` as a float64 array, or an error that names the argument."""
-    if isinstance(values, (str, bytes)):
-        raise TypeError(f"{name} must be numeric, got a string")
-    try:
-        array = np.asarray(values)
-    except ValueError:
-        raise ValueError(f"{name} must be a rectangular array (a ragged list was given)") from None
-    if np.iscomplexobj(array):
-        raise TypeError(f"{name} must be real, got complex values")
-    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
-        raise TypeError(f"{name} must be numeric, got an array of {array.dtype}")
-    return array.astype(np.float64, copy=False)
 
 
 def positive_number(name: str, value: Any) -> float:
