@@ -8,6 +8,7 @@ The subpackages, from the bottom up: ``model`` (the value function), ``training`
 from filters import _legacy
 from filters.guard.config import FilterConfig
 from filters.guard.safety_filter import SafetyFilter, SafetyFilterWrapper
+from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.query_options import QueryOptions
 from filters.model.value_function import ValueFunction, load_value_function
 
@@ -17,6 +18,7 @@ __all__ = [
     "FilterConfig",
     "QueryOptions",
     "SafetyFilter",
+    "SafetyFilterVectorWrapper",
     "SafetyFilterWrapper",
     "ValueFunction",
     "load_value_function",

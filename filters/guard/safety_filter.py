@@ -20,8 +20,11 @@ treats V as a control barrier function and projects the policy's action onto
 {u : ṁ(x, u, d*) ≥ −α (m − threshold)} (a one-constraint QP with a closed-form solution),
 falling back to the safe action at the threshold.
 
-:class:`SafetyFilter` decides for a batch of environments with one network query (used by the
-batched evaluation); :class:`SafetyFilterWrapper` is the Gymnasium wrapper around it.
+:class:`SafetyFilter` decides for a batch of environments with one network query per stage.
+:meth:`SafetyFilter.decide` is that decision on arrays (states, β, policy actions); the single
+:class:`SafetyFilterWrapper` and the batched evaluation reach it through :meth:`SafetyFilter.filter`
+over a list of env cores, and :class:`~filters.guard.vector_wrapper.SafetyFilterVectorWrapper`
+from a vector env's arrays.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -40,7 +43,16 @@ from filters.guard.convention import DEFAULT_MARGIN, default_threshold, safety_c
 from filters.guard.trajectory import TrajectoryCheck
 from filters.model.value_function import ValueFunction
 
-__all__ = ["DEFAULT_MARGIN", "FilterConfig", "SafetyFilter", "SafetyFilterWrapper", "default_threshold"]
+__all__ = [
+    "DEFAULT_MARGIN",
+    "CoreRows",
+    "EnvRows",
+    "FilterConfig",
+    "SafetyFilter",
+    "SafetyFilterWrapper",
+    "default_threshold",
+    "shared_horizon",
+]
 
 
 class SafetyFilter:
@@ -137,29 +149,49 @@ class SafetyFilter:
             return self.nominal_beta.copy()
         return core.nominal_params()
 
-    def filter(self, cores: Sequence[Any], policy_actions: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def filter(
+        self, cores: Sequence[Any], policy_actions: np.ndarray, rows: CoreRows | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Actions to apply (N, a) for policy actions (N, a), with per-env details.
 
         A non-finite policy action never reaches an env: it counts as unsafe and the safe action
-        replaces it (``invalid_action`` in the details).
+        replaces it (``invalid_action`` in the details). The decision itself is :meth:`decide`'s,
+        on the cores' states and β; ``rows``: ``CoreRows(cores)``, where the caller keeps one.
         """
         first = cores[0]
         if len(cores) == 1:  # the per-step path of one wrapped env
             states, params = first.safety_state()[None], self.params_used(first)[None]
+            horizon = first.safety_horizon
         else:
             states = np.stack([core.safety_state() for core in cores])
             params = np.stack([self.params_used(core) for core in cores])
+            horizon = shared_horizon([core.safety_horizon for core in cores])
         policy = np.asarray(policy_actions, dtype=np.float32)
         if policy.size != len(cores) * first.action_space.shape[0]:
             raise ValueError(
                 f"policy actions must have shape ({len(cores)}, {first.action_space.shape[0]}), got {policy.shape}"
             )
         policy = policy.reshape(len(cores), *first.action_space.shape)
-        if len(cores) == 1:  # on Python floats: a third of the numpy calls' cost on one row
+        return self.decide(states, params, policy, horizon, CoreRows(cores) if rows is None else rows)
+
+    def decide(
+        self,
+        states: np.ndarray,
+        params: np.ndarray,
+        policy: np.ndarray,
+        horizon: float | np.ndarray | None,
+        envs: EnvRows,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The decision for N envs given as arrays: states (N, n), β used (N, p), float32 policy
+        actions (N, *action shape) in the envs' own units, and the time-to-go (None, one number, or
+        an (N,) array). ``envs`` answers the few per-env reads a decision may need (:class:`EnvRows`).
+        Each stage is one batched query for all N: V everywhere, then ∇V and the candidates where the
+        margin is close. Returns the actions to apply and the per-env details, as :meth:`filter`."""
+        if len(policy) == 1:  # on Python floats: a third of the numpy calls' cost on one row
             invalid = np.array([not all(map(math.isfinite, policy[0].tolist()))])
         else:
             invalid = ~np.isfinite(policy).all(axis=1)
-        vf, horizon = self._query, first.safety_horizon
+        vf = self._query
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         # beyond the trained box the network extrapolates; the details flag it (``outside_domain``)
         value = vf.value(states, params, horizon=horizon)
@@ -174,7 +206,7 @@ class SafetyFilter:
             check_below = self.threshold
         else:
             check_below = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
-        if len(cores) == 1:
+        if len(policy) == 1:
             needed = _FIRST if (margin[0] <= check_below or invalid[0]) else _NONE
         else:
             needed = np.flatnonzero((margin <= check_below) | invalid)
@@ -182,7 +214,7 @@ class SafetyFilter:
         active = invalid.copy()
         if needed.size and self.method == "trajectory":
             chosen = policy[needed]
-            motion_states = np.stack([cores[i].motion_state() for i in needed])
+            motion_states = envs.motion_states(needed)
             finite = np.where(np.isfinite(chosen), chosen, 0.0)  # a NaN action is scored as 0, then replaced
             safe, policy_safe = self._trajectory.decide(motion_states, params[needed], finite, self.threshold)
             replace = ~policy_safe | invalid[needed]
@@ -191,23 +223,26 @@ class SafetyFilter:
             active |= np.any(applied != policy, axis=1)
         elif needed.size:
             sub_states, sub_params = states[needed], params[needed]
+            sub_horizon = horizon[needed] if isinstance(horizon, np.ndarray) else horizon
             if self.method == "lookahead" and self.gradient_free:
                 gradient = None  # the look-ahead over box inputs needs V alone
             else:
-                _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=horizon)
+                _, gradient = vf.value_and_gradient(sub_states, sub_params, horizon=sub_horizon)
             chosen = policy[needed]
             sub_margin = margin[needed]
+            space = envs.action_space
             if self.method == "lookahead":
-                safe, policy_safe = self._lookahead(first, sub_states, sub_params, gradient, chosen, horizon)
+                safe, policy_safe = self._lookahead(space, sub_states, sub_params, gradient, chosen, sub_horizon)
                 replace = ~policy_safe
             else:
-                safe = self._safe_actions([cores[i] for i in needed], sub_states, sub_params, gradient)
+                safe = self._safe_actions(envs, needed, sub_states, sub_params, gradient)
                 if self.smoothing == "blend":
                     weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
                     chosen = ((1 - weight[:, None]) * chosen + weight[:, None] * safe).astype(np.float32)
                 elif self.smoothing == "cbf":
-                    low, high = first.action_space.low, first.action_space.high
-                    chosen = self._cbf_projection(sub_states, sub_params, gradient, sub_margin, chosen, low, high)
+                    chosen = self._cbf_projection(
+                        sub_states, sub_params, gradient, sub_margin, chosen, space.low, space.high
+                    )
                 replace = sub_margin <= self.threshold
             replace |= invalid[needed]
             chosen[replace] = safe[replace]
@@ -283,21 +318,25 @@ class SafetyFilter:
         clamped = np.minimum(np.maximum(params, system.param_low), system.param_high)
         beta = np.repeat(clamped, shape[1] * shape[2], axis=0)
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
-        later = None if horizon is None else max(float(horizon) - h, 0.0)
+        # (one number for all rows, or one per row, repeated for its candidate pairs)
+        if isinstance(horizon, np.ndarray):
+            later = np.repeat(np.maximum(horizon.astype(np.float64) - h, 0.0), shape[1] * shape[2])
+            count = len(later)
+        else:
+            later, count = (None if horizon is None else max(float(horizon) - h, 0.0)), None
         # successors of checked states, wrapped above: the per-call checks are skipped
         vf = self.value_function
-        values = vf.trusted_value(following.reshape(-1, states.shape[1]), vf.check_horizon(later), beta)
+        values = vf.trusted_value(following.reshape(-1, states.shape[1]), vf.check_horizon(later, count), beta)
         return self.convention.margins(values).reshape(shape)
 
-    def _lookahead(self, core: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
+    def _lookahead(self, space: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
         """(best safe action per env, whether the policy's own action keeps the margin) by a one-step
         minimax on V: each candidate control is scored by its worst successor margin over the
         candidate disturbances; the policy passes if its score beats the threshold."""
         controls, disturbances = self._candidate_inputs(states, params, gradient, policy)
         scores = self._successor_margins(states, params, controls, disturbances, horizon).min(axis=2)
         best = controls[np.arange(len(states)), np.argmax(scores[:, 1:], axis=1) + 1]
-        low, high = core.action_space.low, core.action_space.high
-        safe = np.minimum(np.maximum(best.reshape(len(states), *core.action_space.shape), low), high)
+        safe = np.minimum(np.maximum(best.reshape(len(states), *space.shape), space.low), space.high)
         return safe.astype(np.float32), scores[:, 0] > self.threshold
 
     def lookahead_band(self) -> float:
@@ -319,14 +358,13 @@ class SafetyFilter:
             self._lookahead_band = float(1.25 * change.max())
         return self._lookahead_band
 
-    def _safe_actions(self, cores: Sequence[Any], states: np.ndarray, params: np.ndarray, gradient: np.ndarray):
-        """The value function's safe action for each env, from ∇V."""
-        first = cores[0]
-        if first.action_is_control:
+    def _safe_actions(self, envs: EnvRows, rows: np.ndarray, states: np.ndarray, params: np.ndarray, gradient):
+        """The value function's safe action for the envs ``rows`` (their states, β and ∇V), from ∇V."""
+        if envs.action_is_control:
             controls = self.system.optimal_control(states, gradient, params)
-            low, high = first.action_space.low, first.action_space.high
-            return np.clip(controls.reshape(len(cores), *first.action_space.shape), low, high).astype(np.float32)
-        return np.stack([core.action_from_gradient(g, p) for core, g, p in zip(cores, gradient, params, strict=True)])
+            space = envs.action_space
+            return np.clip(controls.reshape(len(rows), *space.shape), space.low, space.high).astype(np.float32)
+        return envs.actions_from_gradients(rows, gradient, params)
 
     def _cbf_projection(self, states, params, gradient, margin, policy, low, high) -> np.ndarray:
         """Closest controls to the policy's with ṁ ≥ −α (m − threshold) under the worst disturbance."""
@@ -348,6 +386,58 @@ class SafetyFilter:
 
 _FIRST, _NONE = np.zeros(1, dtype=np.intp), np.zeros(0, dtype=np.intp)  # needed rows of a single env
 _FIRST.flags.writeable = _NONE.flags.writeable = False
+
+
+class EnvRows(Protocol):
+    """What :meth:`SafetyFilter.decide` reads of the envs beyond their states and β: their action
+    space and, for the rows that get the closer look, what the method needs of those envs."""
+
+    @property
+    def action_space(self) -> gym.spaces.Box:
+        """One env's action space (the core's units)."""
+
+    @property
+    def action_is_control(self) -> bool:
+        """Whether an env's action is the system's control."""
+
+    def motion_states(self, rows: np.ndarray) -> np.ndarray:
+        """The agents' own states (M, d) of the envs ``rows``, for the trajectory check."""
+
+    def actions_from_gradients(self, rows: np.ndarray, gradients: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The safe actions (M, a) of the envs ``rows`` implied by their ∇V (M, n) at β (M, p)."""
+
+
+class CoreRows:
+    """:class:`EnvRows` for a list of env cores (their ``unwrapped`` single envs)."""
+
+    __slots__ = ("cores",)
+
+    def __init__(self, cores: Sequence[Any]):
+        self.cores = cores
+
+    @property
+    def action_space(self) -> gym.spaces.Box:
+        return self.cores[0].action_space
+
+    @property
+    def action_is_control(self) -> bool:
+        return self.cores[0].action_is_control
+
+    def motion_states(self, rows: np.ndarray) -> np.ndarray:
+        return np.stack([self.cores[i].motion_state() for i in rows])
+
+    def actions_from_gradients(self, rows: np.ndarray, gradients: np.ndarray, params: np.ndarray) -> np.ndarray:
+        cores = [self.cores[i] for i in rows]
+        return np.stack([core.action_from_gradient(g, p) for core, g, p in zip(cores, gradients, params, strict=True)])
+
+
+def shared_horizon(horizons: Sequence[float | None]) -> float | np.ndarray | None:
+    """The time-to-go of a batch: one value where every env asks for the same (None: the model's
+    horizon), else an array with one per env (envs whose deadlines fall at different times)."""
+    first = horizons[0]
+    if all(horizon == first for horizon in horizons):
+        return first
+    return np.array(horizons, dtype=np.float64)
 
 
 def _set_candidates(input_set: Any, direction: np.ndarray | None, states: np.ndarray, params: np.ndarray) -> np.ndarray:
@@ -389,6 +479,7 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gym.Wrapper.__init__(self, env)
         self.safety_filter = SafetyFilter(value_function, config, **options)
         self._core = env.unwrapped  # looked up once: the filter reads it every step
+        self._cores = CoreRows([self._core])
         self.safety_filter.check_env(self._core)  # also settles the margin's sign and the threshold
         self.action_chain = action_chain(env)
 
@@ -408,11 +499,11 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         policy = np.asarray(action, dtype=np.float32)
         chain = self.action_chain
         if chain.is_identity:
-            applied, details = self.safety_filter.filter([self._core], policy[None])
+            applied, details = self.safety_filter.filter(self._cores.cores, policy[None], self._cores)
             passed_down = applied_core = applied[0]
         else:
             core_policy = np.asarray(chain.to_core(policy), dtype=np.float32)
-            applied, details = self.safety_filter.filter([self._core], core_policy[None])
+            applied, details = self.safety_filter.filter(self._cores.cores, core_policy[None], self._cores)
             passed_down = chain.from_core(applied[0]) if details["filter_active"][0] else policy
             applied_core = np.asarray(chain.to_core(passed_down), dtype=np.float32)
         observation, reward, terminated, truncated, info = self.env.step(passed_down)
