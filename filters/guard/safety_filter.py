@@ -450,7 +450,25 @@ def _set_candidates(input_set: Any, direction: np.ndarray | None, states: np.nda
     return np.concatenate([best[:, None], extremes], axis=1)
 
 
-class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class FilterSettingsView:
+    """The settings of a wrapper's ``safety_filter``, read through the wrapper."""
+
+    safety_filter: SafetyFilter
+
+    @property
+    def config(self) -> FilterConfig:
+        return self.safety_filter.config
+
+    @property
+    def mode(self) -> str:
+        return self.safety_filter.mode
+
+    @property
+    def threshold(self) -> float:
+        return self.safety_filter.threshold
+
+
+class SafetyFilterWrapper(FilterSettingsView, gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Gymnasium wrapper: override the policy at the tube's boundary with the value function's safe action.
 
     The settings are a :class:`FilterConfig` (``config``) and/or its fields as keywords, e.g.
@@ -482,18 +500,6 @@ class SafetyFilterWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._cores = CoreRows([self._core])
         self.safety_filter.check_env(self._core)  # also settles the margin's sign and the threshold
         self.action_chain = action_chain(env)
-
-    @property
-    def config(self) -> FilterConfig:
-        return self.safety_filter.config
-
-    @property
-    def mode(self) -> str:
-        return self.safety_filter.mode
-
-    @property
-    def threshold(self) -> float:
-        return self.safety_filter.threshold
 
     def step(self, action):
         policy = np.asarray(action, dtype=np.float32)

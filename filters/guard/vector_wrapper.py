@@ -52,7 +52,7 @@ from gymnasium.wrappers import vector as vector_wrappers
 
 from filters.guard.action_chain import ActionChain, action_chain
 from filters.guard.config import FilterConfig
-from filters.guard.safety_filter import CoreRows, SafetyFilter
+from filters.guard.safety_filter import CoreRows, FilterSettingsView, SafetyFilter
 from filters.model.value_function import ValueFunction
 from safe_envs.vector import ParamVectorEnv
 
@@ -133,7 +133,7 @@ class VectorEnvRows:
         return env.actions_from_gradients(every_gradient, every_param)[rows]
 
 
-class SafetyFilterVectorWrapper(VectorWrapper):
+class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
     """Gymnasium vector wrapper: the safety filter for every sub-env, decided in one batched query.
 
     ``SafetyFilterVectorWrapper(envs, value_function, mode="adaptive", ...)``: the settings are a
@@ -191,18 +191,6 @@ class SafetyFilterVectorWrapper(VectorWrapper):
                 raise ValueError(f"sub-env {index} of the SyncVectorEnv: {error}") from error
         if not all(chain.is_identity for chain in chains):
             self.sub_env_chains = tuple(chains)
-
-    @property
-    def config(self) -> FilterConfig:
-        return self.safety_filter.config
-
-    @property
-    def mode(self) -> str:
-        return self.safety_filter.mode
-
-    @property
-    def threshold(self) -> float:
-        return self.safety_filter.threshold
 
     # ----- the decision -----------------------------------------------------------------
     def params_used(self) -> np.ndarray:
