@@ -28,6 +28,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from filter_cost import best_seconds
 
 import safe_envs
 from filters import SafetyFilterVectorWrapper, ValueFunction, load_value_function
@@ -91,15 +92,7 @@ def batched_rates(vf: ValueFunction, count: int = 65_536, rounds: int = 5) -> di
         "value_and_gradient": lambda: vf.value_and_gradient(states, params),
         "value": lambda: vf.value(states, params),
     }
-    for run in timers.values():
-        run()
-    best = dict.fromkeys(timers, np.inf)
-    for _ in range(rounds):
-        for key, run in timers.items():
-            start = time.perf_counter()
-            run()
-            best[key] = min(best[key], time.perf_counter() - start)
-    return {key: count / seconds for key, seconds in best.items()}
+    return {key: count / seconds for key, seconds in best_seconds(timers, rounds).items()}
 
 
 def filtered_rates(spec: safe_envs.ScenarioSpec, sizes: list[int], seconds: float, budget: float) -> dict[str, float]:
