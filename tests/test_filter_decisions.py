@@ -7,7 +7,7 @@ override at the same steps and report the same V. On the recording machine they 
 bit. Elsewhere another CPU's BLAS kernels round ∇V differently in float32, which moves an action
 taken from ∇V by up to about 5e-7 of the action's range: the tolerance on applied actions is 1e-6
 of the range (at least 1e-5), and override flags must agree exactly. Rewrite the file with
-``python tests/test_filter_decisions.py --write`` only for an intended change of decisions.
+``python tests/test_filter_decisions.py --write [CASE ...]`` only for an intended change of decisions.
 """
 
 from __future__ import annotations
@@ -67,7 +67,13 @@ def test_the_filter_decides_as_recorded(case):
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
-    records = {f"{case}/{key}": array for case in CASES for key, array in rollout(case).items()}
+    # ``--write [CASE ...]``: re-record the named cases (all by default), keep the others as they are
+    named = sys.argv[sys.argv.index("--write") + 1 :] or list(CASES)
+    unknown = sorted(set(named) - set(CASES))
+    if unknown:
+        sys.exit(f"unknown case(s) {unknown}; the cases are {list(CASES)}")
+    records = dict(np.load(REFERENCE)) if REFERENCE.exists() else {}
+    records.update({f"{case}/{key}": array for case in named for key, array in rollout(case).items()})
     REFERENCE.parent.mkdir(exist_ok=True)
     np.savez_compressed(REFERENCE, **records)
     print(f"wrote {REFERENCE}: {', '.join(f'{k} {v.shape}' for k, v in records.items())}")

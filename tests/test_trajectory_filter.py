@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import safe_envs  # noqa: F401
+import safe_envs.scenarios
 from filters import SafetyFilterWrapper, load_value_function
 from filters.guard.trajectory import disc_points
 from safe_envs.motion import DubinsMotion
@@ -106,3 +107,68 @@ def test_a_query_takes_one_time_to_go_per_state(hri):
         hri.value(states, params, horizon=tau[:10])
     with pytest.raises(ValueError, match="outside the trained range"):
         hri.value(states, params, horizon=np.full(64, 2.0))
+
+
+def _check_and_cases(vf, count: int = 64, seed: int = 5):
+    """The default filter's trajectory check, and robot poses near the human with random β."""
+    env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf)
+    check = env.safety_filter._trajectory
+    rng = np.random.default_rng(seed)
+    human = rng.uniform(-1.0, 1.0, (count, 2))
+    heading = rng.uniform(-np.pi, np.pi, count)
+    robot = human + rng.uniform(0.4, 1.4, count)[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
+    poses = np.c_[robot, rng.uniform(-np.pi, np.pi, count)]
+    params = np.c_[human, rng.uniform(0.0, 1.0, count)]
+    policy = rng.uniform(-2.0, 2.0, (count, 1))
+    return check, poses, params, policy
+
+
+def test_points_outside_the_tube_ball_are_clear_without_changing_the_others(hri):
+    """The ball only adds clearance: with it, every path's margin is the network's own or higher,
+    and where no point of a path lies outside the ball the margin is the network's own."""
+    check, poses, params, policy = _check_and_cases(hri)
+    paths = np.broadcast_to(check.paths[None], (len(poses), *check.paths.shape))
+    with_ball = check.worst_margins(poses, params, paths)
+    ball, check.tube_ball = check.tube_ball, None
+    try:
+        network_only = check.worst_margins(poses, params, paths)
+    finally:
+        check.tube_ball = ball
+    assert np.all(with_ball >= network_only - 1e-6)  # float32 sums round by batch size
+    centres = check.motion.predict(poses, paths)[:, :, check.checked]
+    ball_centres, radii = ball(params, check.times)
+    inside = np.linalg.norm(centres - ball_centres[:, None, None], axis=-1) <= radii[:, None] + check.convention.offset
+    every_point_inside = inside.all(axis=2)
+    assert every_point_inside.sum() > 20, "the cases must hold paths wholly inside the ball"
+    np.testing.assert_allclose(with_ball[every_point_inside], network_only[every_point_inside], rtol=0, atol=1e-6)
+
+
+def test_the_staged_candidate_search_chooses_as_scoring_every_whole_disc(hri):
+    """The centre bounds prune the search without changing its choice: the nearest candidate whose
+    whole disc is clear, else the one with the largest worst margin, as a full scoring gives."""
+    check, poses, params, policy = _check_and_cases(hri, count=96, seed=11)
+    threshold = 0.0
+    chosen = check._nearest_safe_candidates(poses, params, policy, threshold)
+    every = check.worst_margins(poses, params, np.broadcast_to(check.paths[None], (len(poses), *check.paths.shape)))
+    safe = every > threshold
+    distance = np.linalg.norm(check.paths[None, :, 0] - policy[:, None], axis=2)
+    expected = np.where(safe.any(1), np.argmin(np.where(safe, distance, np.inf), 1), np.argmax(every, 1))
+    assert 0 < safe.any(1).sum() < len(poses), "the cases must hold rows with and without a clear candidate"
+    np.testing.assert_array_equal(chosen, check.paths[expected, 0])
+
+
+def test_the_learned_tube_lies_inside_the_physical_ball(hri):
+    """Two descriptions agree: the ball from the human's top speed, and the tube learned from the HJI
+    equation. 3 cm outside the ball, at every belief and time-to-go, V is clear of the tube."""
+    system = safe_envs.scenarios.get_system("human_robot")
+    rng = np.random.default_rng(2)
+    angles = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    ring = np.stack([np.cos(angles), np.sin(angles)], -1)
+    query = hri.with_options(clamp_params=True)
+    for tau in (0.1, 0.5, 1.0, 1.5):
+        params = np.c_[rng.uniform(-1.0, 1.0, (16, 2)), rng.uniform(0.0, 1.0, 16)]
+        centres, radii = system.tube_ball(params, np.array([tau]))
+        points = (centres[:, None] + (radii[:, :1, None] + 0.03) * ring).reshape(-1, 2)
+        inside_box = np.all(np.abs(points) <= 2.0, axis=1)
+        value = query.value(points[inside_box], np.repeat(params, 64, axis=0)[inside_box], horizon=tau)
+        assert value.min() > 0.02, f"tau={tau}: the learned tube reaches {value.min():+.3f} outside the ball"

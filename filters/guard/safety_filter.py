@@ -139,7 +139,9 @@ class SafetyFilter:
         if self.method == "trajectory":
             horizon = core.safety_horizon if core.safety_horizon is not None else self.value_function.horizon
             path_query = self.value_function.with_options(clamp_params=True, outside_states="clamp")
-            self._trajectory = TrajectoryCheck(path_query, self.convention, motion_model, horizon)
+            self._trajectory = TrajectoryCheck(
+                path_query, self.convention, motion_model, horizon, tube_ball=getattr(system, "tube_ball", None)
+            )
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""

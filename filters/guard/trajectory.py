@@ -19,6 +19,13 @@ distance (benchmarks/human_robot_path_tolerance.py finds V − r up to 0.86 at p
 position the human reaches). The rings leave gaps narrower than 0.16 r; for the human's tube,
 every reachable position carries its initial disc (radius 0.1 m = r/3), which cannot fit in one.
 
+Where the system declares ``tube_ball(params, tau)`` (a ball that holds the tube at each τ: for the
+human, its start disc grown by its top speed), a path point whose disc lies wholly outside that ball
+is clear without a query: the human cannot reach it by then, whatever the network says. The ball is
+exact where the tolerance above is only a bound, so it also stops the tolerance from closing gaps
+the human cannot reach. The policy's path is scored at its centres first (a disc's margin is at
+most its centre's), and the candidates in stages bounded the same way (:meth:`TrajectoryCheck.decide`).
+
 The check is receding: each step it asks again from the new state and β, so a path once found
 safe need not be followed; it only has to exist.
 
@@ -39,10 +46,21 @@ __all__ = ["TrajectoryCheck"]
 class TrajectoryCheck:
     """Scores candidate paths of the agent against the tube; one instance per (model, env) pair."""
 
-    def __init__(self, query: Any, convention: Any, motion_model: Any, horizon: float, check_every: int = 1):
+    def __init__(
+        self,
+        query: Any,
+        convention: Any,
+        motion_model: Any,
+        horizon: float,
+        check_every: int = 1,
+        tube_ball: Any = None,
+    ):
         """``query``: the value function view the filter queries (options set); ``horizon``: H (s);
-        ``check_every``: check the path at every this many env steps (and always at its end)."""
+        ``check_every``: check the path at every this many env steps (and always at its end);
+        ``tube_ball``: the system's ``tube_ball(params, tau)`` where it declares one (a ball that
+        holds the tube at each τ), so that path points outside it are clear without a query."""
         self.query = query
+        self.tube_ball = tube_ball
         self.convention = convention
         self.motion = motion_model
         steps = max(1, int(round(horizon / motion_model.dt)))
@@ -64,28 +82,43 @@ class TrajectoryCheck:
         tested round each point (all of :attr:`disc` by default)."""
         disc = self.disc if disc is None else disc
         n, k = actions.shape[:2]
-        points = self.motion.predict(motion_states, actions)[:, :, self.checked]  # (n, K, C, d)
-        checked, ring = len(self.checked), len(disc)
-        points = points[..., None, :] + disc  # (n, K, C, R, d)
-        per_env = k * checked * ring
-        tau = np.broadcast_to(self.times[None, :, None], (n * k, checked, ring)).reshape(-1)
-        beta = np.repeat(params, per_env, axis=0)
-        values = self.query.value(points.reshape(n * per_env, -1), beta, horizon=tau).reshape(n, k, checked, ring)
-        margins = self.convention.sign * values.min(axis=3) if self.convention.sign > 0 else -values.max(axis=3)
-        return (margins - self.tolerance).min(axis=2)
+        centres = self.motion.predict(motion_states, actions)[:, :, self.checked]  # (n, K, C, d)
+        margins = np.full(centres.shape[:3], np.inf)
+        if self.tube_ball is None:
+            near = np.ones(centres.shape[:3], dtype=bool)
+        else:  # the disc round a point more than its radius outside the ball misses the tube
+            ball_centres, ball_radii = self.tube_ball(params, self.times)
+            distance = np.linalg.norm(centres - ball_centres[:, None, None, :], axis=-1)
+            near = distance <= ball_radii[:, None, :] + self.convention.offset
+        env, _, step = np.nonzero(near)
+        if env.size:
+            ring = len(disc)
+            points = (centres[near][:, None, :] + disc).reshape(env.size * ring, -1)
+            tau = np.repeat(self.times[step], ring)
+            values = self.query.value(points, np.repeat(params[env], ring, axis=0), horizon=tau)
+            values = values.reshape(env.size, ring)
+            worst = self.convention.sign * values.min(axis=1) if self.convention.sign > 0 else -values.max(axis=1)
+            margins[near] = worst - self.tolerance[step]
+        return margins.min(axis=2)
 
     def decide(
         self, motion_states: np.ndarray, params: np.ndarray, policy: np.ndarray, threshold: float
     ) -> tuple[np.ndarray, np.ndarray]:
         """(actions (n, a), whether the policy's own action passed (n,)) for policy actions (n, a).
 
-        The policy's action held over H is scored first; it passes if its path stays clear. Where
+        The policy's action held over H is scored first (its centres, then where they are clear its
+        whole disc); it passes if its path stays clear. Where
         it does not, every candidate path is scored (one query for all such envs) and the safe
         candidate whose first action is nearest the policy's is taken, else the candidate with the
         largest worst margin."""
         policy = np.asarray(policy, dtype=np.float64)
         held = np.broadcast_to(policy[:, None, None, :], (len(policy), 1, self.steps, policy.shape[1]))
-        policy_safe = self.worst_margins(motion_states, params, held)[:, 0] > threshold
+        # the disc's margin is at most its centre's: a path whose centre fails needs no ring
+        policy_safe = self.worst_margins(motion_states, params, held, self.disc[:1])[:, 0] > threshold
+        centre_clear = np.flatnonzero(policy_safe)
+        if centre_clear.size:
+            disc = self.worst_margins(motion_states[centre_clear], params[centre_clear], held[centre_clear])
+            policy_safe[centre_clear] = disc[:, 0] > threshold
         actions = policy.copy()
         unsafe = np.flatnonzero(~policy_safe)
         if unsafe.size:  # the candidates, only where the policy's own path fails
@@ -98,24 +131,49 @@ class TrajectoryCheck:
         """First actions (m, a): of the candidate paths whose disc stays clear, the one starting
         nearest the policy's action; where none does, the one with the largest worst margin.
 
-        A path whose centre meets the tube cannot be clear, so the centres of all candidates are
-        scored first (a nineteenth of the points); the whole disc then only for the ``shortlist``
-        nearest survivors, and for every candidate only in rows where none of those is clear."""
-        rows = np.arange(len(policy))
-        candidates = np.broadcast_to(self.paths[None], (len(policy), *self.paths.shape))
-        centre = self.worst_margins(motion_states, params, candidates, self.disc[:1])  # (m, P), ≥ the disc's
+        The disc's margin is at most its centre's, so the centres of all candidates are scored first
+        (a nineteenth of the points) and bound what the whole disc can give:
+        1. the whole disc for the ``shortlist`` nearest candidates with a clear centre;
+        2. where none of those is clear, for every other candidate with a clear centre;
+        3. where still none is clear, for every candidate whose centre margin reaches the best disc
+           margin found so far (no other can beat it), and the largest is taken.
+        Each stage is one query for all rows that need it; the choice is the one scoring every
+        candidate's whole disc would give."""
+        count = len(self.paths)
+        centre = self.worst_margins(motion_states, params, self._candidates(len(policy)), self.disc[:1])  # (m, P)
         distance = np.linalg.norm(self.paths[None, :, 0] - policy[:, None], axis=2)
-        order = np.argsort(np.where(centre > threshold, distance, np.inf), axis=1, kind="stable")[:, :shortlist]
-        scores = self.worst_margins(motion_states, params, self.paths[order])  # (m, L)
-        clear = (scores > threshold) & (centre[rows[:, None], order] > threshold)
-        chosen = order[rows, np.argmax(clear, axis=1)]
-        missed = np.flatnonzero(~clear.any(axis=1))
-        if missed.size:
-            every = self.worst_margins(motion_states[missed], params[missed], candidates[missed])  # (k, P)
-            safe = every > threshold
-            nearest = np.argmin(np.where(safe, distance[missed], np.inf), axis=1)
-            chosen[missed] = np.where(safe.any(axis=1), nearest, np.argmax(every, axis=1))
-        return self.paths[chosen, 0]
+        scores = np.full((len(policy), count), np.nan)  # the whole disc's margin, where scored
+        order = np.argsort(np.where(centre > threshold, distance, np.inf), axis=1, kind="stable")
+        first = order[:, :shortlist]
+        first_clear = np.take_along_axis(centre, first, axis=1) > threshold
+        self._score_discs(scores, motion_states, params, first, first_clear)
+        # 2. the other candidates with a clear centre, where the shortlist has no clear disc
+        clear = scores > threshold
+        rest = order[:, shortlist:]
+        need_rest = ~clear.any(axis=1)[:, None] & (np.take_along_axis(centre, rest, axis=1) > threshold)
+        self._score_discs(scores, motion_states, params, rest, need_rest)
+        clear = scores > threshold
+        nearest = np.argmin(np.where(clear, distance, np.inf), axis=1)
+        # 3. no clear disc: only a candidate whose centre reaches the best disc so far can be the largest
+        missed = ~clear.any(axis=1)
+        best = np.nanmax(np.where(np.isnan(scores), -np.inf, scores), axis=1)
+        bound = missed[:, None] & np.isnan(scores) & (centre >= best[:, None])
+        self._score_discs(scores, motion_states, params, np.broadcast_to(np.arange(count), centre.shape), bound)
+        largest = np.argmax(np.where(np.isnan(scores), -np.inf, scores), axis=1)
+        return self.paths[np.where(missed, largest, nearest), 0]
+
+    def _candidates(self, rows: int) -> np.ndarray:
+        return np.broadcast_to(self.paths[None], (rows, *self.paths.shape))
+
+    def _score_discs(self, scores, motion_states, params, indices: np.ndarray, wanted: np.ndarray) -> None:
+        """Fill ``scores[row, indices[row, j]]`` with the whole disc's worst margin where ``wanted``
+        (both (m, J)): one query over the wanted (row, candidate) pairs."""
+        row, column = np.nonzero(wanted)
+        if not row.size:
+            return
+        candidate = indices[row, column]
+        paths = self.paths[candidate][:, None]  # (w, 1, S, a): one path per pair
+        scores[row, candidate] = self.worst_margins(motion_states[row], params[row], paths)[:, 0]
 
     def skip_band(self, system: Any) -> float:
         """How far above the threshold the margin (V − r at the agent's point, τ = H) must be for the

@@ -198,6 +198,16 @@ class HumanFRT(ControlAffineSystem):
         zero = xp.zeros_like(state[..., 0])
         return xp.stack([xp.stack([zero - 1.0, zero], axis=-1), xp.stack([zero, zero - 1.0], axis=-1)], axis=-2)
 
+    def tube_ball(self, params: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A ball that holds the tube at each time-to-go: centres (N, 2) and radii (N, T) for β (N, p)
+        and τ (T,). The human starts within ``initial_radius`` of β's position and walks at most
+        ``speed``, so it cannot be further than initial_radius + speed · τ from there by τ, whatever
+        the belief. A point outside this ball is outside the true tube; the trajectory check need
+        not ask the network about it."""
+        params = np.asarray(params, dtype=np.float64)
+        radii = self.initial_radius + self.speed * np.asarray(tau, dtype=np.float64)
+        return params[:, :2], np.broadcast_to(radii, (len(params), radii.size))
+
     def target(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
         # + 1e-12 under the root: a zero (not NaN) derivative at the human's position (l moved by ≤ 1e-6)
