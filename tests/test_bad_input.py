@@ -156,6 +156,7 @@ def test_a_nonsense_device_is_named():
         (lambda meta: {**meta, "scenario": "air4d"}, "unknown scenario"),
         (lambda meta: {**meta, "system": "air3d"}, "system"),
         (lambda meta: {**meta, "network": {**meta["network"], "param_encoding": "log"}}, "param_encoding"),
+        (lambda meta: {**meta, "network": {**meta["network"], "width": 64}}, "unknown key 'width' in the 'network'"),
     ],
 )
 def test_a_malformed_model_json_names_the_file_and_the_field(tmp_path, edit, names):
@@ -252,6 +253,8 @@ def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(air
     np.testing.assert_allclose(clamped[0], air3d_vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0], atol=1e-6)
     assert np.isfinite(air3d_vf.with_options(outside_states="extrapolate").value(outside, [0.0])).all()
     assert air3d_vf.in_domain(outside).tolist() == [False, True]
+    edge = np.array([[np.nextafter(np.float32(1), np.float32(2)), 0.0, 0.0]], np.float32)  # 1.0000001: the edge
+    assert air3d_vf.value(edge, [0.0])[0] == air3d_vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0]
     with pytest.raises(ValueError, match="outside_states"):
         air3d_vf.with_options(outside_states="ignore")
 

@@ -25,13 +25,20 @@ falling back to the safe action at the threshold.
 :class:`SafetyFilterWrapper` and the batched evaluation reach it through :meth:`SafetyFilter.filter`
 over a list of env cores, and :class:`~filters.guard.vector_wrapper.SafetyFilterVectorWrapper`
 from a vector env's arrays.
+
+When a filter is bound to an env (:meth:`SafetyFilter.check_env`, which every wrapper calls at
+construction) it warns, once per model, where the model's own records say its guarantee does not
+hold there: a model without a certificate, at a threshold below its measured error; and episodes
+longer than the model's horizon on a tube that its measurement says still grows at the horizon.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -41,7 +48,8 @@ from filters.guard.action_chain import action_chain
 from filters.guard.config import FilterConfig
 from filters.guard.convention import DEFAULT_MARGIN, default_threshold, safety_convention
 from filters.guard.trajectory import TrajectoryCheck
-from filters.model.value_function import ValueFunction
+from filters.model.file_format import TubeGrowth, grid_error
+from filters.model.value_function import MODELS_DIR, ValueFunction
 
 __all__ = [
     "DEFAULT_MARGIN",
@@ -142,6 +150,58 @@ class SafetyFilter:
             self._trajectory = TrajectoryCheck(
                 path_query, self.convention, motion_model, horizon, tube_ball=getattr(system, "tube_ball", None)
             )
+        self._warn_about_model(core)
+
+    def _warn_about_model(self, core: Any) -> None:
+        """Warn (once per model in a process) where the model's records say that the filter's
+        guarantee does not cover this use: no certificate behind the threshold, or episodes that
+        outlast a tube which still grows at the model's horizon. A model that records nothing
+        measured about its tube gets no warning about it."""
+        vf = self.value_function
+        metadata = getattr(vf, "metadata", None) or {}
+        model = _model_identity(vf)
+        if "certification" not in metadata:
+            error = grid_error(metadata)
+            if error is None or self.threshold < error:
+                _warn_once(("uncertified", model), self._uncertified_message(error))
+        growth = TubeGrowth.recorded(metadata)
+        episode = getattr(core, "max_time", None)
+        # the receding filter (V at T at every step) leans on the tube at T being invariant; an env
+        # that sets its own time-to-go (a countdown, a look-ahead) does not
+        if growth is None or not growth.still_grows or episode is None or core.safety_horizon is not None:
+            return
+        episode = float(episode)
+        if episode <= vf.horizon + 1e-9:
+            return
+        closed = metadata.get("closed_loop_certification") or {}
+        if closed.get("horizon_s", 0.0) >= episode - 1e-9 and self.threshold >= self.sign * closed["level"] - 1e-12:
+            return  # a closed-loop certificate covers episodes this long at this threshold
+        _warn_once(("tube", model, episode), self._growing_tube_message(growth, episode))
+
+    def _uncertified_message(self, error: float | None) -> str:
+        vf = self.value_function
+        measured = (
+            f"it lies below the model's own measured error, an RMS |V − V_grid| of {error:.3g} (validation.grid)"
+            if error is not None
+            else "nothing the model records bounds its error at the tube's boundary"
+        )
+        return (
+            f"the safety filter runs on {_model_name(vf)}, which has no certification record, at a threshold "
+            f"of {self.threshold:g} that no certificate backs: {measured}. Certify the model "
+            f"(`{_verify_command(vf, '--certify --write')}`; the filter then takes the certified level as its "
+            "threshold) or raise the threshold to the certified level"
+        )
+
+    def _growing_tube_message(self, growth: TubeGrowth, episode: float) -> str:
+        vf = self.value_function
+        return (
+            f"episodes of {episode:g} s outlast the horizon T = {vf.horizon:g} s of {_model_name(vf)}, whose tube "
+            f"still grows at T: {100 * growth.net_per_s:.2f} % ± {100 * growth.stderr_per_s:.2f} % of the box "
+            "joins it per second (validation.tube_convergence), so the set the filter keeps to is not invariant "
+            "and its guarantee covers T ahead, not the whole episode. Make episodes no longer than T (max_time), "
+            "train the model over a longer horizon, or certify the closed loop over the episode "
+            f"(`{_verify_command(vf, f'--adversary falsifier --horizon {episode:g} --write')}`)"
+        )
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""
@@ -388,6 +448,42 @@ class SafetyFilter:
 
 _FIRST, _NONE = np.zeros(1, dtype=np.intp), np.zeros(0, dtype=np.intp)  # needed rows of a single env
 _FIRST.flags.writeable = _NONE.flags.writeable = False
+#: the warnings about models given in this process, by (kind, model[, episode length]): each once
+_WARNED: set[tuple[Any, ...]] = set()
+
+
+def _warn_once(key: tuple[Any, ...], message: str) -> None:
+    if key in _WARNED:
+        return
+    _WARNED.add(key)
+    warnings.warn(message, UserWarning, stacklevel=5)  # the wrapper's caller, through check_env
+
+
+def _model_identity(vf: Any) -> Any:
+    """The model a value function holds: its folder, else the object (a view: the one it views)."""
+    directory = getattr(vf, "directory", None)
+    if directory is not None:
+        return str(Path(directory).resolve())
+    return id(getattr(vf, "_viewed", None) or vf)
+
+
+def _is_shipped(vf: Any) -> bool:
+    directory = getattr(vf, "directory", None)
+    return directory is not None and Path(directory).resolve() == (MODELS_DIR / vf.scenario).resolve()
+
+
+def _model_name(vf: Any) -> str:
+    if _is_shipped(vf):
+        return f"the shipped {vf.scenario} model"
+    directory = getattr(vf, "directory", None)
+    return f"the {vf.scenario} model in {directory}" if directory is not None else f"a {vf.scenario} model"
+
+
+def _verify_command(vf: Any, options: str) -> str:
+    """The command line that measures or certifies this model."""
+    directory = getattr(vf, "directory", None)
+    model = "" if directory is None or _is_shipped(vf) else f" --model {directory}"
+    return f"python -m filters.assurance.verify {vf.scenario}{model} {options}"
 
 
 class EnvRows(Protocol):

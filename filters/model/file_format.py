@@ -5,15 +5,25 @@ system description it was trained on (constants included), the network's shape, 
 configuration, the code version, validation figures and, once certified, the certificate, and
 the SHA-256 of the weights. Writes are atomic (a temporary file and a rename), so a reader
 never sees half a file. This module depends on the network only, not on the trainer.
+
+The sections the loader reads are checked as it reads them, each error naming the file, the
+section and the key: ``network`` has a fixed set of keys (:data:`NETWORK_KEYS`; an unknown one,
+e.g. a misspelt ``hidden_widht``, is refused rather than ignored), ``system`` must equal the
+code's description key by key, and a ``certification`` or ``closed_loop_certification`` must
+hold a finite ``level`` (the one field the filter reads; the certificates' other fields are
+their provenance, written by :mod:`filters.assurance`, and free). It also reads two measured
+records of ``validation`` for the filter's warnings: :func:`grid_error` and :class:`TubeGrowth`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
 import os
 import warnings
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +33,21 @@ from safe_envs.systems import ControlAffineSystem
 WEIGHTS_FILE = "model.safetensors"
 METADATA_FILE = "model.json"
 FORMAT_VERSION = 1
+NETWORK_TYPE = "siren_exact_bc"
+#: the keys of the ``network`` section (:func:`network_description` writes them all; models from
+#: before ``param_encoding`` existed lack it, see :func:`stored_description`)
+NETWORK_KEYS = (
+    "type",
+    "input_dim",
+    "hidden_width",
+    "hidden_layers",
+    "omega0",
+    "value_scale",
+    "param_encoding",
+    "formula",
+)
+#: the sections that hold a certified level, which the filter takes as its threshold
+CERTIFICATE_SECTIONS = ("certification", "closed_loop_certification")
 
 
 def sha256_of(path: Path) -> str:
@@ -48,7 +73,7 @@ def write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
 def network_description(network: ValueNetwork) -> dict[str, Any]:
     """The ``network`` entry of a model's JSON: enough to rebuild the network."""
     return {
-        "type": "siren_exact_bc",
+        "type": NETWORK_TYPE,
         "input_dim": network.input_dim,
         "hidden_width": network.hidden_width,
         "hidden_layers": network.hidden_layers,
@@ -111,7 +136,38 @@ def read_metadata(directory: Path) -> dict[str, Any]:
         raise ValueError(f"model metadata {meta_path} is corrupt: {error}") from error
     if not isinstance(metadata, dict):
         raise ValueError(f"model metadata {meta_path} must hold a JSON object, got {type(metadata).__name__}")
+    check_certificates(metadata, meta_path)
     return metadata
+
+
+def check_keys(entry: dict[str, Any], allowed: Iterable[str], section: str, meta_path: Path) -> None:
+    """Refuse keys of a fixed-schema section that the format does not know, naming them, the
+    section, the file and the keys it allows (an unknown key is a typo or a newer format, and
+    either way means the file does not say what the loader would take it to say)."""
+    allowed = tuple(allowed)
+    unknown = [key for key in entry if key not in allowed]
+    if unknown:
+        plural = "s" if len(unknown) > 1 else ""
+        raise ValueError(
+            f"model metadata {meta_path}: unknown key{plural} {', '.join(map(repr, unknown))} in the "
+            f"'{section}' section; the allowed keys are {', '.join(allowed)}"
+        )
+
+
+def check_certificates(metadata: dict[str, Any], meta_path: Path) -> None:
+    """A certificate section must be an object with a finite number ``level``."""
+    for section in CERTIFICATE_SECTIONS:
+        record = metadata.get(section)
+        if record is None:
+            continue
+        if not isinstance(record, dict):
+            raise ValueError(f"model metadata {meta_path}: '{section}' must be an object, got {record!r}")
+        level = record.get("level")
+        if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level):
+            raise ValueError(
+                f"model metadata {meta_path}: {section}.level must be a finite number (the certified level), "
+                f"got {level!r}; the section's keys are {', '.join(record)}"
+            )
 
 
 def _field(entry: dict[str, Any], name: str, kind: type, where: Path, positive: bool = True) -> Any:
@@ -135,7 +191,11 @@ def check_system(metadata: dict[str, Any], system: ControlAffineSystem, director
     if not isinstance(recorded, dict):
         raise ValueError(f"model metadata {directory / METADATA_FILE}: 'system' must be an object")
     current = json.loads(json.dumps(system.describe()))
+    meta_path = directory / METADATA_FILE
+    check_keys(recorded, current, "system", meta_path)
     recorded_constants, current_constants = recorded.get("constants", {}), current["constants"]
+    if isinstance(recorded_constants, dict):
+        check_keys(recorded_constants, current_constants, "system.constants", meta_path)
     for name in sorted(set(recorded_constants) | set(current_constants)):
         if recorded_constants.get(name) != current_constants.get(name):
             raise ValueError(
@@ -167,6 +227,9 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
     entry = metadata.get("network")
     if not isinstance(entry, dict):
         raise ValueError(f"model metadata {meta_path} has no 'network' object describing the network's shape")
+    check_keys(entry, NETWORK_KEYS, "network", meta_path)
+    if entry.get("type", NETWORK_TYPE) != NETWORK_TYPE:
+        raise ValueError(f"model metadata {meta_path}: network.type must be {NETWORK_TYPE!r}, got {entry['type']!r}")
     network = ValueNetwork(
         system,
         hidden_width=_field(entry, "hidden_width", int, meta_path),
@@ -175,6 +238,11 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
         value_scale=float(_field(entry, "value_scale", float, meta_path)),
         param_encoding=_param_encoding(entry, meta_path, system),
     )
+    if "input_dim" in entry and entry["input_dim"] != network.input_dim:
+        raise ValueError(
+            f"model metadata {meta_path}: network.input_dim is {entry['input_dim']!r}, the network the code "
+            f"builds for {system.name} takes {network.input_dim} inputs"
+        )
     try:
         tensors = load_file(str(weights_path))
     except (SafetensorError, OSError, ValueError) as error:
@@ -201,11 +269,95 @@ def _param_encoding(entry: dict[str, Any], meta_path: Path, system: ControlAffin
     return encoding
 
 
+def grid_error(metadata: dict[str, Any]) -> float | None:
+    """The model's measured error in V's units, where one is recorded: the largest RMS difference
+    between its V and a grid solver's over the compared box, among the rows of ``validation.grid``
+    (the grid-agreement benchmarks write them); None where no row records one."""
+    grid = (metadata.get("validation") or {}).get("grid") or {}
+    errors = [row.get("mse") for row in grid.get("rows", ()) if isinstance(row, dict)]
+    errors = [float(e) for e in errors if isinstance(e, (int, float)) and math.isfinite(e) and e >= 0]
+    return math.sqrt(max(errors)) if errors else None
+
+
+@dataclasses.dataclass(frozen=True)
+class TubeGrowth:
+    """How much the tube {V ≤ 0} still changes in the last ``delta_s`` of the model's horizon, on
+    ``samples`` uniform samples of the state box and β (benchmarks/tube_convergence.py, stored as
+    ``validation.tube_convergence``).
+
+    ``joined``: the share of the box inside the tube at T but not at T − ΔT; ``left``: inside at
+    T − ΔT but not at T. The true tube only grows with τ, so ``left`` is the learned V's noise at
+    the tube's edge, and the tube still grows where ``joined`` exceeds it by more than three
+    standard errors of the difference (≈ sqrt((joined + left) / samples)).
+    """
+
+    delta_s: float
+    samples: int
+    joined: float
+    left: float
+
+    RECORD = "tube_convergence"
+
+    @property
+    def net_per_s(self) -> float:
+        """The net share of the box that joins the tube per second at T."""
+        return (self.joined - self.left) / self.delta_s
+
+    @property
+    def stderr_per_s(self) -> float:
+        """The standard error of :attr:`net_per_s` from the sampling."""
+        return math.sqrt((self.joined + self.left) / self.samples) / self.delta_s
+
+    @property
+    def still_grows(self) -> bool:
+        """Whether the tube measurably grows at T (net growth beyond three standard errors)."""
+        return self.net_per_s > 3.0 * self.stderr_per_s
+
+    def record(self, how: str) -> dict[str, Any]:
+        """The ``validation.tube_convergence`` entry, with ``how`` it was measured."""
+        return {
+            "delta_s": self.delta_s,
+            "samples": self.samples,
+            "joined_fraction": self.joined,
+            "left_fraction": self.left,
+            "net_growth_per_s": self.net_per_s,
+            "growth_stderr_per_s": self.stderr_per_s,
+            "how": how,
+        }
+
+    @classmethod
+    def recorded(cls, metadata: dict[str, Any]) -> TubeGrowth | None:
+        """The measurement the model's JSON records, or None where it records none (or a malformed one)."""
+        record = (metadata.get("validation") or {}).get(cls.RECORD)
+        if not isinstance(record, dict):
+            return None
+        try:
+            growth = cls(
+                float(record["delta_s"]),
+                int(record["samples"]),
+                float(record["joined_fraction"]),
+                float(record["left_fraction"]),
+            )
+        except (KeyError, TypeError, ValueError):
+            return None
+        values = (growth.delta_s, growth.joined, growth.left)
+        if not (all(map(math.isfinite, values)) and growth.delta_s > 0 and growth.samples > 0):
+            return None
+        return growth
+
+
 __all__ = [
+    "CERTIFICATE_SECTIONS",
     "FORMAT_VERSION",
     "METADATA_FILE",
+    "NETWORK_KEYS",
+    "NETWORK_TYPE",
     "WEIGHTS_FILE",
+    "TubeGrowth",
+    "check_certificates",
+    "check_keys",
     "check_system",
+    "grid_error",
     "load_network",
     "network_description",
     "read_metadata",

@@ -5,11 +5,14 @@ trained box and τ in [0, T], each refused with an error that names the argument
 query's :class:`~filters.model.query_options.QueryOptions` ask for it, β or the states clamped).
 One state, the path a filter takes at every step, is checked on Python floats first, which is
 several times cheaper than the array checks for one row.
+
+A value a few float32 steps beyond a bound counts as on it and is moved onto it
+(:func:`edge_tolerance`): a state or β that lies on the box edge but was stored or computed in
+float32 (1.0000001 for a bound of 1.0) is the edge, not a state outside the box.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -17,12 +20,28 @@ import numpy as np
 from filters.model.query_options import QueryOptions
 from safe_envs.systems import ControlAffineSystem
 
-__all__ = ["FLOAT32_LIMIT", "RANGE_TOLERANCE", "QueryChecks", "float_array"]
+__all__ = ["EDGE_ULPS", "FLOAT32_LIMIT", "RANGE_TOLERANCE", "QueryChecks", "edge_tolerance", "float_array"]
 
 #: the largest magnitude a state may have: the network computes in float32
 FLOAT32_LIMIT = 3.0e38
-#: how far β, a state or τ may lie beyond its trained range and still pass as inside
+#: the least distance beyond a bound that still counts as on it (a bound of 0 is exact in float32)
 RANGE_TOLERANCE = 1e-9
+#: how many float32 steps (ulps, at the bound's magnitude) beyond a bound still count as on it
+EDGE_ULPS = 2.0
+
+
+def edge_tolerance(bounds: np.ndarray | float) -> np.ndarray:
+    """How far beyond each (finite) bound a value may lie and still count as on it: two float32
+    ulps at the bound's magnitude, at least :data:`RANGE_TOLERANCE`.
+
+    Why two: rounding a float64 bound to float32 moves it by at most half a float32 ulp at that
+    magnitude, and one float32 operation on a value at the edge (a clip, an integration step)
+    by at most one more; a value further out than that is not the edge in float32's rounding but
+    a state beyond it, and stays refused.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # beyond float32's range: RANGE_TOLERANCE (fmax skips NaN)
+        magnitude = np.abs(np.asarray(bounds, dtype=np.float64)).astype(np.float32)
+        return np.fmax(EDGE_ULPS * np.spacing(magnitude).astype(np.float64), RANGE_TOLERANCE)
 
 
 def float_array(name: str, values: Any) -> np.ndarray:
@@ -42,20 +61,30 @@ def float_array(name: str, values: Any) -> np.ndarray:
 
 class QueryChecks:
     """The input checks of the queries on one system's value function, with the trained ranges
-    (widened by :data:`RANGE_TOLERANCE`) computed once, as arrays and as Python floats.
+    computed once, as arrays and as Python floats.
 
-    ``state_low``/``state_high`` bound the trained box; periodic coordinates are unbounded.
+    ``box_low``/``box_high`` bound the trained box (periodic coordinates are unbounded) and
+    ``state_low``/``state_high`` the states a query accepts: the box widened at each bound by
+    :func:`edge_tolerance`. Likewise ``param_low``/``param_high`` for β (the trained range is the
+    system's ``param_low``/``param_high``) and ``horizon_tolerance`` for τ. A value between the two
+    is moved onto the bound before the query.
     """
 
     def __init__(self, system: ControlAffineSystem):
         self.system = system
         self.horizon = float(system.horizon)
-        self.param_low = system.param_low - RANGE_TOLERANCE
-        self.param_high = system.param_high + RANGE_TOLERANCE
+        # τ is the difference of times of magnitude ≤ T: its rounding is at T's scale at both ends
+        self.horizon_tolerance = float(edge_tolerance(self.horizon))
+        self.param_low = system.param_low - edge_tolerance(system.param_low)
+        self.param_high = system.param_high + edge_tolerance(system.param_high)
         linear = np.array([i not in system.periodic_dims for i in range(system.state_dim)])
-        self.state_low = np.where(linear, system.state_low - RANGE_TOLERANCE, -np.inf)
-        self.state_high = np.where(linear, system.state_high + RANGE_TOLERANCE, np.inf)
-        self.param_low_list, self.param_high_list = self.param_low.tolist(), self.param_high.tolist()
+        self.box_low = np.where(linear, system.state_low, -np.inf)
+        self.box_high = np.where(linear, system.state_high, np.inf)
+        self.state_low = np.where(linear, system.state_low - edge_tolerance(system.state_low), -np.inf)
+        self.state_high = np.where(linear, system.state_high + edge_tolerance(system.state_high), np.inf)
+        # the one-state path tests the trained range itself: β on the tolerance band goes through
+        # the general checks, which move it onto the range
+        self.param_low_list, self.param_high_list = system.param_low.tolist(), system.param_high.tolist()
         self.state_low_list, self.state_high_list = self.state_low.tolist(), self.state_high.tolist()
 
     def prepare(
@@ -90,25 +119,25 @@ class QueryChecks:
 
     def checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
         """The general value checks (finite, in float32's range, β in the trained range): raise, or
-        return β clamped where ``clamp_params``."""
+        return β clamped where ``clamp_params`` (β within :func:`edge_tolerance` of the range: always)."""
         if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
             if not np.isfinite(states).all():
                 raise ValueError("states contain NaN or infinite values")
             raise ValueError("states beyond float32's range (the network computes in float32)")
-        inside = (params >= self.param_low) & (params <= self.param_high)  # False for NaN too: one pass
+        system = self.system
+        inside = (params >= system.param_low) & (params <= system.param_high)  # False for NaN too: one pass
         if not inside.all():
             if not np.isfinite(params).all():
                 raise ValueError("params contain NaN or infinite values")
-            outside = ~inside
-            system = self.system
             if not clamp_params:
-                column = int(np.argwhere(outside)[0, 1])
-                bad = params[outside.any(axis=1)][0, column]
-                raise ValueError(
-                    f"parameter {system.param_names[column]}={bad:g} is outside the trained range "
-                    f"[{system.param_low[column]:g}, {system.param_high[column]:g}]; "
-                    "query through with_options(clamp_params=True) to clamp"
-                )
+                outside = (params < self.param_low) | (params > self.param_high)
+                if outside.any():
+                    row, column = (int(i) for i in np.argwhere(outside)[0])
+                    raise ValueError(
+                        f"parameter {system.param_names[column]}={params[row, column]:.9g} is outside the trained "
+                        f"range [{system.param_low[column]:g}, {system.param_high[column]:g}]; "
+                        "query through with_options(clamp_params=True) to clamp"
+                    )
             params = np.clip(params, system.param_low, system.param_high)
         return params
 
@@ -125,19 +154,23 @@ class QueryChecks:
         )
 
     def checked_domain(self, states: np.ndarray, outside_states: str) -> np.ndarray:
-        """States beyond the trained box (non-periodic coordinates) raise, or are clamped to it."""
-        outside = (states < self.state_low) | (states > self.state_high)
+        """States beyond the trained box (non-periodic coordinates) raise, or are clamped to it;
+        states within :func:`edge_tolerance` of it are moved onto it in either case."""
+        outside = (states < self.box_low) | (states > self.box_high)
         if not outside.any():
             return states
-        system = self.system
-        if outside_states == "clamp":
-            return np.clip(states, system.state_low, system.state_high)
-        row, column = (int(i) for i in np.argwhere(outside)[0])
-        raise ValueError(
-            f"state {system.state_names[column]}={states[row, column]:g} is outside the trained box "
-            f"[{system.state_low[column]:g}, {system.state_high[column]:g}]; query through "
-            "with_options(outside_states='clamp') to clamp it to the box, or 'extrapolate' to use the network beyond it"
-        )
+        if outside_states == "raise":
+            beyond = (states < self.state_low) | (states > self.state_high)
+            if beyond.any():
+                system = self.system
+                row, column = (int(i) for i in np.argwhere(beyond)[0])
+                raise ValueError(
+                    f"state {system.state_names[column]}={states[row, column]:.9g} is outside the trained box "
+                    f"[{system.state_low[column]:g}, {system.state_high[column]:g}]; query through "
+                    "with_options(outside_states='clamp') to clamp it to the box, or 'extrapolate' to use the "
+                    "network beyond it"
+                )
+        return np.clip(states, self.box_low, self.box_high)
 
     def check_horizon(self, horizon: Any, count: int | None = None) -> float | np.ndarray:
         """The time-to-go τ a query uses: the model's horizon for None, else ``horizon`` checked
@@ -147,16 +180,24 @@ class QueryChecks:
             return self.horizon
         if isinstance(horizon, (bool, str, bytes)):
             raise TypeError(f"horizon must be a number (the time-to-go in s), got {horizon!r}")
+        # τ within horizon_tolerance of [0, T] (float32 rounding of a time) is moved onto it
+        low, high = -self.horizon_tolerance, self.horizon + self.horizon_tolerance
         if np.ndim(horizon) == 0:
             tau = float(horizon)
-            if not (0.0 <= tau <= self.horizon + RANGE_TOLERANCE) or math.isnan(tau):
-                raise ValueError(f"horizon {tau:g} is outside the trained range [0, {self.horizon:g}]")
+            if not (0.0 <= tau <= self.horizon):  # False for NaN too
+                if not (low <= tau <= high):
+                    raise ValueError(f"horizon {tau:.9g} is outside the trained range [0, {self.horizon:g}]")
+                tau = min(max(tau, 0.0), self.horizon)
             return tau
         tau = float_array("horizon", horizon)
         if count is None or tau.shape != (count,):
             expected = "a number" if count is None else f"a number or an array of shape ({count},), one per state"
             raise TypeError(f"horizon must be {expected}, got shape {tau.shape}")
-        outside = ~((tau >= 0.0) & (tau <= self.horizon + RANGE_TOLERANCE))
-        if np.any(outside):
-            raise ValueError(f"horizon {tau[np.argmax(outside)]:g} is outside the trained range [0, {self.horizon:g}]")
+        if not np.all((tau >= 0.0) & (tau <= self.horizon)):
+            outside = ~((tau >= low) & (tau <= high))
+            if np.any(outside):
+                raise ValueError(
+                    f"horizon {tau[np.argmax(outside)]:.9g} is outside the trained range [0, {self.horizon:g}]"
+                )
+            tau = np.clip(tau, 0.0, self.horizon)
         return tau

@@ -28,6 +28,11 @@ class QueryOptions:
     ``outside_states``: for states whose non-periodic coordinates lie beyond the trained box,
     ``"raise"`` a ValueError, ``"clamp"`` them to the box, or ``"extrapolate"`` (use the network
     beyond it). Checked on construction, so a query never meets a bad option.
+
+    Either way, a value within float32's rounding of its bound (two float32 steps at the bound's
+    magnitude, :func:`filters.model.query_checks.edge_tolerance`) counts as on the bound and is
+    moved onto it: a state on the box's edge stored in float32 is the edge, not beyond it (with
+    ``"extrapolate"`` the states pass as they are).
     """
 
     clamp_params: bool = False
