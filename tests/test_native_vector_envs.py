@@ -64,6 +64,7 @@ CASES = {
         ALL,
         "NextStep",
     ),
+    "human_robot/sidestep": ("human_robot", {"walker": "sidestep", "max_time": 4.0}, ALL, "SameStep"),
 }
 
 

@@ -95,6 +95,35 @@ def test_a_goal_seeking_robot_under_the_filter_neither_collides_nor_fails_to_arr
     assert outcomes["adaptive"] == (0, 4), outcomes
 
 
+def closest_approach(env, steps_cap: int = 400) -> tuple[bool, float]:
+    """(collided, smallest clearance) of one episode of the goal-seeking robot."""
+    closest = np.inf
+    for _ in range(steps_cap):
+        _, _, terminated, truncated, info = env.step(goal_seeker(env))
+        closest = min(closest, float(info["clearance"]))
+        if terminated or truncated:
+            break
+    return bool(info["collision"]), closest
+
+
+def test_the_belief_decides_against_the_human_who_leaves_the_prediction(hri):
+    """The paper's point: the "sidestep" human walks round its obstacle (the belief drops), then
+    heads straight for the robot once within 1 m. The nominal filter, β frozen at full confidence,
+    plans past the narrow predicted cone and is caught; the adaptive one, whose tube has widened,
+    keeps clear. 2 episodes of 8 s on seeds no tuning used (the catch comes late, after a chase)."""
+    caught = {}
+    for mode in ("nominal", "adaptive"):
+        outcomes = []
+        for seed in (71_000, 71_001):
+            env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0", walker="sidestep"), hri, mode=mode)
+            env.reset(seed=seed)
+            outcomes.append(closest_approach(env))
+        caught[mode] = outcomes
+    assert all(collided for collided, _ in caught["nominal"]), caught
+    assert not any(collided for collided, _ in caught["adaptive"]), caught
+    assert min(clear for _, clear in caught["adaptive"]) > 0.0, caught
+
+
 def test_a_query_takes_one_time_to_go_per_state(hri):
     rng = np.random.default_rng(1)
     states = rng.uniform(-2, 2, (64, 2))

@@ -25,6 +25,7 @@ from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_
 from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
 from safe_envs.envs.human_robot_walker import (
     HUMAN_ARRIVAL_RADIUS,
+    SIDESTEP_RANGE,
     WALKERS,
     arc_pursuit_heading,
     detour_heading,
@@ -248,6 +249,8 @@ class ParamHumanRobotEnv(ParamEnv):
         if self.walker == "arc_pursuit":  # within the arc the FRT predicts at the robot's current belief
             half_width = float(self.system.heading_half_width(self.human, self.beta))
             heading = arc_pursuit_heading(self.human, self.robot[:2], goal_heading, half_width)
+        elif self.walker == "sidestep" and math.hypot(*(self.robot[:2] - self.human)) < SIDESTEP_RANGE:
+            heading = math.atan2(self.robot[1] - self.human[1], self.robot[0] - self.human[0])
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
         speed = 0.0 if arrived else self.system.speed
         velocity = speed * np.array([math.cos(heading), math.sin(heading)])

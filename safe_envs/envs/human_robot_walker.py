@@ -5,7 +5,9 @@ The default walker heads for its goal and walks round a disc obstacle its observ
 that intended heading, with the concentration κ(t) of the episode's schedule (the "distracted"
 one: :func:`distracted_concentration`). The ``"arc_pursuit"`` walker is the adversary the robot's
 model still admits: it heads for the robot within the arc of headings the model predicts
-(:func:`arc_pursuit_heading`).
+(:func:`arc_pursuit_heading`). The ``"sidestep"`` walker is the paper's human who leaves the
+confident prediction: it walks as the default one until the robot is within ``SIDESTEP_RANGE``,
+then heads straight for it, whatever the arc; its off-goal headings lower the belief.
 """
 
 from __future__ import annotations
@@ -16,9 +18,12 @@ import numpy as np
 
 from safe_envs.systems.sets import wrap_angle
 
-#: the walkers the env knows: None (towards its goal, von Mises headings, round the obstacle) or
-#: "arc_pursuit" (towards the robot, within the FRT's predicted heading arc at the current belief)
-WALKERS = (None, "arc_pursuit")
+#: the walkers the env knows: None (towards its goal, von Mises headings, round the obstacle),
+#: "arc_pursuit" (towards the robot, within the FRT's predicted heading arc at the current belief) or
+#: "sidestep" (the default walker until the robot comes within SIDESTEP_RANGE, then straight at it)
+WALKERS = (None, "arc_pursuit", "sidestep")
+#: the distance (m) to the robot within which the "sidestep" walker leaves its way and heads for it
+SIDESTEP_RANGE = 1.0
 #: within this distance (m) of its goal the human stands still
 HUMAN_ARRIVAL_RADIUS = 0.1
 

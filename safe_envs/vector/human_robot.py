@@ -12,7 +12,7 @@ import numpy as np
 
 from safe_envs.envs.human_robot import BELIEF_FLOOR, WORKSPACE, ParamHumanRobotEnv, dubins_rate
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, steer_towards
-from safe_envs.envs.human_robot_walker import HUMAN_ARRIVAL_RADIUS, detour_heading
+from safe_envs.envs.human_robot_walker import HUMAN_ARRIVAL_RADIUS, SIDESTEP_RANGE, detour_heading
 from safe_envs.systems.human_robot import von_mises_density
 from safe_envs.vector.base import ParamVectorEnv, StepRows
 from safe_envs.vector.scalar_twins import vector_norms, wrap_angle_as_float
@@ -94,6 +94,10 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             offset = robot[:, :2] - human
             bearing = np.arctan2(offset[:, 1], offset[:, 0])
             heading = goal_heading + np.clip(wrap_angle_as_float(bearing - goal_heading), -half_width, half_width)
+        elif env.walker == "sidestep":  # straight for the robot once it is within SIDESTEP_RANGE
+            offset = robot[:, :2] - human
+            close = np.hypot(offset[:, 0], offset[:, 1]) < SIDESTEP_RANGE
+            heading = np.where(close, np.arctan2(offset[:, 1], offset[:, 0]), heading)
         arrived = vector_norms(env.human_goal - human) <= HUMAN_ARRIVAL_RADIUS
         speed = np.where(arrived, 0.0, system.speed)
         velocity = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
