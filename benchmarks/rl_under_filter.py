@@ -1,16 +1,40 @@
 """Train PPO agents with no filter, the nominal filter and the adaptive filter; evaluate each in all three settings.
+Then, in the same run, PPO's training throughput under the filter on the native vector env.
 
     python benchmarks/rl_under_filter.py --scenario air3d --timesteps 100000 --episodes 200 [--out agents]
+    python benchmarks/rl_under_filter.py --throughput-only [--throughput-timesteps 32768] [--throughput-rounds 2]
 
 Prints the README's results table: failures (collisions or crashes) during training and at
 evaluation, task success, mean return and training wall-clock.
+
+**Throughput.** PPO steps/s (``filters.rl.train_agent.train``, the timesteps of ``learn`` over its
+wall-clock, SB3's updates included) with ``--throughput-envs`` envs (16), in three settings:
+
+- (a) N single envs, each under ``SafetyFilterWrapper`` (adaptive), in SB3's ``DummyVecEnv``
+  (``--vector single``: one filter query per env per step);
+- (b) the native vector env, unfiltered (``--vector native --filter none``);
+- (c) the native vector env under ``SafetyFilterVectorWrapper`` (adaptive: one batched query for
+  all N per step).
+
+It prints c/b (what the filter costs on the vector env; target ≥ 0.95) and c/a (the vector env
+under the filter against N filtered single envs; target ≥ 1.3). The settings run in interleaved
+rounds (a b c, then c b a, …), each with the same seed and PPO settings (``--throughput-n-steps``,
+SB3's other defaults; PPO's per-sample mix of collection and update does not depend on
+``n_steps``), and each setting's best round is reported next to all rounds: on a shared machine
+the load drifts between runs. Steps per CPU second (this process's, in ``learn``) are printed
+beside them: on a loaded machine they vary less than the wall-clock rates. torch runs on
+``--threads`` threads (1: SB3's small networks gain nothing from more, and contend with other
+processes for them).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 from pathlib import Path
+
+import torch
 
 from filters.assurance.evaluate import MODES, evaluate
 from filters.model.value_function import load_value_function
@@ -18,17 +42,16 @@ from filters.rl.agents import agent_policy
 from filters.rl.train_agent import train
 from safe_envs import get_scenario, scenario_names
 
+#: (label, vector mode, filter mode, description) of the throughput settings
+THROUGHPUT_SETTINGS = (
+    ("a", "single", "adaptive", "N single envs, each filtered, in a DummyVecEnv"),
+    ("b", "native", "none", "native vector env, unfiltered"),
+    ("c", "native", "adaptive", "native vector env, vector filter (adaptive)"),
+)
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", default="air3d", choices=scenario_names())
-    parser.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
-    parser.add_argument("--timesteps", type=int, default=100_000)
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="agents")
-    args = parser.parse_args()
 
+def results_table(args: argparse.Namespace) -> None:
+    """Train with each filter mode, evaluate each agent under each, print the README's table."""
     vf = load_value_function(args.scenario)
     failure = get_scenario(args.scenario).failure_key
     rows = []
@@ -63,6 +86,113 @@ def main() -> None:
             f"{100 * s['safe_start_failure_rate']:.1f} % of {s['safe_start_episodes']} | "
             f"{100 * s['success_rate']:.1f} % | {s['mean_return']:.2f} |"
         )
+
+
+def ppo_throughput(
+    scenario: str, n_envs: int, timesteps: int, n_steps: int, rounds: int, seed: int = 0
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """PPO steps per wall-clock second and per CPU second of each throughput setting, one entry
+    per round (interleaved rounds)."""
+    rates: dict[str, list[float]] = {label: [] for label, *_ in THROUGHPUT_SETTINGS}
+    cpu_rates: dict[str, list[float]] = {label: [] for label, *_ in THROUGHPUT_SETTINGS}
+    with tempfile.TemporaryDirectory() as scratch:
+        # warm-up: the first learn() of a process pays one-off costs that no setting should carry
+        train(
+            scenario,
+            "ppo",
+            "adaptive",
+            64,
+            Path(scratch) / "warmup",
+            n_envs=2,
+            progress=False,
+            algo_kwargs={"n_steps": 32, "batch_size": 64},
+        )
+        for round_index in range(rounds):
+            order = THROUGHPUT_SETTINGS if round_index % 2 == 0 else THROUGHPUT_SETTINGS[::-1]
+            for label, vector, filter_mode, _ in order:
+                summary = train(
+                    scenario,
+                    "ppo",
+                    filter_mode,
+                    timesteps,
+                    Path(scratch) / f"{label}{round_index}",
+                    n_envs=n_envs,
+                    seed=seed,
+                    progress=False,
+                    algo_kwargs={"n_steps": n_steps},
+                    vector=vector,
+                )
+                rates[label].append(summary["steps_per_second"])
+                cpu_rates[label].append(summary["timesteps"] / max(summary["cpu_time_s"], 0.1))
+                print(
+                    f"  round {round_index + 1}, ({label}) {vector}/{filter_mode}: "
+                    f"{summary['steps_per_second']:,.0f} steps/s ({cpu_rates[label][-1]:,.0f} per CPU second)",
+                    flush=True,
+                )
+    return rates, cpu_rates
+
+
+def print_throughput(args: argparse.Namespace) -> None:
+    print(
+        f"\nPPO training throughput on {args.scenario}, {args.throughput_envs} envs, {args.throughput_timesteps:,} "
+        f"timesteps per run (n_steps={args.throughput_n_steps}, SB3's other defaults), torch threads "
+        f"{torch.get_num_threads()}, {args.throughput_rounds} interleaved round(s)",
+        flush=True,
+    )
+    rates, cpu_rates = ppo_throughput(
+        args.scenario,
+        args.throughput_envs,
+        args.throughput_timesteps,
+        args.throughput_n_steps,
+        args.throughput_rounds,
+        args.seed,
+    )
+    best = {label: max(values) for label, values in rates.items()}
+    cpu = {label: max(values) for label, values in cpu_rates.items()}
+
+    def rounds(values: list[float]) -> str:
+        return ", ".join(f"{value:,.0f}" for value in values)
+
+    print("\n| setting | PPO steps/s (best round) | all rounds | steps per CPU second (best; all) |")
+    print("|---|---|---|---|")
+    for label, _, _, description in THROUGHPUT_SETTINGS:
+        print(
+            f"| ({label}) {description} | {best[label]:,.0f} | {rounds(rates[label])} | "
+            f"{cpu[label]:,.0f}; {rounds(cpu_rates[label])} |"
+        )
+    print(
+        f"\nc/b = {best['c'] / best['b']:.3f} (target ≥ 0.95; per CPU second {cpu['c'] / cpu['b']:.3f}): "
+        "what the filter costs on the vector env"
+    )
+    print(
+        f"c/a = {best['c'] / best['a']:.3f} (target ≥ 1.3; per CPU second {cpu['c'] / cpu['a']:.3f}): "
+        "the vector env under the filter against N filtered single envs"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="air3d", choices=scenario_names())
+    parser.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
+    parser.add_argument("--timesteps", type=int, default=100_000)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="agents")
+    parser.add_argument("--throughput-only", action="store_true", help="skip the results table")
+    parser.add_argument("--no-throughput", action="store_true", help="skip the throughput measurement")
+    parser.add_argument("--throughput-envs", type=int, default=16)
+    parser.add_argument("--throughput-timesteps", type=int, default=32_768)
+    parser.add_argument("--throughput-n-steps", type=int, default=2048, help="PPO's n_steps (SB3's default)")
+    parser.add_argument("--throughput-rounds", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = parser.parse_args()
+    if args.throughput_only and args.no_throughput:
+        parser.error("--throughput-only and --no-throughput leave nothing to run")
+    torch.set_num_threads(args.threads)
+    if not args.throughput_only:
+        results_table(args)
+    if not args.no_throughput:
+        print_throughput(args)
 
 
 if __name__ == "__main__":

@@ -41,11 +41,13 @@ def test_episode_stats_report_failures_and_apply_the_intervention_penalty(vf):
     assert info["safety_episode"]["started_safe"] is False, "a head-on start at 0.3 m is inside the tube"
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_train_writes_agent_summary_and_logs(tmp_path, algo):
+@pytest.mark.parametrize("algo, vector", [("ppo", "native"), ("sac", "native"), ("ppo", "single")])
+def test_train_writes_agent_summary_and_logs(tmp_path, algo, vector):
     kwargs = {"n_steps": 64, "batch_size": 64} if algo == "ppo" else {"learning_starts": 50, "batch_size": 32}
-    summary = train("air3d", algo, "adaptive", 256, tmp_path, n_envs=2, progress=False, algo_kwargs=kwargs)
-    assert summary["timesteps"] >= 256
+    summary = train(
+        "air3d", algo, "adaptive", 256, tmp_path, n_envs=2, progress=False, algo_kwargs=kwargs, vector=vector
+    )
+    assert summary["timesteps"] >= 256 and summary["vector"] == vector
     assert 0 <= summary["failures_from_safe_starts"] <= summary["failures_during_training"]
     assert summary["safe_start_episodes"] <= summary["episodes"]
     assert json.loads((tmp_path / "summary.json").read_text())["algo"] == algo

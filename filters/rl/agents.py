@@ -16,6 +16,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import VectorEnv
+from gymnasium.wrappers import vector as vector_wrappers
 from stable_baselines3 import PPO, SAC
 
 ALGORITHMS = ("ppo", "sac")
@@ -26,11 +28,13 @@ class FilteredSAC(SAC):
     units, which are [−1, 1] where the agent acts through :class:`UnitBoxActions`."""
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
-        buffer_action = np.array(buffer_action, copy=True)
-        for index, info in enumerate(infos):
-            if info.get("filter_active"):
-                applied = info.get("agent_applied_action", info["applied_action"])
-                buffer_action[index] = self.policy.scale_action(np.asarray(applied))
+        active = [index for index, info in enumerate(infos) if info.get("filter_active")]
+        if active:
+            buffer_action = np.array(buffer_action, copy=True)
+            applied = np.stack(
+                [np.asarray(infos[i].get("agent_applied_action", infos[i]["applied_action"])) for i in active]
+            )
+            buffer_action[active] = self.policy.scale_action(applied)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
 
@@ -79,6 +83,31 @@ class UnitBoxActions(gym.wrappers.RescaleAction):
         if "filtered_action" in info:
             info["agent_applied_action"] = rescale_to_unit_box(info["filtered_action"], self.env.action_space)
         return observation, reward, terminated, truncated, info
+
+
+class VectorUnitBoxActions(vector_wrappers.RescaleAction):
+    """:class:`UnitBoxActions` for a vector env: the agents act in [−1, 1]ⁿ, rescaled onto the
+    wrapped vector env's Box for the whole batch at once. Placed above a
+    :class:`~filters.guard.vector_wrapper.SafetyFilterVectorWrapper`, so that the filter judges
+    actions in the env's units; where the filter reports ``filtered_action``, the info also gets
+    ``agent_applied_action`` (that decision in [−1, 1], with the same mask).
+    """
+
+    def __init__(self, env: VectorEnv):
+        unit = np.ones(env.single_action_space.shape, dtype=np.float32)
+        super().__init__(env, -unit, unit)
+
+    def actions(self, actions: np.ndarray) -> np.ndarray:
+        """The single wrapper's affine map, on the batch (it acts elementwise)."""
+        return self.wrapper.func(np.asarray(actions))
+
+    def step(self, actions):
+        observations, rewards, terminated, truncated, infos = super().step(actions)
+        if "filtered_action" in infos and infos["filtered_action"].dtype != object:
+            space = self.env.single_action_space
+            infos["agent_applied_action"] = rescale_to_unit_box(infos["filtered_action"], space)
+            infos["_agent_applied_action"] = infos["_filtered_action"]
+        return observations, rewards, terminated, truncated, infos
 
 
 def _agent_file(path: str | Path) -> Path:

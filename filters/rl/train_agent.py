@@ -3,10 +3,16 @@
     python -m filters.rl.train_agent --scenario air3d --algo ppo --filter adaptive --timesteps 100000 --out DIR
 
 The agent acts in the scenario's environment (the same settings as the rollout evaluation),
-wrapped by :class:`~filters.SafetyFilterWrapper` in ``nominal`` or ``adaptive`` mode, or not at
-all (``none``). TensorBoard logs (``DIR/tb``) carry SB3's return and length plus ``safety/*``:
-cost, collisions (or crashes), and the fraction of filtered steps. Checkpoints go to
-``DIR/checkpoints``; the final agent to ``DIR/agent.zip``; a summary to ``DIR/summary.json``.
+under the safety filter in ``nominal`` or ``adaptive`` mode, or under none (``none``).
+``--n-envs N`` runs N episodes at once. ``--vector native`` (the default where the scenario has a
+native vector env) steps all N in one vector env under
+:class:`~filters.SafetyFilterVectorWrapper` (one batched decision for all N), through
+:class:`filters.rl.vec_env.VectorEnvAdapter` and SB3's ``VecMonitor``; ``--vector single`` builds
+N single envs, each under :class:`~filters.SafetyFilterWrapper` and SB3's ``Monitor``, in a
+``DummyVecEnv``. For the same seeds and actions the two run the same episodes
+(``tests/test_sb3_vec_env.py``). TensorBoard logs (``DIR/tb``) carry SB3's return and length
+plus ``safety/*``: cost, collisions (or crashes), and the fraction of filtered steps. Checkpoints
+go to ``DIR/checkpoints``; the final agent to ``DIR/agent.zip``; a summary to ``DIR/summary.json``.
 
 Both algorithms act in [−1, 1], rescaled onto the env's bounds above the filter
 (:class:`filters.rl.agents.UnitBoxActions`), so that the filter judges the action in the env's units.
@@ -27,39 +33,49 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv, VectorWrapper
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import VecEnv
 
 import safe_envs  # noqa: F401  (registers the scenarios)
 from filters.cli import add_plugin_argument, load_plugins
 from filters.guard.convention import check_threshold, safety_convention
 from filters.guard.safety_filter import SafetyFilterWrapper
+from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.value_function import ValueFunction, load_value_function
 from filters.rl.agents import (
     ALGORITHMS,
     FilteredSAC,
     UnitBoxActions,
+    VectorUnitBoxActions,
     acts_in_unit_box,
     agent_policy,
     algorithm_class,
     load_agent,
     rescale_from_unit_box,
 )
+from filters.rl.vec_env import VectorEnvAdapter, step_info
 from safe_envs.scenarios import get_scenario, scenario_names
+from safe_envs.vector import ParamVectorEnv
 
 __all__ = [
     "FilteredSAC",
     "SafetyEpisodeStats",
     "SafetyLogger",
+    "VectorSafetyEpisodeStats",
     "acts_in_unit_box",
     "agent_policy",
     "algorithm_class",
     "load_agent",
     "make_env",
+    "make_vector_env",
     "rescale_from_unit_box",
     "train",
 ]
 
 FILTER_MODES = ("none", "nominal", "adaptive")
+#: how the N training envs are stepped: one native vector env, or N single envs in a DummyVecEnv
+VECTOR_MODES = ("native", "single")
 
 
 class SafetyEpisodeStats(gym.Wrapper):
@@ -118,6 +134,121 @@ class SafetyEpisodeStats(gym.Wrapper):
         return observation, reward, terminated, truncated, info
 
 
+class VectorSafetyEpisodeStats(VectorWrapper):
+    """:class:`SafetyEpisodeStats` for a vector env, in arrays: each sub-env's episode figures, and
+    ``info["safety_episode"]`` (an object array masked to the sub-envs whose episode ended) with the
+    same dict a single env's final step reports.
+
+    The vector env must reset in the step that ends an episode (``SAME_STEP``) or be reset by the
+    caller (``DISABLED``, ``reset(options={"reset_mask": ...})``), as :class:`VectorEnvAdapter`
+    needs. Whether each episode started safe is one batched query over the sub-envs just reset.
+    """
+
+    def __init__(
+        self,
+        env: VectorEnv,
+        failure_flag: str,
+        intervention_penalty: float = 0.0,
+        value_function: ValueFunction | None = None,
+        success_flag: str = "goal_reached",
+    ):
+        super().__init__(env)
+        mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
+        if mode == AutoresetMode.NEXT_STEP:
+            raise ValueError(
+                "VectorSafetyEpisodeStats needs a vector env with autoreset_mode 'SameStep' or 'Disabled', not NextStep"
+            )
+        self._same_step = mode == AutoresetMode.SAME_STEP
+        self.failure_flag = failure_flag
+        self.success_flag = success_flag
+        self.intervention_penalty = float(intervention_penalty)
+        self.value_function = value_function
+        n = self.num_envs
+        self.cost = np.zeros(n)
+        self.failure = np.zeros(n, dtype=bool)
+        self.filtered = np.zeros(n, dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.started_safe = np.zeros(n, dtype=bool)
+
+    def _start(self, rows: np.ndarray) -> None:
+        """New episodes in ``rows``: clear their figures and ask whether the safe set holds each start."""
+        self.cost[rows], self.failure[rows], self.filtered[rows], self.steps[rows] = 0.0, False, 0, 0
+        vf = self.value_function
+        if vf is None or not len(rows):
+            return
+        base = self.env.unwrapped
+        if isinstance(base, ParamVectorEnv):
+            # the filter's default convention for this env, at the true β, for all the rows in one query
+            convention = safety_convention(vf, base.single_env)
+            horizon = base.safety_horizon
+            if isinstance(horizon, np.ndarray):
+                horizon = horizon[rows]
+            query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+            raw = query.value(base.safety_states(rows), base.betas[rows], horizon=horizon)
+            self.started_safe[rows] = convention.is_safe(convention.margins(raw))
+        elif isinstance(base, SyncVectorEnv):
+            for row in rows:
+                core = base.envs[row].unwrapped
+                convention = safety_convention(vf, core)
+                self.started_safe[row] = bool(convention.is_safe(convention.query(vf, [core])[1][0]))
+        else:
+            raise TypeError(
+                f"VectorSafetyEpisodeStats reads the states of a native vector env or a SyncVectorEnv, got "
+                f"{type(base).__name__}"
+            )
+
+    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        mask = None if options is None else options.get("reset_mask")  # read first: a SyncVectorEnv pops it
+        rows = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        observations, infos = self.env.reset(seed=seed, options=options)
+        self._start(rows)
+        return observations, infos
+
+    def _step_values(self, infos: dict[str, Any], key: str, fill: Any, dtype: type) -> np.ndarray:
+        found = step_info(infos, key)
+        if found is None:
+            return np.full(self.num_envs, fill, dtype=dtype)
+        values, mask = found
+        return np.where(mask, values, fill).astype(dtype)
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        observations, rewards, terminated, truncated, infos = self.env.step(actions)
+        ended = np.logical_or(terminated, truncated)
+        active = self._step_values(infos, "filter_active", False, bool)
+        self.steps += 1
+        self.cost += self._step_values(infos, "cost", 0.0, np.float64)
+        self.failure |= self._step_values(infos, self.failure_flag, False, bool)
+        self.filtered += active
+        if self.intervention_penalty and active.any():
+            rewards = rewards - self.intervention_penalty * active
+        if ended.any():
+            rows = np.flatnonzero(ended)
+            success = self._step_values(infos, self.success_flag, False, bool)
+            started = self.started_safe[rows].tolist() if self.value_function is not None else [None] * len(rows)
+            figures = zip(
+                rows.tolist(),
+                self.cost[rows].tolist(),
+                self.failure[rows].tolist(),
+                (self.filtered[rows] / self.steps[rows]).tolist(),
+                started,
+                success[rows].tolist(),
+                strict=True,
+            )
+            episodes = np.full(self.num_envs, None, dtype=object)
+            for row, cost, failure, filtered_fraction, started_safe, succeeded in figures:
+                episodes[row] = {
+                    "cost": cost,
+                    "failure": failure,
+                    "filtered_fraction": filtered_fraction,
+                    "started_safe": started_safe,
+                    "success": succeeded,
+                }
+            infos["safety_episode"], infos["_safety_episode"] = episodes, ended.copy()
+            if self._same_step:  # the rows already hold their next episodes
+                self._start(rows)
+        return observations, rewards, terminated, truncated, infos
+
+
 def make_env(
     scenario: str,
     filter_mode: str,
@@ -125,24 +256,54 @@ def make_env(
     intervention_penalty: float = 0.0,
     threshold: float | None = None,
     normalize_actions: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> gym.Env:
     """One training env: the scenario's env, the filter (unless ``none``), the safety statistics.
 
     ``normalize_actions`` lets the agent act in [−1, 1] (:class:`~filters.rl.agents.UnitBoxActions`
     above the filter: rescaled to the env's bounds before the filter sees the action), as SB3 asks
     of both algorithms: PPO's Gaussian policy starts with unit spread and cannot explore a ±250
-    thrust box otherwise, and SAC's squashing maps onto [−1, 1].
+    thrust box otherwise, and SAC's squashing maps onto [−1, 1]. ``env_kwargs`` override the
+    scenario's env settings (e.g. a shorter ``max_time``).
     """
     from stable_baselines3.common.monitor import Monitor
 
     spec = get_scenario(scenario)
-    env = spec.make_env(vf)
+    env = spec.make_env(vf, **(env_kwargs or {}))
     if filter_mode != "none":
         env = SafetyFilterWrapper(env, vf, mode=filter_mode, threshold=threshold)
     env = SafetyEpisodeStats(env, spec.failure_key, intervention_penalty, vf, spec.success_key)
     if normalize_actions and not acts_in_unit_box(env.action_space):
         env = UnitBoxActions(env)
     return Monitor(env)
+
+
+def make_vector_env(
+    scenario: str,
+    filter_mode: str,
+    vf: ValueFunction | None,
+    n_envs: int,
+    intervention_penalty: float = 0.0,
+    threshold: float | None = None,
+    normalize_actions: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
+    info_keys: str | tuple[str, ...] = "safety",
+) -> VecEnv:
+    """N training envs in one native vector env, for SB3: the vector env (``SAME_STEP`` autoreset),
+    the vector filter (unless ``none``), the safety statistics, the [−1, 1] actions above them
+    (``normalize_actions``), :class:`~filters.rl.vec_env.VectorEnvAdapter` and ``VecMonitor``;
+    the layers of :func:`make_env`, in the same order. ``info_keys``: what each step's per-env
+    info holds (:class:`~filters.rl.vec_env.VectorEnvAdapter`)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    spec = get_scenario(scenario)
+    envs = spec.make_vector_env(n_envs, vf, autoreset_mode=AutoresetMode.SAME_STEP, **(env_kwargs or {}))
+    if filter_mode != "none":
+        envs = SafetyFilterVectorWrapper(envs, vf, mode=filter_mode, threshold=threshold)
+    envs = VectorSafetyEpisodeStats(envs, spec.failure_key, intervention_penalty, vf, spec.success_key)
+    if normalize_actions and not acts_in_unit_box(envs.single_action_space):
+        envs = VectorUnitBoxActions(envs)
+    return VecMonitor(VectorEnvAdapter(envs, info_keys=info_keys))
 
 
 class SafetyLogger(BaseCallback):
@@ -214,8 +375,14 @@ def train(
     progress: bool = True,
     algo_kwargs: dict[str, Any] | None = None,
     threshold: float | None = None,
+    vector: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Train, save and summarise one agent; returns the summary (``algo_kwargs`` go to the SB3 class)."""
+    """Train, save and summarise one agent; returns the summary (``algo_kwargs`` go to the SB3 class).
+
+    ``vector``: ``"native"`` (one vector env, :func:`make_vector_env`; the default where the scenario
+    has one) or ``"single"`` (N single envs, :func:`make_env`, in a ``DummyVecEnv``);
+    ``env_kwargs`` override the scenario's env settings."""
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -232,13 +399,42 @@ def train(
         raise ValueError(f"intervention_penalty must be finite, got {intervention_penalty!r}")
     if threshold is not None:
         threshold = check_threshold(threshold)
+    if vector is None:
+        vector = "native" if spec.vector_entry_point is not None else "single"
+    if vector not in VECTOR_MODES:
+        raise ValueError(f"unknown vector mode {vector!r}; expected one of {VECTOR_MODES}")
+    if vector == "native" and spec.vector_entry_point is None:
+        raise ValueError(f"scenario {scenario!r} has no native vector env; train it with vector='single'")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     needs_model = filter_mode != "none" or spec.worst_case_opponent
     vf = load_value_function(model or scenario, expected_scenario=scenario) if needs_model else None
-    env = DummyVecEnv(
-        [lambda: make_env(scenario, filter_mode, vf, intervention_penalty, threshold, normalize_actions=True)] * n_envs
-    )
+    if vector == "native":
+        env = make_vector_env(
+            scenario,
+            filter_mode,
+            vf,
+            n_envs,
+            intervention_penalty,
+            threshold,
+            normalize_actions=True,
+            env_kwargs=env_kwargs,
+        )
+    else:
+        env = DummyVecEnv(
+            [
+                lambda: make_env(
+                    scenario,
+                    filter_mode,
+                    vf,
+                    intervention_penalty,
+                    threshold,
+                    normalize_actions=True,
+                    env_kwargs=env_kwargs,
+                )
+            ]
+            * n_envs
+        )
     env.seed(seed)
     cls = algorithm_class(algo)
     agent = cls("MlpPolicy", env, seed=seed, verbose=0, device="cpu", **(algo_kwargs or {}))
@@ -253,9 +449,9 @@ def train(
     safety, callbacks = _callbacks(
         out, timesteps, checkpoint_every=max(1000, timesteps // 10) // n_envs, progress=progress
     )
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     agent.learn(total_timesteps=timesteps, callback=callbacks)
-    wall_clock = time.perf_counter() - start
+    wall_clock, cpu_time = time.perf_counter() - start, time.process_time() - cpu_start
     agent.save(out / "agent.zip")
     summary = {
         "scenario": scenario,
@@ -270,7 +466,10 @@ def train(
         "successes_during_training": safety.successes,
         "mean_return_last_100": float(np.mean(safety.returns[-100:])) if safety.returns else float("nan"),
         "wall_clock_s": round(wall_clock, 1),
+        "steps_per_second": round(agent.num_timesteps / wall_clock, 1),
+        "cpu_time_s": round(cpu_time, 1),  # this process's CPU time in learn(), all threads
         "n_envs": n_envs,
+        "vector": vector,
         "seed": seed,
         "intervention_penalty": intervention_penalty,
         "threshold": threshold,
@@ -292,6 +491,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--out", required=True)
     parser.add_argument("--n-envs", type=int, default=4)
+    parser.add_argument(
+        "--vector",
+        default=None,
+        choices=VECTOR_MODES,
+        help="native: one vector env under the batched filter (the default where the scenario has one); "
+        "single: N single envs in a DummyVecEnv",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--intervention-penalty", type=float, default=0.0)
     parser.add_argument("--model", default=None, help="value-function folder (default: the shipped model)")
@@ -316,6 +522,7 @@ def main(argv: list[str] | None = None) -> None:
         args.model,
         progress=not args.no_progress,
         threshold=args.threshold,
+        vector=args.vector,
     )
     print(json.dumps(summary, indent=2))
 
