@@ -287,3 +287,15 @@ def test_one_decision_per_stage_for_every_sub_env():
     assert calls[0] == ("value", 64)
     assert len(calls) <= 2 and all(kind == "gradient" for kind, _ in calls[1:])
     assert math.isfinite(envs.threshold)
+
+
+def test_a_masked_reset_of_a_sync_vector_env_marks_only_the_reset_rows():
+    """With autoreset DISABLED, ``reset(options={"reset_mask": m})`` resets only the rows of m, and
+    the filter's info masks say so (a SyncVectorEnv consumes the option: the mask is read first)."""
+    scenario, env_kwargs, options, _ = CASES["air3d/lookahead"]
+    envs = SafetyFilterVectorWrapper(make_sync(scenario, env_kwargs, "Disabled"), value_function(scenario), **options)
+    envs.reset(seed=SEED)
+    mask = np.array([True, False, True])
+    _, infos = envs.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(infos["_filter_active"], mask)
+    np.testing.assert_array_equal(infos["_beta_used"], mask)

@@ -276,9 +276,10 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        observations, infos = self.env.reset(seed=seed, options=options)
+        # read the mask first: a SyncVectorEnv takes "reset_mask" out of the options it is given
         mask = None if options is None else options.get("reset_mask")
         reset = np.ones(self.num_envs, dtype=bool) if mask is None else np.array(mask, dtype=bool)
+        observations, infos = self.env.reset(seed=seed, options=options)
         self._resetting[reset] = False
         _put(infos, "filter_active", np.zeros(self.num_envs, dtype=bool), reset.copy())
         _put(infos, "beta_used", self.params_used(), reset)
