@@ -7,6 +7,7 @@ Examples::
     python train_filter.py air3d --out trained_models/air3d --overwrite   # replace the shipped model
     python train_filter.py rocket_landing --device cuda --steps 100000
     python train_filter.py my_scenario --plugin my_module   # a scenario registered by my_module
+    torchrun --standalone --nproc_per_node=2 train_filter.py air3d --threads 1   # data-parallel, 2 ranks
 """
 
 import sys

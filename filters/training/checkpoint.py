@@ -1,9 +1,10 @@
 """What a run keeps in its folder to resume: ``checkpoint.pt`` and the ``losses.csv`` log.
 
 The checkpoint holds everything the next step depends on (weights, optimiser, random generators,
-the residual-focus points), so a killed-and-resumed run ends with the same weights as an
-uninterrupted one. It is written atomically and read with ``weights_only=True``. A resumed run
-must be the run the checkpoint began: :func:`changed_training_fields` is that rule.
+one sampler state per rank of a data-parallel run, the residual-focus points), so a
+killed-and-resumed run ends with the same weights as an uninterrupted one. It is written
+atomically and read with ``weights_only=True``. A resumed run must be the run the checkpoint
+began: :func:`changed_training_fields` is that rule.
 """
 
 from __future__ import annotations
@@ -60,6 +61,18 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         isinstance(focus, (list, tuple)) and len(focus) == 3 and all(isinstance(t, torch.Tensor) for t in focus)
     ):
         raise ValueError(f"checkpoint {path} is corrupt: its residual-focus points are not three tensors")
+    world_size = payload.get("world_size", 1)
+    if isinstance(world_size, bool) or not isinstance(world_size, int) or world_size < 1:
+        raise ValueError(f"checkpoint {path} is corrupt: its world size {world_size!r} is not a count of ranks")
+    generators = payload.get("rank_generators")
+    if generators is not None and not (
+        isinstance(generators, (list, tuple))
+        and len(generators) == world_size
+        and all(isinstance(t, torch.Tensor) for t in generators)
+    ):
+        raise ValueError(
+            f"checkpoint {path} is corrupt: it does not hold one sampler state for each of its {world_size} ranks"
+        )
     return payload
 
 

@@ -6,6 +6,10 @@ the model to ``--out`` (default ``RUN_DIR/model``); a folder that already holds 
 ``--resume`` continues the checkpoint's run exactly as it was configured: it refuses another
 scenario and any option that would change the training (only the device, threads, progress bar
 and output paths may differ).
+
+Under ``torchrun --standalone --nproc_per_node=K train_filter.py SCENARIO …`` the K processes train
+one run data-parallel (:mod:`filters.training.distributed`): ``--batch-size`` is the global batch,
+rank 0 writes the run folder and the model, and ``--resume`` needs the same K.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import torch
 from filters.cli import add_plugin_argument, load_plugins
 from filters.model.file_format import METADATA_FILE
 from filters.training.checkpoint import CHECKPOINT_FILE, changed_training_fields, read_checkpoint
+from filters.training.distributed import Replicas, join_process_group
 from filters.training.export import export_model
 from filters.training.settings import SESSION_FIELDS, TrainConfig, default_config, unknown_fields
 from filters.training.trainer import Trainer
@@ -48,7 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
             f"a folder that already holds a {METADATA_FILE}, such as a shipped model in trained_models/, "
             "is only written with --overwrite. --resume continues the run in RUN_DIR as its checkpoint "
             "configured it: the scenario must match, and of the options only --device, --threads, "
-            "--no-progress, --run-dir, --out and --overwrite may differ from the checkpoint's."
+            "--no-progress, --run-dir, --out and --overwrite may differ from the checkpoint's. "
+            "Under torchrun (torchrun --standalone --nproc_per_node=K train_filter.py SCENARIO ...) the K "
+            "processes train data-parallel: gloo on the CPU, nccl with --device cuda (one GPU per process); "
+            "--batch-size is the global batch; rank 0 writes RUN_DIR and OUT; --resume needs the same K."
         ),
     )
     parser.add_argument("scenario", choices=scenario_names())
@@ -185,16 +193,24 @@ def _check_destination(parser: argparse.ArgumentParser, config: TrainConfig, out
 
 
 def _ready_trainer(
-    parser: argparse.ArgumentParser, config: TrainConfig, run_dir: Path, payload: dict[str, Any] | None
+    parser: argparse.ArgumentParser,
+    config: TrainConfig,
+    run_dir: Path,
+    payload: dict[str, Any] | None,
+    replicas: Replicas,
 ) -> Trainer:
-    """A trainer restored from the checkpoint ``payload`` (if resuming) or started from ``init_from``."""
-    trainer = Trainer(config, run_dir)
+    """This rank's trainer, restored from the checkpoint ``payload`` (if resuming) or started from ``init_from``."""
+    try:
+        trainer = Trainer(config, run_dir, replicas)
+    except ValueError as error:
+        parser.error(str(error))
     if payload is not None:
         try:
             trainer.load_checkpoint(payload)
         except ValueError as error:
             parser.error(f"--resume: {error}")
-        print(f"resumed {run_dir} at step {trainer.step}/{config.steps}")
+        if replicas.is_main:
+            print(f"resumed {run_dir} at step {trainer.step}/{config.steps}")
     elif config.init_from:
         try:
             trainer.initialise_from_model(config.init_from)
@@ -220,11 +236,18 @@ def main(argv: list[str] | None = None) -> int:
     else:
         config = _new_config(parser, args, run_dir, overrides)
     _check_destination(parser, config, out_dir, args.overwrite)
-    trainer = _ready_trainer(parser, config, run_dir, payload)
-    summary = trainer.train(progress=not args.no_progress)
-    out = export_model(trainer, out_dir, summary)
+    replicas = join_process_group(config.device)  # a world of one outside torchrun
+    try:
+        trainer = _ready_trainer(parser, config, run_dir, payload, replicas)
+        summary = trainer.train(progress=not args.no_progress)
+        if not replicas.is_main:
+            return 0
+        out = export_model(trainer, out_dir, summary)
+    finally:
+        replicas.close()
+    ranks = f" on {replicas.world_size} ranks" if replicas.distributed else ""
     print(
-        f"trained {config.scenario}: {summary['steps']} steps in {summary['wall_clock_s']:.0f} s, "
+        f"trained {config.scenario}: {summary['steps']} steps{ranks} in {summary['wall_clock_s']:.0f} s, "
         f"{summary['samples_per_s']:,} samples/s; model written to {out}"
     )
     return 0

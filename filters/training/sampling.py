@@ -4,6 +4,10 @@ States, β and τ are drawn uniformly in their bounds, with optional shares draw
 lives (near the target, in a box of states and β), uniformly in the network's reading of β, and
 around the last batch's points of largest residual. τ follows a curriculum that grows the sampled
 range from 0 to the horizon, so the solution is learned outwards from the boundary condition.
+
+In data-parallel training each rank draws its share of the global batch (:func:`rank_share`) from
+its own generator: of the uniform samples and of the focus points, which are the same global
+list on every rank; in a world of one the share is the whole batch.
 """
 
 from __future__ import annotations
@@ -19,6 +23,14 @@ from safe_envs.systems import ControlAffineSystem
 Box = tuple[np.ndarray, np.ndarray]
 # the (state, τ, β) of the last batch's points of largest residual, worst first
 FocusPoints = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def rank_share(count: int, rank: int, world_size: int) -> slice:
+    """Rank ``rank``'s part of ``count`` items split in ``world_size`` contiguous parts, the first
+    ``count % world_size`` parts one longer (all of them in a world of one)."""
+    base, extra = divmod(count, world_size)
+    start = rank * base + min(rank, extra)
+    return slice(start, start + base + (rank < extra))
 
 
 def sample_uniform(low: np.ndarray, high: np.ndarray, count: int, generator: torch.Generator, device) -> torch.Tensor:
@@ -76,7 +88,8 @@ class SamplingBounds:
 
 
 class BatchSampler:
-    """Draws the training batches of one run from its generator (whose state the checkpoint keeps)."""
+    """Draws one rank's share of the training batches of a run from its generator (whose state
+    the checkpoint keeps); ``rank`` 0 of a ``world_size`` of one draws the whole batch."""
 
     def __init__(
         self,
@@ -85,12 +98,16 @@ class BatchSampler:
         bounds: SamplingBounds,
         generator: torch.Generator,
         device: torch.device,
+        rank: int = 0,
+        world_size: int = 1,
     ):
         self.system = system
         self.config = config
         self.bounds = bounds
         self.generator = generator
         self.device = device
+        self.rank = rank
+        self.world_size = world_size
 
     def tau_max(self, step: int) -> float:
         """Upper end of the sampled time-to-go: grows linearly to (1 + horizon_margin)·T, then stays."""
@@ -98,13 +115,16 @@ class BatchSampler:
         return self.system.horizon * (1 + self.config.horizon_margin) * min(1.0, (step + 1) / curriculum)
 
     def sample_batch(self, step: int, focus: FocusPoints | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Uniform samples, plus (with ``focus_fraction``) jittered copies of ``focus``, the last
-        batch's points of largest residual, where the fit is worst (residual-based adaptive refinement)."""
+        """This rank's share of uniform samples, plus (with ``focus_fraction``) its share of jittered
+        copies of ``focus``, the last batch's points of largest residual, where the fit is worst
+        (residual-based adaptive refinement)."""
         n = self.config.batch_size
         n_focus = int(self.config.focus_fraction * n) if focus is not None else 0
-        state, tau, params = self._spread_samples(n - n_focus, step)
-        if n_focus:
-            focus_state, focus_tau, focus_params = self._around_focus(focus, n_focus, step)
+        spread = rank_share(n - n_focus, self.rank, self.world_size)
+        state, tau, params = self._spread_samples(spread.stop - spread.start, step)
+        mine = rank_share(n_focus, self.rank, self.world_size)
+        if mine.stop > mine.start:
+            focus_state, focus_tau, focus_params = self._around_focus(focus, mine, step)
             state = torch.cat([state, focus_state])
             params = torch.cat([params, focus_params])
             tau = torch.cat([tau, focus_tau])
@@ -130,10 +150,11 @@ class BatchSampler:
         return state, tau, params
 
     def _around_focus(
-        self, focus: FocusPoints, count: int, step: int
+        self, focus: FocusPoints, points: slice, step: int
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Jittered copies of the first ``count`` focus points, held to the sampled box and τ range."""
-        focus_state, focus_tau, focus_params = (t[:count] for t in focus)
+        """Jittered copies of the focus ``points``, held to the sampled box and τ range."""
+        focus_state, focus_tau, focus_params = (t[points] for t in focus)
+        count = len(focus_tau)
         state = self._jitter(focus_state, self.system.state_low, self.system.state_high)
         params = self._jitter(focus_params, *self.bounds.params)
         spread = self.config.focus_noise * self.system.horizon

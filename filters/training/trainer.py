@@ -3,6 +3,12 @@
 A run keeps its checkpoint and ``losses.csv`` in its run folder and is resumable from there: the
 checkpoint holds everything the next step depends on, so a killed-and-resumed run ends with the
 same weights as an uninterrupted one, bit for bit, on the same device and thread count.
+
+Under torchrun the trainer is one rank of a data-parallel run (:class:`Replicas`, from
+:mod:`filters.training.distributed`): each rank samples its share of the global batch, the loss
+and the gradients are averaged across ranks, the residual-focus points are chosen from the whole
+batch, and rank 0 alone writes the checkpoint (with every rank's sampler state) and the log.
+Schedules count global steps, so they are those of one process with the same batch.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from filters.training.checkpoint import (
     open_loss_log,
     read_checkpoint,
 )
+from filters.training.distributed import Replicas, rank_seed
 from filters.training.fine_tuning import starting_network
 from filters.training.loss import hji_residual, residual_loss
 from filters.training.sampling import BatchSampler, Box, FocusPoints, SamplingBounds
@@ -33,22 +40,32 @@ from filters.training.settings import TrainConfig, build_network, system_for
 
 
 class Trainer:
-    """Trains one scenario's value network; resumable from ``run_dir/checkpoint.pt``."""
+    """Trains one scenario's value network; resumable from ``run_dir/checkpoint.pt``.
 
-    def __init__(self, config: TrainConfig, run_dir: str | Path):
+    ``replicas`` places it among the ranks of a data-parallel run (the default: a plain run of one).
+    """
+
+    def __init__(self, config: TrainConfig, run_dir: str | Path, replicas: Replicas | None = None):
         config.validate()  # again: the fields may have been changed since it was made
         self.config = config
         self.run_dir = Path(run_dir)
+        self.replicas = replicas or Replicas()
+        world_size = self.replicas.world_size
+        if config.batch_size < world_size:
+            raise ValueError(f"batch_size {config.batch_size} is the global batch, less than the {world_size} ranks")
         self.system = system_for(config)
         bounds = SamplingBounds.of(self.system, config)  # a margin or box of the wrong shape fails here, not mid-run
-        self.device = torch.device(config.device)
+        self.device = self.replicas.device(config.device)
         if config.threads:
             torch.set_num_threads(config.threads)
-        torch.manual_seed(config.seed)
+        torch.manual_seed(config.seed)  # the same initial weights on every rank
         self.network = build_network(self.system, config).to(self.device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.learning_rate)
-        self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
-        self.sampler = BatchSampler(self.system, config, bounds, self.generator, self.device)
+        seed = rank_seed(config.seed, self.replicas.rank, world_size)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.sampler = BatchSampler(
+            self.system, config, bounds, self.generator, self.device, self.replicas.rank, world_size
+        )
         self.step = 0
         self.elapsed = 0.0
         self._focus: FocusPoints | None = None
@@ -77,18 +94,22 @@ class Trainer:
         return self.sampler.bounds.params
 
     def sample_batch(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The (state, τ, β) batch of ``step``, around the last batch's worst points where ``focus_fraction`` asks."""
+        """This rank's share of the (state, τ, β) batch of ``step`` (the whole batch in a plain
+        run), around the last batch's worst points where ``focus_fraction`` asks."""
         return self.sampler.sample_batch(step, self._focus)
 
     # ----- one step ----------------------------------------------------------------------
     def train_step(self) -> float:
-        """One optimiser step on a fresh batch; returns the batch's loss. Raises FloatingPointError,
-        leaving the weights as they were, on a non-finite loss or gradient."""
+        """One optimiser step on a fresh batch; returns the batch's loss (over all ranks). Raises
+        FloatingPointError, leaving the weights as they were, on a non-finite loss or gradient
+        (on every rank together: both are the ranks' averages)."""
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate(self.step)
         state, tau, params = self.sample_batch(self.step)
         residual, _ = hji_residual(self.network, state, tau, params)
-        loss = residual_loss(residual, self.config.loss)
+        local_loss = residual_loss(residual, self.config.loss)
+        share = len(residual) / self.config.batch_size  # this rank's fraction of the global batch
+        loss = self.replicas.weighted_sum(local_loss, share)
         if not torch.isfinite(loss):
             raise FloatingPointError(
                 f"non-finite loss at step {self.step}: the system description gave NaN or inf "
@@ -97,7 +118,8 @@ class Trainer:
         if self.config.focus_fraction > 0:
             self._focus = self._worst_points(residual, state, tau, params)
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        local_loss.backward()
+        self.replicas.average_gradients(self.network.parameters(), share)
         gradient_norm = torch.nn.utils.clip_grad_norm_(self.network.parameters(), float("inf"))
         if not torch.isfinite(gradient_norm):
             raise FloatingPointError(f"non-finite gradient at step {self.step}; the weights were not updated")
@@ -108,10 +130,19 @@ class Trainer:
     def _worst_points(
         self, residual: torch.Tensor, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor
     ) -> FocusPoints:
-        """The ``focus_fraction`` of the batch with the largest |residual|, which the next batch resamples."""
-        count = int(self.config.focus_fraction * len(residual))
-        worst = torch.topk(residual.detach().abs(), count).indices
-        return state.detach()[worst], tau.detach()[worst], params.detach()[worst]
+        """The ``focus_fraction`` of the global batch with the largest |residual|, which the next
+        batch resamples: each rank's worst candidates gathered, the same choice on every rank."""
+        count = int(self.config.focus_fraction * self.config.batch_size)
+        score = residual.detach().abs()
+        if not self.replicas.distributed:
+            worst = torch.topk(score, count).indices
+            return state.detach()[worst], tau.detach()[worst], params.detach()[worst]
+        mine = torch.topk(score, min(count, len(score))).indices
+        rows = torch.cat([score[mine, None], state.detach()[mine], tau.detach()[mine, None], params.detach()[mine]], 1)
+        rows = self.replicas.all_gather_rows(rows, count, fill=-1.0)  # a |residual| of -1 is never chosen
+        worst = rows[torch.topk(rows[:, 0], count).indices]
+        dim = self.system.state_dim
+        return worst[:, 1 : 1 + dim].contiguous(), worst[:, 1 + dim].contiguous(), worst[:, 2 + dim :].contiguous()
 
     # ----- starting from a model ---------------------------------------------------------
     def initialise_from_model(self, directory: str | Path) -> dict[str, Any]:
@@ -129,7 +160,11 @@ class Trainer:
 
     # ----- checkpoints -------------------------------------------------------------------
     def save_checkpoint(self) -> None:
-        """Write everything the next step depends on to :attr:`checkpoint_path`, atomically."""
+        """Write everything the next step depends on to :attr:`checkpoint_path`, atomically; every
+        rank calls it (their sampler states are gathered), rank 0 alone writes."""
+        generators = self.replicas.all_gather_states(self.generator.get_state())
+        if not self.replicas.is_main:
+            return
         atomic_torch_save(
             {
                 "config": dataclasses.asdict(self.config),
@@ -139,6 +174,9 @@ class Trainer:
                 "model": self.network.state_dict(),
                 "optimizer": self.optimizer.state_dict(),
                 "generator": self.generator.get_state(),
+                # each rank's sampler state, in rank order (one in a plain run), and their number
+                "world_size": self.replicas.world_size,
+                "rank_generators": generators,
                 "torch_rng": torch.get_rng_state(),
                 # the last batch's worst points, which the next batch resamples (None before step 1)
                 "focus": None if self._focus is None else tuple(t.cpu() for t in self._focus),
@@ -152,7 +190,8 @@ class Trainer:
         :func:`read_checkpoint` returned for it); weights only: nothing is unpickled.
 
         The checkpoint's configuration must equal this trainer's in every field but
-        :data:`~filters.training.settings.SESSION_FIELDS`, so that the resumed run is the run the checkpoint began.
+        :data:`~filters.training.settings.SESSION_FIELDS`, and its world size this one's, so that the
+        resumed run is the run the checkpoint began. Every rank loads it and takes its own sampler state.
         """
         if payload is None:
             payload = read_checkpoint(self.checkpoint_path)
@@ -173,6 +212,14 @@ class Trainer:
         ]
         if differences:
             raise ValueError(f"checkpoint {path} is of another run: it has " + ", ".join(differences))
+        saved_world = payload.get("world_size", 1)
+        world = self.replicas.world_size
+        if saved_world != world:
+            launch = "a plain run" if saved_world == 1 else f"torchrun --nproc_per_node={saved_world} (in all)"
+            raise ValueError(
+                f"checkpoint {path} was written by a run of {saved_world} rank(s), and this session has {world}: "
+                f"each rank draws its share of the batch from its own random stream, so resume it with {launch}"
+            )
         recorded = payload.get("system")
         current = description_record(self.system)
         if recorded is not None and recorded != current:
@@ -186,7 +233,8 @@ class Trainer:
         try:
             self.network.load_state_dict(payload["model"])
             self.optimizer.load_state_dict(payload["optimizer"])
-            self.generator.set_state(payload["generator"])
+            generators = payload.get("rank_generators") or [payload["generator"]]
+            self.generator.set_state(generators[self.replicas.rank])
             torch.set_rng_state(payload["torch_rng"])
         except (RuntimeError, TypeError, ValueError, KeyError) as error:
             raise ValueError(
@@ -203,30 +251,41 @@ class Trainer:
     # ----- the loop ----------------------------------------------------------------------
     def train(self, progress: bool = True) -> dict[str, float]:
         """Run to ``config.steps``, checkpointing every ``checkpoint_minutes`` (and every
-        ``checkpoint_every_steps``, if set) and at the end; returns throughput figures."""
+        ``checkpoint_every_steps``, if set) and at the end; returns throughput figures (over all ranks).
+
+        Every rank calls it; rank 0 alone shows progress and writes the log and the checkpoints. In a
+        data-parallel run the final checkpoint is written only where the ranks stop together (the
+        end, a non-finite loss): after another error on one rank, the others may be mid-step, and
+        the last periodic checkpoint is the one to resume from.
+        """
         from tqdm import tqdm
 
         if self.step == 0 and self.config.init_from and self.parent is None:
             self.initialise_from_model(self.config.init_from)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        log, writer = open_loss_log(self.run_dir / LOG_FILE, self.step)
+        self.replicas.broadcast_parameters(self.network)  # every rank starts from rank 0's weights
+        main = self.replicas.is_main
+        log, writer = None, None
+        if main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            log, writer = open_loss_log(self.run_dir / LOG_FILE, self.step)
         start_step, session_start = self.step, time.perf_counter()
         last_checkpoint = session_start
         running = None
         bar = tqdm(
             total=self.config.steps,
             initial=self.step,
-            disable=not progress,
+            disable=not (progress and main),
             dynamic_ncols=True,
             desc=self.config.scenario,
         )
+        together = True  # whether all ranks leave the loop at the same point (always so in a plain run)
         try:
             while self.step < self.config.steps:
                 loss = self.train_step()
                 running = loss if running is None else 0.98 * running + 0.02 * loss
                 bar.update(1)
                 now = time.perf_counter()
-                if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+                if main and (self.step % self.config.log_every == 0 or self.step == self.config.steps):
                     rate = (self.step - start_step) * self.config.batch_size / max(now - session_start, 1e-9)
                     self._log_progress(log, writer, bar, running, self.elapsed + (now - session_start), rate)
                 if self.step < self.config.steps and self._checkpoint_due(now - last_checkpoint):
@@ -234,23 +293,32 @@ class Trainer:
                     session_start, start_step = now, self.step
                     self.save_checkpoint()
                     last_checkpoint = now
+        except FloatingPointError:
+            raise  # the loss and the gradients are the ranks' averages: every rank raises here
+        except BaseException:
+            together = not self.replicas.distributed
+            raise
         finally:
             self.elapsed += time.perf_counter() - session_start
             bar.close()
-            log.close()
-            self.save_checkpoint()
+            if log is not None:
+                log.close()
+            if together:
+                self.save_checkpoint()
         return {
             "steps": self.step,
             "wall_clock_s": round(self.elapsed, 1),
             "samples_per_s": round(self.step * self.config.batch_size / max(self.elapsed, 1e-9)),
+            "world_size": self.replicas.world_size,
         }
 
     def _checkpoint_due(self, since_last: float) -> bool:
         """Whether a checkpoint is due now: every ``checkpoint_every_steps`` steps (if set), or when
-        ``checkpoint_minutes`` have passed since the last one."""
+        ``checkpoint_minutes`` have passed since the last one (on any rank's clock, so that all
+        ranks checkpoint together)."""
         every = self.config.checkpoint_every_steps
         due = bool(every) and self.step % every == 0
-        return due or since_last > 60 * self.config.checkpoint_minutes
+        return due or self.replicas.any(since_last > 60 * self.config.checkpoint_minutes)
 
     def _log_progress(self, log: IO[str], writer: Any, bar: Any, running: float, elapsed: float, rate: float) -> None:
         """One row of ``losses.csv`` (flushed, so that a killed run keeps it) and the progress bar's figures."""
