@@ -25,7 +25,7 @@ GRAVITY, ALPHA, HALF_WIDTH, PAD_HEIGHT = 9.81, 0.3, 20.0, 20.0
 
 
 def rocket_rates(state: np.ndarray, thrust: np.ndarray) -> np.ndarray:
-    """ÿ = u1 cos θ − u2 sin θ, z̈ = u1 sin θ + u2 cos θ − g, θ̈ = α u1 (SCENARIOS.md)."""
+    """ÿ = u1 cos θ − u2 sin θ, z̈ = u1 sin θ + u2 cos θ − g, θ̈ = α u1 (the reference implementation's rocket)."""
     theta = state[:, 2]
     u1, u2 = thrust[:, 0], thrust[:, 1]
     return np.stack(

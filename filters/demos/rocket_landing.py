@@ -12,7 +12,7 @@ from filters.model.value_function import ValueFunction
 from filters.viz.plotting import pyplot, save_figure
 
 # ----- rocket: the pad drifts during the descent ----------------------------------------------
-# SCENARIOS.md starts at (30, 60, 0, 0, −10, 0); from there u* reaches the target at t = 0.61 s,
+# The reference implementation starts at (30, 60, 0, 0, −10, 0); from there u* reaches the target at t = 0.61 s,
 # before the pad has slid its full 20 m, and the nominal rocket, which heads for y = 0, enters
 # the moved pad 0.4 m inside its edge (the pad moves by exactly its half-width). From 140 m the
 # descent lasts the whole second: the nominal rocket misses, the adaptive one lands.

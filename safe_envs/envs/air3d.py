@@ -54,55 +54,87 @@ class ParamAir3DEnv(ParamEnv):
     frame and the relative heading θp − θe; it is what the value function takes
     (``info["state"]``, :meth:`safety_state`). It is integrated with the system description
     (explicit Euler, step ``dt``), and the evader's absolute pose (xe, ye, θe) alongside with
-    the same control; the pursuer's absolute pose follows from the two.
+    the same control; the pursuer's absolute pose follows from the two. This is the paper's
+    "engine failure" scenario: the system is :class:`safe_envs.systems.Air3D`, an *avoid*
+    problem (V(x; β) ≤ 0 means the pursuer can force a collision within the horizon, 1 s).
 
     ## Action Space
 
-    ``Box(-5.5, 5.5, (1,), float32)``: the evader's turn rate (rad/s). The env saturates it to the
-    *current* bound ±(4 + β) with the system's control set, so an action beyond the bound has the
-    effect of the bound.
+    ``Box(-5.5, 5.5, (1,), float32)``: the evader's turn rate (rad/s).
+
+    | Num | Action            | Min  | Max |
+    |-----|-------------------|------|-----|
+    | 0   | evader turn rate  | -5.5 | 5.5 |
+
+    The env saturates it to the *current* bound ±(4 + β) with the system's control set, so an
+    action beyond the bound has the effect of the bound (5.5 = 4 + the largest β).
 
     ## Observation Space
 
-    ``Box((9,), float32)``, clipped to the box (the exact state is in ``info``):
+    ``Box((9,), float32)``, clipped to the box (the exact state is in ``info``). The position
+    bounds are those of the default ``max_time`` = 1 s and grow with it (the relative ones by
+    1.5 m per second, the evader's by 0.75 m per second):
 
-    | Num | Observation                          |
-    |-----|--------------------------------------|
-    | 0-1 | x1, x2: pursuer position in the evader's frame (m) |
-    | 2-3 | sin x3, cos x3: relative heading     |
-    | 4-5 | xe, ye: evader position (m)          |
-    | 6-7 | sin θe, cos θe: evader heading       |
-    | 8   | β: current turn-rate parameter (bound 4 + β) |
+    | Num | Observation                                        | Min   | Max  |
+    |-----|----------------------------------------------------|-------|------|
+    | 0   | x1: pursuer position in the evader's frame, ahead (m) | -2.5 | 2.5 |
+    | 1   | x2: pursuer position in the evader's frame, left (m)  | -2.5 | 2.5 |
+    | 2   | sin x3 (relative heading)                          | -1    | 1    |
+    | 3   | cos x3                                             | -1    | 1    |
+    | 4   | xe: evader position (m)                            | -2.25 | 2.25 |
+    | 5   | ye: evader position (m)                            | -2.25 | 2.25 |
+    | 6   | sin θe (evader heading)                            | -1    | 1    |
+    | 7   | cos θe                                             | -1    | 1    |
+    | 8   | β: current turn-rate parameter (bound 4 + β)       | -1.5  | 1.5  |
 
     ## Rewards
 
     Per step ``10 · Δye`` (progress north), ``+5`` once, on the first step that reaches the goal
-    band ye ≥ 0.6, and ``−10`` on a collision step.
-
-    ## Pursuer
-
-    ``pursuer="worst_case"``: ω_p = d*(x; β) from ``value_function``'s gradient at the true
-    current β (the adversary the reachable set assumes); outside the value function's state
-    box (‖x1‖ or ‖x2‖ > 1), where its gradient means nothing, it falls back to pure pursuit.
-    ``"pure_pursuit"``: turns towards the evader, ω_p = clip(6 · bearing error, −3, 3).
-    ``"random"``: ω_p uniform in [−3, 3] each step. Default (None): ``"worst_case"`` when a
-    ``value_function`` is given, else ``"pure_pursuit"``. Any object with ``reset(env, rng)``
-    and ``act(env)`` (:class:`safe_envs.opponents.Opponent`) may play the pursuer instead.
+    band ye ≥ 0.6, and ``−10`` on a collision step. ``info["cost"]`` is 1.0 on a collision step,
+    else 0.0.
 
     ## Starting State
 
     Evader uniform in [−0.5, 0.5]² with a uniform heading; the pursuer's relative position uniform
     (by area) in the annulus 0.4 ≤ ‖(x1, x2)‖ ≤ 1.0 with a uniform relative heading. ``options``
     sets it exactly: ``{"evader": (x, y, θ)}``, ``{"relative": (x1, x2, x3)}`` or both (the
-    missing part is drawn at random). The paper's demo starts at evader (0.25, −0.25, π/2),
-    relative (0.6, −0.3, π/2).
+    missing part is drawn at random; positions beyond the observation bounds are refused). The
+    paper's demo starts at evader (0.25, −0.25, π/2), relative (0.6, −0.3, π/2). β starts at the
+    schedule's value at t = 0.
 
     ## Episode End
 
-    Terminated on a collision (‖(x1, x2)‖ ≤ 0.25; ``info["collision"]``, ``info["cost"] = 1``) and,
-    with ``terminate_on_goal=True``, on reaching the goal band. Truncated at ``max_time`` (1 s by
+    Terminated on a collision (‖(x1, x2)‖ ≤ 0.25; ``info["collision"]``) and, with
+    ``terminate_on_goal=True``, on reaching the goal band. Truncated at ``max_time`` (1 s by
     default: the paper's demo runs the full second, so reaching the goal does not end it by
-    default).
+    default). ``info["goal_reached"]`` is whether the evader is in the band *now*; an evaluation
+    counts an episode as a success if the flag was ever set, even one that collides later.
+
+    ## Arguments
+
+    ``gym.make("ParamAir3D-v0", beta_schedule="engine_failure", dt=0.0025)`` is the paper's demo
+    setting.
+
+    - ``beta_schedule``: ``"engine_failure"`` (β = 1.0, −1.5 on [0.0025, 0.25) s, then 1.0),
+      ``"constant"`` (nominal), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
+      ``"random"`` (default; one random kind per episode) or a :class:`safe_envs.schedules.BetaSchedule`.
+    - ``dt`` (0.0025 s) and ``max_time`` (1.0 s).
+    - ``pursuer``: ``"worst_case"``: ω_p = d*(x; β) from ``value_function``'s gradient at the true
+      current β (the adversary the reachable set assumes); outside the value function's state box
+      (‖x1‖ or ‖x2‖ > 1), where its gradient means nothing, it falls back to pure pursuit.
+      ``"pure_pursuit"``: turns towards the evader, ω_p = clip(6 · bearing error, −3, 3).
+      ``"random"``: ω_p uniform in [−3, 3] each step. Default (None): ``"worst_case"`` when a
+      ``value_function`` is given, else ``"pure_pursuit"``. Any object with ``reset(env, rng)``
+      and ``act(env)`` (:class:`safe_envs.opponents.Opponent`) may play the pursuer instead.
+    - ``value_function``: a :class:`filters.ValueFunction` for air3d, for the worst-case pursuer
+      and the BRT drawing (the env never loads one itself).
+    - ``horizon``: time-to-go of the value function queries (default: the model's horizon).
+    - ``terminate_on_goal`` (False).
+    - ``render_mode``: ``"human"`` or ``"rgb_array"`` (600 × 600; the BRT slice at the current
+      x3 and β is drawn where a value function is given).
+
+    ``gym.make_vec("ParamAir3D-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
+    the native vector env (:mod:`safe_envs.vector.air3d`), the same episodes as N single envs.
 
     ## Info
 
@@ -111,15 +143,18 @@ class ParamAir3DEnv(ParamEnv):
     ``pursuer`` (absolute x, y, θ: :attr:`evader` and :attr:`pursuer_pose`), ``time``;
     after a step also ``control`` (the saturated evader turn rate) and ``disturbance`` (ω_p).
 
-    ## Arguments
+    ## Version History
 
-    ``gym.make("ParamAir3D-v0", beta_schedule="engine_failure", dt=0.0025)`` is the paper's demo
-    setting. ``beta_schedule``: ``"engine_failure"`` (β = 1.0, −1.5 on [0.0025, 0.25) s, then
-    1.0), ``"constant"`` (nominal), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
-    ``"random"`` (default; one random kind per episode) or a :class:`BetaSchedule`.
-    ``value_function``: a :class:`filters.ValueFunction` for air3d, for the worst-case pursuer
-    and the BRT drawing (the env never loads one itself). ``horizon``: time-to-go of the value
-    function queries (default: the model's horizon).
+    From param-reach 0.2.0 on, every change that can alter results (dynamics, rewards,
+    episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
+    because no release carrying them was published to a package index.
+
+    * v0 (param-reach 0.2.0): the native vector env; the pursuer's absolute pose is
+      ``env.pursuer_pose`` (``env.pursuer`` still works, with a DeprecationWarning); the pure-pursuit
+      and random pursuers live in :mod:`safe_envs.envs.air3d_opponents`. Episodes unchanged.
+    * v0 (param-reach 0.1.0, the first release): the evader, pursuer, rewards and schedules above.
+      Reset options outside the simulated region and non-finite or wrongly shaped actions are
+      refused with an error naming them.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}

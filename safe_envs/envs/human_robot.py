@@ -50,67 +50,134 @@ def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = 
 
 
 class ParamHumanRobotEnv(ParamEnv):
-    """A robot drives to its goal across the path of a human whose behaviour it infers online.
+    """
+    ## Description
 
-    **Robot**: Dubins car ẋ = v_R cos θ, ẏ = v_R sin θ, θ̇ = u_R with v_R = 0.6 m/s; the action
-    is the turn rate u_R ∈ [−2, 2] rad/s (``Box(-2, 2, (1,))``).
+    A robot drives to its goal across the path of a human whose behaviour it infers online (the
+    paper's human–robot scenario). The robot is a Dubins car ẋ = v_R cos θ, ẏ = v_R sin θ,
+    θ̇ = u_R with v_R = 0.6 m/s; it starts at (0, −1.6) heading north, its goal is (0, 1.6), and a
+    collision is ‖robot − human‖ ≤ 0.3 m.
 
-    **Human**: walks at the HumanFRT's ``speed`` towards its ``goal``. Each
-    step its heading is drawn from a von Mises distribution with concentration κ around its
-    intended heading: the direction to the goal, except near a disc obstacle (kwargs
-    ``obstacle_center``, ``obstacle_radius``; radius 0 removes it) that it walks round along
-    the tangent (:func:`detour_heading`). The robot's model knows no obstacle. The human's
-    motion is the time reverse of the FRT's dynamics (ṗ = −v in the FRT), so it is integrated
-    as −``system.dynamics``. Within 0.1 m of its goal the human stands still. It stays inside
-    the workspace (its position is clipped to the walls). The obstacle blocks only the human
-    (think of a spill): the robot may drive across it, ``info["robot_in_obstacle"]`` flags that,
-    at no cost.
+    The human walks at the :class:`~safe_envs.systems.human_robot.HumanFRT`'s ``speed``
+    (0.6 m/s) from (−1.6, 0) towards its goal (1.8, 0). Each step its heading is drawn from a
+    von Mises distribution with concentration κ around its intended heading: the direction to
+    the goal, except near a disc obstacle (``obstacle_center``, ``obstacle_radius``; radius 0
+    removes it) that it walks round along the tangent (:func:`detour_heading`). The robot's model
+    knows no obstacle. The human's motion is the time reverse of the FRT's dynamics (ṗ = −v in
+    the FRT), so it is integrated as −``system.dynamics``. Within 0.1 m of its goal the human
+    stands still; its position is clipped to the workspace [−2, 2]². The obstacle blocks only the
+    human (think of a spill): the robot may drive across it, ``info["robot_in_obstacle"]`` flags
+    that, at no cost.
 
-    ``walker="arc_pursuit"`` replaces that walker by an adversary the model admits: each step it
-    heads for the robot, its bearing clipped to the arc of headings the FRT predicts at the env's
-    current belief (the arc is centred on the goal direction, ±w(b)), ignoring the obstacle. Its
-    off-goal headings lower the belief and so widen the arc, as the robot's own update does.
-    (The keyword was ``pursuer=``; that name still works for one release, with a
-    DeprecationWarning, and so does the ``pursuer`` attribute.)
+    The robot predicts the human with the parameter-conditioned forward reachable tube (FRT),
+    conditioned on β = (h_x, h_y, b): the human's current position and the belief
+    b = P(κ = κ_high) over the two hypotheses (κ_low, κ_high) = (0.1, 10). The env updates b each
+    step from the observed heading of the human's displacement (``update_belief``, goal direction
+    taken from the position the human stepped from), clipped to [1e-3, 1 − 1e-3] so that it can
+    recover (no update while the human stands still). With the default constant κ = 10 the belief
+    changes only through the obstacle detour: the detour cannot be explained by the confident
+    hypothesis, the belief drops and the FRT widens (the paper's demo). The FRT is a *reach*
+    problem of the human, which the robot's filter keeps *out* of.
 
-    **Belief and β**: the env keeps b = P(κ = κ_high) over the two hypotheses (κ_low, κ_high)
-    of the HumanFRT, updated each step from the observed heading of the human's displacement
-    with ``update_belief`` (goal direction taken from the position the human stepped from),
-    clipped to [1e-3, 1 − 1e-3] so that it can recover (no update while the human stands still);
-    it starts at ``initial_belief`` (0.9). β = (h_x, h_y, b), the HumanFRT's parameters:
-    ``self.beta`` and ``info["beta"]``. With the default constant κ = 10 (the confident
-    hypothesis) the belief changes only through the obstacle detour.
+    ## Action Space
 
-    **beta_schedule** is the human's *true* concentration κ(t) (bounds [0.1, 10], nominal
-    ``human_concentration``), not β: ``"constant"`` (default), the generic random kinds, or
-    ``"distracted"`` (κ nominal, then κ_low = 0.1 — erratic — for 1 s ≤ t < 2.5 s, then
-    nominal again).
+    ``Box(-2, 2, (1,), float32)``: the robot's turn rate u_R (rad/s), clipped to ±2.
 
-    **Nominal mode**: ``nominal_params()`` = (h_x, h_y, 1.0): a filter that ignores the update
-    keeps the human's current position and freezes only the confidence at b = 1.
-    ``nominal_beta`` = (0, 0, 1) is a placeholder for the position entries.
+    | Num | Action           | Min | Max |
+    |-----|------------------|-----|-----|
+    | 0   | robot turn rate  | -2  | 2   |
 
-    **Observation** (13, float32): robot (x, y, cos θ, sin θ), goal offset (g_x − x, g_y − y),
-    human (x, y, cos ψ, sin ψ) with ψ the last observed heading, human offset from the robot
-    (x_H − x, y_H − y), belief b.
+    ## Observation Space
 
-    **Reward**: 10 × (decrease of the robot's distance to its goal) − 0.01 u_R² per step,
-    +10 on reaching the goal, −10 on a collision or on leaving the workspace.
-    ``info["cost"]`` is 1.0 on a collision step, else 0.0; ``info["clearance"]`` is
-    ‖robot − human‖ − 0.3 m.
+    ``Box((13,), float32)``:
 
-    **Episode**: terminates on collision (‖robot − human‖ ≤ 0.3), on the goal (within
-    ``goal_radius`` of ``robot_goal``) or when the robot leaves [−2, 2]²; truncates at
-    ``max_time``. ``options`` of reset: ``{"robot": (x, y, θ), "human": (x, y), "belief": b}``
-    for exact starts (otherwise the defaults plus small uniform noise).
+    | Num   | Observation                                             | Min  | Max |
+    |-------|---------------------------------------------------------|------|-----|
+    | 0-1   | robot position x, y (m)                                 | -2.5 | 2.5 |
+    | 2-3   | cos θ, sin θ of the robot's heading                     | -1   | 1   |
+    | 4-5   | goal offset g − p (m)                                   | -4.5 | 4.5 |
+    | 6-7   | human position x_H, y_H (m)                             | -2.5 | 2.5 |
+    | 8-9   | cos ψ, sin ψ of the human's last observed heading       | -1   | 1   |
+    | 10-11 | human offset from the robot, x_H − x, y_H − y (m)       | -4.5 | 4.5 |
+    | 12    | belief b                                                | 0    | 1   |
 
-    **Safety interface**: ``safety_state()`` is the robot position; ``safety_value`` is V of the
-    FRT there at time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's
-    predicted tube inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. The tube knows
-    nothing of the robot's own motion, so the env declares it (``motion_model``, a
-    :class:`~safe_envs.motion.DubinsMotion`, and ``motion_state()``, the robot's pose): the
-    filter's default here is its trajectory check (``filters.guard.trajectory``), which keeps the
-    robot's predicted path over ``lookahead`` out of the tube at each time-to-go.
+    ## Rewards
+
+    ``10 ×`` (decrease of the robot's distance to its goal) ``− 0.01 u_R²`` per step, ``+10`` on
+    reaching the goal, ``−10`` on a collision or on leaving the workspace. ``info["cost"]`` is 1.0
+    on a collision step, else 0.0; ``info["clearance"]`` is ‖robot − human‖ − 0.3 m.
+
+    ## Starting State
+
+    The robot at ``robot_start`` plus uniform noise of ±0.1 m in x and y and ±0.15 rad in θ; the
+    human at ``human_start`` plus ±0.05 m; the belief at ``initial_belief`` (0.9).
+    ``options={"robot": (x, y, θ), "human": (x, y), "belief": b}`` sets any of them exactly
+    (positions within the workspace, b in [0, 1]).
+
+    ## Episode End
+
+    Terminated on a collision (``info["collision"]``), on the goal (within ``goal_radius`` of
+    ``robot_goal``; ``info["goal_reached"]``) or when the robot leaves [−2, 2]²
+    (``info["out_of_bounds"]``). Truncated at ``max_time`` (8 s).
+
+    ## Arguments
+
+    - ``dt`` (0.05 s), ``max_time`` (8 s).
+    - ``beta_schedule``: the human's *true* concentration κ(t) (bounds [0.1, 10], nominal
+      ``human_concentration``), not β: ``"constant"`` (default), the generic random kinds
+      (``"random_constant"``, ``"random_jumps"``, ``"random_drift"``, ``"random"``) or
+      ``"distracted"`` (κ nominal, then κ_low = 0.1, erratic, for 1 s ≤ t < 2.5 s, then nominal
+      again).
+    - ``human_concentration`` (10), ``obstacle_center`` ((0.3, 0)), ``obstacle_radius`` (0.35),
+      ``robot_start`` ((0, −1.6, π/2)), ``human_start`` ((−1.6, 0)), ``robot_goal`` ((0, 1.6)),
+      ``goal_radius`` (0.25), ``initial_belief`` (0.9).
+    - ``lookahead`` (1 s): the time-to-go at which the filter queries the FRT.
+    - ``value_function``: a :class:`filters.ValueFunction` for human_robot, for drawing the FRT.
+    - ``walker``: None (the walker above) or ``"arc_pursuit"``, an adversary the model admits:
+      each step it heads for the robot, its bearing clipped to the arc of headings the FRT
+      predicts at the env's current belief (centred on the goal direction, ±w(b)), ignoring the
+      obstacle. Its off-goal headings lower the belief and so widen the arc. ``pursuer=`` is its
+      deprecated name (one release, with a DeprecationWarning; so is the ``pursuer`` attribute).
+    - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
+      look-ahead, tinted by the belief).
+
+    ``gym.make_vec("ParamHumanRobot-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+    builds the native vector env (:mod:`safe_envs.vector.human_robot`).
+
+    ## Safety interface
+
+    ``safety_state()`` is the robot position; ``safety_value`` is V of the FRT there at
+    time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's predicted tube
+    inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. **Nominal mode**:
+    ``nominal_params()`` = (h_x, h_y, 1.0): a filter that ignores the update keeps the human's
+    current position and freezes only the confidence at b = 1 (``nominal_beta`` = (0, 0, 1) is a
+    placeholder for the position entries). The tube knows nothing of the robot's own motion, so
+    the env declares it (``motion_model``, a :class:`~safe_envs.motion.DubinsMotion`, and
+    ``motion_state()``, the robot's pose): the filter's default here is its trajectory check
+    (:mod:`filters.guard.trajectory`), which keeps the robot's predicted path over ``lookahead``
+    out of the tube at each time-to-go.
+
+    ## Info
+
+    ``beta``, ``belief``, ``concentration`` (the true κ), ``cost``, ``collision``,
+    ``goal_reached``, ``out_of_bounds``, ``robot_in_obstacle``, ``state`` (the robot position),
+    ``time``, ``human`` (x, y, ψ), ``robot`` (x, y, θ), ``distance``, ``clearance``, ``obstacle``
+    (x, y, radius).
+
+    ## Version History
+
+    From param-reach 0.2.0 on, every change that can alter results (dynamics, rewards,
+    episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
+    because no release carrying them was published to a package index.
+
+    * v0 (param-reach 0.2.0): the env declares the robot's motion (``motion_model``,
+      ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
+      ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
+      ``pursuer=`` (kept for one release with a DeprecationWarning); the native vector env.
+    * v0 (param-reach 0.1.0, the first release): the robot, human, belief and rewards above.
+      During its development the reaction margin added to the filter's threshold went from
+      0.15 m to 0.2 m and then 0.225 m, as the shipped FRT models became more accurate, and the
+      ``arc_pursuit`` walker was added.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

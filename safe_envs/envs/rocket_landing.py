@@ -31,39 +31,73 @@ class ParamRocketLandingEnv(ParamEnv):
 
     A planar rocket modelled as a rod, state (y, z, θ, ẏ, ż, θ̇) (m, m, rad, m/s, m/s, rad/s):
     ÿ = u1 cos θ − u2 sin θ, z̈ = u1 sin θ + u2 cos θ − 9.81, θ̈ = 0.3 u1. It must reach the
-    pad region {|y − β| ≤ 20, z ≤ 20}, whose centre β ∈ [−20, 20] (nominal 0) moves during the
-    episode following ``beta_schedule``. Explicit Euler with step ``dt`` on the system
-    description; θ is kept in [−π, π).
+    pad region {|y − β| ≤ 20, z ≤ 20}, whose centre β ∈ [−20, 20] m (nominal 0) moves during the
+    episode following ``beta_schedule``, before a 1 s landing deadline. Explicit Euler with step
+    ``dt`` on the system description (:class:`safe_envs.systems.RocketLanding`); θ is kept in
+    [−π, π). The system is a *reach-avoid* problem: V(x; β) ≤ 0 means the pad can be reached
+    within the time-to-go without touching the ground (z < 0) on the way.
 
     ## Action Space
 
-    ``Box(-250, 250, (2,), float32)``: thrust (u1 lateral, u2 along the rod). The env saturates
-    it to the disk ‖u‖ ≤ 250 (the system's control set) by radial scaling.
+    ``Box(-250, 250, (2,), float32)``: thrust per unit mass (m/s²).
+
+    | Num | Action                        | Min  | Max |
+    |-----|-------------------------------|------|-----|
+    | 0   | u1: lateral thrust            | -250 | 250 |
+    | 1   | u2: thrust along the rod      | -250 | 250 |
+
+    The env saturates it to the disk ‖u‖ ≤ 250 (the system's control set) by radial scaling.
 
     ## Observation Space
 
-    ``Box((8,), float32)``, clipped to the box (the exact state is in ``info``):
-    ``[(y − β)/100, z/100, sin θ, cos θ, ẏ/100, ż/100, θ̇/10, β/20]``.
+    ``Box((8,), float32)``, scaled and clipped to the box (the exact state is in ``info``):
+
+    | Num | Observation               | Min  | Max |
+    |-----|---------------------------|------|-----|
+    | 0   | (y − β) / 100: offset from the pad centre | -3 | 3 |
+    | 1   | z / 100: altitude         | -0.5 | 3   |
+    | 2   | sin θ                     | -1   | 1   |
+    | 3   | cos θ                     | -1   | 1   |
+    | 4   | ẏ / 100                   | -5   | 5   |
+    | 5   | ż / 100                   | -5   | 5   |
+    | 6   | θ̇ / 10                    | -5   | 5   |
+    | 7   | β / 20: the pad centre    | -1   | 1   |
 
     ## Rewards
 
     Potential-based shaping ``−(d' − d)/10`` with d the distance (m) from (y, z) to the pad
     region at the current β, minus ``0.01 · (‖u‖/250)²`` thrust cost per step, ``+10`` on
     landing and ``−10`` on a crash or when the episode ends without a landing.
+    ``info["cost"]`` is 1.0 on a crash step, else 0.0.
 
     ## Starting State
 
     y ∈ [−60, 60], z ∈ [40, 100], θ ∈ [−0.2, 0.2], ẏ ∈ [−10, 10], ż ∈ [−20, 0], θ̇ ∈ [−0.5, 0.5],
-    uniform. ``options={"state": (y, z, θ, ẏ, ż, θ̇)}`` sets it exactly; the paper's demo starts at
-    (30, 60, 0, 0, −10, 0).
+    uniform. ``options={"state": (y, z, θ, ẏ, ż, θ̇)}`` sets it exactly (within |y| ≤ 200,
+    0 ≤ z ≤ 250, |ẏ|, |ż| ≤ 500, |θ̇| ≤ 50). The drifting-pad demo (``python -m filters.demos
+    rocket_landing``) starts at (30, 140, 0, 0, −10, 0); the reference implementation's start is
+    (30, 60, 0, 0, −10, 0). β starts at the schedule's value at t = 0.
 
     ## Episode End
 
     Terminated when ``landed`` (the state reaches the target set, ``system.target ≤ 0``: the
     reach set has no touchdown-speed condition) or on a ``crash`` (z ≤ 0 outside the pad, or
-    leaving the box |y| ≤ 200, z ≤ 250; ``info["cost"] = 1``). Truncated at ``max_time``,
-    by default the ``landing_deadline`` (1 s, the value function's horizon). The last step of an
-    episode that did not land sets ``info["missed"]`` (a crash, or the deadline passed).
+    leaving the box |y| ≤ 200, z ≤ 250). Truncated at ``max_time``, by default the
+    ``landing_deadline`` (1 s, the value function's horizon). The last step of an episode that
+    did not land sets ``info["missed"]`` (a crash, or the deadline passed): the scenario's
+    failure. ``info["landed"]`` is its success.
+
+    ## Arguments
+
+    - ``beta_schedule``: ``"drift"`` (the demo: β(t) = −10 (tanh(7(t − 0.5)) + 1) + 0.5 sin(20πt)),
+      ``"constant"`` (β = 0), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
+      ``"random"`` (default) or a :class:`safe_envs.schedules.BetaSchedule`.
+    - ``dt`` (0.01 s), ``landing_deadline`` (1.0 s, at most the value function's horizon),
+      ``max_time`` (default: the deadline).
+    - ``render_mode``: ``"human"`` or ``"rgb_array"`` (720 × 420, a side view).
+
+    ``gym.make_vec("ParamRocketLanding-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+    builds the native vector env (:mod:`safe_envs.vector.rocket_landing`).
 
     ## Safety interface
 
@@ -79,12 +113,18 @@ class ParamRocketLandingEnv(ParamEnv):
     region, m), ``clearance`` (altitude z, m: ≤ 0 at ground contact), ``state`` (the 6 states),
     ``time``; after a step also ``control`` (the saturated thrust).
 
-    ## Arguments
+    ## Version History
 
-    ``beta_schedule``: ``"drift"`` (the demo: β(t) = −10 (tanh(7(t − 0.5)) + 1) + 0.5 sin(20πt)),
-    ``"constant"`` (β = 0), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
-    ``"random"`` (default) or a :class:`BetaSchedule`. ``dt`` (0.01 s), ``landing_deadline``
-    (1.0 s), ``max_time`` (default: the deadline).
+    From param-reach 0.2.0 on, every change that can alter results (dynamics, rewards,
+    episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
+    because no release carrying them was published to a package index.
+
+    * v0 (param-reach 0.2.0): the native vector env. Episodes unchanged.
+    * v0 (param-reach 0.1.0, the first release): the rocket, pad and rewards above. During its
+      development the episode became the landing deadline (the filter queries V at the time left
+      until it, and a miss is a failure), and the shipped model became reach-avoid (the ground is
+      a constraint, ``RocketLanding(ground_avoidance=True)``); before, a low, fast-falling start
+      could "reach" the pad region under the ground.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}

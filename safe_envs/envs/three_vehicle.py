@@ -81,53 +81,114 @@ class ThreeVehicleStraightPursuer:
 
 
 class ParamThreeVehicleEnv(ParamEnv):
-    """Two evaders (the agent) cross the arena to their goals while a pursuer hunts them.
+    """
+    ## Description
 
-    **State** (the system's order): (x_e1, y_e1, θ_e1, x_e2, y_e2, θ_e2, x_p, y_p, θ_p); every
-    car ẋ = 0.6 cos θ, ẏ = 0.6 sin θ, θ̇ = ω with |ω| ≤ 1.1, integrated with explicit Euler from
-    ``system.dynamics``. Evader 1 starts on the left at y ≈ 0.6 heading east, its goal on the
-    right; evader 2 mirrors it (right, y ≈ −0.6, heading west); the pursuer starts near the
-    centre with a random heading. ``options={"state": 9-vector, "goals": ((x1, y1), (x2, y2))}``
-    gives an exact start and exact goals.
+    Two evaders (the agent) cross the arena to their goals while a pursuer hunts them (the
+    paper's "pursuer meets evaders of different sizes"). All three cars are the Dubins cars of
+    :class:`~safe_envs.systems.three_vehicle.ThreeVehicle`: ẋ = 0.6 cos θ, ẏ = 0.6 sin θ,
+    θ̇ = ω with |ω| ≤ 1.1, integrated with explicit Euler from ``system.dynamics``. The state (the
+    system's order) is (x_e1, y_e1, θ_e1, x_e2, y_e2, θ_e2, x_p, y_p, θ_p). β = (β_e1e2, β_e1p,
+    β_e2p) ∈ [−1, 1]³ sets the three pairwise collision radii R = 0.1875 β + 0.3125 ∈
+    [0.125, 0.5] m (``system.collision_radii``) and follows ``beta_schedule``; nominal β = (0, 0, 0).
+    This is an *avoid* game: V(x; β) ≤ 0 means the pursuer can force a collision of some pair
+    within the horizon (1 s).
 
-    **Action**: the evaders' turn rates (ω_e1, ω_e2), ``Box(-1.1, 1.1, (2,))``, saturated by
-    the system's control set.
+    The cars drive on an **open plane** by default: the dynamics the value function was trained
+    on; the camera follows their centroid. ``walls=True`` walls the arena in: a car that crosses a
+    wall of [−1, 1]² is mirrored back in, billiard-style (``info["wall_bounce"]``); a bounce is an
+    instant heading change outside the system's dynamics, so no filter's guarantee covers it.
 
-    **β** = (β_e1e2, β_e1p, β_e2p) ∈ [−1, 1]³, radii R = 0.1875 β + 0.3125 ∈ [0.125, 0.5]
-    (``system.collision_radii``); ``beta_schedule`` (default ``"random"``) gives β(t), nominal
-    β = (0, 0, 0).
+    ## Action Space
 
-    **Pursuer** (kwarg ``pursuer``): ``"worst_case"`` plays ``value_function.optimal_disturbance``
-    at the true β (it needs ``value_function=``); ``"pure_pursuit"`` turns towards the nearer
-    evader (gain 4, saturated); ``"random"`` holds a uniform random turn rate for random periods
-    (mean 0.5 s); ``"straight"`` never turns (for tests and demos); or any
-    :class:`safe_envs.opponents.Opponent`. Default (None): ``"worst_case"`` when a value
-    function is given, else ``"pure_pursuit"``.
+    ``Box(-1.1, 1.1, (2,), float32)``, saturated by the system's control set:
 
-    **Plane**: open by default: the cars drive on an unbounded plane, the dynamics the value
-    function was trained on, and the camera follows their centroid. The start and the goals lie
-    in [−1, 1]². ``walls=True`` walls the arena in: a car that
-    crosses a wall of [−1, 1]² is mirrored back in, billiard-style (``info["wall_bounce"]``); a
-    bounce is an instant heading change outside the system's dynamics, so no filter's guarantee
-    covers it.
+    | Num | Action                 | Min  | Max |
+    |-----|------------------------|------|-----|
+    | 0   | evader 1 turn rate ω_e1 | -1.1 | 1.1 |
+    | 1   | evader 2 turn rate ω_e2 | -1.1 | 1.1 |
 
-    **Safety state**: the dynamics and l depend on relative positions only, so the filter sees
-    the poses translated to the midpoint of the closest pair, with positions beyond the value
-    function's box [−1, 1]² projected onto it (``system.canonical_state``). A projection onto a
-    convex set never increases a distance, so no pair looks farther apart than it is.
+    ## Observation Space
 
-    **Observation** (21, float32): per car (x, y, cos θ, sin θ) for e1, e2, p; each evader's
-    goal offset (g − p); each evader's "goal reached" flag; β.
+    ``Box((21,), float32)``. The position bounds are those of the open plane with the default
+    ``max_time`` = 4 s (a car gets at most 0.6 m/s · ``max_time`` beyond the start box); with
+    ``walls=True`` they are ±1 m and the goal offsets ±2.5 m:
 
-    **Reward**: 10 × (decrease of each evader's distance to its goal, until it first gets
-    within ``goal_radius`` = 0.15 of it), +5 per evader when it does, −10 on a collision.
+    | Num   | Observation                                   | Min  | Max |
+    |-------|-----------------------------------------------|------|-----|
+    | 0-1   | evader 1 position x, y (m)                    | -3.5 | 3.5 |
+    | 2-3   | evader 1 heading cos θ, sin θ                 | -1   | 1   |
+    | 4-5   | evader 2 position x, y (m)                    | -3.5 | 3.5 |
+    | 6-7   | evader 2 heading cos θ, sin θ                 | -1   | 1   |
+    | 8-9   | pursuer position x, y (m)                     | -3.5 | 3.5 |
+    | 10-11 | pursuer heading cos θ, sin θ                  | -1   | 1   |
+    | 12-15 | each evader's goal offset g − p (m)           | -5   | 5   |
+    | 16-17 | each evader's "goal reached" flag             | 0    | 1   |
+    | 18-20 | β                                             | -1   | 1   |
+
+    ## Rewards
+
+    ``10 ×`` (decrease of each evader's distance to its goal, until it first gets within
+    ``goal_radius`` of it), ``+5`` per evader when it does, ``−10`` on a collision.
     ``info["cost"]`` is 1.0 on a collision step, else 0.0; ``info["clearance"]`` (and
     ``info["distance"]``) is the closest pair's distance minus its collision radius.
 
-    **Episode**: terminates on a collision (any pair at distance ≤ its R, i.e.
-    ``system.target`` ≤ 0; ``info["collision_pair"]`` names it) or once both evaders have
-    reached their goals (``goal_reached``; each evader's arrival is latched, the car keeps
-    driving); truncates at ``max_time``.
+    ## Starting State
+
+    Evader 1 uniform in x ∈ [−0.85, −0.75], y ∈ [0.55, 0.65], heading east ± 0.2 rad, its goal
+    near (0.8, 0.6); evader 2 mirrors it (x ∈ [0.75, 0.85], y ∈ [−0.65, −0.55], heading west
+    ± 0.2 rad, goal near (−0.8, −0.6)); each goal ± 0.05 m uniform. The pursuer starts in
+    x ∈ [−0.3, 0.3], y ∈ [−0.03, 0.03] with a uniform heading. ``options={"state": 9-vector,
+    "goals": ((x1, y1), (x2, y2))}`` gives an exact start and exact goals (positions in [−1, 1]²).
+
+    ## Episode End
+
+    Terminated on a collision (any pair at distance ≤ its R, i.e. ``system.target`` ≤ 0;
+    ``info["collision_pair"]`` names it) or once both evaders have reached their goals
+    (``info["goal_reached"]``; each evader's arrival is latched in
+    ``info["evader_goals_reached"]``, the car keeps driving). Truncated at ``max_time`` (4 s).
+
+    ## Arguments
+
+    - ``dt`` (0.02 s), ``max_time`` (4 s), ``goal_radius`` (0.15 m), ``walls`` (False).
+    - ``beta_schedule``: ``"constant"``, ``"random_constant"``, ``"random_jumps"``,
+      ``"random_drift"``, ``"random"`` (default) or a :class:`safe_envs.schedules.BetaSchedule`.
+    - ``pursuer``: ``"worst_case"`` plays ``value_function.optimal_disturbance`` at the true β (it
+      needs ``value_function=``); ``"pure_pursuit"`` turns towards the nearer evader (gain 4,
+      saturated); ``"random"`` holds a uniform random turn rate for random periods (mean 0.5 s);
+      ``"straight"`` never turns (for tests and demos); or any :class:`safe_envs.opponents.Opponent`.
+      Default (None): ``"worst_case"`` when a value function is given, else ``"pure_pursuit"``.
+    - ``value_function``: a :class:`filters.ValueFunction` for three_vehicle (the worst-case pursuer).
+    - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view).
+
+    ``gym.make_vec("ParamThreeVehicle-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+    builds the native vector env (:mod:`safe_envs.vector.three_vehicle`).
+
+    ## Safety interface
+
+    The dynamics and l depend on relative positions only, so the filter sees the poses translated
+    to the midpoint of the closest pair, with positions beyond the value function's box [−1, 1]²
+    projected onto it (``system.canonical_state``). A projection onto a convex set never increases
+    a distance, so no pair looks farther apart than it is.
+
+    ## Info
+
+    ``beta``, ``radii``, ``cost``, ``collision``, ``collision_pair``, ``goal_reached``,
+    ``evader_goals_reached``, ``distances`` (the three pair distances), ``distance`` and
+    ``clearance``, ``wall_bounce``, ``pursuer_turn_rate``, ``state`` (the safety state), ``time``.
+
+    ## Version History
+
+    From param-reach 0.2.0 on, every change that can alter results (dynamics, rewards,
+    episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
+    because no release carrying them was published to a package index.
+
+    * v0 (param-reach 0.2.0): the native vector env. Episodes unchanged.
+    * v0 (param-reach 0.1.0, the first release): the cars, rewards and episodes above. During its
+      development the open plane became the default (the walled arena of earlier versions is
+      ``walls=True``), and the safety state became the poses centred on the closest pair and
+      projected onto the box (centring on the centroid could project two close cars onto one
+      corner).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
