@@ -2,6 +2,7 @@
 
     python benchmarks/falsify.py [--scenarios air3d three_vehicle] [--starts 400] [--samples 16] [--iterations 3]
     python benchmarks/falsify.py --scenarios rocket_landing --vary-beta --certified-moves-only
+    python benchmarks/falsify.py --starts 4000 --backend ray [--address auto]
 
 The rocket has no disturbance: its adversary is the pad's schedule (``--vary-beta``), and with
 ``--certified-moves-only`` (also spelled ``--recoverable-only``) a pad move is refused where it
@@ -19,7 +20,8 @@ share of the certified set from which the *model's own* optimal play fails: a di
 shown for scale), the worst min l found, the share of starts where the search found a worse
 outcome than d*, and wall-clock.
 
-The defaults take about two minutes per scenario on a busy core; scale up with the flags.
+The defaults take about two minutes per scenario on a busy core; scale up with the flags, and out
+to a cluster with ``--backend ray`` (:mod:`filters.assurance.backend`: the same table, Ray tasks).
 """
 
 from __future__ import annotations
@@ -30,8 +32,9 @@ import time
 import numpy as np
 import torch
 
-from filters import load_value_function
-from filters.assurance.falsify import falsify
+from filters.assurance.arguments import MODEL_HELP, model_from_arguments
+from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments
+from filters.assurance.falsify import CHUNK_ROWS, falsify
 from filters.assurance.sampling import sample_accepted
 from filters.assurance.statistics import binomial_tail_epsilon
 from filters.guard.convention import default_threshold
@@ -64,16 +67,26 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="the filter's level (as a margin), and the starts' (default: the certified level)",
     )
-    parser.add_argument("--model", default=None, help="model folder (one scenario; default: the shipped model)")
+    parser.add_argument("--model", default=None, help=f"one scenario's {MODEL_HELP}")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (the default spares busy cores)")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads of the serial run (the default spares busy cores)"
+    )
+    parser.add_argument(
+        "--chunk-rows",
+        type=int,
+        default=CHUNK_ROWS,
+        help="rollouts per chunk (one task on a backend); the same chunks give the same table on every backend",
+    )
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
-    for name in ("starts", "samples", "iterations", "segments", "threads"):
+    for name in ("starts", "samples", "iterations", "segments", "threads", "chunk_rows"):
         if getattr(args, name) < 1:
-            parser.error(f"--{name} must be at least 1")
+            parser.error(f"--{name.replace('_', '-')} must be at least 1")
     if args.model is not None and len(args.scenarios) != 1:
         parser.error("--model names one model: pass one scenario with it")
     torch.set_num_threads(args.threads)
+    backend = backend_from_arguments(parser, args)
 
     horizon = "the model's T" if args.horizon is None else f"{args.horizon:g} s"
     print(
@@ -85,50 +98,61 @@ def main(argv: list[str] | None = None) -> None:
     columns += ["worst outcome", "search beat d*", "wall-clock"]
     print("| " + " | ".join(columns) + " |")
     print("|" + "---|" * len(columns))
-    for scenario in args.scenarios:
-        begin = time.perf_counter()
-        vf = load_value_function(scenario if args.model is None else args.model, expected_scenario=scenario)
-        if vf.certified_level is None:
-            parser.error(f"{scenario}: the benchmark starts from a model's certified set, and this one has none")
-        if not vf.system.has_disturbance and not args.vary_beta:
-            parser.error(f"{scenario} has no disturbance: its adversary is a β schedule (--vary-beta)")
-        rng = np.random.default_rng(args.seed)
-        # the certified set as a margin level: V > δ (avoid), V < δ (reach)
-        threshold = default_threshold(vf) if args.threshold is None else args.threshold
-        starts, params = sample_accepted(vf, args.starts, threshold, rng, as_filtered=True)
-        result = falsify(
-            vf,
-            starts,
-            params,
-            # the starts are judged by V at the model's T: an episode shorter than that would count a
-            # start that needs all of T to arrive as a miss
-            horizon_s=vf.horizon if args.horizon is None else args.horizon,
-            dt=args.dt,
-            policy="random",
-            method=args.method,
-            samples=args.samples,
-            iterations=args.iterations,
-            segments=args.segments,
-            vary_beta=args.vary_beta,
-            certified_moves_only=args.certified_moves_only,
-            filter_kwargs=None if args.threshold is None else {"threshold": args.threshold},
-            seed=args.seed,
-        )
-        low, high = result.ci
-        # the rate that this many violations rules out with 95 % confidence: comparable to ε
-        bound = binomial_tail_epsilon(result.count, result.violations, 0.05)
-        epsilon = vf.metadata["certification"]["epsilon"]
-        if result.model_adversary_outcome is None:
-            beaten = "– (no d*)"
-        else:
-            beaten = f"{100 * np.mean(result.outcome < result.model_adversary_outcome - 1e-9):.0f} % of starts"
-        worst = result.outcome.min() if vf.problem == "avoid" else result.outcome.max()
-        print(
-            f"| {scenario} | {result.count} | {result.violations} | {100 * result.rate:.2f} % "
-            f"({100 * low:.2f}–{100 * high:.2f} %) | {100 * bound:.3f} % | {epsilon:.1e} | {worst:.4f} "
-            f"| {beaten} | {time.perf_counter() - begin:.0f} s |",
-            flush=True,
-        )
+    with backend:
+        for scenario in args.scenarios:
+            _falsify_scenario(parser, args, scenario, backend)
+
+
+def _falsify_scenario(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, scenario: str, backend: Backend
+) -> None:
+    """One row of the table: the falsifier from ``--starts`` certified starts of ``scenario``."""
+    begin = time.perf_counter()
+    vf = model_from_arguments(parser, scenario, args.model)
+    if vf.certified_level is None:
+        parser.error(f"{scenario}: the benchmark starts from a model's certified set, and this one has none")
+    if not vf.system.has_disturbance and not args.vary_beta:
+        parser.error(f"{scenario} has no disturbance: its adversary is a β schedule (--vary-beta)")
+    rng = np.random.default_rng(args.seed)
+    # the certified set as a margin level: V > δ (avoid), V < δ (reach)
+    threshold = default_threshold(vf) if args.threshold is None else args.threshold
+    starts, params = sample_accepted(vf, args.starts, threshold, rng, as_filtered=True)
+    result = falsify(
+        vf,
+        starts,
+        params,
+        # the starts are judged by V at the model's T: an episode shorter than that would count a
+        # start that needs all of T to arrive as a miss
+        horizon_s=vf.horizon if args.horizon is None else args.horizon,
+        dt=args.dt,
+        policy="random",
+        method=args.method,
+        samples=args.samples,
+        iterations=args.iterations,
+        segments=args.segments,
+        vary_beta=args.vary_beta,
+        certified_moves_only=args.certified_moves_only,
+        filter_kwargs=None if args.threshold is None else {"threshold": args.threshold},
+        seed=args.seed,
+        chunk_rows=args.chunk_rows,
+        backend=backend,
+        progress=True,
+    )
+    low, high = result.ci
+    # the rate that this many violations rules out with 95 % confidence: comparable to ε
+    bound = binomial_tail_epsilon(result.count, result.violations, 0.05)
+    epsilon = vf.metadata["certification"]["epsilon"]
+    if result.model_adversary_outcome is None:
+        beaten = "– (no d*)"
+    else:
+        beaten = f"{100 * np.mean(result.outcome < result.model_adversary_outcome - 1e-9):.0f} % of starts"
+    worst = result.outcome.min() if vf.problem == "avoid" else result.outcome.max()
+    print(
+        f"| {scenario} | {result.count} | {result.violations} | {100 * result.rate:.2f} % "
+        f"({100 * low:.2f}–{100 * high:.2f} %) | {100 * bound:.3f} % | {epsilon:.1e} | {worst:.4f} "
+        f"| {beaten} | {time.perf_counter() - begin:.0f} s |",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

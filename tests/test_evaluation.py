@@ -89,3 +89,17 @@ def test_a_beta_drop_into_the_grown_tube_marks_the_episode_unrecoverable(vf):
     assert safety_convention(vf, spec.make_env(vf).unwrapped).threshold < 0.05
     summary = summarize([outcomes["drop"], outcomes["keep"]])
     assert summary["recoverable_episodes"] == 1 and summary["unrecoverable_episodes"] == 1
+
+
+def test_random_actions_are_keyed_by_each_batchs_seeds_not_by_the_batches_run_before(vf):
+    """The episodes of seeds 3–5 are the same in a run of 6 episodes (their batch second) and in a
+    run of those 3 alone: where and after what a batch runs does not change its draws."""
+    from filters.assurance.rollouts import random_policy
+
+    common = {"batch_size": 3, "modes": ("none",), "progress": False, "env_overrides": {"max_time": 0.3}}
+    _, whole = evaluate("air3d", 6, vf, policy=random_policy(0), **common)
+    _, alone = evaluate("air3d", 3, vf, seed=3, policy=random_policy(0), **common)
+    assert [r.seed for r in alone] == [3, 4, 5]
+    assert whole[3:] == alone
+    course = lambda results: [(r.return_, r.min_clearance) for r in results]
+    assert course(whole[:3]) != course(alone)  # other seeds, other episodes: the comparison tells them apart

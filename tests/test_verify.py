@@ -169,3 +169,72 @@ def test_two_writers_of_a_models_validation_keep_each_others_sections(tmp_path):
     assert "residual" in validation
     with pytest.raises(ValueError, match="'note', which is not a dict"):
         update_metadata(model, merge=("note",), note="text")
+
+
+PLUGIN = """
+from dataclasses import dataclass
+
+import safe_envs
+from safe_envs.envs.air3d import air3d_task_policy
+from safe_envs.systems.air3d import Air3D
+
+
+@dataclass(eq=False)
+class Air3DCopy(Air3D):
+    name = "air3d_copy"
+
+
+safe_envs.register_scenario(
+    safe_envs.ScenarioSpec(
+        name="air3d_copy",
+        system=Air3DCopy,
+        env_id="ParamAir3DCopy-v0",
+        entry_point="safe_envs.envs.air3d:ParamAir3DEnv",
+        task_policy=air3d_task_policy,
+    )
+)
+"""
+
+
+def test_verifying_a_plugins_scenario_without_a_model_says_to_pass_one(tmp_path):
+    """A plugin's scenario ships no model: the command says so, instead of a missing file under trained_models/."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "copy_plugin.py").write_text(PLUGIN)
+    command = [sys.executable, "-m", "filters.assurance.verify", "air3d_copy", "--plugin", "copy_plugin"]
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "'air3d_copy' has no shipped model" in done.stderr and "pass --model FOLDER" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("flag", ["--failure-probability", "--confidence"])
+def test_the_certificates_failure_probability_keeps_confidence_as_its_former_name(monkeypatch, capsys, flag):
+    """β reaches the certificate under its name and under the old one; a bad β is refused by its name."""
+    from filters.assurance import verify
+
+    received = {}
+
+    def fake_certificate(vf, epsilon, failure_probability, **options):
+        received.update(epsilon=epsilon, failure_probability=failure_probability)
+        return {"violations": 0, "samples": 10, "level": 0.0, "horizon_s": 1.0, "epsilon": 0.2, "seconds": 0.0}
+
+    monkeypatch.setattr(verify, "certify_closed_loop", fake_certificate)
+    verify.main(["air3d", "--adversary", "falsifier", "--epsilon", "0.2", flag, "1e-3"])
+    assert received == {"epsilon": 0.2, "failure_probability": 1e-3}
+    assert "confidence 1 − 0.001" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        verify.main(["air3d", flag, "1.5"])
+    assert "--failure-probability must lie in (0, 1)" in capsys.readouterr().err
+
+
+def test_cluster_options_need_the_ray_backend(capsys):
+    from filters.assurance import verify
+
+    for argv in (["air3d", "--address", "auto"], ["air3d", "--workers", "2"]):
+        with pytest.raises(SystemExit):
+            verify.main(argv)
+        assert "--address and --workers are options of --backend ray" in capsys.readouterr().err

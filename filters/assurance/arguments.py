@@ -2,19 +2,47 @@
 
 The simulator (:func:`filters.assurance.simulator.rollout`) and the falsifier
 (:func:`filters.assurance.falsify.falsify`) take starts, parameters, a horizon and a step; both
-check them here, so a bad call fails the same way whichever tool it went to.
+check them here, so a bad call fails the same way whichever tool it went to. The commands'
+``--model`` is resolved here too (:func:`model_from_arguments`).
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from filters.model.query_checks import float_array
+from filters.model.value_function import ValueFunction, load_value_function, resolve_model_dir
 
-__all__ = ["LoopInputs", "check_loop_inputs", "float_array", "positive_integer", "positive_number"]
+__all__ = [
+    "MODEL_HELP",
+    "LoopInputs",
+    "check_loop_inputs",
+    "float_array",
+    "model_from_arguments",
+    "positive_integer",
+    "positive_number",
+]
+
+#: the help of the commands' ``--model``
+MODEL_HELP = (
+    "model folder (default: the scenario's shipped model; a scenario registered by a --plugin ships none, "
+    "so pass the folder of a model trained for it)"
+)
+
+
+def model_from_arguments(parser: argparse.ArgumentParser, scenario: str, model: str | None) -> ValueFunction:
+    """The model a command runs on: the ``--model`` folder, else the scenario's shipped model; a
+    parser error, not a missing file, where the scenario ships none (a plugin's scenario)."""
+    if model is None and not resolve_model_dir(scenario).is_dir():
+        parser.error(
+            f"scenario {scenario!r} has no shipped model (a scenario a --plugin registers ships none): pass "
+            f"--model FOLDER, a model trained for it (python train_filter.py {scenario} --plugin MODULE)"
+        )
+    return load_value_function(model or scenario, expected_scenario=scenario)
 
 
 class LoopInputs(NamedTuple):

@@ -11,6 +11,11 @@ N ≥ ln β / ln(1 − ε) ≈ 23,015 samples. The outlier-tolerant variant acce
 
 Closed-loop certificate: the same bound over starts of the certified set from which a random
 policy under the default filter faces the falsifier (:func:`filters.assurance.falsify.falsify`).
+
+Both draw their samples in the driver and run the rollouts on a backend
+(:mod:`filters.assurance.backend`: this process, or Ray tasks); the violations are counted over the
+chunks' results put back in order, so N and k are the sums over the workers' chunks, and ε is
+computed once, here.
 """
 
 from __future__ import annotations
@@ -23,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from filters.assurance.falsify import falsify
-from filters.assurance.model_rollouts import accepted_but_contradicted, rollout_min_target
+from filters.assurance.backend import Backend, using_backend
+from filters.assurance.falsify import CHUNK_ROWS, falsify
+from filters.assurance.model_rollouts import ROLLOUT_CHUNK, accepted_but_contradicted, rollout_min_target
 from filters.assurance.sampling import sample_accepted, sample_domain
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed
 from filters.guard.convention import rollout_contradicts, safety_convention
@@ -59,16 +65,51 @@ def certify(
     seed: int = 0,
     dt: float = 0.005,
     progress: Callable[[str], None] | None = None,
+    *,
+    backend: str | Backend | None = None,
+    address: str | None = None,
+    progress_bar: bool = False,
+    chunk: int = ROLLOUT_CHUNK,
 ) -> Certificate:
     """Find a level δ with a probabilistic guarantee (see the module docstring).
 
-    ``progress`` receives one line per round of fresh samples (a run can take many rounds)."""
+    ``progress`` receives one line per round of fresh samples (a run can take many rounds);
+    ``progress_bar``: a bar over each batch of rollouts. ``backend`` (with ``address``): where the
+    rollouts run in chunks of ``chunk`` samples, see :mod:`filters.assurance.backend`."""
+    with using_backend(backend, address) as runner:
+        rollouts = _Rollouts(runner, chunk, progress_bar)
+        return _certify(vf, epsilon, confidence, allowed_violations, calibration_samples, seed, dt, progress, rollouts)
+
+
+@dataclass(frozen=True)
+class _Rollouts:
+    """Where and how the certificate's model-play rollouts run."""
+
+    backend: Backend
+    chunk: int
+    progress: bool
+
+    def outcomes(self, vf: ValueFunction, states: np.ndarray, params: np.ndarray, dt: float) -> np.ndarray:
+        return rollout_min_target(vf, states, params, dt, self.chunk, backend=self.backend, progress=self.progress)
+
+
+def _certify(
+    vf: ValueFunction,
+    epsilon: float,
+    confidence: float,
+    allowed_violations: int,
+    calibration_samples: int,
+    seed: int,
+    dt: float,
+    progress: Callable[[str], None] | None,
+    rollouts: _Rollouts,
+) -> Certificate:
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
     sign = safety_convention(vf).sign
     states, params = sample_domain(vf, calibration_samples, rng)
     values = vf.value(states, params)
-    outcome = rollout_min_target(vf, states, params, dt)
+    outcome = rollouts.outcomes(vf, states, params, dt)
     bad = rollout_contradicts(sign, outcome)
     # δ: beyond the worst sampled contradiction (in the accepting direction), at least 0
     level = max(0.0, float(np.max(sign * values[bad]))) if bad.any() else 0.0
@@ -77,7 +118,7 @@ def certify(
     while True:
         fresh_states, fresh_params = sample_accepted(vf, needed, level, rng)
         fresh_values = vf.value(fresh_states, fresh_params)
-        fresh_outcome = rollout_min_target(vf, fresh_states, fresh_params, dt)
+        fresh_outcome = rollouts.outcomes(vf, fresh_states, fresh_params, dt)
         violating = accepted_but_contradicted(vf, fresh_values, fresh_outcome, sign * level)
         count = int(np.sum(violating))
         if progress is not None:
@@ -114,6 +155,11 @@ def certify_closed_loop(
     iterations: int = 3,
     segments: int = 8,
     level: float | None = None,
+    *,
+    backend: str | Backend | None = None,
+    address: str | None = None,
+    progress: bool = False,
+    chunk_rows: int = CHUNK_ROWS,
 ) -> dict[str, Any]:
     """A certificate of the *filtered closed loop* against the search-based falsifier.
 
@@ -128,6 +174,9 @@ def certify_closed_loop(
     ``level`` (default: the model's certified δ) is both the filter's threshold and the starts'
     level, so a stricter level can be certified for episodes longer than the model's horizon
     (``horizon_s``), where a tube that has not quite converged lets the state drift in.
+
+    ``backend`` (with ``address``): where the falsifier's chunks of ``chunk_rows`` rollouts run (see
+    :mod:`filters.assurance.backend`); the answer is the same on each. ``progress``: a bar over the starts.
     """
     if vf.certified_level is None:
         raise ValueError(
@@ -159,8 +208,14 @@ def certify_closed_loop(
         vary_beta=schedule,
         certified_moves_only=schedule,
         filter_kwargs={"threshold": sign * level},
+        chunk_rows=chunk_rows,
         seed=seed,
+        backend=backend,
+        address=address,
+        progress=progress,
     )
+    # k: the violations of every chunk's starts (N = count of them), summed over the chunks put back in order
+    violations = int(result.violations)
     searched = "β schedules of certified moves" if schedule else "disturbance sequences"
     return {
         "adversary": f"falsifier: CEM over {searched}, {samples} sequences x {iterations} rounds, {segments} segments",
@@ -169,8 +224,8 @@ def certify_closed_loop(
         "horizon_s": horizon_s,
         "dt": dt,
         "samples": count,
-        "violations": int(result.violations),
-        "epsilon": binomial_tail_epsilon(count, int(result.violations), confidence),
+        "violations": violations,
+        "epsilon": binomial_tail_epsilon(count, violations, confidence),
         "confidence": 1 - confidence,
         "worst_outcome": float(result.outcome.min() if vf.problem == "avoid" else result.outcome.max()),
         "seconds": round(time.perf_counter() - start, 1),

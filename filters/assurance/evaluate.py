@@ -7,6 +7,10 @@ in lockstep batches (:mod:`filters.assurance.rollouts`), and each step's filter 
 batch is one network query. Prints the table, writes ``episodes.csv``, ``summary.csv`` and
 ``summary.png`` under ``--out``. The scenario's env, task policy and failure/success keys come
 from its registered :class:`safe_envs.ScenarioSpec`.
+
+The batches (one filter mode, ``--batch-size`` seeds) are the chunks of
+:mod:`filters.assurance.backend`: they run in this process (``--backend serial``) or as Ray tasks
+(``--backend ray``, on a local cluster or the one at ``--address``), with the same results.
 """
 
 from __future__ import annotations
@@ -16,12 +20,15 @@ import inspect
 import math
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
+from filters.assurance.arguments import MODEL_HELP, model_from_arguments
+from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments, using_backend
 from filters.assurance.reporting import format_summary, write_outputs
 from filters.assurance.rollouts import MODES, Policy, random_policy, run_batch
 from filters.assurance.statistics import EpisodeResult, summarize, wilson_interval
@@ -32,6 +39,28 @@ from filters.rl.agents import agent_policy
 from safe_envs.scenarios import get_scenario, scenario_names
 
 __all__ = ["MODES", "EpisodeResult", "evaluate", "format_summary", "summarize", "wilson_interval"]
+
+
+@dataclass(frozen=True)
+class _EpisodeJob:
+    """What every batch of an evaluation shares (the scenario by name: a worker looks it up)."""
+
+    scenario: str
+    threshold: float | None
+    policy: Policy | None
+    env_overrides: dict[str, Any] | None
+    filter_kwargs: dict[str, Any] | None
+
+
+def _episode_batch(vf: ValueFunction, job: _EpisodeJob, chunk: tuple[str, list[int]]) -> list[EpisodeResult]:
+    """One batch: the episodes ``seeds`` under filter ``mode``. A policy that draws at random
+    (:class:`~filters.assurance.rollouts.RandomPolicy`) is keyed by the batch's seeds."""
+    mode, seeds = chunk
+    policy = job.policy
+    if policy is not None and hasattr(policy, "for_chunk"):
+        policy = policy.for_chunk(seeds)
+    spec = get_scenario(job.scenario)
+    return run_batch(spec, vf, mode, seeds, job.threshold, policy, job.env_overrides, job.filter_kwargs)
 
 
 def evaluate(
@@ -46,13 +75,18 @@ def evaluate(
     policy: Policy | None = None,
     env_overrides: dict[str, Any] | None = None,
     filter_kwargs: dict[str, Any] | None = None,
+    *,
+    backend: str | Backend | None = None,
+    address: str | None = None,
 ) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
     """Summaries per mode and all episode results (``policy``: e.g. a trained agent's;
     ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``;
-    ``filter_kwargs``: :class:`~filters.guard.safety_filter.SafetyFilter` options, e.g. ``method``)."""
-    from tqdm import tqdm
+    ``filter_kwargs``: :class:`~filters.guard.safety_filter.SafetyFilter` options, e.g. ``method``).
 
-    spec = get_scenario(scenario)
+    The batches of ``batch_size`` episodes per mode run on ``backend`` (with ``address``, see
+    :mod:`filters.assurance.backend`); the results come back in order, and the summaries are
+    computed from all of them here."""
+    get_scenario(scenario)  # an unknown scenario fails here, before anything runs
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if not isinstance(batch_size, int) or batch_size < 1:
@@ -64,17 +98,26 @@ def evaluate(
         raise ValueError(f"modes must be a non-empty subset of {MODES}, got {modes!r}")
     vf = vf or load_value_function(scenario)
     seeds = [seed + i for i in range(episodes)]
+    chunks = [(mode, seeds[start : start + batch_size]) for mode in modes for start in range(0, episodes, batch_size)]
+    job = _EpisodeJob(scenario, threshold, policy, env_overrides, filter_kwargs)
+    with using_backend(backend, address) as runner:
+        parts = runner.map(
+            _episode_batch,
+            vf,
+            job,
+            chunks,
+            sizes=[len(batch) for _, batch in chunks],
+            desc=f"{scenario} rollouts" if progress else None,
+            unit="ep",
+        )
     everything: list[EpisodeResult] = []
     summaries = {}
-    with tqdm(total=episodes * len(modes), disable=not progress, desc=f"{scenario} rollouts", unit="ep") as bar:
-        for mode in modes:
-            results = []
-            for start in range(0, episodes, batch_size):
-                chunk = seeds[start : start + batch_size]
-                results += run_batch(spec, vf, mode, chunk, threshold, policy, env_overrides, filter_kwargs)
-                bar.update(len(chunk))
-            summaries[mode] = summarize(results)
-            everything += results
+    for mode in modes:
+        results = [
+            result for (chunk_mode, _), part in zip(chunks, parts, strict=True) if chunk_mode == mode for result in part
+        ]
+        summaries[mode] = summarize(results)
+        everything += results
     return summaries, everything
 
 
@@ -87,11 +130,11 @@ def env_takes_walker(scenario: str) -> bool:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    load_plugins(argv)
+    plugins = load_plugins(argv)
     parser.add_argument("--scenario", default="air3d", choices=scenario_names())
     add_plugin_argument(parser)
     parser.add_argument("--episodes", type=int, default=500)
-    parser.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    parser.add_argument("--model", default=None, help=MODEL_HELP)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=100)
     parser.add_argument("--threshold", type=float, default=None)
@@ -114,6 +157,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s) instead of the scenario's")
     parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
     parser.add_argument("--out", default=None)
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
@@ -145,20 +189,23 @@ def main(argv: list[str] | None = None) -> None:
         overrides["pursuer"] = pursuer
     if walker is not None:
         overrides["walker"] = walker
-    vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
+    backend = backend_from_arguments(parser, args, plugins)
+    vf = model_from_arguments(parser, args.scenario, args.model)
     policy = agent_policy(args.agent) if args.agent else (random_policy(args.seed) if args.policy == "random" else None)
     start = time.perf_counter()
-    summaries, results = evaluate(
-        args.scenario,
-        args.episodes,
-        vf,
-        args.seed,
-        args.batch_size,
-        args.threshold,
-        policy=policy,
-        env_overrides=overrides,
-        filter_kwargs=None if args.method is None else {"method": args.method},
-    )
+    with backend:
+        summaries, results = evaluate(
+            args.scenario,
+            args.episodes,
+            vf,
+            args.seed,
+            args.batch_size,
+            args.threshold,
+            policy=policy,
+            env_overrides=overrides,
+            filter_kwargs=None if args.method is None else {"method": args.method},
+            backend=backend,
+        )
     print(format_summary(args.scenario, summaries))
     out = Path(args.out or f"results/{args.scenario}")
     write_outputs(out, args.scenario, summaries, results)

@@ -29,7 +29,10 @@ bounds) that bring it closest to failure.
   and step, so candidates of one start face the same policy and the search optimises a
   deterministic function.
 
-Memory stays bounded: starts are processed in chunks of at most ``chunk_rows`` rollouts.
+Memory stays bounded: starts are processed in chunks of at most ``chunk_rows`` rollouts. The
+chunks run on a backend (:mod:`filters.assurance.backend`): in this process, or as Ray tasks.
+Every random draw is keyed by the start's index, so a chunk gives the same bits wherever it runs,
+and the results are put back in chunk order.
 """
 
 from __future__ import annotations
@@ -37,11 +40,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
 from filters.assurance.arguments import check_loop_inputs, positive_integer
+from filters.assurance.backend import Backend, using_backend
 from filters.assurance.falsification_result import FalsificationResult
 from filters.assurance.input_sets import UnitMap
 from filters.assurance.simulator import (
@@ -61,10 +65,12 @@ from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction
 from safe_envs.systems.base import ControlAffineSystem
 
-__all__ = ["FalsificationResult", "RolloutResult", "falsify", "optimal_policy", "rollout"]
+__all__ = ["CHUNK_ROWS", "FalsificationResult", "RolloutResult", "falsify", "optimal_policy", "rollout"]
 
 #: the smallest standard deviation (unit coordinates) a CEM refit keeps, so the search goes on exploring
 MIN_STD = 0.05
+#: the most rollouts a chunk of starts holds by default (one batch; one task on a backend)
+CHUNK_ROWS = 4096
 #: the most float64 numbers the per-step records of one chunk hold (64 MB): chunks shrink for long horizons
 RECORD_LIMIT = 8_000_000
 
@@ -107,7 +113,7 @@ class _SearchPlan:
 
 @dataclass
 class _WorstFound:
-    """The worst case found per start (N starts), filled in chunk by chunk."""
+    """The worst case found per start: of one chunk's starts, or (:meth:`joined`) of all N."""
 
     outcome: np.ndarray
     disturbances: np.ndarray | None
@@ -127,6 +133,83 @@ class _WorstFound:
             worst_is_model_adversary=np.zeros(count, dtype=bool),
             worst_by_round=np.empty((plan.rounds, count)),
         )
+
+    @classmethod
+    def joined(cls, parts: list[_WorstFound]) -> _WorstFound:
+        """The chunks' findings, in chunk order, as one (the starts of consecutive chunks)."""
+
+        def join(name: str, axis: int = 0) -> np.ndarray | None:
+            arrays = [getattr(part, name) for part in parts]
+            return None if arrays[0] is None else np.concatenate(arrays, axis=axis)
+
+        return cls(
+            outcome=join("outcome"),
+            disturbances=join("disturbances"),
+            betas=join("betas"),
+            model_adversary_outcome=join("model_adversary_outcome"),
+            worst_is_model_adversary=join("worst_is_model_adversary"),
+            worst_by_round=join("worst_by_round", axis=1),
+        )
+
+
+class _StartsChunk(NamedTuple):
+    """One chunk of starts: their indices (the keys of every random draw), states and β."""
+
+    indices: np.ndarray
+    states: np.ndarray
+    params: np.ndarray
+
+
+@dataclass(frozen=True)
+class _LoopSpec:
+    """How to build the closed loop again on a worker: its arguments, the filter as its settings."""
+
+    policy: Any
+    filter_config: Any  # the filter's FilterConfig; None: no filter
+    horizon_s: float
+    dt: float
+    steps: int
+    countdown: bool
+    certified_moves_only: bool
+
+    @classmethod
+    def of(cls, loop: ClosedLoop) -> _LoopSpec:
+        safety_filter = loop.safety_filter
+        if safety_filter is not None and safety_filter.value_function.network is not loop.vf.network:
+            raise ValueError("a SafetyFilter built on another model cannot travel to a worker: build it on vf")
+        config = None if safety_filter is None else safety_filter.config
+        return cls(loop.policy, config, loop.horizon_s, loop.dt, loop.steps, loop.countdown, loop.certified_moves_only)
+
+    def build(self, vf: ValueFunction) -> ClosedLoop:
+        filter_kwargs = None if self.filter_config is None else {"config": self.filter_config}
+        return make_closed_loop(
+            vf,
+            self.policy,
+            None if self.filter_config is None else "default",
+            filter_kwargs,
+            self.horizon_s,
+            self.dt,
+            self.steps,
+            self.countdown,
+            self.certified_moves_only,
+        )
+
+
+class _SearchJob:
+    """What every chunk of one search shares: the plan, and the closed loop. The driver's own loop
+    is used where the chunk runs in the driver; it does not travel (pickling drops it), and a
+    worker builds its own from :attr:`spec` with its copy of the model."""
+
+    def __init__(self, plan: _SearchPlan, loop: ClosedLoop, spec: _LoopSpec | None):
+        self.plan, self.loop, self.spec = plan, loop, spec
+
+    def __getstate__(self) -> dict[str, Any]:
+        if self.spec is None:  # made for the serial backend, whose loop is the driver's own
+            raise TypeError("a search made for the serial backend does not travel to a worker")
+        return {"plan": self.plan, "loop": None, "spec": self.spec}
+
+    def loop_for(self, vf: ValueFunction) -> ClosedLoop:
+        return self.loop if self.loop is not None else self.spec.build(vf)
 
 
 @dataclass
@@ -175,8 +258,11 @@ def falsify(
     certified_moves_only: bool = False,
     model_adversary: bool = True,
     countdown: bool | None = None,
-    chunk_rows: int = 4096,
+    chunk_rows: int = CHUNK_ROWS,
     seed: int = 0,
+    backend: str | Backend | None = None,
+    address: str | None = None,
+    progress: bool = False,
 ) -> FalsificationResult:
     """Search for disturbance sequences (and β schedules, with ``vary_beta``) that drive the filtered
     closed loop from ``starts`` (N, n) at ``params`` (N, p) or (p,) into failure; see the module docstring.
@@ -188,6 +274,10 @@ def falsify(
     ``iterations`` counts CEM rounds (random shooting has one). ``certified_moves_only`` (with
     ``vary_beta``): a β change that would leave the state outside the certified set at the new β
     is refused (β stays), so the search attacks the filter, not the certificate's fixed β.
+
+    ``backend``: ``"serial"`` (default), ``"ray"`` (with ``address``, see
+    :mod:`filters.assurance.backend`) or a backend object; the chunks of ``chunk_rows`` rollouts
+    are the same on each, and so is the result. ``progress``: a bar over the starts.
     """
     begin = time.perf_counter()
     inputs = check_loop_inputs(vf, starts, params, horizon_s, dt)
@@ -223,11 +313,23 @@ def falsify(
         param_span=system.param_high - system.param_low,
     )
     count = len(inputs.states)
-    found = _WorstFound.empty(count, inputs.steps, plan)
     per_chunk = _starts_per_chunk(system, plan, inputs.steps, chunk_rows)
-    for first in range(0, count, per_chunk):
-        chunk = np.arange(first, min(count, first + per_chunk))
-        _search_chunk(loop, plan, inputs.states, inputs.params, chunk, found)
+    chunks = [
+        _StartsChunk(indices, inputs.states[indices], inputs.params[indices])
+        for indices in (np.arange(first, min(count, first + per_chunk)) for first in range(0, count, per_chunk))
+    ]
+    with using_backend(backend, address) as runner:
+        job = _SearchJob(plan, loop, None if runner.name == "serial" else _LoopSpec.of(loop))
+        parts = runner.map(
+            _search_chunk,
+            vf,
+            job,
+            chunks,
+            sizes=[len(chunk.indices) for chunk in chunks],
+            desc="falsifier" if progress else None,
+            unit="start",
+        )
+    found = _WorstFound.joined(parts)
 
     margins, threshold = loop.start_margins(inputs.states, inputs.params)
     return FalsificationResult(
@@ -279,24 +381,20 @@ def _starts_per_chunk(system: ControlAffineSystem, plan: _SearchPlan, steps: int
     return max(1, min(chunk_rows, RECORD_LIMIT // max(1, recorded)) // plan.samples)
 
 
-def _search_chunk(
-    loop: ClosedLoop,
-    plan: _SearchPlan,
-    states: np.ndarray,
-    start_params: np.ndarray,
-    chunk: np.ndarray,
-    found: _WorstFound,
-) -> None:
-    """Every round of the search from the starts ``chunk`` (indices into ``states``), into ``found``."""
-    chunk_size, samples, k = len(chunk), plan.samples, plan.disturbance_dim
+def _search_chunk(vf: ValueFunction, job: _SearchJob, chunk: _StartsChunk) -> _WorstFound:
+    """Every round of the search from one chunk of starts: what it found, per start of the chunk."""
+    loop, plan = job.loop_for(vf), job.plan
+    indices, chunk_states, chunk_params = chunk
+    chunk_size, samples, k = len(indices), plan.samples, plan.disturbance_dim
+    found = _WorstFound.empty(chunk_size, loop.steps, plan)
     row_start = np.repeat(np.arange(chunk_size), samples)  # batch row → start within the chunk
-    row_states, row_params = states[chunk][row_start], start_params[chunk][row_start]
-    noise = loop.policy_noise(chunk, plan.seed)
-    rngs = [np.random.default_rng([plan.seed, 2, int(index)]) for index in chunk]
+    row_states, row_params = chunk_states[row_start], chunk_params[row_start]
+    noise = loop.policy_noise(indices, plan.seed)
+    rngs = [np.random.default_rng([plan.seed, 2, int(index)]) for index in indices]
     model_rows = np.zeros(chunk_size * samples, dtype=bool)
     if plan.use_model:
         model_rows[::samples] = True
-    candidates = _first_candidates(plan, rngs, start_params[chunk])
+    candidates = _first_candidates(plan, rngs, chunk_params)
     best_score = np.full(chunk_size, np.inf)
     elites = _Elites.none(chunk_size, plan.segments, plan.dims)
     for round_index in range(plan.rounds):
@@ -308,14 +406,15 @@ def _search_chunk(
         simulated = loop.simulate(row_states, params_at, disturbance_at, noise, row_start, record_betas=plan.vary_beta)
         score = (plan.sign * simulated.outcome).reshape(chunk_size, samples)
         if model_plays:
-            found.model_adversary_outcome[chunk] = simulated.outcome[model_rows]
+            found.model_adversary_outcome[:] = simulated.outcome[model_rows]
             # d*'s realised play, averaged per segment: a seed for the Gaussian like any other row
             candidates[:, 0, :, :k] = _model_play_in_unit(
                 plan, simulated.disturbances[model_rows], row_states[model_rows], row_params[model_rows]
             )
-        best_score = _keep_improvements(found, plan, chunk, round_index, score, best_score, simulated, model_plays)
+        best_score = _keep_improvements(found, plan, round_index, score, best_score, simulated, model_plays)
         elites = elites.refit(candidates, score, plan.elite_count)
-    found.outcome[chunk] = plan.sign * best_score
+    found.outcome[:] = plan.sign * best_score
+    return found
 
 
 def _first_round(rng: np.random.Generator, samples: int, segments: int, dims: int, reserved: int) -> np.ndarray:
@@ -393,26 +492,25 @@ def _model_play_in_unit(
 def _keep_improvements(
     found: _WorstFound,
     plan: _SearchPlan,
-    chunk: np.ndarray,
     round_index: int,
     score: np.ndarray,
     best_score: np.ndarray,
     simulated: Simulation,
     model_plays: bool,
 ) -> np.ndarray:
-    """Record each start's best candidate of this round where it beats ``best_score`` (starts,);
-    returns the updated best scores."""
-    rows = np.arange(len(chunk))
+    """Record each start's best candidate of this round (into ``found``, one entry per start of the
+    chunk) where it beats ``best_score`` (starts,); returns the updated best scores."""
+    rows = np.arange(len(best_score))
     best_in_round = np.argmin(score, axis=1)
     round_best = score[rows, best_in_round]
     improved = round_best < best_score
     best_rows = (rows * plan.samples + best_in_round)[improved]  # batch rows of the improving candidates
-    improved_starts = chunk[improved]
+    improved_starts = rows[improved]
     best_score = np.where(improved, round_best, best_score)
     if found.disturbances is not None:
         found.disturbances[improved_starts] = simulated.disturbances[best_rows]
     if found.betas is not None:
         found.betas[improved_starts] = simulated.betas[best_rows]
     found.worst_is_model_adversary[improved_starts] = (best_in_round[improved] == 0) if model_plays else False
-    found.worst_by_round[round_index, chunk] = plan.sign * best_score
+    found.worst_by_round[round_index] = plan.sign * best_score
     return best_score

@@ -23,15 +23,31 @@ MODES = ("none", "nominal", "adaptive")
 Policy = Callable[[list[Any], np.ndarray], np.ndarray]
 
 
-def random_policy(seed: int = 0) -> Policy:
-    """Uniformly random actions in each env's action space (a policy that knows nothing of safety)."""
-    rng = np.random.default_rng(seed)
+class RandomPolicy:
+    """Uniformly random actions in each env's action space (a policy that knows nothing of safety).
 
-    def act(cores: list[Any], observations: np.ndarray) -> np.ndarray:
+    Called directly it draws from one generator, seeded by ``seed``. An evaluation asks it for the
+    policy of each chunk of episodes (:meth:`for_chunk`), whose generator is keyed by ``seed`` and
+    the chunk's first episode seed: the draws then do not depend on where or in which order the
+    chunks run (:mod:`filters.assurance.backend`).
+    """
+
+    def __init__(self, seed: int = 0, chunk_key: int | None = None):
+        self.seed = seed
+        self._rng = np.random.default_rng(seed if chunk_key is None else [seed, chunk_key])
+
+    def __call__(self, cores: list[Any], observations: np.ndarray) -> np.ndarray:
         space = cores[0].action_space
-        return rng.uniform(space.low, space.high, (len(cores), *space.shape)).astype(np.float32)
+        return self._rng.uniform(space.low, space.high, (len(cores), *space.shape)).astype(np.float32)
 
-    return act
+    def for_chunk(self, seeds: list[int]) -> RandomPolicy:
+        """The policy of the chunk of episodes ``seeds``: its own generator, keyed by the first seed."""
+        return RandomPolicy(self.seed, int(seeds[0]))
+
+
+def random_policy(seed: int = 0) -> RandomPolicy:
+    """Uniformly random actions in each env's action space (see :class:`RandomPolicy`)."""
+    return RandomPolicy(seed)
 
 
 def entered_tube_by_beta_change(old_margins: np.ndarray, new_margins: np.ndarray) -> np.ndarray:

@@ -1,6 +1,9 @@
 """Validation by rollouts and certification of a safe level (scenario optimisation).
 
-    python -m filters.assurance.verify air3d [--samples 100000] [--certify --epsilon 1e-3 --confidence 1e-10 --write]
+    python -m filters.assurance.verify air3d [--samples 100000] [--certify --epsilon 1e-3 --write]
+    python -m filters.assurance.verify air3d --certify --epsilon 1e-3 --failure-probability 1e-10
+    python -m filters.assurance.verify air3d --adversary falsifier --epsilon 0.01 --failure-probability 1e-3 \
+        [--backend ray [--address auto]]
 
 A learned value function is checked against what its own policy achieves: states and
 parameters are sampled uniformly in the domain, each is rolled out for the horizon with the
@@ -15,6 +18,13 @@ fresh states from {V > δ} ({V < δ} for reach) and count the violations k. The 
 bound gives ε such that, with confidence 1 − β, at most a fraction ε of that set is unsafe:
 Σ_{i ≤ k} C(N, i) ε^i (1 − ε)^(N − i) ≤ β. With k = 0, ε = 10⁻³ and β = 10⁻¹⁰ this needs
 N ≥ ln β / ln(1 − ε) ≈ 23,015 samples. The outlier-tolerant variant accepts k > 0 and grows N.
+β is ``--failure-probability``, the probability that the certificate itself is wrong (that the
+samples drawn happened to hide a larger unsafe share than ε); ``--confidence`` is its former name.
+
+The rollouts run in chunks on ``--backend serial`` (this process) or ``--backend ray`` (Ray tasks
+on a local cluster started for the run, or on the one at ``--address``): the same answer either
+way (:mod:`filters.assurance.backend`). A scenario that a ``--plugin`` registers ships no model:
+pass ``--model`` with its folder.
 """
 
 from __future__ import annotations
@@ -24,6 +34,8 @@ import math
 from dataclasses import asdict
 from typing import Any
 
+from filters.assurance.arguments import MODEL_HELP, model_from_arguments
+from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments
 from filters.assurance.certificates import (
     Certificate,
     certify,
@@ -31,11 +43,17 @@ from filters.assurance.certificates import (
     model_adversary,
     stale_closed_loop,
 )
-from filters.assurance.model_rollouts import accepted_but_contradicted, rollout_min_target, rollout_validation
+from filters.assurance.falsify import CHUNK_ROWS
+from filters.assurance.model_rollouts import (
+    ROLLOUT_CHUNK,
+    accepted_but_contradicted,
+    rollout_min_target,
+    rollout_validation,
+)
 from filters.assurance.sampling import sample_accepted, sample_domain
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed
 from filters.cli import add_plugin_argument, load_plugins
-from filters.model.value_function import ValueFunction, load_value_function, update_metadata
+from filters.model.value_function import ValueFunction, update_metadata
 from safe_envs.scenarios import scenario_names
 
 # the validation and certification API, importable from the command's module as well
@@ -60,12 +78,21 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", choices=scenario_names())
     add_plugin_argument(parser)
-    parser.add_argument("--model", default=None)
+    parser.add_argument("--model", default=None, help=MODEL_HELP)
     parser.add_argument("--samples", type=int, default=100_000, help="rollout-validation samples")
     parser.add_argument("--dt", type=float, default=0.005)
     parser.add_argument("--certify", action="store_true")
     parser.add_argument("--epsilon", type=float, default=1e-3)
-    parser.add_argument("--confidence", type=float, default=1e-10, help="β: the guarantee holds with 1 − β")
+    parser.add_argument(
+        "--failure-probability",
+        "--confidence",
+        dest="failure_probability",
+        type=float,
+        default=1e-10,
+        metavar="BETA",
+        help="β, the probability that the certificate itself is wrong (its ε does not hold): it holds with "
+        "confidence 1 − β (default 1e-10; --confidence is the former name)",
+    )
     parser.add_argument("--allowed-violations", type=int, default=0)
     parser.add_argument(
         "--adversary",
@@ -87,6 +114,15 @@ def _parser() -> argparse.ArgumentParser:
         help="with --adversary falsifier: the level to certify (filter threshold and starts; default: δ)",
     )
     parser.add_argument("--write", action="store_true", help="store the results in the model's JSON")
+    parser.add_argument(
+        "--chunk-rows",
+        type=int,
+        default=None,
+        help="rollouts per chunk (one task on a backend; default: 32,768 model-play rollouts, 4,096 with "
+        "--adversary falsifier). The same chunks give the same answer on every backend; smaller ones "
+        "spread a run over more workers",
+    )
+    add_backend_arguments(parser)
     return parser
 
 
@@ -96,8 +132,8 @@ def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         parser.error(f"--samples must be at least 1, got {args.samples}")
     if not (math.isfinite(args.dt) and 0 < args.dt <= 0.1):
         parser.error(f"--dt must lie in (0, 0.1] s, got {args.dt}")
-    if not (0 < args.epsilon < 1 and 0 < args.confidence < 1):
-        parser.error("--epsilon and --confidence must lie in (0, 1)")
+    if not (0 < args.epsilon < 1 and 0 < args.failure_probability < 1):
+        parser.error("--epsilon and --failure-probability must lie in (0, 1)")
     if args.allowed_violations < 0:
         parser.error("--allowed-violations must be non-negative")
     if args.adversary != "falsifier" and (args.horizon, args.level) != (None, None):
@@ -106,26 +142,33 @@ def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         parser.error(f"--horizon must be positive, got {args.horizon}")
     if args.segments < 1:
         parser.error(f"--segments must be at least 1, got {args.segments}")
+    if args.chunk_rows is not None and args.chunk_rows < 1:
+        parser.error(f"--chunk-rows must be at least 1, got {args.chunk_rows}")
 
 
-def _certify_closed_loop_command(parser: argparse.ArgumentParser, args: argparse.Namespace, vf: ValueFunction) -> None:
+def _certify_closed_loop_command(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, vf: ValueFunction, backend: Backend
+) -> None:
     """``--adversary falsifier``: the closed-loop certificate, printed and (``--write``) stored."""
     try:
         closed = certify_closed_loop(
             vf,
             args.epsilon,
-            args.confidence,
+            args.failure_probability,
             horizon_s=args.horizon,
             dt=max(args.dt, 0.01),
             segments=args.segments,
             level=args.level,
+            backend=backend,
+            progress=True,
+            chunk_rows=args.chunk_rows or CHUNK_ROWS,
         )
     except ValueError as error:
         parser.error(str(error))
     print(
         f"closed loop of {vf.scenario} against the falsifier: {closed['violations']} violations in "
         f"{closed['samples']:,} starts at level {closed['level']:+.4f} over {closed['horizon_s']:g} s; with "
-        f"confidence 1 − {args.confidence:g}, at most ε = {closed['epsilon']:.2e} of that set fails "
+        f"confidence 1 − {args.failure_probability:g}, at most ε = {closed['epsilon']:.2e} of that set fails "
         f"({closed['seconds']:.0f} s)"
     )
     if args.write:
@@ -133,9 +176,11 @@ def _certify_closed_loop_command(parser: argparse.ArgumentParser, args: argparse
         print(f"stored in {vf.directory}/model.json")
 
 
-def _validation_entry(args: argparse.Namespace, vf: ValueFunction) -> dict[str, Any]:
+def _validation_entry(args: argparse.Namespace, vf: ValueFunction, backend: Backend) -> dict[str, Any]:
     """Rollout validation at V vs 0, printed; the ``validation`` entry of the model's JSON."""
-    validation = rollout_validation(vf, args.samples, dt=args.dt)
+    validation = rollout_validation(
+        vf, args.samples, dt=args.dt, chunk=args.chunk_rows or ROLLOUT_CHUNK, backend=backend, progress=True
+    )
     print(f"rollout validation of {vf.scenario} ({args.samples:,} uniform samples, dt = {args.dt}):")
     accepted, rejected = ("safe", "unsafe") if vf.problem == "avoid" else ("reachable", "unreachable")
     print(
@@ -153,13 +198,21 @@ def _print_flushed(line: str) -> None:
     print(line, flush=True)
 
 
-def _certification_entry(args: argparse.Namespace, vf: ValueFunction) -> dict[str, Any]:
+def _certification_entry(args: argparse.Namespace, vf: ValueFunction, backend: Backend) -> dict[str, Any]:
     """``--certify``: the model-adversary certificate, printed; the ``certification`` entry of the model's JSON."""
     certificate = certify(
-        vf, args.epsilon, args.confidence, args.allowed_violations, dt=args.dt, progress=_print_flushed
+        vf,
+        args.epsilon,
+        args.failure_probability,
+        args.allowed_violations,
+        dt=args.dt,
+        progress=_print_flushed,
+        backend=backend,
+        progress_bar=True,
+        chunk=args.chunk_rows or ROLLOUT_CHUNK,
     )
     print(
-        f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.confidence:g}, at most "
+        f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.failure_probability:g}, at most "
         f"ε = {certificate.epsilon:.2e} of {{V {'>' if vf.problem == 'avoid' else '<'} δ}} is unsafe "
         f"({certificate.violations} violations in {certificate.samples:,} fresh rollouts)"
     )
@@ -187,17 +240,19 @@ def _write_entries(vf: ValueFunction, entries: dict[str, Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    load_plugins(argv)  # before the parser is built: a plugin's scenarios are among its choices
+    plugins = load_plugins(argv)  # before the parser is built: a plugin's scenarios are among its choices
     parser = _parser()
     args = parser.parse_args(argv)
     _check_arguments(parser, args)
-    vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
-    if args.adversary == "falsifier":
-        _certify_closed_loop_command(parser, args, vf)
-        return
-    entries = {"validation": _validation_entry(args, vf)}
-    if args.certify:
-        entries["certification"] = _certification_entry(args, vf)
+    backend = backend_from_arguments(parser, args, plugins)
+    vf = model_from_arguments(parser, args.scenario, args.model)
+    with backend:
+        if args.adversary == "falsifier":
+            _certify_closed_loop_command(parser, args, vf, backend)
+            return
+        entries = {"validation": _validation_entry(args, vf, backend)}
+        if args.certify:
+            entries["certification"] = _certification_entry(args, vf, backend)
     if args.write:
         _write_entries(vf, entries)
 

@@ -502,14 +502,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--intervention-penalty", type=float, default=0.0)
     parser.add_argument("--model", default=None, help="value-function folder (default: the shipped model)")
     parser.add_argument("--threshold", type=float, default=None, help="filter threshold (default: the model's)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: SB3's small networks gain nothing from a pool that waits for its "
+        "slowest thread, and lose most of their speed with it when another core is busy)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.threads < 1:
+        parser.error(f"--threads must be at least 1, got {args.threads}")
     if args.timesteps < 1:
         parser.error(f"--timesteps must be at least 1, got {args.timesteps}")
     if args.n_envs < 1:
         parser.error(f"--n-envs must be at least 1, got {args.n_envs}")
     if args.threshold is not None and not math.isfinite(args.threshold):
         parser.error(f"--threshold must be finite, got {args.threshold}")
+    import torch
+
+    torch.set_num_threads(args.threads)
     summary = train(
         args.scenario,
         args.algo,

@@ -136,8 +136,12 @@ class ParamHumanRobotEnv(ParamEnv):
     - ``walker``: None (the walker above) or ``"arc_pursuit"``, an adversary the model admits:
       each step it heads for the robot, its bearing clipped to the arc of headings the FRT
       predicts at the env's current belief (centred on the goal direction, ±w(b)), ignoring the
-      obstacle. Its off-goal headings lower the belief and so widen the arc. ``pursuer=`` is its
-      deprecated name (one release, with a DeprecationWarning; so is the ``pursuer`` attribute).
+      obstacle. Its off-goal headings lower the belief and so widen the arc. Or ``"sidestep"``, the
+      human who leaves the confident prediction: it walks as the default walker until the robot
+      is within 1 m (``SIDESTEP_RANGE``), then heads straight for it, whatever the arc; the belief
+      falls, so the adaptive filter's tube widens and the nominal one's does not. ``pursuer=`` is
+      the deprecated name of ``walker=`` (one release, with a DeprecationWarning; so is the
+      ``pursuer`` attribute).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
       look-ahead, tinted by the belief).
 
@@ -173,7 +177,8 @@ class ParamHumanRobotEnv(ParamEnv):
     * v0 (param-reach 0.2.0): the env declares the robot's motion (``motion_model``,
       ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
       ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
-      ``pursuer=`` (kept for one release with a DeprecationWarning); the native vector env.
+      ``pursuer=`` (kept for one release with a DeprecationWarning); the ``"sidestep"`` walker;
+      the native vector env.
     * v0 (param-reach 0.1.0, the first release): the robot, human, belief and rewards above.
       During its development the reaction margin added to the filter's threshold went from
       0.15 m to 0.2 m and then 0.225 m, as the shipped FRT models became more accurate, and the
