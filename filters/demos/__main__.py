@@ -9,6 +9,7 @@ import safe_envs  # noqa: F401  (registers the scenarios)
 from filters.cli import add_plugin_argument, load_plugins
 from filters.demos import __doc__ as DEMOS_DOC
 from filters.model.value_function import load_value_function
+from safe_envs.envs.human_robot_walker import WALKERS
 from safe_envs.scenarios import get_scenario, scenario_names
 
 
@@ -23,13 +24,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     parser.add_argument("--out", default=None, help="figure to write (default: the scenario's)")
     parser.add_argument("--seeds", type=int, default=40, help="human walks of the human_robot demo")
+    parser.add_argument(
+        "--walker",
+        default=None,
+        choices=[name for name in WALKERS if name not in (None, "external")],
+        help="how the human_robot demo's human walks (default: round the obstacle to its goal)",
+    )
     args = parser.parse_args(argv)
+    if args.walker is not None and args.scenario != "human_robot":
+        parser.error("--walker is for the human_robot demo")
     if args.seeds < 1:
         parser.error(f"--seeds must be at least 1, got {args.seeds}")
     spec = get_scenario(args.scenario)
     vf = load_value_function(args.model or args.scenario, expected_scenario=args.scenario)
     out = Path(args.out or spec.demo_figure or f"figures/{args.scenario}_demo.png")
-    spec.load_demo()(vf, out, seeds=args.seeds)
+    walker = {} if args.walker is None else {"walker": args.walker}
+    spec.load_demo()(vf, out, seeds=args.seeds, **walker)
     print(f"figure written to {out}")
 
 

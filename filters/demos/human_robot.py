@@ -1,4 +1,8 @@
-"""Human–robot "detour": the human walks round an obstacle, the belief drops, the FRT widens."""
+"""Human–robot "detour": the human walks round an obstacle, the belief drops, the FRT widens.
+
+With ``walker="sidestep"`` the human then heads straight for the robot once within 1 m: the human
+who leaves the confident prediction, where the nominal robot (belief frozen at b = 1) is caught and
+the adaptive one keeps clear (``python -m filters.demos human_robot --walker sidestep``)."""
 
 from __future__ import annotations
 
@@ -19,11 +23,12 @@ HRI_ROBOT_GOAL = (-0.25, -0.15)
 HRI_OBSTACLE = (0.3, -0.1)  # a little south of the human's line, so that it detours north
 
 
-def run_human_robot_detour(vf: ValueFunction, mode: str | None, seed: int = 0) -> Rollout:
+def run_human_robot_detour(vf: ValueFunction, mode: str | None, seed: int = 0, walker: str | None = None) -> Rollout:
     """The robot drives south-west across the human's path while the human walks round the obstacle.
 
     ``mode`` is "adaptive" (the FRT at the current belief), "nominal" (belief frozen at b = 1)
     or None (no filter). The human's headings are random (von Mises, κ = 10): ``seed`` draws them.
+    ``walker``: how the human walks (the env's ``walker``; None: round the obstacle to its goal).
     """
     env = gym.make(
         "ParamHumanRobot-v0",
@@ -32,6 +37,7 @@ def run_human_robot_detour(vf: ValueFunction, mode: str | None, seed: int = 0) -
         robot_goal=HRI_ROBOT_GOAL,
         human_start=HRI_DEMO_START["human"],
         obstacle_center=HRI_OBSTACLE,
+        walker=walker,
     )
     if mode is not None:
         env = SafetyFilterWrapper(env, vf, mode=mode)
@@ -40,10 +46,10 @@ def run_human_robot_detour(vf: ValueFunction, mode: str | None, seed: int = 0) -
     )
 
 
-def human_robot_demo(vf: ValueFunction, seeds: int = 40) -> dict[str, list[Rollout]]:
+def human_robot_demo(vf: ValueFunction, seeds: int = 40, walker: str | None = None) -> dict[str, list[Rollout]]:
     """Every mode on the same ``seeds`` human walks."""
     return {
-        mode: [run_human_robot_detour(vf, mode if mode != "none" else None, seed) for seed in range(seeds)]
+        mode: [run_human_robot_detour(vf, mode if mode != "none" else None, seed, walker) for seed in range(seeds)]
         for mode in MODES
     }
 
@@ -61,11 +67,13 @@ def _longest_run_start(flags: np.ndarray) -> int:
     return best_start
 
 
-def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> dict[str, list[Rollout]]:
+def human_robot_demo_figure(
+    vf: ValueFunction, out: Path, seeds: int = 40, walker: str | None = None
+) -> dict[str, list[Rollout]]:
     """The detour demo over ``seeds`` walks; draws the first walk in which only the nominal robot collides."""
     plt = pyplot()
 
-    runs = human_robot_demo(vf, seeds)
+    runs = human_robot_demo(vf, seeds, walker)
 
     def detour_collision(rollout: Rollout) -> bool:
         return rollout.collided and rollout.series("belief")[-1] < 0.5
@@ -124,13 +132,16 @@ def human_robot_demo_figure(vf: ValueFunction, out: Path, seeds: int = 40) -> di
     ax.set_ylim(0, 2.5)
     ax.legend(fontsize=7)
     counts = ", ".join(f"{mode} {sum(r.collided for r in runs[mode])}/{seeds}" for mode in MODES)
-    save_figure(fig, out, f"Human–robot detour (walk {shown}); collisions over {seeds} walks: {counts}")
+    title = "Human–robot detour" if walker is None else f"Human–robot detour, {walker} walker"
+    save_figure(fig, out, f"{title} (walk {shown}); collisions over {seeds} walks: {counts}")
     return runs
 
 
-def run_demo(vf: ValueFunction, out: Path, seeds: int = 40, **options) -> dict[str, list[Rollout]]:
-    """The demo's figure over ``seeds`` walks of the human, and its printed counts."""
-    runs = human_robot_demo_figure(vf, out, seeds)
+def run_demo(
+    vf: ValueFunction, out: Path, seeds: int = 40, walker: str | None = None, **options
+) -> dict[str, list[Rollout]]:
+    """The demo's figure over ``seeds`` walks of the human (``walker``: how it walks), and its counts."""
+    runs = human_robot_demo_figure(vf, out, seeds, walker)
     for mode, rollouts in runs.items():
         distances = np.array([r.min_distance for r in rollouts])
         print(

@@ -289,16 +289,18 @@ class VectorEnvAdapter(VecEnv):
     def _covers_all(self, indices: VecEnvIndices) -> bool:
         return sorted(self._get_indices(indices)) == list(range(self.num_envs))
 
+    def _sub_envs_having(self, kind: str, name: str) -> list[Any]:
+        """The single sub-envs, to look ``name`` up in; an AttributeError naming it where there are none."""
+        if self.sub_envs is None:
+            raise AttributeError(f"{type(self.env).__name__} and its vector wrappers have no {kind} {name!r}")
+        return self.sub_envs
+
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The attribute for each sub-env in ``indices`` (see the module docstring)."""
         indices = list(self._get_indices(indices))
         layer = self._layer_with(attr_name)
         if layer is None:
-            sub_envs = self.sub_envs
-            if sub_envs is None:
-                raise AttributeError(
-                    f"{type(self.env).__name__} and its vector wrappers have no attribute {attr_name!r}"
-                )
+            sub_envs = self._sub_envs_having("attribute", attr_name)
             return [sub_envs[i].get_wrapper_attr(attr_name) for i in indices]
         value = getattr(layer, attr_name)
         if self._is_row_attribute(attr_name):
@@ -332,11 +334,7 @@ class VectorEnvAdapter(VecEnv):
         indices = list(self._get_indices(indices))
         layer = self._layer_with(method_name)
         if layer is None:
-            sub_envs = self.sub_envs
-            if sub_envs is None:
-                raise AttributeError(
-                    f"{type(self.env).__name__} and its vector wrappers have no method {method_name!r}"
-                )
+            sub_envs = self._sub_envs_having("method", method_name)
             return [sub_envs[i].get_wrapper_attr(method_name)(*method_args, **method_kwargs) for i in indices]
         if sorted(indices) != list(range(self.num_envs)):
             raise ValueError(
