@@ -13,6 +13,11 @@ code's description key by key, and a ``certification`` or ``closed_loop_certific
 hold a finite ``level`` (the one field the filter reads; the certificates' other fields are
 their provenance, written by :mod:`filters.assurance`, and free). It also reads two measured
 records of ``validation`` for the filter's warnings: :func:`grid_error` and :class:`TubeGrowth`.
+
+A model that continues a terminal model past its horizon (time-marching, see ValueNetwork)
+records it in ``network.terminal_model`` (:data:`TERMINAL_KEYS`): its folder relative to the
+model's, its weights' SHA-256 and its horizon. Loading resolves and loads it, and refuses
+(:class:`TerminalModelMismatch`) weights of another hash, another scenario or other dynamics.
 """
 
 from __future__ import annotations
@@ -46,6 +51,23 @@ NETWORK_KEYS = (
     "param_encoding",
     "formula",
 )
+#: the keys a ``network`` section may hold besides: ``terminal_model`` where the network continues
+#: a terminal model (time-marching; :func:`network_description` writes it only then)
+OPTIONAL_NETWORK_KEYS = ("terminal_model",)
+#: the keys of ``network.terminal_model``: the terminal model's folder relative to this model's,
+#: the SHA-256 of its weights and its horizon T1 (time-marching, see ValueNetwork)
+TERMINAL_KEYS = ("path", "weights_sha256", "horizon")
+PLAIN_FORMULA = "V = l(x; beta) + (tau / T) * value_scale * NN(x, tau, beta)"
+MARCHED_FORMULA = (
+    "V = V_terminal(x, min(tau, T1); beta) + (max(tau - T1, 0) / (T - T1)) * value_scale * NN(x, tau - T1, beta)"
+)
+
+
+class TerminalModelMismatch(ValueError):
+    """A model's terminal model is missing, of another system, or not the one it was trained on
+    (its weights' SHA-256 differs from the one the model records)."""
+
+
 #: the sections that hold a certified level, which the filter takes as its threshold
 CERTIFICATE_SECTIONS = ("certification", "closed_loop_certification")
 
@@ -70,9 +92,11 @@ def write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
     os.replace(partial, path)
 
 
-def network_description(network: ValueNetwork) -> dict[str, Any]:
-    """The ``network`` entry of a model's JSON: enough to rebuild the network."""
-    return {
+def network_description(network: ValueNetwork, directory: str | Path | None = None) -> dict[str, Any]:
+    """The ``network`` entry of a model's JSON: enough to rebuild the network. A network with a
+    terminal model records it (:func:`terminal_record`, its path relative to ``directory``, the
+    folder the model is written to; absolute where that is not given)."""
+    description = {
         "type": NETWORK_TYPE,
         "input_dim": network.input_dim,
         "hidden_width": network.hidden_width,
@@ -80,8 +104,76 @@ def network_description(network: ValueNetwork) -> dict[str, Any]:
         "omega0": network.omega0,
         "value_scale": network.value_scale,
         "param_encoding": network.param_encoding,
-        "formula": "V = l(x; beta) + (tau / T) * value_scale * NN(x, tau, beta)",
+        "formula": PLAIN_FORMULA if network.terminal is None else MARCHED_FORMULA,
     }
+    if network.terminal is not None:
+        description["terminal_model"] = terminal_record(network, directory)
+    return description
+
+
+def terminal_record(network: ValueNetwork, directory: str | Path | None = None) -> dict[str, Any]:
+    """``network.terminal_model`` for a network built by :func:`load_terminal` (which notes the
+    terminal's folder and hash on it): the folder relative to ``directory``, the hash and T1."""
+    source = getattr(network.terminal, "source", None)
+    if source is None:
+        raise ValueError("the network's terminal model was not loaded from a model folder (load_terminal): no record")
+    folder, sha256 = source
+    path = Path(os.path.relpath(folder, Path(directory).resolve())) if directory is not None else folder
+    return {"path": path.as_posix(), "weights_sha256": sha256, "horizon": network.terminal_horizon}
+
+
+def terminal_system(system: ControlAffineSystem, metadata: dict[str, Any], directory: Path) -> ControlAffineSystem:
+    """The system a terminal model in ``directory`` was trained on: ``system`` with the constants
+    that set its horizon as that model records them (three_vehicle's ``tube_horizon``).
+
+    Refuses (:class:`TerminalModelMismatch`) a model of another scenario, or one whose other
+    constants or description differ: its V would solve another game.
+    """
+    meta_path = directory / METADATA_FILE
+    if metadata.get("scenario") != system.name:
+        raise TerminalModelMismatch(
+            f"terminal model {directory} is of {metadata.get('scenario')!r}, the model of {system.name!r}"
+        )
+    recorded = (metadata.get("system") or {}).get("constants", {})
+    current = json.loads(json.dumps(system.constants()))
+    changes = {name: value for name, value in recorded.items() if name in current and current[name] != value}
+    for name, value in changes.items():
+        if dataclasses.replace(system, **{name: value}).horizon == system.horizon:
+            raise TerminalModelMismatch(
+                f"terminal model {meta_path} was trained with {system.name} constant {name}={value!r}, the model "
+                f"with {current[name]!r}: only the constants that set the horizon may differ"
+            )
+    built = dataclasses.replace(system, **changes) if changes else system
+    try:
+        check_system(metadata, built, directory)
+    except ValueError as error:
+        raise TerminalModelMismatch(f"terminal model: {error}") from error
+    return built
+
+
+def load_terminal(
+    directory: str | Path, system: ControlAffineSystem, expected_sha256: str | None = None
+) -> ValueNetwork:
+    """The terminal model in ``directory`` for a network of ``system`` (hash-checked, with its own
+    terminal where it has one), its folder and hash noted on it as ``source``.
+
+    Refuses (:class:`TerminalModelMismatch`, naming both hashes) weights other than
+    ``expected_sha256``, the hash the marched model records.
+    """
+    directory = Path(directory).resolve()
+    try:
+        metadata = read_metadata(directory)
+    except (FileNotFoundError, ValueError) as error:
+        raise TerminalModelMismatch(f"terminal model {directory} cannot be read: {error}") from error
+    actual = sha256_of(directory / WEIGHTS_FILE)
+    if expected_sha256 is not None and actual != expected_sha256:
+        raise TerminalModelMismatch(
+            f"terminal model {directory} has weights of SHA-256 {actual}, the model was trained on {expected_sha256}: "
+            "it was retrained or replaced since, and the model continues another V; retrain it or restore that file"
+        )
+    network = load_network(directory, metadata, terminal_system(system, metadata, directory))
+    network.source = (directory, actual)
+    return network
 
 
 def save_model(directory: str | Path, network: ValueNetwork, metadata: dict[str, Any]) -> Path:
@@ -95,7 +187,9 @@ def save_model(directory: str | Path, network: ValueNetwork, metadata: dict[str,
     tensors = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
     save_file(tensors, str(partial), metadata={"scenario": network.system.name})
     os.replace(partial, weights)
-    metadata = {"network": network_description(network), **metadata}
+    metadata = {"network": network_description(network, directory), **metadata}
+    if network.terminal is not None:  # its terminal model's path, relative to this folder
+        metadata["network"] = network_description(network, directory)
     metadata["format_version"] = FORMAT_VERSION
     metadata["weights_sha256"] = sha256_of(weights)
     write_json_atomic(directory / METADATA_FILE, metadata)
@@ -227,7 +321,7 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
     entry = metadata.get("network")
     if not isinstance(entry, dict):
         raise ValueError(f"model metadata {meta_path} has no 'network' object describing the network's shape")
-    check_keys(entry, NETWORK_KEYS, "network", meta_path)
+    check_keys(entry, NETWORK_KEYS + OPTIONAL_NETWORK_KEYS, "network", meta_path)
     if entry.get("type", NETWORK_TYPE) != NETWORK_TYPE:
         raise ValueError(f"model metadata {meta_path}: network.type must be {NETWORK_TYPE!r}, got {entry['type']!r}")
     network = ValueNetwork(
@@ -237,6 +331,7 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
         omega0=float(_field(entry, "omega0", float, meta_path)),
         value_scale=float(_field(entry, "value_scale", float, meta_path)),
         param_encoding=_param_encoding(entry, meta_path, system),
+        terminal=_terminal(entry, directory, system),
     )
     if "input_dim" in entry and entry["input_dim"] != network.input_dim:
         raise ValueError(
@@ -252,6 +347,38 @@ def load_network(directory: Path, metadata: dict[str, Any], system: ControlAffin
     except RuntimeError as error:
         raise ValueError(f"weights {weights_path} do not match the network in {meta_path}: {error}") from error
     return network
+
+
+def _terminal(entry: dict[str, Any], directory: Path, system: ControlAffineSystem) -> ValueNetwork | None:
+    """The terminal model ``network.terminal_model`` names (None where it names none), resolved
+    relative to the model's folder and checked against the recorded hash and horizon."""
+    record = entry.get("terminal_model")
+    if record is None:
+        return None
+    meta_path = directory / METADATA_FILE
+    if not isinstance(record, dict):
+        raise ValueError(f"model metadata {meta_path}: network.terminal_model must be an object, got {record!r}")
+    check_keys(record, TERMINAL_KEYS, "network.terminal_model", meta_path)
+    path, sha256 = record.get("path"), record.get("weights_sha256")
+    if not isinstance(path, str) or not path or not isinstance(sha256, str) or len(sha256) != 64:
+        raise ValueError(
+            f"model metadata {meta_path}: network.terminal_model needs a 'path' (a folder) and a 'weights_sha256' "
+            f"(64 hex digits), got {record!r}"
+        )
+    folder = Path(path) if Path(path).is_absolute() else directory / path
+    terminal = load_terminal(folder, system, sha256)
+    horizon = record.get("horizon")
+    if horizon is not None and horizon != terminal.system.horizon:
+        raise TerminalModelMismatch(
+            f"model metadata {meta_path}: network.terminal_model.horizon is {horizon!r}, the terminal model "
+            f"{folder} covers {terminal.system.horizon}"
+        )
+    if not 0 < terminal.system.horizon < system.horizon:
+        raise TerminalModelMismatch(
+            f"model metadata {meta_path}: the terminal model's horizon {terminal.system.horizon} s must lie "
+            f"strictly between 0 and the model's {system.horizon} s"
+        )
+    return terminal
 
 
 def stored_description(entry: dict[str, Any]) -> dict[str, Any]:
@@ -352,18 +479,24 @@ __all__ = [
     "METADATA_FILE",
     "NETWORK_KEYS",
     "NETWORK_TYPE",
+    "OPTIONAL_NETWORK_KEYS",
+    "TERMINAL_KEYS",
     "WEIGHTS_FILE",
+    "TerminalModelMismatch",
     "TubeGrowth",
     "check_certificates",
     "check_keys",
     "check_system",
     "grid_error",
     "load_network",
+    "load_terminal",
     "network_description",
     "read_metadata",
     "save_model",
     "sha256_of",
     "stored_description",
+    "terminal_record",
+    "terminal_system",
     "update_metadata",
     "write_json_atomic",
 ]

@@ -23,6 +23,43 @@ def check_param_encoding(system: ControlAffineSystem, encoding: str) -> None:
         system.check_network_encoding(encoding)
 
 
+def _check_terminal(system: ControlAffineSystem, terminal: ValueNetwork) -> float:
+    """T1, the horizon of a terminal model for a network of ``system``; ValueError unless it is a
+    network of the same scenario with a horizon in (0, T)."""
+    if not isinstance(terminal, ValueNetwork):
+        raise ValueError(f"terminal model must be a ValueNetwork, got {type(terminal).__name__}")
+    if terminal.system.name != system.name:
+        raise ValueError(f"terminal model is of {terminal.system.name!r}, the network of {system.name!r}")
+    seam, horizon = float(terminal.system.horizon), float(system.horizon)
+    if not 0 < seam < horizon:
+        raise ValueError(
+            f"terminal model's horizon {seam} s must lie strictly between 0 and the network's {horizon} s "
+            "(the terminal covers [0, T1], the network the rest)"
+        )
+    return seam
+
+
+class _FrozenTerminal(torch.autograd.Function):
+    """V1(x, T1; β) of a frozen terminal model, differentiable in x to first order.
+
+    The forward pass takes V1 and ∇ₓV1 from V1's graph-free pass; the backward pass returns
+    g · ∇ₓV1, a constant. The HJI loss differentiates ∇ₓV only with respect to the trained
+    network's weights, and ∇ₓV1 does not depend on them, so V1's second derivatives are not needed.
+    """
+
+    @staticmethod
+    def forward(ctx, state: torch.Tensor, params: torch.Tensor, terminal: ValueNetwork) -> torch.Tensor:  # noqa: ANN001
+        seam = torch.full((state.shape[0],), terminal.system.horizon, dtype=state.dtype, device=state.device)
+        value, gradient = terminal.value_and_state_gradient(state.detach(), seam, params.detach())
+        ctx.save_for_backward(gradient)
+        return value
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor):  # noqa: ANN001, ANN205
+        (gradient,) = ctx.saved_tensors
+        return grad_output[:, None] * gradient, None, None
+
+
 class SineLayer(nn.Module):
     """Linear layer followed by sin(ω0 ·), with SIREN initialisation (Sitzmann et al., 2020)."""
 
@@ -49,6 +86,14 @@ class ValueNetwork(nn.Module):
     needs only the HJI residual and no pretraining on the terminal condition. Inputs are
     normalised to [−1, 1] from the system's bounds; periodic coordinates enter as (sin, cos) so
     that V is periodic in them.
+
+    Time-marching (``terminal``, a trained network V1 of the same system with a shorter horizon
+    T1): V is V1 up to T1 and continues it beyond, with V1(x, T1; β) in place of l,
+
+        V(x, τ; β) = V1(x, min(τ, T1); β) + (max(τ − T1, 0) / (T − T1)) · s · NN(encode(x, τ − T1, β)),
+
+    so V(x, T1) = V1(x, T1) exactly and the network learns only the next T − T1 seconds (the
+    dynamic-programming principle in time). V1 is frozen: its weights are not this network's.
     """
 
     def __init__(
@@ -60,9 +105,21 @@ class ValueNetwork(nn.Module):
         value_scale: float = 1.0,
         param_encoding: str = "raw",
         relative_inputs: bool = False,
+        terminal: ValueNetwork | None = None,
     ):
         super().__init__()
         check_param_encoding(system, param_encoding)
+        # time-marching: V continues a frozen terminal model V1 of horizon T1 < T (see the class docstring)
+        self.terminal_horizon = 0.0 if terminal is None else _check_terminal(system, terminal)
+        #: the span of τ this network's own correction covers: T, or T − T1 after a terminal model
+        self.local_horizon = float(system.horizon) - self.terminal_horizon
+        # a plain attribute, not a submodule: V1's weights are not this network's (its state_dict,
+        # optimiser and checkpoint hold V2's alone); :meth:`_apply` moves it with this network
+        object.__setattr__(self, "terminal", terminal)  # nn.Module's __setattr__ would register it
+        if terminal is not None:
+            terminal.eval()
+            for parameter in terminal.parameters():
+                parameter.requires_grad_(False)
         self.param_encoding = param_encoding
         self.system = system
         self.hidden_width = int(hidden_width)
@@ -83,7 +140,7 @@ class ValueNetwork(nn.Module):
         self.input_dim = system.state_dim + len(periodic) + 1 + len(param_bounds)
         low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *param_bounds[:, 0]]
         high = [system.state_high[i] for i in linear] + [1.0] * 2 * len(periodic)
-        high += [system.horizon, *param_bounds[:, 1]]
+        high += [self.local_horizon, *param_bounds[:, 1]]
         low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
         self.register_buffer("feature_scale", 2 / (high_t - low_t), persistent=False)
         self.register_buffer("feature_shift", -1 - 2 * low_t / (high_t - low_t), persistent=False)
@@ -140,7 +197,13 @@ class ValueNetwork(nn.Module):
         """This network with its relative-input map folded into the first layer: the same V, read
         by the plain encoding (what is saved, and what every inference path expects)."""
         plain = ValueNetwork(
-            self.system, self.hidden_width, self.hidden_layers, self.omega0, self.value_scale, self.param_encoding
+            self.system,
+            self.hidden_width,
+            self.hidden_layers,
+            self.omega0,
+            self.value_scale,
+            self.param_encoding,
+            terminal=self.terminal,
         ).to(self.feature_scale.device)
         plain.load_state_dict(self.state_dict())
         if self.relative_inputs:
@@ -176,7 +239,15 @@ class ValueNetwork(nn.Module):
         if width < self.hidden_width:
             raise ValueError(f"widened: hidden_width {width} is below the network's {self.hidden_width}")
         source, old = self.folded(), self.hidden_width
-        wide = ValueNetwork(self.system, width, self.hidden_layers, self.omega0, self.value_scale, self.param_encoding)
+        wide = ValueNetwork(
+            self.system,
+            width,
+            self.hidden_layers,
+            self.omega0,
+            self.value_scale,
+            self.param_encoding,
+            terminal=self.terminal,
+        )
         wide = wide.to(self.feature_scale.device)
         with torch.no_grad():
             for big, small in zip(wide.layers, source.layers, strict=True):
@@ -208,9 +279,34 @@ class ValueNetwork(nn.Module):
 
     def forward(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """V at (state (N, n), tau (N,), params (N, p)), shape (N,)."""
+        if self.terminal is not None:
+            return self._marched_forward(state, tau, params)
         correction = self.output(self.layers(self.encode(state, tau, params)))[:, 0]
         weight = tau * (self.value_scale / self.system.horizon)
         return torch.addcmul(self.system.terminal_value(state, params), weight, correction)
+
+    def _marched_forward(self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """V after a terminal model: V1(x, min(τ, T1)) + (max(τ − T1, 0) / (T − T1)) · s · NN.
+
+        Where every τ lies beyond T1 and autograd records (training), V1(x, T1) enters through
+        :class:`_FrozenTerminal`: its value and ∇ₓ from V1's graph-free pass, so that the HJI
+        loss's double backward does not run through V1's layers.
+        """
+        seam = self.terminal_horizon
+        local = (tau - seam).clamp(min=0.0)
+        if torch.is_grad_enabled() and bool((tau > seam).all()):
+            base = _FrozenTerminal.apply(state, params, self.terminal)
+        else:
+            base = self.terminal(state, tau.clamp(max=seam), params)
+        correction = self.output(self.layers(self.encode(state, local, params)))[:, 0]
+        return torch.addcmul(base, local * (self.value_scale / self.local_horizon), correction)
+
+    def _apply(self, fn, *args, **kwargs):  # noqa: ANN001, ANN202 (torch's signature)
+        """Move (``.to``, ``.double``) the terminal model with this network: it is not a submodule."""
+        super()._apply(fn, *args, **kwargs)
+        if getattr(self, "terminal", None) is not None:
+            self.terminal._apply(fn, *args, **kwargs)
+        return self
 
     def value_and_state_gradient(
         self, state: torch.Tensor, tau: torch.Tensor, params: torch.Tensor, chunk: int = 2_048
@@ -234,10 +330,15 @@ class ValueNetwork(nn.Module):
         # once the output has read the last layer; only the cosines are kept per layer
         scratch = [new(size, width), new(size, width)]
         cosines = [new(size, width) for _ in self.layers]
-        with torch.inference_mode(False), torch.enable_grad():  # callable under inference_mode too
-            leaf = state.clone().requires_grad_(True)
-            target = self.system.terminal_value(leaf, params)
-            (target_gradient,) = torch.autograd.grad(target.sum(), leaf)
+        if self.terminal is None:
+            with torch.inference_mode(False), torch.enable_grad():  # callable under inference_mode too
+                leaf = state.clone().requires_grad_(True)
+                target = self.system.terminal_value(leaf, params)
+                (target_gradient,) = torch.autograd.grad(target.sum(), leaf)
+        else:  # V1 at min(τ, T1): the answer up to T1, the boundary value beyond
+            seam = self.terminal_horizon
+            target, target_gradient = self.terminal.value_and_state_gradient(state, tau.clamp(max=seam), params, chunk)
+            tau = (tau - seam).clamp(min=0.0)
         with torch.no_grad():
             weights = [layer.linear.weight * layer.omega0 for layer in self.layers]
             weights_t = [weight.t().contiguous() for weight in weights]
@@ -284,7 +385,7 @@ class ValueNetwork(nn.Module):
                 sine_part = raw[:, n_linear : n_linear + n_periodic]
                 cosine_part = raw[:, n_linear + n_periodic : n_linear + 2 * n_periodic]
                 gradient[:, self.periodic_index] = sine_part * torch.cos(angles) - cosine_part * torch.sin(angles)
-            weight = tau * (self.value_scale / self.system.horizon)
+            weight = tau * (self.value_scale / self.local_horizon)
             values = torch.addcmul(target.detach(), weight, corrections)
             gradient = torch.addcmul(target_gradient, gradient, weight[:, None])
         return values, gradient

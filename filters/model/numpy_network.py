@@ -88,13 +88,19 @@ class NumpyValueNetwork:
         dtype: type[np.floating] = np.float64,
         single_thread_blas: bool = True,
         param_encoding: str = "raw",
+        terminal: NumpyValueNetwork | None = None,
+        terminal_horizon: float = 0.0,
     ):
         """Take already folded weight arrays (see the class docstring); use :meth:`from_network`.
 
         ``single_thread_blas`` holds numpy's OpenBLAS at one thread during each query (see the
-        module docstring); pass False to leave its thread count alone.
+        module docstring); pass False to leave its thread count alone. ``terminal`` (a copy of
+        the terminal model of horizon ``terminal_horizon`` = T1, time-marching) takes l's place:
+        V = V1(x, min(τ, T1)) + max(τ − T1, 0) · (h_L @ a + c), with s / (T − T1) in a and c.
         """
         self.system = system
+        self.terminal = terminal
+        self.terminal_horizon = float(terminal_horizon)
         if param_encoding != "raw":
             system.check_network_encoding(param_encoding)
         self.param_encoding = param_encoding  # not "raw": β enters as system.network_params(β, param_encoding)
@@ -178,7 +184,7 @@ class NumpyValueNetwork:
         hidden = list(zip(omega[1:], layers[1:], strict=True))
         hidden_weights = [omega_k * array(layer.linear.weight).T for omega_k, layer in hidden]
         hidden_biases = [omega_k * array(layer.linear.bias) for omega_k, layer in hidden]
-        factor = float(network.value_scale) / float(system.horizon)
+        factor = float(network.value_scale) / float(network.local_horizon)
         output_weight = factor * array(network.output.weight)[0]
         output_bias = factor * float(array(network.output.bias)[0])
         return cls(
@@ -192,6 +198,8 @@ class NumpyValueNetwork:
             dtype,
             single_thread_blas,
             network.param_encoding,
+            None if network.terminal is None else cls.from_network(network.terminal, dtype, single_thread_blas),
+            network.terminal_horizon,
         )
 
     # ----- queries ------------------------------------------------------------------------
@@ -217,6 +225,8 @@ class NumpyValueNetwork:
     def value(self, states: Any, tau: Any, params: Any) -> np.ndarray:
         """V(x, τ; β) for states (N, n), tau (N,) or scalar, params (N, p) or (p,): shape (N,)."""
         states, tau, params = self._inputs(states, tau, params)
+        if self.terminal is not None:
+            return self._marched(states, tau, params, gradient=False)
         if len(states) < self._threaded_batch:  # OpenBLAS runs this size on one thread anyway
             return self._value(states, tau, params)
         with self._blas_limit:
@@ -235,13 +245,16 @@ class NumpyValueNetwork:
         # chunk pass below folds the biases into the matmuls, which changes V in its last float32
         # bits; this pass adds them apart, so the per-step decisions replay bit for bit
         # (tests/test_filter_decisions.py)
+        return self.system.terminal_value(states, params) + tau * self._correction(states, tau, params)
+
+    def _correction(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The network's output h_L @ a + c (s / T folded into a and c), by the small-batch pass."""
         h = np.sin(
             self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
         )
         for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
             h = np.sin(h @ weight + bias)
-        correction = h @ self.output_weight + self.output_bias
-        return self.system.terminal_value(states, params) + tau * correction
+        return h @ self.output_weight + self.output_bias
 
     def value_and_gradient(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one forward and one backward pass.
@@ -253,6 +266,8 @@ class NumpyValueNetwork:
         :meth:`target_and_gradient`.
         """
         states, tau, params = self._inputs(states, tau, params)
+        if self.terminal is not None:
+            return self._marched(states, tau, params, gradient=True)
         if len(states) < self._threaded_batch:
             return self._value_and_gradient(states, tau, params)
         with self._blas_limit:
@@ -328,8 +343,17 @@ class NumpyValueNetwork:
     ) -> None:
         """V and ∂V/∂x of states[begin:end] into value[begin:end] and gradient[begin:end]."""
         x, t, p = states[begin:end], tau[begin:end], params[begin:end]
+        correction, network_gradient = self._chunk_correction_and_gradient(x, t, p)
+        target, target_gradient = self._target_with_gradient(x, p)
+        value[begin:end] = target + t * correction
+        np.add(network_gradient, target_gradient, out=gradient[begin:end])
+
+    def _chunk_correction_and_gradient(
+        self, x: np.ndarray, t: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The chunk's network output h_L @ a + c and τ · ∂(that)/∂x, through this thread's buffers."""
         buffers = self._buffers(GRADIENT_CHUNK, gradient=True)
-        rows, n = end - begin, self.state_dim
+        rows, n = len(x), self.state_dim
         features, trig = self._fill_features(buffers, x, t, p)
         cosines = [c[:rows] for c in buffers.cosines]
         correction = self._chunk_forward(buffers, features, rows, cosines) @ self._output_ext
@@ -346,13 +370,20 @@ class NumpyValueNetwork:
         for i, (sin_i, cos_i) in trig.items():
             network_gradient[:, i] += raw[:, n + i] * cos_i - raw[:, 2 * n + i] * sin_i
         network_gradient *= t[:, None]
-        target, target_gradient = self._target_with_gradient(x, p)
-        value[begin:end] = target + t * correction
-        np.add(network_gradient, target_gradient, out=gradient[begin:end])
+        return correction, network_gradient
 
     def _value_and_gradient(
         self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
+        correction, network_gradient = self._correction_and_gradient(states, tau, params)
+        target, target_gradient = self._target_with_gradient(states, params)
+        network_gradient += target_gradient
+        return target + tau * correction, network_gradient
+
+    def _correction_and_gradient(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The network output h_L @ a + c and τ · ∂(that)/∂x, by the small-batch pass."""
         sin_x, cos_x = np.sin(states), np.cos(states)
         z = self._features(states, sin_x, cos_x, tau, params) @ self.first_weight
         z += self.first_bias
@@ -373,9 +404,58 @@ class NumpyValueNetwork:
         n = self.state_dim
         network_gradient = raw[:, :n] + raw[:, n : 2 * n] * cos_x - raw[:, 2 * n :] * sin_x
         network_gradient *= tau[:, None]
-        target, target_gradient = self._target_with_gradient(states, params)
-        network_gradient += target_gradient
-        return target + tau * correction, network_gradient
+        return correction, network_gradient
+
+    # ----- time-marching: after a terminal model -------------------------------------------
+    def _marched(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray, gradient: bool
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """V (and ∂V/∂x) after the terminal model: its V1(x, min(τ, T1)) (the answer up to T1, the
+        boundary value beyond), plus max(τ − T1, 0) · the network's output where τ > T1."""
+        seam = self.terminal_horizon
+        inner = np.minimum(tau, seam)
+        if gradient:
+            value, value_gradient = self.terminal.value_and_gradient(states, inner, params)
+        else:
+            value = self.terminal.value(states, inner, params)
+        late = np.flatnonzero(tau > seam)
+        if len(late):
+            every = len(late) == len(tau)
+            x, p = (states, params) if every else (states[late], params[late])
+            local = tau[late] - seam
+            if gradient:
+                correction, network_gradient = self._corrections(x, local, p, gradient=True)
+                value_gradient[late] += network_gradient
+            else:
+                correction = self._corrections(x, local, p, gradient=False)
+            value[late] += local * correction
+        return (value, value_gradient) if gradient else value
+
+    def _corrections(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray, gradient: bool
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """The network output (and τ · its ∂/∂x) at a batch, in chunks over threads where it is large."""
+        small = self._correction_and_gradient if gradient else self._correction
+        if len(states) < self._threaded_batch:
+            return small(states, tau, params)
+        chunk = GRADIENT_CHUNK if gradient else VALUE_CHUNK
+        with self._blas_limit:
+            if len(states) <= chunk or not self._uniform_width:
+                return small(states, tau, params)
+            correction = np.empty(len(states))
+            network_gradient = np.empty(states.shape) if gradient else None
+
+            def work(begin: int, end: int) -> None:
+                x, t, p = states[begin:end], tau[begin:end], params[begin:end]
+                if gradient:
+                    correction[begin:end], network_gradient[begin:end] = self._chunk_correction_and_gradient(x, t, p)
+                else:
+                    buffers = self._buffers(VALUE_CHUNK, gradient=False)
+                    features, _ = self._fill_features(buffers, x, t, p)
+                    correction[begin:end] = self._chunk_forward(buffers, features, end - begin) @ self._output_ext
+
+            run_in_chunks(len(states), chunk, work)
+            return (correction, network_gradient) if gradient else correction
 
     def _target_with_gradient(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """l and ∇l: the system's ``target_gradient`` where it had one at construction, else

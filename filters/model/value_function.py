@@ -131,6 +131,12 @@ class ValueFunction:
         return float(self.system.horizon)
 
     @property
+    def terminal_horizon(self) -> float | None:
+        """T1 of the terminal model the network continues (time-marching: up to T1 the terminal
+        model answers, beyond it the network; ``horizon`` is the whole T), None without one."""
+        return self.network.terminal_horizon if self.network.terminal is not None else None
+
+    @property
     def state_names(self) -> tuple[str, ...]:
         return self.system.state_names
 

@@ -41,6 +41,7 @@ CLI_FIELDS = (
     "device",
     "threads",
     "init_from",
+    "terminal_model",
 )
 
 
@@ -70,6 +71,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, help="torch CPU threads (0: torch's default)")
+    parser.add_argument(
+        "--terminal-model",
+        metavar="MODEL_DIR",
+        help=(
+            "time-marching: continue this model (same scenario, a shorter horizon T1) past its horizon, "
+            "with its V(x, T1) as the boundary value; set the run's horizon T by --constant (e.g. "
+            "tube_horizon=2.0); the model records the terminal by path and weights' hash"
+        ),
+    )
     parser.add_argument(
         "--init-from",
         metavar="MODEL_DIR",

@@ -38,12 +38,16 @@ def code_version() -> str:
 
 @torch.no_grad()
 def residual_summary(trainer: Trainer, samples: int = 32_768) -> dict[str, float]:
-    """Mean and 99th-percentile |HJI residual| on fresh samples over the whole τ range."""
+    """Mean and 99th-percentile |HJI residual| on fresh samples over the τ range the network learns."""
     generator = torch.Generator(device=trainer.device).manual_seed(VALIDATION_SEED)
     system, device = trainer.system, trainer.device
     state = sample_uniform(system.state_low, system.state_high, samples, generator, device)
     params = sample_uniform(system.param_low, system.param_high, samples, generator, device)
-    tau = torch.rand(samples, generator=generator, device=device) * system.horizon
+    # after a terminal model of horizon T1, over [T1, T]: below it the network is the terminal model
+    seam = trainer.network.terminal_horizon
+    tau = torch.rand(samples, generator=generator, device=device) * (system.horizon - seam)
+    if seam:
+        tau += seam
     with torch.enable_grad():
         residual, _ = hji_residual(trainer.network, state, tau, params)
     residual = residual.detach().abs()

@@ -46,6 +46,11 @@ def starting_network(
 def _check_shape(directory: Path, theirs: dict[str, Any], mine: dict[str, Any]) -> bool:
     """Refuse a stored network whose description differs from the run's in anything but a
     narrower ``hidden_width``; returns whether it is narrower (and so is to be widened)."""
+    # a terminal model is compared by its weights' hash: the paths are relative to different folders
+    theirs, mine = (
+        {**entry, "terminal_model": (entry.get("terminal_model") or {}).get("weights_sha256")}
+        for entry in (theirs, mine)
+    )
     differing = sorted(k for k in mine if k != "formula" and theirs.get(k) != mine[k])
     narrower = isinstance(theirs.get("hidden_width"), int) and theirs["hidden_width"] < mine["hidden_width"]
     if narrower:

@@ -100,8 +100,12 @@ class BatchSampler:
         device: torch.device,
         rank: int = 0,
         world_size: int = 1,
+        tau_offset: float = 0.0,
     ):
         self.system = system
+        # after a terminal model of horizon T1 (time-marching), τ is drawn from [T1, T] only: below
+        # T1 the network answers by the terminal model and has nothing to learn
+        self.tau_offset = float(tau_offset)
         self.config = config
         self.bounds = bounds
         self.generator = generator
@@ -110,9 +114,11 @@ class BatchSampler:
         self.world_size = world_size
 
     def tau_max(self, step: int) -> float:
-        """Upper end of the sampled time-to-go: grows linearly to (1 + horizon_margin)·T, then stays."""
+        """Upper end of the sampled time-to-go: grows linearly to (1 + horizon_margin)·T, then stays
+        (from T1 to T1 + (1 + horizon_margin)·(T − T1) after a terminal model of horizon T1)."""
         curriculum = max(1, int(self.config.curriculum_fraction * self.config.steps))
-        return self.system.horizon * (1 + self.config.horizon_margin) * min(1.0, (step + 1) / curriculum)
+        span = self.system.horizon - self.tau_offset
+        return self.tau_offset + span * (1 + self.config.horizon_margin) * min(1.0, (step + 1) / curriculum)
 
     def sample_batch(self, step: int, focus: FocusPoints | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """This rank's share of uniform samples, plus (with ``focus_fraction``) its share of jittered
@@ -144,9 +150,12 @@ class BatchSampler:
             state[near], params[near] = self._sample_near_target(
                 n_near_state, *self.bounds.near_params, self.bounds.near_state
             )
-        tau = torch.rand(count, generator=self.generator, device=self.device) * self.tau_max(step)
+        span = self.tau_max(step) - self.tau_offset
+        tau = torch.rand(count, generator=self.generator, device=self.device) * span
         if n_near_state and self.config.near_tau_max:
-            tau[near] *= min(1.0, self.config.near_tau_max / self.tau_max(step))
+            tau[near] *= min(1.0, self.config.near_tau_max / span)
+        if self.tau_offset:
+            tau += self.tau_offset
         return state, tau, params
 
     def _around_focus(
@@ -159,7 +168,7 @@ class BatchSampler:
         params = self._jitter(focus_params, *self.bounds.params)
         spread = self.config.focus_noise * self.system.horizon
         noise = torch.randn(count, generator=self.generator, device=self.device) * spread
-        tau = (focus_tau + noise).clamp(0.0, self.tau_max(step))
+        tau = (focus_tau + noise).clamp(self.tau_offset, self.tau_max(step))
         return state, tau, params
 
     def _sample_near_target(

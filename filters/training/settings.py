@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from filters.model.file_format import load_terminal
 from filters.model.network import ValueNetwork
 from safe_envs.scenarios import get_scenario, get_system
 from safe_envs.systems import ControlAffineSystem
@@ -73,6 +74,10 @@ class TrainConfig:
     # schedule); it must be of this scenario, system description and network shape, except that a
     # wider hidden_width grows the model into the run's width (the same V to start: ValueNetwork.widened)
     init_from: str = ""
+    # time-marching: a model folder of this scenario with a shorter horizon T1 (its constants that
+    # set the horizon may differ, e.g. tube_horizon), whose V(x, T1) is this run's boundary value;
+    # the run learns V on [T1, T] (T from system_constants) and its model answers by the terminal up to T1
+    terminal_model: str = ""
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
@@ -163,6 +168,8 @@ class TrainConfig:
             fail("extra", "a dict")
         if not isinstance(self.init_from, str):
             fail("init_from", "a model folder (a string; empty for random weights)")
+        if not isinstance(self.terminal_model, str):
+            fail("terminal_model", "a model folder (a string; empty for the target l as the boundary value)")
         if not isinstance(self.system_constants, dict):
             fail("system_constants", "a dict of the system's constants")
 
@@ -204,7 +211,9 @@ def system_for(config: TrainConfig) -> ControlAffineSystem:
 
 
 def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetwork:
-    """The network a configuration describes."""
+    """The network a configuration describes (with its terminal model, loaded and hash-noted,
+    where ``terminal_model`` names one)."""
+    terminal = load_terminal(config.terminal_model, system) if config.terminal_model else None
     return ValueNetwork(
         system,
         config.hidden_width,
@@ -213,4 +222,5 @@ def build_network(system: ControlAffineSystem, config: TrainConfig) -> ValueNetw
         config.value_scale,
         config.param_encoding,
         relative_inputs=config.relative_inputs,
+        terminal=terminal,
     )

@@ -64,12 +64,25 @@ class Trainer:
         seed = rank_seed(config.seed, self.replicas.rank, world_size)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.sampler = BatchSampler(
-            self.system, config, bounds, self.generator, self.device, self.replicas.rank, world_size
+            self.system,
+            config,
+            bounds,
+            self.generator,
+            self.device,
+            self.replicas.rank,
+            world_size,
+            tau_offset=self.network.terminal_horizon,
         )
         self.step = 0
         self.elapsed = 0.0
         self._focus: FocusPoints | None = None
         self.parent: dict[str, Any] | None = None  # what init_from's model records of its training
+
+    @property
+    def terminal_sha256(self) -> str | None:
+        """The SHA-256 of the terminal model's weights (time-marching), None without one."""
+        terminal = self.network.terminal
+        return None if terminal is None else terminal.source[1]
 
     @property
     def checkpoint_path(self) -> Path:
@@ -181,6 +194,8 @@ class Trainer:
                 # the last batch's worst points, which the next batch resamples (None before step 1)
                 "focus": None if self._focus is None else tuple(t.cpu() for t in self._focus),
                 "parent": json.dumps(self.parent),
+                # the terminal model's weights the run continues (None without one), checked on resume
+                "terminal_sha256": self.terminal_sha256,
             },
             self.checkpoint_path,
         )
@@ -219,6 +234,13 @@ class Trainer:
             raise ValueError(
                 f"checkpoint {path} was written by a run of {saved_world} rank(s), and this session has {world}: "
                 f"each rank draws its share of the batch from its own random stream, so resume it with {launch}"
+            )
+        saved_terminal = payload.get("terminal_sha256")
+        if saved_terminal != self.terminal_sha256:
+            raise ValueError(
+                f"checkpoint {path} continues a terminal model of weights {saved_terminal}, and "
+                f"{self.config.terminal_model or 'no terminal model'} has {self.terminal_sha256}: the terminal "
+                "model was retrained or replaced since the run began; restore it, or start a new run"
             )
         recorded = payload.get("system")
         current = description_record(self.system)
