@@ -1,11 +1,14 @@
 """Agreement of the Air3D model with the hj_reachability grid solver, per β.
 
     python benchmarks/air3d_grid_agreement.py [--model trained_models/air3d] [--write]
+    python benchmarks/air3d_grid_agreement.py --backend ray [--address auto] [--workers 5]
 
 Prints IoU (band |V_grid| < 1e-3 left out), false-safe / false-unsafe fractions and MSE of V at
 τ = T on x1, x2 ∈ [−1, 1]; ``--write`` stores the table in the model's JSON and the grid's
 slices at x3 = π/2 beside it (for the BRT-slice figure). Grid solves are cached under
-benchmarks/.cache (each takes minutes on a 2-core CPU).
+benchmarks/.cache (each takes minutes on a 2-core CPU). ``--backend ray`` solves the β values not
+in the cache as Ray tasks, one per β (:mod:`filters.assurance.backend`): the same table; the
+cache, the JSON and the slices are written here, by the driver.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from filters.assurance.backend import add_backend_arguments, backend_from_arguments
 from filters.assurance.grid_agreement import AIR3D_BETAS, air3d_grid_agreement, format_table
 from filters.model.value_function import load_value_function, update_metadata
 
@@ -31,11 +35,16 @@ def main() -> None:
         "--betas", type=float, nargs="+", default=AIR3D_BETAS, help="β values (default: the five of the stored table)"
     )
     parser.add_argument("--write", action="store_true", help="store the table in the model's JSON")
+    add_backend_arguments(parser)
     args = parser.parse_args()
+    backend = backend_from_arguments(parser, args)
 
     vf = load_value_function(args.model, expected_scenario="air3d")
     start = time.perf_counter()
-    rows, solutions = air3d_grid_agreement(vf, tuple(args.grid), betas=tuple(args.betas), cache_dir=args.cache)
+    with backend:
+        rows, solutions = air3d_grid_agreement(
+            vf, tuple(args.grid), betas=tuple(args.betas), cache_dir=args.cache, backend=backend, desc="grid solves"
+        )
     columns = [
         "beta",
         "iou",

@@ -2,6 +2,7 @@
 
     python benchmarks/human_robot_grid_agreement.py [--model human_robot] [--grid 201] [--write]
     python benchmarks/human_robot_grid_agreement.py --random-cases 20 [--seed 0] [--grid 301]
+    python benchmarks/human_robot_grid_agreement.py --random-cases 20 --backend ray [--address auto]
 
 The FRT's ground truth is cheap: for fixed (human position, belief) it is a 2D reachability
 problem. Compares the tube {V < 0} at τ = T (and at the filter's 1 s look-ahead) on the
@@ -24,6 +25,10 @@ The nine cases below are the ones the training recipes were tuned against. ``--r
 replaces them by N cases none of them was chosen for: human positions uniform in [−1.5, 1.5]²
 and beliefs uniform in [0.85, 1] (the confident end, where the tube is hardest) for the first
 half, in [0, 1] for the rest; it reports the worst case of each metric as well.
+
+``--backend ray`` solves the grids (and the ``--finer`` ones) as Ray tasks, one per case
+(:mod:`filters.assurance.backend`); the model is compared with them here, so the tables are the
+serial run's, and only this process writes the model's JSON.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import argparse
 
 import numpy as np
 
+from filters.assurance.backend import add_backend_arguments, backend_from_arguments
 from filters.assurance.grid_agreement import (
     compare_sets,
     control_agreement,
@@ -39,7 +45,7 @@ from filters.assurance.grid_agreement import (
     format_table,
     frt_disagreement_locations,
 )
-from filters.assurance.grid_solver import interpolate_grid, solve_brt_on_grid
+from filters.assurance.grid_solver import GridSolution, interpolate_grid, solve_brt_cases
 from filters.model.value_function import load_value_function, update_metadata
 
 # (human x, human y, belief): the confident end (b = 1) at several positions, where the tube is
@@ -60,6 +66,7 @@ HARD_BELIEFS = (0.85, 1.0)  # the random cases' confident half: the arc's step i
 NEAR_GOAL = 0.3  # m: the disc round the human's goal where the predicted arc's centre turns fast
 TRAJECTORIES = 4000
 DT = 0.002
+SOLVE_LOW, SOLVE_HIGH = (-2.5, -2.5), (2.5, 2.5)  # the box the grids are solved on
 
 
 def sampled_reachable_points(system, params, tau: float, rng: np.random.Generator) -> np.ndarray:
@@ -84,10 +91,9 @@ def sampled_reachable_points(system, params, tau: float, rng: np.random.Generato
     return points[inside]
 
 
-def _against_finer(vf, params, coarse, coarse_index, points: int) -> list[dict[str, float]]:
-    """The coarse truth (cropped by ``coarse_index``) and the model, each against a grid with half
-    the spacing, per τ."""
-    fine = solve_brt_on_grid(vf.system, params, (points, points), [-2.5, -2.5], [2.5, 2.5], times=coarse.times)
+def _against_finer(vf, params, coarse, coarse_index, fine: GridSolution) -> list[dict[str, float]]:
+    """The coarse truth (cropped by ``coarse_index``) and the model, each against ``fine``, the
+    grid with half the spacing, per τ."""
     fine_index = crop_mask(fine, vf.system.state_low, vf.system.state_high)
     fine_states = fine.states()[fine_index].reshape(-1, 2)
     rows = []
@@ -134,6 +140,7 @@ def main() -> None:
     )
     parser.add_argument("--random-cases", type=int, default=0, help="N held-out random cases instead of the nine")
     parser.add_argument("--seed", type=int, default=0, help="seed of --random-cases")
+    add_backend_arguments(parser)
     args = parser.parse_args()
     if args.random_cases < 0:
         parser.error(f"--random-cases must be ≥ 0, got {args.random_cases}")
@@ -141,13 +148,21 @@ def main() -> None:
         parser.error("--write stores the nine fixed cases; run --random-cases without it")
     if args.finer is not None and args.finer != 2 * args.grid - 1:
         parser.error(f"--finer must be 2·grid − 1 = {2 * args.grid - 1}, so that its every other point is the grid's")
+    backend = backend_from_arguments(parser, args)
     vf = load_value_function(args.model, expected_scenario="human_robot")
     rows, finer_rows, where_rows = [], [], []
     cases = random_cases(args.random_cases, args.seed) if args.random_cases else PARAMS
-    for params in cases:
-        solution = solve_brt_on_grid(
-            vf.system, params, (args.grid, args.grid), [-2.5, -2.5], [2.5, 2.5], times=np.array([0.0, *TIMES])
+    times = np.array([0.0, *TIMES])
+    with backend:
+        solutions = solve_brt_cases(
+            vf.system, cases, (args.grid,) * 2, SOLVE_LOW, SOLVE_HIGH, times, backend=backend, desc="grid solves"
         )
+        fine_solutions = [None] * len(cases)
+        if args.finer is not None:
+            fine_solutions = solve_brt_cases(
+                vf.system, cases, (args.finer,) * 2, SOLVE_LOW, SOLVE_HIGH, times, backend=backend, desc="finer grids"
+            )
+    for params, solution, fine in zip(cases, solutions, fine_solutions, strict=True):
         index = crop_mask(solution, vf.system.state_low, vf.system.state_high)
         states = solution.states()[index]
         for k, tau in enumerate(TIMES, start=1):
@@ -169,8 +184,8 @@ def main() -> None:
                     control_agreement=float("nan"), weighted_control_agreement=float("nan"), boundary_points=0
                 )
             rows.append({"human_x": params[0], "human_y": params[1], "belief": params[2], "tau": tau, **metrics})
-        if args.finer is not None:
-            finer_rows.extend(_against_finer(vf, params, solution, index, args.finer))
+        if fine is not None:
+            finer_rows.extend(_against_finer(vf, params, solution, index, fine))
     columns = [
         "human_x",
         "human_y",

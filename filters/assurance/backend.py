@@ -1,8 +1,8 @@
 """Where the assurance sweeps run: in this process (``serial``) or as Ray Core tasks (``ray``).
 
-A sweep (the falsifier's starts, a certificate's rollouts, an evaluation's episodes) maps a pure
-function ``function(vf, shared, chunk)`` over chunks of start indices, and the answer must not
-depend on where a chunk ran:
+A sweep (the falsifier's starts, a certificate's rollouts, an evaluation's episodes, the grid
+solves of a grid-truth benchmark) maps a pure function ``function(vf, shared, chunk)`` over chunks
+of start indices or cases, and the answer must not depend on where a chunk ran:
 
 - each chunk's randomness is keyed by its start indices (the callers seed by index, never by
   process or order), and the chunks are the same on every backend, so a chunk computes the
@@ -13,12 +13,14 @@ depend on where a chunk ran:
 - only the driver writes files; one progress bar advances as chunks finish.
 
 :class:`RayBackend` starts a local cluster for the run (``address=None``) or connects to one. A
-worker runs single-threaded (OMP, torch and numpy's OpenBLAS at one thread: the cluster's CPUs
-are the parallelism), imports the plugin modules that register user scenarios, and loads the
-model from its files (:class:`ModelFiles`: bytes through the object store and the SHA-256 of the
-weights, checked on arrival) rather than from a pickled torch module. A chunk whose worker dies
-is run again by Ray with the same arguments, so with the same indices (``max_retries``); it is
-never dropped or replaced. Ray is an optional extra: ``pip install param-reach[cluster]``.
+worker runs single-threaded (OMP, torch, numpy's OpenBLAS and jax's XLA at one thread, jax on the
+CPU: the cluster's CPUs are the parallelism), imports the plugin modules that register user
+scenarios, and loads the model from its files (:class:`ModelFiles`: bytes through the object
+store and the SHA-256 of the weights, checked on arrival) rather than from a pickled torch
+module; a sweep that needs no model (a grid solve) passes ``vf=None`` and its function gets None.
+A chunk whose worker dies is run again by Ray with the same arguments, so with the same indices
+(``max_retries``); it is never dropped or replaced. Ray is an optional extra:
+``pip install param-reach[cluster]``.
 """
 
 from __future__ import annotations
@@ -50,17 +52,22 @@ __all__ = [
     "ModelFiles",
     "RayBackend",
     "SerialBackend",
+    "WORKER_XLA_FLAGS",
     "add_backend_arguments",
     "backend_from_arguments",
     "make_backend",
+    "single_threaded_jax_environment",
     "using_backend",
 ]
 
 BACKENDS = ("serial", "ray")
 #: how often Ray runs a chunk again after its worker died (the same task: the same indices)
 DEFAULT_MAX_RETRIES = 3
-#: ``function(vf, shared, chunk) → result``: a module-level function (Ray sends it by reference)
-ChunkFunction = Callable[[ValueFunction, Any, Any], Any]
+#: ``function(vf, shared, chunk) → result``: a module-level function (Ray sends it by reference);
+#: ``vf`` is None for a sweep that needs no model
+ChunkFunction = Callable[[ValueFunction | None, Any, Any], Any]
+#: XLA's flags in a worker: one thread for jax's CPU computations (the grid solver's)
+WORKER_XLA_FLAGS = ("--xla_cpu_multi_thread_eigen=false", "intra_op_parallelism_threads=1")
 
 
 class Backend(Protocol):
@@ -71,7 +78,7 @@ class Backend(Protocol):
     def map(
         self,
         function: ChunkFunction,
-        vf: ValueFunction,
+        vf: ValueFunction | None,
         shared: Any,
         chunks: Sequence[Any],
         *,
@@ -105,7 +112,7 @@ class SerialBackend:
     def map(
         self,
         function: ChunkFunction,
-        vf: ValueFunction,
+        vf: ValueFunction | None,
         shared: Any,
         chunks: Sequence[Any],
         *,
@@ -211,17 +218,30 @@ def _import_plugins(plugins: Sequence[str]) -> None:
             ) from error
 
 
+def single_threaded_jax_environment() -> None:
+    """Set up a worker's jax before it is imported (XLA reads its flags once, at import): the CPU
+    platform, one XLA thread, and no memory claimed up front (jax's default on an accelerator is
+    most of its memory). A no-op once jax is imported in this process."""
+    if "jax" in sys.modules:
+        return
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    os.environ["XLA_FLAGS"] = " ".join([*flags, *(flag for flag in WORKER_XLA_FLAGS if flag not in flags)])
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+
+
 def run_chunk_on_worker(
-    model: ModelFiles, plugins: Sequence[str], function: ChunkFunction, shared: Any, chunk: Any
+    model: ModelFiles | None, plugins: Sequence[str], function: ChunkFunction, shared: Any, chunk: Any
 ) -> Any:
-    """One chunk in a worker: one thread, the plugins imported, the model loaded from its files."""
+    """One chunk in a worker: one thread, the plugins imported, the model (if any) loaded from its files."""
     os.environ["OMP_NUM_THREADS"] = "1"  # filters.model.chunk_pool reads it: no chunk threads here
+    single_threaded_jax_environment()
     import torch
 
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
     _import_plugins(plugins)
-    vf = _worker_model(model)
+    vf = None if model is None else _worker_model(model)
     with numpy_blas_limit():
         return function(vf, shared, chunk)
 
@@ -316,7 +336,7 @@ class RayBackend:
     def map(
         self,
         function: ChunkFunction,
-        vf: ValueFunction,
+        vf: ValueFunction | None,
         shared: Any,
         chunks: Sequence[Any],
         *,
@@ -325,17 +345,19 @@ class RayBackend:
         unit: str = "chunk",
     ) -> list[Any]:
         """One task per chunk; the bar advances as chunks finish (in any order), and the results are
-        returned in chunk order. The first chunk that fails raises here (the others are cancelled)."""
+        returned in chunk order. The first chunk that fails raises here (the others are cancelled).
+        ``vf`` None: no model is sent, and ``function`` gets None."""
         weights = _sizes(chunks, sizes)
         if not chunks:
             return []
         ray = self._ray()
         plugins = self.plugins
-        extra = scenario_module(vf)
+        extra = None if vf is None else scenario_module(vf)
         if extra is not None and extra not in plugins:
             plugins = (*plugins, extra)
         task = _remote_task(ray).options(num_cpus=1, max_retries=self.max_retries)
-        model, common = ray.put(ModelFiles.of(vf)), ray.put(shared)
+        model = None if vf is None else ray.put(ModelFiles.of(vf))
+        common = ray.put(shared)
         refs = [task.remote(model, plugins, function, common, chunk) for chunk in chunks]
         position = {ref: index for index, ref in enumerate(refs)}
         results: list[Any] = [None] * len(refs)

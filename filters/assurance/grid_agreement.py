@@ -1,4 +1,8 @@
-"""Agreement between a learned value function and a grid solver's ground truth."""
+"""Agreement between a learned value function and a grid solver's ground truth.
+
+The grid solves run on a backend (:func:`filters.assurance.grid_solver.solve_brt_cases`); the
+comparisons with the model run in the driver.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from filters.assurance.grid_solver import GridSolution
+from filters.assurance.backend import Backend
+from filters.assurance.grid_solver import GridSolution, solve_brt_cases
 from filters.model.value_function import ValueFunction
 
 
@@ -144,20 +149,24 @@ def air3d_grid_agreement(
     betas: tuple[float, ...] = AIR3D_BETAS,
     cache_dir: str | None = None,
     band: float = 1e-3,
+    backend: str | Backend | None = None,
+    address: str | None = None,
+    desc: str | None = None,
 ) -> tuple[list[dict[str, float]], dict[float, GridSolution]]:
-    """Per-β agreement of an Air3D model with hj_reachability; also returns the grid solutions."""
-    from filters.assurance.grid_solver import solve_brt_on_grid, solve_brt_on_grid_cached
+    """Per-β agreement of an Air3D model with hj_reachability; also returns the grid solutions.
 
+    The grid solves (one per β) run on ``backend`` (``"serial"``, ``"ray"`` with ``address``, or a
+    backend object: :func:`filters.assurance.grid_solver.solve_brt_cases`); the model is compared
+    with each in this process, so every backend gives the same rows.
+    """
     low = np.array([-AIR3D_SOLVE_BOX[0], -AIR3D_SOLVE_BOX[1], -np.pi])
     high = np.array([AIR3D_SOLVE_BOX[0], AIR3D_SOLVE_BOX[1], np.pi])
-    rows, solutions = [], {}
-    for beta in betas:
-        if cache_dir is None:
-            solution = solve_brt_on_grid(vf.system, [beta], grid_shape, low, high)
-        else:
-            solution = solve_brt_on_grid_cached(vf.system, [beta], grid_shape, low, high, cache_dir)
-        solutions[beta] = solution
-        rows.append({"beta": beta, **compare_with_grid(vf, solution, band=band)})
+    cases = [[beta] for beta in betas]
+    solved = solve_brt_cases(
+        vf.system, cases, grid_shape, low, high, cache_dir=cache_dir, backend=backend, address=address, desc=desc
+    )
+    solutions = dict(zip(betas, solved, strict=True))
+    rows = [{"beta": beta, **compare_with_grid(vf, solutions[beta], band=band)} for beta in betas]
     return rows, solutions
 
 

@@ -3,14 +3,25 @@
 The grid solver is driven by the same system description as the network: a thin adapter turns
 a :class:`~safe_envs.systems.ControlAffineSystem` at fixed β into an ``hj_reachability``
 dynamics object. Needs the optional ``verify`` extra (``pip install -e .[verify]``).
+
+:func:`solve_brt_cases` solves one grid per parameter case on a backend
+(:mod:`filters.assurance.backend`): in this process, or one Ray task per case. The solve is
+deterministic on the CPU (the same bits with one XLA thread or many), so both give the same
+arrays; the cache files are read and written by the driver only.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from filters.assurance.backend import Backend, using_backend
 from safe_envs.systems import ControlAffineSystem
 
 
@@ -132,21 +143,16 @@ def interpolate_grid(solution: GridSolution, states: np.ndarray, time_index: int
     return interpolator(states)
 
 
-def solve_brt_on_grid_cached(
+def _cache_path(
     system: ControlAffineSystem,
     params: np.ndarray,
     grid_shape: tuple[int, ...],
     domain_low: np.ndarray,
     domain_high: np.ndarray,
-    cache_dir: str,
-    accuracy: str = "high",
-    progress_bar: bool = False,
-) -> GridSolution:
-    """:func:`solve_brt_on_grid` at τ = horizon, cached as an ``.npz`` file keyed by its arguments."""
-    import hashlib
-    import json
-    from pathlib import Path
-
+    cache_dir: str | Path,
+    accuracy: str,
+) -> Path:
+    """The ``.npz`` file of a solve at τ = horizon, keyed by its arguments."""
     key = json.dumps(
         [
             system.name,
@@ -159,14 +165,17 @@ def solve_brt_on_grid_cached(
         ],
         sort_keys=True,
     )
-    path = Path(cache_dir) / f"{system.name}_{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
-    if path.exists():
-        with np.load(path) as data:
-            coordinates = [data[f"coordinate_{i}"] for i in range(len(grid_shape))]
-            return GridSolution(coordinates, data["times"], data["values"], data["params"])
-    solution = solve_brt_on_grid(
-        system, params, grid_shape, domain_low, domain_high, accuracy=accuracy, progress_bar=progress_bar
-    )
+    return Path(cache_dir) / f"{system.name}_{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+
+
+def _read_cached(path: Path, dimensions: int) -> GridSolution:
+    with np.load(path) as data:
+        coordinates = [data[f"coordinate_{i}"] for i in range(dimensions)]
+        return GridSolution(coordinates, data["times"], data["values"], data["params"])
+
+
+def _write_cached(path: Path, solution: GridSolution) -> None:
+    """Write the file whole or not at all (a partial file, renamed when complete)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(".tmp.npz")
     np.savez_compressed(
@@ -177,4 +186,101 @@ def solve_brt_on_grid_cached(
         **{f"coordinate_{i}": c for i, c in enumerate(solution.coordinates)},
     )
     partial.replace(path)
+
+
+def solve_brt_on_grid_cached(
+    system: ControlAffineSystem,
+    params: np.ndarray,
+    grid_shape: tuple[int, ...],
+    domain_low: np.ndarray,
+    domain_high: np.ndarray,
+    cache_dir: str,
+    accuracy: str = "high",
+    progress_bar: bool = False,
+) -> GridSolution:
+    """:func:`solve_brt_on_grid` at τ = horizon, cached as an ``.npz`` file keyed by its arguments."""
+    path = _cache_path(system, params, grid_shape, domain_low, domain_high, cache_dir, accuracy)
+    if path.exists():
+        return _read_cached(path, len(grid_shape))
+    solution = solve_brt_on_grid(
+        system, params, grid_shape, domain_low, domain_high, accuracy=accuracy, progress_bar=progress_bar
+    )
+    _write_cached(path, solution)
     return solution
+
+
+@dataclass(frozen=True)
+class GridProblem:
+    """What every case of :func:`solve_brt_cases` shares: the system, the grid and the times."""
+
+    system: ControlAffineSystem
+    grid_shape: tuple[int, ...]
+    domain_low: np.ndarray | None
+    domain_high: np.ndarray | None
+    times: np.ndarray | None
+    accuracy: str
+
+
+def _solve_case(vf: None, problem: GridProblem, params: np.ndarray) -> GridSolution:
+    """One case of :func:`solve_brt_cases` (a backend's chunk function; no model: ``vf`` is None)."""
+    return solve_brt_on_grid(
+        problem.system,
+        params,
+        problem.grid_shape,
+        problem.domain_low,
+        problem.domain_high,
+        times=problem.times,
+        accuracy=problem.accuracy,
+    )
+
+
+def solve_brt_cases(
+    system: ControlAffineSystem,
+    cases: Sequence[Any],
+    grid_shape: tuple[int, ...],
+    domain_low: np.ndarray | None = None,
+    domain_high: np.ndarray | None = None,
+    times: np.ndarray | None = None,
+    accuracy: str = "high",
+    cache_dir: str | Path | None = None,
+    backend: str | Backend | None = None,
+    address: str | None = None,
+    desc: str | None = None,
+) -> list[GridSolution]:
+    """:func:`solve_brt_on_grid` for each parameter case (β), in case order, one task per case.
+
+    ``backend``: ``"serial"`` (default), ``"ray"`` (with ``address``, see
+    :mod:`filters.assurance.backend`) or a backend object; each case is one chunk, and a Ray worker
+    solves it with jax on one CPU thread. ``cache_dir`` (only with the default ``times``, 0 and the
+    horizon): the cases already solved there are read, the others solved and written, by this
+    process only. ``desc``: a progress bar of that title, advancing as cases finish.
+    """
+    if cache_dir is not None and times is not None:
+        raise ValueError("cache_dir keeps solves at the default times (0 and the horizon): pass times=None")
+    cases = [np.asarray(case, dtype=np.float64).reshape(system.param_dim) for case in cases]
+    problem = GridProblem(
+        system,
+        tuple(int(points) for points in grid_shape),
+        None if domain_low is None else np.asarray(domain_low, dtype=np.float64),
+        None if domain_high is None else np.asarray(domain_high, dtype=np.float64),
+        None if times is None else np.asarray(times, dtype=np.float64),
+        accuracy,
+    )
+    solutions: list[GridSolution | None] = [None] * len(cases)
+    paths: list[Path | None] = [None] * len(cases)
+    if cache_dir is not None:
+        low = system.state_low if domain_low is None else problem.domain_low
+        high = system.state_high if domain_high is None else problem.domain_high
+        for index, case in enumerate(cases):
+            paths[index] = _cache_path(system, case, problem.grid_shape, low, high, cache_dir, accuracy)
+            if paths[index].exists():
+                solutions[index] = _read_cached(paths[index], len(problem.grid_shape))
+    missing = [index for index, solution in enumerate(solutions) if solution is None]
+    if missing:
+        with using_backend(backend, address) as runner:
+            solved = runner.map(_solve_case, None, problem, [cases[i] for i in missing], desc=desc, unit="case")
+        for index, solution in zip(missing, solved, strict=True):
+            solutions[index] = solution
+            if paths[index] is not None:
+                _write_cached(paths[index], solution)
+    return solutions
