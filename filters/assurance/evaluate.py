@@ -3,8 +3,10 @@
     python -m filters.assurance.evaluate --scenario air3d --episodes 500 [--out results/air3d]
 
 Every mode sees the same episodes (the same seeds: initial states and β schedules). Episodes run
-in lockstep batches (:mod:`filters.assurance.rollouts`), and each step's filter decision for the whole
-batch is one network query. Prints the table, writes ``episodes.csv``, ``summary.csv`` and
+in lockstep batches (:mod:`filters.assurance.rollouts`): one native vector env per batch, stepped
+as arrays (``--engine vector``, the default where the scenario has one), or one env per episode
+(``--engine single``), with the same episodes. Each step's filter decision for the whole batch is
+one network query. Prints the table, writes ``episodes.csv``, ``summary.csv`` and
 ``summary.png`` under ``--out``. The scenario's env, task policy and failure/success keys come
 from its registered :class:`safe_envs.ScenarioSpec`.
 
@@ -30,7 +32,7 @@ from gymnasium.envs.registration import load_env_creator
 from filters.assurance.arguments import MODEL_HELP, model_from_arguments
 from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments, using_backend
 from filters.assurance.reporting import format_summary, write_outputs
-from filters.assurance.rollouts import MODES, Policy, random_policy, run_batch
+from filters.assurance.rollouts import ENGINES, MODES, Policy, choose_engine, random_policy, run_batch
 from filters.assurance.statistics import EpisodeResult, summarize, wilson_interval
 from filters.cli import add_plugin_argument, load_plugins
 from filters.guard.convention import check_threshold
@@ -50,6 +52,7 @@ class _EpisodeJob:
     policy: Policy | None
     env_overrides: dict[str, Any] | None
     filter_kwargs: dict[str, Any] | None
+    engine: str | None = None
 
 
 def _episode_batch(vf: ValueFunction, job: _EpisodeJob, chunk: tuple[str, list[int]]) -> list[EpisodeResult]:
@@ -60,7 +63,9 @@ def _episode_batch(vf: ValueFunction, job: _EpisodeJob, chunk: tuple[str, list[i
     if policy is not None and hasattr(policy, "for_chunk"):
         policy = policy.for_chunk(seeds)
     spec = get_scenario(job.scenario)
-    return run_batch(spec, vf, mode, seeds, job.threshold, policy, job.env_overrides, job.filter_kwargs)
+    return run_batch(
+        spec, vf, mode, seeds, job.threshold, policy, job.env_overrides, job.filter_kwargs, engine=job.engine
+    )
 
 
 def evaluate(
@@ -78,6 +83,7 @@ def evaluate(
     *,
     backend: str | Backend | None = None,
     address: str | None = None,
+    engine: str | None = None,
 ) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
     """Summaries per mode and all episode results (``policy``: e.g. a trained agent's;
     ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``;
@@ -85,8 +91,10 @@ def evaluate(
 
     The batches of ``batch_size`` episodes per mode run on ``backend`` (with ``address``, see
     :mod:`filters.assurance.backend`); the results come back in order, and the summaries are
-    computed from all of them here."""
-    get_scenario(scenario)  # an unknown scenario fails here, before anything runs
+    computed from all of them here. ``engine``: ``"vector"`` (one native vector env per batch, the
+    default where the scenario has one) or ``"single"`` (one env per episode); both give the same
+    episodes (:mod:`filters.assurance.rollouts`)."""
+    spec = get_scenario(scenario)  # an unknown scenario fails here, before anything runs
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if not isinstance(batch_size, int) or batch_size < 1:
@@ -96,10 +104,11 @@ def evaluate(
     unknown = set(modes) - set(MODES)
     if unknown or not modes:
         raise ValueError(f"modes must be a non-empty subset of {MODES}, got {modes!r}")
+    engine = choose_engine(spec, policy, engine)  # an engine the scenario lacks fails here too
     vf = vf or load_value_function(scenario)
     seeds = [seed + i for i in range(episodes)]
     chunks = [(mode, seeds[start : start + batch_size]) for mode in modes for start in range(0, episodes, batch_size)]
-    job = _EpisodeJob(scenario, threshold, policy, env_overrides, filter_kwargs)
+    job = _EpisodeJob(scenario, threshold, policy, env_overrides, filter_kwargs, engine)
     with using_backend(backend, address) as runner:
         parts = runner.map(
             _episode_batch,
@@ -156,6 +165,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s) instead of the scenario's")
     parser.add_argument("--beta-schedule", default=None, help="the envs' beta_schedule instead of the scenario's")
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default=None,
+        help="vector: one native vector env per batch (the default where the scenario has one); "
+        "single: one env per episode",
+    )
     parser.add_argument("--out", default=None)
     add_backend_arguments(parser)
     args = parser.parse_args(argv)
@@ -205,6 +221,7 @@ def main(argv: list[str] | None = None) -> None:
             env_overrides=overrides,
             filter_kwargs=None if args.method is None else {"method": args.method},
             backend=backend,
+            engine=args.engine,
         )
     print(format_summary(args.scenario, summaries))
     out = Path(args.out or f"results/{args.scenario}")

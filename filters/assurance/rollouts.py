@@ -1,7 +1,31 @@
 """The batched rollout engine: many episodes of one scenario in lockstep under one filter mode.
 
-Each step's filter decision for the whole batch is one network query, and so is the move of
-every worst-case opponent (``safe_envs.opponents.plan_opponents``).
+Two engines run a batch, with the same episodes for the same seeds:
+
+- ``"vector"`` (the default where the scenario has a native vector env): one
+  ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` env, one row per episode, under
+  :class:`~filters.guard.vector_wrapper.SafetyFilterVectorWrapper` (nominal, adaptive) or bare
+  ("none"). A step is array operations for the whole batch: the policy (the task policies'
+  batched forms, :mod:`safe_envs.vector.task_policies`), one filter decision, one worst-case
+  opponent query, the dynamics; the results are read from the info arrays.
+- ``"single"``: one single env per episode, stepped one by one in Python, with the filter's
+  decision and every worst-case opponent's move still one query for the batch
+  (``safe_envs.opponents.plan_opponents``). It runs scenarios without a vector env (a user's
+  plugin) and policies that need the env cores themselves (``needs_cores = True``).
+
+**Policies.** A :data:`Policy` is ``(cores, observations) → actions`` for the episodes still
+running, cores being the single envs' ``unwrapped`` cores. On the vector engine a policy that has
+a ``vector_actions(vector_env, rows, observations)`` method (:class:`RandomPolicy`) is called with
+the rows of the running episodes, a scenario's task policy runs in its batched form, and any other
+policy is given read-only views of the rows with the cores' attribute names
+(:mod:`safe_envs.vector.rows`).
+
+**How finished episodes are kept.** The vector env runs with NEXT_STEP autoreset: a row whose
+episode ended is reset by the next step and runs on, ignored, until every row of the batch has
+ended (its result was taken on the step its episode ended). Gymnasium's DISABLED mode would refuse
+every further step of the batch once one row has ended. The policy is asked only for the running
+rows (a random policy draws as many actions as the single engine does); the ignored rows hold the
+action 0 (clipped into the action box).
 """
 
 from __future__ import annotations
@@ -11,15 +35,20 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 from filters.assurance.statistics import EpisodeResult
-from filters.guard.convention import safety_convention
+from filters.guard.convention import SafetyConvention, safety_convention
 from filters.guard.safety_filter import SafetyFilter
+from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.value_function import ValueFunction
 from safe_envs.opponents import plan_opponents
 from safe_envs.scenarios import ScenarioSpec
+from safe_envs.vector.rows import row_views
+from safe_envs.vector.task_policies import BatchedTaskPolicy, batched_task_policy
 
 MODES = ("none", "nominal", "adaptive")
+ENGINES = ("vector", "single")
 Policy = Callable[[list[Any], np.ndarray], np.ndarray]
 
 
@@ -29,7 +58,8 @@ class RandomPolicy:
     Called directly it draws from one generator, seeded by ``seed``. An evaluation asks it for the
     policy of each chunk of episodes (:meth:`for_chunk`), whose generator is keyed by ``seed`` and
     the chunk's first episode seed: the draws then do not depend on where or in which order the
-    chunks run (:mod:`filters.assurance.backend`).
+    chunks run (:mod:`filters.assurance.backend`). Both engines draw one action per running
+    episode per step, in episode order, so they draw the same actions.
     """
 
     def __init__(self, seed: int = 0, chunk_key: int | None = None):
@@ -37,8 +67,14 @@ class RandomPolicy:
         self._rng = np.random.default_rng(seed if chunk_key is None else [seed, chunk_key])
 
     def __call__(self, cores: list[Any], observations: np.ndarray) -> np.ndarray:
-        space = cores[0].action_space
-        return self._rng.uniform(space.low, space.high, (len(cores), *space.shape)).astype(np.float32)
+        return self._draw(cores[0].action_space, len(cores))
+
+    def vector_actions(self, env: Any, rows: np.ndarray, observations: np.ndarray) -> np.ndarray:
+        """The actions of the vector env's running rows ``rows``: what :meth:`__call__` draws for as many cores."""
+        return self._draw(env.single_action_space, len(rows))
+
+    def _draw(self, space: Any, count: int) -> np.ndarray:
+        return self._rng.uniform(space.low, space.high, (count, *space.shape)).astype(np.float32)
 
     def for_chunk(self, seeds: list[int]) -> RandomPolicy:
         """The policy of the chunk of episodes ``seeds``: its own generator, keyed by the first seed."""
@@ -57,6 +93,23 @@ def entered_tube_by_beta_change(old_margins: np.ndarray, new_margins: np.ndarray
     return (np.asarray(new_margins) <= 0) & (np.asarray(old_margins) > 0)
 
 
+def choose_engine(spec: ScenarioSpec, policy: Policy | None = None, engine: str | None = None) -> str:
+    """The engine that runs ``spec``'s batches: ``engine``, checked, or by default ``"vector"`` where
+    the scenario has a native vector env and the policy does not declare ``needs_cores``."""
+    needs_cores = bool(getattr(policy, "needs_cores", False))
+    if engine is None:
+        return "vector" if spec.vector_entry_point is not None and not needs_cores else "single"
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES} (or None: the default)")
+    if engine == "vector" and spec.vector_entry_point is None:
+        raise ValueError(
+            f"scenario {spec.name!r} has no native vector env (ScenarioSpec.vector_entry_point): use engine='single'"
+        )
+    if engine == "vector" and needs_cores:
+        raise ValueError("the policy declares needs_cores = True: it runs on engine='single', with the env cores")
+    return engine
+
+
 def run_batch(
     spec: ScenarioSpec,
     vf: ValueFunction,
@@ -67,16 +120,28 @@ def run_batch(
     env_overrides: dict[str, Any] | None = None,
     filter_kwargs: dict[str, Any] | None = None,
     reset_options: list[dict[str, Any] | None] | None = None,
+    *,
+    engine: str | None = None,
 ) -> list[EpisodeResult]:
     """Run one batch of episodes in lockstep under ``mode`` (``policy``: the scenario's task policy by default).
 
     ``started_safe`` marks the episodes whose start the model calls safe at the true β (the
     convention of :mod:`filters.guard.convention`, the same for every mode). ``recoverable`` is False
     once a β change puts the state inside the new tube while it was outside the old one, after the
-    same step (:func:`entered_tube_by_beta_change`): no filter can save that.
+    same step (:func:`entered_tube_by_beta_change`): no filter can save that. ``engine``: ``"vector"``
+    or ``"single"`` (the module docstring; None: :func:`choose_engine`'s default); both give the same
+    episodes.
     """
     if mode not in MODES:
         raise ValueError(f"unknown filter mode {mode!r}; expected one of {MODES}")
+    if reset_options is not None and len(reset_options) != len(seeds):
+        raise ValueError(f"reset_options must have one entry per seed ({len(seeds)}), got {len(reset_options)}")
+    run = _run_vector if choose_engine(spec, policy, engine) == "vector" else _run_single
+    return run(spec, vf, mode, list(seeds), threshold, policy, env_overrides, filter_kwargs, reset_options)
+
+
+# ----- the single-env engine --------------------------------------------------------------------
+def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_kwargs, reset_options):
     policy = policy or spec.task_policy
     envs = [spec.make_env(vf, **(env_overrides or {})) for _ in seeds]
     cores = [env.unwrapped for env in envs]
@@ -123,3 +188,162 @@ def run_batch(
     for env in envs:
         env.close()
     return results
+
+
+# ----- the vector engine ------------------------------------------------------------------------
+#: the options of :meth:`SafetyConvention.query`'s value query
+_CONVENTION_QUERY = {"clamp_params": True, "outside_states": "extrapolate"}
+#: (vector env, running rows (M,), their observations (M, …)) → their actions (M, a)
+RowPolicy = Callable[[Any, np.ndarray, np.ndarray], np.ndarray]
+
+
+def rows_policy(policy: Policy | None, spec: ScenarioSpec) -> RowPolicy:
+    """``policy`` (None: the scenario's task policy) as the vector engine calls it, on running rows."""
+    policy = policy or spec.task_policy
+    vector_actions = getattr(policy, "vector_actions", None)
+    if callable(vector_actions):
+        return vector_actions
+    batched: BatchedTaskPolicy | None = batched_task_policy(policy)
+    if batched is not None:
+        return batched
+    return lambda env, rows, observations: policy(row_views(env, rows), observations)
+
+
+class _Outcomes:
+    """The per-episode results of a vector batch, as arrays (one entry per row)."""
+
+    def __init__(self, count: int):
+        self.failure = np.zeros(count, dtype=bool)
+        self.success = np.zeros(count, dtype=bool)
+        self.steps = np.zeros(count, dtype=np.int64)
+        self.filtered_steps = np.zeros(count, dtype=np.int64)
+        self.min_clearance = np.full(count, math.inf)
+        self.returns = np.zeros(count)
+        self.started_safe = np.ones(count, dtype=bool)
+        self.recoverable = np.ones(count, dtype=bool)
+
+    def results(self, seeds: list[int], mode: str) -> list[EpisodeResult]:
+        return [
+            EpisodeResult(
+                seed,
+                mode,
+                failure=bool(self.failure[i]),
+                success=bool(self.success[i]),
+                steps=int(self.steps[i]),
+                filtered_steps=int(self.filtered_steps[i]),
+                min_clearance=float(self.min_clearance[i]),
+                return_=float(self.returns[i]),
+                started_safe=bool(self.started_safe[i]),
+                recoverable=bool(self.recoverable[i]),
+            )
+            for i, seed in enumerate(seeds)
+        ]
+
+
+def _run_vector(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_kwargs, reset_options):
+    count = len(seeds)
+    act = rows_policy(policy, spec)
+    envs = spec.make_vector_env(count, vf, autoreset_mode=AutoresetMode.NEXT_STEP, **(env_overrides or {}))
+    try:
+        if mode == "none":
+            safety = SafetyFilter(vf, mode="adaptive", threshold=threshold, **(filter_kwargs or {}))
+            safety.check_env(envs.single_env)  # the same warnings about the model as a filtered run
+            stepper = envs
+        else:
+            stepper = SafetyFilterVectorWrapper(envs, vf, mode=mode, threshold=threshold, **(filter_kwargs or {}))
+        convention = safety_convention(vf, envs.single_env, threshold)
+        query = vf.with_options(**_CONVENTION_QUERY)
+        outcomes = _Outcomes(count)
+        observations, clearance = _reset(stepper, seeds, reset_options)
+        outcomes.min_clearance = clearance
+        everyone = np.arange(count)
+        outcomes.started_safe = convention.is_safe(_margins(convention, query, envs, everyone, envs.beta))
+        space = envs.single_action_space
+        idle = np.clip(np.zeros(space.shape), space.low, space.high)
+        running = np.ones(count, dtype=bool)
+        while running.any():
+            rows = np.flatnonzero(running)
+            chosen = np.asarray(act(envs, rows, observations[rows]))
+            if chosen.size != len(rows) * math.prod(space.shape):
+                raise ValueError(
+                    f"the policy must return actions of shape ({len(rows)}, {space.shape}), got {chosen.shape}"
+                )
+            actions = np.empty((count, *space.shape), dtype=np.result_type(chosen.dtype, np.float32))
+            actions[:] = idle
+            actions[rows] = chosen.reshape(len(rows), *space.shape)
+            before = envs.beta[rows].copy()
+            observations, rewards, terminated, truncated, infos = stepper.step(actions)
+            _record(outcomes, spec, mode, rows, rewards, infos)
+            _mark_unrecoverable(outcomes, convention, query, envs, rows, before)
+            running[rows] = ~(terminated[rows] | truncated[rows])
+    finally:
+        envs.close()
+    return outcomes.results(seeds, mode)
+
+
+def _reset(stepper: Any, seeds: list[int], reset_options: list[dict[str, Any] | None] | None):
+    """Reset every row with its seed (and its own options, where given): (observations, clearances)."""
+    count = len(seeds)
+    observations, infos = stepper.reset(seed=list(seeds))
+    clearance = _column(infos, "clearance", math.inf, np.arange(count)).astype(np.float64)
+    for row, options in enumerate(reset_options or []):
+        if options is None:
+            continue
+        mask = np.zeros(count, dtype=bool)
+        mask[row] = True
+        row_seeds: list[int | None] = [None] * count
+        row_seeds[row] = seeds[row]  # a fresh generator: the start of a single env reset with this seed
+        observations, infos = stepper.reset(seed=row_seeds, options={**options, "reset_mask": mask})
+        clearance[row] = _column(infos, "clearance", math.inf, np.array([row]))[0]
+    return observations, clearance
+
+
+def _column(infos: dict[str, Any], key: str, default: Any, rows: np.ndarray) -> np.ndarray:
+    """``info[key]`` of the sub-envs ``rows`` (``default`` where the key or its mask is absent)."""
+    values = infos.get(key)
+    if values is None:
+        return np.full(len(rows), default)
+    mask = infos.get(f"_{key}")
+    picked = np.asarray(values)[rows]
+    return picked if mask is None else np.where(mask[rows], picked, default)
+
+
+def _record(outcomes: _Outcomes, spec: ScenarioSpec, mode: str, rows: np.ndarray, rewards, infos) -> None:
+    """Fold one step of the running rows into their results."""
+    outcomes.steps[rows] += 1
+    outcomes.returns[rows] += rewards[rows]
+    if mode != "none":
+        outcomes.filtered_steps[rows] += _column(infos, "filter_active", False, rows).astype(np.int64)
+    outcomes.failure[rows] |= _column(infos, spec.failure_key, False, rows).astype(bool)
+    outcomes.success[rows] |= _column(infos, spec.success_key, False, rows).astype(bool)
+    clearance = _column(infos, "clearance", math.inf, rows).astype(np.float64)
+    outcomes.min_clearance[rows] = np.minimum(outcomes.min_clearance[rows], clearance)
+
+
+def _mark_unrecoverable(outcomes, convention, query, envs, rows: np.ndarray, before: np.ndarray) -> None:
+    """Rows whose β changed this step from outside the old tube into the new one lose ``recoverable``.
+
+    The margin at the old β is queried only where the new one is inside the tube (margin ≤ 0), the
+    rows :func:`entered_tube_by_beta_change` can mark: a β that drifts every step costs one query
+    of the changed rows, not two."""
+    changed = np.flatnonzero(np.any(envs.beta[rows] != before, axis=1))
+    if not changed.size:
+        return
+    new_margin = _margins(convention, query, envs, rows[changed], envs.beta[rows[changed]])
+    inside = np.flatnonzero(new_margin <= 0)
+    if not inside.size:
+        return
+    moved = rows[changed[inside]]
+    old_margin = _margins(convention, query, envs, moved, before[changed[inside]])
+    outcomes.recoverable[moved[entered_tube_by_beta_change(old_margin, new_margin[inside])]] = False
+
+
+def _margins(convention: SafetyConvention, query: ValueFunction, envs: Any, rows: np.ndarray, params: np.ndarray):
+    """The margins of the sub-envs ``rows`` at β ``params``: :meth:`SafetyConvention.query` on the
+    vector env's arrays (the state where the env queries V, at its time-to-go); ``query``: the value
+    function with the convention's query options (:data:`_CONVENTION_QUERY`)."""
+    horizon = envs.safety_horizon
+    if isinstance(horizon, np.ndarray):
+        horizon = horizon[rows]
+    raw = query.value(envs.safety_states(rows), np.asarray(params, dtype=np.float64), horizon=horizon)
+    return convention.margins(raw)
