@@ -65,6 +65,8 @@ CASES = {
         "NextStep",
     ),
     "human_robot/sidestep": ("human_robot", {"walker": "sidestep", "max_time": 4.0}, ALL, "SameStep"),
+    # the falsifier's human: each step a random s ∈ [−1, 1] set on both (run_side_by_side)
+    "human_robot/external": ("human_robot", {"walker": "external", "max_time": 3.0}, set(), "NextStep"),
 }
 
 
@@ -121,9 +123,16 @@ def run_side_by_side(sync, native, loose: set[str], steps: int, seed: int = 7) -
     assert_infos_agree(expected_info, info, loose, "reset")
     rng = np.random.default_rng(seed)
     space = sync.single_action_space
+    external = getattr(getattr(native, "single_env", None), "walker", None) == "external"
+    adversary = np.random.default_rng(seed + 1)
     ended = 0
     for step in range(steps):
         actions = rng.uniform(space.low, space.high, (sync.num_envs, *space.shape)).astype(np.float32)
+        if external:  # the external walker's s, set on each single env and on the vector env alike
+            inputs = adversary.uniform(-1.0, 1.0, sync.num_envs)
+            for sub_env, value in zip(sync.envs, inputs, strict=True):
+                sub_env.unwrapped.set_adversary_input(value)
+            native.set_adversary_inputs(inputs)
         expected = sync.step(actions)
         got = native.step(actions)
         np.testing.assert_allclose(expected[0], got[0], rtol=0, atol=obs_tolerance, err_msg=f"obs at step {step}")

@@ -320,6 +320,37 @@ def closed_loop(scenario: str) -> str:
     )
 
 
+def robot_closed_loop(scenario: str) -> str:
+    """The robot's closed-loop certificate: the policy under its filter against the env's falsified human."""
+    meta = load_metadata(scenario)
+    closed = meta["robot_closed_loop_certification"]
+    rows = [
+        ["adversary", closed["adversary"]],
+        ["policy", closed["policy"]],
+        ["starts", closed["starts"]],
+        ["episode", f"{closed['horizon_s']:g} s at dt = {closed['dt']:g} s"],
+        ["falsified starts, collisions", f"{closed['samples']:,}, {closed['violations']}"],
+        ["ε", f"{closed['epsilon']:.2e}"],
+        ["confidence", f"1 − {closed['failure_probability']:g}"],
+        ["worst clearance found", f"{closed['worst_clearance']:+.3f} m"],
+        ["wall-clock", f"{closed['seconds']:.0f} s"],
+    ]
+    return (
+        table(["", ""], rows)
+        + "\n\nReproduce (about the wall-clock above on a 2-core CPU):\n\n"
+        + code_block([robot_closed_loop_command(closed)])
+    )
+
+
+def robot_closed_loop_command(closed: dict[str, Any]) -> str:
+    """The command that reproduces a stored ``robot_closed_loop_certification``."""
+    search = closed.get("search", {})
+    flags = [f"--starts {closed['samples']}", f"--seed {closed['seed']}"]
+    names = [name for name in ("segments", "samples", "rounds", "chunk_starts") if name in search]
+    flags += [f"--{name.replace('_', '-')} {search[name]}" for name in names]
+    return "python -m filters.assurance.robot_falsify " + " ".join(flags) + " --write"
+
+
 def path_tolerance(scenario: str) -> str:
     """The trajectory check's only margin: the tube's own error against sampled human paths."""
     meta = load_metadata(scenario)
@@ -339,6 +370,7 @@ TABLES = {
     "grid": grid_agreement,
     "rollouts": rollout_validation,
     "closed-loop": closed_loop,
+    "robot-closed-loop": robot_closed_loop,
     "path-tolerance": path_tolerance,
 }
 

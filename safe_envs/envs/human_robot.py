@@ -28,8 +28,10 @@ from safe_envs.envs.human_robot_walker import (
     SIDESTEP_RANGE,
     WALKERS,
     arc_pursuit_heading,
+    check_adversary_input,
     detour_heading,
     distracted_concentration,
+    external_heading,
 )
 from safe_envs.motion import DubinsMotion
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
@@ -139,7 +141,12 @@ class ParamHumanRobotEnv(ParamEnv):
       obstacle. Its off-goal headings lower the belief and so widen the arc. Or ``"sidestep"``, the
       human who leaves the confident prediction: it walks as the default walker until the robot
       is within 1 m (``SIDESTEP_RANGE``), then heads straight for it, whatever the arc; the belief
-      falls, so the adaptive filter's tube widens and the nominal one's does not. ``pursuer=`` is
+      falls, so the adaptive filter's tube widens and the nominal one's does not. Or ``"external"``,
+      the human a falsifier drives within what the model admits: each step it heads at
+      goal_heading + w(b)·s, ignoring the obstacle, where w(b) is the half-width of the FRT's arc
+      at the env's current belief and s ∈ [−1, 1] is the input last set with
+      ``env.unwrapped.set_adversary_input(s)`` (the vector env: ``set_adversary_inputs(s)``, s of
+      shape (N,)); s is 0 (the goal direction) after each reset. ``pursuer=`` is
       the deprecated name of ``walker=`` (one release, with a DeprecationWarning; so is the
       ``pursuer`` attribute).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
@@ -178,7 +185,8 @@ class ParamHumanRobotEnv(ParamEnv):
       ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
       ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
       ``pursuer=`` (kept for one release with a DeprecationWarning); the ``"sidestep"`` walker;
-      the native vector env.
+      the ``"external"`` walker with ``set_adversary_input`` (a falsifier's human; the other
+      walkers' episodes are unchanged); the native vector env.
     * v0 (param-reach 0.1.0, the first release): the robot, human, belief and rewards above.
       During its development the reaction margin added to the filter's threshold went from
       0.15 m to 0.2 m and then 0.225 m, as the shipped FRT models became more accurate, and the
@@ -265,6 +273,7 @@ class ParamHumanRobotEnv(ParamEnv):
         self.belief = self.initial_belief
         self.concentration = nominal
         self.last_turn = 0.0
+        self.adversary_input = 0.0  # s of the "external" walker
 
         self.action_space = spaces.Box(-MAX_TURN_RATE, MAX_TURN_RATE, shape=(1,), dtype=np.float32)
         span, offset = WORKSPACE + 0.5, 2 * WORKSPACE + 0.5
@@ -278,6 +287,15 @@ class ParamHumanRobotEnv(ParamEnv):
             "human": (-WORKSPACE, WORKSPACE),
             "belief": (0.0, 1.0),
         }
+
+    def set_adversary_input(self, value: float) -> None:
+        """s ∈ [−1, 1] for the next steps of the ``"external"`` walker (heading goal + w(b)·s)."""
+        if self.walker != "external":
+            raise ValueError(f"set_adversary_input drives the 'external' walker; this env's walker is {self.walker!r}")
+        value = check_adversary_input(value)
+        if value.size != 1:
+            raise ValueError(f"set_adversary_input takes one number s, got shape {value.shape}")
+        self.adversary_input = float(value.reshape(()))
 
     @property
     def pursuer(self) -> str | None:
@@ -297,6 +315,7 @@ class ParamHumanRobotEnv(ParamEnv):
         self.belief = float(np.clip(options.get("belief", self.initial_belief), BELIEF_FLOOR, 1 - BELIEF_FLOOR))
         self.human_heading = float(self.system.goal_heading(self.human))
         self.last_turn = 0.0
+        self.adversary_input = 0.0
         self.concentration = float(self.schedule(0.0)[0])
         self.beta = np.array([*self.human, self.belief])
         return self._get_obs(), self._get_info(self._events())
@@ -321,6 +340,9 @@ class ParamHumanRobotEnv(ParamEnv):
         if self.walker == "arc_pursuit":  # within the arc the FRT predicts at the robot's current belief
             half_width = float(self.system.heading_half_width(self.human, self.beta))
             heading = arc_pursuit_heading(self.human, self.robot[:2], goal_heading, half_width)
+        elif self.walker == "external":  # the caller's s within the arc at the current belief
+            half_width = float(self.system.heading_half_width(self.human, self.beta))
+            heading = float(external_heading(goal_heading, half_width, self.adversary_input))
         elif self.walker == "sidestep" and math.hypot(*(self.robot[:2] - self.human)) < SIDESTEP_RANGE:
             heading = math.atan2(self.robot[1] - self.human[1], self.robot[0] - self.human[0])
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS

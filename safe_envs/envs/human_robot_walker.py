@@ -7,7 +7,10 @@ one: :func:`distracted_concentration`). The ``"arc_pursuit"`` walker is the adve
 model still admits: it heads for the robot within the arc of headings the model predicts
 (:func:`arc_pursuit_heading`). The ``"sidestep"`` walker is the paper's human who leaves the
 confident prediction: it walks as the default one until the robot is within ``SIDESTEP_RANGE``,
-then heads straight for it, whatever the arc; its off-goal headings lower the belief.
+then heads straight for it, whatever the arc; its off-goal headings lower the belief. The
+``"external"`` walker is driven from outside (a falsifier): each step it takes the heading
+goal_heading + w(b)·s, s ∈ [−1, 1] set by the caller (:func:`external_heading`), so it ranges over
+exactly the arc the model admits at the current belief.
 """
 
 from __future__ import annotations
@@ -20,8 +23,9 @@ from safe_envs.systems.sets import wrap_angle
 
 #: the walkers the env knows: None (towards its goal, von Mises headings, round the obstacle),
 #: "arc_pursuit" (towards the robot, within the FRT's predicted heading arc at the current belief) or
-#: "sidestep" (the default walker until the robot comes within SIDESTEP_RANGE, then straight at it)
-WALKERS = (None, "arc_pursuit", "sidestep")
+#: "sidestep" (the default walker until the robot comes within SIDESTEP_RANGE, then straight at it) or
+#: "external" (goal heading + w(b)·s, with s ∈ [−1, 1] set by the caller before each step)
+WALKERS = (None, "arc_pursuit", "sidestep", "external")
 #: the distance (m) to the robot within which the "sidestep" walker leaves its way and heads for it
 SIDESTEP_RANGE = 1.0
 #: within this distance (m) of its goal the human stands still
@@ -68,3 +72,17 @@ def arc_pursuit_heading(human: np.ndarray, robot: np.ndarray, goal_heading: floa
     offset = robot - human
     bearing = math.atan2(offset[1], offset[0])
     return goal_heading + float(np.clip(wrap_angle(bearing - goal_heading), -half_width, half_width))
+
+
+def check_adversary_input(value: np.ndarray) -> np.ndarray:
+    """The external walker's inputs s as float64, each finite and within [−1, 1], or a ValueError."""
+    value = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(value)) or np.any(np.abs(value) > 1.0):
+        raise ValueError(f"the external walker's input s must be finite and within [-1, 1], got {value}")
+    return value
+
+
+def external_heading(goal_heading: np.ndarray, half_width: np.ndarray, adversary_input: np.ndarray) -> np.ndarray:
+    """The external walker's heading goal_heading + w(b)·s: s = ±1 are the edges of the arc the FRT
+    predicts at the current belief, s = 0 the goal direction."""
+    return goal_heading + half_width * adversary_input

@@ -12,7 +12,13 @@ import numpy as np
 
 from safe_envs.envs.human_robot import BELIEF_FLOOR, WORKSPACE, ParamHumanRobotEnv, dubins_rate
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, steer_towards
-from safe_envs.envs.human_robot_walker import HUMAN_ARRIVAL_RADIUS, SIDESTEP_RANGE, detour_heading
+from safe_envs.envs.human_robot_walker import (
+    HUMAN_ARRIVAL_RADIUS,
+    SIDESTEP_RANGE,
+    check_adversary_input,
+    detour_heading,
+    external_heading,
+)
 from safe_envs.systems.human_robot import von_mises_density
 from safe_envs.vector.base import ParamVectorEnv, StepRows
 from safe_envs.vector.scalar_twins import vector_norms, wrap_angle_as_float
@@ -23,7 +29,8 @@ class HumanRobotVectorEnv(ParamVectorEnv):
 
     Arguments, spaces, rewards and info are those of :class:`ParamHumanRobotEnv`, per sub-env;
     ``robot`` (N, 3), ``human`` (N, 2), ``belief``, ``human_heading``, ``last_turn``,
-    ``concentration`` (N,) and ``beta`` (N, 3) hold the state.
+    ``concentration`` (N,) and ``beta`` (N, 3) hold the state; ``adversary_input`` (N,) the
+    ``"external"`` walker's s, set with :meth:`set_adversary_inputs`.
     """
 
     single_env_class = ParamHumanRobotEnv
@@ -35,7 +42,22 @@ class HumanRobotVectorEnv(ParamVectorEnv):
         "last_turn": (),
         "concentration": (),
         "beta": (3,),
+        "adversary_input": (),
     }
+
+    def set_adversary_inputs(self, values: np.ndarray) -> None:
+        """s ∈ [−1, 1] per sub-env, (N,), for the next steps of the ``"external"`` walker (heading
+        goal + w(b)·s); as the single env's ``set_adversary_input``, for every sub-env at once."""
+        if self.single_env.walker != "external":
+            raise ValueError(
+                f"set_adversary_inputs drives the 'external' walker; this env's walker is {self.single_env.walker!r}"
+            )
+        values = check_adversary_input(values)
+        if values.shape != (self.num_envs,):
+            raise ValueError(
+                f"set_adversary_inputs takes one s per sub-env, shape ({self.num_envs},), got {values.shape}"
+            )
+        self.adversary_input[:] = values
 
     def safety_states(self, rows: np.ndarray | None = None) -> np.ndarray:
         """The robot positions (p_x, p_y), where the humans' FRTs are queried, (M, 2)."""
@@ -94,6 +116,8 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             offset = robot[:, :2] - human
             bearing = np.arctan2(offset[:, 1], offset[:, 0])
             heading = goal_heading + np.clip(wrap_angle_as_float(bearing - goal_heading), -half_width, half_width)
+        elif env.walker == "external":  # the caller's s within the arc at the current belief
+            heading = external_heading(goal_heading, system.heading_half_width(human, beta), self.adversary_input[rows])
         elif env.walker == "sidestep":  # straight for the robot once it is within SIDESTEP_RANGE
             offset = robot[:, :2] - human
             close = np.hypot(offset[:, 0], offset[:, 1]) < SIDESTEP_RANGE
