@@ -42,7 +42,7 @@ import argparse
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -178,26 +178,12 @@ class RobotFalsification:
         return int(np.sum(self.collided))
 
     @classmethod
-    def joined(cls, parts: list[_ChunkResult], seconds: float) -> RobotFalsification:
+    def joined(cls, parts: list[RobotFalsification], seconds: float) -> RobotFalsification:
         """The chunks' findings, in chunk order, as one."""
-        return cls(
-            indices=np.concatenate([part.indices for part in parts]),
-            min_clearance=np.concatenate([part.min_clearance for part in parts]),
-            worst_inputs=np.concatenate([part.worst_inputs for part in parts]),
-            goal_reached=np.concatenate([part.goal_reached for part in parts]),
-            out_of_bounds=np.concatenate([part.out_of_bounds for part in parts]),
-            worst_by_round=np.concatenate([part.worst_by_round for part in parts], axis=1),
-            seconds=seconds,
-        )
-
-
-class _ChunkResult(NamedTuple):
-    indices: np.ndarray
-    min_clearance: np.ndarray
-    worst_inputs: np.ndarray
-    goal_reached: np.ndarray
-    out_of_bounds: np.ndarray
-    worst_by_round: np.ndarray
+        by_start = ("indices", "min_clearance", "worst_inputs", "goal_reached", "out_of_bounds")
+        fields = {name: np.concatenate([getattr(part, name) for part in parts]) for name in by_start}
+        worst_by_round = np.concatenate([part.worst_by_round for part in parts], axis=1)
+        return cls(**fields, worst_by_round=worst_by_round, seconds=seconds)
 
 
 def falsify_robot(
@@ -229,7 +215,7 @@ def falsify_robot(
     return RobotFalsification.joined(parts, round(time.perf_counter() - began, 1))
 
 
-def _search_chunk(vf: ValueFunction, search: RobotSearch, indices: np.ndarray) -> _ChunkResult:
+def _search_chunk(vf: ValueFunction, search: RobotSearch, indices: np.ndarray) -> RobotFalsification:
     """CEM for the starts ``indices`` (M,): every round one batch of M × samples episodes."""
     m, k, segments = len(indices), search.samples, search.segments
     envs = gym.make_vec(
@@ -274,7 +260,7 @@ def _search_chunk(vf: ValueFunction, search: RobotSearch, indices: np.ndarray) -
         elites = np.take_along_axis(pool, order[:, :, None], axis=1)
         elite_scores = np.take_along_axis(pool_scores, order, axis=1)
     envs.close()
-    return _ChunkResult(np.asarray(indices), best, best_inputs, best_goal, best_out, by_round)
+    return RobotFalsification(np.asarray(indices), best, best_inputs, best_goal, best_out, by_round)
 
 
 def _first_round(rng: np.random.Generator, samples: int, segments: int) -> np.ndarray:
