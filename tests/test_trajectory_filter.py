@@ -154,7 +154,8 @@ def _check_and_cases(vf, count: int = 64, seed: int = 5):
 
 def test_points_outside_the_tube_ball_are_clear_without_changing_the_others(hri):
     """The ball only adds clearance: with it, every path's margin is the network's own or higher,
-    and where no point of a path lies outside the ball the margin is the network's own."""
+    and it is the lowest network margin over the disc points inside the ball (recomputed here point
+    by point from the network and the ball)."""
     check, poses, params, policy = _check_and_cases(hri)
     paths = np.broadcast_to(check.paths[None], (len(poses), *check.paths.shape))
     with_ball = check.worst_margins(poses, params, paths)
@@ -164,12 +165,17 @@ def test_points_outside_the_tube_ball_are_clear_without_changing_the_others(hri)
     finally:
         check.tube_ball = ball
     assert np.all(with_ball >= network_only - 1e-6)  # float32 sums round by batch size
-    centres = check.motion.predict(poses, paths)[:, :, check.checked]
+    assert np.any(with_ball > network_only + 0.01), "the ball must clear some path the network alone does not"
+    centres = check.motion.predict(poses, paths)[:, :, check.checked]  # (n, P, C, 2)
+    points = centres[..., None, :] + check.disc  # (n, P, C, R, 2)
     ball_centres, radii = ball(params, check.times)
-    inside = np.linalg.norm(centres - ball_centres[:, None, None], axis=-1) <= radii[:, None] + check.convention.offset
-    every_point_inside = inside.all(axis=2)
-    assert every_point_inside.sum() > 20, "the cases must hold paths wholly inside the ball"
-    np.testing.assert_allclose(with_ball[every_point_inside], network_only[every_point_inside], rtol=0, atol=1e-6)
+    inside = np.linalg.norm(points - ball_centres[:, None, None, None], axis=-1) <= radii[:, None, :, None]
+    n, p, c, r = inside.shape
+    tau = np.broadcast_to(check.times[None, None, :, None], inside.shape)
+    beta = np.broadcast_to(params[:, None, None, None, :], (*inside.shape, params.shape[1]))
+    values = check.query.value(points.reshape(-1, 2), beta.reshape(-1, params.shape[1]), horizon=tau.reshape(-1))
+    margins = np.where(inside, values.reshape(inside.shape), np.inf).min(axis=3) - check.tolerance
+    np.testing.assert_allclose(with_ball, margins.min(axis=2), rtol=0, atol=1e-6)
 
 
 def test_the_staged_candidate_search_chooses_as_scoring_every_whole_disc(hri):

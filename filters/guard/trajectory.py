@@ -20,8 +20,9 @@ position the human reaches). The rings leave gaps narrower than 0.16 r; for the 
 every reachable position carries its initial disc (radius 0.1 m = r/3), which cannot fit in one.
 
 Where the system declares ``tube_ball(params, tau)`` (a ball that holds the tube at each τ: for the
-human, its start disc grown by its top speed), a path point whose disc lies wholly outside that ball
-is clear without a query: the human cannot reach it by then, whatever the network says. The ball is
+human, its start disc grown by its top speed), a disc point outside that ball is clear without a
+query, and a path point whose whole disc lies outside it needs none: the human cannot reach it by
+then, whatever the network says. The ball is
 exact where the tolerance above is only a bound, so it also stops the tolerance from closing gaps
 the human cannot reach. The policy's path is scored at its centres first (a disc's margin is at
 most its centre's), and the candidates in stages bounded the same way (:meth:`TrajectoryCheck.decide`).
@@ -84,21 +85,26 @@ class TrajectoryCheck:
         n, k = actions.shape[:2]
         centres = self.motion.predict(motion_states, actions)[:, :, self.checked]  # (n, K, C, d)
         margins = np.full(centres.shape[:3], np.inf)
-        if self.tube_ball is None:
+        # the ball bounds a tube to keep out of: a disc point outside it is clear without a query
+        ball = self.tube_ball(params, self.times) if self.tube_ball is not None and self.convention.sign > 0 else None
+        if ball is None:
             near = np.ones(centres.shape[:3], dtype=bool)
         else:  # the disc round a point more than its radius outside the ball misses the tube
-            ball_centres, ball_radii = self.tube_ball(params, self.times)
-            distance = np.linalg.norm(centres - ball_centres[:, None, None, :], axis=-1)
-            near = distance <= ball_radii[:, None, :] + self.convention.offset
+            distance = np.linalg.norm(centres - ball[0][:, None, None, :], axis=-1)
+            near = distance <= ball[1][:, None, :] + self.convention.offset
         env, _, step = np.nonzero(near)
         if env.size:
-            ring = len(disc)
-            points = (centres[near][:, None, :] + disc).reshape(env.size * ring, -1)
-            tau = np.repeat(self.times[step], ring)
-            values = self.query.value(points, np.repeat(params[env], ring, axis=0), horizon=tau)
-            values = values.reshape(env.size, ring)
-            worst = self.convention.sign * values.min(axis=1) if self.convention.sign > 0 else -values.max(axis=1)
-            margins[near] = worst - self.tolerance[step]
+            points = centres[near][:, None, :] + disc  # (m, R, d)
+            if ball is None:
+                asked = np.ones(points.shape[:2], dtype=bool)
+            else:
+                asked = np.linalg.norm(points - ball[0][env][:, None, :], axis=-1) <= ball[1][env, step][:, None]
+            row, _ = np.nonzero(asked)
+            point_margins = np.full(points.shape[:2], np.inf)
+            if row.size:
+                values = self.query.value(points[asked], params[env[row]], horizon=self.times[step[row]])
+                point_margins[asked] = self.convention.sign * values
+            margins[near] = point_margins.min(axis=1) - self.tolerance[step]
         return margins.min(axis=2)
 
     def decide(
