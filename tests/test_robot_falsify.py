@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from scipy.stats import binom
+from test_trajectory_filter import goal_seeker  # the goal-seeking robot written apart from the library
 
 import safe_envs  # noqa: F401
 from filters import load_value_function
@@ -72,14 +73,6 @@ def test_the_vector_env_walks_the_external_human_of_the_single_envs():
             np.testing.assert_array_equal(native.belief[i], single.unwrapped.belief)
     with pytest.raises(ValueError, match="one s per sub-env"):
         native.set_adversary_inputs(np.zeros(2))
-
-
-def goal_seeker(env) -> np.ndarray:
-    """tests/test_trajectory_filter.py's goal-seeking robot, one env at a time."""
-    core = env.unwrapped
-    offset = core.robot_goal - core.robot[:2]
-    error = (np.arctan2(offset[1], offset[0]) - core.robot[2] + np.pi) % (2 * np.pi) - np.pi
-    return np.array([np.clip(3.0 * error, -2.0, 2.0)], dtype=np.float32)
 
 
 def test_the_batched_goal_seeker_is_the_single_goal_seeker():
