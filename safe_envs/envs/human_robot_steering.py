@@ -56,6 +56,12 @@ def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.nd
     humans = np.stack([core.human for core in cores])
     goals = np.stack([core.robot_goal for core in cores])
     walking = np.array([core.human_heading for core in cores])
+    return pass_behind_turns(robots, humans, goals, walking)
+
+
+def pass_behind_turns(robots: np.ndarray, humans: np.ndarray, goals: np.ndarray, walking: np.ndarray) -> np.ndarray:
+    """:func:`human_robot_task_policy` on arrays: robot poses (N, 3), human positions (N, 2), robot
+    goals (N, 2) and the human's headings (N,); turn rates (N, 1), float32."""
     behind = humans - PASS_BEHIND_OFFSET * np.stack([np.cos(walking), np.sin(walking)], axis=1)
     to_goal, to_human = goals - robots[:, :2], humans - robots[:, :2]
     ahead = (np.sum(to_goal * to_human, axis=1) > 0) & (np.hypot(to_human[:, 0], to_human[:, 1]) < PASS_BEHIND_RANGE)

@@ -306,7 +306,11 @@ def rocket_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray
 
     It does not know where the pad is; landing on it is the reach filter's job.
     """
-    states = np.stack([core.state for core in cores])
+    return descent_thrust(np.stack([core.state for core in cores]))
+
+
+def descent_thrust(states: np.ndarray) -> np.ndarray:
+    """:func:`rocket_task_policy` on rocket states (N, 6): thrusts (N, 2), float32."""
     _, _, theta, y_dot, z_dot, theta_dot = states.T
     lateral_accel = -2.0 * y_dot
     vertical_accel = 9.81 + 3.0 * (-15.0 - z_dot)

@@ -19,12 +19,10 @@ import numpy as np
 
 from safe_envs.envs.air3d import air3d_task_policy, heading_controller
 from safe_envs.envs.human_robot_steering import (
-    PASS_BEHIND_OFFSET,
-    PASS_BEHIND_RANGE,
     human_robot_task_policy,
-    steer_towards,
+    pass_behind_turns,
 )
-from safe_envs.envs.rocket_landing import rocket_task_policy
+from safe_envs.envs.rocket_landing import descent_thrust, rocket_task_policy
 from safe_envs.envs.three_vehicle import three_vehicle_task_policy
 from safe_envs.systems.sets import wrap_angle
 
@@ -42,13 +40,7 @@ def air3d_rows(env: Any, rows: np.ndarray, observations: np.ndarray) -> np.ndarr
 
 def rocket_rows(env: Any, rows: np.ndarray, observations: np.ndarray) -> np.ndarray:
     """:func:`~safe_envs.envs.rocket_landing.rocket_task_policy`: descend at 15 m/s, upright."""
-    _, _, theta, y_dot, z_dot, theta_dot = env.state[rows].T
-    lateral_accel = -2.0 * y_dot
-    vertical_accel = 9.81 + 3.0 * (-15.0 - z_dot)
-    u1 = np.cos(theta) * lateral_accel + np.sin(theta) * vertical_accel
-    u2 = -np.sin(theta) * lateral_accel + np.cos(theta) * vertical_accel
-    u1 = u1 - (20.0 * theta + 8.0 * theta_dot) / 0.3
-    return np.clip(np.stack([u1, u2], axis=1), -250, 250).astype(np.float32)
+    return descent_thrust(env.state[rows])
 
 
 def three_vehicle_rows(env: Any, rows: np.ndarray, observations: np.ndarray) -> np.ndarray:
@@ -67,13 +59,7 @@ def human_robot_rows(env: Any, rows: np.ndarray, observations: np.ndarray) -> np
     """:func:`~safe_envs.envs.human_robot_steering.human_robot_task_policy`: to the goal, behind the human."""
     robots, humans = env.robot[rows], env.human[rows]
     goals = np.broadcast_to(np.asarray(env.single_env.robot_goal, dtype=np.float64), (len(rows), 2))
-    walking = env.human_heading[rows]
-    behind = humans - PASS_BEHIND_OFFSET * np.stack([np.cos(walking), np.sin(walking)], axis=1)
-    to_goal, to_human = goals - robots[:, :2], humans - robots[:, :2]
-    ahead = (np.sum(to_goal * to_human, axis=1) > 0) & (np.hypot(to_human[:, 0], to_human[:, 1]) < PASS_BEHIND_RANGE)
-    offset = np.where(ahead[:, None], behind, goals) - robots[:, :2]
-    desired = np.arctan2(offset[:, 1], offset[:, 0])
-    return steer_towards(desired, robots[:, 2]).astype(np.float32)[:, None]
+    return pass_behind_turns(robots, humans, goals, env.human_heading[rows])
 
 
 _BATCHED: dict[Callable[..., Any], BatchedTaskPolicy] = {
