@@ -7,6 +7,7 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
+from filters.assurance.input_sets import action_box
 from filters.guard.safety_filter import SafetyFilter
 
 torch.set_num_threads(1)
@@ -257,3 +258,36 @@ def test_box_lookahead_without_gradient_decides_as_with_it(scenario):
     finally:
         del model.value_and_gradient
     assert not called
+
+
+@pytest.mark.parametrize("scenario", ["air3d", "rocket_landing", "three_vehicle"])
+def test_two_query_lookahead_decides_as_scoring_every_candidate_at_once(scenario):
+    """The look-ahead scores the policy first and the other candidates only where it fails: the
+    verdict and the replacement equal those of the exhaustive minimax over all candidates in one
+    query (to float32 rounding, which depends on a row's place in the batch)."""
+    model = load_value_function(scenario)
+    system = model.system
+    safety = SafetyFilter(model, method="lookahead")
+    rng = np.random.default_rng(7)
+    count = 300
+    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    space = action_box(system)
+    policy = rng.uniform(space.low, space.high, (count, system.control_dim))
+    policy[::17] = np.nan  # not finite: scored as u*, and replaced
+    _, gradient = model.value_and_gradient(states, params)
+    gradient = None if safety.gradient_free else gradient
+    safe, policy_safe = safety._lookahead(space, states, params, gradient, policy.astype(np.float32), None)
+
+    controls, disturbances = safety._candidate_inputs(states, params, gradient, policy)
+    scores = safety._successor_margins(states, params, controls, disturbances, None).min(axis=2)
+    expected_safe = scores[:, 0] > safety.threshold
+    decided = np.abs(scores[:, 0] - safety.threshold) > 1e-5  # away from float32 ties
+    np.testing.assert_array_equal(policy_safe[decided], expected_safe[decided])
+    assert (~policy_safe).sum() > 10 and policy_safe.sum() > 10  # both branches are exercised
+    replaced = ~expected_safe & decided
+    best = scores[:, 1:].max(axis=1)
+    chosen = controls[np.arange(count)[:, None], np.arange(1, controls.shape[1])[None]]
+    # the chosen replacement scores the best of the other candidates
+    index = np.argmin(np.abs(chosen - np.asarray(safe, np.float64)[:, None, :]).sum(axis=2), axis=1)
+    np.testing.assert_allclose(scores[:, 1:][np.arange(count), index][replaced], best[replaced], atol=1e-5)

@@ -189,3 +189,17 @@ def test_evaluate_gives_the_same_results_on_both_engines(models):
         assert b.return_ == pytest.approx(a.return_, rel=RELATIVE, abs=1e-9)
     with pytest.raises(ValueError, match="unknown engine"):
         evaluate("air3d", 2, models["air3d"], engine="fast", progress=False)
+
+
+def test_the_batch_size_does_not_change_the_episodes(models):
+    """The vector engine's default batch (500) and small batches give the same episodes: a row's
+    episode depends on its seed, not on the rows stepped beside it."""
+    common = {"progress": False, "env_overrides": {"max_time": 0.5}, "modes": ("none", "adaptive")}
+    _, default = evaluate("air3d", 12, models["air3d"], **common)
+    _, small = evaluate("air3d", 12, models["air3d"], batch_size=5, **common)
+    assert [(r.mode, r.seed) for r in default] == [(r.mode, r.seed) for r in small]
+    for a, b in zip(default, small, strict=True):
+        assert [getattr(b, key) for key in FLAGS] == [getattr(a, key) for key in FLAGS]
+        assert b.return_ == pytest.approx(a.return_, rel=RELATIVE, abs=1e-9)
+    with pytest.raises(ValueError, match="batch_size"):
+        evaluate("air3d", 2, models["air3d"], batch_size=0, progress=False)

@@ -10,7 +10,9 @@ one network query. Prints the table, writes ``episodes.csv``, ``summary.csv`` an
 ``summary.png`` under ``--out``. The scenario's env, task policy and failure/success keys come
 from its registered :class:`safe_envs.ScenarioSpec`.
 
-The batches (one filter mode, ``--batch-size`` seeds) are the chunks of
+The batches (one filter mode, ``--batch-size`` seeds: by default 500 on the vector engine, where
+a larger batch means fewer Python steps for the same episodes, and 100 on the single engine) are
+the chunks of
 :mod:`filters.assurance.backend`: they run in this process (``--backend serial``) or as Ray tasks
 (``--backend ray``, on a local cluster or the one at ``--address``), with the same results.
 """
@@ -55,6 +57,10 @@ class _EpisodeJob:
     engine: str | None = None
 
 
+#: episodes per lockstep batch by engine: the vector engine's step costs little more for more rows
+DEFAULT_BATCH_SIZE = {"vector": 500, "single": 100}
+
+
 def _episode_batch(vf: ValueFunction, job: _EpisodeJob, chunk: tuple[str, list[int]]) -> list[EpisodeResult]:
     """One batch: the episodes ``seeds`` under filter ``mode``. A policy that draws at random
     (:class:`~filters.assurance.rollouts.RandomPolicy`) is keyed by the batch's seeds."""
@@ -73,7 +79,7 @@ def evaluate(
     episodes: int,
     vf: ValueFunction | None = None,
     seed: int = 0,
-    batch_size: int = 100,
+    batch_size: int | None = None,
     threshold: float | None = None,
     modes: tuple[str, ...] = MODES,
     progress: bool = True,
@@ -89,7 +95,8 @@ def evaluate(
     ``env_overrides``: env kwargs that replace the scenario's, e.g. ``max_time``;
     ``filter_kwargs``: :class:`~filters.guard.safety_filter.SafetyFilter` options, e.g. ``method``).
 
-    The batches of ``batch_size`` episodes per mode run on ``backend`` (with ``address``, see
+    The batches of ``batch_size`` episodes per mode (None: :data:`DEFAULT_BATCH_SIZE` of the
+    engine; the episodes do not depend on it) run on ``backend`` (with ``address``, see
     :mod:`filters.assurance.backend`); the results come back in order, and the summaries are
     computed from all of them here. ``engine``: ``"vector"`` (one native vector env per batch, the
     default where the scenario has one) or ``"single"`` (one env per episode); both give the same
@@ -97,14 +104,15 @@ def evaluate(
     spec = get_scenario(scenario)  # an unknown scenario fails here, before anything runs
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    if not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size must be a positive integer or None, got {batch_size!r}")
     if threshold is not None:
         threshold = check_threshold(threshold)
     unknown = set(modes) - set(MODES)
     if unknown or not modes:
         raise ValueError(f"modes must be a non-empty subset of {MODES}, got {modes!r}")
     engine = choose_engine(spec, policy, engine)  # an engine the scenario lacks fails here too
+    batch_size = batch_size or DEFAULT_BATCH_SIZE[engine]
     vf = vf or load_value_function(scenario)
     seeds = [seed + i for i in range(episodes)]
     chunks = [(mode, seeds[start : start + batch_size]) for mode in modes for start in range(0, episodes, batch_size)]
@@ -145,7 +153,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--model", default=None, help=MODEL_HELP)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--batch-size", type=int, default=100)
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="episodes per lockstep batch (default: 500 on the vector engine, 100 on the single one)",
+    )
     parser.add_argument("--threshold", type=float, default=None)
     parser.add_argument("--agent", default=None, help="a saved SB3 agent (zip) to evaluate instead of the task policy")
     parser.add_argument(
@@ -177,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
-    if args.batch_size < 1:
+    if args.batch_size is not None and args.batch_size < 1:
         parser.error(f"--batch-size must be at least 1, got {args.batch_size}")
     if args.threshold is not None and not math.isfinite(args.threshold):
         parser.error(f"--threshold must be finite, got {args.threshold}")

@@ -394,12 +394,25 @@ class SafetyFilter:
     def _lookahead(self, space: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
         """(best safe action per env, whether the policy's own action keeps the margin) by a one-step
         minimax on V: each candidate control is scored by its worst successor margin over the
-        candidate disturbances; the policy passes if its score beats the threshold."""
+        candidate disturbances; the policy passes if its score beats the threshold.
+
+        Two queries: the policy's own control for every row first, then the other candidates only
+        for the rows whose policy fails (or is not finite). The best safe action of a row whose
+        policy passes is never applied, so it is not computed: that row returns its own control."""
         controls, disturbances = self._candidate_inputs(states, params, gradient, policy)
-        scores = self._successor_margins(states, params, controls, disturbances, horizon).min(axis=2)
-        best = controls[np.arange(len(states)), np.argmax(scores[:, 1:], axis=1) + 1]
+        own = controls[:, :1]
+        policy_scores = self._successor_margins(states, params, own, disturbances, horizon).min(axis=2)[:, 0]
+        policy_safe = policy_scores > self.threshold
+        best = own[:, 0].copy()
+        rows = np.flatnonzero(~policy_safe | ~np.isfinite(policy).all(axis=1))
+        if rows.size:
+            sub_horizon = horizon[rows] if isinstance(horizon, np.ndarray) else horizon
+            sub_disturbances = None if disturbances is None else disturbances[rows]
+            others = controls[rows, 1:]
+            scores = self._successor_margins(states[rows], params[rows], others, sub_disturbances, sub_horizon)
+            best[rows] = others[np.arange(len(rows)), np.argmax(scores.min(axis=2), axis=1)]
         safe = np.minimum(np.maximum(best.reshape(len(states), *space.shape), space.low), space.high)
-        return safe.astype(np.float32), scores[:, 0] > self.threshold
+        return safe.astype(np.float32), policy_safe
 
     def lookahead_band(self) -> float:
         """How far beyond the threshold the look-ahead must start: a quarter more than the largest
