@@ -49,6 +49,12 @@ CASES = {
         "NextStep",
     ),
     "three_vehicle/random": ("three_vehicle", {"pursuer": "random", "max_time": 1.5}, set(), "SameStep"),
+    "three_vehicle/radii_jump": (
+        "three_vehicle",
+        {"pursuer": "pure_pursuit", "beta_schedule": "radii_jump", "max_time": 1.5},
+        set(),
+        "NextStep",
+    ),
     "three_vehicle/walls": (
         "three_vehicle",
         {"pursuer": "straight", "walls": True, "max_time": 2.0},

@@ -80,6 +80,16 @@ class ThreeVehicleStraightPursuer:
         return np.zeros(1)
 
 
+#: when the ``"radii_jump"`` schedule grows the radii (s)
+RADII_JUMP_TIME = 1.0
+
+
+def radii_jump(t: float) -> np.ndarray:
+    """β(t) of ``beta_schedule="radii_jump"``: nominal (0, 0, 0) before :data:`RADII_JUMP_TIME`,
+    (1, 1, 1) from then on (the comparison allows 1e-9 s so that k·dt lands on the intended side)."""
+    return np.full(3, 1.0 if t >= RADII_JUMP_TIME - 1e-9 else 0.0)
+
+
 class ParamThreeVehicleEnv(ParamEnv):
     """
     ## Description
@@ -152,7 +162,9 @@ class ParamThreeVehicleEnv(ParamEnv):
 
     - ``dt`` (0.02 s), ``max_time`` (4 s), ``goal_radius`` (0.15 m), ``walls`` (False).
     - ``beta_schedule``: ``"constant"``, ``"random_constant"``, ``"random_jumps"``,
-      ``"random_drift"``, ``"random"`` (default) or a :class:`safe_envs.schedules.BetaSchedule`.
+      ``"random_drift"``, ``"random"`` (default), ``"radii_jump"`` (nominal β = 0, all radii
+      0.3125 m, until 1 s, then β = (1, 1, 1), all radii 0.5 m: the grown radii a filter that keeps
+      β nominal does not see) or a :class:`safe_envs.schedules.BetaSchedule`.
     - ``pursuer``: ``"worst_case"`` plays ``value_function.optimal_disturbance`` at the true β (it
       needs ``value_function=``); ``"pure_pursuit"`` turns towards the nearer evader (gain 4,
       saturated); ``"random"`` holds a uniform random turn rate for random periods (mean 0.5 s);
@@ -183,7 +195,8 @@ class ParamThreeVehicleEnv(ParamEnv):
     episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
     because no release carrying them was published to a package index.
 
-    * v0 (param-reach 0.2.0): the native vector env. Episodes unchanged.
+    * v0 (param-reach 0.2.0): the native vector env and the ``"radii_jump"`` schedule. Episodes
+      of the other settings unchanged.
     * v0 (param-reach 0.1.0, the first release): the cars, rewards and episodes above. During its
       development the open plane became the default (the walled arena of earlier versions is
       ``walls=True``), and the safety state became the poses centred on the closest pair and
@@ -220,7 +233,7 @@ class ParamThreeVehicleEnv(ParamEnv):
         }
         self.opponent = self._make_opponent(pursuer, value_function, opponents)
         self.goal_radius = float(goal_radius)
-        self.schedule = self._make_schedule(beta_schedule)
+        self.schedule = self._make_schedule(beta_schedule, named={"radii_jump": radii_jump})
 
         self.state = np.zeros(9)
         self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]])
