@@ -5,9 +5,11 @@
 Runs ``train_filter.py SCENARIO --steps N`` (the scenario's own recipe otherwise: Air3D's is
 3 × 128 units and a batch of 8192) as
 
-  (a) one process, torch on 2 threads (``--threads 2``),
-  (b) one process, torch on 1 thread (``--threads 1``),
-  (c) torchrun, 2 ranks of 1 thread each (``--nproc_per_node=2 … --threads 1``, gloo),
+  (a) one process at the default settings (no ``--threads``: all cores but one, see
+      ``filters.training.trainer.default_threads``),
+  (b) one process, torch on 2 threads (``--threads 2``),
+  (c) one process, torch on 1 thread (``--threads 1``),
+  (d) torchrun, 2 ranks of 1 thread each (``--nproc_per_node=2 … --threads 1``, gloo),
 
 each once on the machine as it is and once while a second process this script starts spins on
 one core (``while True: pass``, pinned to core 0 with ``--pin``, else where the scheduler puts
@@ -33,6 +35,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 LAYOUTS = {
+    "1 process, default threads": (1, 0),
     "1 process x 2 threads": (1, 2),
     "1 process x 1 thread": (1, 1),
     "torchrun 2 ranks x 1 thread": (2, 1),
@@ -42,8 +45,10 @@ RATE = re.compile(r"([\d,]+) samples/s")
 
 
 def samples_per_second(scenario: str, steps: int, ranks: int, threads: int, folder: Path) -> float:
-    """The samples/s that one training run of ``ranks`` processes of ``threads`` threads reports."""
-    options = [scenario, "--steps", str(steps), "--threads", str(threads), "--no-progress"]
+    """The samples/s that one training run of ``ranks`` processes of ``threads`` threads reports
+    (``threads`` 0: the trainer's default)."""
+    options = [scenario, "--steps", str(steps), "--no-progress"]
+    options += ["--threads", str(threads)] if threads else []
     options += ["--run-dir", str(folder / "run"), "--out", str(folder / "model")]
     script = str(REPO / "train_filter.py")
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}

@@ -632,3 +632,11 @@ def test_a_non_finite_loss_stops_training_without_touching_the_weights(tmp_path)
         trainer.train_step()
     for name, tensor in trainer.network.state_dict().items():
         torch.testing.assert_close(tensor, before[name])
+
+
+def test_default_threads_leave_one_core_to_the_rest_of_the_machine(monkeypatch):
+    from filters.training import trainer
+
+    for cores, world_size, expected in ((1, 1, 1), (2, 1, 1), (16, 1, 15), (16, 4, 3), (2, 2, 1)):
+        monkeypatch.setattr(trainer.os, "sched_getaffinity", lambda pid, n=cores: set(range(n)))
+        assert trainer.default_threads(world_size) == expected, (cores, world_size)

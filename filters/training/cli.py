@@ -70,7 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--learning-rate", type=float)
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", choices=["cpu", "cuda"])
-    parser.add_argument("--threads", type=int, help="torch CPU threads (0: torch's default)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch CPU threads (default 0: all cores this process may use but one, at least one; "
+        "a core left to the rest of the machine keeps the rate when it is busy)",
+    )
     parser.add_argument(
         "--terminal-model",
         metavar="MODEL_DIR",

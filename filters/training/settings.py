@@ -81,7 +81,7 @@ class TrainConfig:
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
-    threads: int = 0
+    threads: int = 0  # torch CPU threads; 0: trainer.default_threads (all cores but one)
     checkpoint_minutes: float = 3.0
     checkpoint_every_steps: int = 0  # also checkpoint every this many steps (0: only by the clock)
     log_every: int = 50

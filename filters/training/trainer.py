@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import IO, Any
@@ -39,6 +40,19 @@ from filters.training.sampling import BatchSampler, Box, FocusPoints, SamplingBo
 from filters.training.settings import TrainConfig, build_network, system_for
 
 
+def default_threads(world_size: int = 1) -> int:
+    """torch's CPU threads where ``threads`` is 0: the cores this process may run on but one, shared
+    by the ``world_size`` ranks of a data-parallel run, and at least one.
+
+    torch splits every operation over its threads and waits for the slowest, so a thread on a core
+    that another process also wants holds every step back: on the 2-core host, two threads made a
+    quarter of their idle rate while one core was busy, one thread kept 95 % of its own
+    (``benchmarks/training_scaling.py``). Leaving one core to the rest of the machine keeps the
+    rate when it is not idle; ``--threads`` sets any count."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, (cores - 1) // max(1, world_size))
+
+
 class Trainer:
     """Trains one scenario's value network; resumable from ``run_dir/checkpoint.pt``.
 
@@ -56,8 +70,8 @@ class Trainer:
         self.system = system_for(config)
         bounds = SamplingBounds.of(self.system, config)  # a margin or box of the wrong shape fails here, not mid-run
         self.device = self.replicas.device(config.device)
-        if config.threads:
-            torch.set_num_threads(config.threads)
+        if config.threads or self.device.type == "cpu":
+            torch.set_num_threads(config.threads or default_threads(world_size))
         torch.manual_seed(config.seed)  # the same initial weights on every rank
         self.network = build_network(self.system, config).to(self.device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.learning_rate)
