@@ -17,7 +17,7 @@ import filters
 from filters import load_value_function
 from filters.model.blas_threads import BlasThreadLimit, numpy_blas_limit
 from filters.model.chunk_pool import run_in_chunks, worker_count
-from filters.model.numpy_network import GRADIENT_CHUNK, VALUE_CHUNK, NumpyValueNetwork
+from filters.model.numpy_network import GRADIENT_CHUNK, MEMO_ENTRIES, MEMO_ROWS, VALUE_CHUNK, NumpyValueNetwork
 
 SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
 ROOT = Path(filters.__file__).resolve().parent.parent
@@ -118,6 +118,38 @@ def test_value_is_the_value_of_value_and_gradient(model):
     vf, network = model
     states, tau, params = sample(vf, 33, seed=4)
     np.testing.assert_allclose(network.value(states, tau, params), network.value_and_gradient(states, tau, params)[0])
+
+
+def test_a_gradient_after_a_value_of_the_same_batch_is_the_fresh_gradient_bit_for_bit(model):
+    """The value pass is kept for a gradient query of the same inputs (its forward half): the answer
+    is the same bits as a fresh query's, and other inputs never get another batch's pass."""
+    vf, network = model
+    states, tau, params = sample(vf, 2 * MEMO_ROWS, seed=11)
+    fresh = NumpyValueNetwork.from_network(vf.network)
+    expected = fresh.value_and_gradient(states, tau, params)
+    network.value(states, tau, params)
+    for _ in range(MEMO_ENTRIES - 1):  # later passes of other batches (a filter's successors) keep it
+        network.value(*sample(vf, MEMO_ROWS, seed=12))
+    reused = network.value_and_gradient(states, tau, params)
+    assert all(len(entry[0][0]) == MEMO_ROWS for entry in network._memo_entries())  # used once, then gone
+    for got, want in zip(reused, expected, strict=True):
+        np.testing.assert_array_equal(got, want)
+    # one input bit changed: the kept pass is not used, the answer is that batch's own
+    network.value(states, tau, params)
+    moved = states.copy()
+    moved[5, 0] = np.nextafter(moved[5, 0], np.inf)
+    for got, want in zip(
+        network.value_and_gradient(moved, tau, params), fresh.value_and_gradient(moved, tau, params), strict=True
+    ):
+        np.testing.assert_array_equal(got, want)
+    # β of one row changed likewise
+    network.value(states, tau, params)
+    other = params.copy()
+    other[0] = vf.system.param_low
+    for got, want in zip(
+        network.value_and_gradient(states, tau, other), fresh.value_and_gradient(states, tau, other), strict=True
+    ):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_single_state_scalar_tau_one_param_row_and_float32_input(model):

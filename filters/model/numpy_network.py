@@ -47,6 +47,12 @@ FD_RELATIVE_STEP = 1e-6
 GRADIENT_CHUNK = 1_024
 #: the forward pass alone keeps two layers: larger chunks
 VALUE_CHUNK = 4_096
+#: batches of at least this many states keep their value pass for a gradient query of the same
+#: inputs (below it, the copies and comparisons would cost about what they save)
+MEMO_ROWS = 64
+#: how many of a thread's last value passes it keeps (a filter's check, then its look-ahead's
+#: successors, come before the opponent's gradient query of the first)
+MEMO_ENTRIES = 3
 
 
 class _ChunkBuffers:
@@ -147,6 +153,7 @@ class NumpyValueNetwork:
         self._last_backward = np.ascontiguousarray(self.output_weight[:, None] * last)
         self._periodic = tuple(int(i) for i in system.periodic_dims)
         self._thread_buffers = threading.local()
+        self._forward_memo = threading.local()
 
     @classmethod
     def from_network(
@@ -248,13 +255,48 @@ class NumpyValueNetwork:
         return self.system.terminal_value(states, params) + tau * self._correction(states, tau, params)
 
     def _correction(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """The network's output h_L @ a + c (s / T folded into a and c), by the small-batch pass."""
-        h = np.sin(
-            self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
-        )
+        """The network's output h_L @ a + c (s / T folded into a and c), by the small-batch pass.
+
+        A batch of :data:`MEMO_ROWS` or more keeps its layers' pre-activations (one per thread), so
+        that a gradient query of the same inputs next (a worst-case opponent's ∇V at the states a
+        filter has just checked) needs only the backward pass: :meth:`_correction_and_gradient`."""
+        z = self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
+        keep = len(states) >= MEMO_ROWS
+        layers = [z] if keep else None
+        h = np.sin(z)
         for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
-            h = np.sin(h @ weight + bias)
-        return h @ self.output_weight + self.output_bias
+            z = h @ weight + bias
+            if keep:
+                layers.append(z)
+            h = np.sin(z)
+        correction = h @ self.output_weight + self.output_bias
+        if keep:
+            entries = self._memo_entries()
+            entries.append(((states.copy(), tau.copy(), params.copy()), layers, correction))
+            del entries[:-MEMO_ENTRIES]
+        return correction
+
+    def _memo_entries(self) -> list[tuple[tuple[np.ndarray, ...], list[np.ndarray], np.ndarray]]:
+        """This thread's last value passes (inputs, pre-activations, output), oldest first."""
+        entries = getattr(self._forward_memo, "entries", None)
+        if entries is None:
+            entries = self._forward_memo.entries = []
+        return entries
+
+    def _remembered_forward(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
+    ) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """(pre-activations, output) of one of this thread's last value passes whose inputs equal
+        these (the same bits, so the same forward), else None. Each is used once."""
+        if len(states) < MEMO_ROWS:
+            return None
+        entries = self._memo_entries()
+        given = (states, tau, params)
+        for index, (inputs, layers, correction) in enumerate(entries):
+            if all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(inputs, given, strict=True)):
+                del entries[index]
+                return layers, correction
+        return None
 
     def value_and_gradient(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one forward and one backward pass.
@@ -383,18 +425,24 @@ class NumpyValueNetwork:
     def _correction_and_gradient(
         self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The network output h_L @ a + c and τ · ∂(that)/∂x, by the small-batch pass."""
+        """The network output h_L @ a + c and τ · ∂(that)/∂x, by the small-batch pass (the forward
+        half from :meth:`_correction`'s memo where it has just seen these inputs)."""
         sin_x, cos_x = np.sin(states), np.cos(states)
-        z = self._features(states, sin_x, cos_x, tau, params) @ self.first_weight
-        z += self.first_bias
-        derivatives = [np.cos(z)]
-        h = np.sin(z)
-        for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
-            z = h @ weight
-            z += bias
-            derivatives.append(np.cos(z))
+        remembered = self._remembered_forward(states, tau, params)
+        if remembered is not None:
+            layers, correction = remembered
+            derivatives = [np.cos(z) for z in layers]
+        else:
+            z = self._features(states, sin_x, cos_x, tau, params) @ self.first_weight
+            z += self.first_bias
+            derivatives = [np.cos(z)]
             h = np.sin(z)
-        correction = h @ self.output_weight + self.output_bias
+            for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
+                z = h @ weight
+                z += bias
+                derivatives.append(np.cos(z))
+                h = np.sin(z)
+            correction = h @ self.output_weight + self.output_bias
         # backward: g is ∂(correction)/∂z of the current layer, (N, H)
         g = derivatives[-1] * self.output_weight
         for weight_t, derivative in zip(reversed(self.hidden_weights_t), reversed(derivatives[:-1]), strict=True):

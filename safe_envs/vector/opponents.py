@@ -32,6 +32,9 @@ class WorstCaseOpponents:
     def __init__(self, opponent: ValueFunctionOpponent, fallback: BatchedOpponent):
         self.value_function = opponent.value_function
         self.query = opponent.value_function.with_options(clamp_params=True)
+        # every row in one query, those beyond the box extrapolated and then replaced by the
+        # fallback: the batch a filter has just checked, so the network can reuse that pass
+        self.query_every_row = opponent.value_function.with_options(clamp_params=True, outside_states="extrapolate")
         self.horizon = opponent.horizon
         self.fallback = fallback
 
@@ -50,7 +53,7 @@ class WorstCaseOpponents:
             moves[:] = self.query.optimal_disturbance(states, vector_env.beta[rows], self.horizon)
             return moves
         if np.any(inside):
-            moves[inside] = self.query.optimal_disturbance(states[inside], vector_env.beta[rows[inside]], self.horizon)
+            moves[:] = self.query_every_row.optimal_disturbance(states, vector_env.beta[rows], self.horizon)
         moves[~inside] = self.fallback(vector_env, rows[~inside])
         return moves
 
