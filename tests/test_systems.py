@@ -276,3 +276,35 @@ def test_the_lean_numpy_namespace_computes_what_array_api_compat_does():
     values = np.array([-2.0, 0.5, np.nan, 3.0])
     for low, high in [(0.0, 1.0), (0.0, None), (None, 1.0), (np.zeros(4), np.full(4, 2.0))]:
         np.testing.assert_array_equal(xp.clip(values, low, high), compat.clip(values, low, high))
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_euler_step_moves_by_dt_times_the_dynamics_and_wraps_the_angles(name):
+    system = get_system(name)
+    rng = np.random.default_rng(3)
+    states = rng.uniform(system.state_low, system.state_high, (50, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (50, system.param_dim))
+    controls = np.stack(
+        [
+            system.control_set.project(rng.normal(size=system.control_dim) * 5, s, p)
+            for s, p in zip(states, params, strict=True)
+        ]
+    )
+    disturbances = None
+    if system.has_disturbance:
+        disturbances = np.stack(
+            [
+                system.disturbance_set.project(rng.normal(size=system.disturbance_dim) * 5, s, p)
+                for s, p in zip(states, params, strict=True)
+            ]
+        )
+    dt = 0.3  # long enough that angles leave [−π, π)
+    stepped = system.euler_step(states, controls, disturbances, params, dt)
+    moved = states + dt * system.dynamics(states, controls, disturbances, params)
+    periodic = list(system.periodic_dims)
+    other = [i for i in range(system.state_dim) if i not in periodic]
+    np.testing.assert_array_equal(stepped[:, other], moved[:, other])
+    if periodic:
+        assert np.all((stepped[:, periodic] >= -math.pi) & (stepped[:, periodic] < math.pi))
+        turns = (moved[:, periodic] - stepped[:, periodic]) / (2 * math.pi)
+        np.testing.assert_allclose(turns, np.round(turns), atol=1e-9)  # the same angle, wrapped

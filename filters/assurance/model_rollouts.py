@@ -72,7 +72,7 @@ def _min_target_chunk(vf: ValueFunction, dt: float, chunk: tuple[Any, Any]) -> n
         _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), tau, beta)
         control = system.optimal_control(x, gradient, beta)
         disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
-        x = system.wrap_state(x + dt * system.dynamics(x, control, disturbance, beta))
+        x = system.euler_step(x, control, disturbance, beta, dt)
         outcome.observe(x, beta)
     return outcome.lowest.double().numpy()
 

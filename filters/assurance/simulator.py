@@ -190,8 +190,7 @@ class ClosedLoop:
                 disturbances[:, step] = disturbance
             if betas is not None:
                 betas[:, step] = beta
-            change = np.asarray(system.dynamics(x, control, disturbance, beta), dtype=np.float64)
-            x = system.wrap_state(x + self.dt * change)
+            x = np.asarray(system.euler_step(x, control, disturbance, beta, self.dt), dtype=np.float64)
         return Simulation(outcome.lowest, disturbances, betas, target_history)
 
     def margins_as_filtered(self, states: np.ndarray, params: np.ndarray, step: int) -> tuple[np.ndarray, float]:

@@ -293,7 +293,6 @@ class ParamAir3DEnv(ParamEnv):
         control = self.system.control_set.project(action, state, params)
         disturbance = self._disturbance()
 
-        rate = self.system.dynamics(state, control, disturbance, params)
         xe, ye, theta = self.evader
         speed = self.system.evader_speed
         self.evader = np.array(
@@ -303,7 +302,7 @@ class ParamAir3DEnv(ParamEnv):
                 float(wrap_angle(theta + self.dt * control[0])),
             ]
         )
-        self.relative = self.system.wrap_state(state + self.dt * rate)
+        self.relative = self.system.euler_step(state, control, disturbance, params, self.dt)
         self.steps += 1
         self.beta = self.schedule(self.time)
 

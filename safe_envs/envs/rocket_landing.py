@@ -228,8 +228,7 @@ class ParamRocketLandingEnv(ParamEnv):
         """Apply the saturated thrust for one Euler step of length dt."""
         control = self.system.control_set.project(action, self.state, self.beta)
         before = self.pad_distance()
-        rate = self.system.dynamics(self.state, control, None, self.beta)
-        self.state = self.system.wrap_state(self.state + self.dt * rate)
+        self.state = self.system.euler_step(self.state, control, None, self.beta, self.dt)
         self.steps += 1
         self.beta = self.schedule(self.time)
         self.last_control = control

@@ -285,8 +285,7 @@ class ParamThreeVehicleEnv(ParamEnv):
         disturbance = self.system.disturbance_set.project(raw, self.state, self.beta)
         self.pursuer_turn = float(disturbance[0])
         previous_distances = self._goal_distances()
-        rate = self.system.dynamics(self.state, control, disturbance, self.beta)
-        self.state = self.system.wrap_state(self.state + self.dt * rate)
+        self.state = self.system.euler_step(self.state, control, disturbance, self.beta, self.dt)
         if self.walls:
             self.state, self.bounced = reflect_at_walls(self.state)
         self.steps += 1

@@ -204,6 +204,13 @@ class ControlAffineSystem(ABC):
             rate = rate + xp.sum(self.disturbance_matrix(state, params) * disturbance[..., None, :], axis=-1)
         return rate
 
+    def euler_step(self, state: Array, control: Array, disturbance: Array | None, params: Array, dt: float) -> Array:
+        """The state after one explicit Euler step of length ``dt``, periodic coordinates wrapped:
+        the one integration step of the library, taken by the envs, the vector envs, the
+        falsifier's closed loop and the rollout validation alike, so that they step the same
+        dynamics with the same operations (the same bits)."""
+        return self.wrap_state(state + dt * self.dynamics(state, control, disturbance, params))
+
     def control_effect(self, state: Array, costate: Array, params: Array) -> Array:
         """Gᵀp, shape (..., m): ⟨p, ẋ⟩ changes by ⟨Gᵀp, u⟩ with the control u (for filters and metrics
         that score controls against a costate, e.g. a grid's gradient)."""

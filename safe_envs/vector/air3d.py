@@ -61,7 +61,6 @@ class Air3DVectorEnv(ParamVectorEnv):
         control = system.control_set.project(actions, state, params)
         disturbance = system.disturbance_set.project(self.opponents(self, rows), state, params)
 
-        rate = system.dynamics(state, control, disturbance, params)
         xe, ye, theta = evader.T
         speed = system.evader_speed
         evader = np.stack(
@@ -72,7 +71,7 @@ class Air3DVectorEnv(ParamVectorEnv):
             ],
             axis=1,
         )
-        relative = system.wrap_state(state + dt * rate)
+        relative = system.euler_step(state, control, disturbance, params, dt)
         steps = self.steps[rows] + 1
         beta = self.schedules(rows, steps)
 

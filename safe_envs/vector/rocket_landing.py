@@ -49,8 +49,7 @@ class RocketLandingVectorEnv(ParamVectorEnv):
         state, beta = self.state[rows], self.beta[rows]
         control = system.control_set.project(actions, state, beta)
         before = self.pad_distances(state, beta)
-        rate = system.dynamics(state, control, None, beta)
-        state = system.wrap_state(state + self.dt * rate)
+        state = system.euler_step(state, control, None, beta, self.dt)
         steps = self.steps[rows] + 1
         beta = self.schedules(rows, steps)
 

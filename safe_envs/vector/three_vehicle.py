@@ -92,8 +92,7 @@ class ThreeVehicleVectorEnv(ParamVectorEnv):
         control = system.control_set.project(actions, state, beta)
         disturbance = system.disturbance_set.project(self.opponents(self, rows), state, beta)
         previous_distances = self._goal_distances(state, goals)
-        rate = system.dynamics(state, control, disturbance, beta)
-        state = system.wrap_state(state + self.dt * rate)
+        state = system.euler_step(state, control, disturbance, beta, self.dt)
         bounced = self.bounced[rows]
         if env.walls:
             state, bounced = reflect_at_walls(state)
