@@ -249,7 +249,7 @@ def test_truncates_at_max_time():
     assert outcomes[-1] == (False, True) and all(o == (False, False) for o in outcomes[:-1])
 
 
-def test_radii_jump_grows_every_radius_to_half_a_metre_at_one_second():
+def test_radii_jump_grows_every_radius_to_half_a_metre_at_half_a_second():
     env = ParamThreeVehicleEnv(pursuer="straight", beta_schedule="radii_jump", max_time=2.0)
     env.reset(seed=0, options={"state": CLEAR_STATE})
     radii = {}
@@ -257,8 +257,8 @@ def test_radii_jump_grows_every_radius_to_half_a_metre_at_one_second():
         _, _, terminated, _, info = env.step(ZERO)
         radii[round(info["time"], 6)] = info["radii"]
         assert not terminated
-    np.testing.assert_allclose(radii[0.98], [0.3125] * 3)  # nominal β = 0
-    np.testing.assert_allclose(radii[1.0], [0.5] * 3)  # β = 1 from 1 s on
+    np.testing.assert_allclose(radii[0.48], [0.3125] * 3)  # nominal β = 0
+    np.testing.assert_allclose(radii[0.5], [0.5] * 3)  # β = 1 from 0.5 s on
     np.testing.assert_allclose(radii[1.2], [0.5] * 3)
 
 

@@ -46,3 +46,21 @@ def test_slices_over_the_pursuer_position_grow_with_beta(vf):
     values = slices[1]
     assert values[30 - 12, 30] < 0  # at (−0.4, 0), on evader 1
     assert values[60, 0] > 0  # corner (1, −1)
+
+
+def test_radii_jump_runs_record_each_episode_until_it_ends(vf):
+    from filters.demos.three_vehicle import radii_jump_runs
+    from safe_envs.envs.three_vehicle import RADII_JUMP_TIME
+
+    run = radii_jump_runs(vf, "nominal", episodes=6, seed=3)
+    assert run.clearance.shape == (6, len(run.times))
+    for row, collided in zip(run.clearance, run.collided, strict=True):
+        recorded = row[~np.isnan(row)]
+        assert np.all(np.isnan(row[len(recorded) :]))  # recorded up to the episode's end, NaN after
+        # a collision is the step whose clearance to the true radii is not positive, and only that one
+        assert (recorded[-1] <= 0) == collided and np.all(recorded[:-1] > 0)
+    # the jump takes 0.1875 m off every clearance at once: the step at the jump is the largest drop
+    jump_step = int(round(RADII_JUMP_TIME / (run.times[1] - run.times[0]))) - 1
+    drops = -np.diff(run.clearance, axis=1)
+    alive = ~np.isnan(drops[:, jump_step - 1])
+    assert np.all(drops[alive, jump_step - 1] > 0.1)

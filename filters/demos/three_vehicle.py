@@ -1,13 +1,20 @@
-"""Three vehicles: BRT slices over the pursuer's position for several collision radii."""
+"""Three vehicles: BRT slices over the pursuer's position for several collision radii, and the
+radii jump: all three radii grow from 0.3125 m to 0.5 m at 0.5 s, the adaptive filter sees it and
+the nominal one (β frozen at 0) does not."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.value_function import ValueFunction
 from filters.viz.plotting import pyplot, save_figure
+from safe_envs.envs.three_vehicle import RADII_JUMP_TIME
+from safe_envs.scenarios import get_scenario
+from safe_envs.vector.task_policies import batched_task_policy
 
 # ----- three vehicles: BRT slices over the pursuer's position ----------------------------------
 THREE_VEHICLE_EVADERS = ((-0.4, 0.0, np.pi / 2), (0.4, 0.0, np.pi / 2))
@@ -53,9 +60,83 @@ def three_vehicle_demo_figure(vf: ValueFunction, out: Path) -> dict[tuple[float,
     return areas
 
 
-def run_demo(vf: ValueFunction, out: Path, **options) -> dict[tuple[float, ...], float]:
-    """The BRT slices and the share of pursuer positions each covers."""
+# ----- three vehicles: the radii jump -----------------------------------------------------------
+@dataclass
+class RadiiJumpRuns:
+    """One filter mode's episodes under ``beta_schedule="radii_jump"``: the smallest clearance to
+    the true radii per step (episodes, steps; NaN after an episode ended) and the collisions."""
+
+    times: np.ndarray
+    clearance: np.ndarray
+    collided: np.ndarray
+    arrived: np.ndarray
+
+
+def radii_jump_runs(vf: ValueFunction, mode: str, episodes: int = 40, seed: int = 0) -> RadiiJumpRuns:
+    """``episodes`` seeded 4 s episodes of the task policy (each evader turns to its goal) against
+    the worst-case pursuer, under the ``mode`` filter, all in one vector env."""
+    spec = get_scenario("three_vehicle")
+    base = spec.make_vector_env(episodes, vf, beta_schedule="radii_jump")
+    envs = SafetyFilterVectorWrapper(base, vf, mode=mode)
+    policy = batched_task_policy(spec.task_policy)
+    observations, _ = envs.reset(seed=[seed + i for i in range(episodes)])
+    steps = base.max_steps
+    clearance = np.full((episodes, steps), np.nan)
+    collided, arrived = np.zeros(episodes, bool), np.zeros(episodes, bool)
+    running, rows = np.ones(episodes, bool), np.arange(episodes)
+    for step in range(steps):
+        observations, _, terminated, truncated, info = envs.step(policy(base, rows, observations))
+        clearance[running, step] = info["clearance"][running]
+        collided |= running & info["collision"]
+        arrived |= running & info["goal_reached"]
+        running &= ~(terminated | truncated)
+        if not running.any():
+            break
+    envs.close()
+    return RadiiJumpRuns(base.dt * np.arange(1, steps + 1), clearance, collided, arrived)
+
+
+def radii_jump_figure(vf: ValueFunction, out: Path, episodes: int = 40) -> dict[str, RadiiJumpRuns]:
+    """The smallest clearance over time under both filters, and the share of episodes collided."""
+    plt = pyplot()
+    runs = {mode: radii_jump_runs(vf, mode, episodes) for mode in ("nominal", "adaptive")}
+    colors = {"nominal": "#cb181d", "adaptive": "#2171b5"}
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for mode, run in runs.items():
+        for row in run.clearance:
+            left.plot(run.times, row, color=colors[mode], lw=0.6, alpha=0.5)
+        ended = np.where(run.collided, np.nanargmax(np.isnan(run.clearance), axis=1), -1)
+        ended = np.where(ended == 0, run.clearance.shape[1], ended)  # collided at the last step
+        share = [np.mean(run.collided & (ended <= k)) for k in range(1, len(run.times) + 1)]
+        right.step(run.times, share, where="post", color=colors[mode], label=f"{mode}: {run.collided.sum()}/{episodes}")
+    for ax in (left, right):
+        ax.axvline(RADII_JUMP_TIME, color="0.4", ls="--", lw=1)
+        ax.set_xlabel("t [s]")
+    left.axhline(0, color="k", lw=0.8)
+    left.set_ylabel("smallest clearance to the true radii [m]")
+    left.set_ylim(-0.3, 1.0)
+    right.set_ylabel("share of episodes collided")
+    right.legend(loc="upper left")
+    save_figure(
+        fig,
+        out,
+        f"Three vehicles, radii jump at {RADII_JUMP_TIME:g} s (0.3125 → 0.5 m); {episodes} episodes per filter, "
+        "evaders turn to their goals, worst-case pursuer",
+    )
+    return runs
+
+
+def run_demo(vf: ValueFunction, out: Path, seeds: int = 40, **options) -> dict[tuple[float, ...], float]:
+    """The BRT slices and the share of pursuer positions each covers; then the radii jump (its
+    figure beside the slices' as ``*_radii_jump.png``) and its collisions per filter."""
     areas = three_vehicle_demo_figure(vf, out)
     for beta, area in areas.items():
         print(f"beta = {beta}: the BRT covers {area:.1%} of the pursuer positions")
+    jump_out = out.with_name(out.stem.replace("_slices", "") + "_radii_jump" + out.suffix)
+    runs = radii_jump_figure(vf, jump_out, seeds)
+    for mode, run in runs.items():
+        print(
+            f"radii jump, {mode} filter: {run.collided.sum()} of {seeds} episodes collide, "
+            f"{run.arrived.sum()} reach both goals ({jump_out})"
+        )
     return areas

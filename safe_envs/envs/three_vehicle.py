@@ -81,7 +81,7 @@ class ThreeVehicleStraightPursuer:
 
 
 #: when the ``"radii_jump"`` schedule grows the radii (s)
-RADII_JUMP_TIME = 1.0
+RADII_JUMP_TIME = 0.5
 
 
 def radii_jump(t: float) -> np.ndarray:
@@ -163,7 +163,7 @@ class ParamThreeVehicleEnv(ParamEnv):
     - ``dt`` (0.02 s), ``max_time`` (4 s), ``goal_radius`` (0.15 m), ``walls`` (False).
     - ``beta_schedule``: ``"constant"``, ``"random_constant"``, ``"random_jumps"``,
       ``"random_drift"``, ``"random"`` (default), ``"radii_jump"`` (nominal β = 0, all radii
-      0.3125 m, until 1 s, then β = (1, 1, 1), all radii 0.5 m: the grown radii a filter that keeps
+      0.3125 m, until 0.5 s, then β = (1, 1, 1), all radii 0.5 m: the grown radii a filter that keeps
       β nominal does not see) or a :class:`safe_envs.schedules.BetaSchedule`.
     - ``pursuer``: ``"worst_case"`` plays ``value_function.optimal_disturbance`` at the true β (it
       needs ``value_function=``); ``"pure_pursuit"`` turns towards the nearer evader (gain 4,
