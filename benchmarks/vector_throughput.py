@@ -90,12 +90,23 @@ def steps_per_second(
             return num_envs * steps / elapsed
 
 
-def decisions_per_second(envs: SafetyFilterVectorWrapper, rounds: int = 5, seed: int = 0) -> float:
-    """States/s of the filter's decision alone at the sub-envs' current states, under random actions
-    (the fastest of ``rounds``)."""
-    space = envs.base_env.single_action_space
-    rng = np.random.default_rng(seed)
-    actions = rng.uniform(space.low, space.high, (envs.num_envs, *space.shape)).astype(np.float32)
+def decisions_per_second(
+    envs: SafetyFilterVectorWrapper,
+    rounds: int = 5,
+    seed: int = 0,
+    actions_from: str = "random",
+    spec: safe_envs.ScenarioSpec | None = None,
+) -> float:
+    """States/s of the filter's decision alone at the sub-envs' current states, for the workload's
+    actions (random, or the task policy's at these states; the fastest of ``rounds``)."""
+    base = envs.base_env
+    space = base.single_action_space
+    if actions_from == "task":  # the shipped batched task policies read the env's arrays, not observations
+        policy = batched_task_policy(spec.task_policy)
+        actions = np.asarray(policy(base.unwrapped, np.arange(envs.num_envs), None), dtype=np.float32)
+    else:
+        rng = np.random.default_rng(seed)
+        actions = rng.uniform(space.low, space.high, (envs.num_envs, *space.shape)).astype(np.float32)
     envs.decide(actions)
     best = np.inf
     for _ in range(rounds):
@@ -133,7 +144,7 @@ def filtered_rates(
             envs, size, seconds, budget=budget, actions_from=actions_from, spec=spec
         )
         if size == DECISION_SIZE and not np.isnan(figures[f"N = {size:,}"]):
-            decisions = decisions_per_second(envs)
+            decisions = decisions_per_second(envs, actions_from=actions_from, spec=spec)
         envs.close()
     network = batched_rates(vf)
     key = f"N = {DECISION_SIZE:,}"
