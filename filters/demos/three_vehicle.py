@@ -108,7 +108,9 @@ def radii_jump_figure(vf: ValueFunction, out: Path, episodes: int = 40) -> dict[
         ended = np.where(run.collided, np.nanargmax(np.isnan(run.clearance), axis=1), -1)
         ended = np.where(ended == 0, run.clearance.shape[1], ended)  # collided at the last step
         share = [np.mean(run.collided & (ended <= k)) for k in range(1, len(run.times) + 1)]
-        right.step(run.times, share, where="post", color=colors[mode], label=f"{mode}: {run.collided.sum()}/{episodes}")
+        style = {"ls": "--", "lw": 2.5} if mode == "nominal" else {"lw": 1.5}  # visible where the two coincide
+        label = f"{mode}: {run.collided.sum()}/{episodes}"
+        right.step(run.times, share, where="post", color=colors[mode], label=label, **style)
     for ax in (left, right):
         ax.axvline(RADII_JUMP_TIME, color="0.4", ls="--", lw=1)
         ax.set_xlabel("t [s]")
