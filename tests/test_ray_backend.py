@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.assurance.backend import ModelFiles, RayBackend
+from filters.assurance.backend import ModelFiles
 from filters.assurance.certificates import certify_closed_loop
 from filters.assurance.evaluate import evaluate
 from filters.assurance.falsify import falsify
@@ -26,15 +26,6 @@ ray = pytest.importorskip("ray")
 torch.set_num_threads(1)
 
 LOOP = {"horizon_s": 0.5, "dt": 0.01, "samples": 4, "iterations": 2, "segments": 4, "seed": 5}
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    """One local cluster of 2 CPUs for the module."""
-    backend = RayBackend(num_cpus=2)
-    assert backend.cpus() == 2
-    yield backend
-    backend.close()
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.assurance.backend import WORKER_XLA_FLAGS, RayBackend
+from filters.assurance.backend import WORKER_XLA_FLAGS
 from filters.assurance.grid_agreement import air3d_grid_agreement
 from filters.assurance.grid_solver import solve_brt_cases
 from safe_envs import get_system
@@ -25,15 +25,6 @@ AIR3D_GRID = (31, 31, 16)  # coarse: the property is the equality, not the figur
 AIR3D_BETAS = (-1.5, 0.75)
 HUMAN_CASES = ((-1.0, 0.0, 1.0), (1.2, 1.0, 0.2))
 HUMAN_BOX = ((-2.5, -2.5), (2.5, 2.5))
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    """One local cluster of 2 CPUs for the module."""
-    backend = RayBackend(num_cpus=2)
-    assert backend.cpus() == 2
-    yield backend
-    backend.close()
 
 
 def _assert_same_solutions(on_ray, serial) -> None:
