@@ -64,12 +64,21 @@ def three_vehicle_demo_figure(vf: ValueFunction, out: Path) -> dict[tuple[float,
 @dataclass
 class RadiiJumpRuns:
     """One filter mode's episodes under ``beta_schedule="radii_jump"``: the smallest clearance to
-    the true radii per step (episodes, steps; NaN after an episode ended) and the collisions."""
+    the true radii per step (episodes, steps; NaN after an episode ended), the step of each
+    episode's collision (the number of steps where it did not collide) and its arrivals."""
 
     times: np.ndarray
     clearance: np.ndarray
-    collided: np.ndarray
+    collision_steps: np.ndarray
     arrived: np.ndarray
+
+    @property
+    def collided(self) -> np.ndarray:
+        return self.collision_steps < len(self.times)
+
+    def collided_by_step(self) -> np.ndarray:
+        """The share of the episodes collided by each step, (steps,)."""
+        return np.mean(self.collision_steps[:, None] <= np.arange(len(self.times))[None], axis=0)
 
 
 def radii_jump_runs(vf: ValueFunction, mode: str, episodes: int = 40, seed: int = 0) -> RadiiJumpRuns:
@@ -82,18 +91,18 @@ def radii_jump_runs(vf: ValueFunction, mode: str, episodes: int = 40, seed: int 
     observations, _ = envs.reset(seed=[seed + i for i in range(episodes)])
     steps = base.max_steps
     clearance = np.full((episodes, steps), np.nan)
-    collided, arrived = np.zeros(episodes, bool), np.zeros(episodes, bool)
+    collision_steps, arrived = np.full(episodes, steps), np.zeros(episodes, bool)
     running, rows = np.ones(episodes, bool), np.arange(episodes)
     for step in range(steps):
         observations, _, terminated, truncated, info = envs.step(policy(base, rows, observations))
         clearance[running, step] = info["clearance"][running]
-        collided |= running & info["collision"]
+        collision_steps[running & info["collision"]] = step
         arrived |= running & info["goal_reached"]
         running &= ~(terminated | truncated)
         if not running.any():
             break
     envs.close()
-    return RadiiJumpRuns(base.dt * np.arange(1, steps + 1), clearance, collided, arrived)
+    return RadiiJumpRuns(base.dt * np.arange(1, steps + 1), clearance, collision_steps, arrived)
 
 
 def radii_jump_figure(vf: ValueFunction, out: Path, episodes: int = 40) -> dict[str, RadiiJumpRuns]:
@@ -105,9 +114,7 @@ def radii_jump_figure(vf: ValueFunction, out: Path, episodes: int = 40) -> dict[
     for mode, run in runs.items():
         for row in run.clearance:
             left.plot(run.times, row, color=colors[mode], lw=0.6, alpha=0.5)
-        ended = np.where(run.collided, np.nanargmax(np.isnan(run.clearance), axis=1), -1)
-        ended = np.where(ended == 0, run.clearance.shape[1], ended)  # collided at the last step
-        share = [np.mean(run.collided & (ended <= k)) for k in range(1, len(run.times) + 1)]
+        share = run.collided_by_step()
         style = {"ls": "--", "lw": 2.5} if mode == "nominal" else {"lw": 1.5}  # visible where the two coincide
         label = f"{mode}: {run.collided.sum()}/{episodes}"
         right.step(run.times, share, where="post", color=colors[mode], label=label, **style)

@@ -257,9 +257,10 @@ class NumpyValueNetwork:
     def _correction(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
         """The network's output h_L @ a + c (s / T folded into a and c), by the small-batch pass.
 
-        A batch of :data:`MEMO_ROWS` or more keeps its layers' pre-activations (one per thread), so
-        that a gradient query of the same inputs next (a worst-case opponent's ∇V at the states a
-        filter has just checked) needs only the backward pass: :meth:`_correction_and_gradient`."""
+        A batch of :data:`MEMO_ROWS` or more keeps its layers' pre-activations (each thread its last
+        :data:`MEMO_ENTRIES` such passes), so that a gradient query of the same inputs next (a
+        worst-case opponent's ∇V at the states a filter has just checked) needs only the backward
+        pass: :meth:`_correction_and_gradient`."""
         z = self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
         keep = len(states) >= MEMO_ROWS
         layers = [z] if keep else None
