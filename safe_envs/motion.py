@@ -38,7 +38,8 @@ class MotionModel:
         raise NotImplementedError
 
     def predict(self, motion_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Safety states after each step, (N, K, S, n), from agent states (N, d) and actions (N, K, S, a)."""
+        """Safety states after each step, (N, K, S, n), from agent states (N, d) and actions (N, K, S, a)
+        (or (1, K, S, a): the same sequences for every agent)."""
         raise NotImplementedError
 
 
@@ -78,7 +79,10 @@ class DubinsMotion(MotionModel):
 
     def predict(self, motion_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         poses = np.asarray(motion_states, dtype=np.float64)
-        turn = np.clip(np.asarray(actions, dtype=np.float64)[..., 0], -self.max_turn_rate, self.max_turn_rate)
+        # np.minimum(np.maximum(·)) is np.clip without its wrapper's cost
+        turn = np.minimum(
+            np.maximum(np.asarray(actions, dtype=np.float64)[..., 0], -self.max_turn_rate), self.max_turn_rate
+        )
         # heading at the start of each step: θ0, θ0 + dt u0, θ0 + dt (u0 + u1), ...
         start = poses[:, 2][:, None, None]
         headings = start + self.dt * np.concatenate(

@@ -189,7 +189,15 @@ def test_the_staged_candidate_search_chooses_as_scoring_every_whole_disc(hri):
     distance = np.linalg.norm(check.paths[None, :, 0] - policy[:, None], axis=2)
     expected = np.where(safe.any(1), np.argmin(np.where(safe, distance, np.inf), 1), np.argmax(every, 1))
     assert 0 < safe.any(1).sum() < len(poses), "the cases must hold rows with and without a clear candidate"
-    np.testing.assert_array_equal(chosen, check.paths[expected, 0])
+    # the stages query other batches than the full scoring, and float32 sums round by batch size
+    # (~1e-7): where two candidates tie that closely (every path shares its first point, so where
+    # that point fails they all tie), either may be taken; any other difference is a wrong choice
+    differ = np.flatnonzero(chosen[:, 0] != check.paths[expected, 0, 0])
+    starts = check.paths[:, 0, 0]
+    for row in differ:
+        taken = every[row, starts == chosen[row, 0]].max()
+        assert abs(taken - every[row, expected[row]]) <= 1e-6, (row, taken, every[row, expected[row]])
+    assert len(differ) <= 0.05 * len(poses)
 
 
 def test_the_learned_tube_lies_inside_the_physical_ball(hri):
@@ -207,3 +215,22 @@ def test_the_learned_tube_lies_inside_the_physical_ball(hri):
         inside_box = np.all(np.abs(points) <= 2.0, axis=1)
         value = query.value(points[inside_box], np.repeat(params, 64, axis=0)[inside_box], horizon=tau)
         assert value.min() > 0.02, f"tau={tau}: the learned tube reaches {value.min():+.3f} outside the ball"
+
+
+def test_agents_out_of_reach_of_the_ball_pass_as_the_full_check_passes_them(hri):
+    """The reach test only skips work: with it switched off, every row (the far ones, which pass
+    untouched, and the near ones) gets the same action and verdict, bit for bit."""
+    check, poses, params, policy = _check_and_cases(hri, count=96, seed=3)
+    rng_poses = np.random.default_rng(4)
+    poses[:32, :2] = params[:32, :2] + rng_poses.uniform(1.8, 2.5, (32, 1)) * np.array([[0.6, 0.8]])
+    far = ~check._within_reach(poses, check._beta(poses, params))
+    assert far[:32].all() and not far[32:].any(), "the cases must hold rows out of reach and rows within it"
+    actions, passed = check.decide(poses, params, policy, 0.0)
+    check._within_reach = lambda states, beta: np.ones(len(states), dtype=bool)
+    try:
+        every_actions, every_passed = check.decide(poses, params, policy, 0.0)
+    finally:
+        del check._within_reach
+    np.testing.assert_array_equal(actions, every_actions)
+    np.testing.assert_array_equal(passed, every_passed)
+    assert passed[far].all() and not passed[~far].all()

@@ -16,6 +16,12 @@ from filters.training import TrainConfig, Trainer, export_model
 torch.set_num_threads(1)
 
 
+@pytest.fixture(scope="module", params=["air3d", "human_robot"])
+def scenario_vf(request):
+    """A shipped model: Air3D (raw β) and human–robot (β read through the arc's width)."""
+    return load_value_function(request.param)
+
+
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     """A small Air3D network trained for a few steps: enough to exercise the API."""
@@ -91,6 +97,25 @@ def test_out_of_range_beta_can_be_clamped(tiny_model):
     np.testing.assert_allclose(vf.with_options(clamp_params=True).value(states, [9.0]), vf.value(states, [1.5]))
     with pytest.raises(ValueError, match="horizon"):
         vf.value(states, [0.0], horizon=2.0)
+
+
+def test_trusted_queries_on_checked_inputs_give_the_checked_query(scenario_vf):
+    """The pieces a caller that asks many points per β uses (the trajectory check): β checked
+    once (clamped under the options as a query clamps it), the states checked against the box,
+    β's network reading kept: the same V as one checked query, bit for bit."""
+    vf = scenario_vf.with_options(clamp_params=True, outside_states="clamp")
+    system = vf.system
+    rng = np.random.default_rng(0)
+    params = rng.uniform(system.param_low - 0.2, system.param_high + 0.2, (40, system.param_dim))
+    states = rng.uniform(system.state_low - 0.3, system.state_high + 0.3, (40, system.state_dim))
+    tau = rng.uniform(0.0, vf.horizon, 40)
+    beta = vf.checked_params(params, 40)
+    np.testing.assert_array_equal(beta, np.clip(params, system.param_low, system.param_high))
+    encoded = vf.encoded_params(beta)
+    trusted = vf.trusted_value(vf.checked_states(states), tau, beta, encoded)
+    np.testing.assert_array_equal(trusted, vf.value(states, params, horizon=tau))
+    with pytest.raises(ValueError, match="outside the trained range"):
+        scenario_vf.checked_params(params, 40)
 
 
 def test_a_view_with_other_options_shares_the_network_and_its_numpy_copy(tiny_model):

@@ -263,7 +263,7 @@ class SafetyFilter:
         if self.method == "lookahead":
             check_below = self.threshold + self.lookahead_band()
         elif self.method == "trajectory":
-            check_below = self.threshold + self._trajectory.skip_band(self.system)
+            check_below = self.threshold + self._trajectory.skip_band()
         elif self.smoothing == "none":
             check_below = self.threshold
         else:

@@ -33,15 +33,32 @@ safe need not be followed; it only has to exist.
 States far from the tube skip the check (:meth:`TrajectoryCheck.skip_band`): every tested point
 lies within r + ``max_speed · H`` of the agent, V changes by at most L per unit of distance, and
 the tube only grows with τ, so a large enough margin at τ = H keeps every point of every path clear.
+Where the system declares the ball, an agent too far from it for any path's disc to touch it by
+each checked time passes without a query (the same decision: every point would score +inf).
+
+A decision checks β once (as every query would, with the query's options) and keeps the
+network's reading of it (``ValueFunction.encoded_params``), so that its queries, several per
+decision and each of a few to a few hundred points, skip both: the network's matmuls are most of
+what is left (``benchmarks/human_robot_filter_cost.py``).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 __all__ = ["TrajectoryCheck"]
+
+
+class _Beta(NamedTuple):
+    """One decision's β: checked (N, p), and as the network reads it (None on an accelerator)."""
+
+    params: np.ndarray
+    encoded: np.ndarray | None
+
+    def take(self, rows: np.ndarray) -> _Beta:
+        return _Beta(self.params[rows], None if self.encoded is None else self.encoded[rows])
 
 
 class TrajectoryCheck:
@@ -73,39 +90,88 @@ class TrajectoryCheck:
         self.paths = np.asarray(motion_model.continuations(steps), dtype=np.float64)
         self.tolerance = path_tolerance(query, self.times)
         self.disc = disc_points(convention.offset)
+        self._lipschitz: float | None = None
         self._skip_band: float | None = None
+        #: (C,) how far the agent's disc may reach beyond its position by each checked time
+        self._agent_reach = self.convention.offset + motion_model.max_speed * self.times
+        query.check_horizon(self.times, len(self.times))  # every τ a decision asks is in the trained range
 
     def worst_margins(
-        self, motion_states: np.ndarray, params: np.ndarray, actions: np.ndarray, disc: np.ndarray | None = None
+        self, motion_states: np.ndarray, params: np.ndarray, actions: np.ndarray, centre_only: bool = False
     ) -> np.ndarray:
-        """(n, K): the lowest margin of the agent's disc along each path of actions (n, K, S, a),
-        less the tolerance at each point's time-to-go; one network query. ``disc``: the offsets
-        tested round each point (all of :attr:`disc` by default)."""
-        disc = self.disc if disc is None else disc
-        n, k = actions.shape[:2]
-        centres = self.motion.predict(motion_states, actions)[:, :, self.checked]  # (n, K, C, d)
+        """(n, K): the lowest margin of the agent's disc (its centre alone with ``centre_only``) along
+        each path of actions (n, K, S, a), less the tolerance at each point's time-to-go."""
+        beta = self._beta(motion_states, params)
+        centres = self._centres(motion_states, actions)
+        centre = self._centre_margins(centres, beta)
+        if centre_only:
+            return centre.min(axis=2)
+        return self._disc_margins(centres, beta, centre).min(axis=2)
+
+    def _beta(self, motion_states: np.ndarray, params: np.ndarray) -> _Beta:
+        """β checked once for a decision (as every query would check it), with the network's
+        reading of it, so that the decision's queries skip both."""
+        if not np.isfinite(motion_states).all():
+            raise ValueError("the agent's motion states contain NaN or infinite values")
+        params = self.query.checked_params(params, len(motion_states))
+        return _Beta(params, self.query.encoded_params(params))
+
+    def _value(self, points: np.ndarray, beta: _Beta, rows: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """V at points (m, d) for the β of ``rows`` (m,) at the time-to-go of ``steps`` (m,)."""
+        encoded = None if beta.encoded is None else beta.encoded[rows]
+        points = self.query.checked_states(points)
+        return self.query.trusted_value(points, self.times[steps], beta.params[rows], encoded)
+
+    def _centres(self, motion_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """(n, K, C, d): the agent's predicted points at the checked steps of each path (n, K, S, a)."""
+        return self.motion.predict(motion_states, actions)[:, :, self.checked]
+
+    def _ball(self, beta: _Beta) -> tuple[np.ndarray, np.ndarray] | None:
+        """The system's tube ball at the checked times (centres (n, d), radii (n, C)), where it has one."""
+        if self.tube_ball is None or self.convention.sign <= 0:
+            return None
+        return self.tube_ball(beta.params, self.times)
+
+    def _centre_margins(self, centres: np.ndarray, beta: _Beta) -> np.ndarray:
+        """(n, K, C): each path point's own margin less the tolerance at its step; +inf where the
+        point lies outside the tube's ball (the tube cannot reach it by then); one query."""
         margins = np.full(centres.shape[:3], np.inf)
-        # the ball bounds a tube to keep out of: a disc point outside it is clear without a query
-        ball = self.tube_ball(params, self.times) if self.tube_ball is not None and self.convention.sign > 0 else None
+        ball = self._ball(beta)
+        if ball is None:
+            asked = np.ones(centres.shape[:3], dtype=bool)
+        else:
+            asked = _norm(centres - ball[0][:, None, None, :]) <= ball[1][:, None, :]
+        env, _, step = np.nonzero(asked)
+        if env.size:
+            values = self._value(centres[asked], beta, env, step)
+            margins[asked] = self.convention.sign * values - self.tolerance[step]
+        return margins
+
+    def _disc_margins(self, centres: np.ndarray, beta: _Beta, centre: np.ndarray) -> np.ndarray:
+        """(n, K, C): the lowest margin over each path point's disc, from its centre's margin
+        ``centre`` (:meth:`_centre_margins`) and one query of its ring points; a ring point outside
+        the tube's ball is clear without a query."""
+        margins = centre.copy()
+        ball = self._ball(beta)
         if ball is None:
             near = np.ones(centres.shape[:3], dtype=bool)
-        else:  # the disc round a point more than its radius outside the ball misses the tube
-            distance = np.linalg.norm(centres - ball[0][:, None, None, :], axis=-1)
+        else:  # a disc more than its radius outside the ball misses the tube
+            distance = _norm(centres - ball[0][:, None, None, :])
             near = distance <= ball[1][:, None, :] + self.convention.offset
         env, _, step = np.nonzero(near)
-        if env.size:
-            points = centres[near][:, None, :] + disc  # (m, R, d)
-            if ball is None:
-                asked = np.ones(points.shape[:2], dtype=bool)
-            else:
-                asked = np.linalg.norm(points - ball[0][env][:, None, :], axis=-1) <= ball[1][env, step][:, None]
-            row, _ = np.nonzero(asked)
+        if not env.size:
+            return margins
+        points = centres[near][:, None, :] + self.disc[1:]  # (m, R, d): the rings
+        if ball is None:
+            asked = np.ones(points.shape[:2], dtype=bool)
+        else:
+            asked = _norm(points - ball[0][env][:, None, :]) <= ball[1][env, step][:, None]
+        row, _ = np.nonzero(asked)
+        if row.size:
             point_margins = np.full(points.shape[:2], np.inf)
-            if row.size:
-                values = self.query.value(points[asked], params[env[row]], horizon=self.times[step[row]])
-                point_margins[asked] = self.convention.sign * values
-            margins[near] = point_margins.min(axis=1) - self.tolerance[step]
-        return margins.min(axis=2)
+            point_margins[asked] = self.convention.sign * self._value(points[asked], beta, env[row], step[row])
+            margins[near] = np.minimum(centre[near], point_margins.min(axis=1) - self.tolerance[step])
+        return margins
 
     def decide(
         self, motion_states: np.ndarray, params: np.ndarray, policy: np.ndarray, threshold: float
@@ -118,22 +184,49 @@ class TrajectoryCheck:
         candidate whose first action is nearest the policy's is taken, else the candidate with the
         largest worst margin."""
         policy = np.asarray(policy, dtype=np.float64)
-        held = np.broadcast_to(policy[:, None, None, :], (len(policy), 1, self.steps, policy.shape[1]))
+        beta = self._beta(motion_states, params)
+        near = self._within_reach(motion_states, beta)
+        if not near.all():  # the rest pass untouched: no path of theirs can touch the tube's ball
+            actions, policy_safe = policy.copy(), np.ones(len(policy), dtype=bool)
+            rows = np.flatnonzero(near)
+            if rows.size:
+                actions[rows], policy_safe[rows] = self._decide(
+                    motion_states[rows], beta.take(rows), policy[rows], threshold
+                )
+            return actions, policy_safe
+        return self._decide(motion_states, beta, policy, threshold)
+
+    def _within_reach(self, motion_states: np.ndarray, beta: _Beta) -> np.ndarray:
+        """(n,): whether some path of the agent's might bring its disc into the tube's ball: the
+        point of step k lies within ``max_speed`` · t_k of the agent, so a row whose agent is
+        further than that plus r from the ball at every checked time cannot (all True where the
+        system declares no ball). Rows that cannot would score +inf everywhere: they pass."""
+        ball = self._ball(beta)
+        if ball is None:
+            return np.ones(len(motion_states), dtype=bool)
+        dimension = ball[0].shape[1]
+        distance = _norm(motion_states[:, :dimension] - ball[0])
+        return np.any(distance[:, None] <= ball[1] + self._agent_reach, axis=1)
+
+    def _decide(self, motion_states: np.ndarray, beta: _Beta, policy: np.ndarray, threshold: float):
+        held = np.repeat(policy[:, None, None, :], self.steps, axis=2)  # (n, 1, S, a)
+        centres = self._centres(motion_states, held)
         # the disc's margin is at most its centre's: a path whose centre fails needs no ring
-        policy_safe = self.worst_margins(motion_states, params, held, self.disc[:1])[:, 0] > threshold
-        centre_clear = np.flatnonzero(policy_safe)
-        if centre_clear.size:
-            disc = self.worst_margins(motion_states[centre_clear], params[centre_clear], held[centre_clear])
-            policy_safe[centre_clear] = disc[:, 0] > threshold
+        centre = self._centre_margins(centres, beta)
+        policy_safe = centre.min(axis=(1, 2)) > threshold
+        clear = np.flatnonzero(policy_safe)
+        if clear.size:
+            disc = self._disc_margins(centres[clear], beta.take(clear), centre[clear])
+            policy_safe[clear] = disc.min(axis=(1, 2)) > threshold
         actions = policy.copy()
         unsafe = np.flatnonzero(~policy_safe)
         if unsafe.size:  # the candidates, only where the policy's own path fails
             actions[unsafe] = self._nearest_safe_candidates(
-                motion_states[unsafe], params[unsafe], policy[unsafe], threshold
+                motion_states[unsafe], beta.take(unsafe), policy[unsafe], threshold
             )
         return actions, policy_safe
 
-    def _nearest_safe_candidates(self, motion_states, params, policy, threshold: float, shortlist: int = 3):
+    def _nearest_safe_candidates(self, motion_states, beta, policy, threshold: float, shortlist: int = 3):
         """First actions (m, a): of the candidate paths whose disc stays clear, the one starting
         nearest the policy's action; where none does, the one with the largest worst margin.
 
@@ -146,58 +239,77 @@ class TrajectoryCheck:
         Each stage is one query for all rows that need it; the choice is the one scoring every
         candidate's whole disc would give."""
         count = len(self.paths)
-        centre = self.worst_margins(motion_states, params, self._candidates(len(policy)), self.disc[:1])  # (m, P)
+        centres = self._centres(motion_states, self._candidates(len(policy)))  # (m, P, C, d)
+        if not isinstance(beta, _Beta):
+            beta = self._beta(motion_states, beta)
+        point_centre = self._centre_margins(centres, beta)  # (m, P, C)
+        centre = point_centre.min(axis=2)
         distance = np.linalg.norm(self.paths[None, :, 0] - policy[:, None], axis=2)
         scores = np.full((len(policy), count), np.nan)  # the whole disc's margin, where scored
         order = np.argsort(np.where(centre > threshold, distance, np.inf), axis=1, kind="stable")
         first = order[:, :shortlist]
         first_clear = np.take_along_axis(centre, first, axis=1) > threshold
-        self._score_discs(scores, motion_states, params, first, first_clear)
+        discs = (centres, point_centre, beta)
+        self._score_discs(scores, discs, first, first_clear)
         # 2. the other candidates with a clear centre, where the shortlist has no clear disc
         clear = scores > threshold
         rest = order[:, shortlist:]
         need_rest = ~clear.any(axis=1)[:, None] & (np.take_along_axis(centre, rest, axis=1) > threshold)
-        self._score_discs(scores, motion_states, params, rest, need_rest)
+        self._score_discs(scores, discs, rest, need_rest)
         clear = scores > threshold
         nearest = np.argmin(np.where(clear, distance, np.inf), axis=1)
         # 3. no clear disc: only a candidate whose centre reaches the best disc so far can be the largest
         missed = ~clear.any(axis=1)
         best = np.nanmax(np.where(np.isnan(scores), -np.inf, scores), axis=1)
         bound = missed[:, None] & np.isnan(scores) & (centre >= best[:, None])
-        self._score_discs(scores, motion_states, params, np.broadcast_to(np.arange(count), centre.shape), bound)
+        self._score_discs(scores, discs, np.broadcast_to(np.arange(count), centre.shape), bound)
         largest = np.argmax(np.where(np.isnan(scores), -np.inf, scores), axis=1)
         return self.paths[np.where(missed, largest, nearest), 0]
 
     def _candidates(self, rows: int) -> np.ndarray:
-        return np.broadcast_to(self.paths[None], (rows, *self.paths.shape))
+        """The candidate paths (1, P, S, a): the motion model broadcasts them over the rows."""
+        return self.paths[None]
 
-    def _score_discs(self, scores, motion_states, params, indices: np.ndarray, wanted: np.ndarray) -> None:
+    def _score_discs(self, scores, discs: tuple, indices: np.ndarray, wanted: np.ndarray) -> None:
         """Fill ``scores[row, indices[row, j]]`` with the whole disc's worst margin where ``wanted``
-        (both (m, J)): one query over the wanted (row, candidate) pairs."""
+        (both (m, J)): one query over the wanted (row, candidate) pairs. ``discs``: the candidates'
+        points (m, P, C, d), their centre margins (m, P, C) and β."""
         row, column = np.nonzero(wanted)
         if not row.size:
             return
+        centres, centre, beta = discs
         candidate = indices[row, column]
-        paths = self.paths[candidate][:, None]  # (w, 1, S, a): one path per pair
-        scores[row, candidate] = self.worst_margins(motion_states[row], params[row], paths)[:, 0]
+        margins = self._disc_margins(centres[row, candidate][:, None], beta.take(row), centre[row, candidate][:, None])
+        scores[row, candidate] = margins.min(axis=(1, 2))
 
-    def skip_band(self, system: Any) -> float:
-        """How far above the threshold the margin (V − r at the agent's point, τ = H) must be for the
-        check to be skipped (computed once). Every tested point lies within r + ``max_speed`` · H of
-        the agent and V falls by at most L per unit of distance (L: a quarter above the largest
-        ‖∇ₓV‖ seen on 2,048 random states, β and τ), so the band is L (r + max_speed · H) − r plus the
-        largest path tolerance."""
-        if self._skip_band is None:
+    def lipschitz(self) -> float:
+        """L, a bound on ‖∇ₓV‖ (computed once): a quarter above the largest norm seen on 2,048
+        random states, β and τ ≤ H of the model's system. The skip band and the ring test rest on it."""
+        if self._lipschitz is None:
+            system = self.query.system
             rng = np.random.default_rng(0)
             states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
             params = rng.uniform(system.param_low, system.param_high, (2048, system.param_dim))
             tau = rng.uniform(0.0, self.times[-1], 2048)
             _, gradient = self.query.value_and_gradient(states, params, horizon=tau)
-            lipschitz = 1.25 * float(np.max(np.linalg.norm(gradient, axis=1)))
+            self._lipschitz = 1.25 * float(np.max(np.linalg.norm(gradient, axis=1)))
+        return self._lipschitz
+
+    def skip_band(self, system: Any = None) -> float:
+        """How far above the threshold the margin (V − r at the agent's point, τ = H) must be for the
+        check to be skipped. Every tested point lies within r + ``max_speed`` · H of the agent and V
+        falls by at most L per unit of distance (:meth:`lipschitz`), so the band is
+        L (r + max_speed · H) − r plus the largest path tolerance. ``system``: unused (the query's)."""
+        if self._skip_band is None:
             radius = float(self.convention.offset)
             reach = radius + self.motion.max_speed * float(self.times[-1])
-            self._skip_band = lipschitz * reach - radius + float(self.tolerance.max())
+            self._skip_band = self.lipschitz() * reach - radius + float(self.tolerance.max())
         return self._skip_band
+
+
+def _norm(offsets: np.ndarray) -> np.ndarray:
+    """‖·‖ over the last axis, as ``np.linalg.norm`` computes it (√ of the summed squares), without its overhead."""
+    return np.sqrt(np.square(offsets).sum(axis=-1))
 
 
 def disc_points(radius: float) -> np.ndarray:

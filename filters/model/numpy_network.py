@@ -210,12 +210,24 @@ class NumpyValueNetwork:
         )
 
     # ----- queries ------------------------------------------------------------------------
+    def encode_params(self, params: np.ndarray) -> np.ndarray:
+        """β (N, p) as the network reads it (``system.network_params`` unless the encoding is raw)."""
+        if self.param_encoding == "raw":
+            return params
+        return np.asarray(self.system.network_params(params, self.param_encoding), dtype=np.float64)
+
     def _features(
-        self, states: np.ndarray, sin_x: np.ndarray, cos_x: np.ndarray, tau: np.ndarray, params: np.ndarray
+        self,
+        states: np.ndarray,
+        sin_x: np.ndarray,
+        cos_x: np.ndarray,
+        tau: np.ndarray,
+        params: np.ndarray,
+        encoded: np.ndarray | None = None,
     ) -> np.ndarray:
-        """F = [x, sin x, cos x, τ, β] in the network's dtype, shape (N, 3n + 1 + p) (β as the network reads it)."""
-        if self.param_encoding != "raw":
-            params = np.asarray(self.system.network_params(params, self.param_encoding), dtype=np.float64)
+        """F = [x, sin x, cos x, τ, β] in the network's dtype, shape (N, 3n + 1 + p) (β as the network
+        reads it: ``encoded`` where the caller has it, else :meth:`encode_params`)."""
+        params = self.encode_params(params) if encoded is None else encoded
         return np.concatenate([states, sin_x, cos_x, tau[:, None], params], axis=1, dtype=self.dtype)
 
     def _inputs(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -229,16 +241,18 @@ class NumpyValueNetwork:
             params = np.repeat(params[None], states.shape[0], axis=0)
         return states, tau, params
 
-    def value(self, states: Any, tau: Any, params: Any) -> np.ndarray:
-        """V(x, τ; β) for states (N, n), tau (N,) or scalar, params (N, p) or (p,): shape (N,)."""
+    def value(self, states: Any, tau: Any, params: Any, encoded_params: np.ndarray | None = None) -> np.ndarray:
+        """V(x, τ; β) for states (N, n), tau (N,) or scalar, params (N, p) or (p,): shape (N,).
+        ``encoded_params``: :meth:`encode_params` of these params (N, ·), where the caller keeps it
+        (the small-batch pass then skips the encoding; the others recompute it, to the same bits)."""
         states, tau, params = self._inputs(states, tau, params)
         if self.terminal is not None:
             return self._marched(states, tau, params, gradient=False)
         if len(states) < self._threaded_batch:  # OpenBLAS runs this size on one thread anyway
-            return self._value(states, tau, params)
+            return self._value(states, tau, params, encoded_params)
         with self._blas_limit:
             if len(states) <= VALUE_CHUNK or not self._uniform_width:
-                return self._value(states, tau, params)
+                return self._value(states, tau, params, encoded_params)
             value = np.empty(len(states))
             run_in_chunks(
                 len(states),
@@ -247,21 +261,26 @@ class NumpyValueNetwork:
             )
             return value
 
-    def _value(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
+    def _value(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray, encoded: np.ndarray | None = None
+    ) -> np.ndarray:
         # the small-batch pass (the filter's per-step query): plain operations, no buffers. The
         # chunk pass below folds the biases into the matmuls, which changes V in its last float32
         # bits; this pass adds them apart, so the per-step decisions replay bit for bit
         # (tests/test_filter_decisions.py)
-        return self.system.terminal_value(states, params) + tau * self._correction(states, tau, params)
+        return self.system.terminal_value(states, params) + tau * self._correction(states, tau, params, encoded)
 
-    def _correction(self, states: np.ndarray, tau: np.ndarray, params: np.ndarray) -> np.ndarray:
+    def _correction(
+        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray, encoded: np.ndarray | None = None
+    ) -> np.ndarray:
         """The network's output h_L @ a + c (s / T folded into a and c), by the small-batch pass.
 
         A batch of :data:`MEMO_ROWS` or more keeps its layers' pre-activations (each thread its last
         :data:`MEMO_ENTRIES` such passes), so that a gradient query of the same inputs next (a
         worst-case opponent's ∇V at the states a filter has just checked) needs only the backward
         pass: :meth:`_correction_and_gradient`."""
-        z = self._features(states, np.sin(states), np.cos(states), tau, params) @ self.first_weight + self.first_bias
+        features = self._features(states, np.sin(states), np.cos(states), tau, params, encoded)
+        z = features @ self.first_weight + self.first_bias
         keep = len(states) >= MEMO_ROWS
         layers = [z] if keep else None
         h = np.sin(z)

@@ -97,17 +97,10 @@ class QueryChecks:
             states = float_array("states", states)
         if not (type(params) is np.ndarray and params.dtype == np.float64):
             params = float_array("params", params)
-        n, p = system.state_dim, system.param_dim
+        n = system.state_dim
         if states.ndim != 2 or states.shape[1] != n:
             raise ValueError(f"states must have shape (N, {n}) ({', '.join(system.state_names)}), got {states.shape}")
-        if params.ndim == 1:
-            if params.shape[0] != p:
-                raise ValueError(
-                    f"params must have shape ({p},) or (N, {p}) ({', '.join(system.param_names)}), got {params.shape}"
-                )
-            params = np.broadcast_to(params, (states.shape[0], p))
-        elif params.ndim != 2 or params.shape[1] != p or params.shape[0] != states.shape[0]:
-            raise ValueError(f"params must have shape ({p},) or ({states.shape[0]}, {p}), got {params.shape}")
+        params = self.shaped_params(params, states.shape[0])
         # one state (the per-step path) is checked on Python floats first; anything it does not pass
         # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
         if not (states.shape[0] == 1 and self.one_state_is_plain(states, params)):
@@ -117,6 +110,29 @@ class QueryChecks:
             states = self.checked_domain(states, options.outside_states)
         return states, self.check_horizon(horizon, states.shape[0]), params
 
+    def shaped_params(self, params: np.ndarray, count: int) -> np.ndarray:
+        """float64 β of shape (p,) or (count, p) as (count, p), or an error that names the shapes."""
+        p = self.system.param_dim
+        if params.ndim == 1:
+            if params.shape[0] != p:
+                raise ValueError(
+                    f"params must have shape ({p},) or (N, {p}) ({', '.join(self.system.param_names)}), "
+                    f"got {params.shape}"
+                )
+            return np.broadcast_to(params, (count, p))
+        if params.ndim != 2 or params.shape[1] != p or params.shape[0] != count:
+            raise ValueError(f"params must have shape ({p},) or ({count}, {p}), got {params.shape}")
+        return params
+
+    def prepare_params(self, params: Any, count: int, options: QueryOptions) -> np.ndarray:
+        """β alone, checked for ``count`` states as :meth:`prepare` checks it: float64 (count, p)."""
+        if not (type(params) is np.ndarray and params.dtype == np.float64):
+            params = float_array("params", params)
+        params = self.shaped_params(params, count)
+        if count == 1 and self.one_param_is_plain(params):
+            return params
+        return self.checked_params(params, options.clamp_params)
+
     def checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
         """The general value checks (finite, in float32's range, β in the trained range): raise, or
         return β clamped where ``clamp_params`` (β within :func:`edge_tolerance` of the range: always)."""
@@ -124,6 +140,10 @@ class QueryChecks:
             if not np.isfinite(states).all():
                 raise ValueError("states contain NaN or infinite values")
             raise ValueError("states beyond float32's range (the network computes in float32)")
+        return self.checked_params(params, clamp_params)
+
+    def checked_params(self, params: np.ndarray, clamp_params: bool) -> np.ndarray:
+        """β's part of :meth:`checked_values`: finite and in the trained range, or clamped onto it."""
         system = self.system
         inside = (params >= system.param_low) & (params <= system.param_high)  # False for NaN too: one pass
         if not inside.all():
@@ -148,6 +168,10 @@ class QueryChecks:
         limit = FLOAT32_LIMIT
         if not all(-limit <= v <= limit for v in states[0].tolist()):  # False for NaN too
             return False
+        return self.one_param_is_plain(params)
+
+    def one_param_is_plain(self, params: np.ndarray) -> bool:
+        """Whether one β (1, p) lies inside the trained range (False for NaN too)."""
         return all(
             low <= b <= high
             for b, low, high in zip(params[0].tolist(), self.param_low_list, self.param_high_list, strict=True)

@@ -243,12 +243,35 @@ class ValueFunction:
         states, tau, params = self._prepare(states, params, horizon)
         return self.trusted_value(states, tau, params)
 
-    def trusted_value(self, states: np.ndarray, tau: float, params: np.ndarray) -> np.ndarray:
+    def checked_params(self, params: Any, count: int) -> np.ndarray:
+        """β (N, p) or (p,) for ``count`` states, checked as a query checks it (refused, or clamped
+        under :attr:`options`): float64 (count, p), for :meth:`trusted_value`."""
+        return self.checks.prepare_params(params, count, self.options)
+
+    def checked_states(self, states: np.ndarray) -> np.ndarray:
+        """Finite float64 states (N, n) wrapped and checked against the trained box under
+        :attr:`options` (refused, clamped or left), for :meth:`trusted_value`."""
+        states = self.system.wrap_state(states)
+        if self.options.outside_states == "extrapolate":
+            return states
+        return self.checks.checked_domain(states, self.options.outside_states)
+
+    def encoded_params(self, params: np.ndarray) -> np.ndarray | None:
+        """The network's reading of checked β (N, p) (its ``param_encoding``), for a caller that
+        queries many states per β (:meth:`trusted_value` then skips it); None on an accelerator."""
+        if not self._numpy_path():
+            return None
+        return self.numpy_network.encode_params(params)
+
+    def trusted_value(
+        self, states: np.ndarray, tau: float, params: np.ndarray, encoded_params: np.ndarray | None = None
+    ) -> np.ndarray:
         """V for float64 arrays already checked and wrapped (states (N, n), params (N, p)) and a τ
         from :meth:`check_horizon`, e.g. successors the filter computed from checked states: the
-        per-call checks (and the options) are skipped."""
+        per-call checks (and the options) are skipped. ``encoded_params``: :meth:`encoded_params`
+        of these β, where the caller keeps it."""
         if self._numpy_path():
-            return self.numpy_network.value(states, tau, params)
+            return self.numpy_network.value(states, tau, params, encoded_params)
         out = np.empty(len(states))
         with torch.inference_mode():
             for start in self._chunks(len(states)):

@@ -68,6 +68,12 @@ def arc_half_width_table(
 def arc_half_width(belief: Array, table: tuple[np.ndarray, np.ndarray] | None = None) -> Array:
     """w(b): half-width (rad) of the human's predicted heading interval, piecewise linear in b."""
     beliefs, widths = arc_half_width_table() if table is None else table
+    if type(belief) is np.ndarray:  # the filter's per-query path: the same operations, without the namespace
+        position = np.minimum(np.maximum(belief, 0.0), 1.0) * (len(beliefs) - 1)
+        index = np.minimum(np.maximum(np.floor(position), 0), len(beliefs) - 2).astype(np.int32)
+        fraction = position - index.astype(belief.dtype)
+        left, right = widths.astype(belief.dtype, copy=False)[index], widths.astype(belief.dtype, copy=False)[index + 1]
+        return left + fraction * (right - left)
     xp = array_namespace(belief)
     values = xp.asarray(widths, dtype=belief.dtype, device=array_device(belief))
     position = xp.clip(belief, 0.0, 1.0) * (len(beliefs) - 1)
@@ -206,7 +212,7 @@ class HumanFRT(ControlAffineSystem):
         not ask the network about it."""
         params = np.asarray(params, dtype=np.float64)
         radii = self.initial_radius + self.speed * np.asarray(tau, dtype=np.float64)
-        return params[:, :2], np.broadcast_to(radii, (len(params), radii.size))
+        return params[:, :2], np.repeat(radii.reshape(1, -1), len(params), axis=0)
 
     def target(self, state: Array, params: Array) -> Array:
         xp = array_namespace(state)
