@@ -68,6 +68,12 @@ def arc_half_width_table(
 def arc_half_width(belief: Array, table: tuple[np.ndarray, np.ndarray] | None = None) -> Array:
     """w(b): half-width (rad) of the human's predicted heading interval, piecewise linear in b."""
     beliefs, widths = arc_half_width_table() if table is None else table
+    if type(belief) is np.ndarray and belief.size == 1 and belief.dtype == np.float64:
+        # one belief (a single env's step): the same float64 operations on Python floats, a tenth of the cost
+        position = min(max(float(belief.reshape(-1)[0]), 0.0), 1.0) * (len(beliefs) - 1)
+        index = int(min(max(math.floor(position), 0), len(beliefs) - 2))
+        left, right = float(widths[index]), float(widths[index + 1])
+        return np.full(belief.shape, left + (position - index) * (right - left))
     if type(belief) is np.ndarray:  # the filter's per-query path: the same operations, without the namespace
         position = np.minimum(np.maximum(belief, 0.0), 1.0) * (len(beliefs) - 1)
         index = np.minimum(np.maximum(np.floor(position), 0), len(beliefs) - 2).astype(np.int32)
