@@ -48,8 +48,9 @@ GRADIENT_CHUNK = 1_024
 #: the forward pass alone keeps two layers: larger chunks
 VALUE_CHUNK = 4_096
 #: batches of at least this many states keep their value pass for a gradient query of the same
-#: inputs (below it, the copies and comparisons would cost about what they save)
-MEMO_ROWS = 64
+#: inputs (below it, the copies and comparisons would cost about what they save; 16 covers
+#: SB3's usual 16 training envs, whose worst-case pursuer asks ∇V where the filter just asked V)
+MEMO_ROWS = 16
 #: how many of a thread's last value passes it keeps (a filter's check, then its look-ahead's
 #: successors, come before the opponent's gradient query of the first)
 MEMO_ENTRIES = 3
