@@ -78,6 +78,13 @@ class TrainConfig:
     # set the horizon may differ, e.g. tube_horizon), whose V(x, T1) is this run's boundary value;
     # the run learns V on [T1, T] (T from system_constants) and its model answers by the terminal up to T1
     terminal_model: str = ""
+    # counterexamples of the model's own play (filters.assurance.counterexamples, an .npz of points
+    # with the outcome its play reaches from each): each step adds counterexample_weight times the
+    # mean, over counterexample_batch of them, of relu(sign · (V − outcome)) to the loss, so that V
+    # does not promise more than the model's own play keeps (0: none)
+    counterexamples: str = ""
+    counterexample_weight: float = 0.0
+    counterexample_batch: int = 1024
     loss: str = "l1"
     seed: int = 0
     device: str = "cpu"
@@ -123,6 +130,13 @@ class TrainConfig:
                 fail(name, "finite and > 0")
         if not 0 < number("curriculum_fraction") <= 1:
             fail("curriculum_fraction", "in (0, 1]")
+        integer("counterexample_batch", 1)
+        if not (math.isfinite(number("counterexample_weight")) and number("counterexample_weight") >= 0):
+            fail("counterexample_weight", "finite and >= 0")
+        if not isinstance(self.counterexamples, str):
+            fail("counterexamples", "the path of a counterexamples file (filters.assurance.counterexamples)")
+        if bool(self.counterexamples) != (self.counterexample_weight > 0):
+            fail("counterexample_weight", "> 0 exactly where a counterexamples file is given")
         if not 0 <= number("focus_fraction") < 1:
             fail("focus_fraction", "in [0, 1)")
         if not (math.isfinite(number("focus_noise")) and number("focus_noise") >= 0):

@@ -33,6 +33,7 @@ from filters.training.checkpoint import (
     open_loss_log,
     read_checkpoint,
 )
+from filters.training.counterexample_points import Counterexamples, file_sha256
 from filters.training.distributed import Replicas, rank_seed
 from filters.training.fine_tuning import starting_network
 from filters.training.loss import hji_residual, residual_loss
@@ -90,7 +91,31 @@ class Trainer:
         self.step = 0
         self.elapsed = 0.0
         self._focus: FocusPoints | None = None
+        self._counterexamples, self.counterexamples_sha256 = self._load_counterexamples()
         self.parent: dict[str, Any] | None = None  # what init_from's model records of its training
+
+    def _load_counterexamples(self) -> tuple[tuple[torch.Tensor, ...] | None, str | None]:
+        """The ``counterexamples`` file's points as tensors (state, τ, β, outcome), and its SHA-256."""
+        if not self.config.counterexamples:
+            return None, None
+        found = Counterexamples.load(self.config.counterexamples, self.system)
+        if not len(found):
+            raise ValueError(f"counterexamples file {self.config.counterexamples} holds no points")
+        tensors = tuple(
+            torch.as_tensor(array, dtype=torch.float32, device=self.device)
+            for array in (found.state, found.tau, found.params, found.bound)
+        )
+        return tensors, file_sha256(self.config.counterexamples)
+
+    def counterexample_loss(self) -> torch.Tensor:
+        """mean relu(sign · (V − outcome)) over ``counterexample_batch`` points drawn (with the run's
+        generator, so a resumed run draws the same) from the counterexamples: how far V promises more
+        than the model's own play keeps there."""
+        state, tau, params, bound = self._counterexamples
+        count = self.config.counterexample_batch
+        pick = torch.randint(len(tau), (count,), generator=self.generator, device=self.device)
+        sign = -1.0 if self.system.problem == "reach" else 1.0
+        return torch.relu(sign * (self.network(state[pick], tau[pick], params[pick]) - bound[pick])).mean()
 
     @property
     def terminal_sha256(self) -> str | None:
@@ -135,6 +160,8 @@ class Trainer:
         state, tau, params = self.sample_batch(self.step)
         residual, _ = hji_residual(self.network, state, tau, params)
         local_loss = residual_loss(residual, self.config.loss)
+        if self._counterexamples is not None:
+            local_loss = local_loss + self.config.counterexample_weight * self.counterexample_loss()
         share = len(residual) / self.config.batch_size  # this rank's fraction of the global batch
         loss = self.replicas.weighted_sum(local_loss, share)
         if not torch.isfinite(loss):
@@ -210,6 +237,7 @@ class Trainer:
                 "parent": json.dumps(self.parent),
                 # the terminal model's weights the run continues (None without one), checked on resume
                 "terminal_sha256": self.terminal_sha256,
+                "counterexamples_sha256": self.counterexamples_sha256,
             },
             self.checkpoint_path,
         )
@@ -255,6 +283,13 @@ class Trainer:
                 f"checkpoint {path} continues a terminal model of weights {saved_terminal}, and "
                 f"{self.config.terminal_model or 'no terminal model'} has {self.terminal_sha256}: the terminal "
                 "model was retrained or replaced since the run began; restore it, or start a new run"
+            )
+        saved_counterexamples = payload.get("counterexamples_sha256")
+        if saved_counterexamples != self.counterexamples_sha256:
+            raise ValueError(
+                f"checkpoint {path} trained on counterexamples of SHA-256 {saved_counterexamples}, and "
+                f"{self.config.counterexamples or 'no file'} has {self.counterexamples_sha256}: the file changed "
+                "since the run began; restore it, or start a new run"
             )
         recorded = payload.get("system")
         current = description_record(self.system)
