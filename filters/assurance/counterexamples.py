@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from filters.assurance.arguments import MODEL_HELP, model_from_arguments
-from filters.assurance.model_rollouts import rollout_min_target
+from filters.assurance.model_rollouts import model_play_step, rollout_min_target
 from filters.assurance.sampling import sample_domain
 from filters.guard.convention import rollout_contradicts, safety_convention
 from filters.model.value_function import ValueFunction
@@ -89,11 +89,7 @@ def _recorded_paths(
     beta = torch.as_tensor(params, dtype=torch.float32)
     path, targets = [x], [system.target(x, beta)]
     for k in range(steps):
-        tau = torch.full((len(x),), vf.horizon - k * dt, dtype=torch.float32)
-        _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), tau, beta)
-        control = system.optimal_control(x, gradient, beta)
-        disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
-        x = system.euler_step(x, control, disturbance, beta, dt)
+        x = model_play_step(vf, x, beta, vf.horizon - k * dt, dt)
         path.append(x)
         targets.append(system.target(x, beta))
     target = torch.stack(targets, dim=1).double()

@@ -21,7 +21,7 @@ from filters.assurance.sampling import sample_domain
 from filters.guard.convention import rollout_contradicts, safety_convention
 from filters.model.value_function import ValueFunction
 
-__all__ = ["ROLLOUT_CHUNK", "accepted_but_contradicted", "rollout_min_target", "rollout_validation"]
+__all__ = ["ROLLOUT_CHUNK", "accepted_but_contradicted", "model_play_step", "rollout_min_target", "rollout_validation"]
 
 
 #: samples per chunk of the model-play rollouts (one batch of tensors; one task on a backend)
@@ -68,13 +68,20 @@ def _min_target_chunk(vf: ValueFunction, dt: float, chunk: tuple[Any, Any]) -> n
     outcome = ClosedLoopOutcome(system)
     outcome.observe(x, beta)
     for k in range(steps):
-        tau = torch.full((len(x),), vf.horizon - k * dt, dtype=torch.float32)
-        _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), tau, beta)
-        control = system.optimal_control(x, gradient, beta)
-        disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
-        x = system.euler_step(x, control, disturbance, beta, dt)
+        x = model_play_step(vf, x, beta, vf.horizon - k * dt, dt)
         outcome.observe(x, beta)
     return outcome.lowest.double().numpy()
+
+
+def model_play_step(vf: ValueFunction, x: torch.Tensor, beta: torch.Tensor, tau: float, dt: float) -> torch.Tensor:
+    """One step of the model's own play from states ``x`` (B, n) at time-to-go ``tau``: its optimal
+    control (and disturbance, for games) from ∇V there, one Euler step of ``dt``."""
+    system = vf.system
+    times = torch.full((len(x),), tau, dtype=torch.float32)
+    _, gradient = vf.value_and_gradient_tensors(system.wrap_state(x), times, beta)
+    control = system.optimal_control(x, gradient, beta)
+    disturbance = system.optimal_disturbance(x, gradient, beta) if system.has_disturbance else None
+    return system.euler_step(x, control, disturbance, beta, dt)
 
 
 def accepted_but_contradicted(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level: float) -> np.ndarray:
