@@ -183,7 +183,7 @@ def test_the_staged_candidate_search_chooses_as_scoring_every_whole_disc(hri):
     whole disc is clear, else the one with the largest worst margin, as a full scoring gives."""
     check, poses, params, policy = _check_and_cases(hri, count=96, seed=11)
     threshold = 0.0
-    chosen = check._nearest_safe_candidates(poses, params, policy, threshold)
+    chosen = check._nearest_safe_candidates(poses, check._beta(poses, params), policy, threshold)
     every = check.worst_margins(poses, params, np.broadcast_to(check.paths[None], (len(poses), *check.paths.shape)))
     safe = every > threshold
     distance = np.linalg.norm(check.paths[None, :, 0] - policy[:, None], axis=2)

@@ -52,13 +52,17 @@ __all__ = ["TrajectoryCheck"]
 
 
 class _Beta(NamedTuple):
-    """One decision's β: checked (N, p), and as the network reads it (None on an accelerator)."""
+    """One decision's β: checked (N, p), as the network reads it (None on an accelerator), and
+    the tube's ball at the checked times (centres (N, d), radii (N, C); None without one)."""
 
     params: np.ndarray
     encoded: np.ndarray | None
+    ball: tuple[np.ndarray, np.ndarray] | None
 
     def take(self, rows: np.ndarray) -> _Beta:
-        return _Beta(self.params[rows], None if self.encoded is None else self.encoded[rows])
+        encoded = None if self.encoded is None else self.encoded[rows]
+        ball = None if self.ball is None else (self.ball[0][rows], self.ball[1][rows])
+        return _Beta(self.params[rows], encoded, ball)
 
 
 class TrajectoryCheck:
@@ -110,11 +114,13 @@ class TrajectoryCheck:
 
     def _beta(self, motion_states: np.ndarray, params: np.ndarray) -> _Beta:
         """β checked once for a decision (as every query would check it), with the network's
-        reading of it, so that the decision's queries skip both."""
+        reading of it and the tube's ball, so that the decision's queries and stages skip all three."""
         if not np.isfinite(motion_states).all():
             raise ValueError("the agent's motion states contain NaN or infinite values")
         params = self.query.checked_params(params, len(motion_states))
-        return _Beta(params, self.query.encoded_params(params))
+        # the ball bounds a tube to keep out of (an avoid convention): outside it nothing is reached
+        ball = None if self.tube_ball is None or self.convention.sign <= 0 else self.tube_ball(params, self.times)
+        return _Beta(params, self.query.encoded_params(params), ball)
 
     def _value(self, points: np.ndarray, beta: _Beta, rows: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """V at points (m, d) for the β of ``rows`` (m,) at the time-to-go of ``steps`` (m,)."""
@@ -126,17 +132,11 @@ class TrajectoryCheck:
         """(n, K, C, d): the agent's predicted points at the checked steps of each path (n, K, S, a)."""
         return self.motion.predict(motion_states, actions)[:, :, self.checked]
 
-    def _ball(self, beta: _Beta) -> tuple[np.ndarray, np.ndarray] | None:
-        """The system's tube ball at the checked times (centres (n, d), radii (n, C)), where it has one."""
-        if self.tube_ball is None or self.convention.sign <= 0:
-            return None
-        return self.tube_ball(beta.params, self.times)
-
     def _centre_margins(self, centres: np.ndarray, beta: _Beta) -> np.ndarray:
         """(n, K, C): each path point's own margin less the tolerance at its step; +inf where the
         point lies outside the tube's ball (the tube cannot reach it by then); one query."""
         margins = np.full(centres.shape[:3], np.inf)
-        ball = self._ball(beta)
+        ball = beta.ball
         if ball is None:
             asked = np.ones(centres.shape[:3], dtype=bool)
         else:
@@ -152,7 +152,7 @@ class TrajectoryCheck:
         ``centre`` (:meth:`_centre_margins`) and one query of its ring points; a ring point outside
         the tube's ball is clear without a query."""
         margins = centre.copy()
-        ball = self._ball(beta)
+        ball = beta.ball
         if ball is None:
             near = np.ones(centres.shape[:3], dtype=bool)
         else:  # a disc more than its radius outside the ball misses the tube
@@ -201,7 +201,7 @@ class TrajectoryCheck:
         point of step k lies within ``max_speed`` · t_k of the agent, so a row whose agent is
         further than that plus r from the ball at every checked time cannot (all True where the
         system declares no ball). Rows that cannot would score +inf everywhere: they pass."""
-        ball = self._ball(beta)
+        ball = beta.ball
         if ball is None:
             return np.ones(len(motion_states), dtype=bool)
         dimension = ball[0].shape[1]
@@ -226,7 +226,7 @@ class TrajectoryCheck:
             )
         return actions, policy_safe
 
-    def _nearest_safe_candidates(self, motion_states, beta, policy, threshold: float, shortlist: int = 3):
+    def _nearest_safe_candidates(self, motion_states, beta: _Beta, policy, threshold: float, shortlist: int = 3):
         """First actions (m, a): of the candidate paths whose disc stays clear, the one starting
         nearest the policy's action; where none does, the one with the largest worst margin.
 
@@ -239,9 +239,7 @@ class TrajectoryCheck:
         Each stage is one query for all rows that need it; the choice is the one scoring every
         candidate's whole disc would give."""
         count = len(self.paths)
-        centres = self._centres(motion_states, self._candidates(len(policy)))  # (m, P, C, d)
-        if not isinstance(beta, _Beta):
-            beta = self._beta(motion_states, beta)
+        centres = self._centres(motion_states, self.paths[None])  # (m, P, C, d): broadcast over the rows
         point_centre = self._centre_margins(centres, beta)  # (m, P, C)
         centre = point_centre.min(axis=2)
         distance = np.linalg.norm(self.paths[None, :, 0] - policy[:, None], axis=2)
@@ -265,10 +263,6 @@ class TrajectoryCheck:
         self._score_discs(scores, discs, np.broadcast_to(np.arange(count), centre.shape), bound)
         largest = np.argmax(np.where(np.isnan(scores), -np.inf, scores), axis=1)
         return self.paths[np.where(missed, largest, nearest), 0]
-
-    def _candidates(self, rows: int) -> np.ndarray:
-        """The candidate paths (1, P, S, a): the motion model broadcasts them over the rows."""
-        return self.paths[None]
 
     def _score_discs(self, scores, discs: tuple, indices: np.ndarray, wanted: np.ndarray) -> None:
         """Fill ``scores[row, indices[row, j]]`` with the whole disc's worst margin where ``wanted``
