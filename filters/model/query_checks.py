@@ -105,10 +105,16 @@ class QueryChecks:
         # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
         if not (states.shape[0] == 1 and self.one_state_is_plain(states, params)):
             params = self.checked_values(states, params, options.clamp_params)
-        states = system.wrap_state(states)
-        if options.outside_states != "extrapolate":
-            states = self.checked_domain(states, options.outside_states)
+        states = self.placed_states(states, options)
         return states, self.check_horizon(horizon, states.shape[0]), params
+
+    def placed_states(self, states: np.ndarray, options: QueryOptions) -> np.ndarray:
+        """Finite float64 states (N, n) wrapped, then checked against the trained box under
+        ``options`` (refused, clamped, or left where they extrapolate)."""
+        states = self.system.wrap_state(states)
+        if options.outside_states == "extrapolate":
+            return states
+        return self.checked_domain(states, options.outside_states)
 
     def shaped_params(self, params: np.ndarray, count: int) -> np.ndarray:
         """float64 β of shape (p,) or (count, p) as (count, p), or an error that names the shapes."""

@@ -251,10 +251,7 @@ class ValueFunction:
     def checked_states(self, states: np.ndarray) -> np.ndarray:
         """Finite float64 states (N, n) wrapped and checked against the trained box under
         :attr:`options` (refused, clamped or left), for :meth:`trusted_value`."""
-        states = self.system.wrap_state(states)
-        if self.options.outside_states == "extrapolate":
-            return states
-        return self.checks.checked_domain(states, self.options.outside_states)
+        return self.checks.placed_states(states, self.options)
 
     def encoded_params(self, params: np.ndarray) -> np.ndarray | None:
         """The network's reading of checked β (N, p) (its ``param_encoding``), for a caller that
