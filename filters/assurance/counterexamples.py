@@ -27,9 +27,8 @@ import numpy as np
 import torch
 
 from filters.assurance.arguments import MODEL_HELP, model_from_arguments
-from filters.assurance.model_rollouts import model_play_step, rollout_min_target
+from filters.assurance.model_rollouts import accepted_but_contradicted, model_play_step, rollout_min_target
 from filters.assurance.sampling import sample_domain
-from filters.guard.convention import rollout_contradicts, safety_convention
 from filters.model.value_function import ValueFunction
 from filters.training.counterexample_points import Counterexamples, file_sha256
 from safe_envs.scenarios import scenario_names
@@ -60,11 +59,10 @@ def collect_counterexamples(
         raise ValueError(f"every must be an integer >= 1, got {every!r}")
     if after is None:
         after = vf.terminal_horizon or 0.0
-    sign = safety_convention(vf).sign
     states, params = sample_domain(vf, samples, np.random.default_rng(seed))
     values = vf.value(states, params)
     outcome = rollout_min_target(vf, states, params, dt)
-    contradicted = np.flatnonzero((sign * values > 0) & rollout_contradicts(sign, outcome))
+    contradicted = np.flatnonzero(accepted_but_contradicted(vf, values, outcome, 0.0))
     path, times, ahead = _recorded_paths(vf, states[contradicted], params[contradicted], dt)
     keep = np.arange(0, len(times), every)
     keep = keep[times[keep] > after]
