@@ -59,6 +59,34 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, focus_fraction):
         torch.testing.assert_close(second.network.state_dict()[name], tensor, rtol=0, atol=0)
 
 
+def test_cpu_time_adds_up_over_sessions_and_is_unknown_after_an_old_checkpoint(tmp_path, monkeypatch):
+    first = Trainer(small_config(steps=20), tmp_path / "run")
+    step = first.train_step
+
+    def interrupted_at_ten():
+        if first.step == 10:
+            raise KeyboardInterrupt  # stopped by hand: the run checkpoints what it has
+        return step()
+
+    monkeypatch.setattr(first, "train_step", interrupted_at_ten)
+    with pytest.raises(KeyboardInterrupt):
+        first.train(progress=False)
+    spent = first.cpu_time
+    assert spent > 0
+    second = Trainer(small_config(steps=20), tmp_path / "run")
+    second.load_checkpoint()
+    assert second.step == 10 and second.cpu_time == spent  # kept by the checkpoint
+    assert second.train(progress=False)["cpu_time_s"] > spent  # the second session adds its own
+    # a checkpoint written before CPU time was kept: the total is not known, and says so
+    payload = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    del payload["cpu_time"]
+    payload["step"] = 10
+    torch.save(payload, tmp_path / "run" / "checkpoint.pt")
+    third = Trainer(small_config(steps=20), tmp_path / "run")
+    third.load_checkpoint()
+    assert third.train(progress=False)["cpu_time_s"] is None
+
+
 def test_checkpoint_of_another_network_is_refused(tmp_path):
     trainer = Trainer(small_config(), tmp_path)
     trainer.save_checkpoint()

@@ -234,6 +234,12 @@ def _ready_trainer(
     return trainer
 
 
+def cpu_seconds(summary: dict) -> str:
+    """ " (N CPU-s)" for a summary that knows its CPU time, else nothing."""
+    cpu = summary.get("cpu_time_s")
+    return "" if cpu is None else f" ({cpu:.0f} CPU-s)"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: ``python train_filter.py SCENARIO [options]``; see ``--help``."""
     load_plugins(argv)  # before the parser is built: the scenarios they register are choices
@@ -262,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         replicas.close()
     ranks = f" on {replicas.world_size} ranks" if replicas.distributed else ""
     print(
-        f"trained {config.scenario}: {summary['steps']} steps{ranks} in {summary['wall_clock_s']:.0f} s, "
-        f"{summary['samples_per_s']:,} samples/s; model written to {out}"
+        f"trained {config.scenario}: {summary['steps']} steps{ranks} in {summary['wall_clock_s']:.0f} s"
+        f"{cpu_seconds(summary)}, {summary['samples_per_s']:,} samples/s; model written to {out}"
     )
     return 0

@@ -90,6 +90,9 @@ class Trainer:
         )
         self.step = 0
         self.elapsed = 0.0
+        #: this process's CPU seconds in the training loop (all its threads), summed over sessions:
+        #: what the run costs on a shared machine, where wall-clock times threads differs from it
+        self.cpu_time = 0.0
         self._focus: FocusPoints | None = None
         self._counterexamples, self.counterexamples_sha256 = self._load_counterexamples()
         self.parent: dict[str, Any] | None = None  # what init_from's model records of its training
@@ -225,6 +228,7 @@ class Trainer:
                 "system": description_record(self.system),
                 "step": self.step,
                 "elapsed": self.elapsed,
+                "cpu_time": self.cpu_time,
                 "model": self.network.state_dict(),
                 "optimizer": self.optimizer.state_dict(),
                 "generator": self.generator.get_state(),
@@ -316,6 +320,9 @@ class Trainer:
         self._focus = None if focus is None else tuple(t.to(self.device) for t in focus)
         self.step = int(payload["step"])
         self.elapsed = float(payload["elapsed"])
+        # None: a checkpoint written before CPU time was kept, whose earlier sessions are not known
+        cpu_time = payload.get("cpu_time")
+        self.cpu_time = float("nan") if cpu_time is None else float(cpu_time)
         parent = payload.get("parent")
         self.parent = json.loads(parent) if isinstance(parent, str) else None
 
@@ -340,6 +347,7 @@ class Trainer:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             log, writer = open_loss_log(self.run_dir / LOG_FILE, self.step)
         start_step, session_start = self.step, time.perf_counter()
+        session_cpu = time.process_time()
         last_checkpoint = session_start
         running = None
         bar = tqdm(
@@ -361,7 +369,9 @@ class Trainer:
                     self._log_progress(log, writer, bar, running, self.elapsed + (now - session_start), rate)
                 if self.step < self.config.steps and self._checkpoint_due(now - last_checkpoint):
                     self.elapsed += now - session_start
-                    session_start, start_step = now, self.step
+                    cpu_now = time.process_time()
+                    self.cpu_time += cpu_now - session_cpu
+                    session_start, start_step, session_cpu = now, self.step, cpu_now
                     self.save_checkpoint()
                     last_checkpoint = now
         except FloatingPointError:
@@ -371,6 +381,7 @@ class Trainer:
             raise
         finally:
             self.elapsed += time.perf_counter() - session_start
+            self.cpu_time += time.process_time() - session_cpu
             bar.close()
             if log is not None:
                 log.close()
@@ -379,6 +390,8 @@ class Trainer:
         return {
             "steps": self.step,
             "wall_clock_s": round(self.elapsed, 1),
+            # this rank's process (None where an earlier session's checkpoint did not keep it)
+            "cpu_time_s": round(self.cpu_time, 1) if math.isfinite(self.cpu_time) else None,
             "samples_per_s": round(self.step * self.config.batch_size / max(self.elapsed, 1e-9)),
             "world_size": self.replicas.world_size,
         }
