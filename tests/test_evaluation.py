@@ -25,6 +25,20 @@ def test_wilson_interval_matches_known_values():
     assert (low, high) == pytest.approx((0.4038, 0.5962), abs=1e-3)
 
 
+def test_override_shares_count_steps_of_all_starts_and_of_safe_starts():
+    from filters.assurance.statistics import EpisodeResult
+
+    results = [
+        EpisodeResult(seed=0, mode="adaptive", steps=100, filtered_steps=30, started_safe=True),
+        EpisodeResult(seed=1, mode="adaptive", steps=50, filtered_steps=10, started_safe=True),
+        EpisodeResult(seed=2, mode="adaptive", steps=50, filtered_steps=50, started_safe=False),
+    ]
+    summary = summarize(results)
+    assert summary["override_fraction"] == pytest.approx(90 / 200)  # steps, not episodes, are counted
+    assert summary["safe_start_override_fraction"] == pytest.approx(40 / 150)
+    assert summarize(results[2:])["safe_start_override_fraction"] == 0.0  # no safe start: no steps
+
+
 def test_every_mode_sees_the_same_episodes_and_filters_do_not_add_collisions(vf):
     summaries, results = evaluate("air3d", episodes=12, vf=vf, batch_size=6, progress=False)
     by_mode = {mode: [r for r in results if r.mode == mode] for mode in ("none", "nominal", "adaptive")}

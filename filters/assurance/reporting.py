@@ -16,7 +16,7 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
     failure = get_scenario(scenario).failure_key
     lines = [
         f"| filter | {failure} rate (95% CI) | {failure} rate, safe starts (95% CI) | "
-        f"{failure} rate, recoverable (95% CI) | task success | steps overridden | mean min clearance |",
+        f"{failure} rate, recoverable (95% CI) | task success | steps overridden (safe starts) | mean min clearance |",
         "|---|---|---|---|---|---|---|",
     ]
     for mode, s in summaries.items():
@@ -28,6 +28,7 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
             f"| {100 * s['recoverable_failure_rate']:.1f} % ({100 * s['recoverable_ci_low']:.1f}–"
             f"{100 * s['recoverable_ci_high']:.1f}) of {s['recoverable_episodes']} "
             f"| {100 * s['success_rate']:.1f} % | {100 * s['override_fraction']:.1f} % "
+            f"({100 * s['safe_start_override_fraction']:.1f} %) "
             f"| {s['mean_min_clearance']:.3f} |"
         )
     return "\n".join(lines)

@@ -67,8 +67,14 @@ def samples_needed(epsilon: float, confidence: float, violations: int = 0) -> in
     return n
 
 
+def _override_fraction(results: list[EpisodeResult]) -> float:
+    """The share of the episodes' steps on which the filter changed the policy's action (0 for none)."""
+    return sum(r.filtered_steps for r in results) / max(1, sum(r.steps for r in results))
+
+
 def summarize(results: list[EpisodeResult]) -> dict[str, float]:
-    """Failure and success rates (all starts, and starts the model calls safe), overrides, clearance."""
+    """Failure and success rates (all starts, and starts the model calls safe), overrides (all
+    starts, and safe starts: from inside the tube a filter overrides on most steps), clearance."""
     if not results:
         raise ValueError("no episode results to summarise")
     total = len(results)
@@ -98,7 +104,9 @@ def summarize(results: list[EpisodeResult]) -> dict[str, float]:
         "unrecoverable_episodes": len(lost),
         "unrecoverable_failure_rate": sum(r.failure for r in lost) / max(1, len(lost)),
         "success_rate": sum(r.success for r in results) / total,
-        "override_fraction": sum(r.filtered_steps for r in results) / max(1, sum(r.steps for r in results)),
+        "override_fraction": _override_fraction(results),
+        # where a filter can let go: from a start outside the tube
+        "safe_start_override_fraction": _override_fraction(safe_starts),
         "mean_min_clearance": float(np.mean([r.min_clearance for r in results])),
         "mean_return": float(np.mean([r.return_ for r in results])),
     }
