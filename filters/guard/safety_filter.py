@@ -39,7 +39,7 @@ import math
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -61,6 +61,20 @@ __all__ = [
     "default_threshold",
     "shared_horizon",
 ]
+
+
+class _AffineTerms(NamedTuple):
+    """The look-ahead's dynamics at its states: f0 (n, s), Gᵀ (n, m, s), Dᵀ (n, k, s) or None, and
+    the clamped β (n, p) its successors are queried at; computed once for a decision's queries."""
+
+    drift: np.ndarray
+    control_matrix: np.ndarray
+    disturbance_matrix: np.ndarray | None
+    clamped_params: np.ndarray
+
+    def take(self, rows: np.ndarray) -> _AffineTerms:
+        disturbance = None if self.disturbance_matrix is None else self.disturbance_matrix[rows]
+        return _AffineTerms(self.drift[rows], self.control_matrix[rows], disturbance, self.clamped_params[rows])
 
 
 class SafetyFilter:
@@ -360,25 +374,42 @@ class SafetyFilter:
             return controls, None
         return controls, _set_candidates(system.disturbance_set, disturbance_direction, states, params)
 
-    def _successor_margins(
-        self, states: np.ndarray, params: np.ndarray, controls: np.ndarray, disturbances: np.ndarray | None, horizon
-    ) -> np.ndarray:
-        """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one query."""
-        system, h = self.system, self.lookahead_time
-        # ẋ = f0 + G u + D d: the three terms once per state, combined for every (u, d) pair
-        # (matmul, not einsum: the same sums, without einsum's ~10 µs of parsing per call)
-        rate = np.asarray(system.drift(states, params), dtype=np.float64)[:, None, None, :]
-        control_matrix = np.asarray(system.control_matrix(states, params), dtype=np.float64)
-        rate = rate + np.matmul(controls, control_matrix.swapaxes(-1, -2))[:, :, None, :]
-        if disturbances is not None:
-            disturbance_matrix = np.asarray(system.disturbance_matrix(states, params), dtype=np.float64)
-            rate = rate + np.matmul(disturbances, disturbance_matrix.swapaxes(-1, -2))[:, None, :, :]
-        following = system.wrap_state(states[:, None, None, :] + h * rate)  # (n, K, J, state_dim)
-        shape = following.shape[:3]
-        # β clamped to the trained range, as the filter's other queries do (clamp_params=True);
+    def _affine_terms(self, states: np.ndarray, params: np.ndarray) -> _AffineTerms:
+        """ẋ = f0 + G u + D d at ``states``: the three terms once per state, as the successors need
+        them, and β clamped to the trained range, as the filter's other queries clamp it."""
+        system = self.system
+        drift = np.asarray(system.drift(states, params), dtype=np.float64)
+        control_matrix = np.asarray(system.control_matrix(states, params), dtype=np.float64).swapaxes(-1, -2)
+        disturbance_matrix = None
+        if system.has_disturbance:
+            disturbance = np.asarray(system.disturbance_matrix(states, params), dtype=np.float64)
+            disturbance_matrix = disturbance.swapaxes(-1, -2)
         # maximum/minimum, not np.clip: the same numbers, a fifth of the cost on a few rows
         clamped = np.minimum(np.maximum(params, system.param_low), system.param_high)
-        beta = np.repeat(clamped, shape[1] * shape[2], axis=0)
+        return _AffineTerms(drift, control_matrix, disturbance_matrix, clamped)
+
+    def _successor_margins(
+        self,
+        states: np.ndarray,
+        params: np.ndarray,
+        controls: np.ndarray,
+        disturbances: np.ndarray | None,
+        horizon,
+        terms: _AffineTerms | None = None,
+    ) -> np.ndarray:
+        """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one
+        query. ``terms``: :meth:`_affine_terms` of these states and β, where the caller keeps them."""
+        system, h = self.system, self.lookahead_time
+        if terms is None:
+            terms = self._affine_terms(states, params)
+        # the terms combined for every (u, d) pair
+        # (matmul, not einsum: the same sums, without einsum's ~10 µs of parsing per call)
+        rate = terms.drift[:, None, None, :] + np.matmul(controls, terms.control_matrix)[:, :, None, :]
+        if disturbances is not None:
+            rate = rate + np.matmul(disturbances, terms.disturbance_matrix)[:, None, :, :]
+        following = system.wrap_state(states[:, None, None, :] + h * rate)  # (n, K, J, state_dim)
+        shape = following.shape[:3]
+        beta = np.repeat(terms.clamped_params, shape[1] * shape[2], axis=0)
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
         # (one number for all rows, or one per row, repeated for its candidate pairs)
         if isinstance(horizon, np.ndarray):
@@ -401,7 +432,8 @@ class SafetyFilter:
         policy passes is never applied, so it is not computed: that row returns its own control."""
         controls, disturbances = self._candidate_inputs(states, params, gradient, policy)
         own = controls[:, :1]
-        policy_scores = self._successor_margins(states, params, own, disturbances, horizon).min(axis=2)[:, 0]
+        terms = self._affine_terms(states, params)
+        policy_scores = self._successor_margins(states, params, own, disturbances, horizon, terms).min(axis=2)[:, 0]
         policy_safe = policy_scores > self.threshold
         best = own[:, 0].copy()
         rows = np.flatnonzero(~policy_safe | ~np.isfinite(policy).all(axis=1))
@@ -409,7 +441,9 @@ class SafetyFilter:
             sub_horizon = horizon[rows] if isinstance(horizon, np.ndarray) else horizon
             sub_disturbances = None if disturbances is None else disturbances[rows]
             others = controls[rows, 1:]
-            scores = self._successor_margins(states[rows], params[rows], others, sub_disturbances, sub_horizon)
+            scores = self._successor_margins(
+                states[rows], params[rows], others, sub_disturbances, sub_horizon, terms.take(rows)
+            )
             best[rows] = others[np.arange(len(rows)), np.argmax(scores.min(axis=2), axis=1)]
         safe = np.minimum(np.maximum(best.reshape(len(states), *space.shape), space.low), space.high)
         return safe.astype(np.float32), policy_safe
