@@ -22,7 +22,9 @@ rounds (a b c, then c b a, …), each with the same seed and PPO settings (``--t
 SB3's other defaults; PPO's per-sample mix of collection and update does not depend on
 ``n_steps``), and each setting's best round is reported next to all rounds: on a shared machine
 the load drifts between runs. Steps per CPU second (this process's, in ``learn``) are printed
-beside them: on a loaded machine they vary less than the wall-clock rates. torch runs on
+beside them: on a loaded machine they vary less than the wall-clock rates. Since b and c run next
+to each other in every round, c/b is also printed within each round, with the median over rounds
+(on this 2-core machine single 8,192-step runs still spread by about ±10 %). torch runs on
 ``--threads`` threads (1: SB3's small networks gain nothing from more, and contend with other
 processes for them).
 """
@@ -34,6 +36,7 @@ import json
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from filters.assurance.evaluate import MODES, evaluate
@@ -160,8 +163,12 @@ def print_throughput(args: argparse.Namespace) -> None:
             f"| ({label}) {description} | {best[label]:,.0f} | {rounds(rates[label])} | "
             f"{cpu[label]:,.0f}; {rounds(cpu_rates[label])} |"
         )
+    # b and c run next to each other in every round (a b c, then c b a): each ratio pairs two runs
+    # made under nearly the same load, where the best rounds of each may come from different loads
+    paired = sorted(c / b for b, c in zip(rates["b"], rates["c"], strict=True))
     print(
-        f"\nc/b = {best['c'] / best['b']:.3f} (target ≥ 0.95; per CPU second {cpu['c'] / cpu['b']:.3f}): "
+        f"\nc/b = {best['c'] / best['b']:.3f} (target ≥ 0.95; per CPU second {cpu['c'] / cpu['b']:.3f}; "
+        f"within each round {', '.join(f'{ratio:.3f}' for ratio in paired)}, median {float(np.median(paired)):.3f}): "
         "what the filter costs on the vector env"
     )
     print(
