@@ -1,6 +1,6 @@
 """What the vector filter's decision costs per step at the sizes SB3 trains with, idle and with one core busy.
 
-    python benchmarks/vector_filter_decision.py [--scenarios air3d ...] [--sizes 16 64] [--rounds 7]
+    python benchmarks/vector_filter_decision.py [--scenarios air3d ...] [--sizes 16 64] [--rounds 5]
 
 For each scenario, a native vector env of N sub-envs (the rollout evaluation's settings, the
 scenario's default opponent) steps under ``SafetyFilterVectorWrapper`` (adaptive, default method)
@@ -10,7 +10,8 @@ snapshots). The figure is the time of ``SafetyFilterVectorWrapper.decide`` on th
 and then while a second process keeps one core busy, in the same run. It is what the filter adds
 to each step of an SB3 ``VecEnv`` of N envs, less the worst-case opponent's reuse of its forward
 pass (``benchmarks/rl_under_filter.py`` times whole PPO runs, whose rounds spread by ±10 % on a
-shared 2-core machine; this isolates the filter's own part).
+shared 2-core machine; this isolates the filter's own part). The human–robot trajectory check takes
+about 1 ms per sub-env under random actions, so its rows take most of a run's few minutes.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def decision_inputs(scenario: str, size: int, seed: int = 0) -> tuple[SafetyFilt
     return envs, snapshots
 
 
-def decision_us(envs: SafetyFilterVectorWrapper, snapshots: list[tuple], rounds: int, repeats: int = 5) -> float:
+def decision_us(envs: SafetyFilterVectorWrapper, snapshots: list[tuple], rounds: int, repeats: int = 2) -> float:
     """Median over ``rounds`` of the mean µs of one decision over the snapshots (each ``repeats`` times)."""
     safety_filter, rows = envs.safety_filter, envs._rows
     times = []
@@ -64,7 +65,7 @@ def main() -> None:
         "--scenarios", nargs="+", default=safe_envs.scenario_names(), choices=safe_envs.scenario_names()
     )
     parser.add_argument("--sizes", type=int, nargs="+", default=[16, 64], help="numbers of sub-envs N")
-    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
 
     cases = [(name, size, *decision_inputs(name, size)) for name in args.scenarios for size in args.sizes]

@@ -31,7 +31,8 @@ TRAINING_COMMANDS: dict[str, tuple[str, ...]] = {
         " --samples 100000 --seed 777"
         " --out trained_models/candidates/three_vehicle_t2_counterexamples/counterexamples.npz",
         "python train_filter.py three_vehicle --init-from runs/three_vehicle_t2_marching/model"
-        " --config recipes/three_vehicle_t2_counterexamples.json --run-dir runs/three_vehicle_t2_counterexamples",
+        " --config recipes/three_vehicle_t2_counterexamples.json --threads 1"
+        " --run-dir runs/three_vehicle_t2_counterexamples",
     ),
     "human_robot": (
         "python train_filter.py human_robot --threads 2",
