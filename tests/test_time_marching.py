@@ -284,3 +284,38 @@ def test_resuming_after_the_terminal_model_changed_is_refused(scenario, terminal
     save_model(terminal, ValueNetwork(small, 16, 2), {"scenario": "drift_line", "system": small.describe()})
     with pytest.raises(ValueError, match="retrained or replaced"):
         Trainer(config, tmp_path / "run").load_checkpoint()
+
+
+def test_a_run_resumes_where_its_terminal_model_moved_and_only_if_its_weights_are_the_same(
+    scenario, terminal_dir, tmp_path
+):
+    """The checkpoint holds the terminal model by SHA-256: the same files in another folder (as a
+    shipped terminal moved into its marched model's folder) resume the run, from the trainer and
+    from ``--resume --terminal-model``; other weights there do not."""
+    from filters.training import main
+
+    old_place, new_place = tmp_path / "terminal", tmp_path / "shipped" / "terminal"
+    shutil.copytree(terminal_dir, old_place)
+    config = TrainConfig(
+        "drift_line", terminal_model=str(old_place), hidden_width=8, hidden_layers=1, steps=10, batch_size=64
+    )
+    first = Trainer(config, tmp_path / "run")
+    for _ in range(4):
+        first.train_step()
+    first.save_checkpoint()
+    shutil.copytree(old_place, new_place)
+    shutil.rmtree(old_place)
+    moved = Trainer(dataclasses.replace(config, terminal_model=str(new_place)), tmp_path / "run")
+    moved.load_checkpoint()
+    assert moved.step == 4
+    assert main(["drift_line", "--resume", "--run-dir", str(tmp_path / "run"), "--terminal-model", str(new_place)]) == 0
+    record = json.loads((tmp_path / "run" / "model" / METADATA_FILE).read_text())
+    assert record["training"]["steps"] == 10
+    assert record["training_config"]["terminal_model"] == str(new_place)
+    # other weights in the new place: another terminal, refused
+    small = dataclasses.replace(get_system("drift_line"), horizon_s=T1)
+    save_model(new_place, ValueNetwork(small, 16, 2), {"scenario": "drift_line", "system": small.describe()})
+    with pytest.raises(ValueError, match="if it moved"):
+        Trainer(
+            dataclasses.replace(config, terminal_model=str(new_place), steps=10), tmp_path / "run"
+        ).load_checkpoint()

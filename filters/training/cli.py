@@ -26,7 +26,13 @@ from filters.model.file_format import METADATA_FILE
 from filters.training.checkpoint import CHECKPOINT_FILE, changed_training_fields, read_checkpoint
 from filters.training.distributed import Replicas, join_process_group
 from filters.training.export import export_model
-from filters.training.settings import SESSION_FIELDS, TrainConfig, default_config, unknown_fields
+from filters.training.settings import (
+    RELOCATABLE_FIELDS,
+    SESSION_FIELDS,
+    TrainConfig,
+    default_config,
+    unknown_fields,
+)
 from filters.training.trainer import Trainer
 from safe_envs.scenarios import scenario_names
 
@@ -54,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
             f"a folder that already holds a {METADATA_FILE}, such as a shipped model in trained_models/, "
             "is only written with --overwrite. --resume continues the run in RUN_DIR as its checkpoint "
             "configured it: the scenario must match, and of the options only --device, --threads, "
-            "--no-progress, --run-dir, --out and --overwrite may differ from the checkpoint's. "
+            "--no-progress, --run-dir, --out and --overwrite may differ from the checkpoint's, and "
+            "--terminal-model (or a --config's counterexamples) may name the same file in another place. "
             "Under torchrun (torchrun --standalone --nproc_per_node=K train_filter.py SCENARIO ...) the K "
             "processes train data-parallel: gloo on the CPU, nccl with --device cuda (one GPU per process); "
             "--batch-size is the global batch; rank 0 writes RUN_DIR and OUT; --resume needs the same K."
@@ -174,7 +181,10 @@ def _resumed_config(
             + ", ".join(changes)
             + " would change that training; leave them out, or start a new run in another --run-dir"
         )
-    values = {**saved, **{name: value for name, value in overrides.items() if name in SESSION_FIELDS}}
+    # a moved terminal model or counterexamples file is taken from where the command line says;
+    # the trainer refuses it unless its SHA-256 is the checkpoint's
+    kept = SESSION_FIELDS + RELOCATABLE_FIELDS
+    values = {**saved, **{name: value for name, value in overrides.items() if name in kept}}
     try:
         return TrainConfig.from_dict(values), payload
     except (TypeError, ValueError) as error:

@@ -1,7 +1,8 @@
 """The settings of a training run (:class:`TrainConfig`), their checks, and what they build.
 
 A run is defined by its :class:`TrainConfig`: it is stored in the checkpoint and in the model's
-JSON, and every field but :data:`SESSION_FIELDS` must agree for a resumed run to be the same run.
+JSON, and every field but :data:`SESSION_FIELDS` must agree for a resumed run to be the same run
+(the paths of :data:`RELOCATABLE_FIELDS` may differ where the files' contents agree).
 """
 
 from __future__ import annotations
@@ -19,6 +20,10 @@ from safe_envs.systems import ControlAffineSystem
 
 # Settings of a session, not of the run: a resumed run may change these and still be the same run.
 SESSION_FIELDS = ("device", "threads", "checkpoint_minutes", "checkpoint_every_steps", "log_every")
+# Files the run reads whose contents the checkpoint holds by SHA-256: a resumed run may find them in
+# another place (a terminal model moved into its marched model's folder), and is refused only where
+# the contents differ (Trainer._check_same_run).
+RELOCATABLE_FIELDS = ("terminal_model", "counterexamples")
 
 
 @dataclass

@@ -286,7 +286,8 @@ class Trainer:
             raise ValueError(
                 f"checkpoint {path} continues a terminal model of weights {saved_terminal}, and "
                 f"{self.config.terminal_model or 'no terminal model'} has {self.terminal_sha256}: the terminal "
-                "model was retrained or replaced since the run began; restore it, or start a new run"
+                "model was retrained or replaced since the run began; restore it (or, if it moved, name its "
+                "place with --terminal-model), or start a new run"
             )
         saved_counterexamples = payload.get("counterexamples_sha256")
         if saved_counterexamples != self.counterexamples_sha256:
