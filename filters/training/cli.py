@@ -245,7 +245,7 @@ def _ready_trainer(
 
 
 def cpu_seconds(summary: dict) -> str:
-    """ " (N CPU-s)" for a summary that knows its CPU time, else nothing."""
+    """The printed " (N CPU-s)" of a summary that knows its CPU time, else an empty string."""
     cpu = summary.get("cpu_time_s")
     return "" if cpu is None else f" ({cpu:.0f} CPU-s)"
 
