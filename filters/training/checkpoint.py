@@ -18,7 +18,7 @@ from typing import IO, Any
 
 import torch
 
-from filters.training.settings import RELOCATABLE_FIELDS, SESSION_FIELDS
+from filters.training.settings import RESUME_MAY_SET
 from safe_envs.systems import ControlAffineSystem
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -78,10 +78,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def changed_training_fields(saved: Mapping[str, Any], asked: Mapping[str, Any]) -> list[str]:
     """The fields of ``asked`` whose values would make it another run than ``saved``: those that
-    differ, other than :data:`SESSION_FIELDS` and the paths of :data:`RELOCATABLE_FIELDS`, whose
-    files the caller compares by content (in ``asked``'s order; a field ``saved`` lacks differs)."""
-    kept = SESSION_FIELDS + RELOCATABLE_FIELDS
-    return [name for name, value in asked.items() if name not in kept and saved.get(name) != value]
+    differ, other than those in :data:`~filters.training.settings.RESUME_MAY_SET` (the session's
+    settings, and the paths of files the caller compares by content), in ``asked``'s order; a field
+    ``saved`` lacks differs."""
+    return [name for name, value in asked.items() if name not in RESUME_MAY_SET and saved.get(name) != value]
 
 
 def description_record(system: ControlAffineSystem) -> dict[str, Any]:

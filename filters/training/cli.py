@@ -26,13 +26,7 @@ from filters.model.file_format import METADATA_FILE
 from filters.training.checkpoint import CHECKPOINT_FILE, changed_training_fields, read_checkpoint
 from filters.training.distributed import Replicas, join_process_group
 from filters.training.export import export_model
-from filters.training.settings import (
-    RELOCATABLE_FIELDS,
-    SESSION_FIELDS,
-    TrainConfig,
-    default_config,
-    unknown_fields,
-)
+from filters.training.settings import RESUME_MAY_SET, TrainConfig, default_config, unknown_fields
 from filters.training.trainer import Trainer
 from safe_envs.scenarios import scenario_names
 
@@ -183,8 +177,7 @@ def _resumed_config(
         )
     # a moved terminal model or counterexamples file is taken from where the command line says;
     # the trainer refuses it unless its SHA-256 is the checkpoint's
-    kept = SESSION_FIELDS + RELOCATABLE_FIELDS
-    values = {**saved, **{name: value for name, value in overrides.items() if name in kept}}
+    values = {**saved, **{name: value for name, value in overrides.items() if name in RESUME_MAY_SET}}
     try:
         return TrainConfig.from_dict(values), payload
     except (TypeError, ValueError) as error:

@@ -24,6 +24,8 @@ SESSION_FIELDS = ("device", "threads", "checkpoint_minutes", "checkpoint_every_s
 # another place (a terminal model moved into its marched model's folder), and is refused only where
 # the contents differ (Trainer._check_same_run).
 RELOCATABLE_FIELDS = ("terminal_model", "counterexamples")
+# What a resumed run's configuration may set otherwise than its checkpoint's.
+RESUME_MAY_SET = SESSION_FIELDS + RELOCATABLE_FIELDS
 
 
 @dataclass
