@@ -6,8 +6,9 @@ A native vector env of ``--envs`` sub-envs (the rollout evaluation's settings: t
 default opponent and β schedules, autoresets included) runs ``--steps`` steps of the scenario's
 task policy under ``SafetyFilterVectorWrapper`` (adaptive, default method and threshold). Every
 live step's margin (``info["margin"]``) and override flag (``info["filter_active"]``) are binned by
-the margin's distance above the threshold, in quarters of the look-ahead's band (the margin below
-which the look-ahead looks closer; see ``SafetyFilter.lookahead_band``). It prints, per bin, the
+the margin's distance above the threshold, in quarters of the method's band (the margin below
+which the look-ahead, or the trajectory check, looks closer; see ``SafetyFilter.lookahead_band``
+and ``TrajectoryCheck.skip_band``). It prints, per bin, the
 share of all steps, how often the filter overrides there, and that bin's share of all overrides:
 the overrides at or below the threshold are those where no action keeps the margin (the state is
 in the tube as the filter sees it), the ones just above it the boundary's chattering.
@@ -27,7 +28,7 @@ from safe_envs.vector.task_policies import batched_task_policy
 def margins_and_overrides(
     scenario: str, envs: int, steps: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """(margins, override flags) of every live step, the threshold and the look-ahead band."""
+    """(margins, override flags) of every live step, the threshold and the method's band."""
     spec = safe_envs.get_scenario(scenario)
     vf = load_value_function(scenario)
     wrapped = SafetyFilterVectorWrapper(spec.make_vector_env(envs, vf), vf, mode="adaptive")
@@ -43,9 +44,18 @@ def margins_and_overrides(
         live = info["_margin"]  # a row reset by this step applied no action
         margins.append(info["margin"][live])
         overrides.append(info["filter_active"][live])
+    return np.concatenate(margins), np.concatenate(overrides), wrapped.safety_filter.threshold, _band(wrapped)
+
+
+def _band(wrapped: SafetyFilterVectorWrapper) -> float:
+    """The margin above the threshold within which the filter's method looks closer: the look-ahead's
+    band, or the trajectory check's skip band (the gradient method has none: the threshold alone)."""
     safety_filter = wrapped.safety_filter
-    band = safety_filter.lookahead_band() if safety_filter.method == "lookahead" else 0.2
-    return np.concatenate(margins), np.concatenate(overrides), safety_filter.threshold, band
+    if safety_filter.method == "lookahead":
+        return safety_filter.lookahead_band()
+    if safety_filter.method == "trajectory":
+        return safety_filter._trajectory.skip_band()
+    raise SystemExit(f"the {safety_filter.method} method has no band above its threshold to bin the margins by")
 
 
 def main() -> None:
@@ -59,7 +69,7 @@ def main() -> None:
     edges = [-np.inf, threshold, threshold + band / 4, threshold + band / 2, threshold + band, np.inf]
     print(
         f"{args.scenario}: {len(margins):,} steps, {100 * overrides.mean():.1f} % overridden; "
-        f"threshold {threshold:+.4f}, look-ahead band {band:.4f}\n"
+        f"threshold {threshold:+.4f}, the method's band {band:.4f}\n"
     )
     print("| margin | share of steps | overridden there | share of all overrides |")
     print("|---|---|---|---|")
