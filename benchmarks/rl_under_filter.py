@@ -24,7 +24,15 @@ SB3's other defaults; PPO's per-sample mix of collection and update does not dep
 the load drifts between runs. Steps per CPU second (this process's, in ``learn``) are printed
 beside them: on a loaded machine they vary less than the wall-clock rates. Since b and c run next
 to each other in every round, c/b is also printed within each round, with the median over rounds
-(on this 2-core machine single 8,192-step runs still spread by about ±10 %). torch runs on
+(on this 2-core machine single 8,192-step runs still spread by about ±10 %).
+
+**Paired c/b** (``--paired-chunks K``, after the rounds): the host's load drifts over minutes, by
+more than the filter costs, so a ratio of whole runs resolves it badly. One PPO agent on the
+unfiltered vector env (b) and one under the vector filter (c), built as ``train`` builds them
+(:func:`filters.rl.train_agent.make_vector_env`, actions in [−1, 1], the same seed; no callbacks),
+then learn in turns, one rollout of ``n_steps`` × N steps and its update at a time (b c, then c b,
+…), K times each; c/b is the ratio of their summed times, with the median over pairs and a
+bootstrap 95 % interval over pairs. torch runs on
 ``--threads`` threads (1: SB3's small networks gain nothing from more, and contend with other
 processes for them).
 """
@@ -34,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +50,8 @@ import torch
 
 from filters.assurance.evaluate import MODES, evaluate
 from filters.model.value_function import load_value_function
-from filters.rl.agents import agent_policy
-from filters.rl.train_agent import train
+from filters.rl.agents import agent_policy, algorithm_class
+from filters.rl.train_agent import make_vector_env, train
 from safe_envs import get_scenario, scenario_names
 
 #: (label, vector mode, filter mode, description) of the throughput settings
@@ -135,6 +144,46 @@ def ppo_throughput(
     return rates, cpu_rates
 
 
+def paired_seconds(scenario: str, n_envs: int, n_steps: int, chunks: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Seconds of each of ``chunks`` turns of b (unfiltered) and c (adaptive filter) on the native
+    vector env: one rollout of ``n_steps`` × ``n_envs`` steps and its PPO update per turn, the two
+    agents taking turns (b c, c b, …) after one warm-up turn each."""
+    vf = load_value_function(scenario)
+    agents = {}
+    for label, filter_mode in (("b", "none"), ("c", "adaptive")):
+        env = make_vector_env(scenario, filter_mode, vf, n_envs, normalize_actions=True)
+        env.seed(seed)
+        agents[label] = algorithm_class("ppo")("MlpPolicy", env, seed=seed, verbose=0, device="cpu", n_steps=n_steps)
+    turn = n_steps * n_envs
+    for agent in agents.values():
+        agent.learn(turn)
+    seconds: dict[str, list[float]] = {label: [] for label in agents}
+    for index in range(chunks):
+        for label in ("b", "c") if index % 2 == 0 else ("c", "b"):
+            start = time.perf_counter()
+            agents[label].learn(turn, reset_num_timesteps=False)
+            seconds[label].append(time.perf_counter() - start)
+    for agent in agents.values():
+        agent.get_env().close()
+    return {label: np.array(values) for label, values in seconds.items()}
+
+
+def print_paired(args: argparse.Namespace) -> None:
+    seconds = paired_seconds(
+        args.scenario, args.throughput_envs, args.throughput_n_steps, args.paired_chunks, args.seed
+    )
+    b, c = seconds["b"], seconds["c"]
+    turn = args.throughput_n_steps * args.throughput_envs
+    rng = np.random.default_rng(0)
+    draws = rng.integers(0, len(b), (2000, len(b)))
+    interval = np.percentile(b[draws].sum(axis=1) / c[draws].sum(axis=1), [2.5, 97.5])
+    print(
+        f"\npaired c/b = {b.sum() / c.sum():.3f} (target ≥ 0.95; bootstrap 95 % {interval[0]:.3f}–{interval[1]:.3f}; "
+        f"median over pairs {float(np.median(b / c)):.3f}; {args.paired_chunks} turns of {turn:,} steps each; "
+        f"b {len(b) * turn / b.sum():,.0f} steps/s, c {len(c) * turn / c.sum():,.0f})"
+    )
+
+
 def print_throughput(args: argparse.Namespace) -> None:
     print(
         f"\nPPO training throughput on {args.scenario}, {args.throughput_envs} envs, {args.throughput_timesteps:,} "
@@ -190,7 +239,10 @@ def main() -> None:
     parser.add_argument("--throughput-envs", type=int, default=16)
     parser.add_argument("--throughput-timesteps", type=int, default=32_768)
     parser.add_argument("--throughput-n-steps", type=int, default=2048, help="PPO's n_steps (SB3's default)")
-    parser.add_argument("--throughput-rounds", type=int, default=1)
+    parser.add_argument("--throughput-rounds", type=int, default=1, help="interleaved rounds of whole runs (0: none)")
+    parser.add_argument(
+        "--paired-chunks", type=int, default=0, help="turns per agent of the paired c/b measurement (0: none)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     if args.throughput_only and args.no_throughput:
@@ -199,7 +251,10 @@ def main() -> None:
     if not args.throughput_only:
         results_table(args)
     if not args.no_throughput:
-        print_throughput(args)
+        if args.throughput_rounds:
+            print_throughput(args)
+        if args.paired_chunks:
+            print_paired(args)
 
 
 if __name__ == "__main__":
