@@ -46,16 +46,17 @@ def episodes_ms(env: gym.Env, seeds: range) -> tuple[float, int, int]:
     return 1e3 * elapsed / steps, steps, overrides
 
 
-def added_ms(vf, seeds: range, rounds: int) -> tuple[float, float]:
+def added_ms(vf, seeds: range, rounds: int) -> tuple[float, float, int]:
+    """(median over rounds of the ms the filter adds per step, share of steps overridden, steps per round)."""
     raw = gym.make("ParamHumanRobot-v0")
     filtered = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf)
-    added, share = [], 0.0
+    added, share, steps = [], 0.0, 0
     for _ in range(rounds):
         raw_ms, _, _ = episodes_ms(raw, seeds)
         filtered_ms, steps, overrides = episodes_ms(filtered, seeds)
         added.append(filtered_ms - raw_ms)
         share = overrides / steps
-    return float(np.median(added)), share
+    return float(np.median(added)), share, steps
 
 
 def main() -> None:
@@ -66,10 +67,13 @@ def main() -> None:
     args = parser.parse_args()
     vf = load_value_function("human_robot")
     seeds = range(args.seed, args.seed + args.episodes)
-    idle, share = added_ms(vf, seeds, args.rounds)
+    idle, share, steps = added_ms(vf, seeds, args.rounds)
     with one_core_busy():
-        busy, _ = added_ms(vf, seeds, args.rounds)
-    print(f"trajectory check, goal-seeking robot, {args.episodes} default crossings x {args.rounds} rounds")
+        busy, _, _ = added_ms(vf, seeds, args.rounds)
+    print(
+        f"trajectory check, goal-seeking robot, {args.episodes} default crossings ({steps} steps) x {args.rounds} "
+        "rounds, idle and then with one core busy"
+    )
     print(
         f"  filter adds {idle:.3f} ms per step idle, {busy:.3f} ms with one core busy; {share:.1%} of steps overridden"
     )

@@ -144,19 +144,34 @@ def ppo_throughput(
     return rates, cpu_rates
 
 
-def paired_seconds(scenario: str, n_envs: int, n_steps: int, chunks: int, seed: int = 0) -> dict[str, np.ndarray]:
+def paired_seconds(
+    scenario: str, n_envs: int, n_steps: int, chunks: int, seed: int = 0
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Seconds of each of ``chunks`` turns of b (unfiltered) and c (adaptive filter) on the native
     vector env: one rollout of ``n_steps`` × ``n_envs`` steps and its PPO update per turn, the two
-    agents taking turns (b c, c b, …) after one warm-up turn each."""
+    agents taking turns (b c, c b, …) after one warm-up turn each. Also the seconds per vector step
+    spent in the env's step (the vector env, the filter, the statistics and the adapter), per agent."""
     vf = load_value_function(scenario)
-    agents = {}
+    agents, in_env = {}, {}
     for label, filter_mode in (("b", "none"), ("c", "adaptive")):
         env = make_vector_env(scenario, filter_mode, vf, n_envs, normalize_actions=True)
         env.seed(seed)
+        in_env[label] = [0.0, 0]
+        step_wait = env.step_wait
+
+        def timed_step_wait(step_wait=step_wait, totals=in_env[label]):
+            start = time.perf_counter()
+            result = step_wait()
+            totals[0] += time.perf_counter() - start
+            totals[1] += 1
+            return result
+
+        env.step_wait = timed_step_wait
         agents[label] = algorithm_class("ppo")("MlpPolicy", env, seed=seed, verbose=0, device="cpu", n_steps=n_steps)
     turn = n_steps * n_envs
-    for agent in agents.values():
+    for label, agent in agents.items():
         agent.learn(turn)
+        in_env[label][:] = [0.0, 0]
     seconds: dict[str, list[float]] = {label: [] for label in agents}
     for index in range(chunks):
         for label in ("b", "c") if index % 2 == 0 else ("c", "b"):
@@ -165,11 +180,12 @@ def paired_seconds(scenario: str, n_envs: int, n_steps: int, chunks: int, seed: 
             seconds[label].append(time.perf_counter() - start)
     for agent in agents.values():
         agent.get_env().close()
-    return {label: np.array(values) for label, values in seconds.items()}
+    per_step = {label: total / max(count, 1) for label, (total, count) in in_env.items()}
+    return {label: np.array(values) for label, values in seconds.items()}, per_step
 
 
 def print_paired(args: argparse.Namespace) -> None:
-    seconds = paired_seconds(
+    seconds, in_env = paired_seconds(
         args.scenario, args.throughput_envs, args.throughput_n_steps, args.paired_chunks, args.seed
     )
     b, c = seconds["b"], seconds["c"]
@@ -177,10 +193,15 @@ def print_paired(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(0)
     draws = rng.integers(0, len(b), (2000, len(b)))
     interval = np.percentile(b[draws].sum(axis=1) / c[draws].sum(axis=1), [2.5, 97.5])
+    steps = args.paired_chunks * args.throughput_n_steps
     print(
         f"\npaired c/b = {b.sum() / c.sum():.3f} (target ≥ 0.95; bootstrap 95 % {interval[0]:.3f}–{interval[1]:.3f}; "
         f"median over pairs {float(np.median(b / c)):.3f}; {args.paired_chunks} turns of {turn:,} steps each; "
         f"b {len(b) * turn / b.sum():,.0f} steps/s, c {len(c) * turn / c.sum():,.0f})"
+    )
+    print(
+        f"per {args.throughput_envs}-env step: b {1e3 * b.sum() / steps:.2f} ms, c {1e3 * c.sum() / steps:.2f} ms; "
+        f"of which in the env's step b {1e3 * in_env['b']:.2f} ms, c {1e3 * in_env['c']:.2f} ms"
     )
 
 
