@@ -27,8 +27,7 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-from filter_cost import best_seconds
+from vector_throughput import batched_rates
 
 from filters.model.numpy_network import NumpyValueNetwork
 from filters.model.value_function import load_value_function
@@ -76,20 +75,6 @@ class QueryCounter:
             setattr(NumpyValueNetwork, kind, query)
 
 
-def batched_rates(scenario: str, count: int = 65_536, rounds: int = 5) -> dict[str, float]:
-    """States/s of value and of value+gradient for the scenario's shipped model on ``count`` random states."""
-    vf = load_value_function(scenario)
-    system = vf.system
-    rng = np.random.default_rng(0)
-    states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
-    timers = {
-        "value": lambda: vf.value(states, params),
-        "value_and_gradient": lambda: vf.value_and_gradient(states, params),
-    }
-    return {kind: count / seconds for kind, seconds in best_seconds(timers, rounds).items()}
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("command", nargs=argparse.REMAINDER, help="after --: -m MODULE [ARGS] or SCRIPT [ARGS]")
@@ -119,7 +104,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     floor = inside = 0.0
     for name in sorted(counter.networks):
-        rates = batched_rates(name)
+        rates = batched_rates(load_value_function(name))
         for kind in KINDS:
             count = counter.states.get((name, kind), 0)
             if not count:
