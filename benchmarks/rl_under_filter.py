@@ -266,6 +266,8 @@ def main() -> None:
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
+    if args.paired_chunks < 0 or args.throughput_rounds < 0:
+        parser.error("--paired-chunks and --throughput-rounds must be 0 or more")
     if args.throughput_only and args.no_throughput:
         parser.error("--throughput-only and --no-throughput leave nothing to run")
     torch.set_num_threads(args.threads)
