@@ -85,7 +85,7 @@ def rank_worker(out: Path) -> None:
         record["stopped_on_nan"] = True
     record["weights_after_nan"] = {name: tensor.clone() for name, tensor in trainer.network.state_dict().items()}
     torch.save(record, out / f"rank{rank}.pt")
-    replicas.close()
+    replicas.close(together=True)
 
 
 @pytest.fixture(scope="module")

@@ -261,14 +261,16 @@ def main(argv: list[str] | None = None) -> int:
         config = _new_config(parser, args, run_dir, overrides)
     _check_destination(parser, config, out_dir, args.overwrite)
     replicas = join_process_group(config.device)  # a world of one outside torchrun
+    finished = False
     try:
         trainer = _ready_trainer(parser, config, run_dir, payload, replicas)
         summary = trainer.train(progress=not args.no_progress)
-        if not replicas.is_main:
-            return 0
-        out = export_model(trainer, out_dir, summary)
+        out = export_model(trainer, out_dir, summary) if replicas.is_main else None
+        finished = True
     finally:
-        replicas.close()
+        replicas.close(together=finished)
+    if not replicas.is_main:
+        return 0
     ranks = f" on {replicas.world_size} ranks" if replicas.distributed else ""
     print(
         f"trained {config.scenario}: {summary['steps']} steps{ranks} in {summary['wall_clock_s']:.0f} s"

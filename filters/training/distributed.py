@@ -137,9 +137,14 @@ class Replicas:
             dist.broadcast(wire, src=0)
             tensor.copy_(wire)
 
-    def close(self) -> None:
-        """Leave the process group (nothing to do in a world of one)."""
+    def close(self, together: bool = False) -> None:
+        """Leave the process group (nothing to do in a world of one). ``together``: after a barrier,
+        where every rank gets here on the same path (a finished run), so that no rank tears the group
+        down while another still uses it (rank 0 writes the model after the others are done); a rank
+        that leaves on an error does not wait for ranks that will never come."""
         if self.distributed and dist.is_initialized():
+            if together:
+                dist.barrier()
             dist.destroy_process_group()
 
 
