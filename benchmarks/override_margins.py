@@ -7,8 +7,8 @@ default opponent and β schedules, autoresets included) runs ``--steps`` steps o
 task policy under ``SafetyFilterVectorWrapper`` (adaptive, default method and threshold). Every
 live step's margin (``info["margin"]``) and override flag (``info["filter_active"]``) are binned by
 the margin's distance above the threshold, in quarters of the method's band (the margin below
-which the look-ahead, or the trajectory check, looks closer; see ``SafetyFilter.lookahead_band``
-and ``TrajectoryCheck.skip_band``). It prints, per bin, the
+which the look-ahead, or the trajectory check, looks closer: ``SafetyFilter.closer_look_below``).
+It prints, per bin, the
 share of all steps, how often the filter overrides there, and that bin's share of all overrides:
 the overrides at or below the threshold are those where no action keeps the margin (the state is
 in the tube as the filter sees it), the ones just above it the boundary's chattering.
@@ -48,14 +48,14 @@ def margins_and_overrides(
 
 
 def _band(wrapped: SafetyFilterVectorWrapper) -> float:
-    """The margin above the threshold within which the filter's method looks closer: the look-ahead's
-    band, or the trajectory check's skip band (the gradient method has none: the threshold alone)."""
+    """The margin above the threshold within which the filter's method looks closer
+    (``SafetyFilter.closer_look_below``); a method without such a band (the plain gradient method,
+    the CBF projection) is refused: it gives nothing to bin the margins by."""
     safety_filter = wrapped.safety_filter
-    if safety_filter.method == "lookahead":
-        return safety_filter.lookahead_band()
-    if safety_filter.method == "trajectory":
-        return safety_filter._trajectory.skip_band()
-    raise SystemExit(f"the {safety_filter.method} method has no band above its threshold to bin the margins by")
+    band = safety_filter.closer_look_below() - safety_filter.threshold
+    if not 0 < band < np.inf:
+        raise SystemExit(f"the {safety_filter.method} method has no band above its threshold to bin the margins by")
+    return band
 
 
 def main() -> None:

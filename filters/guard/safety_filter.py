@@ -273,15 +273,7 @@ class SafetyFilter:
         value = vf.value(states, params, horizon=horizon)
         value = value - self.convention.offset
         margin = self.sign * value
-        # rows whose margin is at or below check_below get the closer look (∇V, candidates)
-        if self.method == "lookahead":
-            check_below = self.threshold + self.lookahead_band()
-        elif self.method == "trajectory":
-            check_below = self.threshold + self._trajectory.skip_band()
-        elif self.smoothing == "none":
-            check_below = self.threshold
-        else:
-            check_below = self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
+        check_below = self.closer_look_below()
         if len(policy) == 1:
             needed = _FIRST if (margin[0] <= check_below or invalid[0]) else _NONE
         else:
@@ -325,6 +317,19 @@ class SafetyFilter:
             applied[needed] = chosen
             active |= np.any(applied != policy, axis=1)
         return applied, self._details(active, value, margin, params, invalid, states)
+
+    def closer_look_below(self) -> float:
+        """The margin at or below which a decision takes the closer look (∇V, the candidates): the
+        threshold plus the method's band (the look-ahead's, the trajectory check's skip band, the
+        blend's width), the threshold alone for the plain gradient method, and every margin (inf)
+        for the CBF projection, which acts on every step."""
+        if self.method == "lookahead":
+            return self.threshold + self.lookahead_band()
+        if self.method == "trajectory":
+            return self.threshold + self._trajectory.skip_band()
+        if self.smoothing == "none":
+            return self.threshold
+        return self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
 
     def _details(self, active, value, margin, params, invalid, states) -> dict[str, np.ndarray]:
         return {
