@@ -5,9 +5,13 @@
 actions for a few hundred steps, across episode ends (autoreset NEXT_STEP and SAME_STEP), and
 return the same observations, rewards, flags and info (keys, masks, dtypes, values). They agree bit
 for bit, except for values the single env computes with Python's ``math.hypot``/``math.atan2``
-on floats, where numpy's versions round differently by at most one ulp: those keys (and, where
-atan2 steers the opponent or walker, the whole state) agree within 1e-9, their float32
-observations within one float32 rounding.
+on floats, where numpy's versions can round differently by one ulp (on CPUs where numpy runs
+them through SIMD kernels, AVX-512 among them): those keys (and, where atan2 steers the opponent
+or walker, the whole state) agree within 1e-9, their float32 observations within 1e-6 (one float32
+rounding of values of order 1). 1e-9 is enough and tight: the largest difference these 250-step runs show on an
+AVX-512 CPU is 7e-15 (the three-vehicle pursuer's turn rate, gain 4 times a one-ulp heading
+error, carried a few steps), while a real divergence (another action, another draw) moves the
+state by at least one step's effect of an action, 1e-3 or more.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ CASES = {
     "three_vehicle/radii_jump": (
         "three_vehicle",
         {"pursuer": "pure_pursuit", "beta_schedule": "radii_jump", "max_time": 1.5},
-        set(),
+        ALL,
         "NextStep",
     ),
     "three_vehicle/walls": (
@@ -148,6 +152,23 @@ def run_side_by_side(sync, native, loose: set[str], steps: int, seed: int = 7) -
         assert_infos_agree(expected[4], got[4], loose, f"step {step}")
         ended += int(np.sum(expected[2] | expected[3]))
     return ended
+
+
+#: opponents and walkers that steer by ``math.atan2`` in the single env and ``np.arctan2`` in the
+#: vector env: whether the two round alike depends on the CPU (numpy dispatches arctan2 to SIMD
+#: kernels, AVX-512 among them, that differ from libm's by one ulp), so their cases compare within
+#: the tolerance on every CPU, not only where the two happen to agree
+ATAN2_STEERED = {"pure_pursuit", "arc_pursuit", "sidestep"}
+
+
+def test_every_case_steered_by_atan2_is_compared_within_the_tolerance():
+    steered = [
+        case
+        for case, (_, kwargs, _, _) in CASES.items()
+        if {kwargs.get("pursuer"), kwargs.get("walker")} & ATAN2_STEERED
+    ]
+    assert len(steered) == 5
+    assert all(CASES[case][2] is ALL for case in steered), [case for case in steered if CASES[case][2] is not ALL]
 
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -76,7 +76,11 @@ def test_cpu_time_adds_up_over_sessions_and_is_unknown_after_an_old_checkpoint(t
     second = Trainer(small_config(steps=20), tmp_path / "run")
     second.load_checkpoint()
     assert second.step == 10 and second.cpu_time == spent  # kept by the checkpoint
-    assert second.train(progress=False)["cpu_time_s"] > spent  # the second session adds its own
+    summary = second.train(progress=False)
+    # the second session adds its own: compared unrounded, since the summary rounds to 0.1 s and a
+    # fast CPU runs these few steps in less (process_time counts in nanoseconds on Linux)
+    assert second.cpu_time > spent
+    assert summary["cpu_time_s"] == round(second.cpu_time, 1)
     # a checkpoint written before CPU time was kept: the total is not known, and says so
     payload = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
     del payload["cpu_time"]
