@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
-import importlib
 import json
 import os
 import sys
@@ -38,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from filters.cli import import_plugin
 from filters.model.blas_threads import numpy_blas_limit
 from filters.model.file_format import METADATA_FILE, WEIGHTS_FILE, save_model
 from filters.model.query_options import QueryOptions
@@ -210,7 +210,7 @@ def _worker_model(model: ModelFiles) -> ValueFunction:
 def _import_plugins(plugins: Sequence[str]) -> None:
     for module in plugins:
         try:
-            importlib.import_module(module)
+            import_plugin(module)
         except ImportError as error:
             raise ImportError(
                 f"--plugin {module}: cannot import it on the Ray worker ({error}); make it importable on every "

@@ -19,7 +19,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m filters.demos", description=DEMOS_DOC, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("scenario", choices=with_demo)
+    parser.add_argument("scenario", help=f"one of {', '.join(with_demo)}")
     add_plugin_argument(parser)
     parser.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     parser.add_argument("--out", default=None, help="figure to write (default: the scenario's)")
@@ -31,6 +31,12 @@ def main(argv: list[str] | None = None) -> None:
         help="how the human_robot demo's human walks (default: round the obstacle to its goal)",
     )
     args = parser.parse_args(argv)
+    if args.scenario not in with_demo:
+        if args.scenario in scenario_names():
+            parser.error(f"scenario {args.scenario!r} has no demo (scenarios with one: {', '.join(with_demo)})")
+        parser.error(
+            f"unknown scenario {args.scenario!r} (with a demo: {', '.join(with_demo)}; a plugin's with --plugin)"
+        )
     if args.walker is not None and args.scenario != "human_robot":
         parser.error("--walker is for the human_robot demo")
     if args.seeds < 1:
