@@ -117,3 +117,16 @@ def test_random_actions_are_keyed_by_each_batchs_seeds_not_by_the_batches_run_be
     assert whole[3:] == alone
     course = lambda results: [(r.return_, r.min_clearance) for r in results]
     assert course(whole[:3]) != course(alone)  # other seeds, other episodes: the comparison tells them apart
+
+
+def test_a_threshold_in_filter_kwargs_is_the_threshold_argument(vf):
+    """``filter_kwargs={"threshold": …}`` sets the filter's threshold as ``threshold=`` does, and the
+    two given apart must agree (the filter takes it once)."""
+    common = {"modes": ("adaptive",), "progress": False, "env_overrides": {"max_time": 1.0}}
+    _, through_kwargs = evaluate("air3d", 3, vf, filter_kwargs={"threshold": 0.5}, **common)
+    _, as_argument = evaluate("air3d", 3, vf, threshold=0.5, **common)
+    assert through_kwargs == as_argument
+    _, default = evaluate("air3d", 3, vf, **common)
+    assert [r.filtered_steps for r in default] != [r.filtered_steps for r in as_argument]  # 0.5 overrides more
+    with pytest.raises(ValueError, match="disagree"):
+        evaluate("air3d", 3, vf, threshold=0.1, filter_kwargs={"threshold": 0.5}, **common)

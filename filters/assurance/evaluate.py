@@ -74,6 +74,20 @@ def _episode_batch(vf: ValueFunction, job: _EpisodeJob, chunk: tuple[str, list[i
     )
 
 
+def _threshold_from_filter_kwargs(
+    threshold: float | None, filter_kwargs: dict[str, Any] | None
+) -> tuple[float | None, dict[str, Any] | None]:
+    """``filter_kwargs["threshold"]`` as the ``threshold`` argument (the filter takes it once), or
+    a ValueError where the two disagree."""
+    if not filter_kwargs or "threshold" not in filter_kwargs:
+        return threshold, filter_kwargs
+    rest = {key: value for key, value in filter_kwargs.items() if key != "threshold"}
+    given = filter_kwargs["threshold"]
+    if threshold is not None and given != threshold:
+        raise ValueError(f"threshold={threshold!r} and filter_kwargs['threshold']={given!r} disagree: give one")
+    return given, rest
+
+
 def evaluate(
     scenario: str,
     episodes: int,
@@ -106,6 +120,7 @@ def evaluate(
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
         raise ValueError(f"batch_size must be a positive integer or None, got {batch_size!r}")
+    threshold, filter_kwargs = _threshold_from_filter_kwargs(threshold, filter_kwargs)
     if threshold is not None:
         threshold = check_threshold(threshold)
     unknown = set(modes) - set(MODES)
