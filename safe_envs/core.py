@@ -80,14 +80,6 @@ class SafetyInterfaceMixin:
         value, gradient = query.value_and_gradient(self.safety_state()[None], params, horizon=self.safety_horizon)
         return float(value[0]) - self.safety_offset, gradient[0], self.action_from_gradient(gradient[0], params[0])
 
-    def safety_value(self, value_function: Any, params: np.ndarray) -> float:
-        """V − offset at the current state for parameters ``params``."""
-        return self.query_safety(value_function, params)[0]
-
-    def safe_action(self, value_function: Any, params: np.ndarray) -> np.ndarray:
-        """The action the filter applies when it overrides the policy."""
-        return self.query_safety(value_function, params)[2]
-
 
 def _positive_finite(name: str, value: Any) -> float:
     try:

@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401  (registers the environments)
+from filters import SafetyFilter
 from filters.model.network import ValueNetwork
 from filters.model.value_function import ValueFunction
 from safe_envs import get_system
@@ -177,20 +178,31 @@ def test_turn_rate_saturates_at_two():
     np.testing.assert_allclose(env.robot[2], 2.0 * env.dt)
 
 
-def test_safety_value_and_safe_action_follow_the_value_function():
+@pytest.mark.filterwarnings("ignore:the safety filter runs on:UserWarning")
+def test_the_filter_reads_v_minus_the_radius_and_turns_up_the_gradient():
     env = ParamHumanRobotEnv(lookahead=1.0)
-    vf = boundary_value_function()
-    env.reset(seed=0, options={"robot": (0.0, 0.0, math.pi / 2), "human": (0.5, 0.0), "belief": 0.3})
-    np.testing.assert_allclose(env.safety_value(vf, env.beta), 0.5 - 0.1 - 0.3, atol=1e-5)
+    # the gradient method at a threshold above every margin here: the filter always overrides
+    guard = SafetyFilter(boundary_value_function(), method="gradient", threshold=10.0)
+    guard.check_env(env)
+    turn_left = np.array([[1.0]], dtype=np.float32)
+
+    def decide(options):
+        env.reset(seed=0, options=options)
+        return guard.filter([env], turn_left)
+
+    applied, details = decide({"robot": (0.0, 0.0, math.pi / 2), "human": (0.5, 0.0), "belief": 0.3})
+    # V of the FRT at the look-ahead, minus the collision radius: ‖p − p_H‖ − 0.1 − 0.3
+    np.testing.assert_allclose(details["value"], [0.5 - 0.1 - 0.3], atol=1e-5)
     np.testing.assert_allclose(env.nominal_params(), [0.5, 0.0, 1.0])
     np.testing.assert_allclose(env.nominal_beta, [0.0, 0.0, 1.0])
     # human to the east: V grows westwards, so a north-facing robot turns left at full rate
-    np.testing.assert_allclose(env.safe_action(vf, env.beta), [2.0])
-    env.reset(seed=0, options={"robot": (0.0, 0.0, math.pi / 2), "human": (-0.5, 0.0)})
-    np.testing.assert_allclose(env.safe_action(vf, env.beta), [-2.0])
+    np.testing.assert_allclose(applied, [[2.0]])
+    applied, _ = decide({"robot": (0.0, 0.0, math.pi / 2), "human": (-0.5, 0.0)})
+    np.testing.assert_allclose(applied, [[-2.0]])
     # human straight behind: ∇V points the way the robot faces, no turn
-    env.reset(seed=0, options={"robot": (0.0, 0.0, math.pi / 2), "human": (0.0, -0.5)})
-    np.testing.assert_allclose(env.safe_action(vf, env.beta), [0.0], atol=1e-4)
+    applied, details = decide({"robot": (0.0, 0.0, math.pi / 2), "human": (0.0, -0.5)})
+    assert details["filter_active"].all()
+    np.testing.assert_allclose(applied, [[0.0]], atol=1e-4)
 
 
 def test_rgb_render_shape_and_frt_overlay():

@@ -7,7 +7,8 @@ human also steers round an obstacle that the robot's model does not know; the de
 explained by the confident hypothesis, the belief drops and the FRT widens (the paper's demo).
 
 How the human walks is :mod:`safe_envs.envs.human_robot_walker`; how the robot is steered (and
-the scenario's task policies) is :mod:`safe_envs.envs.human_robot_steering`.
+the scenario's task policies) is :mod:`safe_envs.envs.human_robot_steering`; how the env draws
+itself is :mod:`safe_envs.envs.human_robot_rendering`.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
+from safe_envs.envs.human_robot_rendering import draw_top_view
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_policy, steer_towards
 from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
 from safe_envs.envs.human_robot_walker import (
@@ -51,35 +53,44 @@ def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = 
     return np.stack([speed * np.cos(heading), speed * np.sin(heading), np.broadcast_to(turn_rate, heading.shape)], -1)
 
 
+def walker_argument(walker: str | None, pursuer: str | None) -> str | None:
+    """The env's walker from its ``walker=`` and deprecated ``pursuer=`` arguments (warns on the
+    latter); ValueError for an unknown walker, TypeError for both."""
+    if pursuer is not None:
+        warnings.warn(
+            "ParamHumanRobotEnv(pursuer=...) is deprecated: pass walker=... (how the human walks)",
+            DeprecationWarning,
+            stacklevel=3,  # the caller of ParamHumanRobotEnv(...)
+        )
+        if walker is not None:
+            raise TypeError("pass walker=... only (pursuer=... is its deprecated name)")
+        if pursuer not in WALKERS:
+            raise ValueError(f"pursuer must be one of {WALKERS}, got {pursuer!r}")
+        walker = pursuer
+    if walker not in WALKERS:
+        raise ValueError(f"walker must be one of {WALKERS}, got {walker!r}")
+    return walker
+
+
 class ParamHumanRobotEnv(ParamEnv):
     """
     ## Description
 
     A robot drives to its goal across the path of a human whose behaviour it infers online (the
     paper's human–robot scenario). The robot is a Dubins car ẋ = v_R cos θ, ẏ = v_R sin θ,
-    θ̇ = u_R with v_R = 0.6 m/s; it starts at (0, −1.6) heading north, its goal is (0, 1.6), and a
-    collision is ‖robot − human‖ ≤ 0.3 m.
+    θ̇ = u_R with v_R = 0.6 m/s, from (0, −1.6) heading north to its goal (0, 1.6); a collision is
+    ‖robot − human‖ ≤ 0.3 m. The human walks at 0.6 m/s from (−1.6, 0) to its goal (1.8, 0), each
+    step's heading drawn from a von Mises distribution with concentration κ around the direction
+    to its goal, and round a disc obstacle that only the human heeds (:func:`detour_heading`).
 
-    The human walks at the :class:`~safe_envs.systems.human_robot.HumanFRT`'s ``speed``
-    (0.6 m/s) from (−1.6, 0) towards its goal (1.8, 0). Each step its heading is drawn from a
-    von Mises distribution with concentration κ around its intended heading: the direction to
-    the goal, except near a disc obstacle (``obstacle_center``, ``obstacle_radius``; radius 0
-    removes it) that it walks round along the tangent (:func:`detour_heading`). The robot's model
-    knows no obstacle. The human's motion is the time reverse of the FRT's dynamics (ṗ = −v in
-    the FRT), so it is integrated as −``system.dynamics``. Within 0.1 m of its goal the human
-    stands still; its position is clipped to the workspace [−2, 2]². The obstacle blocks only the
-    human (think of a spill): the robot may drive across it, ``info["robot_in_obstacle"]`` flags
-    that, at no cost.
-
-    The robot predicts the human with the parameter-conditioned forward reachable tube (FRT),
-    conditioned on β = (h_x, h_y, b): the human's current position and the belief
-    b = P(κ = κ_high) over the two hypotheses (κ_low, κ_high) = (0.1, 10). The env updates b each
-    step from the observed heading of the human's displacement (``update_belief``, goal direction
-    taken from the position the human stepped from), clipped to [1e-3, 1 − 1e-3] so that it can
-    recover (no update while the human stands still). With the default constant κ = 10 the belief
-    changes only through the obstacle detour: the detour cannot be explained by the confident
-    hypothesis, the belief drops and the FRT widens (the paper's demo). The FRT is a *reach*
-    problem of the human, which the robot's filter keeps *out* of.
+    The robot predicts the human with the FRT of :class:`~safe_envs.systems.human_robot.HumanFRT`,
+    conditioned on β = (h_x, h_y, b): the human's position and the belief b = P(κ = κ_high) over
+    (κ_low, κ_high) = (0.1, 10), which the env updates each step from the human's observed
+    heading. The detour cannot be explained by the confident hypothesis: the belief drops and the
+    FRT widens (the paper's demo). The FRT is a *reach* problem of the human, which the robot's
+    filter keeps *out* of. The env's docs page (``docs/envs/human_robot.md``) sets out, after
+    these sections, how the human walks, how the belief is updated, the walkers and the nominal
+    mode.
 
     ## Action Space
 
@@ -128,29 +139,20 @@ class ParamHumanRobotEnv(ParamEnv):
     - ``beta_schedule``: the human's *true* concentration κ(t) (bounds [0.1, 10], nominal
       ``human_concentration``), not β: ``"constant"`` (default), the generic random kinds
       (``"random_constant"``, ``"random_jumps"``, ``"random_drift"``, ``"random"``) or
-      ``"distracted"`` (κ nominal, then κ_low = 0.1, erratic, for 1 s ≤ t < 2.5 s, then nominal
-      again).
-    - ``human_concentration`` (10), ``obstacle_center`` ((0.3, 0)), ``obstacle_radius`` (0.35),
-      ``robot_start`` ((0, −1.6, π/2)), ``human_start`` ((−1.6, 0)), ``robot_goal`` ((0, 1.6)),
-      ``goal_radius`` (0.25), ``initial_belief`` (0.9).
+      ``"distracted"`` (κ_low = 0.1 for 1 s ≤ t < 2.5 s, else nominal).
+    - ``human_concentration`` (10), ``obstacle_center`` ((0.3, 0)), ``obstacle_radius`` (0.35; 0
+      removes it), ``robot_start`` ((0, −1.6, π/2)), ``human_start`` ((−1.6, 0)), ``robot_goal``
+      ((0, 1.6)), ``goal_radius`` (0.25), ``initial_belief`` (0.9).
     - ``lookahead`` (1 s): the time-to-go at which the filter queries the FRT.
     - ``value_function``: a :class:`filters.ValueFunction` for human_robot, for drawing the FRT.
-    - ``walker``: None (the walker above) or ``"arc_pursuit"``, an adversary the model admits:
-      each step it heads for the robot, its bearing clipped to the arc of headings the FRT
-      predicts at the env's current belief (centred on the goal direction, ±w(b)), ignoring the
-      obstacle. Its off-goal headings lower the belief and so widen the arc. Or ``"sidestep"``, the
-      human who leaves the confident prediction: it walks as the default walker until the robot
-      is within 1 m (``SIDESTEP_RANGE``), then heads straight for it, whatever the arc; the belief
-      falls, so the adaptive filter's tube widens and the nominal one's does not. Or ``"external"``,
-      the human a falsifier drives within what the model admits: each step it heads at
-      goal_heading + w(b)·s, ignoring the obstacle, where w(b) is the half-width of the FRT's arc
-      at the env's current belief and s ∈ [−1, 1] is the input last set with
-      ``env.unwrapped.set_adversary_input(s)`` (the vector env: ``set_adversary_inputs(s)``, s of
-      shape (N,)); s is 0 (the goal direction) after each reset. ``pursuer=`` is
-      the deprecated name of ``walker=`` (one release, with a DeprecationWarning; so is the
-      ``pursuer`` attribute).
+    - ``walker``: None (the von Mises walker above), ``"arc_pursuit"`` (heads for the robot within
+      the FRT's arc of headings at the current belief), ``"sidestep"`` (the default walker until
+      the robot is within 1 m, then straight for it) or ``"external"`` (heads at
+      goal_heading + w(b)·s, s ∈ [−1, 1] set with ``env.unwrapped.set_adversary_input(s)``, the
+      vector env's ``set_adversary_inputs(s)``). ``pursuer=`` is its deprecated name (one
+      release, with a DeprecationWarning; so is the ``pursuer`` attribute).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
-      look-ahead, tinted by the belief).
+      look-ahead, tinted by the belief: :mod:`safe_envs.envs.human_robot_rendering`).
 
     ``gym.make_vec("ParamHumanRobot-v0", num_envs=N, vectorization_mode="vector_entry_point")``
     builds the native vector env (:mod:`safe_envs.vector.human_robot`).
@@ -159,14 +161,10 @@ class ParamHumanRobotEnv(ParamEnv):
 
     ``safety_state()`` is the robot position; ``safety_value`` is V of the FRT there at
     time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's predicted tube
-    inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. **Nominal mode**:
-    ``nominal_params()`` = (h_x, h_y, 1.0): a filter that ignores the update keeps the human's
-    current position and freezes only the confidence at b = 1 (``nominal_beta`` = (0, 0, 1) is a
-    placeholder for the position entries). The tube knows nothing of the robot's own motion, so
-    the env declares it (``motion_model``, a :class:`~safe_envs.motion.DubinsMotion`, and
-    ``motion_state()``, the robot's pose): the filter's default here is its trajectory check
-    (:mod:`filters.guard.trajectory`), which keeps the robot's predicted path over ``lookahead``
-    out of the tube at each time-to-go.
+    inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. ``nominal_params()`` =
+    (h_x, h_y, 1.0) freezes the confidence at b = 1. The env declares the robot's motion
+    (``motion_model``, ``motion_state()``), so the filter's default is its trajectory check
+    (:mod:`filters.guard.trajectory`).
 
     ## Info
 
@@ -224,41 +222,49 @@ class ParamHumanRobotEnv(ParamEnv):
         pursuer: str | None = None,
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
-        if pursuer is not None:
-            warnings.warn(
-                "ParamHumanRobotEnv(pursuer=...) is deprecated: pass walker=... (how the human walks)",
-                DeprecationWarning,
-                stacklevel=2,
-            )
-            if walker is not None:
-                raise TypeError("pass walker=... only (pursuer=... is its deprecated name)")
-            if pursuer not in WALKERS:
-                raise ValueError(f"pursuer must be one of {WALKERS}, got {pursuer!r}")
-            walker = pursuer
-        if walker not in WALKERS:
-            raise ValueError(f"walker must be one of {WALKERS}, got {walker!r}")
-        self.walker = walker
+        self.walker = walker_argument(walker, pursuer)
+        self._set_scene(obstacle_center, obstacle_radius, robot_start, human_start, robot_goal, goal_radius)
         self.human_concentration = float(human_concentration)
+        self.initial_belief = float(initial_belief)
+        self.lookahead = float(lookahead)
+        self.value_function = value_function
+        self._set_safety_interface()
+        self.schedule = self._concentration_schedule(beta_schedule)
+        self._set_initial_state()
+        self._set_spaces()
+
+    def _set_scene(
+        self,
+        obstacle_center: tuple[float, float],
+        obstacle_radius: float,
+        robot_start: tuple[float, float, float],
+        human_start: tuple[float, float],
+        robot_goal: tuple[float, float],
+        goal_radius: float,
+    ) -> None:
+        """The obstacle, the starts and the goals, as float arrays (the human's goal is the system's)."""
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
         self.robot_start = np.asarray(robot_start, dtype=np.float64)
         self.human_start = np.asarray(human_start, dtype=np.float64)
         self.robot_goal = np.asarray(robot_goal, dtype=np.float64)
         self.goal_radius = float(goal_radius)
-        self.initial_belief = float(initial_belief)
-        self.lookahead = float(lookahead)
+        self.human_goal = np.asarray(self.system.goal, dtype=np.float64)
+
+    def _set_safety_interface(self) -> None:
+        """What the filter reads: the FRT's horizon and offset, its sense, the robot's motion model."""
         self.safety_horizon = self.lookahead  # the filter queries the FRT at the look-ahead
-        self.value_function = value_function
         self.collision_radius = COLLISION_RADIUS
         self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the tube inflated by the radius
         self.action_is_control = False  # the value function describes the human, not the robot
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
         # the FRT predicts the human only: the filter predicts the robot's own path with this
         self.motion_model = DubinsMotion(ROBOT_SPEED, MAX_TURN_RATE, self.dt)
-        self.human_goal = np.asarray(self.system.goal, dtype=np.float64)
 
+    def _concentration_schedule(self, beta_schedule: Any) -> Any:
+        """The schedule of the human's true κ(t): bounds [κ_low, κ_high] widened to the nominal κ."""
         nominal, erratic = self.human_concentration, self.system.confidence_low
-        self.schedule = self._make_schedule(
+        return self._make_schedule(
             beta_schedule,
             low=np.array([min(erratic, nominal)]),
             high=np.array([max(self.system.confidence_high, nominal)]),
@@ -266,15 +272,19 @@ class ParamHumanRobotEnv(ParamEnv):
             named={"distracted": functools.partial(distracted_concentration, nominal=nominal, erratic=erratic)},
         )
 
+    def _set_initial_state(self) -> None:
+        """The state before the first reset: robot, human and belief at their defaults."""
         self.beta = np.array([*self.human_start, self.initial_belief])
         self.robot = self.robot_start.copy()
         self.human = self.human_start.copy()
         self.human_heading = 0.0
         self.belief = self.initial_belief
-        self.concentration = nominal
+        self.concentration = self.human_concentration
         self.last_turn = 0.0
         self.adversary_input = 0.0  # s of the "external" walker
 
+    def _set_spaces(self) -> None:
+        """The action and observation boxes, and the bounds of the reset options."""
         self.action_space = spaces.Box(-MAX_TURN_RATE, MAX_TURN_RATE, shape=(1,), dtype=np.float32)
         span, offset = WORKSPACE + 0.5, 2 * WORKSPACE + 0.5
         high = np.array([span, span, 1, 1, offset, offset, span, span, 1, 1, offset, offset, 1], dtype=np.float32)
@@ -439,55 +449,9 @@ class ParamHumanRobotEnv(ParamEnv):
         return np.array([steer_towards(desired, self.robot[2])], dtype=np.float32)
 
     # ----- rendering ----------------------------------------------------------------------
-    def _frt_image(self) -> np.ndarray | None:
-        """RGB (41, 41, 3) of the FRT at the look-ahead horizon (V < 0), tinted by the belief."""
-        if self.value_function is None:
-            return None
-        axis = -WORKSPACE + (np.arange(41) + 0.5) * (2 * WORKSPACE / 41)  # cell centres
-        grid_x, grid_y = np.meshgrid(axis, axis, indexing="ij")
-        points = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
-        value = self.value_function.with_options(clamp_params=True).value(points, self.beta, horizon=self.lookahead)
-        inside = (value < 0).reshape(41, 41)
-        unsure, confident = np.array([190.0, 215.0, 245.0]), np.array([60.0, 100.0, 200.0])
-        tint = (1 - self.belief) * unsure + self.belief * confident
-        image = np.where(inside[..., None], tint, 255.0)
-        return image[:, ::-1].astype(np.uint8)  # x along columns of the surface, y upwards
-
     def _draw(self, pygame: Any, gfxdraw: Any) -> Any:
         """Top view: robot (triangle), human (circle) with its goal, obstacle, robot goal, FRT."""
-
-        scale = self.screen_dim / (2 * WORKSPACE)
-        to_px = lambda x, y: (int(round((x + WORKSPACE) * scale)), int(round((WORKSPACE - y) * scale)))
-        surf = pygame.Surface((self.screen_dim, self.screen_dim))
-        surf.fill((255, 255, 255))
-
-        frt = self._frt_image()
-        if frt is not None:
-            tube = pygame.transform.scale(pygame.surfarray.make_surface(frt), (self.screen_dim, self.screen_dim))
-            surf.blit(tube, (0, 0))
-
-        def disc(center, radius, color, filled=True):
-            cx, cy = to_px(*center)
-            r = max(1, int(radius * scale))
-            if filled:
-                gfxdraw.filled_circle(surf, cx, cy, r, color)
-            gfxdraw.aacircle(surf, cx, cy, r, color)
-
-        disc(self.robot_goal, self.goal_radius, (255, 200, 120))
-        disc(self.human_goal, 0.15, (150, 180, 255))
-        if self.obstacle_radius > 0:
-            disc(self.obstacle_center, self.obstacle_radius, (40, 40, 40))
-        disc(self.human, self.collision_radius, (90, 90, 90), filled=False)
-        disc(self.human, 0.08, (30, 70, 200))
-
-        x, y, theta = self.robot
-        corners = np.array([[0.15, 0.0], [-0.09, 0.08], [-0.09, -0.08]])
-        rotation = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
-        points = [to_px(*(corner + (x, y))) for corner in corners @ rotation.T]
-        gfxdraw.filled_polygon(surf, points, (230, 120, 30))
-        gfxdraw.aapolygon(surf, points, (230, 120, 30))
-
-        return surf
+        return draw_top_view(self, pygame, gfxdraw, WORKSPACE)
 
 
 SCENARIO = register_scenario(

@@ -46,15 +46,6 @@ class Air3DVectorEnv(ParamVectorEnv):
         """The relative states (x1, x2, x3), (M, 3)."""
         return self.relative[self._all_rows(rows)].copy()
 
-    def turn_bounds(self) -> np.ndarray:
-        """Each evader's current turn-rate bound 4 + β, (N,)."""
-        return self.system.evader_turn_bound(self.beta)
-
-    def pursuer_poses(self, rows: np.ndarray | None = None) -> np.ndarray:
-        """The pursuers' absolute poses (x, y, θ), (M, 3), as :attr:`ParamAir3DEnv.pursuer_pose`."""
-        rows = self._all_rows(rows)
-        return _pursuer_poses(self.evader[rows], self.relative[rows])
-
     def _step_rows(self, rows: np.ndarray, actions: np.ndarray) -> StepRows:
         env, system, dt = self.single_env, self.system, self.dt
         state, params, evader = self.relative[rows], self.beta[rows], self.evader[rows]
