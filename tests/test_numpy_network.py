@@ -272,7 +272,8 @@ def test_query_path_never_imports_torch(tmp_path):
             sys.modules[name] = types.ModuleType(name)
             sys.modules[name].__path__ = [folder]
         module = importlib.import_module("filters.model.numpy_network")
-        assert {{"filters.model.blas_threads", "filters.model.chunk_pool"}} <= set(sys.modules)
+        siblings = ("blas_threads", "chunk_pool", "forward_memo", "numpy_chunks", "numpy_folding", "target_gradient")
+        assert {{f"filters.model.{{name}}" for name in siblings}} <= set(sys.modules)
         data = np.load({str(tmp_path / "model.npz")!r})
         layers = sum(name.startswith("hidden_weight_") for name in data.files)
 

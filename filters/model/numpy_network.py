@@ -9,68 +9,44 @@ evaluates the same function with numpy, so none of that applies:
     V(x, τ; β) = l(x; β) + (τ / T) · s · NN(encode(x, τ, β))
 
 with the SIREN layers sin(ω0 (W h + b)) and a linear output layer, and its gradient ∂V/∂x by
-analytic backpropagation through the layers and the input encoding, plus ∇l.
+analytic backpropagation through the layers and the input encoding, plus ∇l
+(:mod:`filters.model.target_gradient`).
 
 Like ``ValueNetwork.forward``, the queries take states as they are (no wrapping of periodic
 coordinates: the network sees them through sin/cos, and no shipped target depends on them).
-torch is imported only inside :meth:`NumpyValueNetwork.from_network`, to read the weights.
+The weights are read and folded once, by :mod:`filters.model.numpy_folding`, which imports torch
+only inside :meth:`NumpyValueNetwork.from_network`'s call.
 
+This module holds the small-batch passes (the filter's per-step queries, whose value pass a
+gradient query of the same inputs reuses: :mod:`filters.model.forward_memo`) and the dispatch.
 Each query holds numpy's OpenBLAS at one thread, which has the same weakness from N ≈ 32 on
 (:mod:`filters.model.blas_threads`; ``single_thread_blas=False`` leaves it alone). Large batches
 are split into chunks that worker threads take one at a time (:mod:`filters.model.chunk_pool`),
-each through its own reused buffers.
+each through its own reused buffers (:mod:`filters.model.numpy_chunks`).
 
-At run time this module and those two import only numpy, the standard library and each other.
+At run time this module and those siblings import only numpy, the standard library and each other.
 """
 
 from __future__ import annotations
 
 import contextlib
-import threading
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from filters.model.blas_threads import numpy_blas_limit
 from filters.model.chunk_pool import run_in_chunks
+from filters.model.forward_memo import MEMO_ENTRIES, MEMO_ROWS, Entry, ForwardMemo
+from filters.model.numpy_chunks import GRADIENT_CHUNK, VALUE_CHUNK, ChunkedPasses
+from filters.model.numpy_folding import fold_weights
+from filters.model.target_gradient import FD_RELATIVE_STEP, TargetGradient
 
 if TYPE_CHECKING:
     from filters.model.network import ValueNetwork
     from safe_envs.systems import ControlAffineSystem
 
-FD_RELATIVE_STEP = 1e-6
-"""Central-difference step for ∇l, as a fraction of each state's range (high − low)."""
 
-#: batches of more states than this are split into chunks of this many (value and gradient keep
-#: every layer's cosines: at 1,024 states a layer is 0.5 MB of float32, cache-resident)
-GRADIENT_CHUNK = 1_024
-#: the forward pass alone keeps two layers: larger chunks
-VALUE_CHUNK = 4_096
-#: batches of at least this many states keep their value pass for a gradient query of the same
-#: inputs (below it, the copies and comparisons would cost about what they save; 16 covers
-#: SB3's usual 16 training envs, whose worst-case pursuer asks ∇V where the filter just asked V)
-MEMO_ROWS = 16
-#: how many of a thread's last value passes it keeps (a filter's check, then its look-ahead's
-#: successors, come before the opponent's gradient query of the first)
-MEMO_ENTRIES = 3
-
-
-class _ChunkBuffers:
-    """One thread's scratch arrays for chunks of up to ``rows`` states, reused from chunk to chunk.
-
-    The feature and hidden-activation buffers carry a last column of ones, so that each layer's
-    bias rides in its matmul (one pass over the activations fewer per layer)."""
-
-    def __init__(self, rows: int, feature_dim: int, width: int, layers: int, dtype: np.dtype, gradient: bool):
-        self.features = np.zeros((rows, feature_dim + 1), dtype)
-        self.features[:, -1] = 1.0
-        self.hidden = [np.ones((rows, width + 1), dtype) for _ in range(2)]
-        self.work = [np.empty((rows, width), dtype) for _ in range(2 if gradient else 1)]
-        self.cosines = [np.empty((rows, width), dtype) for _ in range(layers if gradient else 0)]
-
-
-class NumpyValueNetwork:
+class NumpyValueNetwork(ChunkedPasses):
     """V and ∂V/∂x of a ValueNetwork in numpy (float64 unless told otherwise), vectorised over the batch.
 
     The constants are folded at construction so that a query is one concatenation, one matmul
@@ -129,38 +105,16 @@ class NumpyValueNetwork:
         # the thread limit is not needed (and its ~3 µs are saved)
         width = max(w.shape[1] for w in self.hidden_weights) if self.hidden_weights else self.first_bias.shape[0]
         self._threaded_batch = max(1, (1 << 18) // (width * width))
-        self._target_gradient: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = (
-            None if system.has_constraint else getattr(system, "target_gradient", None)
-        )
-        # one (2n + 1, 1, n) block of offsets: row 0 is the point itself, then +h_i e_i, then −h_i e_i
-        step = FD_RELATIVE_STEP * (np.asarray(system.state_high, np.float64) - np.asarray(system.state_low, np.float64))
-        offsets = np.zeros((2 * n + 1, 1, n))
-        offsets[1 : n + 1, 0] = np.diag(step)
-        offsets[n + 1 :, 0] = -np.diag(step)
-        self._fd_offsets = offsets
-        self._fd_inverse_width = (0.5 / step)[:, None]  # (n, 1): 1 / (2 h_i)
-        # the large-batch path (chunks over threads): the biases as a last row of each weight (the
-        # buffers carry a column of ones), the output weight folded into the first backward product
-        # ((cos z ⊙ w) Wᵀ = cos z (diag(w) Wᵀ)), and per-thread buffers
-        widths = {self.first_bias.shape[0]} | {w.shape[1] for w in self.hidden_weights}
-        self._uniform_width = len(widths) == 1 and all(w.shape[0] == w.shape[1] for w in self.hidden_weights)
-        self._first_weight_ext = np.ascontiguousarray(np.vstack([self.first_weight, self.first_bias]))
-        self._hidden_weights_ext = [
-            np.ascontiguousarray(np.vstack([w, b]))
-            for w, b in zip(self.hidden_weights, self.hidden_biases, strict=True)
-        ]
-        self._output_ext = np.append(self.output_weight, self.output_bias).astype(self.dtype)
-        last = self.hidden_weights_t[-1] if self.hidden_weights else self.first_weight_state_t
-        self._last_backward = np.ascontiguousarray(self.output_weight[:, None] * last)
-        self._periodic = tuple(int(i) for i in system.periodic_dims)
-        self._thread_buffers = threading.local()
-        self._forward_memo = threading.local()
+        self._target = TargetGradient(system)
+        self._prepare_chunks()
+        self._forward_memo = ForwardMemo()
 
     @classmethod
     def from_network(
         cls, network: ValueNetwork, dtype: type[np.floating] = np.float64, single_thread_blas: bool = True
     ) -> NumpyValueNetwork:
-        """Copy (and fold, in float64) the weights of a torch ValueNetwork once, as numpy arrays.
+        """Copy (and fold, in float64: :func:`~filters.model.numpy_folding.fold_weights`) the weights
+        of a torch ValueNetwork once, as numpy arrays, its terminal model's too.
 
         ``dtype`` is the precision of the network arithmetic. float64 (the default) agrees with
         a float64 torch copy to ~1e-15. float32 matches the torch model's own precision (~1e-6
@@ -168,45 +122,16 @@ class NumpyValueNetwork:
         scalar libm calls (~15 ns each, 6·H·N per query) while its float32 ones are vectorised.
         Either way the inputs, the encoding, l and ∇l stay float64 and the outputs are float64.
         """
-        import torch  # only here: the query path never touches torch
-
-        def array(tensor: torch.Tensor) -> np.ndarray:
-            return tensor.detach().to("cpu", torch.float64).numpy().copy()
-
         if network.relative_inputs:  # a training-form network: read it as the plain one it exports
             network = network.folded()
-        system = network.system
-        n = system.state_dim
-        layers = list(network.layers)
-        # β's features as the network reads them (system.network_params may hold more than β)
-        p = network.input_dim - (len(network.linear_index) + 2 * len(network.periodic_index) + 1)
-        omega = [float(layer.omega0) for layer in layers]
-        scale, shift = array(network.feature_scale), array(network.feature_shift)
-        periodic, linear = np.array(network.periodic_index.tolist(), int), np.array(network.linear_index.tolist(), int)
-        # raw feature order of ValueNetwork.encode → row of F = [x (n), sin x (n), cos x (n), τ, β (p)]
-        rows = np.concatenate([linear, n + periodic, 2 * n + periodic, [3 * n], 3 * n + 1 + np.arange(p)])
-        weight, bias = array(layers[0].linear.weight), array(layers[0].linear.bias)  # (H, d), (H,)
-        first_weight = np.zeros((3 * n + 1 + p, weight.shape[0]))
-        first_weight[rows] = omega[0] * (weight * scale[None, :]).T
-        first_bias = omega[0] * (weight @ shift + bias)
-        hidden = list(zip(omega[1:], layers[1:], strict=True))
-        hidden_weights = [omega_k * array(layer.linear.weight).T for omega_k, layer in hidden]
-        hidden_biases = [omega_k * array(layer.linear.bias) for omega_k, layer in hidden]
-        factor = float(network.value_scale) / float(network.local_horizon)
-        output_weight = factor * array(network.output.weight)[0]
-        output_bias = factor * float(array(network.output.bias)[0])
+        terminal = None if network.terminal is None else cls.from_network(network.terminal, dtype, single_thread_blas)
         return cls(
-            system,
-            first_weight,
-            first_bias,
-            hidden_weights,
-            hidden_biases,
-            output_weight,
-            output_bias,
+            network.system,
+            *fold_weights(network),
             dtype,
             single_thread_blas,
             network.param_encoding,
-            None if network.terminal is None else cls.from_network(network.terminal, dtype, single_thread_blas),
+            terminal,
             network.terminal_horizon,
         )
 
@@ -266,9 +191,9 @@ class NumpyValueNetwork:
         self, states: np.ndarray, tau: np.ndarray, params: np.ndarray, encoded: np.ndarray | None = None
     ) -> np.ndarray:
         # the small-batch pass (the filter's per-step query): plain operations, no buffers. The
-        # chunk pass below folds the biases into the matmuls, which changes V in its last float32
-        # bits; this pass adds them apart, so the per-step decisions replay bit for bit
-        # (tests/test_filter_decisions.py)
+        # chunk pass (filters.model.numpy_chunks) folds the biases into the matmuls, which changes V
+        # in its last float32 bits; this pass adds them apart, so the per-step decisions replay bit
+        # for bit (tests/test_filter_decisions.py)
         return self.system.terminal_value(states, params) + tau * self._correction(states, tau, params, encoded)
 
     def _correction(
@@ -292,32 +217,12 @@ class NumpyValueNetwork:
             h = np.sin(z)
         correction = h @ self.output_weight + self.output_bias
         if keep:
-            entries = self._memo_entries()
-            entries.append(((states.copy(), tau.copy(), params.copy()), layers, correction))
-            del entries[:-MEMO_ENTRIES]
+            self._forward_memo.remember(states, tau, params, layers, correction)
         return correction
 
-    def _memo_entries(self) -> list[tuple[tuple[np.ndarray, ...], list[np.ndarray], np.ndarray]]:
-        """This thread's last value passes (inputs, pre-activations, output), oldest first."""
-        entries = getattr(self._forward_memo, "entries", None)
-        if entries is None:
-            entries = self._forward_memo.entries = []
-        return entries
-
-    def _remembered_forward(
-        self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
-    ) -> tuple[list[np.ndarray], np.ndarray] | None:
-        """(pre-activations, output) of one of this thread's last value passes whose inputs equal
-        these (the same bits, so the same forward), else None. Each is used once."""
-        if len(states) < MEMO_ROWS:
-            return None
-        entries = self._memo_entries()
-        given = (states, tau, params)
-        for index, (inputs, layers, correction) in enumerate(entries):
-            if all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(inputs, given, strict=True)):
-                del entries[index]
-                return layers, correction
-        return None
+    def _memo_entries(self) -> list[Entry]:
+        """This thread's kept value passes (inputs, pre-activations, output), oldest first."""
+        return self._forward_memo.entries()
 
     def value_and_gradient(self, states: Any, tau: Any, params: Any) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one forward and one backward pass.
@@ -344,97 +249,6 @@ class NumpyValueNetwork:
             )
             return value, gradient
 
-    # ----- the large-batch path: one chunk in one thread's buffers ---------------------------
-    def _buffers(self, rows: int, gradient: bool) -> _ChunkBuffers:
-        """This thread's buffers for chunks of ``rows`` states (made on first use)."""
-        key = (rows, gradient)
-        cache = getattr(self._thread_buffers, "cache", None)
-        if cache is None:
-            cache = self._thread_buffers.cache = {}
-        buffers = cache.get(key)
-        if buffers is None:
-            width, layers = self.first_bias.shape[0], 1 + len(self.hidden_weights)
-            feature_dim = self.first_weight.shape[0]
-            buffers = cache[key] = _ChunkBuffers(rows, feature_dim, width, layers, self.dtype, gradient)
-        return buffers
-
-    def _fill_features(
-        self, buffers: _ChunkBuffers, states: np.ndarray, tau: np.ndarray, params: np.ndarray
-    ) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
-        """The chunk's F = [x, sin x, cos x, τ, β, 1] in the buffer (sin/cos of the periodic states
-        only: the other columns' weight rows are zero, and their buffer columns stay zero), and
-        the periodic columns' float64 sin and cos."""
-        rows, n = len(states), self.state_dim
-        features = buffers.features[:rows]
-        features[:, :n] = states
-        trig = {}
-        for i in self._periodic:
-            sin_i, cos_i = np.sin(states[:, i]), np.cos(states[:, i])
-            features[:, n + i], features[:, 2 * n + i] = sin_i, cos_i
-            trig[i] = (sin_i, cos_i)
-        features[:, 3 * n] = tau
-        if self.param_encoding != "raw":
-            params = np.asarray(self.system.network_params(params, self.param_encoding), dtype=np.float64)
-        features[:, 3 * n + 1 : -1] = params
-        return features, trig
-
-    def _chunk_value(self, states, tau, params, begin: int, end: int, value: np.ndarray) -> None:
-        """V of states[begin:end] into value[begin:end]."""
-        x, t, p = states[begin:end], tau[begin:end], params[begin:end]
-        buffers = self._buffers(VALUE_CHUNK, gradient=False)
-        features, _ = self._fill_features(buffers, x, t, p)
-        correction = self._chunk_forward(buffers, features, end - begin) @ self._output_ext
-        value[begin:end] = self.system.terminal_value(x, p) + t * correction
-
-    def _chunk_forward(
-        self, buffers: _ChunkBuffers, features: np.ndarray, rows: int, cosines: list[np.ndarray] | None = None
-    ) -> np.ndarray:
-        """The chunk's last hidden layer (rows, H + 1: the sines and the column of ones), computed
-        through the buffers; each layer's cos z into ``cosines`` where given (the backward pass)."""
-        width, work = self.first_bias.shape[0], buffers.work[0][:rows]
-        inputs = features
-        for k, weight in enumerate([self._first_weight_ext, *self._hidden_weights_ext]):
-            np.matmul(inputs, weight, out=work)
-            if cosines is not None:
-                np.cos(work, out=cosines[k])
-            inputs = buffers.hidden[k % 2][:rows]
-            np.sin(work, out=inputs[:, :width])
-        return inputs
-
-    def _chunk_value_and_gradient(
-        self, states, tau, params, begin: int, end: int, value: np.ndarray, gradient: np.ndarray
-    ) -> None:
-        """V and ∂V/∂x of states[begin:end] into value[begin:end] and gradient[begin:end]."""
-        x, t, p = states[begin:end], tau[begin:end], params[begin:end]
-        correction, network_gradient = self._chunk_correction_and_gradient(x, t, p)
-        target, target_gradient = self._target_with_gradient(x, p)
-        value[begin:end] = target + t * correction
-        np.add(network_gradient, target_gradient, out=gradient[begin:end])
-
-    def _chunk_correction_and_gradient(
-        self, x: np.ndarray, t: np.ndarray, p: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The chunk's network output h_L @ a + c and τ · ∂(that)/∂x, through this thread's buffers."""
-        buffers = self._buffers(GRADIENT_CHUNK, gradient=True)
-        rows, n = len(x), self.state_dim
-        features, trig = self._fill_features(buffers, x, t, p)
-        cosines = [c[:rows] for c in buffers.cosines]
-        correction = self._chunk_forward(buffers, features, rows, cosines) @ self._output_ext
-        # backward: g ← (g Wᵀ) ⊙ cos z of the layer below, starting from cos z_last (w_out folded)
-        g = cosines[-1]
-        backward = [self._last_backward] + self.hidden_weights_t[-2::-1]
-        for k, matrix in enumerate(backward[: len(self.hidden_weights)]):
-            out = buffers.work[k % 2][:rows]
-            np.matmul(g, matrix, out=out)
-            out *= cosines[-2 - k]
-            g = out
-        raw = g @ (self.first_weight_state_t if self.hidden_weights else self._last_backward)  # (rows, 3n)
-        network_gradient = raw[:, :n].astype(np.float64)
-        for i, (sin_i, cos_i) in trig.items():
-            network_gradient[:, i] += raw[:, n + i] * cos_i - raw[:, 2 * n + i] * sin_i
-        network_gradient *= t[:, None]
-        return correction, network_gradient
-
     def _value_and_gradient(
         self, states: np.ndarray, tau: np.ndarray, params: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -449,7 +263,7 @@ class NumpyValueNetwork:
         """The network output h_L @ a + c and τ · ∂(that)/∂x, by the small-batch pass (the forward
         half from :meth:`_correction`'s memo where it has just seen these inputs)."""
         sin_x, cos_x = np.sin(states), np.cos(states)
-        remembered = self._remembered_forward(states, tau, params)
+        remembered = self._forward_memo.recall(states, tau, params)
         if remembered is not None:
             layers, correction = remembered
             derivatives = [np.cos(z) for z in layers]
@@ -529,39 +343,23 @@ class NumpyValueNetwork:
     def _target_with_gradient(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """l and ∇l: the system's ``target_gradient`` where it had one at construction, else
         :meth:`target_and_gradient` (central differences)."""
-        if self._target_gradient is None:
-            return self.target_and_gradient(states, params)
-        gradient = np.asarray(self._target_gradient(states, params), dtype=np.float64)
-        return self.system.terminal_value(states, params), gradient
+        return self._target.value_and_gradient(states, params)
 
     def target_and_gradient(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """l (N,) and ∇l (N, n) by central differences in float64, in one batched target call.
-
-        The point and its 2n perturbed copies (step 1e-6 of each state's range) are stacked into
-        one (2n + 1, N, n) array. Truncation and rounding errors are ~1e-9 relative away from
-        kinks. Within one step of a kink of l (a max/min/abs: the min over pairs of the
-        three-vehicle target, the rocket's max of two pad distances, the apex of a distance cone)
-        the result blends the two sides' slopes, exactly their average on the kink, where autograd
-        returns the active side's (torch too averages on an exact tie of a max/min). Points that
-        close to a kink are a ~1e-6 fraction of random ones.
-        """
-        # (2n + 1, N, n): the point, then +h_i e_i, then −h_i e_i (the same numbers either way). For
-        # many states, copies plus one column each: a broadcast add of the (2n + 1, 1, n) offsets
-        # runs an inner loop of n elements, ~10× slower on a 1,024-state chunk
-        n = self.state_dim
-        if len(states) <= 64:
-            shifted = states[None] + self._fd_offsets
-        else:
-            shifted = np.repeat(states[None], 2 * n + 1, axis=0)
-            for i in range(n):
-                shifted[1 + i, :, i] += self._fd_offsets[1 + i, 0, i]
-                shifted[1 + n + i, :, i] += self._fd_offsets[1 + n + i, 0, i]
-        # np.repeat, not broadcast_to: a real (2n + 1, N, p) array, and ~2 µs cheaper per call
-        repeated = np.repeat(params[None], shifted.shape[0], axis=0)
-        values = np.asarray(self.system.terminal_value(shifted, repeated), np.float64)
-        gradient = (values[1 : n + 1] - values[n + 1 :]) * self._fd_inverse_width  # (n, N)
-        return values[0], gradient.T
+        """l (N,) and ∇l (N, n) by central differences in float64, in one batched target call
+        (:meth:`filters.model.target_gradient.TargetGradient.central_differences`)."""
+        return self._target.central_differences(states, params)
 
     def __repr__(self) -> str:
         widths = [self.first_weight.shape[1]] + [w.shape[1] for w in self.hidden_weights]
         return f"NumpyValueNetwork(system={self.system.name!r}, widths={widths})"
+
+
+__all__ = [
+    "FD_RELATIVE_STEP",
+    "GRADIENT_CHUNK",
+    "MEMO_ENTRIES",
+    "MEMO_ROWS",
+    "VALUE_CHUNK",
+    "NumpyValueNetwork",
+]
