@@ -672,3 +672,67 @@ def test_default_threads_leave_one_core_to_the_rest_of_the_machine(monkeypatch):
     for cores, world_size, expected in ((1, 1, 1), (2, 1, 1), (16, 1, 15), (16, 4, 3), (2, 2, 1)):
         monkeypatch.setattr(trainer.os, "sched_getaffinity", lambda pid, n=cores: set(range(n)))
         assert trainer.default_threads(world_size) == expected, (cores, world_size)
+
+
+class GustyCart:
+    """x'' = u + d, |u| ≤ 1, |d| ≤ β with β ∈ [0.05, 0.5]: the disturbance set is empty at β < 0."""
+
+    @staticmethod
+    def make():
+        from dataclasses import dataclass
+
+        from array_api_compat import array_namespace
+
+        from safe_envs.systems import Box, ControlAffineSystem
+        from safe_envs.systems.base import constant_bound
+
+        @dataclass(eq=False)
+        class Cart(ControlAffineSystem):
+            name = "gusty_cart"
+            state_names = ("x", "v")
+            param_names = ("gust",)
+            control_names = ("thrust",)
+            disturbance_names = ("gust",)
+            state_bounds = ((-1.0, 1.0), (-1.0, 1.0))
+            param_bounds = ((0.05, 0.5),)
+            nominal_params = (0.2,)
+            horizon = 2.0
+            problem = "avoid"
+
+            def __post_init__(self) -> None:
+                self.control_set = Box(constant_bound(-1.0), constant_bound(1.0), dim=1)
+                self.disturbance_set = Box(lambda x, b: -b[..., :1], lambda x, b: b[..., :1], dim=1)
+
+            def drift(self, state, params):
+                xp = array_namespace(state)
+                return xp.stack([state[..., 1], 0 * state[..., 1]], axis=-1)
+
+            def control_matrix(self, state, params):
+                xp = array_namespace(state)
+                zero = xp.zeros_like(state[..., 0])
+                return xp.stack([zero, zero + 1.0], axis=-1)[..., None]
+
+            def disturbance_matrix(self, state, params):
+                return self.control_matrix(state, params)
+
+            def target(self, state, params):
+                return 1.0 - abs(state[..., 0])
+
+        return Cart()
+
+
+def test_a_param_margin_that_empties_an_input_set_is_refused():
+    """Widening β ∈ [0.05, 0.5] by 20 % of its width reaches β = −0.04, where |d| ≤ β is empty;
+    by 10 % (β ≥ 0.005) the set stays whole and the bounds are made."""
+    from filters.training.sampling import SamplingBounds
+
+    system = GustyCart.make()
+    with pytest.raises(ValueError, match=r"param_margin widens β .* disturbance set is empty"):
+        SamplingBounds.of(system, small_config(param_margin=0.2))
+    bounds = SamplingBounds.of(system, small_config(param_margin=0.1))
+    np.testing.assert_allclose(bounds.params[0], [0.005], rtol=0, atol=1e-12)
+    assert system.disturbance_set.empty_at(np.zeros((3, 2)), np.array([[0.1], [-0.01], [0.0]])).tolist() == [
+        False,
+        True,
+        False,
+    ]

@@ -79,12 +79,47 @@ class SamplingBounds:
             )
         widening = margin * (high - low)
         params = low - widening, high + widening
+        if np.any(widening > 0):
+            _refuse_empty_input_sets(system, params)
         near_state = None
         if config.near_state_fraction:
             state_box = np.asarray(system.state_low, float), np.asarray(system.state_high, float)
             near_state = _option_box(config, "near_state_box", state_box, system.state_names, "the state box")
         near_params = _option_box(config, "near_param_box", params, system.param_names, "the β range")
         return cls(params, near_state, near_params)
+
+
+#: states and β drawn to check that the input sets stay non-empty over the widened β range
+INPUT_SET_CHECK_SAMPLES = 4_096
+
+
+def _refuse_empty_input_sets(system: ControlAffineSystem, params: Box) -> None:
+    """ValueError where ``param_margin`` widens β to values at which an input set is empty.
+
+    The sets are functions of (x, β) written for the system's β range; beyond it a bound can
+    cross (|d| ≤ β at β < 0), and training there would fit the HJI residual of a game without
+    inputs. Checked at the widened range's corners and at random (x, β) of it, seeded, so a run
+    fails when it is made.
+    """
+    low, high = (np.asarray(bound, float) for bound in params)
+    generator = np.random.default_rng(0)
+    drawn = generator.uniform(low, high, (INPUT_SET_CHECK_SAMPLES, len(low)))
+    if len(low) <= 12:  # every corner (4,096 at most), where a bound linear in β is extreme
+        corners = np.array(np.meshgrid(*zip(low, high, strict=True), indexing="ij")).reshape(len(low), -1).T
+        drawn = np.concatenate([corners, drawn])
+    betas = drawn
+    states = generator.uniform(system.state_low, system.state_high, (len(betas), system.state_dim))
+    for kind, input_set in (("control", system.control_set), ("disturbance", system.disturbance_set)):
+        if input_set is None:
+            continue
+        empty = np.asarray(input_set.empty_at(states, betas))
+        if np.any(empty):
+            worst = betas[np.flatnonzero(empty)[0]]
+            raise ValueError(
+                f"training option param_margin widens β to [{low.tolist()}, {high.tolist()}], where {system.name}'s "
+                f"{kind} set is empty (e.g. at β = {worst.tolist()}); lower param_margin so that β stays where "
+                "the input sets are defined"
+            )
 
 
 class BatchSampler:

@@ -62,6 +62,15 @@ class InputSet(ABC):
         Used to check the closed forms against brute force.
         """
 
+    def empty_at(self, state: Array, params: Array) -> np.ndarray:
+        """Where the set is empty (a box with low > high, a negative radius), shape (...,), bool.
+
+        A set built from β can turn empty outside the β range it was written for; training
+        widens that range (``param_margin``) and checks here first. The base class has no
+        bounds to compare: never empty.
+        """
+        return np.zeros(np.shape(np.asarray(state))[:-1], dtype=bool)
+
 
 _LEVEL_CHOICES: dict[int, np.ndarray] = {}  # dim → the (3^dim, dim) index grid of a box's candidates
 
@@ -91,6 +100,10 @@ class Box(InputSet):
         xp = array_namespace(direction)
         center, radius = self._center_radius(state, params)
         return center + radius * xp.sign(direction)
+
+    def empty_at(self, state: Array, params: Array) -> np.ndarray:
+        low, high = np.asarray(self.low(state, params)), np.asarray(self.high(state, params))
+        return np.broadcast_to(np.any(low > high, axis=-1), np.shape(np.asarray(state))[:-1])
 
     def project(self, inputs: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(inputs)
@@ -143,6 +156,11 @@ class Ball(InputSet):
         if self.center is None:
             return xp.zeros(like.shape[:-1] + (self.dim,), dtype=like.dtype)
         return self.center(state, params)
+
+    def empty_at(self, state: Array, params: Array) -> np.ndarray:
+        radius = np.asarray(self.radius(state, params))
+        radius = radius[..., 0] if radius.ndim == np.ndim(np.asarray(state)) else radius
+        return np.broadcast_to(radius < 0, np.shape(np.asarray(state))[:-1])
 
     def center_at(self, state: Array, params: Array, like: Array) -> Array:
         """The centre at (state, β), shape (..., dim): zeros shaped and typed like the inputs ``like``
@@ -210,6 +228,10 @@ class HeadingArc(InputSet):
 
     def __init__(self, speed: float, center_heading: BoundFn, half_width: BoundFn):
         self.speed, self.center_heading, self.half_width = speed, center_heading, half_width
+
+    def empty_at(self, state: Array, params: Array) -> np.ndarray:
+        half_width = np.asarray(self.half_width(state, params))
+        return np.broadcast_to(half_width < 0, np.shape(np.asarray(state))[:-1])
 
     def _best_heading(self, direction: Array, state: Array, params: Array) -> Array:
         xp = array_namespace(direction)
