@@ -29,7 +29,7 @@ to each other in every round, c/b is also printed within each round, with the me
 **Paired c/b** (``--paired-chunks K``, after the rounds): the host's load drifts over minutes, by
 more than the filter costs, so a ratio of whole runs resolves it badly. One PPO agent on the
 unfiltered vector env (b) and one under the vector filter (c), built as ``train`` builds them
-(:func:`filters.rl.train_agent.make_vector_env`, actions in [−1, 1], the same seed; no callbacks),
+(:func:`filters.rl.env_factories.make_vector_env`, actions in [−1, 1], the same seed; no callbacks),
 then learn in turns, one rollout of ``n_steps`` × N steps and its update at a time (b c, then c b,
 …), K times each; c/b is the ratio of their summed times, with the median over pairs and a
 bootstrap 95 % interval over pairs. torch runs on
@@ -51,7 +51,8 @@ import torch
 from filters.assurance.evaluate import MODES, evaluate
 from filters.model.value_function import load_value_function
 from filters.rl.agents import agent_policy, algorithm_class
-from filters.rl.train_agent import make_vector_env, train
+from filters.rl.env_factories import make_vector_env
+from filters.rl.train_agent import train
 from safe_envs import get_scenario, scenario_names
 
 #: (label, vector mode, filter mode, description) of the throughput settings

@@ -30,7 +30,7 @@ def test_one_convention_gives_the_human_robot_margin_its_sign_and_offset():
 def test_started_safe_follows_the_env_convention_for_human_robot():
     """The training statistics' "started safe" reads V with the env's sign and offset, not the
     model's reach sign: far from the human is safe, inside its tube is not."""
-    from filters.rl.train_agent import make_env
+    from filters.rl.env_factories import make_env
 
     vf = load_value_function("human_robot")
     env = make_env("human_robot", "adaptive", vf)

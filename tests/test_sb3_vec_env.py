@@ -24,8 +24,9 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from filters import SafetyFilterVectorWrapper, load_value_function
-from filters.rl.agents import VectorUnitBoxActions
-from filters.rl.train_agent import algorithm_class, make_env, make_vector_env, train
+from filters.rl.agents import VectorUnitBoxActions, algorithm_class
+from filters.rl.env_factories import make_env, make_vector_env
+from filters.rl.train_agent import train
 from filters.rl.vec_env import SAFETY_INFO_KEYS, VectorEnvAdapter
 from safe_envs import get_scenario
 

@@ -8,8 +8,10 @@ import pytest
 import torch
 
 from filters import SafetyFilterWrapper, load_value_function
-from filters.rl.agents import rescale_to_unit_box
-from filters.rl.train_agent import SafetyEpisodeStats, agent_policy, load_agent, make_env, train
+from filters.rl.agents import agent_policy, load_agent, rescale_to_unit_box
+from filters.rl.env_factories import make_env
+from filters.rl.episode_statistics import SafetyEpisodeStats
+from filters.rl.train_agent import train
 from safe_envs.scenarios import scenario_names
 
 torch.set_num_threads(1)
@@ -68,7 +70,7 @@ def test_train_writes_agent_summary_and_logs(tmp_path, algo, vector):
 def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf, normalize_actions):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from filters.rl.train_agent import algorithm_class
+    from filters.rl.agents import algorithm_class
 
     # a wide margin (0.3): the filter intervenes
     env = DummyVecEnv([lambda: make_env("air3d", "adaptive", vf, threshold=0.3, normalize_actions=normalize_actions)])
@@ -95,7 +97,7 @@ def test_sac_replay_buffer_holds_the_applied_action(tmp_path, vf, normalize_acti
 
 
 def test_ppo_acts_in_the_unit_box_and_the_env_sees_physical_thrust():
-    from filters.rl.train_agent import rescale_from_unit_box
+    from filters.rl.agents import rescale_from_unit_box
 
     vf = load_value_function("rocket_landing")
     env = make_env("rocket_landing", "adaptive", vf, normalize_actions=True)

@@ -1,0 +1,195 @@
+"""The safety figures of each training episode, reported in the info of its final step.
+
+:class:`SafetyEpisodeStats` wraps one env and :class:`VectorSafetyEpisodeStats` a vector env; both
+add up an episode's cost, whether it failed (collision or crash), the fraction of steps the
+filter overrode, whether it started inside the safe set and whether it succeeded, and put them in
+``info["safety_episode"]`` when the episode ends (what :class:`filters.rl.callbacks.SafetyLogger`
+logs). Both also subtract the optional intervention penalty from the reward the learner sees.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv, VectorWrapper
+
+from filters.guard.convention import safety_convention
+from filters.model.value_function import ValueFunction
+from filters.rl.vec_env import step_info
+from safe_envs.vector import ParamVectorEnv
+
+__all__ = ["SafetyEpisodeStats", "VectorSafetyEpisodeStats"]
+
+
+class SafetyEpisodeStats(gym.Wrapper):
+    """Accumulate an episode's safety figures and report them in the final step's ``info``.
+
+    Also applies the optional intervention penalty to the reward the learner sees.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        failure_flag: str,
+        intervention_penalty: float = 0.0,
+        value_function: ValueFunction | None = None,
+        success_flag: str = "goal_reached",
+    ):
+        super().__init__(env)
+        self.failure_flag = failure_flag
+        self.success_flag = success_flag
+        self.intervention_penalty = float(intervention_penalty)
+        self.value_function = value_function
+        self._reset_stats()
+
+    def _reset_stats(self) -> None:
+        self.cost, self.failure, self.filtered, self.steps = 0.0, False, 0, 0
+        self.started_safe: bool | None = None
+
+    def reset(self, **kwargs):
+        self._reset_stats()
+        observation, info = self.env.reset(**kwargs)
+        if self.value_function is not None:
+            # does the safe set (the filter's default convention for this env, at the true β) hold the start?
+            core = self.env.unwrapped
+            convention = safety_convention(self.value_function, core)
+            _, margin = convention.query(self.value_function, [core])
+            self.started_safe = bool(convention.is_safe(margin[0]))
+        return observation, info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        self.cost += float(info.get("cost", 0.0))
+        self.failure |= bool(info.get(self.failure_flag, False))
+        active = bool(info.get("filter_active", False))
+        self.filtered += int(active)
+        if active:
+            reward -= self.intervention_penalty
+        if terminated or truncated:
+            info["safety_episode"] = {
+                "cost": self.cost,
+                "failure": self.failure,
+                "filtered_fraction": self.filtered / self.steps,
+                "started_safe": self.started_safe,
+                "success": bool(info.get(self.success_flag, False)),
+            }
+        return observation, reward, terminated, truncated, info
+
+
+class VectorSafetyEpisodeStats(VectorWrapper):
+    """:class:`SafetyEpisodeStats` for a vector env, in arrays: each sub-env's episode figures, and
+    ``info["safety_episode"]`` (an object array masked to the sub-envs whose episode ended) with the
+    same dict a single env's final step reports.
+
+    The vector env must reset in the step that ends an episode (``SAME_STEP``) or be reset by the
+    caller (``DISABLED``, ``reset(options={"reset_mask": ...})``), as
+    :class:`~filters.rl.vec_env.VectorEnvAdapter` needs. Whether each episode started safe is one
+    batched query over the sub-envs just reset.
+    """
+
+    def __init__(
+        self,
+        env: VectorEnv,
+        failure_flag: str,
+        intervention_penalty: float = 0.0,
+        value_function: ValueFunction | None = None,
+        success_flag: str = "goal_reached",
+    ):
+        super().__init__(env)
+        mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
+        if mode == AutoresetMode.NEXT_STEP:
+            raise ValueError(
+                "VectorSafetyEpisodeStats needs a vector env with autoreset_mode 'SameStep' or 'Disabled', not NextStep"
+            )
+        self._same_step = mode == AutoresetMode.SAME_STEP
+        self.failure_flag = failure_flag
+        self.success_flag = success_flag
+        self.intervention_penalty = float(intervention_penalty)
+        self.value_function = value_function
+        n = self.num_envs
+        self.cost = np.zeros(n)
+        self.failure = np.zeros(n, dtype=bool)
+        self.filtered = np.zeros(n, dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.started_safe = np.zeros(n, dtype=bool)
+
+    def _start(self, rows: np.ndarray) -> None:
+        """New episodes in ``rows``: clear their figures and ask whether the safe set holds each start."""
+        self.cost[rows], self.failure[rows], self.filtered[rows], self.steps[rows] = 0.0, False, 0, 0
+        vf = self.value_function
+        if vf is None or not len(rows):
+            return
+        base = self.env.unwrapped
+        if isinstance(base, ParamVectorEnv):
+            # the filter's default convention for this env, at the true β, for all the rows in one query
+            convention = safety_convention(vf, base.single_env)
+            horizon = base.safety_horizon
+            if isinstance(horizon, np.ndarray):
+                horizon = horizon[rows]
+            query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+            raw = query.value(base.safety_states(rows), base.betas[rows], horizon=horizon)
+            self.started_safe[rows] = convention.is_safe(convention.margins(raw))
+        elif isinstance(base, SyncVectorEnv):
+            for row in rows:
+                core = base.envs[row].unwrapped
+                convention = safety_convention(vf, core)
+                self.started_safe[row] = bool(convention.is_safe(convention.query(vf, [core])[1][0]))
+        else:
+            raise TypeError(
+                f"VectorSafetyEpisodeStats reads the states of a native vector env or a SyncVectorEnv, got "
+                f"{type(base).__name__}"
+            )
+
+    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        mask = None if options is None else options.get("reset_mask")  # read first: a SyncVectorEnv pops it
+        rows = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        observations, infos = self.env.reset(seed=seed, options=options)
+        self._start(rows)
+        return observations, infos
+
+    def _step_values(self, infos: dict[str, Any], key: str, fill: Any, dtype: type) -> np.ndarray:
+        found = step_info(infos, key)
+        if found is None:
+            return np.full(self.num_envs, fill, dtype=dtype)
+        values, mask = found
+        return np.where(mask, values, fill).astype(dtype)
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        observations, rewards, terminated, truncated, infos = self.env.step(actions)
+        ended = np.logical_or(terminated, truncated)
+        active = self._step_values(infos, "filter_active", False, bool)
+        self.steps += 1
+        self.cost += self._step_values(infos, "cost", 0.0, np.float64)
+        self.failure |= self._step_values(infos, self.failure_flag, False, bool)
+        self.filtered += active
+        if self.intervention_penalty and active.any():
+            rewards = rewards - self.intervention_penalty * active
+        if ended.any():
+            rows = np.flatnonzero(ended)
+            success = self._step_values(infos, self.success_flag, False, bool)
+            started = self.started_safe[rows].tolist() if self.value_function is not None else [None] * len(rows)
+            figures = zip(
+                rows.tolist(),
+                self.cost[rows].tolist(),
+                self.failure[rows].tolist(),
+                (self.filtered[rows] / self.steps[rows]).tolist(),
+                started,
+                success[rows].tolist(),
+                strict=True,
+            )
+            episodes = np.full(self.num_envs, None, dtype=object)
+            for row, cost, failure, filtered_fraction, started_safe, succeeded in figures:
+                episodes[row] = {
+                    "cost": cost,
+                    "failure": failure,
+                    "filtered_fraction": filtered_fraction,
+                    "started_safe": started_safe,
+                    "success": succeeded,
+                }
+            infos["safety_episode"], infos["_safety_episode"] = episodes, ended.copy()
+            if self._same_step:  # the rows already hold their next episodes
+                self._start(rows)
+        return observations, rewards, terminated, truncated, infos
