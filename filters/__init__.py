@@ -12,8 +12,6 @@ from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.query_options import QueryOptions
 from filters.model.value_function import ValueFunction, load_value_function
 
-_legacy.install()
-
 __all__ = [
     "FilterConfig",
     "QueryOptions",
@@ -23,3 +21,9 @@ __all__ = [
     "ValueFunction",
     "load_value_function",
 ]
+
+
+def __getattr__(name: str):
+    """The 0.1 module names read off the package (``filters.verify``): the new module, with a
+    DeprecationWarning (:mod:`filters._legacy`)."""
+    return _legacy.package_attribute(name)

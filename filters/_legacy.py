@@ -1,18 +1,19 @@
-"""The module names of release 0.1, kept for one release as aliases of their new homes.
+"""The module names of release 0.1, kept through 0.2 as aliases of their new homes; they go in 0.3.
 
-``import filters.verify`` and ``python -m filters.verify`` still work: the old name resolves to the
-new module (the same module object, so patches and ``isinstance`` checks agree) with a
-:class:`DeprecationWarning` that names the new one. Names that left an old module for another
-(:data:`MOVED_NAMES`) still resolve through the old module name, with the same warning. The
-aliases go in the release after 0.2.
+Each old name is a stub file where the old module was (``filters/verify.py``, …) that calls
+:func:`forward`. ``import filters.verify`` gives the new module itself (the same object, so patches
+and ``isinstance`` checks agree) with a :class:`DeprecationWarning` that names the new one, and
+``python -m filters.verify`` runs the new module's command. ``filters.verify`` read off the package
+without an import (0.1's ``import filters`` imported some of these modules) resolves through the
+package's module ``__getattr__`` (PEP 562, :func:`package_attribute`), with the same warning.
+Names that left an old module for another (:data:`MOVED_NAMES`) still resolve through the old
+module name, with the same warning. Nothing here touches the import system (``sys.meta_path``).
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.abc
-import importlib.machinery
-import importlib.util
+import runpy
 import sys
 import warnings
 from types import ModuleType
@@ -53,6 +54,44 @@ MOVED_NAMES: dict[str, dict[str, str]] = {
 }
 
 
+def deprecation(old_name: str) -> str:
+    """The warning's words for the old module name ``old_name``."""
+    return f"{old_name} is now {RENAMED_MODULES[old_name]}; the old name goes in 0.3"
+
+
+def forward(old_name: str, run_name: str) -> None:
+    """What the stub of ``old_name`` does: imported, it puts the new module in its place in
+    ``sys.modules`` (the import statement then binds that module); run as ``python -m OLD``
+    (``run_name`` ``"__main__"``), it runs the new module as the program."""
+    if run_name == "__main__":
+        # the stub is __main__ here, where Python's default filters show a DeprecationWarning
+        warnings.warn(deprecation(old_name), DeprecationWarning, stacklevel=2)
+        runpy.run_module(RENAMED_MODULES[old_name], run_name="__main__", alter_sys=True)
+        return
+    # stacklevel 3: past the stub to the import statement (the import machinery's frames are skipped)
+    warnings.warn(deprecation(old_name), DeprecationWarning, stacklevel=3)
+    sys.modules[old_name] = new_module(old_name)
+
+
+def package_attribute(name: str) -> ModuleType:
+    """``filters.<name>`` for an old module name read off the package: the new module (bound on
+    the package, so that the warning comes once), else the usual AttributeError."""
+    old_name = f"filters.{name}"
+    if old_name not in RENAMED_MODULES:
+        raise AttributeError(f"module 'filters' has no attribute {name!r}")
+    warnings.warn(deprecation(old_name), DeprecationWarning, stacklevel=3)
+    module = new_module(old_name)
+    setattr(sys.modules["filters"], name, module)
+    return module
+
+
+def new_module(old_name: str) -> ModuleType:
+    """The new home of ``old_name``, imported, serving the names that left ``old_name``."""
+    module = importlib.import_module(RENAMED_MODULES[old_name])
+    _serve_moved_names(module, old_name)
+    return module
+
+
 def _serve_moved_names(module: ModuleType, old_name: str) -> None:
     """Give ``module`` (the new home of ``old_name``) a module ``__getattr__`` that finds the names
     listed for ``old_name`` in :data:`MOVED_NAMES` where they live now, with a DeprecationWarning."""
@@ -64,52 +103,8 @@ def _serve_moved_names(module: ModuleType, old_name: str) -> None:
         target = moved.get(name)
         if target is None:
             raise AttributeError(f"module {module.__name__!r} has no attribute {name!r}")
-        warnings.warn(
-            f"{old_name}.{name} is now {target}; the old name goes in the release after 0.2",
-            DeprecationWarning,
-            stacklevel=2,
-        )
+        warnings.warn(f"{old_name}.{name} is now {target}; the old name goes in 0.3", DeprecationWarning, stacklevel=2)
         home, _, attribute = target.rpartition(".")
         return getattr(importlib.import_module(home), attribute)
 
     module.__getattr__ = __getattr__
-
-
-class _AliasLoader(importlib.abc.Loader):
-    """Loads an old name as the module of its new name; ``get_code`` serves ``python -m OLD``."""
-
-    def __init__(self, new_name: str):
-        self.new_name = new_name
-
-    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType:
-        module = importlib.import_module(self.new_name)
-        _serve_moved_names(module, spec.name)
-        return module
-
-    def exec_module(self, module: ModuleType) -> None:
-        """Nothing to run: the new module ran when it was imported."""
-
-    def get_code(self, fullname: str):
-        spec = importlib.util.find_spec(self.new_name)
-        return spec.loader.get_code(self.new_name)
-
-
-class _RenamedModuleFinder(importlib.abc.MetaPathFinder):
-    def find_spec(self, fullname, path=None, target=None):
-        new_name = RENAMED_MODULES.get(fullname)
-        if new_name is None:
-            return None
-        warnings.warn(
-            f"{fullname} is now {new_name}; the old name goes in the release after 0.2",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        # the new module's file as origin: ``python -m OLD`` puts it in sys.argv[0], where argparse reads its name
-        origin = importlib.util.find_spec(new_name).origin
-        return importlib.machinery.ModuleSpec(fullname, _AliasLoader(new_name), origin=origin)
-
-
-def install() -> None:
-    """Put the finder on ``sys.meta_path`` once (idempotent)."""
-    if not any(isinstance(finder, _RenamedModuleFinder) for finder in sys.meta_path):
-        sys.meta_path.append(_RenamedModuleFinder())

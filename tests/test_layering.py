@@ -3,7 +3,8 @@
 ``filters`` is layered by subpackage, each layer computed from the module's path:
 
 - ground: ``filters.cli`` (the command lines' shared plugin argument) and ``filters._legacy``
-  (the 0.1 module names); they import nothing of ``filters``;
+  (the 0.1 module names); they import nothing of ``filters``. The 0.1 names' stub files
+  (``filters/verify.py``, …) count as part of ``filters._legacy``: they import it alone;
 - 1: ``filters.model`` (the value function);
 - 2: ``filters.training``, ``filters.guard``, ``filters.viz``: each builds on the model alone and
   none imports another of the three;
@@ -25,6 +26,8 @@ from pathlib import Path
 
 import pytest
 
+from filters._legacy import RENAMED_MODULES
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("safe_envs", "filters")
 
@@ -41,6 +44,8 @@ LAYERS = {
     "filters.demos": 3,
     "filters.assurance": 4,
 }
+#: the stub files of the 0.1 module names, which belong to ``filters._legacy``
+LEGACY_STUBS = frozenset(RENAMED_MODULES)
 #: the layer whose units may not import each other (siblings on the same footing)
 SIBLING_FREE_LAYER = 2
 PUBLIC_FACE = "filters"
@@ -101,6 +106,8 @@ def import_graph() -> dict[str, set[str]]:
 
 def unit(module: str) -> str | None:
     """The layered unit a module of ``filters`` belongs to (None for the public face and outside)."""
+    if module in LEGACY_STUBS:
+        return "filters._legacy"
     return next((key for key in LAYERS if module == key or module.startswith(key + ".")), None)
 
 
@@ -161,6 +168,8 @@ def test_the_guard_imports_only_the_model():
         ("filters.demos.air3d", "filters.assurance.evaluate", True),
         ("filters.cli", "filters.model.value_function", True),
         ("filters.rl.agents", "filters", True),
+        ("filters.verify", "filters._legacy", False),
+        ("filters.verify", "filters.assurance.verify", True),
     ],
 )
 def test_the_layer_rule_itself(importer, target, broken):

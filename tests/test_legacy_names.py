@@ -1,5 +1,7 @@
-"""The 0.1 module names (filters/_legacy.py): each imports as its new module, with a warning that
-names the new one; names that left an old module still resolve through it; ``python -m OLD`` runs."""
+"""The 0.1 module names (filters/_legacy.py and a stub file for each): each imports as its new
+module, with a warning that names the new one, and reads off the package as it (``filters.verify``,
+the package's ``__getattr__``); names that left an old module still resolve through it; ``python -m
+OLD`` runs. No finder is put on ``sys.meta_path``."""
 
 from __future__ import annotations
 
@@ -7,10 +9,15 @@ import importlib
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import pytest
 
+import filters
 from filters._legacy import MOVED_NAMES, RENAMED_MODULES
+
+ROOT = Path(__file__).resolve().parents[1]
+STUB_MARK = "from filters._legacy import forward"
 
 
 def import_fresh(name: str, monkeypatch: pytest.MonkeyPatch) -> tuple[object, list[warnings.WarningMessage]]:
@@ -28,6 +35,44 @@ def test_an_old_module_name_is_its_new_module_and_warns(old, new, monkeypatch):
     assert module is importlib.import_module(new)
     deprecations = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
     assert any(old in message and new in message for message in deprecations), deprecations
+
+
+def test_the_warning_points_at_the_import_statement(monkeypatch):
+    monkeypatch.delitem(sys.modules, "filters.verify", raising=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        import filters.verify  # noqa: F401  (the import machinery's frames and the stub's are skipped)
+    (warning,) = [w for w in caught if issubclass(w.category, DeprecationWarning)]
+    assert warning.filename == __file__
+
+
+@pytest.mark.parametrize(("old", "new"), list(RENAMED_MODULES.items()))
+def test_an_old_module_name_reads_off_the_package_as_its_new_module(old, new, monkeypatch):
+    short = old.removeprefix("filters.")
+    monkeypatch.delattr(filters, short, raising=False)
+    with pytest.warns(DeprecationWarning, match=f"{old} is now {new}"):
+        found = getattr(filters, short)
+    assert found is importlib.import_module(new)
+    assert getattr(filters, short) is found  # bound on the package: it warns once
+
+
+def test_from_the_package_import_an_old_module_name(monkeypatch):
+    monkeypatch.delattr(filters, "value_function", raising=False)
+    monkeypatch.delitem(sys.modules, "filters.value_function", raising=False)
+    with pytest.warns(DeprecationWarning, match="filters.model.value_function"):
+        from filters import value_function
+    assert value_function.ValueFunction is filters.ValueFunction
+
+
+def test_an_unknown_name_of_the_package_is_an_attribute_error():
+    with pytest.raises(AttributeError, match="no_such_module"):
+        filters.no_such_module  # noqa: B018
+
+
+def test_each_old_name_has_its_stub_and_no_finder_is_installed():
+    stubs = {f"filters.{path.stem}" for path in (ROOT / "filters").glob("*.py") if STUB_MARK in path.read_text()}
+    assert stubs == set(RENAMED_MODULES)
+    assert not [finder for finder in sys.meta_path if type(finder).__module__.startswith("filters")]
 
 
 @pytest.mark.parametrize(
