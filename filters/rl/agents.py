@@ -138,7 +138,7 @@ def agent_policy(path: str | Path) -> Callable[[list[Any], np.ndarray], np.ndarr
 
     def act(cores: list[Any], observations: np.ndarray) -> np.ndarray:
         actions, _ = agent.predict(observations, deterministic=True)
-        if normalized:  # trained in [−1, 1] (see filters.rl.train_agent.make_env)
+        if normalized:  # trained in [−1, 1] (see filters.rl.env_factories.make_env)
             return rescale_from_unit_box(actions, cores[0].action_space)
         return np.asarray(actions, dtype=np.float32)
 

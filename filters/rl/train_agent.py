@@ -297,7 +297,13 @@ def main(argv: list[str] | None = None) -> None:
     add_plugin_argument(parser)
     parser.add_argument("--algo", default="ppo", choices=agents.ALGORITHMS)
     parser.add_argument("--filter", default="adaptive", choices=FILTER_MODES)
-    parser.add_argument("--timesteps", type=int, default=100_000)
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        default=100_000,
+        help="env steps to train at least: SB3 stops only at the end of a rollout, so PPO trains a whole"
+        " multiple of n_steps x --n-envs (2,048 x 4 by default: --timesteps 4096 trains 8,192)",
+    )
     parser.add_argument("--out", required=True)
     parser.add_argument("--n-envs", type=int, default=4)
     parser.add_argument(
