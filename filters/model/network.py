@@ -373,19 +373,25 @@ class ValueNetwork(nn.Module):
                     torch.mm(g, last_backward if k == last else weights[k], out=out).mul_(cos[k - 1])
                     g = out
                 torch.mm(g, last_backward if last == 0 else weights[0], out=feature_gradients[begin:end])
-            if self.relative_inputs:  # features = M f + m0
-                feature_gradients = feature_gradients @ self.input_mixing
-            # the encoding's chain rule: f = shift + scale · [x_linear, sin x_p, cos x_p, τ, β]
-            raw = feature_gradients.mul_(self.feature_scale)
-            n_linear, n_periodic = len(self.linear_index), len(self.periodic_index)
-            gradient = torch.empty_like(state)
-            gradient[:, self.linear_index] = raw[:, :n_linear]
-            if n_periodic:
-                angles = state[:, self.periodic_index]
-                sine_part = raw[:, n_linear : n_linear + n_periodic]
-                cosine_part = raw[:, n_linear + n_periodic : n_linear + 2 * n_periodic]
-                gradient[:, self.periodic_index] = sine_part * torch.cos(angles) - cosine_part * torch.sin(angles)
+            gradient = self._state_gradient(state, feature_gradients)
             weight = tau * (self.value_scale / self.local_horizon)
             values = torch.addcmul(target.detach(), weight, corrections)
             gradient = torch.addcmul(target_gradient, gradient, weight[:, None])
         return values, gradient
+
+    def _state_gradient(self, state: torch.Tensor, feature_gradients: torch.Tensor) -> torch.Tensor:
+        """∂/∂x (N, n) from ∂/∂(features) (N, input_dim) by the encoding's chain rule, for
+        :meth:`value_and_state_gradient` (overwrites ``feature_gradients`` where it can)."""
+        if self.relative_inputs:  # features = M f + m0
+            feature_gradients = feature_gradients @ self.input_mixing
+        # f = shift + scale · [x_linear, sin x_p, cos x_p, τ, β]
+        raw = feature_gradients.mul_(self.feature_scale)
+        n_linear, n_periodic = len(self.linear_index), len(self.periodic_index)
+        gradient = torch.empty_like(state)
+        gradient[:, self.linear_index] = raw[:, :n_linear]
+        if n_periodic:
+            angles = state[:, self.periodic_index]
+            sine_part = raw[:, n_linear : n_linear + n_periodic]
+            cosine_part = raw[:, n_linear + n_periodic : n_linear + 2 * n_periodic]
+            gradient[:, self.periodic_index] = sine_part * torch.cos(angles) - cosine_part * torch.sin(angles)
+        return gradient
