@@ -165,6 +165,12 @@ class ValueFunction:
         return None if certification is None else float(certification["level"])
 
     # ----- query options ----------------------------------------------------------------
+    @property
+    def original(self) -> ValueFunction:
+        """The value function that this one views (see :meth:`with_options`), or this one where it
+        is no view: the one model that all its views share, e.g. to tell models apart."""
+        return self if self._viewed is None else self._viewed
+
     def with_options(self, options: QueryOptions | None = None, /, **changes: Any) -> ValueFunction:
         """This value function with other query options: ``options`` (default: the current ones)
         with ``changes`` applied, e.g. ``vf.with_options(clamp_params=True)``.

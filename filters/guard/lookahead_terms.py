@@ -1,0 +1,54 @@
+"""The look-ahead's ingredients: the dynamics' terms at its states and the input sets' candidates.
+
+The look-ahead (:meth:`SafetyFilter.decide <filters.guard.decision.SafetyFilter.decide>` with
+``method="lookahead"``) scores candidate controls by their worst successor margin over candidate
+disturbances, the successors being x + h (f0 + G u + D d). :func:`affine_terms` computes f0, Gᵀ
+and Dᵀ (and the clamped β) once per decision, for both of its queries; :func:`set_candidates`
+lists an input set's candidates along a direction.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = ["AffineTerms", "affine_terms", "set_candidates"]
+
+
+class AffineTerms(NamedTuple):
+    """The look-ahead's dynamics at its states: f0 (n, s), Gᵀ (n, m, s), Dᵀ (n, k, s) or None, and
+    the clamped β (n, p) its successors are queried at; computed once for a decision's queries."""
+
+    drift: np.ndarray
+    control_matrix: np.ndarray
+    disturbance_matrix: np.ndarray | None
+    clamped_params: np.ndarray
+
+    def take(self, rows: np.ndarray) -> AffineTerms:
+        disturbance = None if self.disturbance_matrix is None else self.disturbance_matrix[rows]
+        return AffineTerms(self.drift[rows], self.control_matrix[rows], disturbance, self.clamped_params[rows])
+
+
+def affine_terms(system: Any, states: np.ndarray, params: np.ndarray) -> AffineTerms:
+    """ẋ = f0 + G u + D d at ``states``: the three terms once per state, as the successors need
+    them, and β clamped to the trained range, as the filter's other queries clamp it."""
+    drift = np.asarray(system.drift(states, params), dtype=np.float64)
+    control_matrix = np.asarray(system.control_matrix(states, params), dtype=np.float64).swapaxes(-1, -2)
+    disturbance_matrix = None
+    if system.has_disturbance:
+        disturbance = np.asarray(system.disturbance_matrix(states, params), dtype=np.float64)
+        disturbance_matrix = disturbance.swapaxes(-1, -2)
+    # maximum/minimum, not np.clip: the same numbers, a fifth of the cost on a few rows
+    clamped = np.minimum(np.maximum(params, system.param_low), system.param_high)
+    return AffineTerms(drift, control_matrix, disturbance_matrix, clamped)
+
+
+def set_candidates(input_set: Any, direction: np.ndarray | None, states: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """(n, K, dim): the maximiser along ``direction`` first (where one is given), then the set's
+    own candidates (its extreme points)."""
+    extremes = np.asarray(input_set.candidates(direction, states, params), dtype=np.float64)
+    if direction is None:
+        return extremes
+    best = np.asarray(input_set.maximizer(direction, states, params), dtype=np.float64)
+    return np.concatenate([best[:, None], extremes], axis=1)
