@@ -166,6 +166,11 @@ class ParamEnv(gym.Env, SafetyInterfaceMixin):
                         "pursuer='worst_case' plays the value function's d*: pass value_function=... "
                         f"(a filters.ValueFunction), or pick one of {sorted(named)}"
                     )
+                if "pure_pursuit" not in named:
+                    raise ValueError(
+                        "pursuer='worst_case' falls back to the env's 'pure_pursuit' opponent outside the model's "
+                        f"box, and this env names none (its opponents: {sorted(named)}); add one under that name"
+                    )
                 return ValueFunctionOpponent(value_function, named["pure_pursuit"](), horizon)
             if pursuer not in named:
                 raise ValueError(f"unknown pursuer {pursuer!r}; expected one of {['worst_case', *sorted(named)]}")

@@ -1,4 +1,5 @@
-"""``--plugin`` takes a module name or a Python file, and a scenario without a demo says so."""
+"""A user's own scenario: ``--plugin`` takes a module name or a Python file, a scenario without a
+demo says so, and a game's named opponents give clear errors."""
 
 from __future__ import annotations
 
@@ -64,3 +65,19 @@ def test_the_demo_of_a_scenario_without_one_says_it_has_none(plugin_file, capsys
     with pytest.raises(SystemExit):
         demo_main(["no_such_scenario"])
     assert "unknown scenario 'no_such_scenario'" in capsys.readouterr().err
+
+
+def test_a_game_without_a_pure_pursuit_opponent_says_worst_case_needs_one():
+    """The guide's game recipe: ``_make_opponent`` with a user's named opponents. ``"worst_case"``
+    hands over to the ``"pure_pursuit"`` entry outside the model's box; without one the error says
+    so (it was ``KeyError('pure_pursuit')``)."""
+    from filters import load_value_function
+    from safe_envs.envs.air3d import ParamAir3DEnv
+    from safe_envs.envs.air3d_opponents import Air3DRandomPursuer
+
+    env, value_function = ParamAir3DEnv(), load_value_function("air3d")
+    with pytest.raises(ValueError, match=r"'pure_pursuit' opponent .* \(its opponents: \['random'\]\)"):
+        env._make_opponent("worst_case", value_function, {"random": Air3DRandomPursuer})
+    with pytest.raises(ValueError, match=r"unknown pursuer 'pure_pursuit'; expected one of \['worst_case', 'random'\]"):
+        env._make_opponent(None, None, {"random": Air3DRandomPursuer})
+    assert isinstance(env._make_opponent("random", None, {"random": Air3DRandomPursuer}), Air3DRandomPursuer)
