@@ -7,13 +7,13 @@ human also steers round an obstacle that the robot's model does not know; the de
 explained by the confident hypothesis, the belief drops and the FRT widens (the paper's demo).
 
 How the human walks is :mod:`safe_envs.envs.human_robot_walker`; how the robot is steered (and
-the scenario's task policies) is :mod:`safe_envs.envs.human_robot_steering`; how the env draws
-itself is :mod:`safe_envs.envs.human_robot_rendering`.
+the scenario's task policies) is :mod:`safe_envs.envs.human_robot_steering`; the walker and κ
+schedule arguments are read by :mod:`safe_envs.envs.human_robot_arguments`; the env draws itself
+with :mod:`safe_envs.envs.human_robot_rendering`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import warnings
 from typing import Any
@@ -22,17 +22,16 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
+from safe_envs.envs.human_robot_arguments import concentration_bounds, walker_argument
 from safe_envs.envs.human_robot_rendering import draw_top_view
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_policy, steer_towards
 from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
 from safe_envs.envs.human_robot_walker import (
     HUMAN_ARRIVAL_RADIUS,
     SIDESTEP_RANGE,
-    WALKERS,
     arc_pursuit_heading,
     check_adversary_input,
     detour_heading,
-    distracted_concentration,
     external_heading,
 )
 from safe_envs.motion import DubinsMotion
@@ -53,44 +52,20 @@ def dubins_rate(pose: np.ndarray, turn_rate: np.ndarray | float, speed: float = 
     return np.stack([speed * np.cos(heading), speed * np.sin(heading), np.broadcast_to(turn_rate, heading.shape)], -1)
 
 
-def walker_argument(walker: str | None, pursuer: str | None) -> str | None:
-    """The env's walker from its ``walker=`` and deprecated ``pursuer=`` arguments (warns on the
-    latter); ValueError for an unknown walker, TypeError for both."""
-    if pursuer is not None:
-        warnings.warn(
-            "ParamHumanRobotEnv(pursuer=...) is deprecated: pass walker=... (how the human walks)",
-            DeprecationWarning,
-            stacklevel=3,  # the caller of ParamHumanRobotEnv(...)
-        )
-        if walker is not None:
-            raise TypeError("pass walker=... only (pursuer=... is its deprecated name)")
-        if pursuer not in WALKERS:
-            raise ValueError(f"pursuer must be one of {WALKERS}, got {pursuer!r}")
-        walker = pursuer
-    if walker not in WALKERS:
-        raise ValueError(f"walker must be one of {WALKERS}, got {walker!r}")
-    return walker
-
-
 class ParamHumanRobotEnv(ParamEnv):
     """
     ## Description
 
-    A robot drives to its goal across the path of a human whose behaviour it infers online (the
-    paper's human–robot scenario). The robot is a Dubins car ẋ = v_R cos θ, ẏ = v_R sin θ,
-    θ̇ = u_R with v_R = 0.6 m/s, from (0, −1.6) heading north to its goal (0, 1.6); a collision is
-    ‖robot − human‖ ≤ 0.3 m. The human walks at 0.6 m/s from (−1.6, 0) to its goal (1.8, 0), each
-    step's heading drawn from a von Mises distribution with concentration κ around the direction
-    to its goal, and round a disc obstacle that only the human heeds (:func:`detour_heading`).
-
-    The robot predicts the human with the FRT of :class:`~safe_envs.systems.human_robot.HumanFRT`,
-    conditioned on β = (h_x, h_y, b): the human's position and the belief b = P(κ = κ_high) over
-    (κ_low, κ_high) = (0.1, 10), which the env updates each step from the human's observed
-    heading. The detour cannot be explained by the confident hypothesis: the belief drops and the
-    FRT widens (the paper's demo). The FRT is a *reach* problem of the human, which the robot's
-    filter keeps *out* of. The env's docs page (``docs/envs/human_robot.md``) sets out, after
-    these sections, how the human walks, how the belief is updated, the walkers and the nominal
-    mode.
+    A Dubins robot (ẋ = v cos θ, ẏ = v sin θ, θ̇ = u, v = 0.6 m/s) drives from (0, −1.6) to its
+    goal (0, 1.6) across the path of a human who walks at 0.6 m/s from (−1.6, 0) to (1.8, 0),
+    round a disc obstacle that only the human heeds; a collision is ‖robot − human‖ ≤ 0.3 m. Each
+    step the human's heading is drawn from a von Mises distribution with concentration κ. The
+    robot predicts the human with the FRT of :class:`~safe_envs.systems.human_robot.HumanFRT`,
+    conditioned on β = (h_x, h_y, b): the human's position and the belief b = P(κ = κ_high = 10)
+    against κ_low = 0.1, updated each step from the human's observed heading; the detour lowers b
+    and widens the FRT (the paper's demo). The FRT is a *reach* problem of the human, which the
+    robot's filter keeps *out* of. The human's walk, the belief update, the walkers and the
+    nominal mode in full: the env's docs page (``docs/envs/human_robot.md``), under "In detail".
 
     ## Action Space
 
@@ -135,24 +110,19 @@ class ParamHumanRobotEnv(ParamEnv):
 
     ## Arguments
 
-    - ``dt`` (0.05 s), ``max_time`` (8 s).
-    - ``beta_schedule``: the human's *true* concentration κ(t) (bounds [0.1, 10], nominal
-      ``human_concentration``), not β: ``"constant"`` (default), the generic random kinds
-      (``"random_constant"``, ``"random_jumps"``, ``"random_drift"``, ``"random"``) or
-      ``"distracted"`` (κ_low = 0.1 for 1 s ≤ t < 2.5 s, else nominal).
+    - ``dt`` (0.05 s), ``max_time`` (8 s), ``lookahead`` (1 s: the FRT's time-to-go for the filter).
+    - ``beta_schedule``: the human's *true* κ(t) (in [0.1, 10], nominal ``human_concentration``),
+      not β: ``"constant"`` (default), ``"random_constant"``, ``"random_jumps"``,
+      ``"random_drift"``, ``"random"`` or ``"distracted"`` (0.1 for 1 s ≤ t < 2.5 s, else nominal).
     - ``human_concentration`` (10), ``obstacle_center`` ((0.3, 0)), ``obstacle_radius`` (0.35; 0
       removes it), ``robot_start`` ((0, −1.6, π/2)), ``human_start`` ((−1.6, 0)), ``robot_goal``
       ((0, 1.6)), ``goal_radius`` (0.25), ``initial_belief`` (0.9).
-    - ``lookahead`` (1 s): the time-to-go at which the filter queries the FRT.
     - ``value_function``: a :class:`filters.ValueFunction` for human_robot, for drawing the FRT.
-    - ``walker``: None (the von Mises walker above), ``"arc_pursuit"`` (heads for the robot within
-      the FRT's arc of headings at the current belief), ``"sidestep"`` (the default walker until
-      the robot is within 1 m, then straight for it) or ``"external"`` (heads at
-      goal_heading + w(b)·s, s ∈ [−1, 1] set with ``env.unwrapped.set_adversary_input(s)``, the
-      vector env's ``set_adversary_inputs(s)``). ``pursuer=`` is its deprecated name (one
-      release, with a DeprecationWarning; so is the ``pursuer`` attribute).
+    - ``walker``: None (the von Mises walker), ``"arc_pursuit"``, ``"sidestep"`` or ``"external"``
+      (driven with ``set_adversary_input``), as the docs page describes; ``pursuer=`` is its
+      deprecated name (one release, with a DeprecationWarning, as the ``pursuer`` attribute).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
-      look-ahead, tinted by the belief: :mod:`safe_envs.envs.human_robot_rendering`).
+      look-ahead, tinted by the belief).
 
     ``gym.make_vec("ParamHumanRobot-v0", num_envs=N, vectorization_mode="vector_entry_point")``
     builds the native vector env (:mod:`safe_envs.vector.human_robot`).
@@ -160,9 +130,8 @@ class ParamHumanRobotEnv(ParamEnv):
     ## Safety interface
 
     ``safety_state()`` is the robot position; ``safety_value`` is V of the FRT there at
-    time-to-go ``lookahead`` minus the collision radius (> 0: outside the human's predicted tube
-    inflated by 0.3 m); ``safe_action`` turns the robot up ∇V. ``nominal_params()`` =
-    (h_x, h_y, 1.0) freezes the confidence at b = 1. The env declares the robot's motion
+    time-to-go ``lookahead`` minus the 0.3 m collision radius; ``safe_action`` turns the robot up
+    ∇V; ``nominal_params()`` = (h_x, h_y, 1.0). The env declares the robot's motion
     (``motion_model``, ``motion_state()``), so the filter's default is its trajectory check
     (:mod:`filters.guard.trajectory`).
 
@@ -223,33 +192,23 @@ class ParamHumanRobotEnv(ParamEnv):
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
         self.walker = walker_argument(walker, pursuer)
-        self._set_scene(obstacle_center, obstacle_radius, robot_start, human_start, robot_goal, goal_radius)
         self.human_concentration = float(human_concentration)
-        self.initial_belief = float(initial_belief)
-        self.lookahead = float(lookahead)
-        self.value_function = value_function
-        self._set_safety_interface()
-        self.schedule = self._concentration_schedule(beta_schedule)
-        self._set_initial_state()
-        self._set_spaces()
-
-    def _set_scene(
-        self,
-        obstacle_center: tuple[float, float],
-        obstacle_radius: float,
-        robot_start: tuple[float, float, float],
-        human_start: tuple[float, float],
-        robot_goal: tuple[float, float],
-        goal_radius: float,
-    ) -> None:
-        """The obstacle, the starts and the goals, as float arrays (the human's goal is the system's)."""
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
         self.robot_start = np.asarray(robot_start, dtype=np.float64)
         self.human_start = np.asarray(human_start, dtype=np.float64)
         self.robot_goal = np.asarray(robot_goal, dtype=np.float64)
         self.goal_radius = float(goal_radius)
+        self.initial_belief = float(initial_belief)
+        self.lookahead = float(lookahead)
+        self.value_function = value_function
         self.human_goal = np.asarray(self.system.goal, dtype=np.float64)
+        self._set_safety_interface()
+        self.schedule = self._make_schedule(
+            beta_schedule, **concentration_bounds(self.system, self.human_concentration)
+        )
+        self._set_initial_state()
+        self._set_spaces()
 
     def _set_safety_interface(self) -> None:
         """What the filter reads: the FRT's horizon and offset, its sense, the robot's motion model."""
@@ -260,17 +219,6 @@ class ParamHumanRobotEnv(ParamEnv):
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
         # the FRT predicts the human only: the filter predicts the robot's own path with this
         self.motion_model = DubinsMotion(ROBOT_SPEED, MAX_TURN_RATE, self.dt)
-
-    def _concentration_schedule(self, beta_schedule: Any) -> Any:
-        """The schedule of the human's true κ(t): bounds [κ_low, κ_high] widened to the nominal κ."""
-        nominal, erratic = self.human_concentration, self.system.confidence_low
-        return self._make_schedule(
-            beta_schedule,
-            low=np.array([min(erratic, nominal)]),
-            high=np.array([max(self.system.confidence_high, nominal)]),
-            nominal=np.array([nominal]),
-            named={"distracted": functools.partial(distracted_concentration, nominal=nominal, erratic=erratic)},
-        )
 
     def _set_initial_state(self) -> None:
         """The state before the first reset: robot, human and belief at their defaults."""
