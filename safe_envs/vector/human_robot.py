@@ -86,7 +86,9 @@ class HumanRobotVectorEnv(ParamVectorEnv):
         return belief * like_high / evidence
 
     def _step_rows(self, rows: np.ndarray, actions: np.ndarray) -> StepRows:
-        env, system, dt = self.single_env, self.system, self.dt
+        """The single env's ``_step`` for ``rows``: the human walks, the robot drives, the belief
+        follows the human's observed heading, and the step is scored."""
+        env, dt = self.single_env, self.dt
         robot, human, beta = self.robot[rows], self.human[rows], self.beta[rows]
         belief, human_heading = self.belief[rows], self.human_heading[rows]
         turn = np.clip(actions[:, 0], -MAX_TURN_RATE, MAX_TURN_RATE)
@@ -94,7 +96,41 @@ class HumanRobotVectorEnv(ParamVectorEnv):
 
         # The human: heading ~ von Mises(intended heading, κ(t)), speed v_H, unless arrived.
         concentration = self.schedules(rows, self.steps[rows])[:, 0]
-        goal_heading = system.goal_heading(human)
+        goal_heading = self.system.goal_heading(human)
+        heading = self._human_headings(rows, robot, human, beta, goal_heading, concentration)
+        new_human = self._walk_humans(human, beta, heading)
+
+        # The robot.
+        robot = robot + dt * dubins_rate(robot, turn)
+        robot[:, 2] = wrap_angle_as_float(robot[:, 2])
+
+        # The belief, from the heading the robot observes.
+        belief, human_heading = self._observe_humans(human, new_human, belief, human_heading, goal_heading)
+        human = new_human
+        steps = self.steps[rows] + 1
+        beta = np.concatenate([human, belief[:, None]], axis=1)
+
+        events = self._events(robot, human)
+        reward, terminated, truncated = self._score(events, previous_goal_distance, turn, steps)
+        self.robot[rows], self.human[rows], self.beta[rows], self.steps[rows] = robot, human, beta, steps
+        self.belief[rows], self.human_heading[rows] = belief, human_heading
+        self.last_turn[rows], self.concentration[rows] = turn, concentration
+        info = self._step_info(events, beta, belief, concentration, robot, human, human_heading, steps)
+        return self._observe(robot, human, human_heading, belief), reward, terminated, truncated, info
+
+    def _human_headings(
+        self,
+        rows: np.ndarray,
+        robot: np.ndarray,
+        human: np.ndarray,
+        beta: np.ndarray,
+        goal_heading: np.ndarray,
+        concentration: np.ndarray,
+    ) -> np.ndarray:
+        """The heading each human walks at this step, (M,), by the env's walker. The von Mises
+        heading is drawn from every sub-env's generator in turn, whatever the walker, as the single
+        env draws it."""
+        env, system = self.single_env, self.system
         intended = detour_heading(
             human,
             goal_heading,
@@ -122,60 +158,92 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             offset = robot[:, :2] - human
             close = np.hypot(offset[:, 0], offset[:, 1]) < SIDESTEP_RANGE
             heading = np.where(close, np.arctan2(offset[:, 1], offset[:, 0]), heading)
+        return heading
+
+    def _walk_humans(self, human: np.ndarray, beta: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """The humans' positions after one Euler step at ``heading``, (M, 2): speed v_H unless
+        arrived at the goal, integrated backwards through the FRT's dynamics, kept in the workspace."""
+        env, system = self.single_env, self.system
         arrived = vector_norms(env.human_goal - human) <= HUMAN_ARRIVAL_RADIUS
         speed = np.where(arrived, 0.0, system.speed)
         velocity = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
         human_rate = -system.dynamics(human, velocity, None, beta)  # the FRT runs time backwards
-        new_human = np.clip(human + dt * human_rate, -WORKSPACE, WORKSPACE)
+        return np.clip(human + self.dt * human_rate, -WORKSPACE, WORKSPACE)
 
-        # The robot.
-        robot = robot + dt * dubins_rate(robot, turn)
-        robot[:, 2] = wrap_angle_as_float(robot[:, 2])
-
-        # The belief, from the heading the robot observes.
+    def _observe_humans(
+        self,
+        human: np.ndarray,
+        new_human: np.ndarray,
+        belief: np.ndarray,
+        human_heading: np.ndarray,
+        goal_heading: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The beliefs and observed headings after the humans stepped from ``human`` to
+        ``new_human``, (M,) each; unchanged where a human did not move."""
         displacement = new_human - human
         moved = np.hypot(displacement[:, 0], displacement[:, 1]) > 1e-9
         human_heading = np.where(moved, np.arctan2(displacement[:, 1], displacement[:, 0]), human_heading)
         updated = np.clip(self._update_beliefs(belief, human_heading, goal_heading), BELIEF_FLOOR, 1 - BELIEF_FLOOR)
-        belief = np.where(moved, updated, belief)
-        human = new_human
-        steps = self.steps[rows] + 1
-        beta = np.concatenate([human, belief[:, None]], axis=1)
+        return np.where(moved, updated, belief), human_heading
 
+    def _events(self, robot: np.ndarray, human: np.ndarray) -> dict[str, np.ndarray]:
+        """The distances and event flags of each sub-env after its step, (M,) each."""
+        env = self.single_env
         distance = vector_norms(robot[:, :2] - human)
         goal_distance = vector_norms(env.robot_goal - robot[:, :2])
-        collision = distance <= env.collision_radius
-        goal_reached = goal_distance <= env.goal_radius
-        out_of_bounds = np.any(np.abs(robot[:, :2]) > WORKSPACE, axis=1)
-        in_obstacle = vector_norms(robot[:, :2] - env.obstacle_center) < env.obstacle_radius
-        reward = env.progress_weight * (previous_goal_distance - goal_distance) - env.turn_penalty * turn**2
+        return {
+            "distance": distance,
+            "goal_distance": goal_distance,
+            "collision": distance <= env.collision_radius,
+            "goal_reached": goal_distance <= env.goal_radius,
+            "out_of_bounds": np.any(np.abs(robot[:, :2]) > WORKSPACE, axis=1),
+            "robot_in_obstacle": vector_norms(robot[:, :2] - env.obstacle_center) < env.obstacle_radius,
+        }
+
+    def _score(
+        self, events: dict[str, np.ndarray], previous_goal_distance: np.ndarray, turn: np.ndarray, steps: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reward, terminated and truncated per sub-env, (M,) each, as the single env scores a step."""
+        env = self.single_env
+        collision, goal_reached, out_of_bounds = events["collision"], events["goal_reached"], events["out_of_bounds"]
+        reward = env.progress_weight * (previous_goal_distance - events["goal_distance"]) - env.turn_penalty * turn**2
         reward = np.where(goal_reached, reward + env.goal_bonus, reward)
         reward = np.where(collision | out_of_bounds, reward - env.collision_penalty, reward)
         terminated = collision | goal_reached | out_of_bounds
         truncated = ~terminated & (steps >= self.max_steps)
+        return reward, terminated, truncated
 
-        self.robot[rows], self.human[rows], self.beta[rows], self.steps[rows] = robot, human, beta, steps
-        self.belief[rows], self.human_heading[rows] = belief, human_heading
-        self.last_turn[rows], self.concentration[rows] = turn, concentration
+    def _step_info(
+        self,
+        events: dict[str, np.ndarray],
+        beta: np.ndarray,
+        belief: np.ndarray,
+        concentration: np.ndarray,
+        robot: np.ndarray,
+        human: np.ndarray,
+        human_heading: np.ndarray,
+        steps: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """The single env's step info, one row per sub-env."""
+        env, distance = self.single_env, events["distance"]
         obstacle = np.array([*env.obstacle_center, env.obstacle_radius])
-        info = {
+        return {
             "beta": beta,
             "belief": belief,
             "concentration": concentration,
-            "cost": np.where(collision, 1.0, 0.0),
-            "collision": collision,
-            "goal_reached": goal_reached,
-            "out_of_bounds": out_of_bounds,
-            "robot_in_obstacle": in_obstacle,
+            "cost": np.where(events["collision"], 1.0, 0.0),
+            "collision": events["collision"],
+            "goal_reached": events["goal_reached"],
+            "out_of_bounds": events["out_of_bounds"],
+            "robot_in_obstacle": events["robot_in_obstacle"],
             "state": robot[:, :2].copy(),
-            "time": steps * dt,
+            "time": steps * self.dt,
             "human": np.concatenate([human, human_heading[:, None]], axis=1),
             "robot": robot,
             "distance": distance,
             "clearance": distance - env.collision_radius,
-            "obstacle": np.tile(obstacle, (len(rows), 1)),
+            "obstacle": np.tile(obstacle, (len(beta), 1)),
         }
-        return self._observe(robot, human, human_heading, belief), reward, terminated, truncated, info
 
     def _observe(
         self, robot: np.ndarray, human: np.ndarray, human_heading: np.ndarray, belief: np.ndarray
