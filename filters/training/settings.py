@@ -109,21 +109,31 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise ValueError, naming the field and its value, for a setting no run can use."""
+        self._check_network_and_schedule()
+        self._check_counterexamples()
+        self._check_margins()
+        self._check_near_samples()
+        self._check_kinds()
 
-        def fail(name: str, requirement: str) -> None:
-            raise ValueError(f"training option {name} must be {requirement}, got {getattr(self, name)!r}")
+    # The checks of validate, by group of fields, in the order validate runs them (the first
+    # failure is the one reported).
+    def _fail(self, name: str, requirement: str) -> None:
+        raise ValueError(f"training option {name} must be {requirement}, got {getattr(self, name)!r}")
 
-        def number(name: str) -> float:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                fail(name, "a number")
-            return value
+    def _number(self, name: str) -> float:
+        value = getattr(self, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self._fail(name, "a number")
+        return value
 
-        def integer(name: str, minimum: int) -> None:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                fail(name, f"an integer >= {minimum}")
+    def _integer(self, name: str, minimum: int) -> None:
+        value = getattr(self, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            self._fail(name, f"an integer >= {minimum}")
 
+    def _check_network_and_schedule(self) -> None:
+        """The scenario, the sizes and counts, the seed, the network's scales and the learning rates."""
+        fail, number, integer = self._fail, self._number, self._integer
         if not isinstance(self.scenario, str) or not self.scenario:
             fail("scenario", "a scenario name")
         for name in ("hidden_width", "hidden_layers", "steps", "batch_size", "log_every"):
@@ -137,13 +147,21 @@ class TrainConfig:
                 fail(name, "finite and > 0")
         if not 0 < number("curriculum_fraction") <= 1:
             fail("curriculum_fraction", "in (0, 1]")
-        integer("counterexample_batch", 1)
+
+    def _check_counterexamples(self) -> None:
+        """The counterexamples file, its weight (> 0 exactly where a file is given) and batch."""
+        fail, number = self._fail, self._number
+        self._integer("counterexample_batch", 1)
         if not (math.isfinite(number("counterexample_weight")) and number("counterexample_weight") >= 0):
             fail("counterexample_weight", "finite and >= 0")
         if not isinstance(self.counterexamples, str):
             fail("counterexamples", "the path of a counterexamples file (filters.assurance.counterexamples)")
         if bool(self.counterexamples) != (self.counterexample_weight > 0):
             fail("counterexample_weight", "> 0 exactly where a counterexamples file is given")
+
+    def _check_margins(self) -> None:
+        """The residual focus and the margins that widen the sampled β and τ ranges."""
+        fail, number = self._fail, self._number
         if not 0 <= number("focus_fraction") < 1:
             fail("focus_fraction", "in [0, 1)")
         if not (math.isfinite(number("focus_noise")) and number("focus_noise") >= 0):
@@ -153,6 +171,11 @@ class TrainConfig:
         margins = self.param_margin if isinstance(self.param_margin, (list, tuple)) else [self.param_margin]
         if not all(isinstance(m, (int, float)) and not isinstance(m, bool) and 0 <= m <= 0.5 for m in margins):
             fail("param_margin", "in [0, 0.5], or a list of such numbers (one per parameter)")
+
+    def _check_near_samples(self) -> None:
+        """The fractions of the batch drawn near the target, in the near-state box and evenly in
+        the network's β, and the boxes that hold them."""
+        fail, number = self._fail, self._number
         if not 0 <= number("near_target_fraction") < 1:
             fail("near_target_fraction", "in [0, 1)")
         if not 0 <= number("near_state_fraction") < 1 - number("near_target_fraction"):
@@ -173,6 +196,10 @@ class TrainConfig:
                 )
         if not 0 <= number("encoded_param_fraction") <= 1:
             fail("encoded_param_fraction", "in [0, 1]")
+
+    def _check_kinds(self) -> None:
+        """The remaining fields: flags, levels, names, folders and dicts of the right kind."""
+        fail, number = self._fail, self._number
         if not isinstance(self.relative_inputs, bool):
             fail("relative_inputs", "true or false")
         if not math.isfinite(number("near_target_level")):
