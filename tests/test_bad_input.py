@@ -129,14 +129,79 @@ def test_value_function_accepts_every_good_form(air3d_vf):
 
 
 def test_large_batches_are_evaluated_in_chunks_with_the_same_result(air3d_vf, monkeypatch):
+    """On the CPU every query takes the numpy copy, which splits a batch of more than VALUE_CHUNK
+    (V) or GRADIENT_CHUNK (V and ∇V) states into chunks for :func:`run_in_chunks`: patched down to
+    64 (filters.model.numpy_network sizes the chunks, numpy_chunks their buffers), 300 states go
+    in five chunks, and must give what one pass gives.
+
+    Not bit for bit: the chunk pass folds each layer's bias into its matmul, where the one-pass
+    (small-batch) path adds it apart, and its matmuls have another shape (BLAS may sum in another
+    order), so V and ∇V (float32, |V| and |∇V| up to about 1 here) differ in their last bits, up to
+    6e-8 and 4e-7 on the host this was written on. The tolerances, 1e-6 and 1e-5, allow ten times
+    that; a chunk written to the wrong rows, or one left unwritten, is off by O(0.1)."""
+    import filters.model.numpy_chunks as chunk_module
+    import filters.model.numpy_network as network_module
+
+    chunks: list[tuple[int, int]] = []
+    run_in_chunks = network_module.run_in_chunks
+
+    def counted(count, chunk, kernel):
+        def kernel_counted(begin, end):
+            chunks.append((begin, end))
+            kernel(begin, end)
+
+        run_in_chunks(count, chunk, kernel_counted)
+
+    monkeypatch.setattr(network_module, "run_in_chunks", counted)
+    states = np.random.default_rng(1).uniform(-1, 1, (300, 3))
+    whole_value, whole = air3d_vf.value(states, [0.0]), air3d_vf.value_and_gradient(states, [0.0])
+    assert chunks == []  # 300 states: one pass at the shipped sizes
+    for module in (network_module, chunk_module):
+        monkeypatch.setattr(module, "VALUE_CHUNK", 64)
+        monkeypatch.setattr(module, "GRADIENT_CHUNK", 64)
+    five = [(0, 64), (64, 128), (128, 192), (192, 256), (256, 300)]
+
+    chunked_value = air3d_vf.value(states, [0.0])
+    assert sorted(chunks) == five
+    chunks.clear()
+    chunked = air3d_vf.value_and_gradient(states, [0.0])
+    assert sorted(chunks) == five
+    np.testing.assert_allclose(chunked_value, whole_value, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(chunked[0], whole[0], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(chunked[1], whole[1], rtol=0, atol=1e-5)
+
+
+def test_large_batches_on_an_accelerator_are_evaluated_in_chunks_with_the_same_result(monkeypatch):
+    """Without the numpy copy (an accelerator's path, taken here on the CPU) torch evaluates V in
+    chunks of ``value_function.CHUNK`` and V with ∇V in chunks of ``value_function.GRADIENT_CHUNK``:
+    patched down to 64, 300 states go in five chunks. Each row goes through the same operations
+    whatever the chunk; only the matmuls' row count differs, which BLAS may sum in another order:
+    float32 rounding (bit for bit on the host this was written on), hence the same tolerances."""
     import filters.model.value_function as module
 
+    torch_only = load_value_function("air3d")  # its own: the numpy copy is taken away
+    torch_only.numpy_network = None
     states = np.random.default_rng(1).uniform(-1, 1, (300, 3))
-    whole = air3d_vf.value_and_gradient(states, [0.0])
+    whole_value, whole = torch_only.value(states, [0.0]), torch_only.value_and_gradient(states, [0.0])
     monkeypatch.setattr(module, "CHUNK", 64)
-    chunked = air3d_vf.value_and_gradient(states, [0.0])
-    np.testing.assert_allclose(chunked[0], whole[0], atol=1e-6)
-    np.testing.assert_allclose(chunked[1], whole[1], atol=1e-5)
+    monkeypatch.setattr(module, "GRADIENT_CHUNK", 64)
+    network = torch_only.network
+    rows, chunk_sizes = [], []
+    forward, value_and_state_gradient = network.forward, network.value_and_state_gradient
+    monkeypatch.setattr(network, "forward", lambda *inputs: rows.append(len(inputs[0])) or forward(*inputs))
+
+    def gradient_in_chunks(*inputs):
+        chunk_sizes.append(inputs[-1])
+        return value_and_state_gradient(*inputs)
+
+    monkeypatch.setattr(network, "value_and_state_gradient", gradient_in_chunks)
+
+    chunked_value, chunked = torch_only.value(states, [0.0]), torch_only.value_and_gradient(states, [0.0])
+    assert rows == [64, 64, 64, 64, 44]
+    assert chunk_sizes == [64]  # the network's loop: range(0, 300, 64), five chunks
+    np.testing.assert_allclose(chunked_value, whole_value, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(chunked[0], whole[0], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(chunked[1], whole[1], rtol=0, atol=1e-5)
 
 
 def test_a_nonsense_device_is_named():
