@@ -8,12 +8,7 @@ import pytest
 from gymnasium.wrappers import ClipAction, RecordEpisodeStatistics, RepeatAction, RescaleAction, TransformAction
 
 import safe_envs  # noqa: F401
-from filters import SafetyFilter, SafetyFilterWrapper, load_value_function
-
-
-@pytest.fixture(scope="module")
-def vf():
-    return load_value_function("air3d")
+from filters import SafetyFilter, SafetyFilterWrapper
 
 
 def air3d(vf, **kwargs):

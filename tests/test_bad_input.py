@@ -28,11 +28,6 @@ def make(scenario: str, **kwargs) -> gym.Env:
     return gym.make(safe_envs.get_scenario(scenario).env_id, **kwargs)
 
 
-@pytest.fixture(scope="module")
-def air3d_vf():
-    return load_value_function("air3d")
-
-
 # ----- envs ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize(
@@ -113,22 +108,22 @@ def test_good_actions_of_any_numeric_kind_pass(scenario):
         (np.zeros((2, 3)), [2.0], None, ValueError, "beta"),
     ],
 )
-def test_value_function_queries_name_the_bad_argument(air3d_vf, states, params, horizon, error, names):
+def test_value_function_queries_name_the_bad_argument(vf, states, params, horizon, error, names):
     with pytest.raises(error, match=names):
-        air3d_vf.value(states, params, horizon=horizon)
+        vf.value(states, params, horizon=horizon)
     with pytest.raises(error, match=names):
-        air3d_vf.value_and_gradient(states, params, horizon=horizon)
+        vf.value_and_gradient(states, params, horizon=horizon)
 
 
-def test_value_function_accepts_every_good_form(air3d_vf):
+def test_value_function_accepts_every_good_form(vf):
     states = np.random.default_rng(0).uniform(-1, 1, (5, 3))
-    reference = air3d_vf.value(states, [0.5])
+    reference = vf.value(states, [0.5])
     for good_states in (states.astype(np.float32), states.tolist()):
         for good_params in ([0.5], np.array([0.5], np.float32), np.full((5, 1), 0.5)):
-            np.testing.assert_allclose(air3d_vf.value(good_states, good_params, horizon=1), reference, atol=1e-5)
+            np.testing.assert_allclose(vf.value(good_states, good_params, horizon=1), reference, atol=1e-5)
 
 
-def test_large_batches_are_evaluated_in_chunks_with_the_same_result(air3d_vf, monkeypatch):
+def test_large_batches_are_evaluated_in_chunks_with_the_same_result(vf, monkeypatch):
     """On the CPU every query takes the numpy copy, which splits a batch of more than VALUE_CHUNK
     (V) or GRADIENT_CHUNK (V and ∇V) states into chunks for :func:`run_in_chunks`: patched down to
     64 (filters.model.numpy_network sizes the chunks, numpy_chunks their buffers), 300 states go
@@ -154,17 +149,17 @@ def test_large_batches_are_evaluated_in_chunks_with_the_same_result(air3d_vf, mo
 
     monkeypatch.setattr(network_module, "run_in_chunks", counted)
     states = np.random.default_rng(1).uniform(-1, 1, (300, 3))
-    whole_value, whole = air3d_vf.value(states, [0.0]), air3d_vf.value_and_gradient(states, [0.0])
+    whole_value, whole = vf.value(states, [0.0]), vf.value_and_gradient(states, [0.0])
     assert chunks == []  # 300 states: one pass at the shipped sizes
     for module in (network_module, chunk_module):
         monkeypatch.setattr(module, "VALUE_CHUNK", 64)
         monkeypatch.setattr(module, "GRADIENT_CHUNK", 64)
     five = [(0, 64), (64, 128), (128, 192), (192, 256), (256, 300)]
 
-    chunked_value = air3d_vf.value(states, [0.0])
+    chunked_value = vf.value(states, [0.0])
     assert sorted(chunks) == five
     chunks.clear()
-    chunked = air3d_vf.value_and_gradient(states, [0.0])
+    chunked = vf.value_and_gradient(states, [0.0])
     assert sorted(chunks) == five
     np.testing.assert_allclose(chunked_value, whole_value, rtol=0, atol=1e-6)
     np.testing.assert_allclose(chunked[0], whole[0], rtol=0, atol=1e-6)
@@ -248,9 +243,9 @@ def test_a_malformed_model_json_names_the_file_and_the_field(tmp_path, edit, nam
         ({"smoothing": "lots"}, ValueError, "smoothing"),
     ],
 )
-def test_the_wrapper_refuses_bad_settings_at_construction(air3d_vf, kwargs, error, names):
+def test_the_wrapper_refuses_bad_settings_at_construction(vf, kwargs, error, names):
     with pytest.raises(error, match=names):
-        SafetyFilterWrapper(make("air3d", value_function=air3d_vf), air3d_vf, **kwargs)
+        SafetyFilterWrapper(make("air3d", value_function=vf), vf, **kwargs)
 
 
 @pytest.mark.parametrize("value_function", [None, "air3d", 3.0])
@@ -274,10 +269,10 @@ def test_a_non_finite_policy_action_never_reaches_the_env(scenario):
             env.reset(seed=1)
 
 
-def test_the_wrapper_passes_gymnasiums_checker_and_records_its_arguments(air3d_vf):
+def test_the_wrapper_passes_gymnasiums_checker_and_records_its_arguments(vf):
     from gymnasium.utils.env_checker import check_env
 
-    env = SafetyFilterWrapper(make("air3d", value_function=air3d_vf), air3d_vf, mode="nominal")
+    env = SafetyFilterWrapper(make("air3d", value_function=vf), vf, mode="nominal")
     check_env(env, skip_render_check=True)
     assert env.spec.additional_wrappers[-1].kwargs["mode"] == "nominal"
 
@@ -310,18 +305,18 @@ def test_command_lines_refuse_bad_arguments_with_a_usage_error(module, argv, cap
     assert "error:" in capsys.readouterr().err
 
 
-def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(air3d_vf):
+def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(vf):
     outside = np.array([[1.5, 0.0, 0.0], [0.2, 0.1, 7.0]])  # x1 beyond [−1, 1]; an angle of 7 rad is fine
     with pytest.raises(ValueError, match="x1=1.5 is outside the trained box"):
-        air3d_vf.value(outside, [0.0])
-    clamped = air3d_vf.with_options(outside_states="clamp").value(outside, [0.0])
-    np.testing.assert_allclose(clamped[0], air3d_vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0], atol=1e-6)
-    assert np.isfinite(air3d_vf.with_options(outside_states="extrapolate").value(outside, [0.0])).all()
-    assert air3d_vf.in_domain(outside).tolist() == [False, True]
+        vf.value(outside, [0.0])
+    clamped = vf.with_options(outside_states="clamp").value(outside, [0.0])
+    np.testing.assert_allclose(clamped[0], vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0], atol=1e-6)
+    assert np.isfinite(vf.with_options(outside_states="extrapolate").value(outside, [0.0])).all()
+    assert vf.in_domain(outside).tolist() == [False, True]
     edge = np.array([[np.nextafter(np.float32(1), np.float32(2)), 0.0, 0.0]], np.float32)  # 1.0000001: the edge
-    assert air3d_vf.value(edge, [0.0])[0] == air3d_vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0]
+    assert vf.value(edge, [0.0])[0] == vf.value(np.array([[1.0, 0.0, 0.0]]), [0.0])[0]
     with pytest.raises(ValueError, match="outside_states"):
-        air3d_vf.with_options(outside_states="ignore")
+        vf.with_options(outside_states="ignore")
 
 
 @pytest.mark.parametrize(
@@ -335,13 +330,13 @@ def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(air
         ({"clamp_params": True}, {}, TypeError, "options must be a QueryOptions"),
     ],
 )
-def test_bad_query_options_are_named_when_the_view_is_made(air3d_vf, options, changes, error, names):
+def test_bad_query_options_are_named_when_the_view_is_made(vf, options, changes, error, names):
     with pytest.raises(error, match=names):
-        air3d_vf.with_options(options, **changes)
+        vf.with_options(options, **changes)
 
 
-def test_query_methods_take_no_option_keywords(air3d_vf):
+def test_query_methods_take_no_option_keywords(vf):
     with pytest.raises(TypeError, match="clamp_params"):
-        air3d_vf.value(np.zeros((1, 3)), [0.0], clamp_params=True)
+        vf.value(np.zeros((1, 3)), [0.0], clamp_params=True)
     with pytest.raises(TypeError, match="outside_states"):
-        air3d_vf.optimal_disturbance(np.zeros((1, 3)), [0.0], outside_states="extrapolate")
+        vf.optimal_disturbance(np.zeros((1, 3)), [0.0], outside_states="extrapolate")

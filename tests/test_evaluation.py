@@ -13,11 +13,6 @@ from filters.demos import run_air3d_engine_failure
 torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="module")
-def vf():
-    return load_value_function("air3d")
-
-
 def test_wilson_interval_matches_known_values():
     low, high = wilson_interval(0, 500)
     assert low == 0.0 and high == pytest.approx(0.00762, abs=1e-4)  # the "rule of three"-like bound
@@ -130,3 +125,22 @@ def test_a_threshold_in_filter_kwargs_is_the_threshold_argument(vf):
     assert [r.filtered_steps for r in default] != [r.filtered_steps for r in as_argument]  # 0.5 overrides more
     with pytest.raises(ValueError, match="disagree"):
         evaluate("air3d", 3, vf, threshold=0.1, filter_kwargs={"threshold": 0.5}, **common)
+
+
+def test_leaving_the_workspace_and_steps_without_a_safe_option_are_counted():
+    """Leaving the workspace is an outcome of its own (rate and interval), and the filter's steps
+    without a safe option are counted in episodes and in steps."""
+    from filters.assurance.statistics import EpisodeResult
+
+    results = [
+        EpisodeResult(seed=0, mode="adaptive", steps=100, out_of_bounds=True, no_safe_steps=3),
+        EpisodeResult(seed=1, mode="adaptive", steps=50, failure=True, no_safe_steps=1),
+        EpisodeResult(seed=2, mode="adaptive", steps=50, success=True),
+        EpisodeResult(seed=3, mode="adaptive", steps=200, out_of_bounds=True),
+    ]
+    summary = summarize(results)
+    assert summary["out_of_bounds_rate"] == 0.5
+    assert (summary["out_of_bounds_ci_low"], summary["out_of_bounds_ci_high"]) == pytest.approx(wilson_interval(2, 4))
+    assert summary["no_safe_action_episode_rate"] == 0.5
+    assert summary["no_safe_action_step_fraction"] == pytest.approx(4 / 400)
+    assert summary["failure_rate"] == 0.25 and summary["success_rate"] == 0.25
