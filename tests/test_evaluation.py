@@ -144,3 +144,13 @@ def test_leaving_the_workspace_and_steps_without_a_safe_option_are_counted():
     assert summary["no_safe_action_episode_rate"] == 0.5
     assert summary["no_safe_action_step_fraction"] == pytest.approx(4 / 400)
     assert summary["failure_rate"] == 0.25 and summary["success_rate"] == 0.25
+
+
+def test_no_collision_from_a_safe_start_comes_without_a_step_that_had_no_safe_option(vf):
+    """Never silent: in Air3D's default episodes the nominal filter (β frozen, so it can be wrong)
+    lets some safe starts collide, and each such episode had a step on which the filter said it
+    had no safe option (``info["no_safe_action"]``)."""
+    _, results = evaluate("air3d", 200, vf, seed=1000, modes=("nominal",), progress=False)
+    collided = [r for r in results if r.failure and r.started_safe]
+    assert collided, "the cases must hold collisions from safe starts"
+    assert all(r.no_safe_steps > 0 for r in collided), [r.seed for r in collided if r.no_safe_steps == 0]

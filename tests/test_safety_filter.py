@@ -277,7 +277,7 @@ def test_two_query_lookahead_decides_as_scoring_every_candidate_at_once(scenario
     policy[::17] = np.nan  # not finite: scored as u*, and replaced
     _, gradient = model.value_and_gradient(states, params)
     gradient = None if safety.gradient_free else gradient
-    safe, policy_safe = safety._lookahead(space, states, params, gradient, policy.astype(np.float32), None)
+    safe, policy_safe, found = safety._lookahead(space, states, params, gradient, policy.astype(np.float32), None)
 
     controls, disturbances = safety._candidate_inputs(states, params, gradient, policy)
     scores = safety._successor_margins(states, params, controls, disturbances, None).min(axis=2)
@@ -291,3 +291,9 @@ def test_two_query_lookahead_decides_as_scoring_every_candidate_at_once(scenario
     # the chosen replacement scores the best of the other candidates
     index = np.argmin(np.abs(chosen - np.asarray(safe, np.float64)[:, None, :]).sum(axis=2), axis=1)
     np.testing.assert_allclose(scores[:, 1:][np.arange(count), index][replaced], best[replaced], atol=1e-5)
+    # a safe option exists where the policy passes or some other candidate beats the threshold
+    # (away from float32 ties); where none does, the filter says so (info["no_safe_action"])
+    exists = expected_safe | (best > safety.threshold)
+    clear_cut = decided & (np.abs(best - safety.threshold) > 1e-5)
+    np.testing.assert_array_equal(found[clear_cut], exists[clear_cut])
+    assert (~found).sum() > 0 and found.sum() > 0, "the cases must hold rows with and without a safe option"

@@ -183,9 +183,12 @@ def test_the_staged_candidate_search_chooses_as_scoring_every_whole_disc(hri):
     whole disc is clear, else the one with the largest worst margin, as a full scoring gives."""
     check, poses, params, policy = _check_and_cases(hri, count=96, seed=11)
     threshold = 0.0
-    chosen = check._nearest_safe_candidates(poses, check._beta(poses, params), policy, threshold)
+    chosen, found = check._nearest_safe_candidates(poses, check._beta(poses, params), policy, threshold)
     every = check.worst_margins(poses, params, np.broadcast_to(check.paths[None], (len(poses), *check.paths.shape)))
     safe = every > threshold
+    # a clear candidate was found exactly where one exists (away from float32 ties at the threshold)
+    decided = np.abs(every.max(axis=1) - threshold) > 1e-6
+    np.testing.assert_array_equal(found[decided], safe.any(1)[decided])
     distance = np.linalg.norm(check.paths[None, :, 0] - policy[:, None], axis=2)
     expected = np.where(safe.any(1), np.argmin(np.where(safe, distance, np.inf), 1), np.argmax(every, 1))
     assert 0 < safe.any(1).sum() < len(poses), "the cases must hold rows with and without a clear candidate"
@@ -225,12 +228,14 @@ def test_agents_out_of_reach_of_the_ball_pass_as_the_full_check_passes_them(hri)
     poses[:32, :2] = params[:32, :2] + rng_poses.uniform(1.8, 2.5, (32, 1)) * np.array([[0.6, 0.8]])
     far = ~check._within_reach(poses, check._beta(poses, params))
     assert far[:32].all() and not far[32:].any(), "the cases must hold rows out of reach and rows within it"
-    actions, passed = check.decide(poses, params, policy, 0.0)
+    actions, passed, clear = check.decide(poses, params, policy, 0.0)
     check._within_reach = lambda states, beta: np.ones(len(states), dtype=bool)
     try:
-        every_actions, every_passed = check.decide(poses, params, policy, 0.0)
+        every_actions, every_passed, every_clear = check.decide(poses, params, policy, 0.0)
     finally:
         del check._within_reach
     np.testing.assert_array_equal(actions, every_actions)
     np.testing.assert_array_equal(passed, every_passed)
+    np.testing.assert_array_equal(clear, every_clear)
+    assert clear[passed].all()  # a passing policy is itself a clear path
     assert passed[far].all() and not passed[~far].all()

@@ -42,7 +42,18 @@ CASES = {
     "human_robot": ([0, 1, 2, 3], {"max_time": 1.5}),
 }
 RELATIVE = 1e-6
-FLAGS = ("seed", "mode", "failure", "success", "started_safe", "recoverable", "steps", "filtered_steps")
+FLAGS = (
+    "seed",
+    "mode",
+    "failure",
+    "success",
+    "started_safe",
+    "recoverable",
+    "out_of_bounds",
+    "steps",
+    "filtered_steps",
+    "no_safe_steps",
+)
 
 
 @pytest.fixture(scope="module")

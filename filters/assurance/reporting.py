@@ -16,8 +16,9 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
     failure = get_scenario(scenario).failure_key
     lines = [
         f"| filter | {failure} rate (95% CI) | {failure} rate, safe starts (95% CI) | "
-        f"{failure} rate, recoverable (95% CI) | task success | steps overridden (safe starts) | mean min clearance |",
-        "|---|---|---|---|---|---|---|",
+        f"{failure} rate, recoverable (95% CI) | task success | left the workspace (95% CI) | "
+        "steps overridden (safe starts) | no safe option: episodes (steps) | mean min clearance |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for mode, s in summaries.items():
         lines.append(
@@ -27,8 +28,12 @@ def format_summary(scenario: str, summaries: dict[str, dict[str, float]]) -> str
             f"{100 * s['safe_start_ci_high']:.1f}) of {s['safe_start_episodes']} "
             f"| {100 * s['recoverable_failure_rate']:.1f} % ({100 * s['recoverable_ci_low']:.1f}–"
             f"{100 * s['recoverable_ci_high']:.1f}) of {s['recoverable_episodes']} "
-            f"| {100 * s['success_rate']:.1f} % | {100 * s['override_fraction']:.1f} % "
+            f"| {100 * s['success_rate']:.1f} % "
+            f"| {100 * s['out_of_bounds_rate']:.1f} % ({100 * s['out_of_bounds_ci_low']:.1f}–"
+            f"{100 * s['out_of_bounds_ci_high']:.1f}) "
+            f"| {100 * s['override_fraction']:.1f} % "
             f"({100 * s['safe_start_override_fraction']:.1f} %) "
+            f"| {100 * s['no_safe_action_episode_rate']:.1f} % ({100 * s['no_safe_action_step_fraction']:.2f} %) "
             f"| {s['mean_min_clearance']:.3f} |"
         )
     return "\n".join(lines)
@@ -50,8 +55,10 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
                 "success",
                 "started_safe",
                 "recoverable",
+                "out_of_bounds",
                 "steps",
                 "filtered_steps",
+                "no_safe_steps",
                 "min_clearance",
                 "return",
             ]
@@ -65,8 +72,10 @@ def write_outputs(out: Path, scenario: str, summaries, results: list[EpisodeResu
                     int(r.success),
                     int(r.started_safe),
                     int(r.recoverable),
+                    int(r.out_of_bounds),
                     r.steps,
                     r.filtered_steps,
+                    r.no_safe_steps,
                     f"{r.min_clearance:.5f}",
                     f"{r.return_:.4f}",
                 ]

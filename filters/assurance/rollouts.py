@@ -26,6 +26,11 @@ ended (its result was taken on the step its episode ended). Gymnasium's DISABLED
 every further step of the batch once one row has ended. The policy is asked only for the running
 rows (a random policy draws as many actions as the single engine does); the ignored rows hold the
 action 0 (clipped into the action box).
+
+**What is counted.** Besides the scenario's failure and success flags, an episode records whether
+the agent left the workspace (``info["out_of_bounds"]``, where the env reports it: an outcome of
+its own) and on how many steps the filter had no option it could call safe
+(``info["no_safe_action"]``).
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ from safe_envs.vector.task_policies import BatchedTaskPolicy, batched_task_polic
 
 MODES = ("none", "nominal", "adaptive")
 ENGINES = ("vector", "single")
+#: the info key of an env that ends an episode where the agent leaves its workspace
+OUT_OF_BOUNDS_KEY = "out_of_bounds"
 Policy = Callable[[list[Any], np.ndarray], np.ndarray]
 
 
@@ -164,6 +171,8 @@ def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
             result.steps += 1
             result.return_ += reward
             result.filtered_steps += int(mode != "none" and details["filter_active"][j])
+            result.no_safe_steps += int(mode != "none" and details["no_safe_action"][j])
+            result.out_of_bounds |= bool(info.get(OUT_OF_BOUNDS_KEY, False))
             result.failure |= bool(info.get(spec.failure_key, False))
             result.success |= bool(info.get(spec.success_key, False))
             result.min_clearance = min(result.min_clearance, info.get("clearance", math.inf))
@@ -208,6 +217,8 @@ class _Outcomes:
         self.success = np.zeros(count, dtype=bool)
         self.steps = np.zeros(count, dtype=np.int64)
         self.filtered_steps = np.zeros(count, dtype=np.int64)
+        self.no_safe_steps = np.zeros(count, dtype=np.int64)
+        self.out_of_bounds = np.zeros(count, dtype=bool)
         self.min_clearance = np.full(count, math.inf)
         self.returns = np.zeros(count)
         self.started_safe = np.ones(count, dtype=bool)
@@ -226,6 +237,8 @@ class _Outcomes:
                 return_=float(self.returns[i]),
                 started_safe=bool(self.started_safe[i]),
                 recoverable=bool(self.recoverable[i]),
+                out_of_bounds=bool(self.out_of_bounds[i]),
+                no_safe_steps=int(self.no_safe_steps[i]),
             )
             for i, seed in enumerate(seeds)
         ]
@@ -305,6 +318,8 @@ def _record(outcomes: _Outcomes, spec: ScenarioSpec, mode: str, rows: np.ndarray
     outcomes.returns[rows] += rewards[rows]
     if mode != "none":
         outcomes.filtered_steps[rows] += _column(infos, "filter_active", False, rows).astype(np.int64)
+        outcomes.no_safe_steps[rows] += _column(infos, "no_safe_action", False, rows).astype(np.int64)
+    outcomes.out_of_bounds[rows] |= _column(infos, OUT_OF_BOUNDS_KEY, False, rows).astype(bool)
     outcomes.failure[rows] |= _column(infos, spec.failure_key, False, rows).astype(bool)
     outcomes.success[rows] |= _column(infos, spec.success_key, False, rows).astype(bool)
     clearance = _column(infos, "clearance", math.inf, rows).astype(np.float64)

@@ -29,6 +29,11 @@ class EpisodeResult:
     #: whether the episode is *recoverable*: no β change put the state inside the new tube from
     #: outside the old one (:func:`filters.guard.convention.entered_tube_by_beta_change`)
     recoverable: bool = True
+    #: whether the agent left the workspace (``info["out_of_bounds"]``, where the env reports it):
+    #: an outcome of its own, neither a failure nor a success
+    out_of_bounds: bool = False
+    #: the steps on which the filter had no option it could call safe (``info["no_safe_action"]``)
+    no_safe_steps: int = 0
     extra: dict[str, float] = field(default_factory=dict)
 
 
@@ -72,9 +77,25 @@ def _override_fraction(results: list[EpisodeResult]) -> float:
     return sum(r.filtered_steps for r in results) / max(1, sum(r.steps for r in results))
 
 
+def _out_of_bounds_and_no_safe_option(results: list[EpisodeResult]) -> dict[str, float]:
+    """Leaving the workspace (rate and interval), and the filter's steps without a safe option:
+    the share of episodes with at least one, and of all steps."""
+    total = len(results)
+    left = sum(r.out_of_bounds for r in results)
+    low, high = wilson_interval(left, total)
+    return {
+        "out_of_bounds_rate": left / total,
+        "out_of_bounds_ci_low": low,
+        "out_of_bounds_ci_high": high,
+        "no_safe_action_episode_rate": sum(r.no_safe_steps > 0 for r in results) / total,
+        "no_safe_action_step_fraction": sum(r.no_safe_steps for r in results) / max(1, sum(r.steps for r in results)),
+    }
+
+
 def summarize(results: list[EpisodeResult]) -> dict[str, float]:
-    """Failure and success rates (all starts, and starts the model calls safe), overrides (all
-    starts, and safe starts: from inside the tube a filter overrides on most steps), clearance."""
+    """Failure and success rates (all starts, and starts the model calls safe), leaving the
+    workspace, overrides (all starts, and safe starts: from inside the tube a filter overrides on
+    most steps), the filter's steps without a safe option, clearance."""
     if not results:
         raise ValueError("no episode results to summarise")
     total = len(results)
@@ -104,6 +125,7 @@ def summarize(results: list[EpisodeResult]) -> dict[str, float]:
         "unrecoverable_episodes": len(lost),
         "unrecoverable_failure_rate": sum(r.failure for r in lost) / max(1, len(lost)),
         "success_rate": sum(r.success for r in results) / total,
+        **_out_of_bounds_and_no_safe_option(results),
         "override_fraction": _override_fraction(results),
         # where a filter can let go: from a start outside the tube
         "safe_start_override_fraction": _override_fraction(safe_starts),

@@ -208,11 +208,13 @@ class SafetyFilter:
             needed = np.flatnonzero((margin <= check_below) | invalid)
         applied = policy.copy()
         active = invalid.copy()
+        no_safe = np.zeros(len(policy), dtype=bool)
         if needed.size and self.method == "trajectory":
             chosen = policy[needed]
             motion_states = envs.motion_states(needed)
             finite = np.where(np.isfinite(chosen), chosen, 0.0)  # a NaN action is scored as 0, then replaced
-            safe, policy_safe = self._trajectory.decide(motion_states, params[needed], finite, self.threshold)
+            safe, policy_safe, clear = self._trajectory.decide(motion_states, params[needed], finite, self.threshold)
+            no_safe[needed] = ~clear
             replace = ~policy_safe | invalid[needed]
             chosen[replace] = safe[replace]
             applied[needed] = chosen
@@ -228,9 +230,11 @@ class SafetyFilter:
             sub_margin = margin[needed]
             space = envs.action_space
             if self.method == "lookahead":
-                safe, policy_safe = self._lookahead(space, sub_states, sub_params, gradient, chosen, sub_horizon)
+                safe, policy_safe, found = self._lookahead(space, sub_states, sub_params, gradient, chosen, sub_horizon)
+                no_safe[needed] = ~found
                 replace = ~policy_safe
             else:
+                no_safe[needed] = sub_margin <= 0  # inside the tube: by V, no action keeps it safe
                 safe = self._safe_actions(envs, needed, sub_states, sub_params, gradient)
                 if self.smoothing == "blend":
                     weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
@@ -244,7 +248,7 @@ class SafetyFilter:
             chosen[replace] = safe[replace]
             applied[needed] = chosen
             active |= np.any(applied != policy, axis=1)
-        return applied, self._details(active, value, margin, params, invalid, states)
+        return applied, self._details(active, value, margin, params, invalid, states, no_safe)
 
     def closer_look_below(self) -> float:
         """The margin at or below which a decision takes the closer look (∇V, the candidates): the
@@ -259,9 +263,10 @@ class SafetyFilter:
             return self.threshold
         return self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
 
-    def _details(self, active, value, margin, params, invalid, states) -> dict[str, np.ndarray]:
+    def _details(self, active, value, margin, params, invalid, states, no_safe) -> dict[str, np.ndarray]:
         return {
             "filter_active": active,
+            "no_safe_action": no_safe,
             "value": value,
             "margin": margin,
             "beta_used": params,
@@ -342,10 +347,13 @@ class SafetyFilter:
         values = vf.trusted_value(following.reshape(-1, states.shape[1]), vf.check_horizon(later, count), beta)
         return self.convention.margins(values).reshape(shape)
 
-    def _lookahead(self, space: Any, states, params, gradient, policy, horizon) -> tuple[np.ndarray, np.ndarray]:
-        """(best safe action per env, whether the policy's own action keeps the margin) by a one-step
-        minimax on V: each candidate control is scored by its worst successor margin over the
-        candidate disturbances; the policy passes if its score beats the threshold.
+    def _lookahead(
+        self, space: Any, states, params, gradient, policy, horizon
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(best safe action per env, whether the policy's own action keeps the margin, whether any
+        candidate does) by a one-step minimax on V: each candidate control is scored by its worst
+        successor margin over the candidate disturbances; the policy passes if its score beats the
+        threshold. A row where no candidate's score beats it has no safe option (``no_safe_action``).
 
         Two queries: the policy's own control for every row first, then the other candidates only
         for the rows whose policy fails (or is not finite). The best safe action of a row whose
@@ -356,6 +364,7 @@ class SafetyFilter:
         policy_scores = self._successor_margins(states, params, own, disturbances, horizon, terms).min(axis=2)[:, 0]
         policy_safe = policy_scores > self.threshold
         best = own[:, 0].copy()
+        found = policy_safe.copy()
         rows = np.flatnonzero(~policy_safe | ~np.isfinite(policy).all(axis=1))
         if rows.size:
             sub_horizon = horizon[rows] if isinstance(horizon, np.ndarray) else horizon
@@ -364,9 +373,11 @@ class SafetyFilter:
             scores = self._successor_margins(
                 states[rows], params[rows], others, sub_disturbances, sub_horizon, terms.take(rows)
             )
-            best[rows] = others[np.arange(len(rows)), np.argmax(scores.min(axis=2), axis=1)]
+            worst = scores.min(axis=2)
+            best[rows] = others[np.arange(len(rows)), np.argmax(worst, axis=1)]
+            found[rows] = worst.max(axis=1) > self.threshold
         safe = np.minimum(np.maximum(best.reshape(len(states), *space.shape), space.low), space.high)
-        return safe.astype(np.float32), policy_safe
+        return safe.astype(np.float32), policy_safe, found
 
     def lookahead_band(self) -> float:
         """How far beyond the threshold the look-ahead must start: a quarter more than the largest

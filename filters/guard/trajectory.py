@@ -175,25 +175,27 @@ class TrajectoryCheck:
 
     def decide(
         self, motion_states: np.ndarray, params: np.ndarray, policy: np.ndarray, threshold: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(actions (n, a), whether the policy's own action passed (n,)) for policy actions (n, a).
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(actions (n, a), whether the policy's own action passed (n,), whether a clear path was
+        found (n,): the policy's or a candidate's) for policy actions (n, a).
 
         The policy's action held over H is scored first (its centres, then where they are clear its
         whole disc); it passes if its path stays clear. Where
         it does not, every candidate path is scored (one query for all such envs) and the safe
         candidate whose first action is nearest the policy's is taken, else the candidate with the
-        largest worst margin."""
+        largest worst margin, and the row has no clear path (the filter reports ``no_safe_action``)."""
         policy = np.asarray(policy, dtype=np.float64)
         beta = self._beta(motion_states, params)
         near = self._within_reach(motion_states, beta)
         if not near.all():  # the rest pass untouched: no path of theirs can touch the tube's ball
             actions, policy_safe = policy.copy(), np.ones(len(policy), dtype=bool)
+            clear = np.ones(len(policy), dtype=bool)
             rows = np.flatnonzero(near)
             if rows.size:
-                actions[rows], policy_safe[rows] = self._decide(
+                actions[rows], policy_safe[rows], clear[rows] = self._decide(
                     motion_states[rows], beta.take(rows), policy[rows], threshold
                 )
-            return actions, policy_safe
+            return actions, policy_safe, clear
         return self._decide(motion_states, beta, policy, threshold)
 
     def _within_reach(self, motion_states: np.ndarray, beta: _Beta) -> np.ndarray:
@@ -218,17 +220,18 @@ class TrajectoryCheck:
         if clear.size:
             disc = self._disc_margins(centres[clear], beta.take(clear), centre[clear])
             policy_safe[clear] = disc.min(axis=(1, 2)) > threshold
-        actions = policy.copy()
+        actions, found = policy.copy(), policy_safe.copy()
         unsafe = np.flatnonzero(~policy_safe)
         if unsafe.size:  # the candidates, only where the policy's own path fails
-            actions[unsafe] = self._nearest_safe_candidates(
+            actions[unsafe], found[unsafe] = self._nearest_safe_candidates(
                 motion_states[unsafe], beta.take(unsafe), policy[unsafe], threshold
             )
-        return actions, policy_safe
+        return actions, policy_safe, found
 
     def _nearest_safe_candidates(self, motion_states, beta: _Beta, policy, threshold: float, shortlist: int = 3):
-        """First actions (m, a): of the candidate paths whose disc stays clear, the one starting
-        nearest the policy's action; where none does, the one with the largest worst margin.
+        """(first actions (m, a), whether a clear candidate exists (m,)): of the candidate paths whose
+        disc stays clear, the one starting nearest the policy's action; where none does, the one
+        with the largest worst margin.
 
         The disc's margin is at most its centre's, so the centres of all candidates are scored first
         (a nineteenth of the points) and bound what the whole disc can give:
@@ -262,7 +265,7 @@ class TrajectoryCheck:
         bound = missed[:, None] & np.isnan(scores) & (centre >= best[:, None])
         self._score_discs(scores, discs, np.broadcast_to(np.arange(count), centre.shape), bound)
         largest = np.argmax(np.where(np.isnan(scores), -np.inf, scores), axis=1)
-        return self.paths[np.where(missed, largest, nearest), 0]
+        return self.paths[np.where(missed, largest, nearest), 0], ~missed
 
     def _score_discs(self, scores, discs: tuple, indices: np.ndarray, wanted: np.ndarray) -> None:
         """Fill ``scores[row, indices[row, j]]`` with the whole disc's worst margin where ``wanted``

@@ -23,12 +23,12 @@ sub-env's own wrapper stack is read with :func:`~filters.guard.action_chain.acti
 
 **Autoreset.** Under ``NEXT_STEP`` a sub-env whose episode ended on the previous step is reset by
 this step and ignores its action: its row is decided with the others (one query) but reports
-``filter_active`` False, and its ``value``, ``margin`` and action keys are masked out; its
+``filter_active`` and ``no_safe_action`` False, and its ``value``, ``margin`` and action keys are masked out; its
 ``beta_used`` is the new episode's, as a single wrapper's reset reports it. Under ``SAME_STEP``
 every sub-env applies its action, and the filter's keys describe that step's decision for every
 row (they are not moved into ``final_info``).
 
-``info`` gains, as arrays with ``_key`` masks: ``filter_active``, ``value``, ``margin``,
+``info`` gains, as arrays with ``_key`` masks: ``filter_active``, ``no_safe_action``, ``value``, ``margin``,
 ``beta_used``, ``invalid_action``, ``outside_domain``, ``policy_action``, ``filtered_action`` and
 ``applied_action``, each meaning what the single wrapper's key means for its sub-env.
 """
@@ -255,6 +255,8 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
             beta_used = np.where(live[:, None], beta_used, self.params_used())
         active = details["filter_active"] if everyone else details["filter_active"] & live
         _put(infos, "filter_active", active, np.ones(self.num_envs, dtype=bool))
+        no_safe = details["no_safe_action"] if everyone else details["no_safe_action"] & live
+        _put(infos, "no_safe_action", no_safe, np.ones(self.num_envs, dtype=bool))
         _put(infos, "beta_used", beta_used, np.ones(self.num_envs, dtype=bool))
         stepped = {
             "value": details["value"],
@@ -282,6 +284,7 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
         observations, infos = self.env.reset(seed=seed, options=options)
         self._resetting[reset] = False
         _put(infos, "filter_active", np.zeros(self.num_envs, dtype=bool), reset.copy())
+        _put(infos, "no_safe_action", np.zeros(self.num_envs, dtype=bool), reset.copy())
         _put(infos, "beta_used", self.params_used(), reset)
         return observations, infos
 

@@ -54,7 +54,11 @@ class SafetyFilterWrapper(FilterSettingsView, gym.Wrapper, gym.utils.RecordConst
     A non-finite policy action is treated as unsafe: the safe action is applied instead and
     ``info["invalid_action"]`` is True.
 
-    ``info`` gains ``filter_active`` (the applied action differs from the policy's), ``value``
+    ``info`` gains ``filter_active`` (the applied action differs from the policy's),
+    ``no_safe_action`` (the filter found no option it could call safe: no look-ahead candidate
+    keeps the margin above the threshold, no candidate path is clear, or, for the gradient method,
+    the state lies inside the tube; it applies its best option, and the step is not covered by the
+    filter's promise), ``value``
     (V minus the env's offset, at the state the action was chosen in), ``margin`` (V for
     avoid, −V for reach), ``beta_used``, ``policy_action`` (as the policy gave it, in this
     wrapper's action space), ``filtered_action`` (what this wrapper passed to the env below it, in
@@ -85,6 +89,7 @@ class SafetyFilterWrapper(FilterSettingsView, gym.Wrapper, gym.utils.RecordConst
         observation, reward, terminated, truncated, info = self.env.step(passed_down)
         info.update(
             filter_active=bool(details["filter_active"][0]),
+            no_safe_action=bool(details["no_safe_action"][0]),
             value=float(details["value"][0]),
             margin=float(details["margin"][0]),
             beta_used=details["beta_used"][0],
@@ -98,5 +103,5 @@ class SafetyFilterWrapper(FilterSettingsView, gym.Wrapper, gym.utils.RecordConst
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
-        info.update(filter_active=False, beta_used=self.safety_filter.params_used(self._core))
+        info.update(filter_active=False, no_safe_action=False, beta_used=self.safety_filter.params_used(self._core))
         return observation, info
