@@ -7,7 +7,10 @@ and ``isinstance`` checks agree) with a :class:`DeprecationWarning` that names t
 without an import (0.1's ``import filters`` imported some of these modules) resolves through the
 package's module ``__getattr__`` (PEP 562, :func:`package_attribute`), with the same warning.
 Names that left an old module for another (:data:`MOVED_NAMES`) still resolve through the old
-module name, with the same warning. Nothing here touches the import system (``sys.meta_path``).
+module name, with the same warning. Nothing here touches the import system (``sys.meta_path``),
+and the new modules keep their own ``__spec__``; so, in a process that has imported an old name,
+``runpy.run_module(old name)`` finds the new module's spec and refuses to run it under the old
+name (``python -m OLD`` starts afresh and runs).
 """
 
 from __future__ import annotations

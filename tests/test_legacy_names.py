@@ -20,9 +20,20 @@ ROOT = Path(__file__).resolve().parents[1]
 STUB_MARK = "from filters._legacy import forward"
 
 
+def forget(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The module ``name`` as if never imported: no ``sys.modules`` entry, no attribute of its
+    package; both as they were after the test (an old name left in ``sys.modules`` is the new
+    module, under whose spec ``runpy.run_module(old name)`` in this process would refuse to run)."""
+    package, _, attribute = name.rpartition(".")
+    monkeypatch.setitem(sys.modules, name, None)  # records the entry (or its absence) for teardown
+    del sys.modules[name]
+    monkeypatch.setattr(sys.modules[package], attribute, None, raising=False)
+    delattr(sys.modules[package], attribute)
+
+
 def import_fresh(name: str, monkeypatch: pytest.MonkeyPatch) -> tuple[object, list[warnings.WarningMessage]]:
-    """``name`` imported as if for the first time (the cached entry restored afterwards), and the warnings it gave."""
-    monkeypatch.delitem(sys.modules, name, raising=False)
+    """``name`` imported as if for the first time (as it was restored afterwards), and the warnings it gave."""
+    forget(name, monkeypatch)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         module = importlib.import_module(name)
@@ -33,12 +44,13 @@ def import_fresh(name: str, monkeypatch: pytest.MonkeyPatch) -> tuple[object, li
 def test_an_old_module_name_is_its_new_module_and_warns(old, new, monkeypatch):
     module, caught = import_fresh(old, monkeypatch)
     assert module is importlib.import_module(new)
+    assert module.__spec__.name == new  # the new module's own spec, untouched by the alias
     deprecations = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
     assert any(old in message and new in message for message in deprecations), deprecations
 
 
 def test_the_warning_points_at_the_import_statement(monkeypatch):
-    monkeypatch.delitem(sys.modules, "filters.verify", raising=False)
+    forget("filters.verify", monkeypatch)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         import filters.verify  # noqa: F401  (the import machinery's frames and the stub's are skipped)
@@ -49,7 +61,7 @@ def test_the_warning_points_at_the_import_statement(monkeypatch):
 @pytest.mark.parametrize(("old", "new"), list(RENAMED_MODULES.items()))
 def test_an_old_module_name_reads_off_the_package_as_its_new_module(old, new, monkeypatch):
     short = old.removeprefix("filters.")
-    monkeypatch.delattr(filters, short, raising=False)
+    forget(old, monkeypatch)
     with pytest.warns(DeprecationWarning, match=f"{old} is now {new}"):
         found = getattr(filters, short)
     assert found is importlib.import_module(new)
@@ -57,8 +69,7 @@ def test_an_old_module_name_reads_off_the_package_as_its_new_module(old, new, mo
 
 
 def test_from_the_package_import_an_old_module_name(monkeypatch):
-    monkeypatch.delattr(filters, "value_function", raising=False)
-    monkeypatch.delitem(sys.modules, "filters.value_function", raising=False)
+    forget("filters.value_function", monkeypatch)
     with pytest.warns(DeprecationWarning, match="filters.model.value_function"):
         from filters import value_function
     assert value_function.ValueFunction is filters.ValueFunction
