@@ -11,6 +11,7 @@ import torch
 from filters import load_value_function
 from filters.assurance.falsify import falsify, optimal_policy, rollout
 from filters.assurance.sampling import sample_accepted, sample_domain
+from filters.assurance.search import SearchSettings
 from safe_envs.systems.air3d import Air3D
 
 torch.set_num_threads(1)
@@ -39,7 +40,7 @@ def test_unfiltered_loop_inside_the_tube_fails_and_cem_beats_random_shooting(air
     common = {**LOOP, "filter": None, "policy": optimal_policy(air3d), "model_adversary": False, "seed": 0}
     shooting = falsify(air3d, starts, params, method="random", samples=8, **common)
     same_budget = falsify(air3d, starts, params, method="random", samples=24, **common)
-    cem = falsify(air3d, starts, params, method="cem", samples=8, iterations=3, **common)
+    cem = falsify(air3d, starts, params, method="cem", samples=8, rounds=3, **common)
     assert cem.violations >= 0.75 * len(starts) and cem.failed.sum() == np.sum(cem.outcome <= 0)
     assert np.all(cem.outcome <= shooting.outcome + 1e-12)  # CEM's first round is random shooting's
     assert cem.outcome.mean() <= same_budget.outcome.mean()
@@ -51,7 +52,7 @@ def test_worst_case_is_at_least_as_strong_as_the_models_own_adversary(air3d):
     """From certified starts, the found worst case is ≤ the outcome under d* feedback and under zero
     disturbance, d*'s candidate agrees with a separate d* rollout, and the found sequence replays."""
     starts, params = sample_accepted(air3d, 6, air3d.certified_level, np.random.default_rng(1))
-    result = falsify(air3d, starts, params, policy="zero", samples=8, iterations=2, **LOOP)
+    result = falsify(air3d, starts, params, policy="zero", samples=8, rounds=2, **LOOP)
     model = rollout(air3d, starts, params, "model", policy="zero", **LOOP).outcome
     zero = rollout(air3d, starts, params, None, policy="zero", **LOOP).outcome
     assert result.filtered and np.all(result.start_margin > result.threshold)
@@ -77,7 +78,7 @@ def test_pursuer_behind_with_the_same_heading_keeps_its_distance(air3d, filtered
     # the falsifier itself, against a pursuer whose turn-rate bound is 0 (the disturbance fixed at 0)
     fixed = copy.copy(air3d)
     fixed.system = Air3D(pursuer_turn_rate=0.0)
-    found = falsify(fixed, start, beta, policy="zero", filter=None, samples=4, iterations=2, **LOOP)
+    found = falsify(fixed, start, beta, policy="zero", filter=None, samples=4, rounds=2, **LOOP)
     assert found.outcome == pytest.approx([0.55], abs=1e-12) and not found.failed.any()
     assert np.all(found.disturbances == 0.0)
 
@@ -87,7 +88,7 @@ def test_reach_problem_with_an_adversarial_pad_schedule():
     miss (outcome > 0), and the found schedule replays under the same random policy."""
     vf = load_value_function("rocket_landing")
     starts, params = sample_accepted(vf, 3, -vf.certified_level, np.random.default_rng(1))
-    result = falsify(vf, starts, params, samples=6, iterations=2, segments=4, vary_beta=True, seed=5, **LOOP)
+    result = falsify(vf, starts, params, samples=6, rounds=2, segments=4, vary_beta=True, seed=5, **LOOP)
     assert result.disturbances is None and result.model_adversary_outcome is None
     assert np.all(result.betas >= vf.system.param_low) and np.all(result.betas <= vf.system.param_high)
     assert np.allclose(result.betas[:, :25, 0], params[:, :1])  # the first segment keeps the certified β
@@ -102,7 +103,7 @@ def test_certified_moves_only_keeps_every_realised_pad_move_inside_the_certified
     where V ≥ δ. States along the replay are read through a recording policy (zero actions)."""
     vf = load_value_function("rocket_landing")
     starts, params = sample_accepted(vf, 4, -vf.certified_level, np.random.default_rng(2))
-    kwargs = dict(samples=6, iterations=2, segments=4, vary_beta=True, policy="zero", seed=3, **LOOP)
+    kwargs = dict(samples=6, rounds=2, segments=4, vary_beta=True, policy="zero", seed=3, **LOOP)
 
     def worst_value_after_moves(betas) -> float:
         visited = []
@@ -131,10 +132,54 @@ def test_certified_moves_only_keeps_every_realised_pad_move_inside_the_certified
 
 def test_chunks_do_not_change_the_result(air3d):
     starts, params = _inside_tube(air3d, 5, seed=4)
-    common = {**LOOP, "filter": None, "samples": 4, "iterations": 2, "seed": 2}
+    common = {**LOOP, "filter": None, "samples": 4, "rounds": 2, "seed": 2}
     whole = falsify(air3d, starts, params, **common)
     pieces = falsify(air3d, starts, params, chunk_rows=4, **common)
     assert pieces.outcome == pytest.approx(whole.outcome, abs=1e-6)
+
+
+def test_the_search_settings_as_one_object_as_keywords_or_by_their_former_name_search_alike(air3d):
+    """settings=SearchSettings(...), the fields one by one (replacing those of settings), and the
+    deprecated iterations= (with a warning) give the same arrays; an unknown keyword is a TypeError."""
+    starts, params = _inside_tube(air3d, 3, seed=5)
+    common = {**LOOP, "horizon_s": 0.3, "filter": None, "policy": "zero"}
+    settings = SearchSettings(samples=4, rounds=2, segments=3, seed=1)
+    whole = falsify(air3d, starts, params, settings, **common)
+    by_keyword = falsify(air3d, starts, params, samples=4, rounds=2, segments=3, seed=1, **common)
+    replaced = falsify(
+        air3d, starts, params, SearchSettings(samples=9, rounds=2, segments=3), samples=4, seed=1, **common
+    )
+    with pytest.warns(DeprecationWarning, match="iterations= is deprecated, pass rounds=") as caught:
+        former = falsify(air3d, starts, params, samples=4, iterations=2, segments=3, seed=1, **common)
+    assert caught[0].filename == __file__  # the warning points at the call
+    for other in (by_keyword, replaced, former):
+        np.testing.assert_array_equal(other.outcome, whole.outcome)
+        np.testing.assert_array_equal(other.disturbances, whole.disturbances)
+        np.testing.assert_array_equal(other.worst_by_round, whole.worst_by_round)
+    assert whole.worst_by_round.shape == (2, 3) and whole.rollouts == 3 * 4 * 2 and whole.segments == 3
+    with pytest.raises(TypeError, match="'sample'"):
+        falsify(air3d, starts, params, sample=4, **common)
+    with pytest.raises(TypeError, match="both rounds= and its former name iterations="):
+        falsify(air3d, starts, params, rounds=2, iterations=2, **common)
+    with pytest.raises(TypeError, match="settings must be a SearchSettings"):
+        falsify(air3d, starts, params, {"samples": 4}, **common)
+    shooting = falsify(air3d, starts, params, settings, method="random", **common)
+    assert shooting.worst_by_round.shape == (1, 3) and shooting.rollouts == 3 * 4
+    np.testing.assert_array_equal(shooting.worst_by_round[0], whole.worst_by_round[0])  # CEM's round one
+
+
+def test_the_closed_loop_certificate_takes_rounds_and_its_former_name_iterations(air3d):
+    from filters.assurance.certificates import certify_closed_loop
+
+    common = {"epsilon": 0.4, "confidence": 0.2, "samples": 4, "segments": 2, "horizon_s": 0.3, "seed": 2}
+    record = certify_closed_loop(air3d, rounds=2, **common)
+    with pytest.warns(DeprecationWarning, match="certify_closed_loop: iterations= is deprecated") as caught:
+        former = certify_closed_loop(air3d, iterations=2, **common)
+    assert caught[0].filename == __file__
+    assert {**former, "seconds": 0} == {**record, "seconds": 0}
+    assert "4 sequences x 2 rounds, 2 segments" in record["adversary"]
+    with pytest.raises(ValueError, match="elite_fraction"):
+        certify_closed_loop(air3d, elite_fraction=2.0, **common)
 
 
 def test_bad_input_names_the_argument(air3d):
@@ -151,7 +196,7 @@ def test_bad_input_names_the_argument(air3d):
         falsify(air3d, starts, np.full((4, 1), 3.0), **LOOP)
     with pytest.raises(TypeError, match="starts"):
         falsify(air3d, "states", params, **LOOP)
-    for name, value in [("method", "grid"), ("samples", 0), ("segments", 500), ("elite_fraction", 0.0)]:
+    for name, value in [("method", "grid"), ("samples", 0), ("rounds", 0), ("segments", 500), ("elite_fraction", 0.0)]:
         with pytest.raises(ValueError, match=name):
             falsify(air3d, starts, params, **{**LOOP, name: value})
     with pytest.raises(ValueError, match="policy"):
@@ -183,7 +228,7 @@ def test_closed_loop_starts_are_judged_as_the_filter_reads_them():
     fooled = np.flatnonzero(raw_safe & ~filter_safe)
     assert fooled.size > 20  # a few per cent of the raw-safe starts
     result = falsify(
-        vf, states[fooled[:3]], params[fooled[:3]], horizon_s=0.1, dt=0.02, samples=2, iterations=1, segments=1
+        vf, states[fooled[:3]], params[fooled[:3]], horizon_s=0.1, dt=0.02, samples=2, rounds=1, segments=1
     )
     assert not result.accepted.any()
     picked, picked_params = sample_accepted(vf, 200, level, np.random.default_rng(1), as_filtered=True)
@@ -198,7 +243,7 @@ def test_the_human_reach_claim_holds_under_moving_beta_over_the_models_horizon_n
     model's horizon is not a test of its reach claim."""
     vf = load_value_function("human_robot")
     starts, params = sample_accepted(vf, 24, -vf.certified_level, np.random.default_rng(3), as_filtered=True)
-    kwargs = dict(dt=0.01, samples=6, iterations=2, segments=4, vary_beta=True, certified_moves_only=True, seed=4)
+    kwargs = dict(dt=0.01, samples=6, rounds=2, segments=4, vary_beta=True, certified_moves_only=True, seed=4)
     over_horizon = falsify(vf, starts, params, horizon_s=vf.horizon, **kwargs)
     shorter = falsify(vf, starts, params, horizon_s=1.0, **kwargs)
     assert vf.horizon == pytest.approx(1.5)

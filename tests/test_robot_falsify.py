@@ -17,6 +17,7 @@ from filters.assurance.robot_falsify import (
     goal_seeking_turns,
     robot_certificate_record,
 )
+from filters.assurance.search import SearchSettings
 from filters.assurance.statistics import binomial_tail_epsilon
 from safe_envs.systems.sets import wrap_angle
 
@@ -106,6 +107,20 @@ def test_the_same_seeds_give_the_same_answer_in_any_chunking(hri):
     two = falsify_robot(hri, 2, filtered, chunk_starts=1)
     np.testing.assert_allclose(one.min_clearance, two.min_clearance, rtol=0, atol=1e-9)
     assert one.violations == two.violations
+
+
+def test_the_robot_search_runs_on_the_shared_search_settings_with_its_own_floors():
+    search = RobotSearch("none", 6, 5, 2, seed=3)
+    expected = SearchSettings(samples=5, rounds=2, segments=6, elite_fraction=0.25, min_elites=2, min_std=0.1, seed=3)
+    assert search.settings == expected and search.elite_count == 2  # ⌈0.25 · 5⌉ = 2, and at least 2
+    assert RobotSearch(samples=4).elite_count == 2 and RobotSearch(samples=12).elite_count == 3
+    for name, value in [("segments", 0), ("samples", 2.5), ("rounds", 0), ("elite_fraction", 1.5), ("seed", -1)]:
+        with pytest.raises(ValueError, match=name):
+            RobotSearch(**{name: value})
+    with pytest.raises(ValueError, match="at least 4"):
+        RobotSearch(samples=3)
+    with pytest.raises(ValueError, match="mode"):
+        RobotSearch("off")
 
 
 @pytest.mark.parametrize(("samples", "violations"), [(32, 0), (200, 3)])

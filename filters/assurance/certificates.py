@@ -35,6 +35,7 @@ from filters.assurance.backend import Backend, using_backend
 from filters.assurance.falsify import CHUNK_ROWS, falsify
 from filters.assurance.model_rollouts import ROLLOUT_CHUNK, accepted_but_contradicted, rollout_min_target
 from filters.assurance.sampling import sample_accepted, sample_domain
+from filters.assurance.search import SearchSettings, search_settings
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed, wilson_interval
 from filters.guard.convention import rollout_contradicts, safety_convention
 from filters.model.value_function import ValueFunction
@@ -195,7 +196,7 @@ def certify_closed_loop(
     horizon_s: float | None = None,
     dt: float = 0.01,
     samples: int = 16,
-    iterations: int = 3,
+    rounds: int = 3,
     segments: int = 8,
     level: float | None = None,
     *,
@@ -204,42 +205,33 @@ def certify_closed_loop(
     address: str | None = None,
     progress: bool = False,
     chunk_rows: int = CHUNK_ROWS,
+    **search: Any,
 ) -> dict[str, Any]:
     """A certificate of the *filtered closed loop* against the search-based falsifier.
 
     Fresh states are drawn from the model's certified set {margin > δ}; from each, a random
     policy under the default safety filter faces the falsifier's worst disturbance sequence
-    (CEM over piecewise-constant sequences, :func:`filters.assurance.falsify.falsify`) for one horizon. The
-    violations k among N starts give ε by the same binomial tail bound as :func:`certify`: with
-    confidence 1 − β, at most ε of the certified set fails against this adversary. A system without
-    a disturbance (the rocket) faces an adversarial β schedule instead, restricted to moves that keep
-    the state certified at the new β (``certified_moves_only``): no filter answers for the others.
+    (CEM over piecewise-constant sequences, :func:`filters.assurance.falsify.falsify`, with
+    ``SearchSettings(samples, rounds, segments, seed=seed)`` and the other fields ``search`` names,
+    :class:`~filters.assurance.search.SearchSettings`; ``iterations``: the deprecated name of
+    ``rounds``) for one horizon. The violations k among N starts give ε by the same binomial tail
+    bound as :func:`certify`: with confidence 1 − β, at most ε of the certified set fails against
+    this adversary. A system without a disturbance (the rocket) faces an adversarial β schedule
+    instead, restricted to moves that keep the state certified at the new β
+    (``certified_moves_only``): no filter answers for the others.
 
     ``level`` (default: the model's certified δ) is both the filter's threshold and the starts'
     level, so a stricter level can be certified for episodes longer than the model's horizon
     (``horizon_s``), where a tube that has not quite converged lets the state drift in.
-
     ``allowed_violations`` k: draw as many starts as k violations need for the same ε
     (``samples_needed``); ε is then the bound of the violations found, whether or not they exceed k.
 
-    ``backend`` (with ``address``): where the falsifier's chunks of ``chunk_rows`` rollouts run (see
-    :mod:`filters.assurance.backend`); the answer is the same on each. ``progress``: a bar over the starts.
+    ``backend`` (with ``address``), ``chunk_rows``, ``progress``: the falsifier's; the answer is the same on each.
     """
-    if vf.certified_level is None:
-        raise ValueError(
-            f"{vf.scenario}: certify the model first (filters.assurance.verify --certify), the starts come from its set"
-        )
-    if allowed_violations < 0:
-        raise ValueError(f"allowed_violations must be non-negative, got {allowed_violations}")
+    settings = _falsifier_settings(samples, rounds, segments, seed, search)
+    level = _closed_loop_level(vf, level, allowed_violations)
     start = time.perf_counter()
-    count = samples_needed(epsilon, confidence, allowed_violations)
-    sign = safety_convention(vf).sign
-    level = vf.certified_level if level is None else float(level)
-    if not math.isfinite(level) or sign * level < sign * vf.certified_level:
-        raise ValueError(
-            f"level {level!r} must be finite and no laxer than the certified level {vf.certified_level:+.4f}: "
-            "the starts must lie in the certified set"
-        )
+    count, sign = samples_needed(epsilon, confidence, allowed_violations), safety_convention(vf).sign
     states, params = sample_accepted(vf, count, sign * level, np.random.default_rng(seed), as_filtered=True)
     horizon_s = vf.horizon if horizon_s is None else horizon_s
     schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
@@ -247,27 +239,23 @@ def certify_closed_loop(
         vf,
         states,
         params,
+        settings,
         horizon_s=horizon_s,
         dt=dt,
         policy="random",
         method="cem",
-        samples=samples,
-        iterations=iterations,
-        segments=segments,
         vary_beta=schedule,
         certified_moves_only=schedule,
         filter_kwargs={"threshold": sign * level},
         chunk_rows=chunk_rows,
-        seed=seed,
         backend=backend,
         address=address,
         progress=progress,
     )
     # k: the violations of every chunk's starts (N = count of them), summed over the chunks put back in order
     violations = int(result.violations)
-    searched = "β schedules of certified moves" if schedule else "disturbance sequences"
     return {
-        "adversary": f"falsifier: CEM over {searched}, {samples} sequences x {iterations} rounds, {segments} segments",
+        "adversary": _closed_loop_adversary(settings, schedule),
         "policy": "random, under the default safety filter at this level",
         "level": level,
         "horizon_s": horizon_s,
@@ -280,6 +268,40 @@ def certify_closed_loop(
         "worst_outcome": float(result.outcome.min() if vf.problem == "avoid" else result.outcome.max()),
         "seconds": round(time.perf_counter() - start, 1),
     }
+
+
+def _closed_loop_level(vf: ValueFunction, level: float | None, allowed_violations: int) -> float:
+    """The level a closed-loop certificate speaks about (default: the certified δ), no laxer than δ."""
+    if vf.certified_level is None:
+        raise ValueError(
+            f"{vf.scenario}: certify the model first (filters.assurance.verify --certify), the starts come from its set"
+        )
+    if allowed_violations < 0:
+        raise ValueError(f"allowed_violations must be non-negative, got {allowed_violations}")
+    sign = safety_convention(vf).sign
+    level = vf.certified_level if level is None else float(level)
+    if not math.isfinite(level) or sign * level < sign * vf.certified_level:
+        raise ValueError(
+            f"level {level!r} must be finite and no laxer than the certified level {vf.certified_level:+.4f}: "
+            "the starts must lie in the certified set"
+        )
+    return level
+
+
+def _closed_loop_adversary(settings: SearchSettings, schedule: bool) -> str:
+    """The closed-loop certificate's adversary, in words (stored with it)."""
+    searched = "β schedules of certified moves" if schedule else "disturbance sequences"
+    shape = f"{settings.samples} sequences x {settings.rounds} rounds, {settings.segments} segments"
+    return f"falsifier: CEM over {searched}, {shape}"
+
+
+def _falsifier_settings(samples: int, rounds: int, segments: int, seed: int, search: dict[str, Any]) -> SearchSettings:
+    """The closed-loop certificate's search; ``iterations`` in ``search`` (deprecated) stands for
+    ``rounds`` where that was left at its default."""
+    given = {"samples": samples, "segments": segments, "seed": seed, **search}
+    if "iterations" not in search or rounds != SearchSettings.rounds:
+        given["rounds"] = rounds
+    return search_settings(None, given, "certify_closed_loop", stacklevel=4)
 
 
 def model_adversary(system: Any) -> str:

@@ -16,8 +16,11 @@ bounds) that bring it closest to failure.
 - The outcome of a rollout is the closed-loop outcome of :mod:`filters.assurance.outcome`
   (the lowest l, with the constraint carried along). The attacker minimises ``sign · outcome``
   (sign +1 avoid, −1 reach).
-- ``method="random"``: one round of ``samples`` sequences per start (random shooting).
-  ``method="cem"``: ``iterations`` rounds; after each, a diagonal Gaussian per start over the
+- The search's settings are a :class:`~filters.assurance.search.SearchSettings` (``samples``,
+  ``rounds``, ``segments``, ``elite_fraction``, ``seed``, …), and the search is its
+  :class:`~filters.assurance.search.CrossEntropySearch` over unit coordinates.
+  ``method="random"``: one round of ``samples`` sequences per start (random shooting).
+  ``method="cem"``: ``rounds`` rounds; after each, a diagonal Gaussian per start over the
   piecewise-constant values (clipped to the set) is refitted to the elite fraction of the lowest
   outcomes (this round's and the elites kept from before). Its first round is random shooting's
   round with the same seed, so CEM's worst case is never worse for the attacker than random
@@ -37,17 +40,18 @@ and the results are put back in chunk order.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
-from filters.assurance.arguments import check_loop_inputs, positive_integer
+from filters.assurance.arguments import LoopInputs, check_loop_inputs, positive_integer
 from filters.assurance.backend import Backend, using_backend
 from filters.assurance.falsification_result import FalsificationResult
 from filters.assurance.input_sets import UnitMap
+from filters.assurance.search import CrossEntropySearch, RoundBest, SearchSettings, search_settings
 from filters.assurance.simulator import (
     ClosedLoop,
     DisturbanceAt,
@@ -65,10 +69,16 @@ from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction
 from safe_envs.systems.base import ControlAffineSystem
 
-__all__ = ["CHUNK_ROWS", "FalsificationResult", "RolloutResult", "falsify", "optimal_policy", "rollout"]
+__all__ = [
+    "CHUNK_ROWS",
+    "FalsificationResult",
+    "RolloutResult",
+    "SearchSettings",
+    "falsify",
+    "optimal_policy",
+    "rollout",
+]
 
-#: the smallest standard deviation (unit coordinates) a CEM refit keeps, so the search goes on exploring
-MIN_STD = 0.05
 #: the most rollouts a chunk of starts holds by default (one batch; one task on a backend)
 CHUNK_ROWS = 4096
 #: the most float64 numbers the per-step records of one chunk hold (64 MB): chunks shrink for long horizons
@@ -84,13 +94,10 @@ class _SearchPlan:
     #: unit coordinates of the disturbance set; None for a system without disturbance
     disturbance_map: UnitMap | None
     vary_beta: bool
-    samples: int
-    segments: int
-    rounds: int
-    elite_count: int
+    #: the search's settings (one round for random shooting)
+    settings: SearchSettings
     #: whether each start's first candidate of round one plays the model's d*
     use_model: bool
-    seed: int
     #: step → segment index (steps + 1,)
     step_segment: np.ndarray
     param_low: np.ndarray
@@ -131,7 +138,7 @@ class _WorstFound:
             betas=np.empty((count, steps, p)) if plan.vary_beta else None,
             model_adversary_outcome=np.full(count, np.nan) if plan.use_model else None,
             worst_is_model_adversary=np.zeros(count, dtype=bool),
-            worst_by_round=np.empty((plan.rounds, count)),
+            worst_by_round=np.empty((plan.settings.rounds, count)),
         )
 
     @classmethod
@@ -212,37 +219,11 @@ class _SearchJob:
         return self.loop if self.loop is not None else self.spec.build(vf)
 
 
-@dataclass
-class _Elites:
-    """The best candidates kept per start, (starts, E, segments, dims), and their scores (starts, E)."""
-
-    candidates: np.ndarray
-    scores: np.ndarray
-
-    @classmethod
-    def none(cls, starts: int, segments: int, dims: int) -> _Elites:
-        return cls(np.zeros((starts, 0, segments, dims)), np.zeros((starts, 0)))
-
-    def sample(self, rngs: list[np.random.Generator], samples: int) -> np.ndarray:
-        """``samples`` candidates per start from the diagonal Gaussian fitted to the elites, clipped to [0, 1]."""
-        mean, std = self.candidates.mean(axis=1), np.maximum(self.candidates.std(axis=1), MIN_STD)
-        noise = np.stack([rng.standard_normal((samples, *mean.shape[1:])) for rng in rngs])
-        return np.clip(mean[:, None] + std[:, None] * noise, 0.0, 1.0)
-
-    def refit(self, candidates: np.ndarray, scores: np.ndarray, count: int) -> _Elites:
-        """The ``count`` lowest-scoring of these elites and this round's candidates (stable on ties)."""
-        pool = np.concatenate([self.candidates, candidates], axis=1)
-        pool_scores = np.concatenate([self.scores, scores], axis=1)
-        order = np.argsort(pool_scores, axis=1, kind="stable")[:, :count]
-        return _Elites(
-            np.take_along_axis(pool, order[:, :, None, None], axis=1), np.take_along_axis(pool_scores, order, axis=1)
-        )
-
-
 def falsify(
     vf: ValueFunction,
     starts: Any,
     params: Any,
+    settings: SearchSettings | None = None,
     *,
     horizon_s: float,
     dt: float,
@@ -250,43 +231,43 @@ def falsify(
     filter: SafetyFilter | Literal["default"] | None = "default",  # noqa: A002  (None: the loop runs unfiltered)
     filter_kwargs: dict[str, Any] | None = None,
     method: Literal["cem", "random"] = "cem",
-    samples: int = 16,
-    iterations: int = 3,
-    segments: int = 8,
-    elite_fraction: float = 0.25,
     vary_beta: bool = False,
     certified_moves_only: bool = False,
     model_adversary: bool = True,
     countdown: bool | None = None,
     chunk_rows: int = CHUNK_ROWS,
-    seed: int = 0,
     backend: str | Backend | None = None,
     address: str | None = None,
     progress: bool = False,
+    **search: Any,
 ) -> FalsificationResult:
     """Search for disturbance sequences (and β schedules, with ``vary_beta``) that drive the filtered
     closed loop from ``starts`` (N, n) at ``params`` (N, p) or (p,) into failure; see the module docstring.
+
+    ``settings``: the search's :class:`~filters.assurance.search.SearchSettings` (default: its
+    defaults, 16 samples × 3 rounds over 8 segments); its fields may also be passed one by one
+    (``samples=8, rounds=2, seed=5``: they replace those of ``settings``), and ``iterations`` is the
+    deprecated name of ``rounds``. ``method="random"`` runs one round (random shooting).
 
     ``filter``: ``"default"`` (a :class:`SafetyFilter` built with ``filter_kwargs``), a built one, or
     None (no filter). ``model_adversary``: include the model's d* feedback as one first-round
     candidate per start. ``countdown``: the filter queries V at the time left of ``horizon_s``
     (None: yes for reach problems, as the rocket env does; else at the model's horizon, receding).
-    ``iterations`` counts CEM rounds (random shooting has one). ``certified_moves_only`` (with
-    ``vary_beta``): a β change that would leave the state outside the certified set at the new β
-    is refused (β stays), so the search attacks the filter, not the certificate's fixed β.
+    ``certified_moves_only`` (with ``vary_beta``): a β change that would leave the state outside the
+    certified set at the new β is refused (β stays), so the search attacks the filter, not the
+    certificate's fixed β.
 
     ``backend``: ``"serial"`` (default), ``"ray"`` (with ``address``, see
     :mod:`filters.assurance.backend`) or a backend object; the chunks of ``chunk_rows`` rollouts
     are the same on each, and so is the result. ``progress``: a bar over the starts.
     """
     begin = time.perf_counter()
+    settings = search_settings(settings, search, "falsify")
     inputs = check_loop_inputs(vf, starts, params, horizon_s, dt)
-    system = vf.system
     if method not in ("cem", "random"):
         raise ValueError(f"method must be 'cem' or 'random', got {method!r}")
-    samples, iterations = positive_integer("samples", samples), positive_integer("iterations", iterations)
-    segments, chunk_rows = positive_integer("segments", segments), positive_integer("chunk_rows", chunk_rows)
-    _check_search_settings(system, inputs.steps, segments, elite_fraction, vary_beta, certified_moves_only)
+    chunk_rows = positive_integer("chunk_rows", chunk_rows)
+    _check_search_settings(vf.system, inputs.steps, settings.segments, vary_beta, certified_moves_only)
     loop = make_closed_loop(
         vf,
         policy,
@@ -298,39 +279,22 @@ def falsify(
         countdown,
         bool(certified_moves_only),
     )
-    plan = _SearchPlan(
-        sign=1.0 if system.problem == "avoid" else -1.0,
-        disturbance_map=UnitMap(system.disturbance_set, "disturbance") if system.has_disturbance else None,
-        vary_beta=vary_beta,
-        samples=samples,
-        segments=segments,
-        rounds=iterations if method == "cem" else 1,
-        elite_count=max(1, int(math.ceil(elite_fraction * samples))),
-        use_model=bool(model_adversary) and system.has_disturbance,
-        seed=seed,
-        step_segment=segment_of_step(segments, inputs.steps),
-        param_low=system.param_low,
-        param_span=system.param_high - system.param_low,
-    )
-    count = len(inputs.states)
-    per_chunk = _starts_per_chunk(system, plan, inputs.steps, chunk_rows)
-    chunks = [
-        _StartsChunk(indices, inputs.states[indices], inputs.params[indices])
-        for indices in (np.arange(first, min(count, first + per_chunk)) for first in range(0, count, per_chunk))
-    ]
-    with using_backend(backend, address) as runner:
-        job = _SearchJob(plan, loop, None if runner.name == "serial" else _LoopSpec.of(loop))
-        parts = runner.map(
-            _search_chunk,
-            vf,
-            job,
-            chunks,
-            sizes=[len(chunk.indices) for chunk in chunks],
-            desc="falsifier" if progress else None,
-            unit="start",
-        )
-    found = _WorstFound.joined(parts)
+    rounds = settings.rounds if method == "cem" else 1
+    plan = _plan(vf.system, dataclasses.replace(settings, rounds=rounds), inputs.steps, vary_beta, model_adversary)
+    found = _search_all(vf, loop, plan, inputs.states, inputs.params, chunk_rows, backend, address, progress)
+    return _result(vf.system, loop, plan, inputs, found, method, begin)
 
+
+def _result(
+    system: ControlAffineSystem,
+    loop: ClosedLoop,
+    plan: _SearchPlan,
+    inputs: LoopInputs,
+    found: _WorstFound,
+    method: str,
+    begin: float,
+) -> FalsificationResult:
+    """What the search found from ``inputs``' starts, with the loop's view of them."""
     margins, threshold = loop.start_margins(inputs.states, inputs.params)
     return FalsificationResult(
         scenario=system.name,
@@ -348,26 +312,71 @@ def falsify(
         worst_is_model_adversary=found.worst_is_model_adversary,
         model_adversary_outcome=found.model_adversary_outcome,
         worst_by_round=found.worst_by_round,
-        rollouts=count * samples * plan.rounds,
+        rollouts=len(inputs.states) * plan.settings.samples * plan.settings.rounds,
         horizon_s=inputs.horizon_s,
         dt=inputs.dt,
-        segments=segments,
+        segments=plan.settings.segments,
         seconds=round(time.perf_counter() - begin, 2),
     )
+
+
+def _plan(
+    system: ControlAffineSystem, settings: SearchSettings, steps: int, vary_beta: bool, model_adversary: bool
+) -> _SearchPlan:
+    """The fixed settings of one search of ``system`` over ``steps`` steps."""
+    return _SearchPlan(
+        sign=1.0 if system.problem == "avoid" else -1.0,
+        disturbance_map=UnitMap(system.disturbance_set, "disturbance") if system.has_disturbance else None,
+        vary_beta=vary_beta,
+        settings=settings,
+        use_model=bool(model_adversary) and system.has_disturbance,
+        step_segment=segment_of_step(settings.segments, steps),
+        param_low=system.param_low,
+        param_span=system.param_high - system.param_low,
+    )
+
+
+def _search_all(
+    vf: ValueFunction,
+    loop: ClosedLoop,
+    plan: _SearchPlan,
+    states: np.ndarray,
+    params: np.ndarray,
+    chunk_rows: int,
+    backend: str | Backend | None,
+    address: str | None,
+    progress: bool,
+) -> _WorstFound:
+    """The search from every start, in chunks on the backend, put back in start order."""
+    count = len(states)
+    per_chunk = _starts_per_chunk(vf.system, plan, loop.steps, chunk_rows)
+    chunks = [
+        _StartsChunk(indices, states[indices], params[indices])
+        for indices in (np.arange(first, min(count, first + per_chunk)) for first in range(0, count, per_chunk))
+    ]
+    with using_backend(backend, address) as runner:
+        job = _SearchJob(plan, loop, None if runner.name == "serial" else _LoopSpec.of(loop))
+        parts = runner.map(
+            _search_chunk,
+            vf,
+            job,
+            chunks,
+            sizes=[len(chunk.indices) for chunk in chunks],
+            desc="falsifier" if progress else None,
+            unit="start",
+        )
+    return _WorstFound.joined(parts)
 
 
 def _check_search_settings(
     system: ControlAffineSystem,
     steps: int,
     segments: int,
-    elite_fraction: Any,
     vary_beta: bool,
     certified_moves_only: bool,
 ) -> None:
     if segments > steps:
         raise ValueError(f"segments ({segments}) must not exceed the number of steps ({steps})")
-    if not (isinstance(elite_fraction, (int, float)) and 0 < elite_fraction <= 1):
-        raise ValueError(f"elite_fraction must lie in (0, 1], got {elite_fraction!r}")
     if certified_moves_only and not vary_beta:
         raise ValueError("certified_moves_only restricts β schedules: it needs vary_beta=True")
     if not system.has_disturbance and not vary_beta:
@@ -378,30 +387,29 @@ def _starts_per_chunk(system: ControlAffineSystem, plan: _SearchPlan, steps: int
     """Starts per chunk: at most ``chunk_rows`` rollouts, and few enough that the per-step records stay
     within RECORD_LIMIT."""
     recorded = steps * (plan.dims + system.state_dim + system.control_dim)
-    return max(1, min(chunk_rows, RECORD_LIMIT // max(1, recorded)) // plan.samples)
+    return max(1, min(chunk_rows, RECORD_LIMIT // max(1, recorded)) // plan.settings.samples)
 
 
 def _search_chunk(vf: ValueFunction, job: _SearchJob, chunk: _StartsChunk) -> _WorstFound:
     """Every round of the search from one chunk of starts: what it found, per start of the chunk."""
     loop, plan = job.loop_for(vf), job.plan
+    settings = plan.settings
     indices, chunk_states, chunk_params = chunk
-    chunk_size, samples, k = len(indices), plan.samples, plan.disturbance_dim
+    chunk_size, samples, k = len(indices), settings.samples, plan.disturbance_dim
     found = _WorstFound.empty(chunk_size, loop.steps, plan)
     row_start = np.repeat(np.arange(chunk_size), samples)  # batch row → start within the chunk
     row_states, row_params = chunk_states[row_start], chunk_params[row_start]
-    noise = loop.policy_noise(indices, plan.seed)
-    rngs = [np.random.default_rng([plan.seed, 2, int(index)]) for index in indices]
+    noise = loop.policy_noise(indices, settings.seed)
     model_rows = np.zeros(chunk_size * samples, dtype=bool)
     if plan.use_model:
         model_rows[::samples] = True
-    candidates = _first_candidates(plan, rngs, chunk_params)
-    best_score = np.full(chunk_size, np.inf)
-    elites = _Elites.none(chunk_size, plan.segments, plan.dims)
-    for round_index in range(plan.rounds):
-        if round_index > 0:  # CEM: sample around the refitted Gaussians
-            candidates = elites.sample(rngs, samples)
+    search = CrossEntropySearch(
+        settings, settings.generators(indices), lambda rngs: _first_candidates(plan, rngs, chunk_params), 0.0, 1.0
+    )
+    for round_index in range(settings.rounds):
+        candidates = search.ask()  # round one: _first_candidates; then samples of the refitted Gaussians
         model_plays = plan.use_model and round_index == 0
-        flat = candidates.reshape(chunk_size * samples, plan.segments, plan.dims)
+        flat = candidates.reshape(chunk_size * samples, settings.segments, plan.dims)
         params_at, disturbance_at = _candidate_inputs(loop, plan, flat, row_params, model_rows if model_plays else None)
         simulated = loop.simulate(row_states, params_at, disturbance_at, noise, row_start, record_betas=plan.vary_beta)
         score = (plan.sign * simulated.outcome).reshape(chunk_size, samples)
@@ -411,9 +419,9 @@ def _search_chunk(vf: ValueFunction, job: _SearchJob, chunk: _StartsChunk) -> _W
             candidates[:, 0, :, :k] = _model_play_in_unit(
                 plan, simulated.disturbances[model_rows], row_states[model_rows], row_params[model_rows]
             )
-        best_score = _keep_improvements(found, plan, round_index, score, best_score, simulated, model_plays)
-        elites = elites.refit(candidates, score, plan.elite_count)
-    found.outcome[:] = plan.sign * best_score
+        _keep_improvements(found, plan, search.tell(candidates, score), simulated, model_plays)
+    found.outcome[:] = plan.sign * search.best_score
+    found.worst_by_round[:] = plan.sign * search.best_by_round
     return found
 
 
@@ -440,7 +448,8 @@ def _first_round(rng: np.random.Generator, samples: int, segments: int, dims: in
 
 def _first_candidates(plan: _SearchPlan, rngs: list[np.random.Generator], start_params: np.ndarray) -> np.ndarray:
     """Round one's candidates per start (starts, samples, segments, dims)."""
-    candidates = np.stack([_first_round(rng, plan.samples, plan.segments, plan.dims, plan.reserved) for rng in rngs])
+    samples, segments = plan.settings.samples, plan.settings.segments
+    candidates = np.stack([_first_round(rng, samples, segments, plan.dims, plan.reserved) for rng in rngs])
     if plan.use_model and plan.vary_beta:  # d*'s rows keep the start's β throughout
         span = plan.param_span
         unit_params = (start_params - plan.param_low) / np.where(span > 0, span, 1.0)
@@ -486,31 +495,19 @@ def _model_play_in_unit(
     seen = np.broadcast_to(start_states[:, None], (count, steps, start_states.shape[1]))
     unit = plan.disturbance_map.to_unit(applied, seen, start_params[:, None])
     step_segment = plan.step_segment[:-1]
-    return np.stack([unit[:, step_segment == segment].mean(axis=1) for segment in range(plan.segments)], axis=1)
+    segments = range(plan.settings.segments)
+    return np.stack([unit[:, step_segment == segment].mean(axis=1) for segment in segments], axis=1)
 
 
 def _keep_improvements(
-    found: _WorstFound,
-    plan: _SearchPlan,
-    round_index: int,
-    score: np.ndarray,
-    best_score: np.ndarray,
-    simulated: Simulation,
-    model_plays: bool,
-) -> np.ndarray:
-    """Record each start's best candidate of this round (into ``found``, one entry per start of the
-    chunk) where it beats ``best_score`` (starts,); returns the updated best scores."""
-    rows = np.arange(len(best_score))
-    best_in_round = np.argmin(score, axis=1)
-    round_best = score[rows, best_in_round]
-    improved = round_best < best_score
-    best_rows = (rows * plan.samples + best_in_round)[improved]  # batch rows of the improving candidates
-    improved_starts = rows[improved]
-    best_score = np.where(improved, round_best, best_score)
+    found: _WorstFound, plan: _SearchPlan, best: RoundBest, simulated: Simulation, model_plays: bool
+) -> None:
+    """Record the rollouts of each start's best candidate of this round (into ``found``, one entry
+    per start of the chunk) where it beats the earlier rounds' best."""
+    improved_starts = np.flatnonzero(best.improved)
+    best_rows = improved_starts * plan.settings.samples + best.index[best.improved]  # their batch rows
     if found.disturbances is not None:
         found.disturbances[improved_starts] = simulated.disturbances[best_rows]
     if found.betas is not None:
         found.betas[improved_starts] = simulated.betas[best_rows]
-    found.worst_is_model_adversary[improved_starts] = (best_in_round[improved] == 0) if model_plays else False
-    found.worst_by_round[round_index] = plan.sign * best_score
-    return best_score
+    found.worst_is_model_adversary[improved_starts] = (best.index[best.improved] == 0) if model_plays else False

@@ -13,11 +13,13 @@ loop on the env itself:
   with gain 3, saturated at ±2 rad/s, and knows nothing of the human) under the default filter
   (the trajectory check) in ``"adaptive"`` or ``"nominal"`` mode, or unfiltered (``"none"``: the
   check that the search finds collisions);
-- **the search** is CEM per start over piecewise-constant sequences of s (``segments`` equal pieces
-  of the episode): round one holds s ≡ +1, −1 and 0, bang-bang sequences and uniform ones; each
-  later round samples a diagonal Gaussian refitted to the elite fraction of the lowest scores so
-  far, clipped to [−1, 1]. The score is the episode's smallest clearance ‖robot − human‖ − 0.3 m
-  (a collision: ≤ 0), up to its end (collision, goal, leaving the workspace or the time limit);
+- **the search** is CEM per start (:class:`~filters.assurance.search.CrossEntropySearch`, the
+  falsifier's own) over piecewise-constant sequences of s (``segments`` equal pieces of the
+  episode): round one holds s ≡ +1, −1 and 0, bang-bang sequences and uniform ones; each later
+  round samples a diagonal Gaussian refitted to the elite fraction of the lowest scores so far
+  (at least 2 elites, standard deviations floored at 0.1), clipped to [−1, 1]. The score is the
+  episode's smallest clearance ‖robot − human‖ − 0.3 m (a collision: ≤ 0), up to its end
+  (collision, goal, leaving the workspace or the time limit);
 - **the starts** (:class:`StartDistribution`) are reset options of the env drawn in the driver.
 
 Every candidate of every start of a chunk is one row of the native vector env
@@ -39,7 +41,6 @@ as ``robot_closed_loop_certification`` in the model's JSON
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -48,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 
 from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments, using_backend
+from filters.assurance.search import CrossEntropySearch, SearchSettings
 from filters.assurance.statistics import binomial_tail_epsilon
 from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.value_function import ValueFunction, load_value_function
@@ -69,6 +71,8 @@ MODES = ("adaptive", "nominal", "none")
 GOAL_GAIN, GOAL_TURN_LIMIT = 3.0, 2.0
 #: the smallest standard deviation of s a CEM refit keeps, so the search goes on exploring
 MIN_STD = 0.1
+#: the fewest elites a CEM refit keeps
+MIN_ELITES = 2
 
 
 def goal_seeking_turns(robot: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -114,7 +118,10 @@ class StartDistribution:
 
 @dataclass(frozen=True)
 class RobotSearch:
-    """The settings of one search (they travel to the backend's workers)."""
+    """The settings of one search (they travel to the backend's workers): the episode (``mode``,
+    ``max_time``, ``dt``, ``starts``) and the CEM's :attr:`settings`, a
+    :class:`~filters.assurance.search.SearchSettings` of ``segments``, ``samples``, ``rounds``,
+    ``elite_fraction`` and ``seed`` (with the robot's floors: at least 2 elites, σ ≥ 0.1)."""
 
     mode: str = "adaptive"
     segments: int = 8
@@ -129,14 +136,22 @@ class RobotSearch:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        for name in ("segments", "samples", "rounds"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        _ = self.settings  # building the search's settings checks them, each error naming its field
         if self.samples < 4:
             raise ValueError(f"samples must be at least 4 (round one holds s = +1, −1, 0 and more), got {self.samples}")
-        if not 0 < self.elite_fraction <= 1:
-            raise ValueError(f"elite_fraction must lie in (0, 1], got {self.elite_fraction!r}")
+
+    @property
+    def settings(self) -> SearchSettings:
+        """The CEM's settings."""
+        return SearchSettings(
+            samples=self.samples,
+            rounds=self.rounds,
+            segments=self.segments,
+            elite_fraction=self.elite_fraction,
+            min_elites=MIN_ELITES,
+            min_std=MIN_STD,
+            seed=self.seed,
+        )
 
     @property
     def steps(self) -> int:
@@ -144,7 +159,7 @@ class RobotSearch:
 
     @property
     def elite_count(self) -> int:
-        return max(2, int(math.ceil(self.elite_fraction * self.samples)))
+        return self.settings.elite_count
 
     def adversary(self) -> str:
         return (
@@ -230,37 +245,26 @@ def _search_chunk(vf: ValueFunction, search: RobotSearch, indices: np.ndarray) -
     if search.mode != "none":
         envs = SafetyFilterVectorWrapper(envs, vf, mode=search.mode)
     options = search.starts.draw(indices, search.seed, base.single_env)
-    rngs = [np.random.default_rng([search.seed, 2, int(index)]) for index in indices]
     step_segment = np.minimum((np.arange(search.steps) * segments) // search.steps, segments - 1)
+    settings = search.settings
 
-    best = np.full(m, np.inf)
-    best_inputs = np.zeros((m, segments))
+    def first_round(rngs: list[np.random.Generator]) -> np.ndarray:  # (M, K, S)
+        return np.stack([_first_round(rng, k, segments) for rng in rngs])
+
+    cem = CrossEntropySearch(settings, settings.generators(indices), first_round, -1.0, 1.0)
     best_goal, best_out = np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
-    by_round = np.empty((search.rounds, m))
-    elites = elite_scores = None
-    for round_ in range(search.rounds):
-        if round_ == 0:
-            candidates = np.stack([_first_round(rng, k, segments) for rng in rngs])  # (M, K, S)
-        else:
-            candidates = _refit_and_sample(rngs, elites, k)
+    for _ in range(search.rounds):
+        candidates = cem.ask()
         flat = candidates.reshape(m * k, segments)
         clearance, goal, out = _rollouts(envs, base, indices, options, flat, step_segment, search)
         clearance, goal, out = (a.reshape(m, k) for a in (clearance, goal, out))
-        worst = np.argmin(clearance, axis=1)
+        worst, better = cem.tell(candidates, clearance)
         rows = np.arange(m)
-        better = clearance[rows, worst] < best
-        best = np.where(better, clearance[rows, worst], best)
-        best_inputs[better] = candidates[rows, worst][better]
         best_goal[better], best_out[better] = goal[rows, worst][better], out[rows, worst][better]
-        by_round[round_] = best
-        # the elites: the lowest scores of this round's candidates and the elites kept from before
-        pool = candidates if elites is None else np.concatenate([elites, candidates], axis=1)
-        pool_scores = clearance if elite_scores is None else np.concatenate([elite_scores, clearance], axis=1)
-        order = np.argsort(pool_scores, axis=1, kind="stable")[:, : search.elite_count]
-        elites = np.take_along_axis(pool, order[:, :, None], axis=1)
-        elite_scores = np.take_along_axis(pool_scores, order, axis=1)
     envs.close()
-    return RobotFalsification(np.asarray(indices), best, best_inputs, best_goal, best_out, by_round)
+    return RobotFalsification(
+        np.asarray(indices), cem.best_score, cem.best_candidate, best_goal, best_out, cem.best_by_round
+    )
 
 
 def _first_round(rng: np.random.Generator, samples: int, segments: int) -> np.ndarray:
@@ -270,13 +274,6 @@ def _first_round(rng: np.random.Generator, samples: int, segments: int) -> np.nd
     bang = rng.choice([-1.0, 1.0], size=(rest // 2 + rest % 2, segments))
     uniform = rng.uniform(-1.0, 1.0, size=(rest // 2, segments))
     return np.concatenate([fixed, bang, uniform])
-
-
-def _refit_and_sample(rngs: list[np.random.Generator], elites: np.ndarray, samples: int) -> np.ndarray:
-    """(M, samples, segments): a diagonal Gaussian per start fitted to its elites, clipped to [−1, 1]."""
-    mean, std = elites.mean(axis=1), np.maximum(elites.std(axis=1), MIN_STD)
-    draws = np.stack([rng.standard_normal((samples, elites.shape[2])) for rng in rngs])
-    return np.clip(mean[:, None] + std[:, None] * draws, -1.0, 1.0)
 
 
 def _rollouts(
