@@ -53,11 +53,13 @@ TRAINING_COMMANDS: dict[str, tuple[str, ...]] = {
     ),
 }
 
-#: The grid-truth benchmarks (they need the ``verify`` extra: hj_reachability and JAX).
+#: The grid-truth commands (they need the ``verify`` extra: hj_reachability and JAX).
 GRID_COMMANDS = {
-    "air3d": "python benchmarks/air3d_grid_agreement.py --write",
-    "human_robot": "python benchmarks/human_robot_grid_agreement.py --grid 501 --write",
+    "air3d": "python -m filters.assurance.grid_agreement air3d --write",
+    "human_robot": "python -m filters.assurance.grid_agreement human_robot --grid 501 --write",
 }
+#: The command that measures and stores the trajectory check's path tolerance.
+PATH_TOLERANCE_COMMAND = "python -m filters.assurance.path_tolerance human_robot --write"
 
 
 def load_metadata(scenario: str) -> dict[str, Any]:
@@ -155,7 +157,7 @@ def commands(scenario: str) -> list[str]:
     if scenario in GRID_COMMANDS:
         found.append(GRID_COMMANDS[scenario])
     if "path_tolerance" in meta["validation"]:
-        found.append("python benchmarks/human_robot_path_tolerance.py --write")
+        found.append(PATH_TOLERANCE_COMMAND)
     return found
 
 
@@ -198,7 +200,7 @@ def coverage(scenario: str) -> str:
 
 
 def grid_agreement(scenario: str) -> str:
-    """The model against its grid truth, as stored by the grid benchmark."""
+    """The model against its grid truth, as stored by the grid-agreement command."""
     meta = load_metadata(scenario)
     grid = meta["validation"].get("grid")
     if grid is None:
@@ -379,7 +381,7 @@ def path_tolerance(scenario: str) -> str:
         f"{tolerance['how']}.\n\n"
         + table(["time-to-go", "tolerance on V"], rows)
         + "\n\nReproduce:\n\n"
-        + code_block(["python benchmarks/human_robot_path_tolerance.py --write"])
+        + code_block([PATH_TOLERANCE_COMMAND])
     )
 
 
