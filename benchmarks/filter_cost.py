@@ -35,7 +35,7 @@ import torch
 
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
-from filters.model.value_function import CHUNK, GRADIENT_CHUNK, ValueFunction
+from filters.model.value_function import CHUNK, ValueFunction
 
 
 @contextmanager
@@ -114,6 +114,28 @@ def best_seconds(timers: dict[str, Callable[[], object]], rounds: int) -> dict[s
     return best
 
 
+def torch_inputs(vf: ValueFunction, states: np.ndarray, params: np.ndarray) -> tuple[torch.Tensor, ...]:
+    """The float32 tensors (states, τ = T, β) the model's torch network takes, on its device."""
+    on = {"dtype": torch.float32, "device": vf.device}
+    tau = torch.full((len(states),), vf.horizon, **on)
+    return torch.as_tensor(np.ascontiguousarray(states), **on), tau, torch.as_tensor(np.ascontiguousarray(params), **on)
+
+
+@contextmanager
+def one_chunk_thread():
+    """The library's large batches on one thread: ``OMP_NUM_THREADS=1``, which the chunk pool
+    reads at every batch (:func:`filters.model.chunk_pool.worker_count`), for the block."""
+    saved = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            del os.environ["OMP_NUM_THREADS"]
+        else:
+            os.environ["OMP_NUM_THREADS"] = saved
+
+
 def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int = 7) -> dict[str, float]:
     """States/s of value and gradient on ``count`` random states through the library's CPU path
     (the numpy copy, in chunks over threads) and through torch's hand-written pass (the CPU path
@@ -127,12 +149,12 @@ def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int 
 
     def through_torch() -> None:
         with torch.inference_mode():
-            vf.network.value_and_state_gradient(*vf._tensors(states, vf.horizon, params), GRADIENT_CHUNK)
+            vf.value_and_gradient_tensors(*torch_inputs(vf, states, params))
 
     def values_through_torch() -> None:
         with torch.inference_mode():
             for begin in range(0, count, CHUNK):
-                vf.network(*vf._tensors(states[begin : begin + CHUNK], vf.horizon, params[begin : begin + CHUNK]))
+                vf.network(*torch_inputs(vf, states[begin : begin + CHUNK], params[begin : begin + CHUNK]))
 
     best = best_seconds(
         {
@@ -188,36 +210,53 @@ def measure(vf: ValueFunction, steps: int, ppo_steps: int) -> dict[str, float]:
 def chunk_parts(vf: ValueFunction, rounds: int = 7) -> None:
     """One value+gradient chunk of the numpy path on one thread, part by part, and the ceiling of
     the FLOP share that its sines and cosines leave: the counted FLOPs at the dense rate per
-    thread plus the transcendentals, with nothing else. The dense matmul is timed after the
-    parts, not between them (torch's OpenMP threads spin for a while after each op)."""
+    thread plus the transcendentals, with nothing else. The whole chunk is half of a two-chunk
+    batch through the public query on one thread (:func:`one_chunk_thread`); the parts are the
+    same operations on arrays of the chunk's shapes, built here from the network's public weights
+    (the biases as a last row of each weight, the activations with a column of ones, as the chunk
+    pass keeps them). The dense matmul is timed after the parts, not between them (torch's
+    OpenMP threads spin for a while after each op)."""
     from filters.model.blas_threads import numpy_blas_limit
-    from filters.model.numpy_network import GRADIENT_CHUNK as ROWS
+    from filters.model.numpy_chunks import GRADIENT_CHUNK as ROWS
 
     network, system = vf.numpy_network, vf.system
     rng = np.random.default_rng(0)
-    states = rng.uniform(system.state_low, system.state_high, (ROWS, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (ROWS, system.param_dim))
-    states, tau, params = network._inputs(states, vf.horizon, params)
-    value, gradient = np.empty(ROWS), np.empty(states.shape)
-    buffers = network._buffers(ROWS, gradient=True)
-    features, _ = network._fill_features(buffers, states, tau, params)
-    hidden, work, cosine = buffers.hidden[0], buffers.work[0], buffers.cosines[0]
+    states = rng.uniform(system.state_low, system.state_high, (2 * ROWS, system.state_dim))
+    params = rng.uniform(system.param_low, system.param_high, (2 * ROWS, system.param_dim))
+    tau = np.full(2 * ROWS, vf.horizon)
+    dtype, n, width = network.dtype, system.state_dim, network.first_bias.shape[0]
+    first_ext = np.ascontiguousarray(np.vstack([network.first_weight, network.first_bias]))
+    hidden_ext = np.ascontiguousarray(np.vstack([network.hidden_weights[0], network.hidden_biases[0]]))
+    chunk, chunk_params = states[:ROWS], params[:ROWS]
+    features = np.zeros((ROWS, first_ext.shape[0]), dtype)  # [x, sin x, cos x, τ, β, 1]
+    features[:, :n] = chunk
+    for i in system.periodic_dims:
+        features[:, n + i], features[:, 2 * n + i] = np.sin(chunk[:, i]), np.cos(chunk[:, i])
+    features[:, 3 * n] = vf.horizon
+    features[:, 3 * n + 1 : -1] = network.encode_params(chunk_params)
+    features[:, -1] = 1.0
+    hidden, work, cosine = (
+        np.ones((ROWS, width + 1), dtype),
+        np.empty((ROWS, width), dtype),
+        np.empty((ROWS, width), dtype),
+    )
     np.sin(rng.normal(0, 10, work.shape).astype(work.dtype), out=hidden[:, :-1])
-    np.matmul(hidden, network._hidden_weights_ext[0], out=work)
-    layers = 1 + len(network._hidden_weights_ext)
+    np.matmul(hidden, hidden_ext, out=work)
+    layers = 1 + len(network.hidden_weights)
     dense_a, dense_b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    with numpy_blas_limit():
+    with numpy_blas_limit(), one_chunk_thread():
         best = best_seconds(
             {
-                "chunk": lambda: network._chunk_value_and_gradient(states, tau, params, 0, ROWS, value, gradient),
-                "hidden matmul": lambda: np.matmul(hidden, network._hidden_weights_ext[0], out=work),
-                "first matmul": lambda: np.matmul(features, network._first_weight_ext, out=work),
+                "two chunks": lambda: network.value_and_gradient(states, tau, params),
+                "hidden matmul": lambda: np.matmul(hidden, hidden_ext, out=work),
+                "first matmul": lambda: np.matmul(features, first_ext, out=work),
                 "sine": lambda: np.sin(work, out=hidden[:, :-1]),
                 "cosine": lambda: np.cos(work, out=cosine),
-                "target gradient": lambda: network.target_and_gradient(states, params),
+                "target gradient": lambda: network.target_and_gradient(chunk, chunk_params),
             },
             rounds,
         )
+    best["chunk"] = best.pop("two chunks") / 2
     # apart: torch's OpenMP threads spin for a while after each op and would slow the next timer
     best.update(best_seconds({"dense": lambda: torch.mm(dense_a, dense_b)}, rounds))
     dense_per_thread = 2.0 * 2048**3 / best["dense"] / max(1, torch.get_num_threads())

@@ -12,13 +12,18 @@ same run. It also prints the share of steps on which the check ran and on which 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from filter_cost import one_core_busy
+
+if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import safe_envs  # noqa: F401
+from benchmarks.filter_cost import one_core_busy
 from filters import SafetyFilterWrapper, load_value_function
 
 

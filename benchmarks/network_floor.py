@@ -25,10 +25,13 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from vector_throughput import batched_rates
+if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.vector_throughput import batched_rates
 from filters.model.numpy_network import NumpyValueNetwork
 from filters.model.value_function import load_value_function
 

@@ -14,12 +14,17 @@ a goal-seeking robot.)
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
-from filter_cost import one_core_busy
+
+if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import safe_envs
+from benchmarks.filter_cost import one_core_busy
 from filters import SafetyFilterWrapper, load_value_function
 
 

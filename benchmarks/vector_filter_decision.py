@@ -17,13 +17,19 @@ about 1 ms per sub-env under random actions, so its rows take most of a run's fe
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
-from filter_cost import one_core_busy
+
+if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import safe_envs
+from benchmarks.filter_cost import one_core_busy
 from filters import SafetyFilterVectorWrapper, load_value_function
+from filters.guard.vector_wrapper import VectorEnvRows
 
 SNAPSHOTS = 64
 
@@ -48,7 +54,8 @@ def decision_inputs(scenario: str, size: int, seed: int = 0) -> tuple[SafetyFilt
 
 def decision_us(envs: SafetyFilterVectorWrapper, snapshots: list[tuple], rounds: int, repeats: int = 2) -> float:
     """Median over ``rounds`` of the mean µs of one decision over the snapshots (each ``repeats`` times)."""
-    safety_filter, rows = envs.safety_filter, envs._rows
+    # the rows the wrapper itself gives a native vector env's decision: its arrays, read by row
+    safety_filter, rows = envs.safety_filter, VectorEnvRows(envs.base_env)
     times = []
     for _ in range(rounds + 1):  # the first round warms the caches and is dropped
         start = time.perf_counter()

@@ -26,13 +26,18 @@ env-steps/s as a ratio to the batched value-only rate.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from filter_cost import best_seconds
+
+if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import safe_envs
+from benchmarks.filter_cost import best_seconds
 from filters import SafetyFilterVectorWrapper, ValueFunction, load_value_function
 from safe_envs.vector.task_policies import batched_task_policy
 

@@ -307,3 +307,60 @@ def test_the_private_name_check_sees_imports_and_attributes():
     assert private_module_outsider("safe_envs.core", "filters._legacy")
     assert not private_module_outsider("filters", "filters._legacy")
     assert not private_module_outsider("filters.guard.safety_filter", "filters.model.value_function")
+
+
+# ----- the benchmarks ---------------------------------------------------------------------------
+BENCHMARKS = ROOT / "benchmarks"
+
+
+def benchmark_private_uses(sources: dict[str, str] | None = None) -> list[str]:
+    """Where a benchmark script (``sources``: its path and text; default: every benchmarks/*.py)
+    imports a private name or module of ``filters`` or ``safe_envs``, or reads a private attribute
+    that one of their modules defines (on anything but ``self``, ``cls`` or ``super()``), by the
+    rules of :func:`private_uses`: the benchmarks measure the packages through their public API."""
+    if sources is None:
+        sources = {str(path.relative_to(ROOT)): path.read_text() for path in sorted(BENCHMARKS.glob("*.py"))}
+    packages_private = set().union(*(private_names_defined(ast.parse(p.read_text())) for p in module_paths().values()))
+    found = []
+    for where, source in sources.items():
+        tree = ast.parse(source)
+        theirs = packages_private - private_names_defined(tree)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 0:
+                module = node.module or ""
+                if module.split(".")[0] not in PACKAGES:
+                    continue
+                for alias in node.names:
+                    if private_module_outsider("benchmarks", f"{module}.{alias.name}"):
+                        found.append(f"{where} (line {node.lineno}) imports the private {module}.{alias.name}")
+            elif isinstance(node, ast.Import):
+                for alias in node.names:
+                    if alias.name.split(".")[0] in PACKAGES and private_module_outsider("benchmarks", alias.name):
+                        found.append(f"{where} (line {node.lineno}) imports the private module {alias.name}")
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Load) and node.attr in theirs:
+                receiver = node.value
+                if isinstance(receiver, ast.Name) and receiver.id in ("self", "cls"):
+                    continue
+                if isinstance(receiver, ast.Call) and getattr(receiver.func, "id", None) == "super":
+                    continue
+                found.append(f"{where} (line {node.lineno}) reads {ast.unparse(receiver)}.{node.attr}")
+    return found
+
+
+def test_no_benchmark_reads_a_private_name_of_the_packages():
+    found = benchmark_private_uses()
+    assert not found, "benchmarks reach into private names (use or add a public API):\n" + "\n".join(found)
+    seen = benchmark_private_uses(
+        {
+            "example.py": (
+                "from filters.guard.vector_wrapper import VectorEnvRows\nfrom filters.model.value_function import "
+                "_prepare_x\nimport filters._legacy\nenvs._rows\nself._rows\nclass A:\n    def f(self):\n"
+                "        self._mine = 1\nA()._mine\n"
+            )
+        }
+    )
+    assert seen == [
+        "example.py (line 2) imports the private filters.model.value_function._prepare_x",
+        "example.py (line 3) imports the private module filters._legacy",
+        "example.py (line 4) reads envs._rows",
+    ], seen
