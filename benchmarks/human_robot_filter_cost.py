@@ -1,6 +1,6 @@
 """What the human–robot filter (the trajectory check) adds to a step, idle and with one core busy.
 
-    python benchmarks/human_robot_filter_cost.py [--episodes 6] [--rounds 3]
+    python benchmarks/human_robot_filter_cost.py [--episodes 6] [--rounds 3] [--opponent-steps default 0]
 
 The robot heads for its goal (gain 3, ±2 rad/s) in the default crossing, so the check runs on
 most steps and overrides on some: the per-step cost a user of this env pays. The raw env and the
@@ -51,17 +51,21 @@ def episodes_ms(env: gym.Env, seeds: range) -> tuple[float, int, int]:
     return 1e3 * elapsed / steps, steps, overrides
 
 
-def added_ms(vf, seeds: range, rounds: int) -> tuple[float, float, int]:
-    """(median over rounds of the ms the filter adds per step, share of steps overridden, steps per round)."""
+def added_ms(vf, seeds: range, rounds: int, settings: list[dict]) -> tuple[list[float], list[float], int]:
+    """Per filter setting: (median over rounds of the ms the filter adds per step, share of steps
+    overridden), and the steps per round. The settings run in turns within each round, after the
+    raw env, so that they share the machine's state."""
     raw = gym.make("ParamHumanRobot-v0")
-    filtered = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf)
-    added, share, steps = [], 0.0, 0
+    filtered = [SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf, **options) for options in settings]
+    added = [[] for _ in settings]
+    shares, steps = [0.0] * len(settings), 0
     for _ in range(rounds):
         raw_ms, _, _ = episodes_ms(raw, seeds)
-        filtered_ms, steps, overrides = episodes_ms(filtered, seeds)
-        added.append(filtered_ms - raw_ms)
-        share = overrides / steps
-    return float(np.median(added)), share, steps
+        for index, env in enumerate(filtered):
+            filtered_ms, steps, overrides = episodes_ms(env, seeds)
+            added[index].append(filtered_ms - raw_ms)
+            shares[index] = overrides / steps
+    return [float(np.median(values)) for values in added], shares, steps
 
 
 def main() -> None:
@@ -69,19 +73,29 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--seed", type=int, default=80_000)
+    parser.add_argument(
+        "--opponent-steps",
+        nargs="+",
+        default=["default"],
+        help="filter settings to compare in the same run: 'default' (the lowest belief the human can"
+        " produce within the look-ahead), or a number of steps (0: the current belief)",
+    )
     args = parser.parse_args()
     vf = load_value_function("human_robot")
     seeds = range(args.seed, args.seed + args.episodes)
-    idle, share, steps = added_ms(vf, seeds, args.rounds)
+    settings = [{} if steps == "default" else {"opponent_steps": int(steps)} for steps in args.opponent_steps]
+    idle, shares, steps = added_ms(vf, seeds, args.rounds, settings)
     with one_core_busy():
-        busy, _, _ = added_ms(vf, seeds, args.rounds)
+        busy, _, _ = added_ms(vf, seeds, args.rounds, settings)
     print(
         f"trajectory check, goal-seeking robot, {args.episodes} default crossings ({steps} steps) x {args.rounds} "
         "rounds, idle and then with one core busy"
     )
-    print(
-        f"  filter adds {idle:.3f} ms per step idle, {busy:.3f} ms with one core busy; {share:.1%} of steps overridden"
-    )
+    for name, idle_ms, busy_ms, share in zip(args.opponent_steps, idle, busy, shares, strict=True):
+        print(
+            f"  opponent_steps={name}: filter adds {idle_ms:.3f} ms per step idle, {busy_ms:.3f} ms with one core"
+            f" busy; {share:.1%} of steps overridden"
+        )
 
 
 if __name__ == "__main__":

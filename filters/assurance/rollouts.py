@@ -45,7 +45,7 @@ from gymnasium.vector import AutoresetMode
 from filters.assurance.statistics import EpisodeResult
 from filters.guard.convention import CONVENTION_QUERY, entered_tube_by_beta_change, safety_convention
 from filters.guard.safety_filter import SafetyFilter
-from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
+from filters.guard.vector_wrapper import SafetyFilterVectorWrapper, VectorEnvRows
 from filters.model.value_function import ValueFunction
 from safe_envs.opponents import plan_opponents
 from safe_envs.scenarios import ScenarioSpec
@@ -147,14 +147,19 @@ def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
     cores = [env.unwrapped for env in envs]
     safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold, **(filter_kwargs or {}))
     safety.check_env(cores[0])
+    verdict = start_verdict(vf, cores[0], threshold, filter_kwargs)
     convention = safety_convention(vf, cores[0], threshold)
     results = [EpisodeResult(seed, mode) for seed in seeds]
     options = reset_options if reset_options is not None else [None] * len(seeds)
     resets = [env.reset(seed=seed, options=o) for env, seed, o in zip(envs, seeds, options, strict=True)]
     observations = [obs for obs, _ in resets]
     _, margins = convention.query(vf, cores)
-    for result, margin, (_, info) in zip(results, margins, resets, strict=True):
-        result.started_safe = bool(convention.is_safe(margin))
+    safe_starts = convention.is_safe(margins)
+    if verdict.method == "trajectory":
+        idle = np.zeros((len(cores), *cores[0].action_space.shape), dtype=np.float32)
+        safe_starts = ~verdict.filter(cores, idle)[1]["no_safe_action"]
+    for result, safe, (_, info) in zip(results, safe_starts, resets, strict=True):
+        result.started_safe = bool(safe)
         result.min_clearance = info.get("clearance", math.inf)
     active = list(range(len(envs)))
     while active:
@@ -182,8 +187,8 @@ def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
         changed = np.flatnonzero(np.any(after != before, axis=1))
         if changed.size:
             moved = [live[j] for j in changed]
-            _, new_margin = convention.query(vf, moved)
-            _, old_margin = convention.query(vf, moved, before[changed])
+            _, new_margin = convention.query(vf, moved, verdict.planning_params(after[changed]))
+            _, old_margin = convention.query(vf, moved, verdict.planning_params(before[changed]))
             for j in changed[entered_tube_by_beta_change(old_margin, new_margin)]:
                 results[active[j]].recoverable = False
         active = still
@@ -256,12 +261,18 @@ def _run_vector(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
         else:
             stepper = SafetyFilterVectorWrapper(envs, vf, mode=mode, threshold=threshold, **(filter_kwargs or {}))
         convention = safety_convention(vf, envs.single_env, threshold)
+        verdict = start_verdict(vf, envs.single_env, threshold, filter_kwargs)
         query = vf.with_options(**CONVENTION_QUERY)
         outcomes = _Outcomes(count)
         observations, clearance = _reset(stepper, seeds, reset_options)
         outcomes.min_clearance = clearance
         everyone = np.arange(count)
         outcomes.started_safe = convention.is_safe(convention.vector_margins(query, envs, everyone, envs.beta))
+        if verdict.method == "trajectory":
+            idle = np.zeros((count, *envs.single_action_space.shape), dtype=np.float32)
+            states, params = envs.safety_states(everyone), envs.beta.copy()
+            details = verdict.decide(states, params, idle, envs.safety_horizon, VectorEnvRows(envs))[1]
+            outcomes.started_safe = ~details["no_safe_action"]
         space = envs.single_action_space
         idle = np.clip(np.zeros(space.shape), space.low, space.high)
         running = np.ones(count, dtype=bool)
@@ -278,11 +289,25 @@ def _run_vector(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
             before = envs.beta[rows].copy()
             observations, rewards, terminated, truncated, infos = stepper.step(actions)
             _record(outcomes, spec, mode, rows, rewards, infos)
-            outcomes.recoverable[convention.rows_entering_tube(query, envs, rows, before)] = False
+            entered = convention.rows_entering_tube(query, envs, rows, before, verdict.planning_params)
+            outcomes.recoverable[entered] = False
             running[rows] = ~(terminated[rows] | truncated[rows])
     finally:
         envs.close()
     return outcomes.results(seeds, mode)
+
+
+def start_verdict(vf: ValueFunction, core: Any, threshold: float | None, filter_kwargs: dict | None) -> SafetyFilter:
+    """The adaptive filter whose judgement labels the episodes, the same for every mode.
+
+    Where it checks the agent's own paths (the trajectory method), a start is *safe* if its first
+    decision finds a clear path at the β it plans against (the human's lowest reachable belief):
+    ``no_safe_action`` False. Elsewhere the convention's margin at the state decides. Its
+    :meth:`~SafetyFilter.planning_params` also labels the β changes that end recoverability.
+    """
+    verdict = SafetyFilter(vf, mode="adaptive", threshold=threshold, **(filter_kwargs or {}))
+    verdict.check_env(core)
+    return verdict
 
 
 def _reset(stepper: Any, seeds: list[int], reset_options: list[dict[str, Any] | None] | None):

@@ -34,6 +34,11 @@ class FilterConfig:
       the threshold), or ``None``: the trajectory check where the env declares its agent's motion
       model, else the look-ahead where the env's action is the system's control, else the gradient.
     - ``lookahead_time``: the look-ahead's step (s).
+    - ``opponent_steps``: over how many env steps the filter plans against the β the opponent can
+      move by its own admitted inputs (the human's headings move the robot's belief; the system's
+      ``params_within_reach_of_opponent``); ``None``: the steps of the decision's horizon (the
+      trajectory check's H, the look-ahead's step); 0: plan at the current β alone. The identity for
+      systems whose β only the outside world changes.
     """
 
     mode: Mode = "adaptive"
@@ -44,6 +49,7 @@ class FilterConfig:
     cbf_rate: float = 5.0
     method: Method | None = None
     lookahead_time: float = 0.05
+    opponent_steps: int | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("adaptive", "nominal"):
@@ -62,6 +68,9 @@ class FilterConfig:
             raise ValueError("method='lookahead' chooses among candidate inputs itself: use smoothing='none'")
         if not (math.isfinite(float(self.lookahead_time)) and self.lookahead_time > 0):
             raise ValueError(f"lookahead_time must be positive and finite, got {self.lookahead_time!r}")
+        steps = self.opponent_steps
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0):
+            raise ValueError(f"opponent_steps must be None or an integer >= 0, got {steps!r}")
         # stored in plain, hashable types: the object is frozen and compares by value
         object.__setattr__(self, "blend_width", float(self.blend_width))
         object.__setattr__(self, "cbf_rate", float(self.cbf_rate))

@@ -94,20 +94,26 @@ class SafetyConvention:
         raw = query.value(envs.safety_states(rows), np.asarray(params, dtype=np.float64), horizon=horizon)
         return self.margins(raw)
 
-    def rows_entering_tube(self, query: Any, envs: Any, rows: np.ndarray, before: np.ndarray) -> np.ndarray:
+    def rows_entering_tube(
+        self, query: Any, envs: Any, rows: np.ndarray, before: np.ndarray, plan: Any = None
+    ) -> np.ndarray:
         """The sub-envs of ``rows`` whose β changed in the last step, from ``before`` (len(rows), p) to
         the env's current one, and so put their state from outside the old tube into the new one
         (:func:`entered_tube_by_beta_change`). The margin at the old β is queried only where the new
-        one is inside the tube: a β that drifts every step costs one query of the changed rows."""
+        one is inside the tube: a β that drifts every step costs one query of the changed rows.
+        ``plan``: the map from β to the β a filter plans against (``SafetyFilter.planning_params``),
+        applied to both sides, so that a move of β the opponent can make by admitted inputs, which
+        the plan already covers, is no outside surprise; None: β itself."""
+        plan = plan or (lambda params: params)
         changed = np.flatnonzero(np.any(envs.beta[rows] != before, axis=1))
         if not changed.size:
             return changed
-        new_margin = self.vector_margins(query, envs, rows[changed], envs.beta[rows[changed]])
+        new_margin = self.vector_margins(query, envs, rows[changed], plan(envs.beta[rows[changed]]))
         inside = np.flatnonzero(new_margin <= 0)
         if not inside.size:
             return inside
         moved = rows[changed[inside]]
-        old_margin = self.vector_margins(query, envs, moved, before[changed[inside]])
+        old_margin = self.vector_margins(query, envs, moved, plan(before[changed[inside]]))
         return moved[entered_tube_by_beta_change(old_margin, new_margin[inside])]
 
 

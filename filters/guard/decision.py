@@ -22,7 +22,12 @@ the difference the paper is about. Two smoother variants reduce chattering:
 ``smoothing="blend"`` mixes policy and safe action as the margin shrinks, and ``smoothing="cbf"``
 treats V as a control barrier function and projects the policy's action onto
 {u : ṁ(x, u, d*) ≥ −α (m − threshold)} (a one-constraint QP with a closed-form solution),
-falling back to the safe action at the threshold.
+falling back to the safe action at the threshold (:mod:`filters.guard.cbf`).
+
+Where the opponent moves β by its own admitted inputs (the human's headings move the robot's
+belief), the decision plans against the β it can reach within the decision's horizon
+(:meth:`SafetyFilter.planning_params`, ``FilterConfig.opponent_steps``); ``beta_used`` reports
+the β read from the env.
 
 :class:`SafetyFilter` decides for a batch of environments with one network query per stage.
 :meth:`SafetyFilter.decide` is that decision on arrays (states, β, policy actions) and the envs'
@@ -42,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from filters.guard.cbf import cbf_projection
 from filters.guard.config import FilterConfig
 from filters.guard.convention import safety_convention
 from filters.guard.lookahead_terms import AffineTerms, affine_terms, set_candidates
@@ -78,6 +84,7 @@ class SafetyFilter:
         self.requested_method = config.method
         self.method = config.method or "gradient"  # None settles on the env in check_env
         self.lookahead_time = config.lookahead_time
+        self.opponent_steps = 0 if config.opponent_steps is None else config.opponent_steps  # settled by the env
         self._lookahead_band: float | None = None
         self._query = value_function.with_options(clamp_params=True, outside_states="extrapolate")
 
@@ -137,6 +144,7 @@ class SafetyFilter:
                 self.method = "lookahead" if core.action_is_control else "gradient"
         # the margin's sign, offset and threshold for this env (filters.guard.convention)
         self.convention = safety_convention(self.value_function, core, self.requested_threshold)
+        self.opponent_steps = self._settle_opponent_steps(core)
         if self.method == "trajectory":
             horizon = core.safety_horizon if core.safety_horizon is not None else self.value_function.horizon
             path_query = self.value_function.with_options(clamp_params=True, outside_states="clamp")
@@ -144,6 +152,31 @@ class SafetyFilter:
                 path_query, self.convention, motion_model, horizon, tube_ball=getattr(system, "tube_ball", None)
             )
         warn_about_model(self.value_function, core, self.threshold, self.sign)
+
+    def _settle_opponent_steps(self, core: Any) -> int:
+        """The env steps over which the decision plans against the opponent's moves of β: the
+        configured number, else those of the decision's horizon at the env's dt (the trajectory
+        check's H, the look-ahead's step), none for the gradient method, which looks no further."""
+        if self.config.opponent_steps is not None:
+            return int(self.config.opponent_steps)
+        dt = float(getattr(core, "dt", 0.0) or 0.0)
+        if dt <= 0:
+            return 0
+        if self.method == "trajectory":
+            horizon = core.safety_horizon if core.safety_horizon is not None else self.value_function.horizon
+        elif self.method == "lookahead":
+            horizon = self.lookahead_time
+        else:
+            return 0
+        return max(1, int(math.ceil(float(horizon) / dt - 1e-9)))
+
+    def planning_params(self, params: np.ndarray) -> np.ndarray:
+        """The β the decision's queries use for β ``params`` (N, p): the one the opponent can move it
+        to within :attr:`opponent_steps` whose tube holds the others' (the system's
+        ``params_within_reach_of_opponent``; β itself for most systems)."""
+        if not self.opponent_steps:
+            return params
+        return np.asarray(self.system.params_within_reach_of_opponent(params, self.opponent_steps), dtype=np.float64)
 
     def params_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""
@@ -196,6 +229,7 @@ class SafetyFilter:
         else:
             invalid = ~np.isfinite(policy).all(axis=1)
         vf = self._query
+        reported, params = params, self.planning_params(params)
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         # beyond the trained box the network extrapolates; the details flag it (``outside_domain``)
         value = vf.value(states, params, horizon=horizon)
@@ -240,15 +274,21 @@ class SafetyFilter:
                     weight = np.clip((self.threshold + self.blend_width - sub_margin) / self.blend_width, 0.0, 1.0)
                     chosen = ((1 - weight[:, None]) * chosen + weight[:, None] * safe).astype(np.float32)
                 elif self.smoothing == "cbf":
-                    chosen = self._cbf_projection(
-                        sub_states, sub_params, gradient, sub_margin, chosen, space.low, space.high
+                    chosen = cbf_projection(
+                        self.system,
+                        self.sign,
+                        self.cbf_rate,
+                        self.threshold,
+                        (sub_states, sub_params, gradient, sub_margin),
+                        chosen,
+                        (space.low, space.high),
                     )
                 replace = sub_margin <= self.threshold
             replace |= invalid[needed]
             chosen[replace] = safe[replace]
             applied[needed] = chosen
             active |= np.any(applied != policy, axis=1)
-        return applied, self._details(active, value, margin, params, invalid, states, no_safe)
+        return applied, self._details(active, value, margin, reported, invalid, states, no_safe)
 
     def closer_look_below(self) -> float:
         """The margin at or below which a decision takes the closer look (∇V, the candidates): the
@@ -405,20 +445,3 @@ class SafetyFilter:
             space = envs.action_space
             return np.clip(controls.reshape(len(rows), *space.shape), space.low, space.high).astype(np.float32)
         return envs.actions_from_gradients(rows, gradient, params)
-
-    def _cbf_projection(self, states, params, gradient, margin, policy, low, high) -> np.ndarray:
-        """Closest controls to the policy's with ṁ ≥ −α (m − threshold) under the worst disturbance."""
-        system = self.system
-        drift = system.drift(states, params)
-        if system.has_disturbance:
-            disturbance = system.optimal_disturbance(states, gradient, params)
-            drift = drift + np.einsum("nik,nk->ni", system.disturbance_matrix(states, params), disturbance)
-        direction = self.sign * np.asarray(system.control_effect(states, gradient, params))
-        offset = self.sign * np.sum(gradient * drift, axis=1)
-        required = -self.cbf_rate * (margin - self.threshold) - offset
-        controls = policy.astype(np.float64).reshape(len(states), system.control_dim)
-        shortfall = required - np.sum(direction * controls, axis=1)
-        norm = np.sum(direction**2, axis=1)
-        step = np.where((shortfall > 0) & (norm > 0), shortfall / np.where(norm > 0, norm, 1.0), 0.0)
-        controls = system.control_set.project(controls + step[:, None] * direction, states, params)
-        return np.clip(controls.reshape(policy.shape), low, high).astype(np.float32)

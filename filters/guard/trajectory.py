@@ -15,7 +15,7 @@ misses the tube: V above the threshold plus the model's path tolerance (:func:`p
 tube's own error, measured against sampled human paths and stored with the model) at the path's
 point and at 18 points round it, 6 on a ring of radius r/2 and 12 on one of radius r. V − r at the
 point alone would not do: V is not a distance, and across the tube's edge it grows faster than the
-distance (benchmarks/human_robot_path_tolerance.py finds V − r up to 0.86 at points r from a
+distance (``python -m filters.assurance.path_tolerance human_robot`` finds V − r up to 0.86 at points r from a
 position the human reaches). The rings leave gaps narrower than 0.16 r; for the human's tube,
 every reachable position carries its initial disc (radius 0.1 m = r/3), which cannot fit in one.
 

@@ -126,6 +126,16 @@ class ControlAffineSystem(ABC):
         self.check_network_encoding(encoding)
         return params
 
+    def params_within_reach_of_opponent(self, params: np.ndarray, steps: int) -> np.ndarray:
+        """The β to plan against over the next ``steps`` env steps, (N, p) for β (N, p).
+
+        Most β change only by the outside world (a schedule, an engine failure): the identity. A
+        system whose opponent moves β by its own admitted inputs (the human's headings move the
+        robot's belief) returns the β, among those the opponent can produce within ``steps``
+        steps, whose tube contains every other's, so that a check against it covers them all.
+        """
+        return params
+
     def check_network_encoding(self, encoding: str) -> None:
         """Raise ValueError naming the choices when this system has no β encoding of that name."""
         if encoding not in self.network_encodings:

@@ -106,6 +106,24 @@ def update_belief(
     return float(belief * like_high / evidence)
 
 
+@lru_cache(maxsize=16)
+def _lowest_belief_table(
+    confidence_low: float, confidence_high: float, prediction_mass: float, steps: int, points: int = 4097
+) -> np.ndarray:
+    """b_k on a grid of b_0 ∈ [0, 1]: ``steps`` updates, each at the arc's edge of the current belief."""
+    table = arc_half_width_table(confidence_low, confidence_high, prediction_mass)
+    belief = np.linspace(0.0, 1.0, points)
+    for _ in range(steps):
+        offset = arc_half_width(belief, table)
+        like_high = von_mises_density(offset, confidence_high)
+        like_low = von_mises_density(offset, confidence_low)
+        belief = belief * like_high / (belief * like_high + (1 - belief) * like_low)
+    if np.any(np.diff(belief) < 0):
+        raise AssertionError("the lowest reachable belief must rise with the belief it starts from")
+    belief.flags.writeable = False
+    return belief
+
+
 @dataclass(eq=False)
 class HumanFRT(ControlAffineSystem):
     """State (p_x, p_y): a point the human may reach. Params (h_x, h_y, b): human position, belief."""
@@ -187,6 +205,30 @@ class HumanFRT(ControlAffineSystem):
             low, high = (max(0.0, -math.cos(width)) for width in bounds[2])
             bounds = (*bounds, (low, high))
         return bounds
+
+    def lowest_belief_within(self, belief: np.ndarray, steps: int) -> np.ndarray:
+        """The lowest belief that ``steps`` headings in the predicted arc can produce from ``belief``.
+
+        The likelihood ratio of the two hypotheses falls with the heading's offset from the goal
+        direction, so one step's lowest update is at the arc's edge, offset w(b), whatever the
+        position; ``steps`` such steps are its iterate. It rises with b (checked when the table is
+        built), so the table's value at the grid point at or below b is a lower bound; the
+        table has 4,097 points and the offset of each step is taken at the arc's exact edge.
+        """
+        table = _lowest_belief_table(self.confidence_low, self.confidence_high, self.prediction_mass, int(steps))
+        points = len(table) - 1
+        index = np.clip(np.floor(np.clip(np.asarray(belief, dtype=np.float64), 0.0, 1.0) * points), 0, points)
+        return table[index.astype(np.int64)]
+
+    def params_within_reach_of_opponent(self, params: np.ndarray, steps: int) -> np.ndarray:
+        """β with the belief the human can drive lowest within ``steps`` admitted headings: the arc
+        widens as b falls (w(b) falls strictly), so its tube contains every reachable belief's."""
+        params = np.asarray(params, dtype=np.float64)
+        if steps <= 0:
+            return params
+        lowered = params.copy()
+        lowered[..., 2] = np.minimum(params[..., 2], self.lowest_belief_within(params[..., 2], steps))
+        return lowered
 
     def update_belief(self, belief: float, observed_heading: float, goal_heading: float) -> float:
         """One Bayesian update of b = P(κ_high) under this system's two hypotheses."""
