@@ -160,9 +160,10 @@ def env_takes_walker(scenario: str) -> bool:
     return "walker" in inspect.signature(creator).parameters
 
 
-def main(argv: list[str] | None = None) -> None:
+def _parser() -> argparse.ArgumentParser:
+    """The command's arguments (after :func:`~filters.cli.load_plugins`: ``--scenario`` offers the
+    plugins' scenarios too)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    plugins = load_plugins(argv)
     parser.add_argument("--scenario", default="air3d", choices=scenario_names())
     add_plugin_argument(parser)
     parser.add_argument("--episodes", type=int, default=500)
@@ -202,7 +203,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", default=None)
     add_backend_arguments(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _checked_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:
+    """The env overrides the parsed arguments name, after a parser error for a bad number or a
+    walker the env lacks; ``--pursuer`` for an env whose human walks is ``--walker``, with a
+    DeprecationWarning that points at :func:`main`'s caller."""
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
     if args.batch_size is not None and args.batch_size < 1:
@@ -226,19 +233,22 @@ def main(argv: list[str] | None = None) -> None:
         warnings.warn(
             f"--pursuer for {args.scenario} is deprecated: pass --walker {pursuer} (how the human walks)",
             DeprecationWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         pursuer, walker = None, pursuer
     if pursuer is not None:
         overrides["pursuer"] = pursuer
     if walker is not None:
         overrides["walker"] = walker
-    backend = backend_from_arguments(parser, args, plugins)
-    vf = model_from_arguments(parser, args.scenario, args.model)
-    policy = agent_policy(args.agent) if args.agent else (random_policy(args.seed) if args.policy == "random" else None)
-    start = time.perf_counter()
+    return overrides
+
+
+def _run(
+    args: argparse.Namespace, vf: ValueFunction, policy: Policy | None, overrides: dict[str, Any], backend: Backend
+) -> tuple[dict[str, dict[str, float]], list[EpisodeResult]]:
+    """The evaluation the arguments describe, on ``backend`` (closed after it)."""
     with backend:
-        summaries, results = evaluate(
+        return evaluate(
             args.scenario,
             args.episodes,
             vf,
@@ -251,6 +261,13 @@ def main(argv: list[str] | None = None) -> None:
             backend=backend,
             engine=args.engine,
         )
+
+
+def _report(
+    args: argparse.Namespace, summaries: dict[str, dict[str, float]], results: list[EpisodeResult], start: float
+) -> None:
+    """Print the table, write the CSV files and the plot under ``--out``, and say where and how
+    long it took since ``start`` (``time.perf_counter``)."""
     print(format_summary(args.scenario, summaries))
     out = Path(args.out or f"results/{args.scenario}")
     write_outputs(out, args.scenario, summaries, results)
@@ -258,6 +275,19 @@ def main(argv: list[str] | None = None) -> None:
         f"{args.episodes} episodes x {len(summaries)} modes in {time.perf_counter() - start:.0f} s; "
         f"CSV and plot in {out}/"
     )
+
+
+def main(argv: list[str] | None = None) -> None:
+    plugins = load_plugins(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    overrides = _checked_arguments(parser, args)
+    backend = backend_from_arguments(parser, args, plugins)
+    vf = model_from_arguments(parser, args.scenario, args.model)
+    policy = agent_policy(args.agent) if args.agent else (random_policy(args.seed) if args.policy == "random" else None)
+    start = time.perf_counter()
+    summaries, results = _run(args, vf, policy, overrides, backend)
+    _report(args, summaries, results, start)
 
 
 if __name__ == "__main__":
