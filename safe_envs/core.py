@@ -73,13 +73,6 @@ class SafetyInterfaceMixin:
         control = self.system.optimal_control(state, gradient, np.asarray(params, dtype=np.float64))
         return np.clip(self.control_to_action(control), self.action_space.low, self.action_space.high)
 
-    def query_safety(self, value_function: Any, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """(V − offset, ∇V, safe action) at the current state, from one network pass."""
-        params = np.asarray(params, dtype=np.float64).reshape(1, -1)
-        query = value_function.with_options(clamp_params=True)
-        value, gradient = query.value_and_gradient(self.safety_state()[None], params, horizon=self.safety_horizon)
-        return float(value[0]) - self.safety_offset, gradient[0], self.action_from_gradient(gradient[0], params[0])
-
 
 def _positive_finite(name: str, value: Any) -> float:
     try:

@@ -346,14 +346,18 @@ def test_the_batched_safety_interface_matches_the_single_envs(scenario):
     if envs.motion_model is not None:
         np.testing.assert_array_equal(envs.motion_states(), np.stack([s.motion_state() for s in singles]))
 
-    values, gradients, safe = envs.query_safety_batch(vf, envs.betas)
+    # the value function at the states and β both expose: one query for the vector env, one per single env
+    query = vf.with_options(clamp_params=True)
+    values, gradients = query.value_and_gradient(envs.safety_states(), envs.betas, horizon=envs.safety_horizon)
     for index, single in enumerate(singles):
-        value, gradient, action = single.query_safety(vf, single.beta)
-        assert abs(values[index] - value) < 1e-5
-        np.testing.assert_allclose(gradients[index], gradient, atol=1e-5 * (1 + np.abs(gradient).max()))
+        params = np.asarray(single.beta, dtype=np.float64).reshape(1, -1)
+        value, gradient = query.value_and_gradient(single.safety_state()[None], params, horizon=single.safety_horizon)
+        assert abs((values[index] - envs.safety_offset) - (value[0] - single.safety_offset)) < 1e-5
+        np.testing.assert_allclose(gradients[index], gradient[0], atol=1e-5 * (1 + np.abs(gradient).max()))
     # from the same gradients, the same actions
     expected = np.stack([s.action_from_gradient(g, s.beta) for s, g in zip(singles, gradients, strict=True)])
-    np.testing.assert_allclose(envs.actions_from_gradients(gradients, envs.betas), expected, rtol=0, atol=1e-6)
+    safe = envs.actions_from_gradients(gradients, envs.betas)
+    np.testing.assert_allclose(safe, expected, rtol=0, atol=1e-6)
     assert safe.shape == (3, *envs.single_action_space.shape)
 
 

@@ -53,7 +53,7 @@ vector safety filter): :meth:`safety_states` (N, n); :attr:`betas` (N, p), the t
 :meth:`nominal_params_batch` (N, p); :attr:`safety_horizon` (float, None for the model's horizon,
 or (N,) where it differs per sub-env); :attr:`safety_offset`, :attr:`tube_is_unsafe`,
 :attr:`action_is_control`, :attr:`reaction_margin`, :attr:`motion_model` as the single env has
-them; :meth:`motion_states` (N, d); :meth:`actions_from_gradients` and :meth:`query_safety_batch`;
+them; :meth:`motion_states` (N, d); :meth:`actions_from_gradients`;
 ``single_action_space``/``action_space``; ``system``.
 """
 
@@ -430,14 +430,6 @@ class ParamVectorEnv(VectorEnv):
         controls = self.system.optimal_control(self.safety_states(), np.asarray(gradients, dtype=np.float64), params)
         space = self.single_action_space
         return np.clip(self.control_to_actions(controls), space.low, space.high)
-
-    def query_safety_batch(self, value_function: Any, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(V − offset (N,), ∇V (N, n), safe actions (N, a)) at every sub-env's state, from one query."""
-        params = np.asarray(params, dtype=np.float64).reshape(self.num_envs, -1)
-        query = value_function.with_options(clamp_params=True)
-        horizon = self.safety_horizon
-        values, gradients = query.value_and_gradient(self.safety_states(), params, horizon=horizon)
-        return values - self.safety_offset, gradients, self.actions_from_gradients(gradients, params)
 
     def _all_rows(self, rows: np.ndarray | None) -> np.ndarray | slice:
         return slice(None) if rows is None else rows
