@@ -1,6 +1,6 @@
 """Falsifying the filtered closed loop from certified starts.
 
-    python benchmarks/falsify.py [--scenarios air3d three_vehicle] [--starts 400] [--samples 16] [--iterations 3]
+    python benchmarks/falsify.py [--scenarios air3d three_vehicle] [--starts 400] [--samples 16] [--rounds 3]
     python benchmarks/falsify.py --scenarios rocket_landing --vary-beta --certified-moves-only
     python benchmarks/falsify.py --starts 4000 --backend ray [--address auto]
 
@@ -45,7 +45,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenarios", nargs="+", default=["air3d", "three_vehicle"])
     parser.add_argument("--starts", type=int, default=400, help="certified-safe starts per scenario")
     parser.add_argument("--samples", type=int, default=16, help="candidate sequences per start and round")
-    parser.add_argument("--iterations", type=int, default=3, help="CEM rounds")
+    parser.add_argument(
+        "--rounds", "--iterations", type=int, default=3, help="CEM rounds (--iterations: its former name)"
+    )
     parser.add_argument("--segments", type=int, default=8, help="pieces of a piecewise-constant sequence")
     parser.add_argument("--method", choices=["cem", "random"], default="cem")
     parser.add_argument(
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     add_backend_arguments(parser)
     args = parser.parse_args(argv)
-    for name in ("starts", "samples", "iterations", "segments", "threads", "chunk_rows"):
+    for name in ("starts", "samples", "rounds", "segments", "threads", "chunk_rows"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     if args.model is not None and len(args.scenarios) != 1:
@@ -90,7 +92,7 @@ def main(argv: list[str] | None = None) -> None:
 
     horizon = "the model's T" if args.horizon is None else f"{args.horizon:g} s"
     print(
-        f"falsifier: {args.method}, {args.samples} sequences × {args.iterations if args.method == 'cem' else 1} "
+        f"falsifier: {args.method}, {args.samples} sequences × {args.rounds if args.method == 'cem' else 1} "
         f"round(s) per start, {args.segments} segments, horizon {horizon}, dt {args.dt:g} s, "
         "random policy, default (look-ahead) filter"
     )
@@ -128,7 +130,7 @@ def _falsify_scenario(
         policy="random",
         method=args.method,
         samples=args.samples,
-        iterations=args.iterations,
+        rounds=args.rounds,
         segments=args.segments,
         vary_beta=args.vary_beta,
         certified_moves_only=args.certified_moves_only,

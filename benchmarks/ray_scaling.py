@@ -1,6 +1,6 @@
 """The falsifier on Ray against the serial run, in the same run: speed-ups and the scaling law.
 
-    python benchmarks/ray_scaling.py [--starts 512] [--chunk-rows 2048] [--samples 16] [--iterations 2]
+    python benchmarks/ray_scaling.py [--starts 512] [--chunk-rows 2048] [--samples 16] [--rounds 2]
 
 Air3D's falsifier (CEM, random policy under the default filter, one horizon) from certified starts,
 three times with the same chunks, so with the same answer (checked, bit for bit):
@@ -104,19 +104,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--starts", type=int, default=512, help="certified Air3D starts")
     parser.add_argument("--chunk-rows", type=int, default=2048, help="rollouts per chunk (starts × samples)")
     parser.add_argument("--samples", type=int, default=16, help="candidate sequences per start and round")
-    parser.add_argument("--iterations", type=int, default=2, help="CEM rounds")
+    parser.add_argument(
+        "--rounds", "--iterations", type=int, default=2, help="CEM rounds (--iterations: its former name)"
+    )
     parser.add_argument("--overhead-chunks", type=int, default=200, help="no-op chunks that time the overhead")
     args = parser.parse_args(argv)
-    for name in ("starts", "chunk_rows", "samples", "iterations", "overhead_chunks"):
+    for name in ("starts", "chunk_rows", "samples", "rounds", "overhead_chunks"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
 
     vf = load_value_function("air3d")
     starts, params = sample_accepted(vf, args.starts, default_threshold(vf), np.random.default_rng(0), as_filtered=True)
     settings = {"horizon_s": vf.horizon, "dt": 0.01, "policy": "random", "samples": args.samples}
-    settings |= {"iterations": args.iterations, "chunk_rows": args.chunk_rows}
+    settings |= {"rounds": args.rounds, "chunk_rows": args.chunk_rows}
     print(
-        f"Air3D falsifier: {args.starts} starts, {args.samples} sequences x {args.iterations} rounds, "
+        f"Air3D falsifier: {args.starts} starts, {args.samples} sequences x {args.rounds} rounds, "
         f"{args.chunk_rows} rollouts a chunk; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the start"
     )
 

@@ -25,7 +25,7 @@ ray = pytest.importorskip("ray")
 
 torch.set_num_threads(1)
 
-LOOP = {"horizon_s": 0.5, "dt": 0.01, "samples": 4, "iterations": 2, "segments": 4, "seed": 5}
+LOOP = {"horizon_s": 0.5, "dt": 0.01, "samples": 4, "rounds": 2, "segments": 4, "seed": 5}
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_a_closed_loop_certificate_on_ray_has_the_serial_counts_and_epsilon(clus
     """The rocket over a 0.5 s episode (shorter than T: some certified starts miss the pad) gives
     violations to add up; 28 rows = 7 starts a chunk, so N = 45 falls into uneven chunks."""
     rocket = load_value_function("rocket_landing")
-    settings = {"epsilon": 0.05, "confidence": 0.1, "samples": 4, "iterations": 1, "segments": 2}
+    settings = {"epsilon": 0.05, "confidence": 0.1, "samples": 4, "rounds": 1, "segments": 2}
     settings |= {"dt": 0.1, "horizon_s": 0.5, "chunk_rows": 28}
     serial = certify_closed_loop(rocket, **settings)
     on_ray = certify_closed_loop(rocket, backend=cluster, **settings)

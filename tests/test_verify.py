@@ -137,7 +137,7 @@ def test_a_closed_loop_certificate_names_its_adversary_and_holds_for_air3d():
 
     vf = load_value_function("air3d")
     assert "d*" in vf.metadata["certification"]["adversary"]
-    closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
+    closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, rounds=2, segments=4)
     assert "falsifier" in closed["adversary"] and closed["samples"] == samples_needed(0.25, 0.1)
     assert closed["violations"] == 0 and 0.15 < closed["epsilon"] <= 0.25
 
@@ -148,7 +148,7 @@ def test_the_rockets_closed_loop_certificate_faces_a_pad_schedule_of_certified_m
     from filters.assurance.certificates import certify_closed_loop
 
     vf = load_value_function("rocket_landing")
-    closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, iterations=2, segments=4)
+    closed = certify_closed_loop(vf, epsilon=0.25, confidence=0.1, samples=4, rounds=2, segments=4)
     assert "β schedules of certified moves" in closed["adversary"]
     assert closed["violations"] == 0 and closed["worst_outcome"] <= 0
 
@@ -184,7 +184,7 @@ def test_a_closed_loop_certificate_at_a_stricter_level_and_a_longer_horizon():
 
     vf = load_value_function("air3d")
     closed = certify_closed_loop(
-        vf, epsilon=0.25, confidence=0.1, samples=4, iterations=1, segments=4, horizon_s=1.5, level=0.1
+        vf, epsilon=0.25, confidence=0.1, samples=4, rounds=1, segments=4, horizon_s=1.5, level=0.1
     )
     assert closed["level"] == 0.1 and closed["horizon_s"] == 1.5 and closed["violations"] == 0
     assert closed["samples"] == samples_needed(0.25, 0.1) and closed["allowed_violations"] == 0
@@ -197,7 +197,7 @@ def test_a_closed_loop_certificate_that_allows_violations_draws_the_starts_they_
 
     vf = load_value_function("air3d")
     closed = certify_closed_loop(
-        vf, epsilon=0.25, confidence=0.1, samples=4, iterations=1, segments=4, allowed_violations=2
+        vf, epsilon=0.25, confidence=0.1, samples=4, rounds=1, segments=4, allowed_violations=2
     )
     assert closed["samples"] == samples_needed(0.25, 0.1, 2) > samples_needed(0.25, 0.1)
     assert closed["allowed_violations"] == 2
