@@ -67,8 +67,25 @@ def test_a_path_into_the_tube_is_refused_and_one_clear_of_it_passes(hri):
     env.reset(seed=0, options={"robot": (0.2, 0.0, np.pi), "human": (-1.0, 0.0), "belief": 0.99})
     _, _, _, _, info = env.step(np.zeros(1, np.float32))
     assert info["filter_active"], "straight on meets the human within the second"
-    # the same robot 1.6 m to the side, heading away from the human's path: straight on passes
-    env.reset(seed=0, options={"robot": (0.2, 1.6, np.pi / 2), "human": (-1.0, 0.0), "belief": 0.99})
+    # the same robot 1.3 m to the side, heading away from the human's path (and 0.7 m from the
+    # workspace's edge, more than it drives in the second): straight on passes
+    env.reset(seed=0, options={"robot": (0.2, 1.3, np.pi / 2), "human": (-1.0, 0.0), "belief": 0.99})
+    _, _, _, _, info = env.step(np.zeros(1, np.float32))
+    assert not info["filter_active"]
+
+
+def test_the_filter_keeps_the_robot_in_the_workspace_where_a_clear_path_inside_exists(hri):
+    """A robot 0.5 m from the workspace's edge, heading out, the human far: the policy's straight
+    path leaves the box and is overridden by a clear one inside, without a word of no safe option;
+    far from the edge the same heading passes."""
+    env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0", beta_schedule="constant"), hri)
+    env.reset(seed=0, options={"robot": (1.0, 1.5, np.pi / 2), "human": (-1.6, -1.6), "belief": 0.99})
+    _, _, _, _, info = env.step(np.zeros(1, np.float32))
+    assert info["filter_active"] and not info["no_safe_action"] and not info["out_of_bounds"]
+    for _ in range(40):  # 2 s of a policy that drives straight on: the filter keeps it in the box
+        _, _, terminated, _, info = env.step(np.zeros(1, np.float32))
+        assert not info["out_of_bounds"] and not terminated
+    env.reset(seed=0, options={"robot": (1.0, 0.0, np.pi / 2), "human": (-1.6, -1.6), "belief": 0.99})
     _, _, _, _, info = env.step(np.zeros(1, np.float32))
     assert not info["filter_active"]
 
@@ -142,6 +159,7 @@ def _check_and_cases(vf, count: int = 64, seed: int = 5):
     """The default filter's trajectory check, and robot poses near the human with random β."""
     env = SafetyFilterWrapper(gym.make("ParamHumanRobot-v0"), vf)
     check = env.safety_filter._trajectory
+    check.workspace = None  # these cases test the tube's scoring; the workspace has its own test
     rng = np.random.default_rng(seed)
     human = rng.uniform(-1.0, 1.0, (count, 2))
     heading = rng.uniform(-np.pi, np.pi, count)

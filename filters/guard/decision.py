@@ -146,11 +146,7 @@ class SafetyFilter:
         self.convention = safety_convention(self.value_function, core, self.requested_threshold)
         self.opponent_steps = self._settle_opponent_steps(core)
         if self.method == "trajectory":
-            horizon = core.safety_horizon if core.safety_horizon is not None else self.value_function.horizon
-            path_query = self.value_function.with_options(clamp_params=True, outside_states="clamp")
-            self._trajectory = TrajectoryCheck(
-                path_query, self.convention, motion_model, horizon, tube_ball=getattr(system, "tube_ball", None)
-            )
+            self._trajectory = TrajectoryCheck.for_env(self.value_function, self.convention, core)
         warn_about_model(self.value_function, core, self.threshold, self.sign)
 
     def _settle_opponent_steps(self, core: Any) -> int:
@@ -236,10 +232,13 @@ class SafetyFilter:
         value = value - self.convention.offset
         margin = self.sign * value
         check_below = self.closer_look_below()
+        look = (margin <= check_below) | invalid
+        if self.method == "trajectory" and self._trajectory.workspace is not None:
+            look |= self._trajectory.near_workspace_edge(envs.motion_states(np.arange(len(policy))))
         if len(policy) == 1:
-            needed = _FIRST if (margin[0] <= check_below or invalid[0]) else _NONE
+            needed = _FIRST if look[0] else _NONE
         else:
-            needed = np.flatnonzero((margin <= check_below) | invalid)
+            needed = np.flatnonzero(look)
         applied = policy.copy()
         active = invalid.copy()
         no_safe = np.zeros(len(policy), dtype=bool)

@@ -76,13 +76,19 @@ class TrajectoryCheck:
         horizon: float,
         check_every: int = 1,
         tube_ball: Any = None,
+        workspace: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         """``query``: the value function view the filter queries (options set); ``horizon``: H (s);
         ``check_every``: check the path at every this many env steps (and always at its end);
         ``tube_ball``: the system's ``tube_ball(params, tau)`` where it declares one (a ball that
-        holds the tube at each τ), so that path points outside it are clear without a query."""
+        holds the tube at each τ), so that path points outside it are clear without a query;
+        ``workspace``: the env's (low, high) box for the agent's position (the first coordinates of
+        its motion state), where it declares one: a path point outside it is never clear."""
         self.query = query
         self.tube_ball = tube_ball
+        self.workspace = (
+            None if workspace is None else tuple(np.asarray(bound, dtype=np.float64) for bound in workspace)
+        )
         self.convention = convention
         self.motion = motion_model
         steps = max(1, int(round(horizon / motion_model.dt)))
@@ -99,6 +105,17 @@ class TrajectoryCheck:
         #: (C,) how far the agent's disc may reach beyond its position by each checked time
         self._agent_reach = self.convention.offset + motion_model.max_speed * self.times
         query.check_horizon(self.times, len(self.times))  # every τ a decision asks is in the trained range
+
+    @classmethod
+    def for_env(cls, value_function: Any, convention: Any, core: Any) -> TrajectoryCheck:
+        """The check for an env core that declares its agent's ``motion_model``: over its
+        ``safety_horizon`` (the model's horizon if None), with the system's ``tube_ball`` and the
+        env's ``workspace`` where they are declared."""
+        horizon = core.safety_horizon if core.safety_horizon is not None else value_function.horizon
+        path_query = value_function.with_options(clamp_params=True, outside_states="clamp")
+        tube_ball = getattr(core.system, "tube_ball", None)
+        workspace = getattr(core, "workspace", None)
+        return cls(path_query, convention, core.motion_model, horizon, tube_ball=tube_ball, workspace=workspace)
 
     def worst_margins(
         self, motion_states: np.ndarray, params: np.ndarray, actions: np.ndarray, centre_only: bool = False
@@ -132,7 +149,7 @@ class TrajectoryCheck:
         """(n, K, C, d): the agent's predicted points at the checked steps of each path (n, K, S, a)."""
         return self.motion.predict(motion_states, actions)[:, :, self.checked]
 
-    def _centre_margins(self, centres: np.ndarray, beta: _Beta) -> np.ndarray:
+    def _centre_margins(self, centres: np.ndarray, beta: _Beta, inside: bool = True) -> np.ndarray:
         """(n, K, C): each path point's own margin less the tolerance at its step; +inf where the
         point lies outside the tube's ball (the tube cannot reach it by then); one query."""
         margins = np.full(centres.shape[:3], np.inf)
@@ -145,6 +162,9 @@ class TrajectoryCheck:
         if env.size:
             values = self._value(centres[asked], beta, env, step)
             margins[asked] = self.convention.sign * values - self.tolerance[step]
+        if inside and self.workspace is not None:  # a point outside the workspace ends the episode: not clear
+            low, high = self.workspace
+            margins[np.any((centres < low) | (centres > high), axis=-1)] = -np.inf
         return margins
 
     def _disc_margins(self, centres: np.ndarray, beta: _Beta, centre: np.ndarray) -> np.ndarray:
@@ -208,13 +228,38 @@ class TrajectoryCheck:
             return np.ones(len(motion_states), dtype=bool)
         dimension = ball[0].shape[1]
         distance = _norm(motion_states[:, :dimension] - ball[0])
-        return np.any(distance[:, None] <= ball[1] + self._agent_reach, axis=1)
+        return np.any(distance[:, None] <= ball[1] + self._agent_reach, axis=1) | self.near_workspace_edge(
+            motion_states
+        )
+
+    def near_workspace_edge(self, motion_states: np.ndarray) -> np.ndarray:
+        """(n,): whether some path of the agent's might leave the workspace within H (the agent moves
+        at most ``max_speed``); all False where the env declares none."""
+        if self.workspace is None:
+            return np.zeros(len(motion_states), dtype=bool)
+        low, high = self.workspace
+        position = motion_states[:, : len(low)]
+        room = np.minimum(position - low, high - position).min(axis=1)
+        return room <= self.motion.max_speed * float(self.times[-1])
 
     def _decide(self, motion_states: np.ndarray, beta: _Beta, policy: np.ndarray, threshold: float):
+        """(actions, policy passed, clear path found) of the rows, keeping the agent in the
+        workspace. Where no path inside it is clear, the choice ignores the workspace (a clear path
+        that leaves it, else the largest worst margin: leaving ends the episode, a collision is
+        worse), and the row still reports no clear path."""
+        actions, policy_safe, found = self._decide_within(motion_states, beta, policy, threshold, True)
+        trapped = np.flatnonzero(~found)
+        if self.workspace is not None and trapped.size:
+            actions[trapped] = self._decide_within(
+                motion_states[trapped], beta.take(trapped), policy[trapped], threshold, False
+            )[0]
+        return actions, policy_safe, found
+
+    def _decide_within(self, motion_states, beta: _Beta, policy, threshold: float, inside: bool):
         held = np.repeat(policy[:, None, None, :], self.steps, axis=2)  # (n, 1, S, a)
         centres = self._centres(motion_states, held)
         # the disc's margin is at most its centre's: a path whose centre fails needs no ring
-        centre = self._centre_margins(centres, beta)
+        centre = self._centre_margins(centres, beta, inside)
         policy_safe = centre.min(axis=(1, 2)) > threshold
         clear = np.flatnonzero(policy_safe)
         if clear.size:
@@ -224,11 +269,13 @@ class TrajectoryCheck:
         unsafe = np.flatnonzero(~policy_safe)
         if unsafe.size:  # the candidates, only where the policy's own path fails
             actions[unsafe], found[unsafe] = self._nearest_safe_candidates(
-                motion_states[unsafe], beta.take(unsafe), policy[unsafe], threshold
+                motion_states[unsafe], beta.take(unsafe), policy[unsafe], threshold, inside=inside
             )
         return actions, policy_safe, found
 
-    def _nearest_safe_candidates(self, motion_states, beta: _Beta, policy, threshold: float, shortlist: int = 3):
+    def _nearest_safe_candidates(
+        self, motion_states, beta: _Beta, policy, threshold: float, shortlist: int = 3, inside: bool = True
+    ):
         """(first actions (m, a), whether a clear candidate exists (m,)): of the candidate paths whose
         disc stays clear, the one starting nearest the policy's action; where none does, the one
         with the largest worst margin.
@@ -243,7 +290,7 @@ class TrajectoryCheck:
         candidate's whole disc would give."""
         count = len(self.paths)
         centres = self._centres(motion_states, self.paths[None])  # (m, P, C, d): broadcast over the rows
-        point_centre = self._centre_margins(centres, beta)  # (m, P, C)
+        point_centre = self._centre_margins(centres, beta, inside)  # (m, P, C)
         centre = point_centre.min(axis=2)
         distance = np.linalg.norm(self.paths[None, :, 0] - policy[:, None], axis=2)
         scores = np.full((len(policy), count), np.nan)  # the whole disc's margin, where scored

@@ -219,6 +219,8 @@ class ParamHumanRobotEnv(ParamEnv):
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
         # the FRT predicts the human only: the filter predicts the robot's own path with this
         self.motion_model = DubinsMotion(ROBOT_SPEED, MAX_TURN_RATE, self.dt)
+        # the box the robot's position must stay in (the episode ends outside it): the filter keeps it in
+        self.workspace = (np.full(2, -WORKSPACE), np.full(2, WORKSPACE))
 
     def _set_initial_state(self) -> None:
         """The state before the first reset: robot, human and belief at their defaults."""
