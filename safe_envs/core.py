@@ -47,6 +47,9 @@ class SafetyInterfaceMixin:
     tube_is_unsafe: bool | None = None
     #: added to the filter's default threshold where the tube ignores the agent's own dynamics
     reaction_margin: float = 0.0
+    #: whether the opponent may move β by its own admitted inputs (a filter then plans against the
+    #: β it can reach); False where β follows a schedule or an adversary's channel alone
+    opponent_moves_beta: bool = True
     #: where the tube describes something else than the agent (the human–robot env's human), the
     #: agent's own motion (:class:`safe_envs.motion.MotionModel`) for the filter's trajectory check
     motion_model: Any = None

@@ -34,10 +34,12 @@ class Air3DVectorEnv(ParamVectorEnv):
     """``gym.make_vec("ParamAir3D-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``.
 
     Arguments, spaces, rewards and info are those of :class:`ParamAir3DEnv` (its docstring), per
-    sub-env; ``relative`` (N, 3), ``evader`` (N, 3) and ``beta`` (N, 1) hold the state.
+    sub-env; ``relative`` (N, 3), ``evader`` (N, 3) and ``beta`` (N, 1) hold the state. The
+    adversary's channel (:mod:`safe_envs.vector.adversary`) sets the pursuer's turn rate and β.
     """
 
     single_env_class = ParamAir3DEnv
+    system_state_field = "relative"
     state_fields = {"relative": (3,), "evader": (3,), "goal_seen": (), "beta": (1,)}
     bool_fields = frozenset({"goal_seen"})
     opponent_rules = {Air3DPurePursuit: pure_pursuit, Air3DRandomPursuer: random_pursuer}
@@ -50,7 +52,7 @@ class Air3DVectorEnv(ParamVectorEnv):
         env, system, dt = self.single_env, self.system, self.dt
         state, params, evader = self.relative[rows], self.beta[rows], self.evader[rows]
         control = system.control_set.project(actions, state, params)
-        disturbance = system.disturbance_set.project(self.opponents(self, rows), state, params)
+        disturbance = system.disturbance_set.project(self.opponent_moves(rows), state, params)
 
         xe, ye, theta = evader.T
         speed = system.evader_speed
@@ -64,7 +66,7 @@ class Air3DVectorEnv(ParamVectorEnv):
         )
         relative = system.euler_step(state, control, disturbance, params, dt)
         steps = self.steps[rows] + 1
-        beta = self.schedules(rows, steps)
+        beta = self.next_betas(rows, steps)
 
         distance = np.hypot(relative[:, 0], relative[:, 1])
         collision = distance <= system.collision_radius

@@ -55,6 +55,9 @@ or (N,) where it differs per sub-env); :attr:`safety_offset`, :attr:`tube_is_uns
 :attr:`action_is_control`, :attr:`reaction_margin`, :attr:`motion_model` as the single env has
 them; :meth:`motion_states` (N, d); :meth:`actions_from_gradients`;
 ``single_action_space``/``action_space``; ``system``.
+
+**The adversary's channel** (:mod:`safe_envs.vector.adversary`): the disturbance, β and the
+filter's time-to-go set by a caller between steps, for the falsifier's closed loop.
 """
 
 from __future__ import annotations
@@ -71,13 +74,14 @@ from gymnasium.vector.utils import batch_space
 from safe_envs.core import ParamEnv
 from safe_envs.opponents import ValueFunctionOpponent
 from safe_envs.rendering import warn_no_render_mode
+from safe_envs.vector.adversary import AdversaryChannel
 from safe_envs.vector.opponents import BatchedOpponent, batched_opponent
 from safe_envs.vector.schedules import ScheduleBatch
 
 StepRows = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]
 
 
-class ParamVectorEnv(VectorEnv):
+class ParamVectorEnv(AdversaryChannel, VectorEnv):
     """N sub-envs of one scenario in arrays; see the module docstring.
 
     A scenario subclass sets ``single_env_class``, ``state_fields`` (the single env's attributes
@@ -135,6 +139,7 @@ class ParamVectorEnv(VectorEnv):
         self._autoreset_envs = np.zeros(self.num_envs, dtype=bool)
         self._observations = np.zeros(self.observation_space.shape, dtype=np.float32)
         self._has_reset = False
+        self._open_adversary_channel()
 
     # ----- what a scenario implements ---------------------------------------------------
     def _step_rows(self, rows: np.ndarray, actions: np.ndarray) -> StepRows:
@@ -297,8 +302,8 @@ class ParamVectorEnv(VectorEnv):
             infos = self._add_info(infos, info, int(env))
         if mode == AutoresetMode.SAME_STEP:
             self._autoreset_envs = np.zeros(self.num_envs, dtype=bool)
-        else:
-            self._autoreset_envs = terminated | truncated
+        else:  # sub-envs held past their episodes' ends never autoreset (the adversary's channel)
+            self._autoreset_envs = (terminated | truncated) & (not self.episodes_held)
         self._observations = observations
         if self.render_mode == "human":
             self.render()
@@ -374,7 +379,7 @@ class ParamVectorEnv(VectorEnv):
     @property
     def safety_horizon(self) -> float | np.ndarray | None:
         """Time-to-go at which a filter queries V: the single env's (None: the model's horizon)."""
-        return self.single_env.safety_horizon
+        return self.held_safety_horizon(self.single_env.safety_horizon)
 
     @property
     def safety_offset(self) -> float:

@@ -34,6 +34,8 @@ class HumanRobotVectorEnv(ParamVectorEnv):
     """
 
     single_env_class = ParamHumanRobotEnv
+    system_state_field = None  # the FRT's state is no state the env integrates
+    beta_is_scheduled = False  # β is the human's position and the robot's belief
     state_fields = {
         "robot": (3,),
         "human": (2,),

@@ -16,7 +16,8 @@ class RocketLandingVectorEnv(ParamVectorEnv):
     """``gym.make_vec("ParamRocketLanding-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``.
 
     Arguments, spaces, rewards and info are those of :class:`ParamRocketLandingEnv`, per sub-env;
-    ``state`` (N, 6), ``beta`` (N, 1) and ``last_control`` (N, 2) hold the state.
+    ``state`` (N, 6), ``beta`` (N, 1) and ``last_control`` (N, 2) hold the state. The adversary's
+    channel (:mod:`safe_envs.vector.adversary`) moves the pad (β); the rocket has no disturbance.
     """
 
     single_env_class = ParamRocketLandingEnv
@@ -27,9 +28,10 @@ class RocketLandingVectorEnv(ParamVectorEnv):
         return self.state[self._all_rows(rows)].copy()
 
     @property
-    def safety_horizon(self) -> np.ndarray:
-        """Each sub-env's time-to-go until the landing deadline, (N,)."""
-        return np.minimum(np.maximum(self.single_env.landing_deadline - self.time, 0.0), self.system.horizon)
+    def safety_horizon(self) -> np.ndarray | float | None:
+        """Each sub-env's time-to-go until the landing deadline, (N,), or the one an adversary holds."""
+        countdown = np.minimum(np.maximum(self.single_env.landing_deadline - self.time, 0.0), self.system.horizon)
+        return self.held_safety_horizon(countdown)
 
     def pad_distances(self, state: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """Distance (m) from each (y, z) to its pad region, (M,), as ``ParamRocketLandingEnv.pad_distance``."""
@@ -51,7 +53,7 @@ class RocketLandingVectorEnv(ParamVectorEnv):
         before = self.pad_distances(state, beta)
         state = system.euler_step(state, control, None, beta, self.dt)
         steps = self.steps[rows] + 1
-        beta = self.schedules(rows, steps)
+        beta = self.next_betas(rows, steps)
 
         landed, crash = self._events(state, beta)
         distance = self.pad_distances(state, beta)

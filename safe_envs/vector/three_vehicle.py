@@ -58,7 +58,8 @@ class ThreeVehicleVectorEnv(ParamVectorEnv):
 
     Arguments, spaces, rewards and info are those of :class:`ParamThreeVehicleEnv`, per sub-env;
     ``state`` (N, 9), ``goals`` (N, 2, 2), ``arrived`` (N, 2), ``bounced`` (N, 3),
-    ``pursuer_turn`` (N,) and ``beta`` (N, 3) hold the state.
+    ``pursuer_turn`` (N,) and ``beta`` (N, 3) hold the state. The adversary's channel
+    (:mod:`safe_envs.vector.adversary`) sets the pursuer's turn rate and the radii β.
     """
 
     single_env_class = ParamThreeVehicleEnv
@@ -90,14 +91,14 @@ class ThreeVehicleVectorEnv(ParamVectorEnv):
         env, system = self.single_env, self.system
         state, beta, goals = self.state[rows], self.beta[rows], self.goals[rows]
         control = system.control_set.project(actions, state, beta)
-        disturbance = system.disturbance_set.project(self.opponents(self, rows), state, beta)
+        disturbance = system.disturbance_set.project(self.opponent_moves(rows), state, beta)
         previous_distances = self._goal_distances(state, goals)
         state = system.euler_step(state, control, disturbance, beta, self.dt)
         bounced = self.bounced[rows]
         if env.walls:
             state, bounced = reflect_at_walls(state)
         steps = self.steps[rows] + 1
-        beta = self.schedules(rows, steps)
+        beta = self.next_betas(rows, steps)
 
         was_arrived = self.arrived[rows]
         distances_to_goals = self._goal_distances(state, goals)
