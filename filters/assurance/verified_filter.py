@@ -1,0 +1,229 @@
+"""The ``verified`` filter mode: the policy's action passes only where a sound bound proves it safe.
+
+Where the look-ahead filter (:mod:`filters.guard.decision`) scores candidates by V at sampled
+successors, this filter decides by proofs (:mod:`filters.model.bounds`), for one step at a time:
+
+1. the policy's control (saturated as the env saturates it) passes where the state lies in an
+   ANY_CONTROL cell of the proof file (every control is proved there: a look-up, no bound), or
+   where a sound lower bound of V over every Euler successor of the current state, against every
+   disturbance of the set, is at least δ: the step is proved to stay in S = {V ≥ δ};
+2. otherwise, where the state lies in a SAFE or INTO_S cell of the proof file (:mod:`filters.assurance.prove`,
+   :class:`~filters.model.proved_cells.ProvedCells`), the cell's proved candidate is applied: its
+   successors from every state of the cell are proved to lie in S;
+3. otherwise every candidate (the control set's low vertex, centre and high vertex) is bounded at
+   this very state, and the best proved one is applied; where none is proved, the candidate with
+   the highest lower bound is applied and the step is flagged ``proved=False``.
+
+Every decision reports whether the state lies in such a cell (``in_proved_cell``) and flags the
+states that do not (``outside_proved_cells``): there, the proof file does not promise that a proved
+action exists at the *next* step. If every state of S lay in such cells (the proof were complete),
+steps 1–2 would always prove the step, and the state would never leave S.
+
+This module builds on :mod:`filters.model` (the bounds, the proof file, the numpy network),
+:mod:`filters.guard.action_chain` and Gymnasium alone, so that it can move under
+:mod:`filters.guard` unchanged, as the guard's ``mode="verified"`` (see ``docs/guides/proof.md``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from filters.guard.action_chain import action_chain
+from filters.model.blas_threads import numpy_blas_limit
+from filters.model.bounds import CANDIDATE_SIGNS, IntervalNetwork
+from filters.model.numpy_network import NumpyValueNetwork
+from filters.model.proved_cells import ANY_CONTROL, FILE_NAME, OUTSIDE, PROVED_KINDS, ProvedCells
+from filters.model.value_function import ValueFunction
+
+__all__ = ["VerifiedFilter", "VerifiedFilterWrapper"]
+
+
+class VerifiedFilter:
+    """One-step proofs of safety for the filter's decisions (see the module docstring).
+
+    ``cells``: the proof file's cells (a :class:`ProvedCells`, a path, or None: the model folder's
+    ``proved_cells.npz`` where it exists). ``level``: δ (default: the cells' level, else the model's
+    certified level). ``dt``: the env's Euler step (the successors are proved for it).
+    """
+
+    def __init__(
+        self,
+        value_function: ValueFunction,
+        cells: ProvedCells | str | Path | None = None,
+        level: float | None = None,
+        dt: float = 0.0025,
+        method: str = "crown",
+    ):
+        self.value_function = value_function
+        self.system = value_function.system
+        if cells is None and value_function.directory is not None:
+            default = Path(value_function.directory) / FILE_NAME
+            cells = default if default.is_file() else None
+        if cells is not None and not isinstance(cells, ProvedCells):
+            cells = ProvedCells.load(cells, tuple(self.system.periodic_dims))
+        self.cells = cells
+        if level is None:
+            level = cells.level if cells is not None else value_function.certified_level
+        if level is None:
+            raise ValueError("no level δ: pass level=, a proof file, or a model with a certified level")
+        self.level = float(level)
+        if cells is not None and not np.isclose(cells.level, self.level, rtol=0, atol=1e-15):
+            raise ValueError(f"the proof file proves level {cells.level}, not {self.level}")
+        sha = None if cells is None else cells.extra.get("weights_sha256")
+        if sha is not None and str(sha) and str(sha) != str(value_function.metadata.get("weights_sha256", "")):
+            raise ValueError("the proof file was made for other weights (weights_sha256 differs)")
+        self.dt = float(dt)
+        proof_dt = None if cells is None else cells.extra.get("dt")
+        if proof_dt is not None and float(proof_dt) != self.dt:
+            raise ValueError(f"the proof file proves steps of dt = {float(proof_dt)} s, not {self.dt} s")
+        self.method = method
+        numpy_network = NumpyValueNetwork.from_network(value_function.network, dtype=np.float64)
+        self.bounds = IntervalNetwork(numpy_network, value_function.horizon)
+
+    def successor_lower_bound(self, states: np.ndarray, params: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """A sound lower bound (N,) of V over every Euler successor of each state under its control
+        (N, 1) (exactly as the env applies it) and every disturbance."""
+        points = np.concatenate([states, params], axis=1)
+        low, high = self.bounds.successor_box(points, points, controls[:, 0], controls[:, 0], self.dt)
+        return self._successors_in_box(low, high)
+
+    def _successors_in_box(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """V's lower bound over the successor boxes, −inf where a box leaves the model's box."""
+        system = self.system
+        bounded = [i for i in range(system.state_dim) if i not in system.periodic_dims]
+        inside = np.all(
+            (low[:, bounded] >= system.state_low[bounded]) & (high[:, bounded] <= system.state_high[bounded]), axis=1
+        )
+        lower = np.full(len(low), -np.inf)
+        if inside.any():
+            lower[inside] = self.bounds.value_bounds(low[inside], high[inside], self.method)[0]
+        return lower
+
+    def candidate_lower_bounds(self, states: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """(N, 3): each candidate's sound successor lower bound at each state (the candidate as the
+        env applies a float32 action: within 2⁻²⁴ of the vertex, which the bound covers)."""
+        points = np.concatenate([states, params], axis=1)
+        columns = []
+        for sign in CANDIDATE_SIGNS:
+            u_low, u_high = self.bounds.candidate_controls(points, points, sign)
+            low, high = self.bounds.successor_box(points, points, u_low, u_high, self.dt)
+            columns.append(self._successors_in_box(low, high))
+        return np.stack(columns, axis=1)
+
+    def candidate_actions(self, params: np.ndarray) -> np.ndarray:
+        """(N, 3, 1): the candidates' controls (low vertex, centre, high vertex) at β."""
+        high = np.asarray(self.system.control_set.high(np.zeros((len(params), self.system.state_dim)), params))
+        return np.stack([sign * high for sign in CANDIDATE_SIGNS], axis=1)
+
+    def decide(
+        self, states: np.ndarray, params: np.ndarray, policy: np.ndarray
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Actions (N, 1) float32 for states (N, n), β (N, p) and policy actions (N, 1), with the
+        details: ``policy_proved``, ``proved`` (the applied action's successors are proved in S),
+        ``source`` ("policy", "cell", "state" or "none"), ``in_proved_cell``,
+        ``outside_proved_cells``, ``proved_outside_s`` (the state lies in a cell proved outside S),
+        ``successor_lower`` (the applied action's bound, where computed) and ``filter_active``.
+        numpy's OpenBLAS is held at one thread meanwhile: the bounds' products are small."""
+        with numpy_blas_limit():
+            return self._decide(states, params, policy)
+
+    def _decide(self, states, params, policy) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+        policy = np.asarray(policy, dtype=np.float32).reshape(len(states), -1)
+        count = len(states)
+        finite = np.all(np.isfinite(policy), axis=1)
+        if self.cells is not None:
+            kind, cell_control, _ = self.cells.lookup(np.concatenate([states, params], axis=1))
+        else:
+            kind, cell_control = np.zeros(count, dtype=np.int64), np.zeros(count, dtype=np.int64)
+        # in an ANY_CONTROL cell every control is proved: the policy passes with no bound of its own
+        any_control = finite & (kind == ANY_CONTROL)
+        # the control the env will apply: its float64 copy of the float32 action, saturated
+        raw = np.where(finite[:, None], policy.astype(np.float64), 0.0)
+        lower = np.full(count, -np.inf)
+        lower[any_control] = np.nan
+        bound = finite & ~any_control
+        if bound.any():
+            control = np.asarray(self.system.control_set.project(raw[bound], states[bound], params[bound]))
+            lower[bound] = self.successor_lower_bound(states[bound], params[bound], control.astype(np.float64))
+        policy_proved = any_control | (finite & (lower >= self.level))
+        applied = policy.copy()
+        source = np.where(policy_proved, "policy", "none").astype(object)
+        proved = policy_proved.copy()
+        rows = np.flatnonzero(~policy_proved)
+        if len(rows):
+            actions = self.candidate_actions(params[rows])  # (r, 3, 1)
+            from_cell = np.isin(kind[rows], PROVED_KINDS)
+            if from_cell.any():
+                chosen = rows[from_cell]
+                index = np.asarray([CANDIDATE_SIGNS.index(int(c)) for c in cell_control[chosen]])
+                applied[chosen] = actions[from_cell, index].astype(np.float32)
+                proved[chosen] = True
+                source[chosen] = "cell"
+                lower[chosen] = np.nan  # proved by the cell, not bounded here
+            others = rows[~from_cell]
+            if len(others):
+                bounds = self.candidate_lower_bounds(states[others], params[others])
+                best = np.argmax(bounds, axis=1)
+                applied[others] = actions[~from_cell][np.arange(len(others)), best].astype(np.float32)
+                lower[others] = bounds[np.arange(len(others)), best]
+                proved[others] = lower[others] >= self.level
+                source[others] = np.where(proved[others], "state", "none")
+        in_cell = np.isin(kind, PROVED_KINDS)
+        details = {
+            "policy_proved": policy_proved,
+            "proved": proved,
+            "source": source.astype(str),
+            "in_proved_cell": in_cell,
+            "outside_proved_cells": ~in_cell,
+            "proved_outside_s": kind == OUTSIDE,
+            "successor_lower": lower,
+            "filter_active": np.any(applied != policy, axis=1) | ~finite,
+        }
+        return applied, details
+
+
+class VerifiedFilterWrapper(gym.Wrapper):
+    """Gymnasium wrapper: the :class:`VerifiedFilter` between a policy and an env whose action is the
+    system's control (Air3D), directly above the core (or above wrappers that leave actions alone).
+
+    ``info`` gains ``verified_*`` entries: ``verified_proved``, ``verified_policy_proved``,
+    ``verified_source``, ``verified_in_proved_cell``, ``verified_outside_proved_cells``,
+    ``verified_successor_lower``, ``filter_active`` and ``applied_action``.
+    """
+
+    def __init__(self, env: gym.Env, value_function: ValueFunction, cells: Any = None, **options: Any):
+        super().__init__(env)
+        core = env.unwrapped
+        if not getattr(core, "action_is_control", False):
+            raise ValueError("the verified filter needs an env whose action is the system's control")
+        if core.system.name != value_function.scenario:
+            raise ValueError(
+                f"value function is for {value_function.scenario!r}, the env simulates {core.system.name!r}"
+            )
+        if not action_chain(env).is_identity:
+            raise ValueError("the verified filter judges the core's own action: place action wrappers above it")
+        options.setdefault("dt", float(core.dt))
+        self.verified_filter = VerifiedFilter(value_function, cells, **options)
+        self._core = core
+
+    def step(self, action: Any):
+        core = self._core
+        applied, details = self.verified_filter.decide(core.safety_state()[None], core.beta[None], np.asarray(action))
+        observation, reward, terminated, truncated, info = self.env.step(applied[0])
+        info.update(
+            verified_proved=bool(details["proved"][0]),
+            verified_policy_proved=bool(details["policy_proved"][0]),
+            verified_source=str(details["source"][0]),
+            verified_in_proved_cell=bool(details["in_proved_cell"][0]),
+            verified_outside_proved_cells=bool(details["outside_proved_cells"][0]),
+            verified_successor_lower=float(details["successor_lower"][0]),
+            filter_active=bool(details["filter_active"][0]),
+            applied_action=applied[0],
+        )
+        return observation, reward, terminated, truncated, info
