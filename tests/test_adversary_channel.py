@@ -128,3 +128,17 @@ def test_the_generic_vector_env_is_its_single_env_n_times():
             single_obs, _, single_terminated, _, single_info = single.step(actions[i])
             assert np.array_equal(observations[i], single_obs) and terminated[i] == single_terminated
             assert info["clearance"][i] == single_info["clearance"]
+
+
+def test_reset_alike_is_one_reset_copied_with_a_generator_per_sub_env():
+    envs = ThreeVehicleVectorEnv(4, pursuer="random")
+    envs.reset_alike(seed=3)
+    assert np.all(envs.state == envs.state[0]) and np.all(envs.goals == envs.goals[0])
+    seeded = ThreeVehicleVectorEnv(4, pursuer="random")
+    seeded.reset(seed=3)
+    assert np.array_equal(envs.state[0], seeded.state[0])  # sub-env 0's reset, as reset(seed=3) gives it
+    assert envs.np_random_seeds == seeded.np_random_seeds
+    draws = [generator.uniform() for generator in envs.np_randoms]  # one generator per sub-env
+    assert len(set(draws)) == 4
+    envs.place(seeded.state, seeded.betas)
+    assert np.array_equal(envs.system_states(), seeded.system_states()) and envs.steps.tolist() == [0] * 4

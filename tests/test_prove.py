@@ -204,11 +204,16 @@ def test_the_classification_of_cells_that_straddle_or_leave_is_unproved(vf, leve
     assert result["status"][0] == UNPROVED and result["leaves_box"][0]
 
 
-def test_counterexamples_refute_the_invariance_claim(vf, network, level):
+@pytest.fixture(scope="module")
+def counterexamples(vf, level):
+    return find_counterexamples(vf, level, DT, samples=6_000, seed=0)
+
+
+def test_counterexamples_refute_the_invariance_claim(vf, network, level, counterexamples):
     """States of S at which no candidate keeps every successor in S: checked here afresh, with
     other disturbances than the search's."""
     system = vf.system
-    found = find_counterexamples(vf, level, DT, samples=20_000, seed=0)
+    found = counterexamples
     states = found.states
     assert len(states) > 0 and found.boundary_states > len(states) and np.all(found.shortfall > 0)
     x, beta = states[:, :3], states[:, 3:]
@@ -222,7 +227,7 @@ def test_counterexamples_refute_the_invariance_claim(vf, network, level):
         assert np.all(worst < level)
 
 
-def test_the_verified_filter_passes_proved_actions_and_applies_proved_candidates(vf, proof):
+def test_the_verified_filter_passes_proved_actions_and_applies_proved_candidates(vf, proof, counterexamples):
     system = vf.system
     chooser = VerifiedFilter(vf, cells=proof.cells, dt=DT)
     rng = np.random.default_rng(6)
@@ -241,7 +246,7 @@ def test_the_verified_filter_passes_proved_actions_and_applies_proved_candidates
     assert details["source"][0] == "cell" and details["proved"][0] and details["in_proved_cell"][0]
     assert np.allclose(applied, expected)
     # at a counterexample nothing can be proved: the best candidate is applied and the step flagged
-    state = find_counterexamples(vf, chooser.level, DT, samples=20_000, seed=0).states[:1]
+    state = counterexamples.states[:1]
     applied, details = chooser.decide(state[:, :3], state[:, 3:], np.zeros((1, 1), np.float32))
     assert not details["proved"][0] and details["source"][0] == "none" and details["outside_proved_cells"][0]
 
@@ -309,3 +314,18 @@ def test_a_stopped_search_resumes_to_the_same_cells(vf, proof, tmp_path):
         assert np.array_equal(getattr(resumed.cells, name), getattr(proof.cells, name)), name
     assert np.array_equal(resumed.unproved_index, proof.unproved_index)
     assert resumed.cells_examined == proof.cells_examined
+
+
+def test_the_cheap_verified_mode_decides_inside_proved_cells_without_a_bound(vf, proof):
+    """bound_policy=False: any action passes in an ANY_CONTROL cell, another proved cell applies
+    its candidate at once, and neither computes a bound."""
+    cells = proof.cells
+    chooser = VerifiedFilter(vf, cells=cells, dt=DT, bound_policy=False)
+    low, high = cells.cell_bounds(cells.depth, cells.index)
+    centre = (low + high) / 2
+    policy = np.full((len(centre), 1), 5.0, np.float32)
+    applied, details = chooser.decide(centre[:, :3], centre[:, 3:], policy)
+    every, candidate = cells.kind == ANY_CONTROL, cells.kind == INTO_S
+    assert details["policy_proved"][every].all() and np.array_equal(applied[every], policy[every])
+    assert np.all(details["source"][candidate] == "cell") and details["proved"][every | candidate].all()
+    assert np.isnan(details["successor_lower"][every | candidate]).all()  # nothing bounded

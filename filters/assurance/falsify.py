@@ -4,7 +4,8 @@ A certificate (:mod:`filters.assurance.certificates`) bounds how often the model
 play contradicts its verdict; it says nothing about a filtered loop driven by a policy that
 knows nothing of safety against an adversary that is *not* the model's d*. The falsifier
 searches for such adversaries: from states the model accepts, it simulates the filtered closed
-loop (:mod:`filters.assurance.simulator`) batched over (starts × candidate sequences), and looks
+loop on the engine (:mod:`filters.assurance.engine`: the native vector env under the vector safety
+filter, the adversary's inputs through its channel) batched over (starts × candidate sequences), and looks
 for the disturbance sequences (and, with ``vary_beta``, the β schedules within the parameter
 bounds) that bring it closest to failure.
 
@@ -28,7 +29,7 @@ bounds) that bring it closest to failure.
 - The first round includes, per start, the model's own adversary d*(∇V) as a feedback (where the
   system has a disturbance), constant extreme sequences, and random ones whose values are
   uniform or at the box's extremes (bang-bang play is often the worst for affine dynamics).
-- The policy (see :mod:`filters.assurance.simulator`) draws its random actions once per start
+- The policy (see :mod:`filters.assurance.engine`) draws its random actions once per start
   and step, so candidates of one start face the same policy and the search optimises a
   deterministic function.
 
@@ -53,6 +54,7 @@ import numpy as np
 
 from filters.assurance.arguments import LoopInputs, check_loop_inputs, positive_integer
 from filters.assurance.backend import Backend, using_backend
+from filters.assurance.engine import FilteredLoop
 from filters.assurance.falsification_result import FalsificationResult
 from filters.assurance.falsify_chunk import LoopSpec, SearchJob, StartsChunk, WorstFound, search_chunk
 from filters.assurance.falsify_plan import (
@@ -63,7 +65,7 @@ from filters.assurance.falsify_plan import (
     starts_per_chunk,
 )
 from filters.assurance.search import SearchSettings, search_settings
-from filters.assurance.simulator import ClosedLoop, PolicyFn, RolloutResult, make_closed_loop, optimal_policy, rollout
+from filters.assurance.simulator import PolicyFn, RolloutResult, make_closed_loop, optimal_policy, rollout
 from filters.guard.convention import rollout_contradicts
 from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction
@@ -154,7 +156,7 @@ def falsify(
 
 def _result(
     system: ControlAffineSystem,
-    loop: ClosedLoop,
+    loop: FilteredLoop,
     plan: SearchPlan,
     inputs: LoopInputs,
     found: WorstFound,
@@ -189,7 +191,7 @@ def _result(
 
 def _search_all(
     vf: ValueFunction,
-    loop: ClosedLoop,
+    loop: FilteredLoop,
     plan: SearchPlan,
     states: np.ndarray,
     params: np.ndarray,

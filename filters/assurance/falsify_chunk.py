@@ -9,9 +9,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from filters.assurance.engine import DisturbanceAt, FilteredLoop, ParamsAt, Simulation
 from filters.assurance.falsify_plan import SearchPlan
 from filters.assurance.search import CrossEntropySearch, RoundBest
-from filters.assurance.simulator import ClosedLoop, DisturbanceAt, ParamsAt, Simulation, make_closed_loop
+from filters.assurance.simulator import make_closed_loop
 from filters.model.value_function import ValueFunction
 
 __all__ = ["LoopSpec", "SearchJob", "StartsChunk", "WorstFound", "search_chunk"]
@@ -79,14 +80,14 @@ class LoopSpec:
     certified_moves_only: bool
 
     @classmethod
-    def of(cls, loop: ClosedLoop) -> LoopSpec:
+    def of(cls, loop: FilteredLoop) -> LoopSpec:
         safety_filter = loop.safety_filter
         if safety_filter is not None and safety_filter.value_function.network is not loop.vf.network:
             raise ValueError("a SafetyFilter built on another model cannot travel to a worker: build it on vf")
         config = None if safety_filter is None else safety_filter.config
         return cls(loop.policy, config, loop.horizon_s, loop.dt, loop.steps, loop.countdown, loop.certified_moves_only)
 
-    def build(self, vf: ValueFunction) -> ClosedLoop:
+    def build(self, vf: ValueFunction) -> FilteredLoop:
         filter_kwargs = None if self.filter_config is None else {"config": self.filter_config}
         return make_closed_loop(
             vf,
@@ -106,7 +107,7 @@ class SearchJob:
     is used where the chunk runs in the driver; it does not travel (pickling drops it), and a
     worker builds its own from :attr:`spec` with its copy of the model."""
 
-    def __init__(self, plan: SearchPlan, loop: ClosedLoop, spec: LoopSpec | None):
+    def __init__(self, plan: SearchPlan, loop: FilteredLoop, spec: LoopSpec | None):
         self.plan, self.loop, self.spec = plan, loop, spec
 
     def __getstate__(self) -> dict[str, Any]:
@@ -114,7 +115,7 @@ class SearchJob:
             raise TypeError("a search made for the serial backend does not travel to a worker")
         return {"plan": self.plan, "loop": None, "spec": self.spec}
 
-    def loop_for(self, vf: ValueFunction) -> ClosedLoop:
+    def loop_for(self, vf: ValueFunction) -> FilteredLoop:
         return self.loop if self.loop is not None else self.spec.build(vf)
 
 
@@ -186,7 +187,7 @@ def _first_candidates(plan: SearchPlan, rngs: list[np.random.Generator], start_p
 
 
 def _candidate_inputs(
-    loop: ClosedLoop,
+    loop: FilteredLoop,
     plan: SearchPlan,
     flat: np.ndarray,
     start_params: np.ndarray,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from safe_envs.envs.system_env import actuator_box
 from safe_envs.systems.base import ControlAffineSystem
 from safe_envs.systems.sets import Ball, Box, InputSet
 
@@ -53,12 +54,4 @@ class UnitMap:
 
 def action_box(system: ControlAffineSystem) -> gym.spaces.Box:
     """The actuator box: the control set's extent over the parameter box (as the envs' action spaces)."""
-    rng = np.random.default_rng(0)
-    p = system.param_dim
-    corners = np.array(np.meshgrid(*[[0.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T if p <= 6 else np.zeros((0, p))
-    unit = np.concatenate([corners, rng.uniform(0.0, 1.0, (64, p))])
-    params = system.param_low + unit * (system.param_high - system.param_low)
-    states = rng.uniform(system.state_low, system.state_high, (len(params), system.state_dim))
-    points = np.asarray(system.control_set.sample_dense(16, states, params), dtype=np.float64)
-    low, high = points.reshape(-1, system.control_dim).min(axis=0), points.reshape(-1, system.control_dim).max(axis=0)
-    return gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+    return actuator_box(system)

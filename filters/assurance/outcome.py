@@ -7,7 +7,7 @@ pad has failed, wherever it goes after). Failure is an outcome ≤ 0 for avoid p
 unsafe set was entered) and > 0 for reach problems (the goal was missed).
 
 Both rollout engines fold their states in through :class:`ClosedLoopOutcome`: the model-play
-rollouts of the certificates on torch tensors, and the falsifier's simulator on numpy arrays.
+rollouts of the certificates on torch tensors, and the falsifier's engine on numpy arrays.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ from filters.guard.action_chain import action_chain
 from filters.model.blas_threads import numpy_blas_limit
 from filters.model.bounds import CANDIDATE_SIGNS, IntervalNetwork
 from filters.model.numpy_network import NumpyValueNetwork
-from filters.model.proved_cells import ANY_CONTROL, FILE_NAME, OUTSIDE, PROVED_KINDS, ProvedCells
+from filters.model.proved_cells import ANY_CONTROL, FILE_NAME, OUTSIDE, SAFE, ProvedCells
 from filters.model.value_function import ValueFunction
 
 __all__ = ["VerifiedFilter", "VerifiedFilterWrapper"]
@@ -48,6 +48,9 @@ class VerifiedFilter:
     ``cells``: the proof file's cells (a :class:`ProvedCells`, a path, or None: the model folder's
     ``proved_cells.npz`` where it exists). ``level``: δ (default: the cells' level, else the model's
     certified level). ``dt``: the env's Euler step (the successors are proved for it).
+    ``bound_policy``: bound the policy's own successors where the state's cell does not prove every
+    control (True); with False, the policy passes only in ANY_CONTROL cells and another proved
+    cell applies its candidate at once (no bound at all inside the proved cells: the cheap mode).
     """
 
     def __init__(
@@ -57,6 +60,7 @@ class VerifiedFilter:
         level: float | None = None,
         dt: float = 0.0025,
         method: str = "crown",
+        bound_policy: bool = True,
     ):
         self.value_function = value_function
         self.system = value_function.system
@@ -81,6 +85,7 @@ class VerifiedFilter:
         if proof_dt is not None and float(proof_dt) != self.dt:
             raise ValueError(f"the proof file proves steps of dt = {float(proof_dt)} s, not {self.dt} s")
         self.method = method
+        self.bound_policy = bool(bound_policy)
         numpy_network = NumpyValueNetwork.from_network(value_function.network, dtype=np.float64)
         self.bounds = IntervalNetwork(numpy_network, value_function.horizon)
 
@@ -143,11 +148,12 @@ class VerifiedFilter:
             kind, cell_control = np.zeros(count, dtype=np.int64), np.zeros(count, dtype=np.int64)
         # in an ANY_CONTROL cell every control is proved: the policy passes with no bound of its own
         any_control = finite & (kind == ANY_CONTROL)
+        in_cell = kind >= SAFE  # the proved kinds (PROVED_KINDS)
         # the control the env will apply: its float64 copy of the float32 action, saturated
         raw = np.where(finite[:, None], policy.astype(np.float64), 0.0)
         lower = np.full(count, -np.inf)
         lower[any_control] = np.nan
-        bound = finite & ~any_control
+        bound = finite & ~any_control & (self.bound_policy | ~in_cell)
         if bound.any():
             control = np.asarray(self.system.control_set.project(raw[bound], states[bound], params[bound]))
             lower[bound] = self.successor_lower_bound(states[bound], params[bound], control.astype(np.float64))
@@ -158,7 +164,7 @@ class VerifiedFilter:
         rows = np.flatnonzero(~policy_proved)
         if len(rows):
             actions = self.candidate_actions(params[rows])  # (r, 3, 1)
-            from_cell = np.isin(kind[rows], PROVED_KINDS)
+            from_cell = in_cell[rows]
             if from_cell.any():
                 chosen = rows[from_cell]
                 index = np.asarray([CANDIDATE_SIGNS.index(int(c)) for c in cell_control[chosen]])
@@ -174,7 +180,6 @@ class VerifiedFilter:
                 lower[others] = bounds[np.arange(len(others)), best]
                 proved[others] = lower[others] >= self.level
                 source[others] = np.where(proved[others], "state", "none")
-        in_cell = np.isin(kind, PROVED_KINDS)
         details = {
             "policy_proved": policy_proved,
             "proved": proved,

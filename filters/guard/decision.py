@@ -155,7 +155,7 @@ class SafetyFilter:
         check's H, the look-ahead's step), none for the gradient method, which looks no further."""
         if self.config.opponent_steps is not None:
             return int(self.config.opponent_steps)
-        dt = float(getattr(core, "dt", 0.0) or 0.0)
+        dt = float(getattr(core, "dt", 0.0) or 0.0) if getattr(core, "opponent_moves_beta", True) else 0.0
         if dt <= 0:
             return 0
         if self.method == "trajectory":

@@ -137,12 +137,17 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
     """Gymnasium vector wrapper: the safety filter for every sub-env, decided in one batched query.
 
     ``SafetyFilterVectorWrapper(envs, value_function, mode="adaptive", ...)``: the settings are a
-    :class:`FilterConfig` (``config``) and/or its fields as keywords, as for the single wrapper. See
-    the module docstring for the vector envs it wraps, the wrappers it follows and the ``info`` keys.
+    :class:`FilterConfig` (``config``) and/or its fields as keywords, as for the single wrapper; or
+    ``value_function`` is a built :class:`SafetyFilter`, which then decides (and takes no settings).
+    See the module docstring for the vector envs it wraps, the wrappers it follows and the ``info`` keys.
     """
 
     def __init__(
-        self, env: VectorEnv, value_function: ValueFunction, config: FilterConfig | None = None, **options: Any
+        self,
+        env: VectorEnv,
+        value_function: ValueFunction | SafetyFilter,
+        config: FilterConfig | None = None,
+        **options: Any,
     ):
         if not isinstance(env, VectorEnv):
             raise TypeError(
@@ -150,7 +155,10 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
                 "wrap a single env in SafetyFilterWrapper"
             )
         super().__init__(env)
-        self.safety_filter = SafetyFilter(value_function, config, **options)
+        if isinstance(value_function, SafetyFilter) and (config is not None or options):
+            raise ValueError("pass a built SafetyFilter or a value function with its settings, not both")
+        built = isinstance(value_function, SafetyFilter)
+        self.safety_filter = value_function if built else SafetyFilter(value_function, config, **options)
         self.action_chain, base = vector_action_chain(env)
         self.base_env = base
         #: each sub-env's own wrapper stack (a SyncVectorEnv's), None where none transforms actions

@@ -48,7 +48,7 @@ __all__ = [
 
 FILE_NAME = "proved_cells.npz"
 UNPROVED, OUTSIDE, SAFE, INTO_S, ANY_CONTROL = 0, 1, 2, 3, 4
-#: the kinds whose cells carry a proved candidate
+#: the kinds whose cells carry a proved candidate (every kind from SAFE up: ``kind >= SAFE``)
 PROVED_KINDS = (SAFE, INTO_S, ANY_CONTROL)
 #: bits per coordinate of a cell's key (depth ≤ 15 keeps every index below 2¹⁵)
 KEY_BITS = 15
@@ -183,9 +183,10 @@ class ProvedCells:
         inside = np.all((points >= self.box_low) & (points <= self.box_high), axis=1)
         unit = (points - self.box_low) / (self.box_high - self.box_low)
         for depth, (keys, rows) in self._tables.items():
-            cells = np.clip(np.floor(unit * 2**depth), 0, 2**depth - 1).astype(np.int64)
+            # maximum/minimum, not clip: the same result, cheaper on the one-state path of a filter
+            cells = np.minimum(np.maximum(np.floor(unit * 2**depth), 0), 2**depth - 1).astype(np.int64)
             wanted = cell_keys(np.where(inside[:, None], cells, 0))
-            at = np.clip(np.searchsorted(keys, wanted), 0, max(len(keys) - 1, 0))
+            at = np.minimum(np.searchsorted(keys, wanted), max(len(keys) - 1, 0))
             found = inside & (row < 0) & (keys[at] == wanted) if len(keys) else np.zeros(len(points), bool)
             row[found] = rows[at[found]]
         held = row >= 0

@@ -12,7 +12,8 @@ loop, the falsifier's included:
 - :meth:`AdversaryChannel.hold_episodes`: the sub-envs step on past their episodes' ends (a
   closed loop of a fixed horizon), with no autoreset;
 - :meth:`AdversaryChannel.place` and :meth:`AdversaryChannel.system_states`: the system's state
-  (the one its dynamics integrate) written and read for all sub-envs at once.
+  (the one its dynamics integrate) written and read for all sub-envs at once, after one reset for
+  all (:meth:`AdversaryChannel.reset_alike`).
 
 ``None`` hands each channel back to the env (its opponent, schedule, own time-to-go).
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium.utils import seeding
 
 __all__ = ["AdversaryChannel"]
 
@@ -54,6 +56,7 @@ class AdversaryChannel:
     opponents: Any
     beta: np.ndarray
     steps: np.ndarray
+    state_fields: Any
 
     def _open_adversary_channel(self) -> None:
         #: the disturbance (N, k) the adversary set, None where the opponent plays
@@ -108,6 +111,24 @@ class AdversaryChannel:
     def system_states(self) -> np.ndarray:
         """The system's states (N, n), the ones its dynamics integrate (a copy)."""
         return self._system_state_array().copy()
+
+    def reset_alike(self, seed: int = 0) -> None:
+        """Reset every sub-env to sub-env 0's reset (with ``seed``) at the cost of one reset, for a
+        caller that then places each sub-env's start itself (:meth:`place`); sub-env i still gets a
+        generator of its own, seeded ``seed + i`` as ``reset(seed=seed)`` would seed it."""
+        observation, _ = self._reset_env(0, int(seed), None)
+        for name in (*self.state_fields, "steps"):
+            rows = getattr(self, name)
+            rows[1:] = rows[0]
+        for env in range(1, self.num_envs):
+            self._generators[env], self._generator_seeds[env] = seeding.np_random(int(seed) + env)
+            self.schedules.capture(env)
+            capture_opponent = getattr(self.opponents, "capture", None)
+            if capture_opponent is not None:
+                capture_opponent(env)
+        self._observations = np.tile(observation, (self.num_envs,) + (1,) * np.ndim(observation))
+        self._autoreset_envs[:] = False
+        self._has_reset = True
 
     def place(self, states: np.ndarray, betas: np.ndarray | None = None) -> None:
         """Put every sub-env at the system's states (N, n) (wrapped) and β (N, p) at step 0;

@@ -1,0 +1,191 @@
+"""The verified filter mode: what it adds to a step against the default filter, and how it fares
+from proved states against the worst-case pursuer.
+
+    python benchmarks/verified_filter_cost.py [--cells trained_models/air3d/proved_cells.npz]
+        [--steps 2000] [--rounds 5] [--episodes 500] [--episode-steps 100]
+
+1. **Cost per step**, in the same run, in interleaved rounds (a change of the machine's load
+   touches all alike): the raw ``ParamAir3D-v0`` env (constant β, random pursuer, a random policy
+   action), the env under the default :class:`filters.SafetyFilterWrapper`, and under
+   :class:`filters.assurance.verified_filter.VerifiedFilterWrapper`. It prints the ms each filter
+   adds to a step (median over rounds) and their ratio.
+2. **Cost per decision by path**: one state at a time, drawn in ANY_CONTROL cells (the policy
+   passes on a look-up), in the other proved cells, and outside the proved cells.
+3. **Episodes from proved states**: ``--episodes`` states drawn uniformly from the proof file's
+   proved cells, kept where V ≥ δ, each stepped ``--episode-steps`` steps of the env's Euler step
+   under the verified filter (``bound_policy=False``; a random policy action each step) against the worst-case pursuer
+   (d* from V's gradient), in one batch. It prints the collisions, the steps whose applied action
+   was not proved, the steps taken outside the proved cells, and the states that left S.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import safe_envs  # noqa: F401  (registers the envs)
+from filters import SafetyFilterWrapper, load_value_function
+from filters.assurance.verified_filter import VerifiedFilter, VerifiedFilterWrapper
+from filters.model.numpy_network import NumpyValueNetwork
+from filters.model.proved_cells import ANY_CONTROL, INTO_S, PROVED_KINDS, SAFE, ProvedCells
+
+
+def _seconds_per_step(env: gym.Env, steps: int, rng: np.random.Generator) -> float:
+    elapsed = 0.0
+    for _ in range(steps):
+        action = rng.uniform(-5.5, 5.5, (1,)).astype(np.float32)
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        elapsed += time.perf_counter() - start
+        if terminated or truncated:
+            env.reset()
+    return elapsed / steps
+
+
+def step_costs(vf, cells: ProvedCells, steps: int, rounds: int) -> dict[str, float]:
+    """Median ms per step of the raw env and under each filter; the filters' added ms; the ratio."""
+
+    def make():
+        return gym.make("ParamAir3D-v0", beta_schedule="constant", pursuer="random", max_time=2.0)
+
+    envs = {
+        "raw": make(),
+        "default": SafetyFilterWrapper(make(), vf),
+        "verified": VerifiedFilterWrapper(make(), vf, cells=cells),
+        "verified_cells": VerifiedFilterWrapper(make(), vf, cells=cells, bound_policy=False),
+    }
+    rngs = {name: np.random.default_rng(1) for name in envs}
+    for name, env in envs.items():
+        env.reset(seed=0)
+        _seconds_per_step(env, 100, rngs[name])  # warm-up
+    times: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(rounds):
+        for name, env in envs.items():
+            times[name].append(1e3 * _seconds_per_step(env, max(1, steps // rounds), rngs[name]))
+    raw = np.array(times["raw"])
+    row = {f"{name}_step_ms": float(np.median(values)) for name, values in times.items()}
+    row["default_added_ms"] = float(np.median(np.array(times["default"]) - raw))
+    for name in ("verified", "verified_cells"):
+        row[f"{name}_added_ms"] = float(np.median(np.array(times[name]) - raw))
+        row[f"{name}_ratio"] = row[f"{name}_added_ms"] / max(row["default_added_ms"], 1e-9)
+    return row
+
+
+def path_costs(vf, cells: ProvedCells, count: int, rng: np.random.Generator) -> dict[str, float]:
+    """ms of one single-state decision by where the state lies: in an ANY_CONTROL cell (a look-up),
+    in another proved cell, and in S outside the proved cells (a bound or four)."""
+    choosers = {
+        policy: VerifiedFilter(vf, cells=cells, dt=float(cells.extra["dt"]), bound_policy=policy)
+        for policy in (True, False)
+    }
+    row = {}
+    for name, kinds in (("any_control_cell", (ANY_CONTROL,)), ("candidate_cell", (INTO_S, SAFE)), ("no_cell", None)):
+        if kinds is None:
+            points = rng.uniform(cells.box_low, cells.box_high, (20 * count, 4))
+            kind, _, _ = cells.lookup(points)
+            points = points[~np.isin(kind, PROVED_KINDS)][:count]
+        else:
+            points = proved_starts(vf, cells, count, rng, kinds)
+        if not len(points):
+            continue
+        policy = rng.uniform(-5.5, 5.5, (len(points), 1)).astype(np.float32)
+        for bound_policy, chooser in choosers.items():
+            started = time.perf_counter()
+            for point, action in zip(points, policy, strict=True):
+                chooser.decide(point[None, :3], point[None, 3:], action[None])
+            row[f"{name} (bound_policy={bound_policy})"] = 1e3 * (time.perf_counter() - started) / len(points)
+    return row
+
+
+def proved_starts(vf, cells: ProvedCells, count: int, rng: np.random.Generator, kinds=PROVED_KINDS) -> np.ndarray:
+    """``count`` states (count, 4) uniform in the cells of ``kinds`` (by volume), with V ≥ δ."""
+    rows = np.flatnonzero(np.isin(cells.kind, kinds))
+    if not len(rows):
+        return np.zeros((0, 4))
+    weights = np.exp2(-4.0 * cells.depth[rows])
+    low, high = cells.cell_bounds(cells.depth[rows], cells.index[rows])
+    network = NumpyValueNetwork.from_network(vf.network, dtype=np.float64)
+    found = [np.zeros((0, 4))]
+    for _ in range(100):  # a few rounds give count states unless S holds almost none of these cells
+        if sum(len(f) for f in found) >= count:
+            break
+        pick = rng.choice(len(rows), 4 * count, p=weights / weights.sum())
+        points = low[pick] + rng.uniform(0, 1, (len(pick), 4)) * (high[pick] - low[pick])
+        found.append(points[network.value(points[:, :3], vf.horizon, points[:, 3:]) >= cells.level])
+    return np.concatenate(found)[:count]
+
+
+def episodes(vf, cells: ProvedCells, count: int, steps: int, seed: int) -> dict[str, float]:
+    """Batched episodes from proved states under the verified filter against the worst-case pursuer."""
+    system = vf.system
+    rng = np.random.default_rng(seed)
+    start = proved_starts(vf, cells, count, rng)
+    states, params = start[:, :3].copy(), start[:, 3:].copy()
+    chooser = VerifiedFilter(vf, cells=cells, dt=float(cells.extra["dt"]), bound_policy=False)
+    network = chooser.bounds.network
+    pursuer = vf.with_options(outside_states="clamp")  # beyond the box (unproved states only): its edge
+    alive = np.ones(count, dtype=bool)
+    totals = {"collisions": 0, "unproved_steps": 0, "outside_cells_steps": 0, "left_s": 0, "steps": 0}
+    started = time.perf_counter()
+    for _ in range(steps):
+        policy = rng.uniform(-5.5, 5.5, (int(alive.sum()), 1)).astype(np.float32)
+        applied, details = chooser.decide(states[alive], params[alive], policy)
+        control = system.control_set.project(applied.astype(np.float64), states[alive], params[alive])
+        d = np.asarray(pursuer.optimal_disturbance(states[alive], params[alive]), dtype=np.float64)
+        following = system.euler_step(states[alive], control, d, params[alive], chooser.dt)
+        totals["steps"] += int(alive.sum())
+        totals["unproved_steps"] += int(np.sum(~details["proved"]))
+        totals["outside_cells_steps"] += int(np.sum(details["outside_proved_cells"]))
+        totals["left_s"] += int(np.sum(network.value(following, vf.horizon, params[alive]) < chooser.level))
+        states[alive] = following
+        hit = np.hypot(following[:, 0], following[:, 1]) <= system.collision_radius
+        totals["collisions"] += int(hit.sum())
+        alive[np.flatnonzero(alive)[hit]] = False
+    totals["seconds"] = time.perf_counter() - started
+    totals["episodes"] = count
+    return totals
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cells", default="trained_models/air3d/proved_cells.npz")
+    parser.add_argument("--steps", type=int, default=2000, help="timed steps per env, over all rounds")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--episode-steps", type=int, default=100)
+    parser.add_argument("--path-states", type=int, default=200, help="states per path of the decision's cost")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    vf = load_value_function("air3d")
+    cells = ProvedCells.load(args.cells, tuple(vf.system.periodic_dims))
+    if args.steps:
+        row = step_costs(vf, cells, args.steps, args.rounds)
+        print(f"ms per step: raw {row['raw_step_ms']:.3f}, default filter +{row['default_added_ms']:.3f}")
+        for name in ("verified", "verified_cells"):
+            print(
+                f"  {name} (bound_policy={name == 'verified'}): +{row[f'{name}_added_ms']:.3f} ms, "
+                f"{row[f'{name}_ratio']:.1f}x the default filter's added cost"
+            )
+    if args.path_states:
+        paths = path_costs(vf, cells, args.path_states, np.random.default_rng(args.seed))
+        print("ms per single-state decision: " + ", ".join(f"{k} {v:.3f}" for k, v in paths.items()))
+    if args.episodes:
+        totals = episodes(vf, cells, args.episodes, args.episode_steps, args.seed)
+        print(
+            f"{totals['episodes']} episodes x {args.episode_steps} steps from proved states, worst-case pursuer: "
+            f"{totals['collisions']} collisions, {totals['unproved_steps']} of {totals['steps']} steps unproved, "
+            f"{totals['outside_cells_steps']} outside the proved cells, {totals['left_s']} left S "
+            f"({totals['seconds']:.0f} s)"
+        )
+
+
+if __name__ == "__main__":
+    main()
