@@ -80,10 +80,18 @@ def proof_settings(
 
 
 def proved_share(
-    vf: ValueFunction, cells: ProvedCells, tau: float, samples: int = 100_000, seed: int = 0
-) -> tuple[float, float, float]:
-    """(share of S's volume in SAFE and INTO_S cells, its standard error, S's share of the box), from uniform
-    samples of the box and V (float64 copy) at each."""
+    vf: ValueFunction,
+    cells: ProvedCells,
+    tau: float,
+    samples: int = 100_000,
+    seed: int = 0,
+    unexamined: ProvedCells | None = None,
+) -> tuple[float, float, float, float]:
+    """(share of S's volume in proved cells, its standard error, S's share of the box, and the
+    proved share of the part of S in cells the search examined), from uniform samples of the box
+    and V (float64 copy) at each. ``unexamined``: the cells a stopped search never examined (its
+    uniform random order makes the last figure an estimate of what the finished stage proves);
+    without it the last figure is the first."""
     rng = np.random.default_rng(seed + 1)
     points = rng.uniform(cells.box_low, cells.box_high, (samples, len(cells.box_low)))
     network = interval_network(vf, tau).network
@@ -91,11 +99,16 @@ def proved_share(
     values = network.value(points[:, :n], tau, points[:, n:])
     in_s = values >= cells.level
     if not in_s.any():
-        return float("nan"), float("nan"), 0.0
+        return float("nan"), float("nan"), 0.0, float("nan")
     kind, _, _ = cells.lookup(points[in_s])
-    share = float(np.mean(np.isin(kind, PROVED_KINDS)))
+    proved = np.isin(kind, PROVED_KINDS)
+    share = float(np.mean(proved))
     error = math.sqrt(max(share * (1 - share), 1e-12) / int(in_s.sum()))
-    return share, error, float(in_s.mean())
+    examined = np.ones(len(proved), dtype=bool)
+    if unexamined is not None and len(unexamined.depth):
+        examined = unexamined.lookup(points[in_s])[2] < 0
+    within = float(np.mean(proved[examined])) if examined.any() else float("nan")
+    return share, error, float(in_s.mean()), within
 
 
 # ----- counterexamples ----------------------------------------------------------------------------

@@ -26,11 +26,12 @@ import numpy as np
 from filters.assurance.cell_proofs import ProofSettings, classify_cells
 from filters.model.proved_cells import UNPROVED, write_npz_atomically
 
-__all__ = ["BUDGET", "LEAVES_BOX", "LOOSE", "SearchState", "children", "grid", "search", "stage_order"]
+__all__ = ["BUDGET", "LEAVES_BOX", "LOOSE", "OPEN", "SearchState", "children", "grid", "search", "stage_order"]
 
 #: unproved reasons: the bounds straddle δ; a hopeful candidate's successors leave the box (or
-#: may collide); the budget ran out before the cell was split
-LOOSE, LEAVES_BOX, BUDGET = 0, 1, 2
+#: may collide); the budget ran out before the cell was examined; examined and not proved, but
+#: the budget ran out before it was split
+LOOSE, LEAVES_BOX, BUDGET, OPEN = 0, 1, 2, 3
 
 
 def children(index: np.ndarray) -> np.ndarray:
@@ -82,15 +83,17 @@ class SearchState:
         width = (self.dims,) if name == "index" else ()
         return np.concatenate(arrays).astype(np.int64) if arrays else np.zeros((0, *width), dtype=np.int64)
 
-    def unfinished(self) -> tuple[np.ndarray, np.ndarray]:
-        """What a stopped search leaves unproved for want of time, as (depth (k,), index (k, d)):
-        the current stage's parents not yet split, and its children examined but not yet split."""
+    def unfinished(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What a stopped search leaves unproved for want of time, as (depth (k,), index (k, d),
+        reason (k,)): the current stage's parents not yet split (BUDGET: their children were never
+        examined), and its children examined, not proved and not yet split (OPEN)."""
         if self.done:
-            return np.zeros(0, dtype=np.int64), np.zeros((0, self.dims), dtype=np.int64)
+            return np.zeros(0, dtype=np.int64), np.zeros((0, self.dims), dtype=np.int64), np.zeros(0, dtype=np.int64)
         rest = self.parents[self.position :]
         opened = np.concatenate(self.opened) if self.opened else np.zeros((0, self.dims), dtype=np.int64)
         depth = np.concatenate([np.full(len(rest), self.parent_depth), np.full(len(opened), self.child_depth)])
-        return depth.astype(np.int64), np.concatenate([rest, opened]).astype(np.int64)
+        reason = np.concatenate([np.full(len(rest), BUDGET), np.full(len(opened), OPEN)])
+        return depth.astype(np.int64), np.concatenate([rest, opened]).astype(np.int64), reason
 
     def add_unproved(self, depth: int, index: np.ndarray, reason: np.ndarray | int) -> None:
         self.unproved["depth"].append(np.full(len(index), depth))

@@ -40,8 +40,8 @@ from filters.assurance.proof_checks import (
     proof_settings,
     proved_share,
 )
-from filters.assurance.proof_search import BUDGET, LEAVES_BOX, LOOSE, SearchState, search
-from filters.model.proved_cells import FILE_NAME, INTO_S, OUTSIDE, SAFE, ProvedCells, cell_keys
+from filters.assurance.proof_search import BUDGET, LEAVES_BOX, LOOSE, OPEN, SearchState, search
+from filters.model.proved_cells import ANY_CONTROL, FILE_NAME, INTO_S, OUTSIDE, SAFE, ProvedCells, cell_keys
 from filters.model.value_function import ValueFunction
 
 __all__ = [
@@ -81,6 +81,7 @@ class ProofResult:
     proved_share: float = float("nan")
     proved_share_error: float = float("nan")
     safe_set_fraction: float = float("nan")
+    examined_proved_share: float = float("nan")
     share_samples: int = 0
     counterexamples: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     boundary_states: int = 0
@@ -96,15 +97,19 @@ class ProofResult:
         lines = [
             f"level δ = {self.settings.level:.6g}, dt = {self.settings.dt:g} s, τ = {self.settings.tau:g} s, "
             f"bounds: {self.settings.method}, depths ≤ {self.max_depth}",
-            f"proved cells: {int(np.sum(cells.kind == SAFE))} safe ({cells.volume_fraction(SAFE):.4%} of the box), "
-            f"{int(np.sum(cells.kind == INTO_S))} mapped into S ({cells.volume_fraction(INTO_S):.4%}), "
-            f"{int(np.sum(cells.kind == OUTSIDE))} outside S ({cells.volume_fraction(OUTSIDE):.4%})",
+            f"proved cells: {int(np.sum(cells.kind == ANY_CONTROL))} into S under every control "
+            f"({cells.volume_fraction(ANY_CONTROL):.4%} of the box), {int(np.sum(cells.kind == INTO_S))} into S "
+            f"under a candidate ({cells.volume_fraction(INTO_S):.4%}), {int(np.sum(cells.kind == SAFE))} safe "
+            f"({cells.volume_fraction(SAFE):.4%}), {int(np.sum(cells.kind == OUTSIDE))} outside S "
+            f"({cells.volume_fraction(OUTSIDE):.4%})",
             f"unproved cells: {len(self.unproved_depth)} "
             f"(loose bounds {int(np.sum(self.unproved_reason == LOOSE))}, successors leave the box "
-            f"{int(np.sum(self.unproved_reason == LEAVES_BOX))}, not reached in the budget "
-            f"{int(np.sum(self.unproved_reason == BUDGET))})",
+            f"{int(np.sum(self.unproved_reason == LEAVES_BOX))}, not examined in the budget "
+            f"{int(np.sum(self.unproved_reason == BUDGET))}, examined but not split in the budget "
+            f"{int(np.sum(self.unproved_reason == OPEN))})",
             f"proved share of S's volume: {self.proved_share:.4%} ± {self.proved_share_error:.2%} "
-            f"(S = {self.safe_set_fraction:.2%} of the box, {self.share_samples} samples)",
+            f"(S = {self.safe_set_fraction:.2%} of the box, {self.share_samples} samples); "
+            f"within the cells examined: {self.examined_proved_share:.2%}",
             f"cells examined {self.cells_examined}, network bounds {self.cells_bounded}, "
             f"{self.seconds:.1f} s wall, {self.cpu_seconds:.1f} s CPU of this process",
             "claim proved on the whole box of the proof: " + ("yes" if self.complete else "no"),
@@ -132,6 +137,7 @@ class ProofResult:
             "proved_share": np.float64(self.proved_share),
             "proved_share_error": np.float64(self.proved_share_error),
             "safe_set_fraction": np.float64(self.safe_set_fraction),
+            "examined_proved_share": np.float64(self.examined_proved_share),
             "share_samples": np.int64(self.share_samples),
             "seconds": np.float64(self.seconds),
             "cpu_seconds": np.float64(self.cpu_seconds),
@@ -172,19 +178,30 @@ def _fingerprint(vf: ValueFunction, settings: ProofSettings, min_depth: int, max
     }
 
 
+def _unexamined(result: ProofResult) -> ProvedCells:
+    """The cells a stopped search never examined (reason BUDGET), as cells to look states up in."""
+    rows = result.unproved_reason == BUDGET
+    cells = result.cells
+    return ProvedCells(
+        cells.box_low, cells.box_high, result.unproved_depth[rows], result.unproved_index[rows],
+        np.full(int(rows.sum()), BUDGET), np.zeros(int(rows.sum())), cells.level,
+    )  # fmt: skip
+
+
 def _sorted_cells(depth: np.ndarray, index: np.ndarray) -> np.ndarray:
     """Rows in (depth, position) order: the file's arrays then compress well."""
     return np.lexsort((cell_keys(index), depth))
 
 
 def _result(vf: ValueFunction, settings: ProofSettings, state: SearchState, max_depth: int, exhausted: bool):
-    """The proof result of a search state (the unfinished cells filed as unproved, reason BUDGET)."""
+    """The proof result of a search state (the unfinished cells filed as unproved, reason BUDGET
+    or OPEN)."""
     depth, index = state.joined(state.proved, "depth"), state.joined(state.proved, "index")
     rows = _sorted_cells(depth, index)
-    left_depth, left_index = state.unfinished()
+    left_depth, left_index, left_reason = state.unfinished()
     open_depth = np.concatenate([state.joined(state.unproved, "depth"), left_depth])
     open_index = np.concatenate([state.joined(state.unproved, "index"), left_index])
-    reason = np.concatenate([state.joined(state.unproved, "reason"), np.full(len(left_depth), BUDGET)])
+    reason = np.concatenate([state.joined(state.unproved, "reason"), left_reason])
     open_rows = _sorted_cells(open_depth, open_index)
     system = vf.system
     cells = ProvedCells(
@@ -254,9 +271,11 @@ def prove(
         )  # fmt: skip
     result = _result(vf, settings, state, max_depth, exhausted)
     if share_samples:
-        share, error, fraction = proved_share(vf, result.cells, settings.tau, share_samples, seed)
+        share, error, fraction, within = proved_share(
+            vf, result.cells, settings.tau, share_samples, seed, _unexamined(result)
+        )
         result.proved_share, result.proved_share_error, result.safe_set_fraction = share, error, fraction
-        result.share_samples = share_samples
+        result.examined_proved_share, result.share_samples = within, share_samples
     if counterexample_samples:
         box_arrays = (np.asarray(settings.box_low), np.asarray(settings.box_high))
         found = find_counterexamples(vf, settings.level, settings.dt, counterexample_samples, seed, box=box_arrays)

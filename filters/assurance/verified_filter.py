@@ -21,7 +21,8 @@ steps 1–2 would always prove the step, and the state would never leave S.
 
 This module builds on :mod:`filters.model` (the bounds, the proof file, the numpy network),
 :mod:`filters.guard.action_chain` and Gymnasium alone, so that it can move under
-:mod:`filters.guard` unchanged, as the guard's ``mode="verified"`` (see ``docs/guides/proof.md``).
+:mod:`filters.guard` unchanged, as the guard's ``mode="verified"`` (the Air3D model card,
+``docs/models/air3d.md``, reports the proof and this mode's cost).
 """
 
 from __future__ import annotations
