@@ -8,6 +8,7 @@ import torch
 import safe_envs  # noqa: F401
 from filters import SafetyFilterWrapper, load_value_function
 from filters.assurance.input_sets import action_box
+from filters.guard.lookahead_holds import held_scores
 from filters.guard.safety_filter import SafetyFilter
 
 torch.set_num_threads(1)
@@ -280,7 +281,10 @@ def test_two_query_lookahead_decides_as_scoring_every_candidate_at_once(scenario
     safe, policy_safe, found = safety._lookahead(space, states, params, gradient, policy.astype(np.float32), None)
 
     controls, disturbances = safety._candidate_inputs(states, params, gradient, policy)
-    scores = safety._successor_margins(states, params, controls, disturbances, None).min(axis=2)
+    margins = safety._successor_margins(states, params, controls, disturbances, None)
+    scores = margins.min(axis=2)
+    # the replacement's score: its held paths' (filters.guard.lookahead_holds)
+    held = held_scores(safety, states, params, controls[:, 1:], disturbances, None, margins[:, 1:])
     expected_safe = scores[:, 0] > safety.threshold
     decided = np.abs(scores[:, 0] - safety.threshold) > 1e-5  # away from float32 ties
     np.testing.assert_array_equal(policy_safe[decided], expected_safe[decided])
@@ -288,9 +292,9 @@ def test_two_query_lookahead_decides_as_scoring_every_candidate_at_once(scenario
     replaced = ~expected_safe & decided
     best = scores[:, 1:].max(axis=1)
     chosen = controls[np.arange(count)[:, None], np.arange(1, controls.shape[1])[None]]
-    # the chosen replacement scores the best of the other candidates
+    # the chosen replacement's held paths score the best of the other candidates'
     index = np.argmin(np.abs(chosen - np.asarray(safe, np.float64)[:, None, :]).sum(axis=2), axis=1)
-    np.testing.assert_allclose(scores[:, 1:][np.arange(count), index][replaced], best[replaced], atol=1e-5)
+    np.testing.assert_allclose(held[np.arange(count), index][replaced], held.max(axis=1)[replaced], atol=1e-5)
     # a safe option exists where the policy passes or some other candidate beats the threshold
     # (away from float32 ties); where none does, the filter says so (info["no_safe_action"])
     exists = expected_safe | (best > safety.threshold)

@@ -34,6 +34,10 @@ class FilterConfig:
       the threshold), or ``None``: the trajectory check where the env declares its agent's motion
       model, else the look-ahead where the env's action is the system's control, else the gradient.
     - ``lookahead_time``: the look-ahead's step (s).
+    - ``hold_replacement``: the look-ahead replaces a failing policy action by the candidate whose
+      hold over up to 8 steps scores best (:mod:`filters.guard.lookahead_holds`; the default, robust
+      to V's small errors near the boundary), or, with False, by its one-step score alone (the rule
+      before issue #46).
     - ``opponent_steps``: over how many env steps the filter plans against the β the opponent can
       move by its own admitted inputs (the human's headings move the robot's belief; the system's
       ``params_within_reach_of_opponent``); ``None``: the steps of the decision's horizon (the
@@ -49,6 +53,7 @@ class FilterConfig:
     cbf_rate: float = 5.0
     method: Method | None = None
     lookahead_time: float = 0.05
+    hold_replacement: bool = True
     opponent_steps: int | None = None
 
     def __post_init__(self) -> None:
@@ -68,6 +73,8 @@ class FilterConfig:
             raise ValueError("method='lookahead' chooses among candidate inputs itself: use smoothing='none'")
         if not (math.isfinite(float(self.lookahead_time)) and self.lookahead_time > 0):
             raise ValueError(f"lookahead_time must be positive and finite, got {self.lookahead_time!r}")
+        if not isinstance(self.hold_replacement, (bool, np.bool_)):
+            raise ValueError(f"hold_replacement must be True or False, got {self.hold_replacement!r}")
         steps = self.opponent_steps
         if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0):
             raise ValueError(f"opponent_steps must be None or an integer >= 0, got {steps!r}")

@@ -50,6 +50,7 @@ import numpy as np
 from filters.guard.cbf import cbf_projection
 from filters.guard.config import FilterConfig
 from filters.guard.convention import safety_convention
+from filters.guard.lookahead_holds import held_scores
 from filters.guard.lookahead_terms import AffineTerms, affine_terms, set_candidates
 from filters.guard.model_warnings import warn_about_model
 from filters.guard.rows import CoreRows, EnvRows, shared_horizon
@@ -392,7 +393,8 @@ class SafetyFilter:
         """(best safe action per env, whether the policy's own action keeps the margin, whether any
         candidate does) by a one-step minimax on V: each candidate control is scored by its worst
         successor margin over the candidate disturbances; the policy passes if its score beats the
-        threshold. A row where no candidate's score beats it has no safe option (``no_safe_action``).
+        threshold, else the candidate whose hold scores best (:func:`held_scores`) replaces it. A
+        row where no candidate's one-step score beats it has no safe option (``no_safe_action``).
 
         Two queries: the policy's own control for every row first, then the other candidates only
         for the rows whose policy fails (or is not finite). The best safe action of a row whose
@@ -412,9 +414,10 @@ class SafetyFilter:
             scores = self._successor_margins(
                 states[rows], params[rows], others, sub_disturbances, sub_horizon, terms.take(rows)
             )
-            worst = scores.min(axis=2)
-            best[rows] = others[np.arange(len(rows)), np.argmax(worst, axis=1)]
-            found[rows] = worst.max(axis=1) > self.threshold
+            # the replacement: the candidate whose hold scores best (filters.guard.lookahead_holds)
+            held = held_scores(self, states[rows], params[rows], others, sub_disturbances, sub_horizon, scores)
+            best[rows] = others[np.arange(len(rows)), np.argmax(held, axis=1)]
+            found[rows] = scores.min(axis=2).max(axis=1) > self.threshold
         safe = np.minimum(np.maximum(best.reshape(len(states), *space.shape), space.low), space.high)
         return safe.astype(np.float32), policy_safe, found
 
