@@ -329,3 +329,7 @@ def test_the_cheap_verified_mode_decides_inside_proved_cells_without_a_bound(vf,
     assert details["policy_proved"][every].all() and np.array_equal(applied[every], policy[every])
     assert np.all(details["source"][candidate] == "cell") and details["proved"][every | candidate].all()
     assert np.isnan(details["successor_lower"][every | candidate]).all()  # nothing bounded
+    # outside the proved cells: a candidate by sampled successors, flagged unproved
+    applied, details = chooser.decide(np.array([[0.8, 0.0, 0.0]]), np.ones((1, 1)), np.array([[5.0]], np.float32))
+    assert details["outside_proved_cells"][0] and not details["proved"][0] and details["source"][0] == "none"
+    assert abs(abs(float(applied[0, 0])) - 5.0) < 1e-6 or applied[0, 0] == 0.0

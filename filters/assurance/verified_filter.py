@@ -50,8 +50,10 @@ class VerifiedFilter:
     ``proved_cells.npz`` where it exists). ``level``: δ (default: the cells' level, else the model's
     certified level). ``dt``: the env's Euler step (the successors are proved for it).
     ``bound_policy``: bound the policy's own successors where the state's cell does not prove every
-    control (True); with False, the policy passes only in ANY_CONTROL cells and another proved
-    cell applies its candidate at once (no bound at all inside the proved cells: the cheap mode).
+    control, and the candidates' at a state outside the proved cells (True). With False (the cheap
+    mode: no bound at all), the policy passes only in ANY_CONTROL cells, another proved cell
+    applies its candidate at once, and outside the proved cells the candidate of the best sampled
+    worst-case successor is applied, flagged unproved.
     """
 
     def __init__(
@@ -120,6 +122,24 @@ class VerifiedFilter:
             columns.append(self._successors_in_box(low, high))
         return np.stack(columns, axis=1)
 
+    def candidate_point_scores(self, states: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """(N, 3): each candidate's smallest V over the successors of the extreme and the zero
+        disturbance (the centre of the set): a score, not a bound (the cheap mode's choice where
+        no proof speaks)."""
+        system = self.system
+        network = self.bounds.network
+        d_low = np.asarray(system.disturbance_set.low(states, params), dtype=np.float64)
+        d_high = np.asarray(system.disturbance_set.high(states, params), dtype=np.float64)
+        actions = self.candidate_actions(params)
+        columns = []
+        for c in range(len(CANDIDATE_SIGNS)):
+            worst = np.full(len(states), np.inf)
+            for d in (d_low, 0.5 * (d_low + d_high), d_high):
+                following = system.euler_step(states, actions[:, c], d, params, self.dt)
+                worst = np.minimum(worst, network.value(following, self.bounds.tau, params))
+            columns.append(worst)
+        return np.stack(columns, axis=1)
+
     def candidate_actions(self, params: np.ndarray) -> np.ndarray:
         """(N, 3, 1): the candidates' controls (low vertex, centre, high vertex) at β."""
         high = np.asarray(self.system.control_set.high(np.zeros((len(params), self.system.state_dim)), params))
@@ -154,7 +174,7 @@ class VerifiedFilter:
         raw = np.where(finite[:, None], policy.astype(np.float64), 0.0)
         lower = np.full(count, -np.inf)
         lower[any_control] = np.nan
-        bound = finite & ~any_control & (self.bound_policy | ~in_cell)
+        bound = finite & ~any_control & self.bound_policy
         if bound.any():
             control = np.asarray(self.system.control_set.project(raw[bound], states[bound], params[bound]))
             lower[bound] = self.successor_lower_bound(states[bound], params[bound], control.astype(np.float64))
@@ -175,12 +195,15 @@ class VerifiedFilter:
                 lower[chosen] = np.nan  # proved by the cell, not bounded here
             others = rows[~from_cell]
             if len(others):
-                bounds = self.candidate_lower_bounds(states[others], params[others])
+                score = self.candidate_lower_bounds if self.bound_policy else self.candidate_point_scores
+                bounds = score(states[others], params[others])
                 best = np.argmax(bounds, axis=1)
                 applied[others] = actions[~from_cell][np.arange(len(others)), best].astype(np.float32)
                 lower[others] = bounds[np.arange(len(others)), best]
-                proved[others] = lower[others] >= self.level
+                proved[others] = (lower[others] >= self.level) & self.bound_policy
                 source[others] = np.where(proved[others], "state", "none")
+                if not self.bound_policy:
+                    lower[others] = np.nan  # a point score, not a bound
         details = {
             "policy_proved": policy_proved,
             "proved": proved,

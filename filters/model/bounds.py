@@ -125,6 +125,10 @@ class IntervalNetwork:
         self.tau = float(system.horizon if tau is None else tau)
         self.state_dim, self.param_dim = int(system.state_dim), int(system.param_dim)
         self._target = TARGET_INTERVALS[system.name]
+        periodic = [int(i) for i in system.periodic_dims]
+        if np.any(network.first_weight[periodic] != 0):
+            # the successor boxes leave periodic coordinates unwrapped: V must read them through sin, cos only
+            raise ValueError("interval bounds need a network that reads periodic coordinates through sin and cos only")
         n = self.state_dim
         # the features' τ column is constant: fold τ's row into the first bias, in exact terms
         # (the bias gets an error of one product and one sum, which the affine map's γ term covers
