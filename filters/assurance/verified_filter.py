@@ -130,15 +130,15 @@ class VerifiedFilter:
         network = self.bounds.network
         d_low = np.asarray(system.disturbance_set.low(states, params), dtype=np.float64)
         d_high = np.asarray(system.disturbance_set.high(states, params), dtype=np.float64)
-        actions = self.candidate_actions(params)
-        columns = []
-        for c in range(len(CANDIDATE_SIGNS)):
-            worst = np.full(len(states), np.inf)
-            for d in (d_low, 0.5 * (d_low + d_high), d_high):
-                following = system.euler_step(states, actions[:, c], d, params, self.dt)
-                worst = np.minimum(worst, network.value(following, self.bounds.tau, params))
-            columns.append(worst)
-        return np.stack(columns, axis=1)
+        actions = self.candidate_actions(params)  # (N, 3, 1)
+        count, k = len(states), len(CANDIDATE_SIGNS)
+        # every (candidate, disturbance) pair of every state in one Euler step and one network pass
+        controls = np.repeat(np.transpose(actions, (1, 0, 2)), 3, axis=0).reshape(-1, actions.shape[2])
+        disturbances = np.tile(np.concatenate([d_low, 0.5 * (d_low + d_high), d_high]), (k, 1))
+        many_states, many_params = np.tile(states, (3 * k, 1)), np.tile(params, (3 * k, 1))
+        following = system.euler_step(many_states, controls, disturbances, many_params, self.dt)
+        values = network.value(following, self.bounds.tau, many_params)
+        return values.reshape(k, 3, count).min(axis=1).T
 
     def candidate_actions(self, params: np.ndarray) -> np.ndarray:
         """(N, 3, 1): the candidates' controls (low vertex, centre, high vertex) at β."""
