@@ -1,8 +1,9 @@
 """Checks around the proof: the proved share of S, counterexamples to the claim, a depth estimate.
 
 * :func:`proved_share`: the share of S's volume in proved cells, from uniform samples of the box;
-* :func:`find_counterexamples`: states of S at which *no* control keeps the worst-case successor
-  in S; each one refutes the invariance claim there, whatever bounds one uses;
+* :func:`find_counterexamples`: states of S at which none of the controls tried (the filter's
+  three candidates among them) keeps the worst-case successor in S; each one refutes the
+  invariance claim for the candidates there, whatever bounds one uses;
 * :func:`depth_estimate`: what the branch and bound would prove and cost at each depth, from the
   cells of sampled states.
 """
@@ -123,9 +124,10 @@ def find_counterexamples(
     inward: float = 1e-6,
     box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Counterexamples:
-    """States (k, n + p) of S from which no control keeps every successor in S: a refutation of
-    claim (1) at each, whatever bounds one uses (with each one's shortfall, and how many boundary
-    states were examined).
+    """States (k, n + p) of S from which none of ``controls`` controls (the filter's three
+    candidates among them) keeps every successor in S: a refutation of claim (1), which speaks of
+    the candidates, at each, whatever bounds one uses (with each one's shortfall, and how many
+    boundary states were examined).
 
     Pairs of random nearby states on either side of {V = δ} are bisected onto it, moved inward by
     ``inward`` in V (along ∇ₓV, β fixed), and kept where V ≥ δ + 10 η while, for each of

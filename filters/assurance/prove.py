@@ -117,8 +117,9 @@ class ProofResult:
         if len(self.counterexamples):
             lines.append(
                 f"counterexamples to claim (1): {len(self.counterexamples)} of {self.boundary_states} states "
-                "examined at S's boundary, from which no control keeps every successor in S (shortfall up to "
-                f"{self.largest_shortfall:.2e}): no bound can prove the claim for this model and δ"
+                "examined at S's boundary, from which none of 21 controls (the 3 candidates among them) keeps "
+                f"every successor in S (shortfall up to {self.largest_shortfall:.2e}): no bound can prove the claim "
+                "there for this model and δ"
             )
         return "\n".join(lines)
 
