@@ -318,3 +318,44 @@ def test_cluster_options_need_the_ray_backend(capsys):
         with pytest.raises(SystemExit):
             verify.main(argv)
         assert "--address and --workers are options of --backend ray" in capsys.readouterr().err
+
+
+def test_the_closed_loop_certificate_covers_the_envs_episode_by_default(monkeypatch, capsys):
+    """Without --horizon the falsifier's certificate runs the env's whole episode and says so;
+    --horizon and --seed reach it as given."""
+    from filters.assurance import verify
+
+    received = {}
+
+    def fake_certificate(vf, epsilon, failure_probability, **options):
+        received.update(options)
+        closed = {"violations": 0, "samples": 10, "level": 0.0, "epsilon": 0.2, "seconds": 0.0}
+        return {**closed, "horizon_s": options["horizon_s"]}
+
+    monkeypatch.setattr(verify, "certify_closed_loop", fake_certificate)
+    episode = 2.0  # the evaluation's Air3D episode (its eval_env_kwargs)
+    assert verify.episode_length("air3d") == episode
+    verify.main(["air3d", "--adversary", "falsifier"])
+    assert received["horizon_s"] == episode and received["seed"] == 0
+    assert f"closed loop over {episode:g} s: the env's episode length" in capsys.readouterr().out
+    verify.main(["air3d", "--adversary", "falsifier", "--horizon", "1", "--seed", "5"])
+    assert received["horizon_s"] == 1.0 and received["seed"] == 5
+    assert "closed loop over 1 s: --horizon" in capsys.readouterr().out
+
+
+def test_the_certificate_takes_its_calibration_count_and_seed(monkeypatch):
+    from filters.assurance import verify
+
+    received = {}
+
+    def fake_certify(vf, epsilon, failure_probability, allowed_violations, **options):
+        received.update(options)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(verify, "certify", fake_certify)
+    monkeypatch.setattr(verify, "_validation_entry", lambda args, vf, backend: {})
+    with pytest.raises(SystemExit):
+        verify.main(["air3d", "--certify", "--calibration-samples", "2000", "--seed", "3"])
+    assert received["calibration_samples"] == 2000 and received["seed"] == 3
+    with pytest.raises(SystemExit):
+        verify.main(["air3d", "--certify", "--calibration-samples", "0"])

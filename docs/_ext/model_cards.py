@@ -121,7 +121,7 @@ def closed_loop_command(scenario: str, meta: dict[str, Any]) -> str:
         f"--epsilon {number(_requested_epsilon(closed))}",
         f"--failure-probability {number(_failure_probability(closed['confidence']))}",
     ]
-    if not math.isclose(closed["horizon_s"], meta["horizon"]):
+    if not math.isclose(closed["horizon_s"], closed_loop_default_horizon(scenario, meta)):
         parts.append(f"--horizon {number(closed['horizon_s'])}")
     segments = int(re.search(r"(\d+) segments", closed["adversary"]).group(1))
     if segments != 8:
@@ -133,6 +133,15 @@ def closed_loop_command(scenario: str, meta: dict[str, Any]) -> str:
     if closed.get("allowed_violations"):
         parts.append(f"--allowed-violations {closed['allowed_violations']}")
     return " ".join([*parts, "--write"])
+
+
+def closed_loop_default_horizon(scenario: str, meta: dict[str, Any]) -> float:
+    """The episode length ``verify --adversary falsifier`` certifies without ``--horizon``: the
+    scenario's env's, else the model's horizon T."""
+    from filters.assurance.verify import episode_length
+
+    length = episode_length(scenario)
+    return float(meta["horizon"]) if length is None else length
 
 
 def _requested_epsilon(certificate: dict[str, Any]) -> float:
@@ -298,6 +307,7 @@ def rollout_validation(scenario: str) -> str:
     )
     cert_rows = [
         ["level δ", f"{certificate['level']:+.4f} (the verdict {{V {sign} δ}})"],
+        ["holds over", f"{meta['horizon']:g} s, the model's horizon T (each rollout runs that long)"],
         ["adversary", certificate["adversary"]],
         ["ε (share of the certified set that may fail)", f"{certificate['epsilon']:.2e}"],
         ["confidence", f"1 − {_failure_probability(certificate['confidence']):g}"],
@@ -326,7 +336,7 @@ def closed_loop(scenario: str) -> str:
         ["adversary", closed["adversary"]],
         ["policy", closed["policy"]],
         ["level (filter threshold and starts)", f"{closed['level']:+.4f}"],
-        ["episode", f"{closed['horizon_s']:g} s at dt = {closed['dt']:g} s"],
+        ["holds over (episode)", f"{closed['horizon_s']:g} s at dt = {closed['dt']:g} s"],
         ["certified starts, violations", f"{closed['samples']:,}, {closed['violations']}"],
         ["ε", f"{closed['epsilon']:.2e}"],
         ["confidence", f"1 − {_failure_probability(closed['confidence']):g}"],

@@ -125,7 +125,9 @@ class GustyCartEnv(safe_envs.ParamEnv):
     screen_size = (300, 100)
     goal_position = 0.5
 
-    def __init__(self, render_mode=None, dt=0.01, max_time=4.0, beta_schedule="random", pursuer=None, value_function=None):
+    def __init__(
+        self, render_mode=None, dt=0.01, max_time=4.0, beta_schedule="random", pursuer=None, value_function=None
+    ):
         self._setup(safe_envs.get_system("gusty_cart"), render_mode, dt, max_time)
         self.schedule = self._make_schedule(beta_schedule)
         self.opponent = self._make_opponent(pursuer, value_function, {"pure_pursuit": PushToWall, "random": RandomGust})

@@ -119,6 +119,11 @@ def _certify(
     pool_values, pool_bad = sign * values, rollout_contradicts(sign, outcome)
     level = calibrated_level(pool_values, pool_bad, allowed_violations, needed)
     learned = float(np.mean(sign * values > 0))
+    if progress is not None:
+        progress(
+            f"  calibration: {calibration_samples:,} rollouts, {int(np.sum(pool_bad))} contradicted, level "
+            f"{sign * level:+.4f} ({time.perf_counter() - start:.0f} s)"
+        )
     while True:
         fresh_states, fresh_params = sample_accepted(vf, needed, level, rng)
         fresh_values = vf.value(fresh_states, fresh_params)

@@ -25,11 +25,18 @@ The rollouts run in chunks on ``--backend serial`` (this process) or ``--backend
 on a local cluster started for the run, or on the one at ``--address``): the same answer either
 way (:mod:`filters.assurance.backend`). A scenario that a ``--plugin`` registers ships no model:
 pass ``--model`` with its folder.
+
+``--certify`` chooses δ from ``--calibration-samples`` rollouts (100,000 by default; a line says
+when they are done, and each fresh round prints its count). ``--adversary falsifier`` certifies
+the filtered closed loop over the scenario's episode length (its env's ``max_time``) unless
+``--horizon`` names another, and says which; ``--seed`` seeds the samples and the search.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import inspect
 import math
 from dataclasses import asdict
 from typing import Any
@@ -50,11 +57,13 @@ from filters.assurance.model_rollouts import (
     rollout_min_target,
     rollout_validation,
 )
+from filters.assurance.regions import REGION_NAMES, named_region
 from filters.assurance.sampling import sample_accepted, sample_domain
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed
 from filters.cli import add_plugin_argument, load_plugins
+from filters.model.file_schema import REGION_CERTIFICATES
 from filters.model.value_function import ValueFunction, update_metadata
-from safe_envs.scenarios import scenario_names
+from safe_envs.scenarios import get_scenario, scenario_names
 
 # the validation and certification API, importable from the command's module as well
 __all__ = [
@@ -82,6 +91,22 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, default=100_000, help="rollout-validation samples")
     parser.add_argument("--dt", type=float, default=0.005)
     parser.add_argument("--certify", action="store_true")
+    parser.add_argument(
+        "--calibration-samples",
+        type=int,
+        default=100_000,
+        help="with --certify: the rollouts the level δ is chosen from before the fresh test (default 100,000; "
+        "fewer are faster, and a level chosen from fewer is more often raised by a failed fresh round)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the samples' and the falsifier's seed (default 0)")
+    parser.add_argument(
+        "--region",
+        choices=REGION_NAMES,
+        default="box",
+        help="with --certify: the input region certified: the model's whole box (default; stored under "
+        "certification), or the starts the scenario's env draws at reset (env_starts; stored under "
+        "region_certifications.env_starts, without the box's rollout validation)",
+    )
     parser.add_argument("--epsilon", type=float, default=1e-3)
     parser.add_argument(
         "--failure-probability",
@@ -108,7 +133,11 @@ def _parser() -> argparse.ArgumentParser:
         "against the search-based falsifier (needs a stored certified level)",
     )
     parser.add_argument(
-        "--horizon", type=float, default=None, help="with --adversary falsifier: episode length (s; default: T)"
+        "--horizon",
+        type=float,
+        default=None,
+        help="with --adversary falsifier: episode length (s; default: the scenario's env's episode length, "
+        "else the model's horizon T)",
     )
     parser.add_argument(
         "--segments", type=int, default=8, help="with --adversary falsifier: pieces of the searched sequences"
@@ -136,12 +165,16 @@ def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     """Refuse out-of-range settings before any model is loaded."""
     if args.samples < 1:
         parser.error(f"--samples must be at least 1, got {args.samples}")
+    if args.calibration_samples < 1:
+        parser.error(f"--calibration-samples must be at least 1, got {args.calibration_samples}")
     if not (math.isfinite(args.dt) and 0 < args.dt <= 0.1):
         parser.error(f"--dt must lie in (0, 0.1] s, got {args.dt}")
     if not (0 < args.epsilon < 1 and 0 < args.failure_probability < 1):
         parser.error("--epsilon and --failure-probability must lie in (0, 1)")
     if args.allowed_violations < 0:
         parser.error("--allowed-violations must be non-negative")
+    if args.region != "box" and not args.certify:
+        parser.error("--region names the region of a --certify run")
     if args.adversary != "falsifier" and (args.horizon, args.level) != (None, None):
         parser.error("--horizon and --level are options of --adversary falsifier")
     if args.horizon is not None and not (math.isfinite(args.horizon) and args.horizon > 0):
@@ -155,13 +188,21 @@ def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 def _certify_closed_loop_command(
     parser: argparse.ArgumentParser, args: argparse.Namespace, vf: ValueFunction, backend: Backend
 ) -> None:
-    """``--adversary falsifier``: the closed-loop certificate, printed and (``--write``) stored."""
+    """``--adversary falsifier``: the closed-loop certificate, printed and (``--write``) stored;
+    over the env's episode length unless ``--horizon`` names another."""
+    horizon, source = args.horizon, "--horizon"
+    if horizon is None:
+        horizon, source = episode_length(vf.scenario), "the env's episode length"
+    if horizon is None:
+        horizon, source = vf.horizon, "the model's horizon T (the env names no other episode length)"
+    print(f"closed loop over {horizon:g} s: {source}", flush=True)
     try:
         closed = certify_closed_loop(
             vf,
             args.epsilon,
             args.failure_probability,
-            horizon_s=args.horizon,
+            seed=args.seed,
+            horizon_s=horizon,
             dt=max(args.dt, 0.01),
             segments=args.segments,
             level=args.level,
@@ -181,6 +222,27 @@ def _certify_closed_loop_command(
     if args.write:
         update_metadata(vf.directory, closed_loop_certification=closed)
         print(f"stored in {vf.directory}/model.json")
+
+
+def episode_length(scenario: str) -> float | None:
+    """The episode length (s) of the scenario's env as the evaluation runs it: its
+    ``eval_env_kwargs``' ``max_time``, else the registered env's, else the env class's default;
+    None where the scenario names no such length (the caller falls back to the model's horizon)."""
+    import gymnasium as gym
+
+    spec = get_scenario(scenario)
+    length = dict(spec.eval_env_kwargs).get("max_time")
+    if length is None and spec.env_id in gym.registry:
+        length = gym.spec(spec.env_id).kwargs.get("max_time")
+    if length is None:
+        entry = spec.entry_point
+        if isinstance(entry, str):
+            module, _, name = entry.partition(":")
+            entry = getattr(importlib.import_module(module), name)
+        parameter = inspect.signature(entry).parameters.get("max_time")
+        if parameter is not None and parameter.default is not inspect.Parameter.empty:
+            length = parameter.default
+    return None if length is None else float(length)
 
 
 def _validation_entry(args: argparse.Namespace, vf: ValueFunction, backend: Backend) -> dict[str, Any]:
@@ -206,24 +268,31 @@ def _print_flushed(line: str) -> None:
 
 
 def _certification_entry(args: argparse.Namespace, vf: ValueFunction, backend: Backend) -> dict[str, Any]:
-    """``--certify``: the model-adversary certificate, printed; the ``certification`` entry of the model's JSON."""
+    """``--certify``: the model-adversary certificate over ``--region``, printed; the entry of the
+    model's JSON (``certification``, or the region's under ``region_certifications``)."""
+    region = named_region(args.region, vf, args.scenario)
+    print(f"certifying over the region {region.name!r}: {region.description}", flush=True)
     certificate = certify(
         vf,
         args.epsilon,
         args.failure_probability,
         args.allowed_violations,
+        calibration_samples=args.calibration_samples,
+        seed=args.seed,
         dt=args.dt,
         progress=_print_flushed,
         backend=backend,
         progress_bar=True,
         chunk=args.chunk_rows or ROLLOUT_CHUNK,
+        region=region,
     )
     print(
         f"certified level δ = {certificate.level:.4f}: with confidence 1 − {args.failure_probability:g}, at most "
         f"ε = {certificate.epsilon:.2e} of {{V {'>' if vf.problem == 'avoid' else '<'} δ}} is unsafe "
         f"({certificate.violations} violations in {certificate.samples:,} fresh rollouts)"
     )
-    print("| learned safe volume | certified safe volume | violation rate on fresh samples |")
+    share = "volume" if region.name == "box" else f"share of {region.name}"
+    print(f"| learned safe {share} | certified safe {share} | violation rate on fresh samples |")
     print("|---|---|---|")
     print(
         f"| {100 * certificate.learned_safe_fraction:.2f} % | {100 * certificate.certified_safe_fraction:.2f} % "
@@ -237,7 +306,8 @@ def _write_entries(vf: ValueFunction, entries: dict[str, Any]) -> None:
     stale = ()
     if "certification" in entries and stale_closed_loop(vf.metadata, entries["certification"]["level"]):
         stale = ("closed_loop_certification",)
-    update_metadata(vf.directory, remove=stale, merge=("validation",), **entries)
+    merge = tuple(key for key in ("validation", REGION_CERTIFICATES) if key in entries)
+    update_metadata(vf.directory, remove=stale, merge=merge, **entries)
     print(f"stored in {vf.directory}/model.json")
     if stale:
         print(
@@ -257,9 +327,12 @@ def main(argv: list[str] | None = None) -> None:
         if args.adversary == "falsifier":
             _certify_closed_loop_command(parser, args, vf, backend)
             return
-        entries = {"validation": _validation_entry(args, vf, backend)}
-        if args.certify:
-            entries["certification"] = _certification_entry(args, vf, backend)
+        if args.certify and args.region != "box":  # a region's certificate, beside the box's
+            entries = {REGION_CERTIFICATES: {args.region: _certification_entry(args, vf, backend)}}
+        else:
+            entries = {"validation": _validation_entry(args, vf, backend)}
+            if args.certify:
+                entries["certification"] = _certification_entry(args, vf, backend)
     if args.write:
         _write_entries(vf, entries)
 
