@@ -7,6 +7,8 @@ own, and runs both on the same starts with the working tree's filter and models:
 
     .venv/bin/python benchmarks/engine_agreement.py --starts 1000 [--old-commit a1039a6] [--json out.json]
 
+(``--repo``: the git repository to read the old commit from, for a copy of the tree outside it.)
+
 Per case it prints the violations of each with their 95 % Wilson intervals, how many worst-case
 outcomes are the same bits, the largest outcome difference, and the seconds each took. The cases:
 the three scenarios on their own vector envs (air3d against disturbances, rocket_landing against
@@ -40,13 +42,14 @@ ROOT = Path(__file__).resolve().parents[1]
 OLD_MODULES = ("simulator", "falsify_plan", "falsify_chunk", "falsify")
 
 
-def load_old_falsify(commit: str) -> Any:
-    """``falsify`` as it was at ``commit``, on its own copies of the loop's modules."""
+def load_old_falsify(commit: str, repo: Path = ROOT) -> Any:
+    """``falsify`` as it was at ``commit`` of the git repository ``repo``, on its own copies of the
+    loop's modules."""
     loaded: dict[str, types.ModuleType] = {}
     for name in OLD_MODULES:
         path = f"filters/assurance/{name}.py"
         source = subprocess.run(
-            ["git", "show", f"{commit}:{path}"], cwd=ROOT, check=True, capture_output=True, text=True
+            ["git", "show", f"{commit}:{path}"], cwd=repo, check=True, capture_output=True, text=True
         ).stdout
         for earlier in loaded:
             source = source.replace(f"filters.assurance.{earlier} import", f"old_loop.{earlier} import")
@@ -100,10 +103,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=1000)
     parser.add_argument("--old-commit", default="a1039a6", help="the commit of the stand-in loop")
+    parser.add_argument("--repo", type=Path, default=ROOT, help="the git repository to read the old commit from")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    old_falsify = load_old_falsify(args.old_commit)
+    old_falsify = load_old_falsify(args.old_commit, args.repo)
     rows = []
     for name, vf, kwargs in cases():
         row = compare(name, vf, kwargs, args.starts, old_falsify)
