@@ -156,6 +156,27 @@ def test_the_shipped_record_loads_and_states_its_bound(hri):
     assert record["violations"] <= record["epsilon"] * record["samples"]
 
 
+def test_the_shipped_near_record_names_the_pursuit_and_the_near_starts(hri):
+    record = hri.metadata["robot_closed_loop_certification_near"]
+    assert (record["start_set"], record["strategy"], record["mode"]) == ("near", "pursuit", "adaptive")
+    assert record["start_distribution"] == {
+        "human": [-0.5, 0.0],
+        "distance_low": 0.6,
+        "distance_high": 1.5,
+        "belief_low": 0.5,
+        "belief_high": 0.99,
+        "margin": 0.05,
+    }
+    assert "closed-loop pursuit" in record["adversary"] and record["starts"].startswith("near the human")
+    assert record["opponent_steps"] is None, "the default filter, planning against the lowest belief within reach"
+    assert record["samples"] + record["starts_called_unsafe"] == record["starts_drawn"]
+    assert record["collisions_from_unsafe_starts"] <= record["starts_called_unsafe"]
+    assert record["epsilon"] == binomial_tail_epsilon(
+        record["samples"], record["violations"], record["failure_probability"]
+    )
+    assert record["samples"] >= record["starts_drawn"] // 4, "at least a quarter of the near starts called safe"
+
+
 # ----- the closed-loop pursuit and the near starts (issue #45) ---------------------------------------
 
 

@@ -17,6 +17,8 @@ from typing import Any
 from filters.model.shipped_models import shipped_models_dir
 
 SCENARIOS = ("air3d", "human_robot", "rocket_landing", "three_vehicle")
+#: the robot closed-loop certificates a model may store: the default crossings, the near starts
+ROBOT_CERTIFICATES = ("robot_closed_loop_certification", "robot_closed_loop_certification_near")
 
 #: How each shipped model was trained, stage by stage (the human model is a lineage of eight).
 TRAINING_COMMANDS: dict[str, tuple[str, ...]] = {
@@ -167,6 +169,7 @@ def commands(scenario: str) -> list[str]:
         found.append(GRID_COMMANDS[scenario])
     if "path_tolerance" in meta["validation"]:
         found.append(PATH_TOLERANCE_COMMAND)
+    found += [robot_closed_loop_command(meta[key]) for key in ROBOT_CERTIFICATES if key in meta]
     return found
 
 
@@ -350,19 +353,31 @@ def closed_loop(scenario: str) -> str:
     )
 
 
-def robot_closed_loop(scenario: str) -> str:
-    """The robot's closed-loop certificate: the policy under its filter against the env's falsified human."""
-    meta = load_metadata(scenario)
-    closed = meta["robot_closed_loop_certification"]
+def robot_closed_loop(scenario: str, key: str = "robot_closed_loop_certification") -> str:
+    """A robot's closed-loop certificate: the policy under its filter against the env's falsified human
+    (``key``: the default crossings, or ``robot_closed_loop_certification_near``: the near starts)."""
+    closed = load_metadata(scenario)[key]
+    counted = "starts called safe, collisions" if "starts_drawn" in closed else "falsified starts, collisions"
+    worst = closed["worst_clearance"]
     rows = [
         ["adversary", closed["adversary"]],
         ["policy", closed["policy"]],
         ["starts", closed["starts"]],
         ["episode", f"{closed['horizon_s']:g} s at dt = {closed['dt']:g} s"],
-        ["falsified starts, collisions", f"{closed['samples']:,}, {closed['violations']}"],
+    ]
+    if "starts_drawn" in closed:
+        rows.append(
+            [
+                "starts drawn, called unsafe (of them collide)",
+                f"{closed['starts_drawn']:,}, {closed['starts_called_unsafe']} "
+                f"({closed['collisions_from_unsafe_starts']})",
+            ]
+        )
+    rows += [
+        [counted, f"{closed['samples']:,}, {closed['violations']}"],
         ["ε", f"{closed['epsilon']:.2e}"],
         ["confidence", f"1 − {closed['failure_probability']:g}"],
-        ["worst clearance found", f"{closed['worst_clearance']:+.3f} m"],
+        ["worst clearance found", "none" if worst is None else f"{worst:+.3f} m"],
         ["wall-clock", f"{closed['seconds']:.0f} s"],
     ]
     return (
@@ -372,10 +387,22 @@ def robot_closed_loop(scenario: str) -> str:
     )
 
 
+def robot_closed_loop_near(scenario: str) -> str:
+    """The robot's closed-loop certificate from the near starts, against the belief-moving pursuit."""
+    return robot_closed_loop(scenario, "robot_closed_loop_certification_near")
+
+
 def robot_closed_loop_command(closed: dict[str, Any]) -> str:
-    """The command that reproduces a stored ``robot_closed_loop_certification``."""
+    """The command that reproduces a stored robot closed-loop certificate (``--starts``: the starts
+    drawn, of which the certificate counts those the filter calls safe)."""
     search = closed.get("search", {})
-    flags = [f"--starts {closed['samples']}", f"--seed {closed['seed']}"]
+    flags = [f"--starts {closed.get('starts_drawn', closed['samples'])}", f"--seed {closed['seed']}"]
+    if closed.get("start_set", "crossing") != "crossing":
+        flags.append(f"--start-set {closed['start_set']}")
+    if closed.get("strategy", "open_loop") != "open_loop":
+        flags.append(f"--strategy {closed['strategy']}")
+    if "lead_s" in search and not math.isclose(search["lead_s"], 0.5):
+        flags.append(f"--lead {search['lead_s']:g}")
     names = [name for name in ("segments", "samples", "rounds", "chunk_starts") if name in search]
     flags += [f"--{name.replace('_', '-')} {search[name]}" for name in names]
     return "python -m filters.assurance.robot_falsify " + " ".join(flags) + " --write"
@@ -401,6 +428,7 @@ TABLES = {
     "rollouts": rollout_validation,
     "closed-loop": closed_loop,
     "robot-closed-loop": robot_closed_loop,
+    "robot-closed-loop-near": robot_closed_loop_near,
     "path-tolerance": path_tolerance,
 }
 
