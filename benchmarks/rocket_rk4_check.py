@@ -1,6 +1,6 @@
 """The rocket model's promise, checked by a simulator it did not write: RK4, fine steps, the ground.
 
-    python benchmarks/rocket_rk4_check.py [--model PATH] [--starts 3000] [--dt 0.001]
+    python benchmarks/rocket_rk4_check.py [--model PATH] [--starts 3000] [--dt 0.001] [--region env_starts]
 
 From states the model certifies as reachable (V < δ at τ = 1 s, the certified level), the
 rocket flies the model's own reach controller u*(∇V) at the time left (zero-order hold over each
@@ -8,6 +8,10 @@ step) with a classical RK4 integrator of the planar-rocket equations written out
 system description's). A start counts as a **miss** if the rocket touches the ground (z ≤ 0)
 outside the pad region before it reaches the target set, or has not reached it after 1 s.
 Reported: misses with a 95 % Wilson interval, split by cause.
+
+``--region env_starts``: the starts are the env's own (``ParamRocketLanding-v0``'s reset), those
+below the level of the model's certificate over that region (``region_certifications``), instead
+of the whole box below the box certificate's level.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import time
 import numpy as np
 
 from filters import load_value_function
+from filters.assurance.regions import named_region
 from filters.assurance.sampling import sample_accepted
 from filters.assurance.statistics import wilson_interval
 
@@ -55,14 +60,20 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=3000)
     parser.add_argument("--dt", type=float, default=0.001)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--region", choices=["box", "env_starts"], default="box", help="where the starts come from")
     args = parser.parse_args()
     vf = load_value_function(args.model, expected_scenario="rocket_landing")
-    if vf.certified_level is None:
+    level = vf.certified_level
+    if args.region != "box":
+        level = vf.metadata.get("region_certifications", {}).get(args.region, {}).get("level")
+    if level is None:
         parser.error(
-            "the model has no certified level: run python -m filters.assurance.verify rocket_landing --certify first"
+            f"the model has no certified level over {args.region!r}: run python -m filters.assurance.verify "
+            f"rocket_landing --certify --region {args.region} first"
         )
     begin = time.perf_counter()
-    states, params = sample_accepted(vf, args.starts, -vf.certified_level, np.random.default_rng(args.seed))
+    region = None if args.region == "box" else named_region(args.region, vf)
+    states, params = sample_accepted(vf, args.starts, -level, np.random.default_rng(args.seed), region=region)
     pad = params[:, 0]
     x = states.copy()
     reached = np.zeros(len(x), dtype=bool)
@@ -86,7 +97,8 @@ def main() -> None:
     k, n = int(misses.sum()), len(misses)
     low, high = wilson_interval(k, n)
     print(
-        f"{n} certified-reachable starts (V < {vf.certified_level:+.3f}), u* at the time left, RK4 at dt = {args.dt}: "
+        f"{n} certified-reachable starts of the {args.region} region (V < {level:+.3f}), u* at the time left, "
+        f"RK4 at dt = {args.dt}: "
         f"misses {k} ({100 * k / n:.2f} %, 95 % CI {100 * low:.2f}–{100 * high:.2f} %): "
         f"{int(grounded.sum())} on the ground off the pad, {int(late.sum())} not there after {vf.horizon:g} s "
         f"({time.perf_counter() - begin:.0f} s)"

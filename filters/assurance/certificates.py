@@ -34,7 +34,8 @@ import numpy as np
 from filters.assurance.backend import Backend, using_backend
 from filters.assurance.falsify import CHUNK_ROWS, falsify
 from filters.assurance.model_rollouts import ROLLOUT_CHUNK, accepted_but_contradicted, rollout_min_target
-from filters.assurance.sampling import sample_accepted, sample_domain
+from filters.assurance.regions import InputRegion, box_region
+from filters.assurance.sampling import sample_accepted
 from filters.assurance.search import SearchSettings, search_settings
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed, wilson_interval
 from filters.guard.convention import rollout_contradicts, safety_convention
@@ -58,6 +59,8 @@ class Certificate:
     fresh_violation_rate: float
     dt: float
     seconds: float
+    #: the region the samples were drawn from (:meth:`InputRegion.record`): the whole box by default
+    region: dict[str, str] | None = None
 
 
 def certify(
@@ -74,15 +77,22 @@ def certify(
     address: str | None = None,
     progress_bar: bool = False,
     chunk: int = ROLLOUT_CHUNK,
+    region: InputRegion | None = None,
 ) -> Certificate:
     """Find a level δ with a probabilistic guarantee (see the module docstring).
 
     ``progress`` receives one line per round of fresh samples (a run can take many rounds);
     ``progress_bar``: a bar over each batch of rollouts. ``backend`` (with ``address``): where the
-    rollouts run in chunks of ``chunk`` samples, see :mod:`filters.assurance.backend`."""
+    rollouts run in chunks of ``chunk`` samples, see :mod:`filters.assurance.backend`. ``region``:
+    the input region the calibration and fresh samples come from (:mod:`filters.assurance.regions`;
+    the model's whole box by default): the guarantee holds for the accepted part of that region,
+    and ``certified_safe_fraction`` is the share of the region the level accepts."""
+    region = box_region(vf) if region is None else region
     with using_backend(backend, address) as runner:
         rollouts = _Rollouts(runner, chunk, progress_bar)
-        return _certify(vf, epsilon, confidence, allowed_violations, calibration_samples, seed, dt, progress, rollouts)
+        return _certify(
+            vf, epsilon, confidence, allowed_violations, calibration_samples, seed, dt, progress, rollouts, region
+        )
 
 
 @dataclass(frozen=True)
@@ -107,11 +117,13 @@ def _certify(
     dt: float,
     progress: Callable[[str], None] | None,
     rollouts: _Rollouts,
+    region: InputRegion | None = None,
 ) -> Certificate:
     start = time.perf_counter()
+    region = box_region(vf) if region is None else region
     rng = np.random.default_rng(seed)
     sign = safety_convention(vf).sign
-    states, params = sample_domain(vf, calibration_samples, rng)
+    states, params = region.sample(calibration_samples, rng)
     values = vf.value(states, params)
     outcome = rollouts.outcomes(vf, states, params, dt)
     needed = samples_needed(epsilon, confidence, allowed_violations)
@@ -125,7 +137,7 @@ def _certify(
             f"{sign * level:+.4f} ({time.perf_counter() - start:.0f} s)"
         )
     while True:
-        fresh_states, fresh_params = sample_accepted(vf, needed, level, rng)
+        fresh_states, fresh_params = sample_accepted(vf, needed, level, rng, region=region)
         fresh_values = vf.value(fresh_states, fresh_params)
         fresh_outcome = rollouts.outcomes(vf, fresh_states, fresh_params, dt)
         violating = accepted_but_contradicted(vf, fresh_values, fresh_outcome, sign * level)
@@ -144,7 +156,7 @@ def _certify(
         raised = float(np.min(sign * fresh_values[violating]))
         level = max(raised, calibrated_level(pool_values, pool_bad, allowed_violations, needed))
     return Certificate(
-        level=sign * level,
+        level=sign * level + 0.0,  # + 0.0: a level at zero is stored as 0.0, not −0.0
         epsilon=binomial_tail_epsilon(needed, count, confidence),
         confidence=1 - confidence,
         samples=needed,
@@ -155,6 +167,7 @@ def _certify(
         fresh_violation_rate=count / needed,
         dt=dt,
         seconds=round(time.perf_counter() - start, 1),
+        region=region.record(),
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from filters.assurance.regions import InputRegion
 from filters.guard.convention import safety_convention
 from filters.model.value_function import ValueFunction
 
@@ -23,7 +24,12 @@ def sample_domain(vf: ValueFunction, count: int, rng: np.random.Generator) -> tu
 
 
 def sample_accepted(
-    vf: ValueFunction, count: int, level: float, rng: np.random.Generator, as_filtered: bool = False
+    vf: ValueFunction,
+    count: int,
+    level: float,
+    rng: np.random.Generator,
+    as_filtered: bool = False,
+    region: InputRegion | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Uniform samples (states, params) of the set the model accepts at ``level``: sign · V > level,
     sign +1 for avoid and −1 for reach (rejection sampling).
@@ -32,19 +38,23 @@ def sample_accepted(
     a system with a symmetry (three vehicles) that representative can differ from the sample
     itself (a car beyond the box is projected onto it), and the network is only nearly invariant,
     so a closed loop must start from states its filter calls safe.
+
+    ``region``: draw from this region (:mod:`filters.assurance.regions`) instead of the whole box.
     """
     sign = safety_convention(vf).sign
     query = vf.with_options(outside_states="extrapolate")
     kept_states, kept_params, total, drawn = [], [], 0, 0
-    batch = max(4 * count, 10_000)
+    # a region's draws can cost an env reset each: smaller batches there
+    batch = max(4 * count, 10_000 if region is None else 1_000)
+    where = "box" if region is None else f"region {region.name!r}"
     while total < count:
         if drawn >= MAX_REJECTION_DRAWS and total < count * drawn / MAX_REJECTION_DRAWS / 2:
             raise RuntimeError(
-                f"the set the model accepts at level {sign * level:+.4f} is {total / drawn:.2e} of the box: "
+                f"the set the model accepts at level {sign * level:+.4f} is {total / drawn:.2e} of the {where}: "
                 f"{count:,} samples of it would take ~{count * drawn / max(total, 1):,.0f} draws. The level sits "
                 "beyond almost all of the model's values (a violation deep inside the model's set raised it there)"
             )
-        states, params = sample_domain(vf, batch, rng)
+        states, params = sample_domain(vf, batch, rng) if region is None else region.sample(batch, rng)
         judged = vf.system.canonical_state(states) if as_filtered else states
         keep = sign * query.value(judged, params) > level
         kept_states.append(states[keep])

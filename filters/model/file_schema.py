@@ -84,20 +84,37 @@ def check_keys(entry: dict[str, Any], allowed: Iterable[str], section: str, meta
         )
 
 
+#: the section of certificates over named input regions (e.g. the env's starts), keyed by region
+REGION_CERTIFICATES = "region_certifications"
+
+
 def check_certificates(metadata: dict[str, Any], meta_path: Path) -> None:
-    """A certificate section must be an object with a finite number ``level``."""
+    """A certificate section must be an object with a finite number ``level``; so must each entry
+    of the region certificates."""
     for section in CERTIFICATE_SECTIONS:
-        record = metadata.get(section)
-        if record is None:
-            continue
-        if not isinstance(record, dict):
-            raise ValueError(f"model metadata {meta_path}: '{section}' must be an object, got {record!r}")
-        level = record.get("level")
-        if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level):
-            raise ValueError(
-                f"model metadata {meta_path}: {section}.level must be a finite number (the certified level), "
-                f"got {level!r}; the section's keys are {', '.join(record)}"
-            )
+        _check_certificate(metadata.get(section), section, meta_path)
+    regions = metadata.get(REGION_CERTIFICATES)
+    if regions is None:
+        return
+    if not isinstance(regions, dict):
+        raise ValueError(
+            f"model metadata {meta_path}: '{REGION_CERTIFICATES}' must be an object keyed by region, got {regions!r}"
+        )
+    for name, record in regions.items():
+        _check_certificate(record, f"{REGION_CERTIFICATES}.{name}", meta_path)
+
+
+def _check_certificate(record: Any, section: str, meta_path: Path) -> None:
+    if record is None:
+        return
+    if not isinstance(record, dict):
+        raise ValueError(f"model metadata {meta_path}: '{section}' must be an object, got {record!r}")
+    level = record.get("level")
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level):
+        raise ValueError(
+            f"model metadata {meta_path}: {section}.level must be a finite number (the certified level), "
+            f"got {level!r}; the section's keys are {', '.join(record)}"
+        )
 
 
 def check_system(metadata: dict[str, Any], system: ControlAffineSystem, directory: Path) -> None:
