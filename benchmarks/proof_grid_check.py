@@ -10,7 +10,8 @@ the network's float64 copy) are the states the proof speaks for, and the grid's 
 (multilinear interpolation) says whether the pursuer can force a collision within the horizon
 (V_grid ≤ 0). It prints, per β, how many states were checked, how many the grid calls unsafe
 (V_grid ≤ 0) and how many lie within ``--band`` of its boundary (the grid's own error), and the
-smallest V_grid among them. The grid is independent of the network and of the bounds: the truth
+smallest V_grid among them, and the same count over every sampled state of the proved cells (S's
+or not). The grid is independent of the network and of the bounds: the truth
 the proof is checked against, up to its resolution.
 """
 
@@ -48,8 +49,11 @@ def check_beta(vf, cells: ProvedCells, beta: float, grid_shape, per_cell: int, b
         system, np.array([beta]), tuple(grid_shape), np.array([-1.5, -1.5, -np.pi]), np.array([1.5, 1.5, np.pi]),
         str(CACHE),
     )  # fmt: skip
-    grid_value = interpolate_grid(solution, states[in_s])
+    every_value = interpolate_grid(solution, states)
+    grid_value = every_value[in_s]
     return {
+        "states": len(states),
+        "grid_unsafe_any": int(np.sum(every_value <= 0)),
         "beta": beta,
         "cells": int(chosen.sum()),
         "states_in_s": int(in_s.sum()),
@@ -72,12 +76,12 @@ def main(argv: list[str] | None = None) -> None:
     cells = ProvedCells.load(args.cells, tuple(vf.system.periodic_dims))
     rng = np.random.default_rng(args.seed)
     print(f"proof file {args.cells}: level {cells.level:.6g}, grid {tuple(args.grid)} on [-1.5, 1.5]^2 x [-pi, pi]")
-    print("   beta  proved cells  states of S  grid unsafe  within band  min V_grid")
+    print("   beta  proved cells  states of S  grid unsafe  within band  min V_grid  (all states: n, unsafe)")
     for beta in args.betas:
         row = check_beta(vf, cells, beta, args.grid, args.per_cell, args.band, rng)
         print(
             f"{row['beta']:7.3f}  {row['cells']:12d}  {row['states_in_s']:11d}  {row['grid_unsafe']:11d}"
-            f"  {row['within_band']:11d}  {row['min_grid_value']:10.4f}"
+            f"  {row['within_band']:11d}  {row['min_grid_value']:10.4f}  ({row['states']}, {row['grid_unsafe_any']})"
         )
 
 
