@@ -80,10 +80,11 @@ def test_holding_the_candidates_brakes_where_one_step_coasts_on_a_bump(gusty_car
     np.testing.assert_array_equal(off, one_step.min(axis=2))
 
 
-@pytest.mark.parametrize("scenario", ["air3d", "rocket_landing"])
+@pytest.mark.parametrize("scenario", ["air3d", "three_vehicle", "rocket_landing"])
 def test_the_default_filter_scores_holds_for_every_failing_row(scenario) -> None:
     """Shipped models: the held paths' scores are at most the one-step ones, for a receding filter
-    and one with a deadline per row."""
+    and one with a deadline per row; a filter that keeps inside its tube (the rocket's reach
+    problem) scores one step alone."""
     vf = load_value_function(scenario)
     safety = SafetyFilter(vf)
     system = vf.system
@@ -97,5 +98,8 @@ def test_the_default_filter_scores_holds_for_every_failing_row(scenario) -> None
         held = held_scores(safety, states, params, controls, disturbances, horizon, one_step)
         assert held.shape == controls.shape[:2]
         assert np.all(held <= one_step.min(axis=2) + 1e-12)
-        assert np.any(held < one_step.min(axis=2) - 1e-6)  # a held path sometimes dips lower
+        if safety.sign < 0:
+            np.testing.assert_array_equal(held, one_step.min(axis=2))
+        else:
+            assert np.any(held < one_step.min(axis=2) - 1e-6)  # a held path sometimes dips lower
     assert max(HOLD_STEPS) * safety.lookahead_time <= vf.horizon

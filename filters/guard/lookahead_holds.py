@@ -14,7 +14,8 @@ candidates, held as well. Held for 0.4 s, coasting drifts into the wall and brak
 the held paths move the state by more than the model's error, where one step cannot. The rule is
 the same for every scenario and reads nothing but the model (its V and horizon, which caps the
 holds). The policy's own action is still accepted by the one-step test alone: the holds only
-choose among replacements, so they let no more policy actions through.
+choose among replacements, so they let no more policy actions through. A filter that keeps
+inside its tube (a reach problem) keeps the one-step choice (:func:`held_scores`).
 """
 
 from __future__ import annotations
@@ -44,12 +45,22 @@ def held_scores(
 
     ``decision``: the :class:`~filters.guard.decision.SafetyFilter` (its system, value function,
     convention, look-ahead step and ``config.hold_replacement``: False scores one step alone); the
-    holds capped at the model's horizon."""
-    system, h = decision.system, decision.lookahead_time
-    vf = decision.value_function
-    steps = [s for s in HOLD_STEPS if s * h <= vf.horizon + 1e-9]
-    if not steps or not decision.config.hold_replacement:
-        return one_step.min(axis=2)
+    holds capped at the model's horizon. A filter that keeps *inside* its tube (a reach problem,
+    the rocket) scores one step alone: its filter overrides on most steps anyway, and held paths
+    raised that further (93.9 to 98.3 % of the rocket's steps) with no episode saved."""
+    steps = [s for s in HOLD_STEPS if s * decision.lookahead_time <= decision.value_function.horizon + 1e-9]
+    scores = one_step.min(axis=2)
+    if not steps or not decision.config.hold_replacement or decision.convention.sign < 0:
+        return scores
+    # every row, also those where no candidate keeps the margin: there the filter's best effort
+    # is what carries the state back, and one step's choice is what let the cart creep in
+    return np.minimum(scores, _held_path_scores(decision, steps, states, params, controls, disturbances, horizon))
+
+
+def _held_path_scores(decision, steps, states, params, controls, disturbances, horizon) -> np.ndarray:
+    """The lowest margin on each candidate's held paths after :data:`HOLD_STEPS` (n, K), worst
+    over the held disturbances."""
+    system, h, vf = decision.system, decision.lookahead_time, decision.value_function
     n, k = controls.shape[:2]
     j = 1 if disturbances is None else disturbances.shape[1]
     pairs = k * j
@@ -67,8 +78,7 @@ def held_scores(
             ends.append(state)
     times = [s * h for s in steps]
     values = _path_values(vf, np.concatenate(ends), np.tile(beta, (len(steps), 1)), horizon, times, pairs)
-    margins = decision.convention.margins(values).reshape(len(steps), n, k, j)
-    return np.minimum(one_step, margins.min(axis=0)).min(axis=2)
+    return decision.convention.margins(values).reshape(len(steps), n, k, j).min(axis=(0, 3))
 
 
 def _path_values(
