@@ -9,11 +9,12 @@ repository's ``trained_models/<scenario>/`` folders go into the wheel as the pac
 from setuptools import find_packages, setup
 
 SHIPPED_MODELS = ("air3d", "human_robot", "rocket_landing", "three_vehicle")
-# grid_slices.npz: air3d only; terminal/: a time-marched model's terminal model (three_vehicle)
+# grid_slices.npz, proved_cells.npz: air3d only; terminal/: a time-marched model's terminal model (three_vehicle)
 MODEL_FILES = (
     "model.json",
     "model.safetensors",
     "grid_slices.npz",
+    "proved_cells.npz",
     "terminal/model.json",
     "terminal/model.safetensors",
 )

@@ -23,7 +23,7 @@ from filters.model.value_function import MODELS_DIR
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_MODELS = ("air3d", "human_robot", "rocket_landing", "three_vehicle")
 MODEL_FILES = {name: {"model.json", "model.safetensors"} for name in SHIPPED_MODELS}
-MODEL_FILES["air3d"].add("grid_slices.npz")
+MODEL_FILES["air3d"] |= {"grid_slices.npz", "proved_cells.npz"}  # its grid truth's slices; its proof (issue #49)
 MODEL_FILES["three_vehicle"] |= {"terminal/model.json", "terminal/model.safetensors"}  # its time-marching's 1 s model
 
 
