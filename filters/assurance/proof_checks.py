@@ -89,10 +89,11 @@ def proved_share(
     unexamined: ProvedCells | None = None,
 ) -> tuple[float, float, float, float]:
     """(share of S's volume in proved cells, its standard error, S's share of the box, and the
-    proved share of the part of S in cells the search examined), from uniform samples of the box
-    and V (float64 copy) at each. ``unexamined``: the cells a stopped search never examined (its
-    uniform random order makes the last figure an estimate of what the finished stage proves);
-    without it the last figure is the first."""
+    proved share of the part of S outside ``unexamined``), from uniform samples of the box and V
+    (float64 copy) at each. ``unexamined``: the cells a stopped search has not examined (BUDGET).
+    Stopped in its first stage, whose uniform random order makes the last figure an estimate of
+    what that stage proves once finished; stopped later, it only says how much of S outside the
+    cells still to be split is proved. Without ``unexamined`` the last figure is the first."""
     rng = np.random.default_rng(seed + 1)
     points = rng.uniform(cells.box_low, cells.box_high, (samples, len(cells.box_low)))
     network = interval_network(vf, tau).network

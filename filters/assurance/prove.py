@@ -109,7 +109,7 @@ class ProofResult:
             f"{int(np.sum(self.unproved_reason == OPEN))})",
             f"proved share of S's volume: {self.proved_share:.4%} ± {self.proved_share_error:.2%} "
             f"(S = {self.safe_set_fraction:.2%} of the box, {self.share_samples} samples); "
-            f"within the cells examined: {self.examined_proved_share:.2%}",
+            f"outside the cells not yet examined: {self.examined_proved_share:.2%}",
             f"cells examined {self.cells_examined}, network bounds {self.cells_bounded}, "
             f"{self.seconds:.1f} s wall, {self.cpu_seconds:.1f} s CPU of this process",
             "claim proved on the whole box of the proof: " + ("yes" if self.complete else "no"),
