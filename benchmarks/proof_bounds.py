@@ -23,6 +23,7 @@ import numpy as np
 if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the repository root, for benchmarks.*
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from filters.model.blas_threads import numpy_blas_limit
 from filters.model.bounds import IntervalNetwork, evaluation_error
 from filters.model.numpy_network import NumpyValueNetwork
 from filters.model.value_function import load_value_function
@@ -61,7 +62,8 @@ def main(argv: list[str] | None = None) -> None:
         widths, seconds = {}, {}
         for method in METHODS:
             started = time.process_time()
-            v_low, v_high = bounds.value_bounds(low, high, method)
+            with numpy_blas_limit():  # as the prover runs them: small products, one BLAS thread
+                v_low, v_high = bounds.value_bounds(low, high, method)
             seconds[method] = (time.process_time() - started) / args.boxes
             if np.any(sampled < v_low[:, None] - slack) or np.any(sampled > v_high[:, None] + slack):
                 raise SystemExit(f"unsound {method} bound at k = {k}")
