@@ -24,18 +24,13 @@ treats V as a control barrier function and projects the policy's action onto
 {u : ṁ(x, u, d*) ≥ −α (m − threshold)} (a one-constraint QP with a closed-form solution),
 falling back to the safe action at the threshold (:mod:`filters.guard.cbf`).
 
-Where the opponent moves β by its own admitted inputs (the human's headings move the robot's
-belief), the decision plans against the β it can reach within the decision's horizon
-(:meth:`SafetyFilter.planning_params`, ``FilterConfig.opponent_steps``); ``beta_used`` reports
-the β read from the env.
+Where the opponent's admitted inputs move β (the human's headings move the belief), it plans
+against the β reachable within its horizon (:meth:`SafetyFilter.planning_params`); ``beta_used``
+reports the β read from the env.
 
-:class:`SafetyFilter` decides for a batch of environments with one network query per stage.
-:meth:`SafetyFilter.decide` is that decision on arrays (states, β, policy actions) and the envs'
-few other reads (:class:`~filters.guard.rows.EnvRows`); :meth:`SafetyFilter.filter` reaches it
-from a list of env cores, as the single-env wrapper (:mod:`filters.guard.wrapper`) and the
-batched evaluation do, and :class:`~filters.guard.vector_wrapper.SafetyFilterVectorWrapper`
-from a vector env's arrays. :meth:`SafetyFilter.check_env` binds the filter to an env and gives
-the model's warnings (:mod:`filters.guard.model_warnings`).
+:meth:`SafetyFilter.decide` decides for a batch of envs on arrays, one network query per stage;
+:meth:`SafetyFilter.filter` reaches it from env cores (the single-env wrapper, the evaluation),
+the vector wrapper from a vector env's arrays; :meth:`SafetyFilter.check_env` binds an env.
 """
 
 from __future__ import annotations
@@ -244,14 +239,7 @@ class SafetyFilter:
         active = invalid.copy()
         no_safe = np.zeros(len(policy), dtype=bool)
         if needed.size and self.method == "trajectory":
-            chosen = policy[needed]
-            motion_states = envs.motion_states(needed)
-            finite = np.where(np.isfinite(chosen), chosen, 0.0)  # a NaN action is scored as 0, then replaced
-            safe, policy_safe, clear = self._trajectory.decide(motion_states, params[needed], finite, self.threshold)
-            no_safe[needed] = ~clear
-            replace = ~policy_safe | invalid[needed]
-            chosen[replace] = safe[replace]
-            applied[needed] = chosen
+            applied[needed], no_safe[needed] = self._trajectory_choice(envs, needed, policy, params, invalid)
             active |= np.any(applied != policy, axis=1)
         elif needed.size:
             sub_states, sub_params = states[needed], params[needed]
@@ -289,6 +277,19 @@ class SafetyFilter:
             applied[needed] = chosen
             active |= np.any(applied != policy, axis=1)
         return applied, self._details(active, value, margin, reported, invalid, states, no_safe)
+
+    def _trajectory_choice(
+        self, envs: EnvRows, needed: np.ndarray, policy: np.ndarray, params: np.ndarray, invalid: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The trajectory check's actions for the rows ``needed`` (the policy's where its own path is
+        clear and finite), and where no clear path was found."""
+        chosen = policy[needed]
+        finite = np.where(np.isfinite(chosen), chosen, 0.0)  # a NaN action is scored as 0, then replaced
+        motion_states = envs.motion_states(needed)
+        safe, policy_safe, clear = self._trajectory.decide(motion_states, params[needed], finite, self.threshold)
+        replace = ~policy_safe | invalid[needed]
+        chosen[replace] = safe[replace]
+        return chosen, ~clear
 
     def closer_look_below(self) -> float:
         """The margin at or below which a decision takes the closer look (∇V, the candidates): the
