@@ -29,8 +29,9 @@ from filters.model.proved_cells import UNPROVED, write_npz_atomically
 __all__ = ["BUDGET", "LEAVES_BOX", "LOOSE", "OPEN", "SearchState", "children", "grid", "search", "stage_order"]
 
 #: unproved reasons: the bounds straddle δ; a hopeful candidate's successors leave the box (or
-#: may collide); the budget ran out before the cell was examined; examined and not proved, but
-#: the budget ran out before it was split
+#: may collide); the budget ran out before the cell was split (a parent of the current stage:
+#: left open by the stage before, or never examined in the first); examined in the current stage
+#: and not proved, but the budget ran out before it was split
 LOOSE, LEAVES_BOX, BUDGET, OPEN = 0, 1, 2, 3
 
 

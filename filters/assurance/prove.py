@@ -104,8 +104,8 @@ class ProofResult:
             f"({cells.volume_fraction(OUTSIDE):.4%})",
             f"unproved cells: {len(self.unproved_depth)} "
             f"(loose bounds {int(np.sum(self.unproved_reason == LOOSE))}, successors leave the box "
-            f"{int(np.sum(self.unproved_reason == LEAVES_BOX))}, not examined in the budget "
-            f"{int(np.sum(self.unproved_reason == BUDGET))}, examined but not split in the budget "
+            f"{int(np.sum(self.unproved_reason == LEAVES_BOX))}, not split in the budget "
+            f"{int(np.sum(self.unproved_reason == BUDGET))}, examined in this stage but not split "
             f"{int(np.sum(self.unproved_reason == OPEN))})",
             f"proved share of S's volume: {self.proved_share:.4%} ± {self.proved_share_error:.2%} "
             f"(S = {self.safe_set_fraction:.2%} of the box, {self.share_samples} samples); "
