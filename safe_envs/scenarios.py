@@ -134,10 +134,12 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
 
 
 def unregister_scenario(name: str) -> None:
-    """Remove a scenario and its Gymnasium id (for tests and plugins)."""
+    """Remove a scenario, and its Gymnasium id unless another registered scenario shares it (a
+    user's variant of a shipped scenario runs the shipped env: removing the variant keeps it)."""
     spec = get_scenario(name)
     del _REGISTRY[name]
-    gym.registry.pop(spec.env_id, None)
+    if all(other.env_id != spec.env_id for other in _REGISTRY.values()):
+        gym.registry.pop(spec.env_id, None)
 
 
 def get_scenario(name: str) -> ScenarioSpec:

@@ -15,3 +15,26 @@ def test_every_shipped_scenario_is_registered_with_a_demo_and_a_training_recipe(
     assert spec.env_id in gym.registry
     assert spec.demo is not None and callable(spec.load_demo())
     assert spec.train_defaults["steps"] > 0
+
+
+def test_removing_a_variant_keeps_the_env_it_shares_with_a_shipped_scenario():
+    """A copy of Air3D under another name runs ParamAir3D-v0; unregistering the copy leaves the
+    id to the shipped scenario (a plugin test that removed it broke every later gym.make)."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    import safe_envs
+
+    air3d = safe_envs.get_scenario("air3d")
+
+    def system():
+        renamed = air3d.make_system()
+        renamed.name = "air3d_variant_of_a_test"
+        return renamed
+
+    safe_envs.register_scenario(dataclasses.replace(air3d, name="air3d_variant_of_a_test", system=system))
+    safe_envs.unregister_scenario("air3d_variant_of_a_test")
+    assert "air3d_variant_of_a_test" not in safe_envs.scenario_names()
+    assert air3d.env_id in gym.registry
+    gym.make(air3d.env_id).close()
