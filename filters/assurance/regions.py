@@ -8,8 +8,8 @@ reads what is certified where.
 
 - :func:`box_region`: the model's trained box (the whole-box certificate's region);
 - :func:`env_start_region`: the (state, β) pairs a scenario's env draws at reset, read through its
-  native vector env (``safety_states`` and ``betas``), for any registered scenario with an env,
-  a plugin's included.
+  native vector env (``safety_states`` and ``betas``), or its single env where it has no vector
+  env, for any registered scenario with an env, a plugin's included.
 """
 
 from __future__ import annotations
@@ -76,14 +76,17 @@ def box_region(vf: ValueFunction) -> InputRegion:
 
 def env_start_region(scenario: str, vf: ValueFunction, env_kwargs: dict[str, Any] | None = None) -> InputRegion:
     """The starts the scenario's env draws at reset (its default settings, or ``env_kwargs``): the
-    model's state (``safety_states``) and β (``betas``) of each sub-env of its native vector env,
-    reset with one seed per start drawn from the sampler's generator (:func:`start_seeds`)."""
+    model's state (``safety_states``) and β (``betas``) of each sub-env of its native vector env
+    (of its single env, reset once a start, where it has none), reset with one seed per start drawn
+    from the sampler's generator (:func:`start_seeds`)."""
     from safe_envs.scenarios import get_scenario
 
     spec = get_scenario(scenario)
     overrides = dict(env_kwargs or {})
 
     def draw(count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        if spec.vector_entry_point is None:  # a scenario with a single env only (e.g. a plugin's)
+            return _single_env_starts(spec, vf, overrides, start_seeds(count, rng))
         states, params = [], []
         for start in range(0, count, _STARTS_PER_RESET):
             size = min(_STARTS_PER_RESET, count - start)
@@ -101,6 +104,25 @@ def env_start_region(scenario: str, vf: ValueFunction, env_kwargs: dict[str, Any
     settings = ", ".join(f"{key}={value!r}" for key, value in sorted(overrides.items()))
     description = f"the starts {spec.env_id} draws at reset" + (f" ({settings})" if settings else "")
     return InputRegion("env_starts", description, draw)
+
+
+def _single_env_starts(spec: Any, vf: ValueFunction, overrides: dict[str, Any], seeds: list[int]):
+    """(states, params) of the single env reset with each seed: one reset a start, as a vector env
+    resets its sub-envs."""
+    env = spec.make_env(vf, **overrides)
+    try:
+        starts = []
+        for seed in seeds:
+            env.reset(seed=seed)
+            core = env.unwrapped
+            starts.append(
+                (np.array(core.safety_state(), dtype=np.float64), np.atleast_1d(core.beta).astype(np.float64))
+            )
+    finally:
+        env.close()
+    if not starts:
+        return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.param_dim))
+    return np.stack([state for state, _ in starts]), np.stack([beta for _, beta in starts])
 
 
 def named_region(name: str, vf: ValueFunction, scenario: str | None = None) -> InputRegion:
