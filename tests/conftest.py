@@ -18,6 +18,24 @@ def vf():
     return load_value_function("air3d")
 
 
+@pytest.fixture()
+def gusty_cart():
+    """The guide's gusty cart example (``docs/examples/gusty_cart.py``), imported as
+    ``--plugin docs/examples/gusty_cart.py`` does; its scenario is unregistered afterwards."""
+    import sys
+    from pathlib import Path
+
+    import safe_envs
+    from filters.cli import import_plugin
+
+    try:
+        yield import_plugin(str(Path(__file__).resolve().parents[1] / "docs" / "examples" / "gusty_cart.py"))
+    finally:
+        if "gusty_cart" in safe_envs.scenario_names():
+            safe_envs.unregister_scenario("gusty_cart")
+        sys.modules.pop("gusty_cart", None)
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """One local Ray cluster of 2 CPUs for a test module (the Ray tests skip where ray is missing)."""

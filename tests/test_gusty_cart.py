@@ -4,10 +4,7 @@ as they say, and :func:`analytic_value` is what the best play against the worst 
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Iterator
 from pathlib import Path
-from types import ModuleType
 
 import gymnasium as gym
 import numpy as np
@@ -16,21 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 import safe_envs
 from filters import SafetyFilterWrapper, load_value_function
-from filters.cli import import_plugin
 from filters.training import TrainConfig, Trainer, export_model
-
-EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "examples" / "gusty_cart.py"
-
-
-@pytest.fixture()
-def gusty_cart() -> Iterator[ModuleType]:
-    """The example imported as ``--plugin docs/examples/gusty_cart.py`` does; unregistered afterwards."""
-    try:
-        yield import_plugin(str(EXAMPLE))
-    finally:
-        if "gusty_cart" in safe_envs.scenario_names():
-            safe_envs.unregister_scenario("gusty_cart")
-        sys.modules.pop("gusty_cart", None)
 
 
 def test_the_example_registers_a_game_whose_env_passes_the_checks(gusty_cart) -> None:

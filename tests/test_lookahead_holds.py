@@ -8,31 +8,15 @@ own action passes or fails by one step, as before.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-import safe_envs
 from filters import SafetyFilter, load_value_function
-from filters.cli import import_plugin
 from filters.guard.config import FilterConfig
 from filters.guard.convention import SafetyConvention
 from filters.guard.lookahead_holds import HOLD_STEPS, held_scores
-
-EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "examples" / "gusty_cart.py"
-
-
-@pytest.fixture()
-def gusty_cart():
-    try:
-        yield import_plugin(str(EXAMPLE))
-    finally:
-        if "gusty_cart" in safe_envs.scenario_names():
-            safe_envs.unregister_scenario("gusty_cart")
-        sys.modules.pop("gusty_cart", None)
 
 
 class BumpedValue:

@@ -112,31 +112,20 @@ def test_a_region_certificate_without_a_finite_level_is_refused_on_load(tmp_path
     assert load_value_function(target).metadata["region_certifications"]["env_starts"]["level"] == 0.0
 
 
-def test_a_plugin_without_a_vector_env_draws_its_starts_from_its_single_env(tmp_path):
+def test_a_plugin_without_a_vector_env_draws_its_starts_from_its_single_env(gusty_cart):
     """The gusty cart example (a plugin file, no native vector env): start i is its env's reset
     with seed i, read through the single env."""
-    import sys
-    from pathlib import Path
-
     import safe_envs
     from filters import load_value_function
-    from filters.cli import import_plugin
 
-    example = Path(__file__).resolve().parents[1] / "docs" / "examples" / "gusty_cart.py"
-    try:
-        import_plugin(str(example))
-        spec = safe_envs.get_scenario("gusty_cart")
-        assert spec.vector_entry_point is None
-        vf = load_value_function("air3d")  # only its system's sizes are read when no vector env is made
-        region = env_start_region("gusty_cart", vf)
-        states, params = region.sample(4, np.random.default_rng(5))
-        env = gym.make(spec.env_id).unwrapped
-        for row, seed in enumerate(start_seeds(4, np.random.default_rng(5))):
-            env.reset(seed=seed)
-            np.testing.assert_array_equal(states[row], env.safety_state())
-            np.testing.assert_array_equal(params[row], np.atleast_1d(env.beta))
-        assert region.record()["description"] == "the starts GustyCart-v0 draws at reset"
-    finally:
-        if "gusty_cart" in safe_envs.scenario_names():
-            safe_envs.unregister_scenario("gusty_cart")
-        sys.modules.pop("gusty_cart", None)
+    spec = safe_envs.get_scenario("gusty_cart")
+    assert spec.vector_entry_point is None
+    vf = load_value_function("air3d")  # only its system's sizes are read when no vector env is made
+    region = env_start_region("gusty_cart", vf)
+    states, params = region.sample(4, np.random.default_rng(5))
+    env = gym.make(spec.env_id).unwrapped
+    for row, seed in enumerate(start_seeds(4, np.random.default_rng(5))):
+        env.reset(seed=seed)
+        np.testing.assert_array_equal(states[row], env.safety_state())
+        np.testing.assert_array_equal(params[row], np.atleast_1d(env.beta))
+    assert region.record()["description"] == "the starts GustyCart-v0 draws at reset"
