@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from filters import load_value_function
-from filters.assurance.counterexamples import collect_counterexamples, main
+from filters.assurance.counterexamples import collect_counterexamples, main, outcome_ahead
 from filters.assurance.model_rollouts import rollout_min_target
+from filters.assurance.outcome import ClosedLoopOutcome
 from filters.assurance.sampling import sample_domain
 from filters.training import TrainConfig, Trainer, export_model
 from filters.training.counterexample_points import Counterexamples
@@ -68,8 +69,39 @@ def test_the_file_round_trips_and_bad_files_are_refused(rough_model, tmp_path):
              start=found.start)  # fmt: skip
     with pytest.raises(ValueError, match=re.escape("state has shape")):
         Counterexamples.load(tmp_path / "short.npz", rough_model.system)
-    with pytest.raises(ValueError, match="reach-avoid"):
-        collect_counterexamples(load_value_function("rocket_landing"), 10, 0)
+
+
+def test_the_outcome_ahead_of_a_reach_avoid_rollout_is_that_of_a_rollout_begun_there():
+    """For the rocket (reach with the ground as constraint) the outcome ahead of step k equals the
+    certificate's outcome of the path from k on, computed forwards by ClosedLoopOutcome."""
+    system = load_value_function("rocket_landing").system
+    rng = np.random.default_rng(5)
+    low, high = system.state_low, system.state_high
+    path = torch.as_tensor(rng.uniform(low, high, (40, 12, system.state_dim)))
+    path[:, :, 1] = torch.as_tensor(rng.uniform(-5.0, 30.0, (40, 12)))  # near the ground and the pad
+    params = torch.as_tensor(rng.uniform(system.param_low, system.param_high, (40, system.param_dim)))
+    ahead = outcome_ahead(system, path, params)
+    for k in range(path.shape[1]):
+        forwards = ClosedLoopOutcome(system)
+        for s in range(k, path.shape[1]):
+            forwards.observe(path[:, s], params)
+        np.testing.assert_allclose(ahead[:, k].numpy(), forwards.lowest.numpy(), atol=1e-12)
+    assert (ahead[:, :-1] != torch.flip(torch.cummin(torch.flip(ahead, [1]), 1).values, [1])[:, :-1]).any()
+
+
+def test_the_rocket_counterexamples_start_at_its_certificate_outcomes():
+    """A reach-avoid model's points: each start is a state it calls reachable whose rollout misses,
+    and the first point's bound is that rollout's outcome (> 0)."""
+    vf, samples, seed, dt = load_value_function("rocket_landing"), 300, 4, 0.02
+    found = collect_counterexamples(vf, samples, seed, dt=dt, every=10)
+    states, params = sample_domain(vf, samples, np.random.default_rng(seed))
+    outcome = rollout_min_target(vf, states, params, dt)
+    contradicted = np.flatnonzero((vf.value(states, params) < 0) & (outcome > 0))
+    assert len(contradicted) >= 1
+    np.testing.assert_array_equal(np.unique(found.start), contradicted)
+    first = np.flatnonzero(np.r_[True, found.start[1:] != found.start[:-1]])
+    np.testing.assert_allclose(found.bound[first], outcome[found.start[first]], atol=1e-5)
+    assert np.all(found.bound[first] > 0)
 
 
 def test_training_on_counterexamples_lowers_v_where_it_promises_more_than_its_play(tmp_path):

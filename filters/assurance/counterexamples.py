@@ -11,8 +11,11 @@ claim a target its play misses); ``TrainConfig.counterexamples`` trains towards 
 (``filters.training.trainer``). The direction is the cautious one: V is lowered (avoid) or raised
 (reach) only where the model's own play contradicts it.
 
-Problems with a constraint (reach-avoid) are refused: their outcome ahead of a time depends on the
-constraint met before it. Seed the collection apart from the certificate's (seed 0), so that the
+For a reach-avoid problem (a constraint g) the outcome ahead of step k is that of a rollout begun
+there, min over s ≥ k of max(l(x(s)), max over k ≤ r ≤ s of g(x(r))): the value at a state does not
+depend on the constraint met before it. It is folded backwards, O_k = max(g_k, min(l_k, O_{k+1})),
+and at the first step it is the certificate's outcome (:class:`filters.assurance.outcome.ClosedLoopOutcome`).
+Seed the collection apart from the certificate's (seed 0), so that the
 certificate that follows is judged on states the training never saw.
 
     python -m filters.assurance.counterexamples three_vehicle --model DIR --samples 100000 --seed 777 \
@@ -22,6 +25,7 @@ certificate that follows is judged on states the training never saw.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 import torch
@@ -33,7 +37,7 @@ from filters.model.value_function import ValueFunction
 from filters.training.counterexample_points import Counterexamples, file_sha256
 from safe_envs.scenarios import scenario_names
 
-__all__ = ["collect_counterexamples"]
+__all__ = ["collect_counterexamples", "outcome_ahead"]
 
 
 def collect_counterexamples(
@@ -50,11 +54,6 @@ def collect_counterexamples(
     below it, else 0). The rollouts are the certificate's (:func:`rollout_min_target`); the
     contradicted ones run once more, recording their path."""
     system = vf.system
-    if system.has_constraint:
-        raise ValueError(
-            f"{system.name} is a reach-avoid problem: its outcome ahead of a time depends on the constraint "
-            "met before it, so its counterexamples have no bound of this form"
-        )
     if every < 1:
         raise ValueError(f"every must be an integer >= 1, got {every!r}")
     if after is None:
@@ -85,16 +84,31 @@ def _recorded_paths(
     steps = int(round(vf.horizon / dt))
     x = torch.as_tensor(states, dtype=torch.float32)
     beta = torch.as_tensor(params, dtype=torch.float32)
-    path, targets = [x], [system.target(x, beta)]
+    path = [x]
     for k in range(steps):
         x = model_play_step(vf, x, beta, vf.horizon - k * dt, dt)
         path.append(x)
-        targets.append(system.target(x, beta))
-    target = torch.stack(targets, dim=1).double()
-    # the outcome ahead of step k: min over s >= k of l, the reversed running minimum
-    ahead = torch.flip(torch.cummin(torch.flip(target, [1]), dim=1).values, [1])
+    states_along = torch.stack(path, dim=1)
     times = vf.horizon - dt * np.arange(steps + 1)
-    return torch.stack(path, dim=1).double().numpy(), times, ahead.numpy()
+    return states_along.double().numpy(), times, outcome_ahead(system, states_along, beta).numpy()
+
+
+def outcome_ahead(system: Any, path: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+    """The outcome of the rest of each rollout from each of its steps (B, K + 1), for states ``path``
+    (B, K + 1, n) under constant β ``params`` (B, p): min over s ≥ k of l, the reversed running
+    minimum; with a constraint g, the backward fold O_k = max(g_k, min(l_k, O_{k+1}))."""
+    count, length = path.shape[:2]
+    flat = path.reshape(count * length, -1)
+    repeated = params.repeat_interleave(length, dim=0)
+    target = system.target(flat, repeated).reshape(count, length).double()
+    if not system.has_constraint:
+        return torch.flip(torch.cummin(torch.flip(target, [1]), dim=1).values, [1])
+    constraint = system.constraint(flat, repeated).reshape(count, length).double()
+    ahead = torch.empty_like(target)
+    ahead[:, -1] = torch.maximum(target[:, -1], constraint[:, -1])
+    for k in range(length - 2, -1, -1):
+        ahead[:, k] = torch.maximum(constraint[:, k], torch.minimum(target[:, k], ahead[:, k + 1]))
+    return ahead
 
 
 def main(argv: list[str] | None = None) -> None:
