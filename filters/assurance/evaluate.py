@@ -35,6 +35,7 @@ from filters.assurance.arguments import MODEL_HELP, model_from_arguments
 from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments, using_backend
 from filters.assurance.reporting import format_summary, write_outputs
 from filters.assurance.rollouts import ENGINES, MODES, Policy, choose_engine, random_policy, run_batch
+from filters.assurance.start_labels import region_certified_starts
 from filters.assurance.statistics import EpisodeResult, summarize, wilson_interval
 from filters.cli import add_plugin_argument, load_plugins
 from filters.guard.convention import check_threshold
@@ -142,6 +143,8 @@ def evaluate(
             desc=f"{scenario} rollouts" if progress else None,
             unit="ep",
         )
+    if threshold is None:  # the default labels: a start certified by the box or the env-starts certificate
+        _label_region_certified_starts(vf, scenario, seeds, env_overrides, parts)
     everything: list[EpisodeResult] = []
     summaries = {}
     for mode in modes:
@@ -151,6 +154,24 @@ def evaluate(
         summaries[mode] = summarize(results)
         everything += results
     return summaries, everything
+
+
+def _label_region_certified_starts(
+    vf: ValueFunction,
+    scenario: str,
+    seeds: list[int],
+    env_overrides: dict[str, Any] | None,
+    parts: list[list[EpisodeResult]],
+) -> None:
+    """Mark the episodes whose start the model's certificate over the env's starts covers as safe
+    starts too (:mod:`filters.assurance.start_labels`), in every mode alike."""
+    certified = region_certified_starts(vf, scenario, seeds, env_overrides)
+    if certified is None:
+        return
+    by_seed = dict(zip(seeds, certified.tolist(), strict=True))
+    for part in parts:
+        for result in part:
+            result.started_safe = result.started_safe or by_seed[result.seed]
 
 
 def env_takes_walker(scenario: str) -> bool:

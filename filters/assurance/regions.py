@@ -22,7 +22,15 @@ import numpy as np
 
 from filters.model.value_function import ValueFunction
 
-__all__ = ["REGION_NAMES", "InputRegion", "box_region", "env_start_region", "named_region", "start_seeds"]
+__all__ = [
+    "REGION_NAMES",
+    "InputRegion",
+    "box_region",
+    "env_start_region",
+    "env_starts_of_seeds",
+    "named_region",
+    "start_seeds",
+]
 
 #: the regions :func:`named_region` builds by name
 REGION_NAMES = ("box", "env_starts")
@@ -41,6 +49,8 @@ class InputRegion:
     name: str
     description: str
     draw: Draw
+    #: the env settings an env-start region was drawn with (None: a region of no env)
+    env_kwargs: dict[str, Any] | None = None
 
     def sample(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """``count`` samples (states, params) of the region, drawn with ``rng``."""
@@ -52,8 +62,12 @@ class InputRegion:
         return np.asarray(states, dtype=np.float64), np.asarray(params, dtype=np.float64)
 
     def record(self) -> dict[str, str]:
-        """What the model's JSON stores of the region beside its certificate."""
-        return {"name": self.name, "description": self.description}
+        """What the model's JSON stores of the region beside its certificate (an env-start region's
+        env settings too, so that a reader can tell which env's starts it covers)."""
+        record: dict[str, Any] = {"name": self.name, "description": self.description}
+        if self.env_kwargs is not None:
+            record["env_kwargs"] = dict(self.env_kwargs)
+        return record
 
 
 def start_seeds(count: int, rng: np.random.Generator) -> list[int]:
@@ -85,25 +99,43 @@ def env_start_region(scenario: str, vf: ValueFunction, env_kwargs: dict[str, Any
     overrides = dict(env_kwargs or {})
 
     def draw(count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        if spec.vector_entry_point is None:  # a scenario with a single env only (e.g. a plugin's)
-            return _single_env_starts(spec, vf, overrides, start_seeds(count, rng))
-        states, params = [], []
-        for start in range(0, count, _STARTS_PER_RESET):
-            size = min(_STARTS_PER_RESET, count - start)
-            envs = spec.make_vector_env(size, vf, **overrides)
-            try:
-                envs.reset(seed=start_seeds(size, rng))
-                states.append(np.array(envs.safety_states(), dtype=np.float64))
-                params.append(np.array(envs.betas, dtype=np.float64).reshape(size, -1))
-            finally:
-                envs.close()
-        if not states:
+        if spec.vector_entry_point is None:
+            return env_starts_of_seeds(scenario, vf, start_seeds(count, rng), overrides)
+        # the seeds of one vector env's reset at a time, drawn as each batch is reset
+        batches = [min(_STARTS_PER_RESET, count - start) for start in range(0, count, _STARTS_PER_RESET)]
+        drawn = [env_starts_of_seeds(scenario, vf, start_seeds(size, rng), overrides) for size in batches]
+        if not drawn:
             return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.param_dim))
-        return np.concatenate(states), np.concatenate(params)
+        return np.concatenate([states for states, _ in drawn]), np.concatenate([params for _, params in drawn])
 
     settings = ", ".join(f"{key}={value!r}" for key, value in sorted(overrides.items()))
     description = f"the starts {spec.env_id} draws at reset" + (f" ({settings})" if settings else "")
-    return InputRegion("env_starts", description, draw)
+    return InputRegion("env_starts", description, draw, overrides)
+
+
+def env_starts_of_seeds(
+    scenario: str, vf: ValueFunction, seeds: list[int], env_kwargs: dict[str, Any] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The model state and β of the scenario's env reset with each seed (its vector env, a batch
+    of sub-envs at a time, or its single env where it has none): (states (k, n), params (k, p))."""
+    from safe_envs.scenarios import get_scenario
+
+    spec, overrides = get_scenario(scenario), dict(env_kwargs or {})
+    if spec.vector_entry_point is None:  # a scenario with a single env only (e.g. a plugin's)
+        return _single_env_starts(spec, vf, overrides, seeds)
+    states, params = [], []
+    for start in range(0, len(seeds), _STARTS_PER_RESET):
+        batch = seeds[start : start + _STARTS_PER_RESET]
+        envs = spec.make_vector_env(len(batch), vf, **overrides)
+        try:
+            envs.reset(seed=batch)
+            states.append(np.array(envs.safety_states(), dtype=np.float64))
+            params.append(np.array(envs.betas, dtype=np.float64).reshape(len(batch), -1))
+        finally:
+            envs.close()
+    if not states:
+        return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.param_dim))
+    return np.concatenate(states), np.concatenate(params)
 
 
 def _single_env_starts(spec: Any, vf: ValueFunction, overrides: dict[str, Any], seeds: list[int]):
