@@ -18,6 +18,22 @@ def vf():
     return load_value_function("air3d")
 
 
+@pytest.fixture(scope="session")
+def air3d(vf):
+    """The shipped Air3D value function under the name the modules about several models use
+    (the same object as ``vf``; shared alike: query it, never change it)."""
+    return vf
+
+
+@pytest.fixture(scope="session")
+def hri():
+    """The shipped human–robot value function (the human's FRT), loaded once for the session;
+    shared like ``vf``."""
+    from filters import load_value_function
+
+    return load_value_function("human_robot")
+
+
 @pytest.fixture()
 def gusty_cart():
     """The guide's gusty cart example (``docs/examples/gusty_cart.py``), imported as

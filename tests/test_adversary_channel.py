@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from filters import load_value_function
 from safe_envs.envs.system_env import SystemEnv
 from safe_envs.systems.air3d import Air3D
 from safe_envs.vector.air3d import Air3DVectorEnv
@@ -15,11 +14,6 @@ from safe_envs.vector.human_robot import HumanRobotVectorEnv
 from safe_envs.vector.rocket_landing import RocketLandingVectorEnv
 from safe_envs.vector.system_env import SystemVectorEnv
 from safe_envs.vector.three_vehicle import ThreeVehicleVectorEnv
-
-
-@pytest.fixture(scope="module")
-def air3d():
-    return load_value_function("air3d")
 
 
 @pytest.mark.parametrize("env_class", [Air3DVectorEnv, ThreeVehicleVectorEnv])

@@ -18,11 +18,6 @@ from safe_envs.vector.system_env import SystemVectorEnv
 from safe_envs.vector.three_vehicle import ThreeVehicleVectorEnv
 
 
-@pytest.fixture(scope="module")
-def air3d():
-    return load_value_function("air3d")
-
-
 def test_the_engine_steps_the_scenarios_env_and_the_generic_one_for_other_systems(air3d):
     assert type(closed_loop_env(get_system("air3d"), 2, 0.01, 10)) is Air3DVectorEnv
     assert type(closed_loop_env(get_system("rocket_landing"), 2, 0.01, 10)) is RocketLandingVectorEnv

@@ -19,11 +19,6 @@ torch.set_num_threads(1)
 LOOP = {"horizon_s": 1.0, "dt": 0.01}
 
 
-@pytest.fixture(scope="module")
-def air3d():
-    return load_value_function("air3d")
-
-
 def _inside_tube(vf, count: int, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """States the model calls unsafe (V < −0.03) that have not failed yet (l > 0.1)."""
     rng = np.random.default_rng(seed)

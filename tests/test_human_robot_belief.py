@@ -12,16 +12,10 @@ import math
 
 import gymnasium as gym
 import numpy as np
-import pytest
 
 import safe_envs
-from filters import FilterConfig, SafetyFilterVectorWrapper, load_value_function
+from filters import FilterConfig, SafetyFilterVectorWrapper
 from safe_envs.systems.human_robot import update_belief
-
-
-@pytest.fixture(scope="module")
-def hri():
-    return load_value_function("human_robot")
 
 
 def edge_update(system, belief: float) -> float:

@@ -28,11 +28,6 @@ torch.set_num_threads(1)
 LOOP = {"horizon_s": 0.5, "dt": 0.01, "samples": 4, "rounds": 2, "segments": 4, "seed": 5}
 
 
-@pytest.fixture(scope="module")
-def air3d():
-    return load_value_function("air3d")
-
-
 def _certified_starts(vf, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return sample_accepted(vf, count, default_threshold(vf), np.random.default_rng(seed), as_filtered=True)
 

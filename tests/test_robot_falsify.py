@@ -9,7 +9,6 @@ from scipy.stats import binom
 from test_trajectory_filter import goal_seeker  # the goal-seeking robot written apart from the library
 
 import safe_envs  # noqa: F401
-from filters import load_value_function
 from filters.assurance.robot_falsify import (
     NearStarts,
     RobotFalsification,
@@ -25,11 +24,6 @@ from filters.assurance.robot_strategies import pursuit_inputs
 from filters.assurance.search import SearchSettings
 from filters.assurance.statistics import binomial_tail_epsilon
 from safe_envs.systems.sets import wrap_angle
-
-
-@pytest.fixture(scope="module")
-def hri():
-    return load_value_function("human_robot")
 
 
 def test_the_external_walker_heads_within_the_arc_the_model_admits_at_the_current_belief():

@@ -14,11 +14,6 @@ from filters.guard.safety_filter import SafetyFilter
 torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="module")
-def vf():
-    return load_value_function("air3d")
-
-
 def air3d(vf, **kwargs):
     kwargs.setdefault("beta_schedule", "constant")
     kwargs.setdefault("value_function", vf)

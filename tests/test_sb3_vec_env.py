@@ -37,11 +37,6 @@ SHORT = {"pursuer": "random", "max_time": 0.1}  # Air3D: 20-step episodes, the s
 COMPARED = (*SAFETY_INFO_KEYS, "collision", "missed", "value")
 
 
-@pytest.fixture(scope="module")
-def vf():
-    return load_value_function("air3d")
-
-
 def random_actions(steps: int, num_envs: int, dim: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, num_envs, dim)).astype(np.float32)
 

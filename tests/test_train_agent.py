@@ -17,11 +17,6 @@ from safe_envs.scenarios import scenario_names
 torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="module")
-def vf():
-    return load_value_function("air3d")
-
-
 def test_episode_stats_report_failures_and_apply_the_intervention_penalty(vf):
     env = make_env("air3d", "adaptive", vf, intervention_penalty=0.5)
     stats = env.env

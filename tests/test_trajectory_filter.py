@@ -13,11 +13,6 @@ from filters.guard.trajectory import disc_points
 from safe_envs.motion import DubinsMotion
 
 
-@pytest.fixture(scope="module")
-def hri():
-    return load_value_function("human_robot")
-
-
 def goal_seeker(env) -> np.ndarray:
     """Turn towards the goal with gain 3, saturated at ±2 rad/s: knows nothing of the human."""
     core = env.unwrapped

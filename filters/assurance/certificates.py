@@ -38,7 +38,7 @@ from filters.assurance.regions import InputRegion, box_region
 from filters.assurance.sampling import sample_accepted
 from filters.assurance.search import SearchSettings, search_settings
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed, wilson_interval
-from filters.guard.convention import rollout_contradicts, safety_convention
+from filters.guard.convention import rollout_contradicts
 from filters.model.value_function import ValueFunction
 
 __all__ = ["Certificate", "calibrated_level", "certify", "certify_closed_loop", "model_adversary", "stale_closed_loop"]
@@ -122,7 +122,7 @@ def _certify(
     start = time.perf_counter()
     region = box_region(vf) if region is None else region
     rng = np.random.default_rng(seed)
-    sign = safety_convention(vf).sign
+    sign = vf.tube_sign
     states, params = region.sample(calibration_samples, rng)
     values = vf.value(states, params)
     outcome = rollouts.outcomes(vf, states, params, dt)
@@ -249,7 +249,7 @@ def certify_closed_loop(
     settings = _falsifier_settings(samples, rounds, segments, seed, search)
     level = _closed_loop_level(vf, level, allowed_violations)
     start = time.perf_counter()
-    count, sign = samples_needed(epsilon, confidence, allowed_violations), safety_convention(vf).sign
+    count, sign = samples_needed(epsilon, confidence, allowed_violations), vf.tube_sign
     states, params = sample_accepted(vf, count, sign * level, np.random.default_rng(seed), as_filtered=True)
     horizon_s = vf.horizon if horizon_s is None else horizon_s
     schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
@@ -296,7 +296,7 @@ def _closed_loop_level(vf: ValueFunction, level: float | None, allowed_violation
         )
     if allowed_violations < 0:
         raise ValueError(f"allowed_violations must be non-negative, got {allowed_violations}")
-    sign = safety_convention(vf).sign
+    sign = vf.tube_sign
     level = vf.certified_level if level is None else float(level)
     if not math.isfinite(level) or sign * level < sign * vf.certified_level:
         raise ValueError(

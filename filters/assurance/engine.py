@@ -33,7 +33,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from filters.assurance.outcome import ClosedLoopOutcome
-from filters.guard.convention import safety_convention
+from filters.guard.convention import SafetyConvention, safety_convention
 from filters.guard.safety_filter import SafetyFilter
 from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.value_function import ValueFunction
@@ -70,6 +70,15 @@ def _is_registered_system(system: ControlAffineSystem) -> bool:
         return False
     registered = get_system(system.name)
     return type(registered) is type(system) and registered.describe() == system.describe()
+
+
+def filtered_stepper(envs: Any, safety_filter: SafetyFilter | None) -> Any:
+    """What steps a filtered closed loop on the vector env ``envs``: the env under
+    :class:`~filters.guard.vector_wrapper.SafetyFilterVectorWrapper` with ``safety_filter`` bound to
+    it (its convention settled for this env), or the env itself where no filter runs (None).
+    Every closed loop of the assurance layer (the falsifiers, the certificates, the evaluation)
+    is stepped through what this returns."""
+    return envs if safety_filter is None else SafetyFilterVectorWrapper(envs, safety_filter)
 
 
 def closed_loop_env(system: ControlAffineSystem, num_envs: int, dt: float, steps: int) -> ParamVectorEnv:
@@ -121,13 +130,18 @@ class FilteredLoop:
     certified_moves_only: bool = False
     #: the engines built so far, by batch size: (vector env, what steps it: the filter's wrapper or the env)
     engines: dict[int, tuple[ParamVectorEnv, Any]] = field(default_factory=dict, repr=False, compare=False)
+    #: the verdict's convention where no filter runs: the model's own (its problem's sign, certified level)
+    model_convention: SafetyConvention = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.model_convention = safety_convention(self.vf)
 
     def engine(self, count: int) -> tuple[ParamVectorEnv, Any]:
         """The vector env of ``count`` rollouts and what steps it (the filter's wrapper, or the env
         itself without a filter); built once per batch size, the filter bound to it."""
         if count not in self.engines:
             envs = closed_loop_env(self.system, count, self.dt, self.steps)
-            stepper = envs if self.safety_filter is None else SafetyFilterVectorWrapper(envs, self.safety_filter)
+            stepper = filtered_stepper(envs, self.safety_filter)
             self.engines[count] = (envs, stepper)
         return self.engines[count]
 
@@ -200,8 +214,7 @@ class FilteredLoop:
         canonical = self.system.canonical_state(np.asarray(states, dtype=np.float64))
         values = self.vf.with_options(**CLOSED_LOOP_QUERY).value(canonical, params, horizon=self.tau(step))
         if self.safety_filter is None:
-            convention = safety_convention(self.vf)
-            return convention.margins(values), convention.threshold
+            return self.model_convention.margins(values), self.model_convention.threshold
         return self.safety_filter.convention.margins(values), self.safety_filter.threshold
 
     def start_margins(self, states: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, float | None]:

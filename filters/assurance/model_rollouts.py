@@ -18,7 +18,7 @@ import torch
 from filters.assurance.backend import Backend, using_backend
 from filters.assurance.outcome import ClosedLoopOutcome
 from filters.assurance.sampling import sample_domain
-from filters.guard.convention import rollout_contradicts, safety_convention
+from filters.guard.convention import rollout_contradicts
 from filters.model.value_function import ValueFunction
 
 __all__ = ["ROLLOUT_CHUNK", "accepted_but_contradicted", "model_play_step", "rollout_min_target", "rollout_validation"]
@@ -87,7 +87,7 @@ def model_play_step(vf: ValueFunction, x: torch.Tensor, beta: torch.Tensor, tau:
 def accepted_but_contradicted(vf: ValueFunction, values: np.ndarray, outcome: np.ndarray, level: float) -> np.ndarray:
     """The violations: samples the model accepts at ``level`` (V > level for avoid, V < level for
     reach) whose rollout contradicts it (enters the target for avoid, misses it for reach)."""
-    sign = safety_convention(vf).sign
+    sign = vf.tube_sign
     return (sign * values > sign * level) & rollout_contradicts(sign, outcome)
 
 
@@ -108,7 +108,7 @@ def rollout_validation(
     states, params = sample_domain(vf, samples, rng)
     values = vf.value(states, params)
     outcome = rollout_min_target(vf, states, params, dt, chunk, backend=backend, progress=progress)
-    sign = safety_convention(vf).sign
+    sign = vf.tube_sign
     accepted = sign * values > 0
     truly_good = ~rollout_contradicts(sign, outcome)
     return {

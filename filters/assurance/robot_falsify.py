@@ -67,12 +67,13 @@ import gymnasium as gym
 import numpy as np
 
 from filters.assurance.backend import Backend, add_backend_arguments, backend_from_arguments, using_backend
+from filters.assurance.engine import filtered_stepper
 from filters.assurance.robot_certificate import certificate_key, robot_certificate_record
 from filters.assurance.robot_search import MODES, RobotFalsification, RobotSearch
 from filters.assurance.robot_starts import START_SETS, NearStarts, StartDistribution
 from filters.assurance.robot_strategies import DEFAULT_LEAD, STRATEGIES, goal_seeking_turns, pursuit_inputs
 from filters.assurance.search import CrossEntropySearch
-from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
+from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction, load_value_function
 
 __all__ = [
@@ -135,8 +136,7 @@ def _search_chunk(vf: ValueFunction, search: RobotSearch, indices: np.ndarray) -
         dt=search.dt,
     )
     base = envs
-    if search.mode != "none":
-        envs = SafetyFilterVectorWrapper(envs, vf, **search.filter_options)
+    envs = filtered_stepper(base, None if search.mode == "none" else SafetyFilter(vf, **search.filter_options))
     options = search.starts.draw(indices, search.seed, base.single_env)
     step_segment = np.minimum((np.arange(search.steps) * segments) // search.steps, segments - 1)
     settings = search.settings

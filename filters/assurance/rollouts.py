@@ -42,10 +42,11 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from filters.assurance.engine import filtered_stepper
 from filters.assurance.statistics import EpisodeResult
-from filters.guard.convention import CONVENTION_QUERY, entered_tube_by_beta_change, safety_convention
+from filters.guard.convention import CONVENTION_QUERY, entered_tube_by_beta_change
 from filters.guard.safety_filter import SafetyFilter
-from filters.guard.vector_wrapper import SafetyFilterVectorWrapper, VectorEnvRows
+from filters.guard.vector_wrapper import VectorEnvRows
 from filters.model.value_function import ValueFunction
 from safe_envs.opponents import plan_opponents
 from safe_envs.scenarios import ScenarioSpec
@@ -148,7 +149,7 @@ def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
     safety = SafetyFilter(vf, mode="adaptive" if mode == "none" else mode, threshold=threshold, **(filter_kwargs or {}))
     safety.check_env(cores[0])
     verdict = start_verdict(vf, cores[0], threshold, filter_kwargs)
-    convention = safety_convention(vf, cores[0], threshold)
+    convention = verdict.convention  # the labelling filter's, settled for this env by check_env
     results = [EpisodeResult(seed, mode) for seed in seeds]
     options = reset_options if reset_options is not None else [None] * len(seeds)
     resets = [env.reset(seed=seed, options=o) for env, seed, o in zip(envs, seeds, options, strict=True)]
@@ -254,14 +255,13 @@ def _run_vector(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
     act = rows_policy(policy, spec)
     envs = spec.make_vector_env(count, vf, autoreset_mode=AutoresetMode.NEXT_STEP, **(env_overrides or {}))
     try:
+        filter_mode = "adaptive" if mode == "none" else mode
+        safety = SafetyFilter(vf, mode=filter_mode, threshold=threshold, **(filter_kwargs or {}))
         if mode == "none":
-            safety = SafetyFilter(vf, mode="adaptive", threshold=threshold, **(filter_kwargs or {}))
             safety.check_env(envs.single_env)  # the same warnings about the model as a filtered run
-            stepper = envs
-        else:
-            stepper = SafetyFilterVectorWrapper(envs, vf, mode=mode, threshold=threshold, **(filter_kwargs or {}))
-        convention = safety_convention(vf, envs.single_env, threshold)
+        stepper = filtered_stepper(envs, None if mode == "none" else safety)
         verdict = start_verdict(vf, envs.single_env, threshold, filter_kwargs)
+        convention = verdict.convention  # the labelling filter's, settled for this env by check_env
         query = vf.with_options(**CONVENTION_QUERY)
         outcomes = _Outcomes(count)
         observations, clearance = _reset(stepper, seeds, reset_options)

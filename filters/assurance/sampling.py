@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from filters.assurance.regions import InputRegion
-from filters.guard.convention import safety_convention
 from filters.model.value_function import ValueFunction
 
 __all__ = ["MAX_REJECTION_DRAWS", "sample_accepted", "sample_domain"]
@@ -41,7 +40,7 @@ def sample_accepted(
 
     ``region``: draw from this region (:mod:`filters.assurance.regions`) instead of the whole box.
     """
-    sign = safety_convention(vf).sign
+    sign = vf.tube_sign
     query = vf.with_options(outside_states="extrapolate")
     kept_states, kept_params, total, drawn = [], [], 0, 0
     # a region's draws can cost an env reset each: smaller batches there

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from filters.guard.convention import CONVENTION_QUERY, safety_convention
+from filters.guard.convention import CONVENTION_QUERY
 from filters.guard.vector_wrapper import SafetyFilterVectorWrapper
 from filters.model.value_function import ValueFunction
 from filters.viz.plotting import pyplot, save_figure
@@ -96,7 +96,7 @@ def radii_jump_runs(vf: ValueFunction, mode: str, episodes: int = 40, seed: int 
     policy = batched_task_policy(spec.task_policy)
     observations, _ = envs.reset(seed=[seed + i for i in range(episodes)])
     # recoverable, as the evaluation counts it: a safe start that no β change put inside the new tube
-    convention = safety_convention(vf, base.single_env)
+    convention = envs.convention  # the filter's, settled for this env
     query = vf.with_options(**CONVENTION_QUERY)
     recoverable = convention.is_safe(convention.vector_margins(query, base, np.arange(episodes), base.beta))
     steps = base.max_steps

@@ -13,6 +13,7 @@ import numpy as np
 
 from filters.guard.action_chain import action_chain
 from filters.guard.config import FilterConfig
+from filters.guard.convention import SafetyConvention
 from filters.guard.decision import SafetyFilter
 from filters.guard.rows import CoreRows
 from filters.model.value_function import ValueFunction
@@ -36,6 +37,11 @@ class FilterSettingsView:
     @property
     def threshold(self) -> float:
         return self.safety_filter.threshold
+
+    @property
+    def convention(self) -> SafetyConvention:
+        """The margin's sign, offset and threshold, as the filter settled them for the wrapped env."""
+        return self.safety_filter.convention
 
 
 class SafetyFilterWrapper(FilterSettingsView, gym.Wrapper, gym.utils.RecordConstructorArgs):

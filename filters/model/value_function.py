@@ -159,6 +159,12 @@ class ValueFunction:
         return self.system.problem
 
     @property
+    def tube_sign(self) -> float:
+        """+1 where the model's tube {V ≤ 0} is the unsafe set (avoid), −1 where it is the goal (reach):
+        the sign that makes ``sign · V`` positive on the side the model's verdict calls good."""
+        return 1.0 if self.system.problem == "avoid" else -1.0
+
+    @property
     def certified_level(self) -> float | None:
         """The level δ with a probabilistic safety guarantee, where the model has been certified."""
         certification = self.metadata.get("certification")

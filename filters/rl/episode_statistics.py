@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv, VectorWrapper
 
-from filters.guard.convention import safety_convention
+from filters.guard.convention import SafetyConvention, safety_convention
 from filters.model.value_function import ValueFunction
 from filters.rl.vec_env import step_info
 from safe_envs.vector import ParamVectorEnv
@@ -42,6 +42,7 @@ class SafetyEpisodeStats(gym.Wrapper):
         self.success_flag = success_flag
         self.intervention_penalty = float(intervention_penalty)
         self.value_function = value_function
+        self._convention: SafetyConvention | None = None  # settled on the first reset, for this env
         self._reset_stats()
 
     def _reset_stats(self) -> None:
@@ -54,9 +55,10 @@ class SafetyEpisodeStats(gym.Wrapper):
         if self.value_function is not None:
             # does the safe set (the filter's default convention for this env, at the true β) hold the start?
             core = self.env.unwrapped
-            convention = safety_convention(self.value_function, core)
-            _, margin = convention.query(self.value_function, [core])
-            self.started_safe = bool(convention.is_safe(margin[0]))
+            if self._convention is None:
+                self._convention = safety_convention(self.value_function, core)
+            _, margin = self._convention.query(self.value_function, [core])
+            self.started_safe = bool(self._convention.is_safe(margin[0]))
         return observation, info
 
     def step(self, action):
@@ -109,6 +111,7 @@ class VectorSafetyEpisodeStats(VectorWrapper):
         self.success_flag = success_flag
         self.intervention_penalty = float(intervention_penalty)
         self.value_function = value_function
+        self._conventions: dict[int, SafetyConvention] = {}  # per sub-env (one for a native vector env)
         n = self.num_envs
         self.cost = np.zeros(n)
         self.failure = np.zeros(n, dtype=bool)
@@ -125,7 +128,7 @@ class VectorSafetyEpisodeStats(VectorWrapper):
         base = self.env.unwrapped
         if isinstance(base, ParamVectorEnv):
             # the filter's default convention for this env, at the true β, for all the rows in one query
-            convention = safety_convention(vf, base.single_env)
+            convention = self._convention_of(0, base.single_env)
             horizon = base.safety_horizon
             if isinstance(horizon, np.ndarray):
                 horizon = horizon[rows]
@@ -135,13 +138,19 @@ class VectorSafetyEpisodeStats(VectorWrapper):
         elif isinstance(base, SyncVectorEnv):
             for row in rows:
                 core = base.envs[row].unwrapped
-                convention = safety_convention(vf, core)
+                convention = self._convention_of(int(row), core)
                 self.started_safe[row] = bool(convention.is_safe(convention.query(vf, [core])[1][0]))
         else:
             raise TypeError(
                 f"VectorSafetyEpisodeStats reads the states of a native vector env or a SyncVectorEnv, got "
                 f"{type(base).__name__}"
             )
+
+    def _convention_of(self, row: int, core: Any) -> SafetyConvention:
+        """The filter's default convention for sub-env ``row`` (``core``), settled once."""
+        if row not in self._conventions:
+            self._conventions[row] = safety_convention(self.value_function, core)
+        return self._conventions[row]
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         mask = None if options is None else options.get("reset_mask")  # read first: a SyncVectorEnv pops it
