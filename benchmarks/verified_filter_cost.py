@@ -9,8 +9,9 @@ from proved states against the worst-case pursuer.
    action), the env under the default :class:`filters.SafetyFilterWrapper`, and under
    :class:`filters.assurance.verified_filter.VerifiedFilterWrapper`. It prints the ms each filter
    adds to a step (median over rounds) and their ratio.
-2. **Cost per decision by path**: one state at a time, drawn in ANY_CONTROL cells (the policy
-   passes on a look-up), in the other proved cells, and outside the proved cells.
+2. **Cost per decision by path**: one state at a time (``VerifiedFilter.decide_one``, the
+   wrapper's per-step path), drawn in ANY_CONTROL cells (the policy passes on a look-up), in the
+   other proved cells, and outside the proved cells.
 3. **Episodes from proved states**: ``--episodes`` states drawn uniformly from the proof file's
    proved cells, kept where V ≥ δ, each stepped ``--episode-steps`` steps of the env's Euler step
    under the verified filter (``bound_policy=False``; a random policy action each step) against the worst-case pursuer
@@ -80,8 +81,8 @@ def step_costs(vf, cells: ProvedCells, steps: int, rounds: int) -> dict[str, flo
 
 
 def path_costs(vf, cells: ProvedCells, count: int, rng: np.random.Generator) -> dict[str, float]:
-    """ms of one single-state decision by where the state lies: in an ANY_CONTROL cell (a look-up),
-    in another proved cell, and in S outside the proved cells (a bound or four)."""
+    """ms of one single-state decision (``decide_one``) by where the state lies: in an ANY_CONTROL
+    cell (a look-up), in another proved cell, and in S outside the proved cells (a bound or four)."""
     choosers = {
         policy: VerifiedFilter(vf, cells=cells, dt=float(cells.extra["dt"]), bound_policy=policy)
         for policy in (True, False)
@@ -100,7 +101,7 @@ def path_costs(vf, cells: ProvedCells, count: int, rng: np.random.Generator) -> 
         for bound_policy, chooser in choosers.items():
             started = time.perf_counter()
             for point, action in zip(points, policy, strict=True):
-                chooser.decide(point[None, :3], point[None, 3:], action[None])
+                chooser.decide_one(point[:3], point[3:], action)
             row[f"{name} (bound_policy={bound_policy})"] = 1e3 * (time.perf_counter() - started) / len(points)
     return row
 

@@ -6,7 +6,8 @@ successors, this filter decides by proofs (:mod:`filters.model.bounds`), for one
 1. the policy's control (saturated as the env saturates it) passes where the state lies in an
    ANY_CONTROL cell of the proof file (every control is proved there: a look-up, no bound), or
    where a sound lower bound of V over every Euler successor of the current state, against every
-   disturbance of the set, is at least δ: the step is proved to stay in S = {V ≥ δ};
+   disturbance of the set, is at least δ: the step is proved to stay in S = {V ≥ δ} (IBP's bound
+   first; CROWN's only where IBP's leaves the verdict open, which gives CROWN's verdict);
 2. otherwise, where the state lies in a SAFE or INTO_S cell of the proof file (:mod:`filters.assurance.prove`,
    :class:`~filters.model.proved_cells.ProvedCells`), the cell's proved candidate is applied: its
    successors from every state of the cell are proved to lie in S;
@@ -23,10 +24,15 @@ This module builds on :mod:`filters.model` (the bounds, the proof file, the nump
 :mod:`filters.guard.action_chain` and Gymnasium alone, so that it can move under
 :mod:`filters.guard` unchanged, as the guard's ``mode="verified"`` (the Air3D model card,
 ``docs/models/air3d.md``, reports the proof and this mode's cost).
+
+:meth:`VerifiedFilter.decide_one` is the wrapper's per-step path: the same decision for one
+state, its cell looked up on Python floats and the four successor boxes of a state outside the
+proved cells in one call (``tests/test_verified_one_state.py`` checks it against :meth:`decide`).
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +43,7 @@ from filters.guard.action_chain import action_chain
 from filters.model.blas_threads import numpy_blas_limit
 from filters.model.bounds import CANDIDATE_SIGNS, IntervalNetwork
 from filters.model.numpy_network import NumpyValueNetwork
-from filters.model.proved_cells import ANY_CONTROL, FILE_NAME, OUTSIDE, SAFE, ProvedCells
+from filters.model.proved_cells import ANY_CONTROL, FILE_NAME, OUTSIDE, SAFE, UNPROVED, ProvedCells
 from filters.model.value_function import ValueFunction
 
 __all__ = ["VerifiedFilter", "VerifiedFilterWrapper"]
@@ -91,6 +97,9 @@ class VerifiedFilter:
         self.bound_policy = bool(bound_policy)
         numpy_network = NumpyValueNetwork.from_network(value_function.network, dtype=np.float64)
         self.bounds = IntervalNetwork(numpy_network, value_function.horizon)
+        periodic = self.system.periodic_dims
+        self._bounded = [i for i in range(self.system.state_dim) if i not in periodic]
+        self._candidates: dict[tuple[float, ...], tuple[np.ndarray, ...]] = {}  # by β: decide_one's
 
     def successor_lower_bound(self, states: np.ndarray, params: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """A sound lower bound (N,) of V over every Euler successor of each state under its control
@@ -99,13 +108,48 @@ class VerifiedFilter:
         low, high = self.bounds.successor_box(points, points, controls[:, 0], controls[:, 0], self.dt)
         return self._successors_in_box(low, high)
 
-    def _successors_in_box(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-        """V's lower bound over the successor boxes, −inf where a box leaves the model's box."""
+    def _policy_lower(self, points: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The policy's successor lower bound (N,) at points (N, n + p) under controls (N,), for its
+        proof against δ: IBP's bound where IBP alone settles the proof (its lower bound ≥ δ, or its
+        upper bound < δ, which CROWN's lower bound then lies below too), else CROWN's ∩ IBP's, as
+        :meth:`successor_lower_bound` (where IBP leaves it open, the same number)."""
+        low, high = self.bounds.successor_box(points, points, controls, controls, self.dt)
+        return self._proving_lower(low, high)
+
+    def _proving_lower(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """:meth:`_policy_lower` over given successor boxes (N, n + p)."""
+        inside = self._inside_box(low, high)
+        lower = np.full(len(low), -np.inf)
+        if inside.any():
+            i_low, i_high = self.bounds.ibp_bounds(low[inside], high[inside])
+            lower[inside] = i_low
+            open_rows = (i_low < self.level) & (i_high >= self.level)
+            if open_rows.any() and self.method != "ibp":
+                rows = np.flatnonzero(inside)[open_rows]
+                lower[rows] = np.maximum(self._without_ibp(low[rows], high[rows]), i_low[open_rows])
+        return lower
+
+    def _without_ibp(self, low: np.ndarray, high: np.ndarray, chunk: int = 64) -> np.ndarray:
+        """The lower bound of ``method`` over the boxes, less the IBP intersection that
+        :meth:`IntervalNetwork.value_bounds` adds (the caller has IBP's), in its chunks."""
+        if self.method != "crown":
+            return self.bounds.value_bounds(low, high, self.method)[0]
+        parts = [
+            self.bounds.crown_bounds(low[b : b + chunk], high[b : b + chunk])[0] for b in range(0, len(low), chunk)
+        ]
+        return np.concatenate(parts)
+
+    def _inside_box(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Whether each box's bounded coordinates lie in the model's box."""
         system = self.system
-        bounded = [i for i in range(system.state_dim) if i not in system.periodic_dims]
-        inside = np.all(
+        bounded = self._bounded
+        return np.all(
             (low[:, bounded] >= system.state_low[bounded]) & (high[:, bounded] <= system.state_high[bounded]), axis=1
         )
+
+    def _successors_in_box(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """V's lower bound over the successor boxes, −inf where a box leaves the model's box."""
+        inside = self._inside_box(low, high)
         lower = np.full(len(low), -np.inf)
         if inside.any():
             lower[inside] = self.bounds.value_bounds(low[inside], high[inside], self.method)[0]
@@ -115,12 +159,27 @@ class VerifiedFilter:
         """(N, 3): each candidate's sound successor lower bound at each state (the candidate as the
         env applies a float32 action: within 2⁻²⁴ of the vertex, which the bound covers)."""
         points = np.concatenate([states, params], axis=1)
-        columns = []
-        for sign in CANDIDATE_SIGNS:
-            u_low, u_high = self.bounds.candidate_controls(points, points, sign)
-            low, high = self.bounds.successor_box(points, points, u_low, u_high, self.dt)
-            columns.append(self._successors_in_box(low, high))
-        return np.stack(columns, axis=1)
+        # every candidate's boxes in one successor-box call and one bound call (rows candidate-major)
+        many = np.concatenate([points] * len(CANDIDATE_SIGNS))
+        low, high = self.bounds.successor_box(many, many, *self._candidate_controls(points), self.dt)
+        return self._successors_in_box(low, high).reshape(len(CANDIDATE_SIGNS), len(points)).T
+
+    def _candidate_controls(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The candidates' control intervals (3N,), (3N,) at points (N, n + p), candidate-major."""
+        controls = [self.bounds.candidate_controls(points, points, sign) for sign in CANDIDATE_SIGNS]
+        return np.concatenate([c[0] for c in controls]), np.concatenate([c[1] for c in controls])
+
+    def _policy_and_candidates(self, point: np.ndarray, control: float) -> tuple[float, np.ndarray | None]:
+        """At one point (1, n + p) outside the proved cells: the policy's :meth:`_policy_lower` and,
+        where it is not proved, the candidates' :meth:`candidate_lower_bounds` row (3,), from one
+        successor-box call for all four (where no box lies in the model's box: no bound at all)."""
+        u_low, u_high = self._candidates_at(point[0, self.system.state_dim :])[2:]
+        many = np.repeat(point, 1 + len(u_low), axis=0)
+        low, high = self.bounds.successor_box(many, many, np.r_[control, u_low], np.r_[control, u_high], self.dt)
+        if not self._inside_box(low, high).any():
+            return -math.inf, np.full(len(u_low), -np.inf)
+        lower = float(self._proving_lower(low[:1], high[:1])[0])
+        return lower, None if lower >= self.level else self._successors_in_box(low[1:], high[1:])
 
     def candidate_point_scores(self, states: np.ndarray, params: np.ndarray) -> np.ndarray:
         """(N, 3): each candidate's smallest V over the successors of the extreme and the zero
@@ -152,7 +211,8 @@ class VerifiedFilter:
         details: ``policy_proved``, ``proved`` (the applied action's successors are proved in S),
         ``source`` ("policy", "cell", "state" or "none"), ``in_proved_cell``,
         ``outside_proved_cells``, ``proved_outside_s`` (the state lies in a cell proved outside S),
-        ``successor_lower`` (the applied action's bound, where computed) and ``filter_active``.
+        ``successor_lower`` (the applied action's bound, where computed: for a proved policy
+        action IBP's where IBP alone proves it) and ``filter_active``.
         numpy's OpenBLAS is held at one thread meanwhile: the bounds' products are small."""
         with numpy_blas_limit():
             return self._decide(states, params, policy)
@@ -177,7 +237,8 @@ class VerifiedFilter:
         bound = finite & ~any_control & self.bound_policy
         if bound.any():
             control = np.asarray(self.system.control_set.project(raw[bound], states[bound], params[bound]))
-            lower[bound] = self.successor_lower_bound(states[bound], params[bound], control.astype(np.float64))
+            points = np.concatenate([states[bound], params[bound]], axis=1)
+            lower[bound] = self._policy_lower(points, control.astype(np.float64)[:, 0])
         policy_proved = any_control | (finite & (lower >= self.level))
         applied = policy.copy()
         source = np.where(policy_proved, "policy", "none").astype(object)
@@ -216,6 +277,74 @@ class VerifiedFilter:
         }
         return applied, details
 
+    def decide_one(self, state: Any, params: Any, action: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        """:meth:`decide` for one state (n,), β (p,) and policy action (m,): the action (m,) float32
+        and the details as Python scalars, the same as :meth:`decide`'s row for them. The wrapper's
+        per-step path: the cell look-up on Python floats (:meth:`ProvedCells.lookup_one`), the
+        candidates' actions kept per β, and no bound and few numpy calls where the policy passes on
+        its cell."""
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        params = np.asarray(params, dtype=np.float64).reshape(-1)
+        policy = np.asarray(action, dtype=np.float32).reshape(-1)
+        finite = all(map(math.isfinite, policy.tolist()))
+        kind, cell_control = UNPROVED, 0
+        if self.cells is not None:
+            kind, cell_control, _ = self.cells.lookup_one(state.tolist() + params.tolist())
+        in_cell = kind >= SAFE  # the proved kinds (PROVED_KINDS)
+        details = {"in_proved_cell": in_cell, "outside_proved_cells": not in_cell, "proved_outside_s": kind == OUTSIDE}
+        if finite and kind == ANY_CONTROL:  # every control is proved in the cell: no bound
+            details.update(policy_proved=True, proved=True, source="policy", successor_lower=math.nan)
+            details["filter_active"] = False
+            return policy.copy(), details
+        with numpy_blas_limit():
+            return self._decide_one(state, params, policy, finite, in_cell, cell_control, details)
+
+    def _decide_one(self, state, params, policy, finite, in_cell, cell_control, details):
+        point = np.concatenate([state, params])[None]
+        lower, bounds = -math.inf, None
+        if finite and self.bound_policy:
+            control = self.system.control_set.project(policy.astype(np.float64)[None], state[None], params[None])
+            control = np.asarray(control, dtype=np.float64)[:, 0]
+            if in_cell:
+                lower = float(self._policy_lower(point, control)[0])
+            else:  # the candidates' bounds may follow: every box in one call
+                lower, bounds = self._policy_and_candidates(point, float(control[0]))
+        policy_proved = finite and lower >= self.level
+        details["policy_proved"] = policy_proved
+        if policy_proved:
+            applied, proved, source = policy.copy(), True, "policy"
+        elif in_cell:  # the cell's proved candidate
+            applied = self._candidates_at(params)[1][CANDIDATE_SIGNS.index(cell_control)].copy()
+            proved, source, lower = True, "cell", math.nan
+        else:
+            if bounds is None:
+                score = self.candidate_lower_bounds if self.bound_policy else self.candidate_point_scores
+                bounds = score(state[None], params[None])[0]
+            best = int(np.argmax(bounds))
+            applied, lower = self._candidates_at(params)[1][best].copy(), float(bounds[best])
+            proved = lower >= self.level and self.bound_policy
+            source = "state" if proved else "none"
+            if not self.bound_policy:
+                lower = math.nan  # a point score, not a bound
+        details.update(proved=proved, source=source, successor_lower=lower)
+        details["filter_active"] = bool(np.any(applied != policy)) or not finite
+        return applied, details
+
+    def _candidates_at(self, params: np.ndarray) -> tuple[np.ndarray, ...]:
+        """At β (p,): the candidates' actions (3, m), float64 and float32, and their control
+        intervals (3,), (3,) (:meth:`_candidate_controls`), kept per β (a run sees a handful of β
+        values: the dict is emptied when it holds 64). Like :meth:`candidate_actions`, they read
+        β alone (the control set's vertices at β, whatever the state)."""
+        key = tuple(params.tolist())
+        found = self._candidates.get(key)
+        if found is None:
+            actions = self.candidate_actions(params[None])[0]
+            point = np.concatenate([np.zeros(self.system.state_dim), params])[None]
+            if len(self._candidates) >= 64:
+                self._candidates.clear()
+            found = self._candidates[key] = (actions, actions.astype(np.float32), *self._candidate_controls(point))
+        return found
+
 
 class VerifiedFilterWrapper(gym.Wrapper):
     """Gymnasium wrapper: the :class:`VerifiedFilter` between a policy and an env whose action is the
@@ -243,16 +372,16 @@ class VerifiedFilterWrapper(gym.Wrapper):
 
     def step(self, action: Any):
         core = self._core
-        applied, details = self.verified_filter.decide(core.safety_state()[None], core.beta[None], np.asarray(action))
-        observation, reward, terminated, truncated, info = self.env.step(applied[0])
+        applied, details = self.verified_filter.decide_one(core.safety_state(), core.beta, action)
+        observation, reward, terminated, truncated, info = self.env.step(applied)
         info.update(
-            verified_proved=bool(details["proved"][0]),
-            verified_policy_proved=bool(details["policy_proved"][0]),
-            verified_source=str(details["source"][0]),
-            verified_in_proved_cell=bool(details["in_proved_cell"][0]),
-            verified_outside_proved_cells=bool(details["outside_proved_cells"][0]),
-            verified_successor_lower=float(details["successor_lower"][0]),
-            filter_active=bool(details["filter_active"][0]),
-            applied_action=applied[0],
+            verified_proved=details["proved"],
+            verified_policy_proved=details["policy_proved"],
+            verified_source=details["source"],
+            verified_in_proved_cell=details["in_proved_cell"],
+            verified_outside_proved_cells=details["outside_proved_cells"],
+            verified_successor_lower=details["successor_lower"],
+            filter_active=details["filter_active"],
+            applied_action=applied,
         )
         return observation, reward, terminated, truncated, info

@@ -52,6 +52,10 @@ UNPROVED, OUTSIDE, SAFE, INTO_S, ANY_CONTROL = 0, 1, 2, 3, 4
 PROVED_KINDS = (SAFE, INTO_S, ANY_CONTROL)
 #: bits per coordinate of a cell's key (depth ≤ 15 keeps every index below 2¹⁵)
 KEY_BITS = 15
+#: a depth whose grid has at most this many cells gets a dense table of rows for :meth:`ProvedCells.lookup_one`
+DENSE_CELLS = 1 << 22
+#: a sparser depth with at most this many proved cells gets a dict from the packed key to the row
+DICT_CELLS = 1 << 18
 
 
 def cell_keys(index: np.ndarray) -> np.ndarray:
@@ -115,6 +119,7 @@ class ProvedCells:
             keys = cell_keys(self.index[rows])
             order = np.argsort(keys, kind="stable")
             self._tables[int(depth)] = (keys[order], rows[order])
+        self._point_tables: list[tuple[int, Any]] | None = None  # built on the first lookup_one
 
     # ----- the file -------------------------------------------------------------------------
     @classmethod
@@ -193,6 +198,58 @@ class ProvedCells:
         kind[held] = self.kind[row[held]]
         control[held] = self.control[row[held]]
         return kind, control, row
+
+    def _one_point_tables(self) -> list[tuple[int, Any]]:
+        """Per depth (ascending, as :meth:`lookup` searches them): a dense int32 array of rows (−1:
+        none) indexed by Σ cell_i · 2^(depth · i) where the grid is small, else a dict from the
+        packed key to the row, else the sorted keys and rows. The first row of a key wins, as in
+        :meth:`lookup`."""
+        if self._point_tables is None:
+            dims, tables = len(self.box_low), []
+            for depth, (keys, rows) in self._tables.items():
+                first = np.unique(keys, return_index=True)[1]  # the first of equal keys (stable sort order)
+                keys, rows = keys[first], rows[first]
+                if (1 << (dims * depth)) <= DENSE_CELLS:
+                    dense = np.full(1 << (dims * depth), -1, dtype=np.int32)
+                    cells = self.index[rows]
+                    dense[sum(cells[:, i] << (depth * i) for i in range(dims))] = rows
+                    tables.append((depth, dense))
+                elif len(keys) <= DICT_CELLS:
+                    tables.append((depth, dict(zip(keys.tolist(), rows.tolist(), strict=True))))
+                else:
+                    tables.append((depth, (keys, rows)))
+            self._point_tables = tables
+            self._low_list, self._high_list = self.box_low.tolist(), self.box_high.tolist()
+        return self._point_tables
+
+    def lookup_one(self, point: Any) -> tuple[int, int, int]:
+        """:meth:`lookup` of one point (d,) of (x, β) on Python floats: (kind, control, row) as
+        ints, the same as :meth:`lookup`'s row for it at a fraction of its numpy calls' cost (a
+        filter's per-step path)."""
+        values = point.tolist() if isinstance(point, np.ndarray) else [float(v) for v in point]
+        tables = self._one_point_tables()
+        low, high = self._low_list, self._high_list
+        for i in self.periodic_dims:
+            values[i] = low[i] + (values[i] - low[i]) % (high[i] - low[i])
+        if not all(a <= v <= b for v, a, b in zip(values, low, high, strict=True)):
+            return UNPROVED, 0, -1
+        unit = [(v - a) / (b - a) for v, a, b in zip(values, low, high, strict=True)]
+        for depth, table in tables:
+            top = 2**depth - 1
+            cells = [min(max(math.floor(u * 2**depth), 0), top) for u in unit]
+            if isinstance(table, np.ndarray):
+                row = int(table[sum(c << (depth * i) for i, c in enumerate(cells))])
+            else:
+                key = sum(c << (KEY_BITS * i) for i, c in enumerate(cells))
+                if isinstance(table, dict):
+                    row = table.get(key, -1)
+                else:
+                    keys, rows = table
+                    at = min(int(np.searchsorted(keys, key)), len(keys) - 1)
+                    row = int(rows[at]) if len(keys) and int(keys[at]) == key else -1
+            if row >= 0:
+                return int(self.kind[row]), int(self.control[row]), row
+        return UNPROVED, 0, -1
 
     @property
     def complete(self) -> bool:
