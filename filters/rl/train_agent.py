@@ -247,14 +247,17 @@ def train(
     ``vector``: ``"native"`` (one vector env, :func:`~filters.rl.env_factories.make_vector_env`; the
     default where the scenario has one) or ``"single"`` (N single envs,
     :func:`~filters.rl.env_factories.make_env`, in a ``DummyVecEnv``); ``env_kwargs`` override the
-    scenario's env settings."""
+    scenario's env settings. ``model`` (a folder or a shipped model's name) is loaded in every mode,
+    so that under ``"none"`` too the episodes that start safe are counted; without it an unfiltered
+    run loads a model only where the scenario's opponent needs one."""
     spec = get_scenario(scenario)
     threshold, vector = _checked_settings(
         spec, scenario, algo, filter_mode, timesteps, n_envs, intervention_penalty, threshold, vector
     )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    needs_model = filter_mode != "none" or spec.worst_case_opponent
+    # a model named explicitly is loaded under no filter too: the safe starts of an unfiltered run are counted
+    needs_model = filter_mode != "none" or spec.worst_case_opponent or model is not None
     vf = load_value_function(model or scenario, expected_scenario=scenario) if needs_model else None
     env = _training_envs(scenario, filter_mode, vf, n_envs, intervention_penalty, threshold, vector, env_kwargs)
     env.seed(seed)

@@ -1,0 +1,124 @@
+"""The RL learning-curve benchmark's own logic: the plan, the curve read from SB3's CSV, the
+aggregation over seeds, the resume-skip and the pooled table (no training but one short run)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import rl_learning_curves as curves
+
+
+def test_plan_runs_whole_seeds_of_every_setting_in_turn():
+    runs = curves.plan(3)
+    per_seed = 3 * (len(curves.PPO_SCENARIOS) + len(curves.SAC_SCENARIOS))
+    assert len(runs) == 3 * per_seed == len({r.name for r in runs})
+    assert [r.seed for r in runs] == sorted(r.seed for r in runs)  # seed 0 finishes before seed 1 starts
+    assert {(r.scenario, r.algo) for r in runs if r.algo == "sac"} == {(s, "sac") for s in curves.SAC_SCENARIOS}
+    assert curves.evaluation_modes("none") == ("none", "nominal", "adaptive")
+    assert curves.evaluation_modes("adaptive") == ("none", "adaptive")
+
+
+def test_read_curve_keeps_missing_values_as_nan(tmp_path: Path):
+    csv = tmp_path / "progress.csv"
+    csv.write_text(
+        "time/total_timesteps,rollout/ep_rew_mean,safety/episode_cost,safety/episodes_total\n"
+        "4096,-1.5,,3\n8192,2.0,0.25,7\n"
+    )
+    curve = curves.read_curve(csv)
+    assert curve["steps"] == [4096.0, 8192.0]
+    assert curve["return"] == [-1.5, 2.0]
+    assert math.isnan(curve["cost"][0]) and curve["cost"][1] == 0.25
+    assert all(math.isnan(v) for v in curve["safe_start_failures"])  # a column the log lacks
+    assert curves.read_curve(tmp_path / "absent.csv")["steps"] == []
+
+
+def test_aggregate_interpolates_seeds_onto_the_steps_they_all_cover():
+    a = {"steps": [0, 10, 20, 30], "return": [0.0, 1.0, 2.0, 3.0]}  # return = steps / 10
+    b = {"steps": [5, 15, 25], "return": [1.5, math.nan, 5.5]}  # return = steps / 5 + 0.5, one gap
+    agg = curves.aggregate([a, b], "return", points=5)
+    assert agg["seeds"] == 2
+    np.testing.assert_allclose(agg["steps"], np.linspace(5, 25, 5))
+    expected = np.stack([agg["steps"] / 10, agg["steps"] / 5 + 0.5])
+    np.testing.assert_allclose(agg["mean"], expected.mean(axis=0))
+    np.testing.assert_allclose(agg["low"], expected.min(axis=0))
+    np.testing.assert_allclose(agg["high"], expected.max(axis=0))
+    assert curves.aggregate([{"steps": [1], "return": [2.0]}], "return")["seeds"] == 0  # one point is no curve
+
+
+def test_a_finished_run_is_not_run_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    run = curves.Run("air3d", "ppo", "adaptive", 2)
+    path = curves.result_path(tmp_path, run)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"run": run.__dict__, "marker": 7}))
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished run was trained again")
+
+    monkeypatch.setattr(curves, "train", no_training)
+    assert curves.run_one(run, 100, tmp_path, 5, 2, 4)["marker"] == 7
+
+
+def _result(mode: str, seed: int, safe: int, safe_failures: int, returns: dict[str, float]) -> dict:
+    evaluation = {
+        m: {
+            "episodes": 10,
+            "success_rate": 0.5,
+            "safe_start_episodes": 8,
+            "safe_start_failure_rate": 0.25,
+            "mean_return": r,
+        }
+        for m, r in returns.items()
+    }
+    summary = {
+        "safe_start_episodes": safe,
+        "failures_from_safe_starts": safe_failures,
+        "successes_during_training": 1,
+        "episodes": safe + 2,
+    }
+    run = {"scenario": "air3d", "algo": "ppo", "mode": mode, "seed": seed}
+    return {"run": run, "summary": summary, "evaluation": evaluation, "curve": {}, "window": 16}
+
+
+def test_table_pools_seeds_and_compares_with_the_unfiltered_agent_under_the_same_filter():
+    results = [
+        _result("adaptive", 1, 20, 0, {"none": 1.0, "adaptive": 5.0}),
+        _result("none", 0, 30, 6, {"none": 2.0, "nominal": 3.0, "adaptive": 4.0}),
+        _result("adaptive", 0, 10, 1, {"none": 0.0, "adaptive": 3.0}),
+    ]
+    lines = curves.table(results)
+    assert len(lines) == 4 and lines[2].startswith("| air3d | PPO | none |")  # modes in order
+    adaptive = lines[3].split(" | ")
+    assert adaptive[3] == "2"  # seeds
+    assert adaptive[4].startswith("1 of 30 (3.3 %")  # training failures from safe starts, pooled
+    assert adaptive[6].startswith("4.00 (3.00 to 5.00)")  # own filter, mean over seeds
+    assert adaptive[7].startswith("4.00 (4.00 to 4.00)")  # the unfiltered agent under adaptive
+    assert adaptive[9].startswith("4 of 16 (25.0 %")  # evaluation failures from safe starts, pooled
+
+
+def test_an_explicit_model_counts_safe_starts_under_no_filter(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    from filters.rl import train_agent
+    from filters.rl.env_factories import make_vector_env
+
+    seen = []
+
+    def envs_then_stop(scenario, filter_mode, vf, *args):
+        seen.append(vf)
+        raise StopIteration  # the envs are what this test checks: no training
+
+    monkeypatch.setattr(train_agent, "_training_envs", envs_then_stop)
+    for model in ("human_robot", None):
+        with pytest.raises(StopIteration):
+            curves.train("human_robot", "ppo", "none", 64, tmp_path / str(model), model=model, progress=False)
+    loaded, absent = seen
+    assert loaded is not None and absent is None  # unfiltered, without a worst-case opponent: no model unless named
+    env = make_vector_env("human_robot", "none", loaded, 2)
+    env.seed(0)
+    env.reset()
+    stats = env.venv.env  # VecMonitor → VectorEnvAdapter → VectorSafetyEpisodeStats
+    assert stats.value_function is loaded and stats.started_safe.all()  # every human–robot start is safe
+    env.close()
