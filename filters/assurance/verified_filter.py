@@ -99,7 +99,7 @@ class VerifiedFilter:
         self.bounds = IntervalNetwork(numpy_network, value_function.horizon)
         periodic = self.system.periodic_dims
         self._bounded = [i for i in range(self.system.state_dim) if i not in periodic]
-        self._candidates: dict[tuple[float, ...], tuple[np.ndarray, ...]] = {}  # by β: decide_one's
+        self._candidates: dict[tuple, Any] = {}  # by β: decide_one's candidates (_candidates_at)
 
     def successor_lower_bound(self, states: np.ndarray, params: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """A sound lower bound (N,) of V over every Euler successor of each state under its control
@@ -173,7 +173,7 @@ class VerifiedFilter:
         """At one point (1, n + p) outside the proved cells: the policy's :meth:`_policy_lower` and,
         where it is not proved, the candidates' :meth:`candidate_lower_bounds` row (3,), from one
         successor-box call for all four (where no box lies in the model's box: no bound at all)."""
-        u_low, u_high = self._candidates_at(point[0, self.system.state_dim :])[2:]
+        u_low, u_high = self._candidates_at(point[0, self.system.state_dim :], intervals=True)
         many = np.repeat(point, 1 + len(u_low), axis=0)
         low, high = self.bounds.successor_box(many, many, np.r_[control, u_low], np.r_[control, u_high], self.dt)
         if not self._inside_box(low, high).any():
@@ -314,14 +314,14 @@ class VerifiedFilter:
         if policy_proved:
             applied, proved, source = policy.copy(), True, "policy"
         elif in_cell:  # the cell's proved candidate
-            applied = self._candidates_at(params)[1][CANDIDATE_SIGNS.index(cell_control)].copy()
+            applied = self._candidates_at(params)[CANDIDATE_SIGNS.index(cell_control)].copy()
             proved, source, lower = True, "cell", math.nan
         else:
             if bounds is None:
                 score = self.candidate_lower_bounds if self.bound_policy else self.candidate_point_scores
                 bounds = score(state[None], params[None])[0]
             best = int(np.argmax(bounds))
-            applied, lower = self._candidates_at(params)[1][best].copy(), float(bounds[best])
+            applied, lower = self._candidates_at(params)[best].copy(), float(bounds[best])
             proved = lower >= self.level and self.bound_policy
             source = "state" if proved else "none"
             if not self.bound_policy:
@@ -330,19 +330,22 @@ class VerifiedFilter:
         details["filter_active"] = bool(np.any(applied != policy)) or not finite
         return applied, details
 
-    def _candidates_at(self, params: np.ndarray) -> tuple[np.ndarray, ...]:
-        """At β (p,): the candidates' actions (3, m), float64 and float32, and their control
-        intervals (3,), (3,) (:meth:`_candidate_controls`), kept per β (a run sees a handful of β
-        values: the dict is emptied when it holds 64). Like :meth:`candidate_actions`, they read
-        β alone (the control set's vertices at β, whatever the state)."""
-        key = tuple(params.tolist())
+    def _candidates_at(self, params: np.ndarray, intervals: bool = False) -> Any:
+        """At β (p,): the candidates' actions (3, m) as the env gets them (float32) or, with
+        ``intervals``, their control intervals (3,), (3,) (:meth:`_candidate_controls`), each kept
+        per β (a run sees a handful of β values: a dict is emptied when it holds 64). Like
+        :meth:`candidate_actions`, they read β alone (the control set's vertices at β, whatever the
+        state)."""
+        key = (tuple(params.tolist()), intervals)
         found = self._candidates.get(key)
         if found is None:
-            actions = self.candidate_actions(params[None])[0]
-            point = np.concatenate([np.zeros(self.system.state_dim), params])[None]
+            if intervals:
+                found = self._candidate_controls(np.concatenate([np.zeros(self.system.state_dim), params])[None])
+            else:
+                found = self.candidate_actions(params[None])[0].astype(np.float32)
             if len(self._candidates) >= 64:
                 self._candidates.clear()
-            found = self._candidates[key] = (actions, actions.astype(np.float32), *self._candidate_controls(point))
+            self._candidates[key] = found
         return found
 
 
