@@ -18,8 +18,8 @@ the run's seed, the same episodes for every agent of that seed): under the filte
 and unfiltered, and the unfiltered agent under all three modes. One JSON per finished run
 (``OUT/results/<run>.json``) holds its summary, curve and evaluation; a rerun skips those runs, so
 the benchmark resumes where it stopped. The tables (Markdown) and the figures (one PNG per scenario
-and algorithm: return and cost against steps, the mean over seeds and their range) come from those
-JSONs.
+and algorithm: return, cost and failures from safe starts against steps, the mean over seeds and
+their range) come from those JSONs.
 """
 
 from __future__ import annotations
@@ -234,50 +234,68 @@ def _returns(results: list[dict[str, Any]], mode: str) -> str:
     return f"{np.mean(values):.2f} ({min(values):.2f} to {max(values):.2f})"
 
 
-def table(results: list[dict[str, Any]]) -> list[str]:
-    """The report's table, one line per scenario, algorithm and training mode, pooled over seeds."""
+def training_table(results: list[dict[str, Any]]) -> list[str]:
+    """Training: failures from safe starts and task success over all training episodes, one line
+    per scenario, algorithm and training mode, pooled over seeds (Wilson 95 % intervals)."""
     lines = [
-        "| scenario | algo | trained with | seeds | training failures from safe starts | training success "
-        "| return, own filter | return of the unfiltered agent under this filter | success, own filter "
-        "| failures from safe starts, own filter | return, evaluated unfiltered | success, unfiltered |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | algo | trained with | seeds | training episodes | failures from safe starts | task success |",
+        "|---|---|---|---|---|---|---|",
     ]
-    groups = group(results)
-    for (scenario, algo, mode), runs in groups.items():
-        baseline = groups.get((scenario, algo, "none"), [])
+    for (scenario, algo, mode), runs in group(results).items():
         safe = sum(r["summary"]["safe_start_episodes"] for r in runs)
         safe_failures = sum(r["summary"]["failures_from_safe_starts"] for r in runs)
         successes = sum(r["summary"]["successes_during_training"] for r in runs)
         episodes = sum(r["summary"]["episodes"] for r in runs)
+        lines.append(
+            f"| {scenario} | {algo.upper()} | {mode} | {len(runs)} | {episodes} | {_count(safe_failures, safe)} "
+            f"| {_count(successes, episodes)} |"
+        )
+    return lines
+
+
+def evaluation_table(results: list[dict[str, Any]]) -> list[str]:
+    """The final evaluation: each agent under the filter it trained with (return, success, failures
+    from safe starts) beside the unfiltered agent under that filter, and each agent unfiltered;
+    returns are the mean over seeds (lowest to highest seed), counts pooled over seeds."""
+    lines = [
+        "| scenario | algo | trained with | return under its filter | unfiltered agent under that filter "
+        "| success under its filter | failures from safe starts under its filter | return unfiltered "
+        "| success unfiltered |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    groups = group(results)
+    for (scenario, algo, mode), runs in groups.items():
+        baseline = groups.get((scenario, algo, "none"), [])
         own_success = _pooled(runs, mode, "success_rate", "episodes")
         own_safe = _pooled(runs, mode, "safe_start_failure_rate", "safe_start_episodes")
         none_success = _pooled(runs, "none", "success_rate", "episodes")
         lines.append(
-            f"| {scenario} | {algo.upper()} | {mode} | {len(runs)} | {_count(safe_failures, safe)} "
-            f"| {_count(successes, episodes)} | {_returns(runs, mode)} | {_returns(baseline, mode)} "
+            f"| {scenario} | {algo.upper()} | {mode} | {_returns(runs, mode)} | {_returns(baseline, mode)} "
             f"| {_count(*own_success)} | {_count(*own_safe)} | {_returns(runs, 'none')} | {_count(*none_success)} |"
         )
     return lines
 
 
 def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
-    """One PNG per scenario and algorithm: return and cost per episode against env steps, one line
-    per training mode (the mean over seeds, shaded between the lowest and highest seed)."""
+    """One PNG per scenario and algorithm: return and cost per episode and the running count of
+    failures from safe starts against env steps, one line per training mode (the mean over seeds,
+    shaded between the lowest and highest seed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     colours = {"none": "tab:grey", "nominal": "tab:red", "adaptive": "tab:blue"}
     written = []
     groups = group(results)
     for scenario, algo in sorted({(s, a) for s, a, _ in groups}):
-        fig, axes = plt.subplots(1, 2, figsize=(8, 3), dpi=80)
+        fig, axes = plt.subplots(1, 3, figsize=(11, 3), dpi=80)
         for mode in MODES:
             runs = groups.get((scenario, algo, mode))
             if not runs:
                 continue
-            for axis, key in zip(axes, ("return", "cost"), strict=True):
+            for axis, key in zip(axes, ("return", "cost", "safe_start_failures"), strict=True):
                 agg = aggregate([r["curve"] for r in runs], key)
                 if not agg["seeds"]:
                     continue
@@ -285,9 +303,12 @@ def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
                 axis.fill_between(agg["steps"], agg["low"], agg["high"], color=colours[mode], alpha=0.2, lw=0)
         window = next(r["window"] for (s, a, _), rs in groups.items() if (s, a) == (scenario, algo) for r in rs)
         axes[0].set_ylabel(f"return (mean of last {window} episodes)", fontsize=8)
-        axes[1].set_ylabel(f"cost per episode ({get_scenario(scenario).failure_key})", fontsize=8)
+        failure = get_scenario(scenario).failure_key
+        axes[1].set_ylabel(f"cost per episode ({failure})", fontsize=8)
+        axes[2].set_ylabel(f"{failure}s from safe starts so far", fontsize=8)
         for axis in axes:
             axis.set_xlabel("env steps")
+            axis.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
             axis.grid(alpha=0.3)
         axes[0].legend(fontsize=7)
         fig.suptitle(f"{algo.upper()} on {scenario}", fontsize=10)
@@ -341,7 +362,10 @@ def main(argv: list[str] | None = None) -> None:
                     flush=True,
                 )
     results = load_results(out)
-    print("\n".join(table(results)))
+    cpu = sum(r.get("cpu_s", 0.0) for r in results)
+    print(f"{len(results)} finished runs, {cpu / 60:.1f} CPU minutes in all (training and evaluation)\n")
+    print("\n".join(training_table(results)) + "\n")
+    print("\n".join(evaluation_table(results)))
     for path in plot(results, Path(args.figures)):
         print(f"wrote {path}")
 

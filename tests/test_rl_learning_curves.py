@@ -1,5 +1,5 @@
 """The RL learning-curve benchmark's own logic: the plan, the curve read from SB3's CSV, the
-aggregation over seeds, the resume-skip and the pooled table (no training but one short run)."""
+aggregation over seeds, the resume-skip, the pooled tables and the model under no filter (no training)."""
 
 from __future__ import annotations
 
@@ -84,20 +84,22 @@ def _result(mode: str, seed: int, safe: int, safe_failures: int, returns: dict[s
     return {"run": run, "summary": summary, "evaluation": evaluation, "curve": {}, "window": 16}
 
 
-def test_table_pools_seeds_and_compares_with_the_unfiltered_agent_under_the_same_filter():
+def test_tables_pool_seeds_and_compare_with_the_unfiltered_agent_under_the_same_filter():
     results = [
         _result("adaptive", 1, 20, 0, {"none": 1.0, "adaptive": 5.0}),
         _result("none", 0, 30, 6, {"none": 2.0, "nominal": 3.0, "adaptive": 4.0}),
         _result("adaptive", 0, 10, 1, {"none": 0.0, "adaptive": 3.0}),
     ]
-    lines = curves.table(results)
-    assert len(lines) == 4 and lines[2].startswith("| air3d | PPO | none |")  # modes in order
-    adaptive = lines[3].split(" | ")
-    assert adaptive[3] == "2"  # seeds
-    assert adaptive[4].startswith("1 of 30 (3.3 %")  # training failures from safe starts, pooled
-    assert adaptive[6].startswith("4.00 (3.00 to 5.00)")  # own filter, mean over seeds
-    assert adaptive[7].startswith("4.00 (4.00 to 4.00)")  # the unfiltered agent under adaptive
-    assert adaptive[9].startswith("4 of 16 (25.0 %")  # evaluation failures from safe starts, pooled
+    training = curves.training_table(results)
+    assert len(training) == 4 and training[2].startswith("| air3d | PPO | none |")  # modes in order
+    adaptive = training[3].split(" | ")
+    assert adaptive[3:5] == ["2", "34"]  # seeds, training episodes pooled
+    assert adaptive[5].startswith("1 of 30 (3.3 %")  # training failures from safe starts, pooled
+    evaluation = curves.evaluation_table(results)[3].split(" | ")
+    assert evaluation[3].startswith("4.00 (3.00 to 5.00)")  # under its own filter, mean over seeds
+    assert evaluation[4].startswith("4.00 (4.00 to 4.00)")  # the unfiltered agent under adaptive
+    assert evaluation[5].startswith("10 of 20 (50.0 %")  # success under its filter, pooled
+    assert evaluation[6].startswith("4 of 16 (25.0 %")  # evaluation failures from safe starts, pooled
 
 
 def test_an_explicit_model_counts_safe_starts_under_no_filter(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
