@@ -75,9 +75,15 @@ class Run:
 
 
 def plan(seeds: int, ppo: tuple[str, ...] = PPO_SCENARIOS, sac: tuple[str, ...] = SAC_SCENARIOS) -> list[Run]:
-    """All runs, seed by seed: a run cut short leaves whole seeds of every setting behind it."""
-    settings = [(s, "ppo") for s in ppo] + [(s, "sac") for s in sac]
-    return [Run(s, a, m, seed) for seed in range(seeds) for s, a in settings for m in MODES]
+    """All runs: PPO's seed by seed, then SAC's (the costlier per step) seed by seed; a run cut
+    short leaves whole seeds of every PPO setting behind it first."""
+    return [
+        Run(scenario, algo, mode, seed)
+        for algo, scenarios in (("ppo", ppo), ("sac", sac))
+        for seed in range(seeds)
+        for scenario in scenarios
+        for mode in MODES
+    ]
 
 
 def algo_settings(algo: str, window: int) -> dict[str, Any]:

@@ -17,7 +17,9 @@ def test_plan_runs_whole_seeds_of_every_setting_in_turn():
     runs = curves.plan(3)
     per_seed = 3 * (len(curves.PPO_SCENARIOS) + len(curves.SAC_SCENARIOS))
     assert len(runs) == 3 * per_seed == len({r.name for r in runs})
-    assert [r.seed for r in runs] == sorted(r.seed for r in runs)  # seed 0 finishes before seed 1 starts
+    ppo = [r for r in runs if r.algo == "ppo"]
+    assert runs[: len(ppo)] == ppo  # every PPO run before the first SAC run
+    assert [r.seed for r in ppo] == sorted(r.seed for r in ppo)  # seed 0 finishes before seed 1 starts
     assert {(r.scenario, r.algo) for r in runs if r.algo == "sac"} == {(s, "sac") for s in curves.SAC_SCENARIOS}
     assert curves.evaluation_modes("none") == ("none", "nominal", "adaptive")
     assert curves.evaluation_modes("adaptive") == ("none", "adaptive")
