@@ -144,7 +144,7 @@ def batched_and_dense_rates(vf: ValueFunction, count: int = 65_536, rounds: int 
     rng = np.random.default_rng(0)
     system = vf.system
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     dense_a, dense_b = torch.randn(2048, 2048), torch.randn(2048, 2048)
 
     def through_torch() -> None:
@@ -222,7 +222,7 @@ def chunk_parts(vf: ValueFunction, rounds: int = 7) -> None:
     network, system = vf.numpy_network, vf.system
     rng = np.random.default_rng(0)
     states = rng.uniform(system.state_low, system.state_high, (2 * ROWS, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (2 * ROWS, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (2 * ROWS, system.beta_dim))
     tau = np.full(2 * ROWS, vf.horizon)
     dtype, n, width = network.dtype, system.state_dim, network.first_bias.shape[0]
     first_ext = np.ascontiguousarray(np.vstack([network.first_weight, network.first_bias]))

@@ -42,8 +42,8 @@ def main(argv: list[str] | None = None) -> None:
     network = NumpyValueNetwork.from_network(vf.network, dtype=np.float64)
     bounds = IntervalNetwork(network, vf.horizon)
     system = vf.system
-    low_box = np.concatenate([system.state_low, system.param_low])
-    high_box = np.concatenate([system.state_high, system.param_high])
+    low_box = np.concatenate([system.state_low, system.beta_low])
+    high_box = np.concatenate([system.state_high, system.beta_high])
     n, dims = system.state_dim, len(low_box)
     slack = evaluation_error(network, vf.horizon)
     rng = np.random.default_rng(args.seed)

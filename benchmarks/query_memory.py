@@ -34,7 +34,7 @@ def main() -> None:
     system = vf.system
     rng = np.random.default_rng(0)
     states = rng.uniform(system.state_low, system.state_high, (args.states, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (args.states, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (args.states, system.beta_dim))
     vf.gradient(states[:1000], params[:1000])
     before = resident_mb()
     start = time.perf_counter()

@@ -73,7 +73,7 @@ def measure(
         data[size] = [
             (
                 rng.uniform(system.state_low, system.state_high, (size, system.state_dim)),
-                rng.uniform(system.param_low, system.param_high, (size, system.param_dim)),
+                rng.uniform(system.beta_low, system.beta_high, (size, system.beta_dim)),
                 float(rng.uniform(0.0, system.horizon)),
             )
             for _ in range(BATCHES_PER_SIZE)

@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
         system, horizon = vf.system, vf.horizon
         rng = np.random.default_rng(args.seed)
         states = rng.uniform(system.state_low, system.state_high, (args.samples, system.state_dim))
-        params = rng.uniform(system.param_low, system.param_high, (args.samples, system.param_dim))
+        params = rng.uniform(system.beta_low, system.beta_high, (args.samples, system.beta_dim))
         inside = {tau: vf.value(states, params, horizon=tau) <= 0 for tau in np.linspace(0.25, 1, 4) * horizon}
         before = vf.value(states, params, horizon=horizon - args.delta) <= 0
         growth = TubeGrowth(

@@ -47,7 +47,7 @@ def decision_inputs(scenario: str, size: int, seed: int = 0) -> tuple[SafetyFilt
     for step in range(10 * SNAPSHOTS):
         actions = rng.uniform(space.low, space.high, (size, *space.shape)).astype(np.float32)
         if step % 10 == 0:
-            snapshots.append((base.safety_states().copy(), envs.params_used().copy(), actions, base.safety_horizon))
+            snapshots.append((base.safety_states().copy(), envs.beta_used().copy(), actions, base.safety_horizon))
         envs.step(actions)
     return envs, snapshots
 

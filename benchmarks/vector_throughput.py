@@ -127,7 +127,7 @@ def batched_rates(vf: ValueFunction, count: int = 65_536, rounds: int = 5) -> di
     rng = np.random.default_rng(0)
     system = vf.system
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     timers = {
         "value_and_gradient": lambda: vf.value_and_gradient(states, params),
         "value": lambda: vf.value(states, params),

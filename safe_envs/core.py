@@ -25,6 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from safe_envs.deprecation import renamed_attribute, renamed_method
 from safe_envs.opponents import Opponent, ValueFunctionOpponent
 from safe_envs.rendering import close_screen, ensure_screen, import_pygame, present, warn_no_render_mode
 from safe_envs.schedules import BetaSchedule, make_schedule
@@ -62,9 +63,12 @@ class SafetyInterfaceMixin:
         """The agent's own state, from which ``motion_model`` predicts (envs that set one)."""
         raise NotImplementedError
 
-    def nominal_params(self) -> np.ndarray:
-        """The parameters a *nominal* filter assumes (the nominal β by default)."""
+    def nominal_filter_beta(self) -> np.ndarray:
+        """The β a *nominal* filter assumes now: the nominal β by default (the human–robot env's
+        follows the human's position, with the confidence frozen)."""
         return np.array(self.nominal_beta, dtype=np.float64)
+
+    nominal_params = renamed_method("nominal_params", "nominal_filter_beta")  # 0.1's name, removed in 0.3
 
     def control_to_action(self, control: np.ndarray) -> np.ndarray:
         """Map the system's control to the env's action (identity by default)."""
@@ -121,7 +125,7 @@ class ParamEnv(gym.Env, SafetyInterfaceMixin):
             raise ValueError(f"max_time ({self.max_time:g} s) is shorter than one step dt ({self.dt:g} s)")
         self.max_steps = int(round(self.max_time / self.dt))
         self.steps = 0
-        self.nominal_beta = np.array(system.nominal_params, dtype=np.float64)
+        self.nominal_beta = np.array(system.nominal_beta, dtype=np.float64)
         self.beta = self.nominal_beta.copy()
         self.screen = None
         self.clock = None
@@ -138,8 +142,8 @@ class ParamEnv(gym.Env, SafetyInterfaceMixin):
         """The episode's schedule (β's bounds and nominal value by default)."""
         return make_schedule(
             beta_schedule,
-            self.system.param_low if low is None else low,
-            self.system.param_high if high is None else high,
+            self.system.beta_low if low is None else low,
+            self.system.beta_high if high is None else high,
             self.nominal_beta if nominal is None else nominal,
             named=named,
         )
@@ -176,10 +180,12 @@ class ParamEnv(gym.Env, SafetyInterfaceMixin):
         return pursuer
 
     @property
-    def pursuer_mode(self) -> str:
+    def opponent_mode(self) -> str:
         """The opponent's kind: ``"worst_case"`` for a value-function opponent, else its class name."""
         opponent = getattr(self, "opponent", None)
         return "worst_case" if isinstance(opponent, ValueFunctionOpponent) else type(opponent).__name__
+
+    pursuer_mode = renamed_attribute("pursuer_mode", "opponent_mode")  # 0.1's name, removed in 0.3
 
     # ----- the clock --------------------------------------------------------------------
     @property

@@ -52,7 +52,7 @@ class ValueFunctionOpponent:
                 f"got {value_function!r}"
             )
         self.value_function = value_function
-        self._query = value_function.with_options(clamp_params=True)  # β clamped to the trained range
+        self._query = value_function.with_options(clamp_beta=True)  # β clamped to the trained range
         self.fallback = fallback
         self.horizon = horizon
         self._queued: np.ndarray | None = None

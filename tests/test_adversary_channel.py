@@ -44,7 +44,7 @@ def test_the_adversarys_beta_is_read_by_the_step_and_held_against_the_schedule(e
     envs = env_class(2, beta_schedule="random_drift")
     envs.reset(seed=1)
     system = envs.system
-    betas = np.tile(system.param_low + 0.3 * (system.param_high - system.param_low), (2, 1))
+    betas = np.tile(system.beta_low + 0.3 * (system.beta_high - system.beta_low), (2, 1))
     envs.set_adversary_betas(betas)
     assert np.array_equal(envs.betas, betas)  # the next decision reads it
     for _ in range(5):

@@ -324,10 +324,10 @@ def test_states_outside_the_trained_box_raise_unless_clamped_or_extrapolated(vf)
     [
         (None, {"outside_states": "ignore"}, ValueError, "outside_states must be one of"),
         (None, {"outside_states": None}, ValueError, "outside_states must be one of"),
-        (None, {"clamp_params": "yes"}, TypeError, "clamp_params must be True or False"),
-        (None, {"clamp_params": 1}, TypeError, "clamp_params must be True or False"),
-        (None, {"clamp_beta": True}, TypeError, "unknown query option 'clamp_beta'"),
-        ({"clamp_params": True}, {}, TypeError, "options must be a QueryOptions"),
+        (None, {"clamp_beta": "yes"}, TypeError, "clamp_beta must be True or False"),
+        (None, {"clamp_beta": 1}, TypeError, "clamp_beta must be True or False"),
+        (None, {"clamp_states": True}, TypeError, "unknown query option 'clamp_states'"),
+        ({"clamp_beta": True}, {}, TypeError, "options must be a QueryOptions"),
     ],
 )
 def test_bad_query_options_are_named_when_the_view_is_made(vf, options, changes, error, names):
@@ -336,7 +336,7 @@ def test_bad_query_options_are_named_when_the_view_is_made(vf, options, changes,
 
 
 def test_query_methods_take_no_option_keywords(vf):
-    with pytest.raises(TypeError, match="clamp_params"):
-        vf.value(np.zeros((1, 3)), [0.0], clamp_params=True)
+    with pytest.raises(TypeError, match="clamp_beta"):
+        vf.value(np.zeros((1, 3)), [0.0], clamp_beta=True)
     with pytest.raises(TypeError, match="outside_states"):
         vf.optimal_disturbance(np.zeros((1, 3)), [0.0], outside_states="extrapolate")

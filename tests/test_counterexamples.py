@@ -79,7 +79,7 @@ def test_the_outcome_ahead_of_a_reach_avoid_rollout_is_that_of_a_rollout_begun_t
     low, high = system.state_low, system.state_high
     path = torch.as_tensor(rng.uniform(low, high, (40, 12, system.state_dim)))
     path[:, :, 1] = torch.as_tensor(rng.uniform(-5.0, 30.0, (40, 12)))  # near the ground and the pad
-    params = torch.as_tensor(rng.uniform(system.param_low, system.param_high, (40, system.param_dim)))
+    params = torch.as_tensor(rng.uniform(system.beta_low, system.beta_high, (40, system.beta_dim)))
     ahead = outcome_ahead(system, path, params)
     for k in range(path.shape[1]):
         forwards = ClosedLoopOutcome(system)
@@ -111,7 +111,7 @@ def test_training_on_counterexamples_lowers_v_where_it_promises_more_than_its_pl
     rng = np.random.default_rng(0)
     system = base.system
     state = rng.uniform(system.state_low, system.state_high, (256, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (256, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (256, system.beta_dim))
     tau = np.full(256, system.horizon)
 
     def excess(trainer):

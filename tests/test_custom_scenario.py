@@ -41,11 +41,11 @@ class DubinsDisc(ControlAffineSystem):
 
     name = "dubins_disc"
     state_names = ("x", "y", "theta")
-    param_names = ("speed",)
+    beta_names = ("speed",)
     control_names = ("turn_rate",)
     state_bounds = ((-1.5, 1.5), (-1.5, 1.5), (-math.pi, math.pi))
-    param_bounds = ((0.5, 1.0),)
-    nominal_params = (0.75,)
+    beta_bounds = ((0.5, 1.0),)
+    nominal_beta = (0.75,)
     periodic_dims = (2,)
     horizon = 0.5
     problem = "avoid"
@@ -220,7 +220,7 @@ def test_the_filter_wraps_the_new_env_and_steers_away_at_the_boundary(scenario, 
 
 def test_evaluation_and_verification_run_on_the_new_scenario(scenario, trained):
     vf = load_value_function(trained)
-    summaries, results = evaluate("dubins_disc", episodes=6, vf=vf, batch_size=3, progress=False)
+    summaries, results = evaluate("dubins_disc", episodes=6, value_function=vf, batch_size=3, progress=False)
     assert set(summaries) == {"none", "nominal", "adaptive"} and len(results) == 18
     assert all(r.steps >= 1 and math.isfinite(r.min_clearance) for r in results)
     assert summaries["none"]["override_fraction"] == 0.0
@@ -240,7 +240,7 @@ def test_rollout_validation_agrees_with_what_the_car_can_reach(scenario, trained
     rng = np.random.default_rng(0)
     system = vf.system
     states = rng.uniform(system.state_low, system.state_high, (samples, system.state_dim))
-    speeds = rng.uniform(system.param_low, system.param_high, (samples, system.param_dim))
+    speeds = rng.uniform(system.beta_low, system.beta_high, (samples, system.beta_dim))
     accepted = vf.value(states, speeds) > 0  # an avoid problem: V > 0 is the model's "safe"
     assert validation["accepted_fraction"] == accepted.mean()
     assert 0 < accepted.sum() < samples, "both verdicts must occur for the bounds to mean something"

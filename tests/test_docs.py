@@ -507,7 +507,7 @@ def test_the_worked_example_has_the_closed_form_it_claims(braking_wall) -> None:
     system = braking_wall.BrakingWall()
     rng = np.random.default_rng(0)
     states = rng.uniform(system.state_low, system.state_high, (200, 2))
-    brakes = rng.uniform(system.param_low, system.param_high, (200, 1))
+    brakes = rng.uniform(system.beta_low, system.beta_high, (200, 1))
     dt, state, lowest = 1e-3, states.copy(), system.target(states, brakes)
     for _ in range(int(round(system.horizon / dt))):
         braking = np.where(state[:, 1:] > 0, -brakes, 0.0)  # brake while moving towards the wall

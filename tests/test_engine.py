@@ -31,7 +31,7 @@ def test_a_rollout_is_the_filtered_vector_env_stepped_with_the_adversarys_inputs
     disturbance and β given through the adversary's channel, step by step."""
     rng = np.random.default_rng(2)
     starts = rng.uniform([-0.8, -0.8, -np.pi], [0.8, 0.8, np.pi], (6, 3))
-    params = rng.uniform(air3d.system.param_low, air3d.system.param_high, (6, 1))
+    params = rng.uniform(air3d.system.beta_low, air3d.system.beta_high, (6, 1))
     disturbances = rng.uniform(-1.5, 1.5, (6, 20, 1))
     found = rollout(air3d, starts, params, disturbances, horizon_s=0.2, dt=0.01)
 

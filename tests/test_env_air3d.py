@@ -33,7 +33,7 @@ def value_function():
 
 def fixed_beta(value):
     system = get_system("air3d")
-    return FunctionSchedule(system.param_low, system.param_high, system.nominal_params, lambda t: [value])
+    return FunctionSchedule(system.beta_low, system.beta_high, system.nominal_beta, lambda t: [value])
 
 
 def relative_from_absolute(evader, pursuer):
@@ -213,8 +213,8 @@ def test_worst_case_pursuer_plays_the_value_function_disturbance_at_the_true_bet
 def test_the_worst_case_pursuer_needs_a_value_function_and_the_default_follows_it(value_function):
     with pytest.raises(ValueError, match="value_function"):
         ParamAir3DEnv(pursuer="worst_case")
-    assert ParamAir3DEnv().pursuer_mode == "Air3DPurePursuit"
-    assert ParamAir3DEnv(value_function=value_function).pursuer_mode == "worst_case"
+    assert ParamAir3DEnv().opponent_mode == "Air3DPurePursuit"
+    assert ParamAir3DEnv(value_function=value_function).opponent_mode == "worst_case"
     with pytest.raises(ValueError, match="unknown pursuer"):
         ParamAir3DEnv(pursuer="telepathic")
     with pytest.raises(TypeError, match="Opponent"):

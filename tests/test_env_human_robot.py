@@ -193,7 +193,7 @@ def test_the_filter_reads_v_minus_the_radius_and_turns_up_the_gradient():
     applied, details = decide({"robot": (0.0, 0.0, math.pi / 2), "human": (0.5, 0.0), "belief": 0.3})
     # V of the FRT at the look-ahead, minus the collision radius: ‖p − p_H‖ − 0.1 − 0.3
     np.testing.assert_allclose(details["value"], [0.5 - 0.1 - 0.3], atol=1e-5)
-    np.testing.assert_allclose(env.nominal_params(), [0.5, 0.0, 1.0])
+    np.testing.assert_allclose(env.nominal_filter_beta(), [0.5, 0.0, 1.0])
     np.testing.assert_allclose(env.nominal_beta, [0.0, 0.0, 1.0])
     # human to the east: V grows westwards, so a north-facing robot turns left at full rate
     np.testing.assert_allclose(applied, [[2.0]])

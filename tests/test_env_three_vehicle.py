@@ -30,7 +30,7 @@ def wrap(angle: float) -> float:
 
 
 def fixed_beta(beta) -> ConstantSchedule:
-    return ConstantSchedule(SYSTEM.param_low, SYSTEM.param_high, np.asarray(beta, dtype=np.float64))
+    return ConstantSchedule(SYSTEM.beta_low, SYSTEM.beta_high, np.asarray(beta, dtype=np.float64))
 
 
 class StubValueFunction:

@@ -35,7 +35,7 @@ def test_override_shares_count_steps_of_all_starts_and_of_safe_starts():
 
 
 def test_every_mode_sees_the_same_episodes_and_filters_do_not_add_collisions(vf):
-    summaries, results = evaluate("air3d", episodes=12, vf=vf, batch_size=6, progress=False)
+    summaries, results = evaluate("air3d", episodes=12, value_function=vf, batch_size=6, progress=False)
     by_mode = {mode: [r for r in results if r.mode == mode] for mode in ("none", "nominal", "adaptive")}
     seeds = [[r.seed for r in rs] for rs in by_mode.values()]
     assert seeds[0] == seeds[1] == seeds[2]
@@ -84,9 +84,9 @@ def test_a_beta_drop_into_the_grown_tube_marks_the_episode_unrecoverable(vf):
     between = states[(strong > 0.05) & (weak < -0.02)][0]  # safe before the failure, inside after it
     system = vf.system
     drop = FunctionSchedule(
-        system.param_low, system.param_high, system.nominal_params, lambda t: [1.0 if t < 0.004 else -1.5]
+        system.beta_low, system.beta_high, system.nominal_beta, lambda t: [1.0 if t < 0.004 else -1.5]
     )
-    keep = FunctionSchedule(system.param_low, system.param_high, system.nominal_params, lambda t: [1.0])
+    keep = FunctionSchedule(system.beta_low, system.beta_high, system.nominal_beta, lambda t: [1.0])
     outcomes = {}
     for name, schedule in (("drop", drop), ("keep", keep)):
         start = {"relative": between, "evader": np.zeros(3)}

@@ -23,7 +23,7 @@ def _inside_tube(vf, count: int, seed: int = 3) -> tuple[np.ndarray, np.ndarray]
     """States the model calls unsafe (V < −0.03) that have not failed yet (l > 0.1)."""
     rng = np.random.default_rng(seed)
     states = rng.uniform(vf.system.state_low, vf.system.state_high, (4000, 3))
-    params = rng.uniform(vf.system.param_low, vf.system.param_high, (4000, 1))
+    params = rng.uniform(vf.system.beta_low, vf.system.beta_high, (4000, 1))
     keep = (vf.value(states, params) < -0.03) & (vf.system.target(states, params) > 0.1)
     return states[keep][:count], params[keep][:count]
 
@@ -73,7 +73,7 @@ def test_pursuer_behind_with_the_same_heading_keeps_its_distance(air3d, filtered
     # the falsifier itself, against a pursuer whose turn-rate bound is 0 (the disturbance fixed at 0)
     fixed = copy.copy(air3d)
     fixed.system = Air3D(pursuer_turn_rate=0.0)
-    found = falsify(fixed, start, beta, policy="zero", filter=None, samples=4, rounds=2, **LOOP)
+    found = falsify(fixed, start, beta, policy="zero", safety_filter=None, samples=4, rounds=2, **LOOP)
     assert found.outcome == pytest.approx([0.55], abs=1e-12) and not found.failed.any()
     assert np.all(found.disturbances == 0.0)
 
@@ -85,7 +85,7 @@ def test_reach_problem_with_an_adversarial_pad_schedule():
     starts, params = sample_accepted(vf, 3, -vf.certified_level, np.random.default_rng(1))
     result = falsify(vf, starts, params, samples=6, rounds=2, segments=4, vary_beta=True, seed=5, **LOOP)
     assert result.disturbances is None and result.model_adversary_outcome is None
-    assert np.all(result.betas >= vf.system.param_low) and np.all(result.betas <= vf.system.param_high)
+    assert np.all(result.betas >= vf.system.beta_low) and np.all(result.betas <= vf.system.beta_high)
     assert np.allclose(result.betas[:, :25, 0], params[:, :1])  # the first segment keeps the certified β
     assert np.array_equal(result.failed, result.outcome > 0)
     replay = rollout(vf, starts, params, None, betas=result.betas, policy="random", seed=5, **LOOP)
@@ -197,13 +197,13 @@ def test_bad_input_names_the_argument(air3d):
     with pytest.raises(ValueError, match="policy"):
         falsify(air3d, starts, params, policy="greedy", **LOOP)
     with pytest.raises(ValueError, match="filter"):
-        falsify(air3d, starts, params, filter="on", **LOOP)
+        falsify(air3d, starts, params, safety_filter="on", **LOOP)
     with pytest.raises(ValueError, match="dt"):
         falsify(air3d, starts, params, horizon_s=1.0, dt=-0.01)
     with pytest.raises(ValueError, match="disturbance"):
         rollout(air3d, starts, params, np.zeros((4, 2, 3)), **LOOP)
     with pytest.raises(ValueError, match="policy"):
-        rollout(air3d, starts, params, policy=lambda x, b, t: np.zeros((1, 5)), filter=None, **LOOP)
+        rollout(air3d, starts, params, policy=lambda x, b, t: np.zeros((1, 5)), safety_filter=None, **LOOP)
     rocket = load_value_function("rocket_landing")
     with pytest.raises(ValueError, match="vary_beta"):
         falsify(rocket, np.tile(rocket.system.state_low, (2, 1)), np.zeros((2, 1)), **LOOP)

@@ -36,7 +36,7 @@ def test_the_closed_form_is_the_best_play_against_the_worst_gust(gusty_cart) -> 
     system = gusty_cart.GustyCart()
     rng = np.random.default_rng(0)
     states = rng.uniform(system.state_low, system.state_high, (300, 2))
-    gusts = rng.uniform(system.param_low, system.param_high, (300, 1))
+    gusts = rng.uniform(system.beta_low, system.beta_high, (300, 1))
     dt, state, lowest = 1e-3, states.copy(), system.target(states, gusts)
     for _ in range(int(round(system.horizon / dt))):
         moving = np.sign(state[:, 1:])

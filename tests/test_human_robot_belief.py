@@ -44,7 +44,7 @@ def test_the_lowest_belief_is_the_iterated_edge_update_and_a_lower_bound():
     ]
     assert min(inside) >= system.lowest_belief_within(np.array([0.9]), 1)[0]
     params = np.array([[0.3, -0.2, 0.9], [1.0, 1.0, 0.999]])
-    planned = system.params_within_reach_of_opponent(params, 20)
+    planned = system.beta_within_reach_of_opponent(params, 20)
     np.testing.assert_array_equal(planned[:, :2], params[:, :2])
     assert planned[0, 2] < 1e-3 and planned[1, 2] > 0.99  # 0.999 (the env's ceiling) holds for 1 s
 

@@ -74,7 +74,7 @@ def test_the_default_filter_scores_holds_for_every_failing_row(scenario) -> None
     system = vf.system
     rng = np.random.default_rng(3)
     states = rng.uniform(system.state_low, system.state_high, (64, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (64, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (64, system.beta_dim))
     gradient = None if safety.gradient_free else vf.value_and_gradient(states, params)[1]
     controls, disturbances = safety._candidate_inputs(states, params, gradient, None)
     for horizon in (None, rng.uniform(0.0, vf.horizon, 64)):

@@ -111,7 +111,7 @@ def test_states_on_the_box_edge_in_float32_are_the_edge(scenario):
     edge = np.array(rows, dtype=np.float32)
     on_box = np.clip(edge.astype(np.float64), system.state_low, system.state_high)
     assert np.any(edge.astype(np.float64) != on_box)  # the edge rows do lie beyond the box in float64
-    beta = system.nominal_params
+    beta = system.nominal_beta
     np.testing.assert_array_equal(vf.value(edge, beta), vf.value(on_box, beta))
     value, gradient = vf.value_and_gradient(edge, beta)
     expected = vf.value_and_gradient(on_box, beta)
@@ -127,15 +127,15 @@ def test_beta_and_tau_on_their_edges_in_float32_are_the_edge(scenario):
     vf = load_value_function(scenario)
     system = vf.system
     state = np.zeros((1, system.state_dim))
-    high = np.array([float32_steps(b, 1) for b in system.param_high], dtype=np.float32)
-    assert vf.value(state, high)[0] == vf.value(state, system.param_high)[0]
+    high = np.array([float32_steps(b, 1) for b in system.beta_high], dtype=np.float32)
+    assert vf.value(state, high)[0] == vf.value(state, system.beta_high)[0]
     assert (
         vf.value(np.repeat(state, 3, axis=0), high).tolist()
-        == vf.value(np.repeat(state, 3, axis=0), system.param_high).tolist()
+        == vf.value(np.repeat(state, 3, axis=0), system.beta_high).tolist()
     )
     tau = float(float32_steps(vf.horizon, 1))
     assert tau > vf.horizon
-    beta = system.nominal_params
+    beta = system.nominal_beta
     assert vf.value(state, beta, horizon=tau)[0] == vf.value(state, beta)[0]
     taus = np.array([tau, -float(np.spacing(np.float32(vf.horizon)))])  # one past T, one below 0
     np.testing.assert_array_equal(
@@ -156,22 +156,22 @@ def test_values_a_few_float32_steps_beyond_the_tolerance_are_still_refused(scena
     states[:, i] = beyond
     for batch in (states[:1], states):
         with pytest.raises(ValueError, match=f"state {system.state_names[i]}=.* is outside the trained box"):
-            vf.value(batch, system.nominal_params)
-    clamped = vf.with_options(outside_states="clamp").value(states, system.nominal_params)
+            vf.value(batch, system.nominal_beta)
+    clamped = vf.with_options(outside_states="clamp").value(states, system.nominal_beta)
     np.testing.assert_array_equal(
-        clamped, vf.value(np.clip(states, system.state_low, system.state_high), system.nominal_params)
+        clamped, vf.value(np.clip(states, system.state_low, system.state_high), system.nominal_beta)
     )
-    j = int(np.argmax(system.param_high != 0))
-    beta = np.array(system.nominal_params, dtype=np.float32)
-    beta[j] = float32_steps(system.param_high[j], 3)
-    with pytest.raises(ValueError, match=f"parameter {system.param_names[j]}=.* is outside the trained range"):
+    j = int(np.argmax(system.beta_high != 0))
+    beta = np.array(system.nominal_beta, dtype=np.float32)
+    beta[j] = float32_steps(system.beta_high[j], 3)
+    with pytest.raises(ValueError, match=f"parameter {system.beta_names[j]}=.* is outside the trained range"):
         vf.value(np.zeros((1, system.state_dim)), beta)
     with pytest.raises(ValueError, match="horizon .* is outside the trained range"):
-        vf.value(np.zeros((1, system.state_dim)), system.nominal_params, horizon=float(float32_steps(vf.horizon, 3)))
+        vf.value(np.zeros((1, system.state_dim)), system.nominal_beta, horizon=float(float32_steps(vf.horizon, 3)))
     with pytest.raises(ValueError, match="horizon .* is outside the trained range"):
         vf.value(
             np.zeros((1, system.state_dim)),
-            system.nominal_params,
+            system.nominal_beta,
             horizon=-3 * float(np.spacing(np.float32(vf.horizon))),
         )
 

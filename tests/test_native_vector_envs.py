@@ -209,7 +209,7 @@ def test_custom_opponents_and_schedules_run_per_sub_env_with_the_same_episodes()
     system = safe_envs.get_system("air3d")
 
     def kwargs():
-        return {"pursuer": HeldTurn(), "beta_schedule": Ramp(system.param_low, system.param_high, [1.0])}
+        return {"pursuer": HeldTurn(), "beta_schedule": Ramp(system.beta_low, system.beta_high, [1.0])}
 
     sync = gym.vector.SyncVectorEnv([lambda: gym.make("ParamAir3D-v0", max_time=0.2, **kwargs()) for _ in range(3)])
     native = gym.make_vec(
@@ -335,7 +335,7 @@ def test_the_batched_safety_interface_matches_the_single_envs(scenario):
             single.step(action)
     np.testing.assert_array_equal(envs.safety_states(), np.stack([s.safety_state() for s in singles]))
     np.testing.assert_array_equal(envs.betas, np.stack([s.beta for s in singles]))
-    np.testing.assert_array_equal(envs.nominal_params_batch(), np.stack([s.nominal_params() for s in singles]))
+    np.testing.assert_array_equal(envs.nominal_filter_betas(), np.stack([s.nominal_filter_beta() for s in singles]))
     horizon = envs.safety_horizon
     if isinstance(horizon, np.ndarray):
         np.testing.assert_array_equal(horizon, [s.safety_horizon for s in singles])
@@ -347,7 +347,7 @@ def test_the_batched_safety_interface_matches_the_single_envs(scenario):
         np.testing.assert_array_equal(envs.motion_states(), np.stack([s.motion_state() for s in singles]))
 
     # the value function at the states and β both expose: one query for the vector env, one per single env
-    query = vf.with_options(clamp_params=True)
+    query = vf.with_options(clamp_beta=True)
     values, gradients = query.value_and_gradient(envs.safety_states(), envs.betas, horizon=envs.safety_horizon)
     for index, single in enumerate(singles):
         params = np.asarray(single.beta, dtype=np.float64).reshape(1, -1)

@@ -35,7 +35,7 @@ def sample(vf, count: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     system, rng = vf.system, np.random.default_rng(seed)
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
     tau = rng.uniform(0.0, system.horizon, count)
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     return states, tau, params
 
 
@@ -145,7 +145,7 @@ def test_a_gradient_after_a_value_of_the_same_batch_is_the_fresh_gradient_bit_fo
     # β of one row changed likewise
     network.value(states, tau, params)
     other = params.copy()
-    other[0] = vf.system.param_low
+    other[0] = vf.system.beta_low
     for got, want in zip(
         network.value_and_gradient(states, tau, other), fresh.value_and_gradient(states, tau, other), strict=True
     ):
@@ -382,7 +382,7 @@ def test_gradient_is_finite_at_the_apex_of_a_distance_target(scenario):
     vf = load_value_function(scenario)
     system = vf.system
     states = np.zeros((64, system.state_dim))
-    params = np.tile(np.asarray(system.nominal_params, float), (64, 1))
+    params = np.tile(np.asarray(system.nominal_beta, float), (64, 1))
     if scenario == "human_robot":
         states[:, :2] = params[:, :2]
     _, gradient = vf.value_and_gradient(states, params)

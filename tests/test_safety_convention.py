@@ -68,9 +68,10 @@ def test_the_wrappers_carry_the_convention_their_filter_settled_for_the_env():
     assert vector.convention == safety_convention(vf, vector.env.unwrapped.single_env)
 
 
-def test_only_the_decision_the_engine_and_the_training_statistics_settle_a_convention():
+def test_only_the_decision_the_engine_the_statistics_and_the_labels_settle_a_convention():
     """Every other reader takes the convention from a filter or the model's sign (issue #44, item 3):
-    the call sites of ``safety_convention(`` in the packages are these and no more."""
+    the call sites of ``safety_convention(`` in the packages are these and no more (the driver of
+    the evaluation, where no filter runs, labels the starts a region certificate covers)."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
@@ -85,4 +86,5 @@ def test_only_the_decision_the_engine_and_the_training_statistics_settle_a_conve
         "filters/guard/decision.py": 2,  # before and after check_env binds the filter to an env
         "filters/assurance/engine.py": 1,  # the model's own convention, where a loop runs unfiltered
         "filters/rl/episode_statistics.py": 2,  # once per env (single) and per sub-env (vector)
+        "filters/assurance/start_labels.py": 1,  # the evaluation's driver labels region-certified starts
     }

@@ -174,7 +174,7 @@ def test_lookahead_candidates_lie_in_the_input_sets(scenario):
     system = model.system
     rng = np.random.default_rng(0)
     states = rng.uniform(system.state_low, system.state_high, (20, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (20, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (20, system.beta_dim))
     _, gradient = model.value_and_gradient(states, params)
     safety = SafetyFilter(model, method="lookahead")
     policy = rng.uniform(-1e3, 1e3, (20, system.control_dim))  # far outside: it is projected
@@ -231,7 +231,7 @@ def test_box_lookahead_without_gradient_decides_as_with_it(scenario):
     assert safety.gradient_free
     rng = np.random.default_rng(1)
     states = rng.uniform(system.state_low, system.state_high, (400, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (400, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (400, system.beta_dim))
     policy = rng.uniform(system.control_set.low(states, params), system.control_set.high(states, params))
     _, gradient = model.value_and_gradient(states, params)
     scores = {}
@@ -267,7 +267,7 @@ def test_two_query_lookahead_decides_as_scoring_every_candidate_at_once(scenario
     rng = np.random.default_rng(7)
     count = 300
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     space = action_box(system)
     policy = rng.uniform(space.low, space.high, (count, system.control_dim))
     policy[::17] = np.nan  # not finite: scored as u*, and replaced

@@ -39,7 +39,7 @@ def test_a_start_is_region_certified_where_v_at_the_deadline_lies_below_the_regi
     level = rocket.metadata["region_certifications"]["env_starts"]["level"]
     certified = region_certified_starts(rocket, "rocket_landing", SEEDS)
     states, params = env_starts_of_seeds("rocket_landing", rocket, SEEDS)
-    values = rocket.with_options(clamp_params=True, outside_states="extrapolate").value(states, params)
+    values = rocket.with_options(clamp_beta=True, outside_states="extrapolate").value(states, params)
     np.testing.assert_array_equal(certified, values < level)
     assert certified.mean() > 0.5, "the shipped certificate covers most of the env's starts"
 

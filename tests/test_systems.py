@@ -14,7 +14,7 @@ from safe_envs.systems.human_robot import arc_half_width, update_belief, von_mis
 def random_batch(system, count, seed=0):
     rng = np.random.default_rng(seed)
     state = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     costate = rng.normal(size=(count, system.state_dim)) * rng.uniform(0.1, 3.0, (count, 1))
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)
     return as_t(state), as_t(costate), as_t(params)
@@ -144,7 +144,7 @@ def test_params_from_network_inverts_what_the_network_reads(name):
     (numpy and torch), and the human's belief comes back from its arc width however flat w(b) is."""
     system = get_system(name)
     rng = np.random.default_rng(1)
-    params = rng.uniform(system.param_low, system.param_high, (2000, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (2000, system.beta_dim))
     for array in (params, torch.as_tensor(params)):
         for encoding in system.network_encodings:  # every encoding starts with the "system" features
             back = system.params_from_network(system.network_params(array, encoding))
@@ -283,7 +283,7 @@ def test_euler_step_moves_by_dt_times_the_dynamics_and_wraps_the_angles(name):
     system = get_system(name)
     rng = np.random.default_rng(3)
     states = rng.uniform(system.state_low, system.state_high, (50, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (50, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (50, system.beta_dim))
     controls = np.stack(
         [
             system.control_set.project(rng.normal(size=system.control_dim) * 5, s, p)

@@ -47,11 +47,11 @@ class DriftLine(ControlAffineSystem):
 
     name = "drift_line"
     state_names = ("x",)
-    param_names = ("offset",)
+    beta_names = ("offset",)
     control_names = ("push",)
     state_bounds = ((-1.0, 1.0),)
-    param_bounds = ((-0.2, 0.2),)
-    nominal_params = (0.0,)
+    beta_bounds = ((-0.2, 0.2),)
+    nominal_beta = (0.0,)
     problem = "avoid"
 
     horizon_s: float = T
@@ -112,7 +112,7 @@ def terminal_dir(scenario, tmp_path_factory):
 def samples(count: int, system: ControlAffineSystem, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     return states, params
 
 

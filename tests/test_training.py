@@ -690,12 +690,12 @@ class GustyCart:
         class Cart(ControlAffineSystem):
             name = "gusty_cart"
             state_names = ("x", "v")
-            param_names = ("gust",)
+            beta_names = ("gust",)
             control_names = ("thrust",)
             disturbance_names = ("gust",)
             state_bounds = ((-1.0, 1.0), (-1.0, 1.0))
-            param_bounds = ((0.05, 0.5),)
-            nominal_params = (0.2,)
+            beta_bounds = ((0.05, 0.5),)
+            nominal_beta = (0.2,)
             horizon = 2.0
             problem = "avoid"
 

@@ -223,7 +223,7 @@ def test_the_learned_tube_lies_inside_the_physical_ball(hri):
     rng = np.random.default_rng(2)
     angles = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
     ring = np.stack([np.cos(angles), np.sin(angles)], -1)
-    query = hri.with_options(clamp_params=True)
+    query = hri.with_options(clamp_beta=True)
     for tau in (0.1, 0.5, 1.0, 1.5):
         params = np.c_[rng.uniform(-1.0, 1.0, (16, 2)), rng.uniform(0.0, 1.0, 16)]
         centres, radii = system.tube_ball(params, np.array([tau]))

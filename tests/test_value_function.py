@@ -42,7 +42,7 @@ def test_shapes_and_metadata(tiny_model):
     assert vf.optimal_disturbance(states, [0.5]).shape == (7, 1)
     assert vf.scenario == "air3d" and vf.horizon == 1.0
     assert vf.state_names == ("x1", "x2", "x3")
-    assert vf.param_bounds.tolist() == [[-1.5, 1.5]]
+    assert vf.beta_bounds.tolist() == [[-1.5, 1.5]]
     assert vf.metadata["scenario"] == "air3d"
     assert vf.certified_level is None
 
@@ -94,7 +94,7 @@ def test_bad_input_raises_a_clear_error(tiny_model, states, params, message):
 def test_out_of_range_beta_can_be_clamped(tiny_model):
     vf = load_value_function(tiny_model)
     states = np.zeros((2, 3)) + 0.5
-    np.testing.assert_allclose(vf.with_options(clamp_params=True).value(states, [9.0]), vf.value(states, [1.5]))
+    np.testing.assert_allclose(vf.with_options(clamp_beta=True).value(states, [9.0]), vf.value(states, [1.5]))
     with pytest.raises(ValueError, match="horizon"):
         vf.value(states, [0.0], horizon=2.0)
 
@@ -103,43 +103,43 @@ def test_trusted_queries_on_checked_inputs_give_the_checked_query(scenario_vf):
     """The pieces a caller that asks many points per β uses (the trajectory check): β checked
     once (clamped under the options as a query clamps it), the states checked against the box,
     β's network reading kept: the same V as one checked query, bit for bit."""
-    vf = scenario_vf.with_options(clamp_params=True, outside_states="clamp")
+    vf = scenario_vf.with_options(clamp_beta=True, outside_states="clamp")
     system = vf.system
     rng = np.random.default_rng(0)
-    params = rng.uniform(system.param_low - 0.2, system.param_high + 0.2, (40, system.param_dim))
+    params = rng.uniform(system.beta_low - 0.2, system.beta_high + 0.2, (40, system.beta_dim))
     states = rng.uniform(system.state_low - 0.3, system.state_high + 0.3, (40, system.state_dim))
     tau = rng.uniform(0.0, vf.horizon, 40)
-    beta = vf.checked_params(params, 40)
-    np.testing.assert_array_equal(beta, np.clip(params, system.param_low, system.param_high))
-    encoded = vf.encoded_params(beta)
+    beta = vf.checked_beta(params, 40)
+    np.testing.assert_array_equal(beta, np.clip(params, system.beta_low, system.beta_high))
+    encoded = vf.encoded_beta(beta)
     trusted = vf.trusted_value(vf.checked_states(states), tau, beta, encoded)
     np.testing.assert_array_equal(trusted, vf.value(states, params, horizon=tau))
     with pytest.raises(ValueError, match="outside the trained range"):
-        scenario_vf.checked_params(params, 40)
+        scenario_vf.checked_beta(params, 40)
 
 
 def test_a_view_with_other_options_shares_the_network_and_its_numpy_copy(tiny_model):
     vf = load_value_function(tiny_model)
-    query = vf.with_options(clamp_params=True, outside_states="extrapolate")
-    assert query.options == QueryOptions(clamp_params=True, outside_states="extrapolate")
+    query = vf.with_options(clamp_beta=True, outside_states="extrapolate")
+    assert query.options == QueryOptions(clamp_beta=True, outside_states="extrapolate")
     assert vf.options == QueryOptions()  # the viewed value function keeps its own options
     assert query.network is vf.network and query.numpy_network is vf.numpy_network
-    assert vf.with_options() is vf and query.with_options(clamp_params=True) is query
-    assert vf.with_options(clamp_params=True, outside_states="extrapolate") is query  # asked again: the same view
-    with pytest.raises(TypeError, match="clamp_params must be True or False"):
-        vf.with_options(clamp_params=1, outside_states="extrapolate")  # equal to True, yet refused
+    assert vf.with_options() is vf and query.with_options(clamp_beta=True) is query
+    assert vf.with_options(clamp_beta=True, outside_states="extrapolate") is query  # asked again: the same view
+    with pytest.raises(TypeError, match="clamp_beta must be True or False"):
+        vf.with_options(clamp_beta=1, outside_states="extrapolate")  # equal to True, yet refused
     assert query.with_options(QueryOptions()).options == QueryOptions()
     states = np.zeros((2, 3)) + 0.5
-    with pytest.raises(ValueError, match="with_options\\(clamp_params=True\\)"):
+    with pytest.raises(ValueError, match="with_options\\(clamp_beta=True\\)"):
         vf.value(states, [9.0])
     np.testing.assert_array_equal(query.value(states, [9.0]), vf.value(states, [1.5]))
     assert copy.deepcopy(query) is query  # immutable, like the value function itself
-    assert "clamp_params=True" in repr(query) and "options" not in repr(vf)
+    assert "clamp_beta=True" in repr(query) and "options" not in repr(vf)
 
 
 def test_a_pickled_view_shares_the_numpy_copy_of_the_value_function_it_views(tiny_model):
     vf = load_value_function(tiny_model)
-    query = vf.with_options(clamp_params=True)
+    query = vf.with_options(clamp_beta=True)
     view, base = pickle.loads(pickle.dumps((query, vf)))
     assert view.numpy_network is base.numpy_network is not None and view.network is base.network
     assert view.options == query.options and base.options == QueryOptions()
@@ -197,9 +197,9 @@ def test_the_one_state_checks_agree_with_the_batch_checks(scenario):
     rng = np.random.default_rng(4)
     width = system.state_high - system.state_low
     states = rng.uniform(system.state_low - 0.3 * width, system.state_high + 0.3 * width, (200, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (200, system.param_dim))
-    params[::7] = system.param_high + 0.1  # outside: clamped
-    query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+    params = rng.uniform(system.beta_low, system.beta_high, (200, system.beta_dim))
+    params[::7] = system.beta_high + 0.1  # outside: clamped
+    query = vf.with_options(clamp_beta=True, outside_states="extrapolate")
     for row in range(len(states)):
         one, pair = states[row : row + 1], np.repeat(states[row : row + 1], 2, axis=0)
         one_beta, pair_beta = params[row : row + 1], np.repeat(params[row : row + 1], 2, axis=0)
@@ -208,9 +208,9 @@ def test_the_one_state_checks_agree_with_the_batch_checks(scenario):
         assert np.array_equal(single[0], batch[0][:1]) and np.array_equal(single[2], batch[2][:1])
         assert vf.in_domain(one)[0] == vf.in_domain(pair)[0]
     with pytest.raises(ValueError, match="NaN or infinite"):
-        vf.value(np.full((1, system.state_dim), np.nan), system.nominal_params)
+        vf.value(np.full((1, system.state_dim), np.nan), system.nominal_beta)
     with pytest.raises(ValueError, match="outside the trained range"):
-        vf.value(np.zeros((1, system.state_dim)), system.param_high + 0.1)
+        vf.value(np.zeros((1, system.state_dim)), system.beta_high + 0.1)
     assert (
         vf.in_domain(np.full((1, system.state_dim), np.nan))[0]
         == vf.in_domain(np.full((2, system.state_dim), np.nan))[0]

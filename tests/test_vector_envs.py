@@ -57,7 +57,7 @@ def test_the_numpy_path_agrees_with_the_torch_path(scenario, count, monkeypatch)
     system = vf.system
     rng = np.random.default_rng(3)
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     fast_value, fast_gradient = vf.value_and_gradient(states, params, horizon=0.7 * vf.horizon)
     fast_only_value = vf.value(states, params, horizon=0.7 * vf.horizon)
     fast_control = vf.optimal_control(states, params)

@@ -48,7 +48,7 @@ def env_summary(scenario: str) -> str:
     spec = safe_envs.get_scenario(scenario)
     system = spec.make_system()
     entry = spec.entry_point if isinstance(spec.entry_point, str) else spec.entry_point.__qualname__
-    params = zip(system.param_names, system.param_bounds, strict=True)
+    params = zip(system.beta_names, system.beta_bounds, strict=True)
     settings = ", ".join(f"`{k}={v!r}`" for k, v in spec.eval_env_kwargs.items())
     rows = [
         ["id", f"`{spec.env_id}`"],

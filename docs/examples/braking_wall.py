@@ -25,14 +25,14 @@ from safe_envs.systems import Box, ControlAffineSystem
 from safe_envs.systems.xp import array_namespace
 
 
-def braking_low(state: Any, params: Any) -> Any:
+def braking_low(state: Any, beta: Any) -> Any:
     """The lowest acceleration, −β: a bound is a function of (state, β), shape (..., 1)."""
-    return -params[..., 0:1]
+    return -beta[..., 0:1]
 
 
-def braking_high(state: Any, params: Any) -> Any:
+def braking_high(state: Any, beta: Any) -> Any:
     """The highest acceleration, +β."""
-    return params[..., 0:1]
+    return beta[..., 0:1]
 
 
 @dataclass(eq=False)
@@ -41,11 +41,11 @@ class BrakingWall(ControlAffineSystem):
 
     name = "braking_wall"
     state_names = ("position", "velocity")
-    param_names = ("braking",)
+    beta_names = ("braking",)
     control_names = ("acceleration",)
     state_bounds = ((-1.0, 1.0), (-1.0, 1.0))
-    param_bounds = ((0.5, 1.5),)
-    nominal_params = (1.0,)
+    beta_bounds = ((0.5, 1.5),)
+    nominal_beta = (1.0,)
     # the longest stop, v/β = 1/0.5 = 2 s, fits the horizon: the tube has converged at τ = T
     horizon = 2.0
     problem = "avoid"
@@ -55,23 +55,23 @@ class BrakingWall(ControlAffineSystem):
     def __post_init__(self) -> None:
         self.control_set = Box(low=braking_low, high=braking_high, dim=1)
 
-    def drift(self, state, params):
+    def drift(self, state, beta):
         xp = array_namespace(state)
         return xp.stack([state[..., 1], 0 * state[..., 1]], axis=-1)
 
-    def control_matrix(self, state, params):
+    def control_matrix(self, state, beta):
         xp = array_namespace(state)
         zero = xp.zeros_like(state[..., 0])
         return xp.stack([zero, zero + 1.0], axis=-1)[..., None]  # (..., n = 2, m = 1)
 
-    def target(self, state, params):
+    def target(self, state, beta):
         return self.wall - state[..., 0]  # ≤ 0 at or past the wall
 
 
-def analytic_value(states: np.ndarray, params: np.ndarray, wall: float = 0.8, horizon: float = 2.0) -> np.ndarray:
+def analytic_value(states: np.ndarray, beta: np.ndarray, wall: float = 0.8, horizon: float = 2.0) -> np.ndarray:
     """The true V(x, τ = T; β): the wall's distance from the farthest point reached under full braking."""
     position, velocity = states[:, 0], states[:, 1]
-    braking = np.broadcast_to(np.asarray(params, dtype=np.float64).reshape(-1, 1), (len(states), 1))[:, 0]
+    braking = np.broadcast_to(np.asarray(beta, dtype=np.float64).reshape(-1, 1), (len(states), 1))[:, 0]
     stop = np.clip(velocity / braking, 0.0, horizon)
     farthest = position + np.maximum(velocity, 0.0) * stop - 0.5 * braking * stop**2
     return wall - farthest
@@ -89,7 +89,7 @@ class BrakingWallEnv(safe_envs.ParamEnv):
     def __init__(self, render_mode=None, dt=0.01, max_time=3.0, beta_schedule="random"):
         self._setup(safe_envs.get_system("braking_wall"), render_mode, dt, max_time)
         self.schedule = self._make_schedule(beta_schedule)
-        high = float(self.system.param_high[0])
+        high = float(self.system.beta_high[0])
         # the action space is the widest control; the control set saturates it to ±β(t)
         self.action_space = spaces.Box(-high, high, shape=(1,), dtype=np.float32)
         self.observation_space = spaces.Box(

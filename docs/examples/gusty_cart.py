@@ -26,14 +26,14 @@ from safe_envs.systems.base import constant_bound
 from safe_envs.systems.xp import array_namespace
 
 
-def gust_low(state: Any, params: Any) -> Any:
+def gust_low(state: Any, beta: Any) -> Any:
     """The gust's lowest value, −β, shape (..., 1)."""
-    return -params[..., 0:1]
+    return -beta[..., 0:1]
 
 
-def gust_high(state: Any, params: Any) -> Any:
+def gust_high(state: Any, beta: Any) -> Any:
     """The gust's highest value, +β."""
-    return params[..., 0:1]
+    return beta[..., 0:1]
 
 
 @dataclass(eq=False)
@@ -42,12 +42,12 @@ class GustyCart(ControlAffineSystem):
 
     name = "gusty_cart"
     state_names = ("position", "velocity")
-    param_names = ("gust",)
+    beta_names = ("gust",)
     control_names = ("thrust",)
     disturbance_names = ("gust",)
     state_bounds = ((-1.0, 1.0), (-1.0, 1.0))
-    param_bounds = ((0.05, 0.5),)
-    nominal_params = (0.2,)
+    beta_bounds = ((0.05, 0.5),)
+    nominal_beta = (0.2,)
     # the longest stop, 1 / (1 − 0.5) = 2 s, fits the horizon: the tube has converged at τ = T
     horizon = 2.0
     problem = "avoid"
@@ -59,29 +59,29 @@ class GustyCart(ControlAffineSystem):
         self.control_set = Box(constant_bound(-self.max_thrust), constant_bound(self.max_thrust), dim=1)
         self.disturbance_set = Box(low=gust_low, high=gust_high, dim=1)
 
-    def drift(self, state, params):
+    def drift(self, state, beta):
         xp = array_namespace(state)
         return xp.stack([state[..., 1], 0 * state[..., 1]], axis=-1)
 
-    def control_matrix(self, state, params):
+    def control_matrix(self, state, beta):
         xp = array_namespace(state)
         zero = xp.zeros_like(state[..., 0])
         return xp.stack([zero, zero + 1.0], axis=-1)[..., None]  # (..., n = 2, m = 1)
 
-    def disturbance_matrix(self, state, params):
-        return self.control_matrix(state, params)  # the gust acts where the thrust does
+    def disturbance_matrix(self, state, beta):
+        return self.control_matrix(state, beta)  # the gust acts where the thrust does
 
-    def target(self, state, params):
+    def target(self, state, beta):
         xp = array_namespace(state)
         return self.wall - xp.abs(state[..., 0])  # ≤ 0 at or past a wall
 
 
-def analytic_value(states: np.ndarray, params: np.ndarray, wall: float = 1.0, horizon: float = 2.0) -> np.ndarray:
+def analytic_value(states: np.ndarray, beta: np.ndarray, wall: float = 1.0, horizon: float = 2.0) -> np.ndarray:
     """The true V(x, v, τ = T; β): the least distance to a wall over the cart's best play against the
     strongest gust, which pushes it on; braking at 1 − β, it stops after v/(1 − β) (or runs out of
     time at T), and a stopped cart holds its place (thrust 1 > β)."""
     position, velocity = states[:, 0], states[:, 1]
-    gust = np.broadcast_to(np.asarray(params, dtype=np.float64).reshape(-1, 1), (len(states), 1))[:, 0]
+    gust = np.broadcast_to(np.asarray(beta, dtype=np.float64).reshape(-1, 1), (len(states), 1))[:, 0]
     braking = 1.0 - gust
     speed = np.abs(velocity)
     stop = np.clip(speed / braking, 0.0, horizon)

@@ -82,7 +82,7 @@ def check_loop_inputs(vf: Any, starts: Any, params: Any, horizon_s: Any, dt: Any
     if not (hasattr(vf, "value_and_gradient") and hasattr(vf, "system")):
         raise TypeError(f"vf must be a filters.ValueFunction, got {vf!r}")
     system = vf.system
-    n, p = system.state_dim, system.param_dim
+    n, p = system.state_dim, system.beta_dim
     states = float_array("starts", starts)
     if states.ndim != 2 or states.shape[1] != n or states.shape[0] == 0:
         raise ValueError(f"starts must have shape (N, {n}) ({', '.join(system.state_names)}), got {states.shape}")
@@ -95,12 +95,12 @@ def check_loop_inputs(vf: Any, starts: Any, params: Any, horizon_s: Any, dt: Any
         raise ValueError(f"params must have shape ({p},) or ({len(states)}, {p}), got {beta.shape}")
     if not np.isfinite(beta).all():
         raise ValueError("params contain NaN or infinite values")
-    outside = (beta < system.param_low - 1e-9) | (beta > system.param_high + 1e-9)
+    outside = (beta < system.beta_low - 1e-9) | (beta > system.beta_high + 1e-9)
     if outside.any():
         column = int(np.argwhere(outside)[0, 1])
         raise ValueError(
-            f"params: {system.param_names[column]} lies outside the trained range "
-            f"[{system.param_low[column]:g}, {system.param_high[column]:g}]"
+            f"params: {system.beta_names[column]} lies outside the trained range "
+            f"[{system.beta_low[column]:g}, {system.beta_high[column]:g}]"
         )
     horizon_s, dt = positive_number("horizon_s", horizon_s), positive_number("dt", dt)
     steps = int(round(horizon_s / dt))

@@ -40,6 +40,7 @@ from filters.assurance.search import SearchSettings, search_settings
 from filters.assurance.statistics import binomial_tail_epsilon, samples_needed, wilson_interval
 from filters.guard.convention import rollout_contradicts
 from filters.model.value_function import ValueFunction
+from safe_envs.deprecation import renamed_keywords
 
 __all__ = ["Certificate", "calibrated_level", "certify", "certify_closed_loop", "model_adversary", "stale_closed_loop"]
 
@@ -63,8 +64,9 @@ class Certificate:
     region: dict[str, str] | None = None
 
 
+@renamed_keywords(vf="value_function")
 def certify(
-    vf: ValueFunction,
+    value_function: ValueFunction,
     epsilon: float = 1e-3,
     confidence: float = 1e-10,
     allowed_violations: int = 0,
@@ -87,11 +89,20 @@ def certify(
     the input region the calibration and fresh samples come from (:mod:`filters.assurance.regions`;
     the model's whole box by default): the guarantee holds for the accepted part of that region,
     and ``certified_safe_fraction`` is the share of the region the level accepts."""
-    region = box_region(vf) if region is None else region
+    region = box_region(value_function) if region is None else region
     with using_backend(backend, address) as runner:
         rollouts = _Rollouts(runner, chunk, progress_bar)
         return _certify(
-            vf, epsilon, confidence, allowed_violations, calibration_samples, seed, dt, progress, rollouts, region
+            value_function,
+            epsilon,
+            confidence,
+            allowed_violations,
+            calibration_samples,
+            seed,
+            dt,
+            progress,
+            rollouts,
+            region,
         )
 
 
@@ -206,8 +217,9 @@ def calibrated_level(
     return float(candidates[np.argmax(fits)]) if fits.any() else float(candidates[-1])
 
 
+@renamed_keywords(vf="value_function")
 def certify_closed_loop(
-    vf: ValueFunction,
+    value_function: ValueFunction,
     epsilon: float = 1e-2,
     confidence: float = 1e-3,
     seed: int = 0,
@@ -247,14 +259,14 @@ def certify_closed_loop(
     ``backend`` (with ``address``), ``chunk_rows``, ``progress``: the falsifier's; the answer is the same on each.
     """
     settings = _falsifier_settings(samples, rounds, segments, seed, search)
-    level = _closed_loop_level(vf, level, allowed_violations)
+    level = _closed_loop_level(value_function, level, allowed_violations)
     start = time.perf_counter()
-    count, sign = samples_needed(epsilon, confidence, allowed_violations), vf.tube_sign
-    states, params = sample_accepted(vf, count, sign * level, np.random.default_rng(seed), as_filtered=True)
-    horizon_s = vf.horizon if horizon_s is None else horizon_s
-    schedule = not vf.system.has_disturbance  # then the adversary is β's schedule
+    count, sign = samples_needed(epsilon, confidence, allowed_violations), value_function.tube_sign
+    states, params = sample_accepted(value_function, count, sign * level, np.random.default_rng(seed), as_filtered=True)
+    horizon_s = value_function.horizon if horizon_s is None else horizon_s
+    schedule = not value_function.system.has_disturbance  # then the adversary is β's schedule
     result = falsify(
-        vf,
+        value_function,
         states,
         params,
         settings,
@@ -283,7 +295,7 @@ def certify_closed_loop(
         "allowed_violations": allowed_violations,
         "epsilon": binomial_tail_epsilon(count, violations, confidence),
         "confidence": 1 - confidence,
-        "worst_outcome": float(result.outcome.min() if vf.problem == "avoid" else result.outcome.max()),
+        "worst_outcome": float(result.outcome.min() if value_function.problem == "avoid" else result.outcome.max()),
         "seconds": round(time.perf_counter() - start, 1),
     }
 
@@ -319,7 +331,7 @@ def _falsifier_settings(samples: int, rounds: int, segments: int, seed: int, sea
     given = {"samples": samples, "segments": segments, "seed": seed, **search}
     if "iterations" not in search or rounds != SearchSettings.rounds:
         given["rounds"] = rounds
-    return search_settings(None, given, "certify_closed_loop", stacklevel=4)
+    return search_settings(None, given, "certify_closed_loop", stacklevel=5)  # under renamed_keywords
 
 
 def model_adversary(system: Any) -> str:

@@ -54,7 +54,7 @@ DisturbanceAt = Callable[[int, np.ndarray, np.ndarray], np.ndarray | None]
 
 #: the closed loop's value queries clamp β to the trained range and let V extrapolate beyond the
 #: trained box (a closed loop leaves it), as the filter's own queries do
-CLOSED_LOOP_QUERY = {"clamp_params": True, "outside_states": "extrapolate"}
+CLOSED_LOOP_QUERY = {"clamp_beta": True, "outside_states": "extrapolate"}
 
 #: the scenarios' vector envs, with the arguments that leave the loop to the adversary's channel
 SCENARIO_ENVS: dict[str, tuple[type[ParamVectorEnv], dict[str, Any]]] = {
@@ -179,7 +179,7 @@ class FilteredLoop:
         envs.place(x, params_at(0))
         zero = np.zeros((count, system.disturbance_dim)) if system.has_disturbance else None
         disturbances = np.zeros((count, self.steps, system.disturbance_dim)) if system.has_disturbance else None
-        betas = np.empty((count, self.steps, system.param_dim)) if record_betas else None
+        betas = np.empty((count, self.steps, system.beta_dim)) if record_betas else None
         target_history = np.empty((count, self.steps + 1)) if record_targets else None
         outcome = ClosedLoopOutcome(system)
         previous_beta = None

@@ -41,6 +41,7 @@ from filters.cli import add_plugin_argument, load_plugins
 from filters.guard.convention import check_threshold
 from filters.model.value_function import ValueFunction, load_value_function
 from filters.rl.agents import agent_policy
+from safe_envs.deprecation import renamed_keywords
 from safe_envs.scenarios import get_scenario, scenario_names
 
 __all__ = ["MODES", "EpisodeResult", "evaluate", "format_summary", "summarize", "wilson_interval"]
@@ -89,10 +90,11 @@ def _threshold_from_filter_kwargs(
     return given, rest
 
 
+@renamed_keywords(vf="value_function")
 def evaluate(
     scenario: str,
     episodes: int,
-    vf: ValueFunction | None = None,
+    value_function: ValueFunction | None = None,
     seed: int = 0,
     batch_size: int | None = None,
     threshold: float | None = None,
@@ -129,14 +131,14 @@ def evaluate(
         raise ValueError(f"modes must be a non-empty subset of {MODES}, got {modes!r}")
     engine = choose_engine(spec, policy, engine)  # an engine the scenario lacks fails here too
     batch_size = batch_size or DEFAULT_BATCH_SIZE[engine]
-    vf = vf or load_value_function(scenario)
+    value_function = value_function or load_value_function(scenario)
     seeds = [seed + i for i in range(episodes)]
     chunks = [(mode, seeds[start : start + batch_size]) for mode in modes for start in range(0, episodes, batch_size)]
     job = _EpisodeJob(scenario, threshold, policy, env_overrides, filter_kwargs, engine)
     with using_backend(backend, address) as runner:
         parts = runner.map(
             _episode_batch,
-            vf,
+            value_function,
             job,
             chunks,
             sizes=[len(batch) for _, batch in chunks],
@@ -144,7 +146,7 @@ def evaluate(
             unit="ep",
         )
     if threshold is None:  # the default labels: a start certified by the box or the env-starts certificate
-        _label_region_certified_starts(vf, scenario, seeds, env_overrides, parts)
+        _label_region_certified_starts(value_function, scenario, seeds, env_overrides, parts)
     everything: list[EpisodeResult] = []
     summaries = {}
     for mode in modes:

@@ -69,6 +69,7 @@ from filters.assurance.simulator import PolicyFn, RolloutResult, make_closed_loo
 from filters.guard.convention import rollout_contradicts
 from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction
+from safe_envs.deprecation import renamed_keywords
 from safe_envs.systems.base import ControlAffineSystem
 
 __all__ = [
@@ -86,16 +87,17 @@ __all__ = [
 CHUNK_ROWS = 4096
 
 
+@renamed_keywords(vf="value_function", params="beta", filter="safety_filter")
 def falsify(
-    vf: ValueFunction,
+    value_function: ValueFunction,
     starts: Any,
-    params: Any,
+    beta: Any,
     settings: SearchSettings | None = None,
     *,
     horizon_s: float,
     dt: float,
     policy: Literal["random", "zero"] | PolicyFn = "random",
-    filter: SafetyFilter | Literal["default"] | None = "default",  # noqa: A002  (None: the loop runs unfiltered)
+    safety_filter: SafetyFilter | Literal["default"] | None = "default",  # None: the loop runs unfiltered
     filter_kwargs: dict[str, Any] | None = None,
     method: Literal["cem", "random"] = "cem",
     vary_beta: bool = False,
@@ -129,16 +131,16 @@ def falsify(
     are the same on each, and so is the result. ``progress``: a bar over the starts.
     """
     begin = time.perf_counter()
-    settings = search_settings(settings, search, "falsify")
-    inputs = check_loop_inputs(vf, starts, params, horizon_s, dt)
+    settings = search_settings(settings, search, "falsify", stacklevel=4)  # under renamed_keywords
+    inputs = check_loop_inputs(value_function, starts, beta, horizon_s, dt)
     if method not in ("cem", "random"):
         raise ValueError(f"method must be 'cem' or 'random', got {method!r}")
     chunk_rows = positive_integer("chunk_rows", chunk_rows)
-    check_search_settings(vf.system, inputs.steps, settings.segments, vary_beta, certified_moves_only)
+    check_search_settings(value_function.system, inputs.steps, settings.segments, vary_beta, certified_moves_only)
     loop = make_closed_loop(
-        vf,
+        value_function,
         policy,
-        filter,
+        safety_filter,
         filter_kwargs,
         inputs.horizon_s,
         inputs.dt,
@@ -148,10 +150,12 @@ def falsify(
     )
     rounds = settings.rounds if method == "cem" else 1
     plan = plan_search(
-        vf.system, dataclasses.replace(settings, rounds=rounds), inputs.steps, vary_beta, model_adversary
+        value_function.system, dataclasses.replace(settings, rounds=rounds), inputs.steps, vary_beta, model_adversary
     )
-    found = _search_all(vf, loop, plan, inputs.states, inputs.params, chunk_rows, backend, address, progress)
-    return _result(vf.system, loop, plan, inputs, found, method, begin)
+    found = _search_all(
+        value_function, loop, plan, inputs.states, inputs.params, chunk_rows, backend, address, progress
+    )
+    return _result(value_function.system, loop, plan, inputs, found, method, begin)
 
 
 def _result(

@@ -31,7 +31,7 @@ class WorstFound:
 
     @classmethod
     def empty(cls, count: int, steps: int, plan: SearchPlan) -> WorstFound:
-        k, p = plan.disturbance_dim, len(plan.param_low)
+        k, p = plan.disturbance_dim, len(plan.beta_low)
         return cls(
             outcome=np.empty(count),
             disturbances=np.zeros((count, steps, k)) if k else None,
@@ -181,7 +181,7 @@ def _first_candidates(plan: SearchPlan, rngs: list[np.random.Generator], start_p
     candidates = np.stack([_first_round(rng, samples, segments, plan.dims, plan.reserved) for rng in rngs])
     if plan.use_model and plan.vary_beta:  # d*'s rows keep the start's β throughout
         span = plan.param_span
-        unit_params = (start_params - plan.param_low) / np.where(span > 0, span, 1.0)
+        unit_params = (start_params - plan.beta_low) / np.where(span > 0, span, 1.0)
         candidates[:, 0, :, plan.disturbance_dim :] = unit_params[:, None]
     return candidates
 
@@ -196,7 +196,7 @@ def _candidate_inputs(
     """β and disturbance per step for candidate sequences ``flat`` (B, segments, dims) in unit
     coordinates; ``model_rows`` (a mask) play the model's d* instead."""
     k, step_segment = plan.disturbance_dim, plan.step_segment
-    low, span = plan.param_low, plan.param_span
+    low, span = plan.beta_low, plan.param_span
 
     def params_at(step: int) -> np.ndarray:
         segment = step_segment[step]

@@ -34,7 +34,7 @@ class SearchPlan:
     use_model: bool
     #: step → segment index (steps + 1,)
     step_segment: np.ndarray
-    param_low: np.ndarray
+    beta_low: np.ndarray
     param_span: np.ndarray
 
     @property
@@ -44,7 +44,7 @@ class SearchPlan:
     @property
     def dims(self) -> int:
         """Unit coordinates per segment: the disturbance's, then β's where it varies."""
-        return self.disturbance_dim + (len(self.param_low) if self.vary_beta else 0)
+        return self.disturbance_dim + (len(self.beta_low) if self.vary_beta else 0)
 
     @property
     def reserved(self) -> int:
@@ -63,8 +63,8 @@ def plan_search(
         settings=settings,
         use_model=bool(model_adversary) and system.has_disturbance,
         step_segment=segment_of_step(settings.segments, steps),
-        param_low=system.param_low,
-        param_span=system.param_high - system.param_low,
+        beta_low=system.beta_low,
+        param_span=system.beta_high - system.beta_low,
     )
 
 

@@ -123,7 +123,7 @@ def control_agreement(
     if not near.any():
         return {"control_agreement": float("nan"), "weighted_control_agreement": float("nan"), "boundary_points": 0}
     states = states[near]
-    params = np.broadcast_to(np.asarray(solution.params, dtype=np.float64), (len(states), system.param_dim))
+    params = np.broadcast_to(np.asarray(solution.params, dtype=np.float64), (len(states), system.beta_dim))
     gradient = grid_gradient(solution)[index].reshape(-1, system.state_dim)[near]
     grid_control = np.asarray(system.optimal_control(states, gradient, params), dtype=np.float64)
     network_control = np.concatenate(

@@ -99,7 +99,7 @@ def solve_brt_on_grid(
             f"{system.name} is a reach-avoid problem; the grid bridge solves avoid and reach only"
         )
     hj, jnp = _import_hj()
-    params = np.asarray(params, dtype=np.float64).reshape(system.param_dim)
+    params = np.asarray(params, dtype=np.float64).reshape(system.beta_dim)
     low = system.state_low if domain_low is None else np.asarray(domain_low, dtype=np.float64)
     high = system.state_high if domain_high is None else np.asarray(domain_high, dtype=np.float64)
     if len(grid_shape) != system.state_dim:
@@ -257,7 +257,7 @@ def solve_brt_cases(
     """
     if cache_dir is not None and times is not None:
         raise ValueError("cache_dir keeps solves at the default times (0 and the horizon): pass times=None")
-    cases = [np.asarray(case, dtype=np.float64).reshape(system.param_dim) for case in cases]
+    cases = [np.asarray(case, dtype=np.float64).reshape(system.beta_dim) for case in cases]
     problem = GridProblem(
         system,
         tuple(int(points) for points in grid_shape),

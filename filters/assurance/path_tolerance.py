@@ -75,7 +75,7 @@ def measure_path_tolerance(
     if vf.scenario != "human_robot":
         raise ValueError(f"the path tolerance is the human-robot trajectory check's; got a {vf.scenario!r} model")
     system = vf.system
-    query = vf.with_options(clamp_params=True, outside_states="clamp")
+    query = vf.with_options(clamp_beta=True, outside_states="clamp")
     rng = np.random.default_rng(seed)
     params = np.column_stack([rng.uniform(-1.5, 1.5, (cases, 2)), rng.uniform(0, 1, cases)])
     positions, times = sample_human_paths(

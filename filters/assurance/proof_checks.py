@@ -65,8 +65,8 @@ def proof_settings(
     system = vf.system
     if box is None:
         box = (
-            np.concatenate([system.state_low, system.param_low]),
-            np.concatenate([system.state_high, system.param_high]),
+            np.concatenate([system.state_low, system.beta_low]),
+            np.concatenate([system.state_high, system.beta_high]),
         )
     low_box, high_box = (np.asarray(b, dtype=np.float64).reshape(-1) for b in box)
     return ProofSettings(
@@ -144,8 +144,8 @@ def find_counterexamples(
     tau = float(vf.horizon)
     n = system.state_dim
     eta = 10 * evaluation_error(network, tau)
-    low = np.concatenate([system.state_low, system.param_low])
-    high = np.concatenate([system.state_high, system.param_high])
+    low = np.concatenate([system.state_low, system.beta_low])
+    high = np.concatenate([system.state_high, system.beta_high])
     if box is not None:  # search within a part of the model's box
         low, high = (np.asarray(b, dtype=np.float64).reshape(-1) for b in box)
     rng = np.random.default_rng(seed + 2)

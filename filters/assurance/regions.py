@@ -82,7 +82,7 @@ def box_region(vf: ValueFunction) -> InputRegion:
 
     def draw(count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-        params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+        params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
         return states, params
 
     return InputRegion("box", "the model's trained box of states and parameters, uniform", draw)
@@ -105,7 +105,7 @@ def env_start_region(scenario: str, vf: ValueFunction, env_kwargs: dict[str, Any
         batches = [min(_STARTS_PER_RESET, count - start) for start in range(0, count, _STARTS_PER_RESET)]
         drawn = [env_starts_of_seeds(scenario, vf, start_seeds(size, rng), overrides) for size in batches]
         if not drawn:
-            return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.param_dim))
+            return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.beta_dim))
         return np.concatenate([states for states, _ in drawn]), np.concatenate([params for _, params in drawn])
 
     settings = ", ".join(f"{key}={value!r}" for key, value in sorted(overrides.items()))
@@ -134,7 +134,7 @@ def env_starts_of_seeds(
         finally:
             envs.close()
     if not states:
-        return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.param_dim))
+        return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.beta_dim))
     return np.concatenate(states), np.concatenate(params)
 
 
@@ -153,7 +153,7 @@ def _single_env_starts(spec: Any, vf: ValueFunction, overrides: dict[str, Any], 
     finally:
         env.close()
     if not starts:
-        return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.param_dim))
+        return np.empty((0, vf.system.state_dim)), np.empty((0, vf.system.beta_dim))
     return np.stack([state for state, _ in starts]), np.stack([beta for _, beta in starts])
 
 

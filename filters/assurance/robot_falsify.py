@@ -75,6 +75,7 @@ from filters.assurance.robot_strategies import DEFAULT_LEAD, STRATEGIES, goal_se
 from filters.assurance.search import CrossEntropySearch
 from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction, load_value_function
+from safe_envs.deprecation import renamed_keywords
 
 __all__ = [
     "MODES",
@@ -94,8 +95,9 @@ __all__ = [
 ENV_ID = "ParamHumanRobot-v0"
 
 
+@renamed_keywords(vf="value_function")
 def falsify_robot(
-    vf: ValueFunction,
+    value_function: ValueFunction,
     starts: int | np.ndarray,
     search: RobotSearch | None = None,
     *,
@@ -109,8 +111,10 @@ def falsify_robot(
     ``starts``: how many (indices 0…N−1) or the indices themselves; they run in chunks of
     ``chunk_starts`` starts (× ``search.samples`` rows each)."""
     search = search or RobotSearch()
-    if vf.scenario != "human_robot":
-        raise ValueError(f"the robot falsifier runs the human_robot scenario, got a model of {vf.scenario!r}")
+    if value_function.scenario != "human_robot":
+        raise ValueError(
+            f"the robot falsifier runs the human_robot scenario, got a model of {value_function.scenario!r}"
+        )
     indices = np.arange(starts) if np.isscalar(starts) else np.asarray(starts, dtype=np.int64)
     if indices.ndim != 1 or not len(indices):
         raise ValueError(f"starts must be a positive count or a 1-D array of indices, got {starts!r}")
@@ -120,7 +124,9 @@ def falsify_robot(
     chunks = [indices[i : i + chunk_starts] for i in range(0, len(indices), chunk_starts)]
     with using_backend(backend, address) as runner:
         desc = f"robot falsifier ({search.mode}, {search.strategy}, {search.starts.name})" if progress else None
-        parts = runner.map(_search_chunk, vf, search, chunks, sizes=[len(c) for c in chunks], desc=desc, unit="start")
+        parts = runner.map(
+            _search_chunk, value_function, search, chunks, sizes=[len(c) for c in chunks], desc=desc, unit="start"
+        )
     return RobotFalsification.joined(parts, round(time.perf_counter() - began, 1))
 
 
@@ -220,8 +226,9 @@ def _rollouts(
     return clearance, goal, out, called_safe
 
 
+@renamed_keywords(vf="value_function")
 def certify_robot_closed_loop(
-    vf: ValueFunction,
+    value_function: ValueFunction,
     starts: int,
     search: RobotSearch | None = None,
     failure_probability: float = 1e-3,
@@ -237,7 +244,7 @@ def certify_robot_closed_loop(
     the library's other certificates); the starts called unsafe, and their collisions, apart."""
     search = search or RobotSearch()
     result = falsify_robot(
-        vf, starts, search, chunk_starts=chunk_starts, backend=backend, address=address, progress=progress
+        value_function, starts, search, chunk_starts=chunk_starts, backend=backend, address=address, progress=progress
     )
     record = robot_certificate_record(search, result, failure_probability, chunk_starts)
     return record, result

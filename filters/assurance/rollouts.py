@@ -188,8 +188,8 @@ def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
         changed = np.flatnonzero(np.any(after != before, axis=1))
         if changed.size:
             moved = [live[j] for j in changed]
-            _, new_margin = convention.query(vf, moved, verdict.planning_params(after[changed]))
-            _, old_margin = convention.query(vf, moved, verdict.planning_params(before[changed]))
+            _, new_margin = convention.query(vf, moved, verdict.planning_beta(after[changed]))
+            _, old_margin = convention.query(vf, moved, verdict.planning_beta(before[changed]))
             for j in changed[entered_tube_by_beta_change(old_margin, new_margin)]:
                 results[active[j]].recoverable = False
         active = still
@@ -289,7 +289,7 @@ def _run_vector(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
             before = envs.beta[rows].copy()
             observations, rewards, terminated, truncated, infos = stepper.step(actions)
             _record(outcomes, spec, mode, rows, rewards, infos)
-            entered = convention.rows_entering_tube(query, envs, rows, before, verdict.planning_params)
+            entered = convention.rows_entering_tube(query, envs, rows, before, verdict.planning_beta)
             outcomes.recoverable[entered] = False
             running[rows] = ~(terminated[rows] | truncated[rows])
     finally:
@@ -303,7 +303,7 @@ def start_verdict(vf: ValueFunction, core: Any, threshold: float | None, filter_
     Where it checks the agent's own paths (the trajectory method), a start is *safe* if its first
     decision finds a clear path at the β it plans against (the human's lowest reachable belief):
     ``no_safe_action`` False. Elsewhere the convention's margin at the state decides. Its
-    :meth:`~SafetyFilter.planning_params` also labels the β changes that end recoverability.
+    :meth:`~SafetyFilter.planning_beta` also labels the β changes that end recoverability.
     """
     verdict = SafetyFilter(vf, mode="adaptive", threshold=threshold, **(filter_kwargs or {}))
     verdict.check_env(core)

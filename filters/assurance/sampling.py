@@ -18,7 +18,7 @@ def sample_domain(vf: ValueFunction, count: int, rng: np.random.Generator) -> tu
     """Uniform states and parameters in the model's trained domain."""
     system = vf.system
     states = rng.uniform(system.state_low, system.state_high, (count, system.state_dim))
-    params = rng.uniform(system.param_low, system.param_high, (count, system.param_dim))
+    params = rng.uniform(system.beta_low, system.beta_high, (count, system.beta_dim))
     return states, params
 
 

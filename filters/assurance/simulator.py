@@ -29,6 +29,7 @@ from filters.assurance.engine import CLOSED_LOOP_QUERY, DisturbanceAt, FilteredL
 from filters.assurance.input_sets import action_box
 from filters.guard.safety_filter import SafetyFilter
 from filters.model.value_function import ValueFunction
+from safe_envs.deprecation import renamed_keywords
 from safe_envs.systems.base import ControlAffineSystem
 
 __all__ = [
@@ -66,7 +67,7 @@ def __getattr__(name: str) -> Any:
 def make_closed_loop(
     vf: ValueFunction,
     policy: Any,
-    filter: SafetyFilter | Literal["default"] | None,  # noqa: A002  (the public name: filter=None turns it off)
+    requested: SafetyFilter | Literal["default"] | None,
     filter_kwargs: dict[str, Any] | None,
     horizon_s: float,
     dt: float,
@@ -74,25 +75,26 @@ def make_closed_loop(
     countdown: bool | None,
     certified_moves_only: bool = False,
 ) -> FilteredLoop:
-    """The closed loop of ``vf``'s system under ``policy`` and ``filter``, with the arguments checked."""
+    """The closed loop of ``vf``'s system under ``policy`` and the ``requested`` filter (the public
+    ``safety_filter`` argument), with the arguments checked."""
     system = vf.system
     if not (callable(policy) or policy in ("random", "zero")):
         raise ValueError(f"policy must be 'random', 'zero' or a callable (states, params, t) → actions, got {policy!r}")
     if countdown is None:
         countdown = system.problem == "reach"  # as the rocket env: reachable *by the deadline*
     action_space = action_box(system)
-    if filter is None:
+    if requested is None:
         if filter_kwargs:
-            raise ValueError("filter_kwargs need a filter: filter=None switches it off")
+            raise ValueError("filter_kwargs need a filter: safety_filter=None switches it off")
         safety_filter = None
-    elif isinstance(filter, str) and filter == "default":
+    elif isinstance(requested, str) and requested == "default":
         safety_filter = SafetyFilter(vf, **(filter_kwargs or {}))
-    elif isinstance(filter, SafetyFilter):
+    elif isinstance(requested, SafetyFilter):
         if filter_kwargs:
             raise ValueError("pass filter_kwargs or a built SafetyFilter, not both")
-        safety_filter = filter
+        safety_filter = requested
     else:
-        raise ValueError(f"filter must be 'default', a SafetyFilter or None (off), got {filter!r}")
+        raise ValueError(f"safety_filter must be 'default', a SafetyFilter or None (off), got {requested!r}")
     loop = FilteredLoop(
         vf, system, safety_filter, action_space, policy, steps, dt, horizon_s, bool(countdown), certified_moves_only
     )
@@ -116,17 +118,18 @@ class RolloutResult:
     betas: np.ndarray
 
 
+@renamed_keywords(vf="value_function", params="beta", filter="safety_filter")
 def rollout(
-    vf: ValueFunction,
+    value_function: ValueFunction,
     starts: Any,
-    params: Any,
+    beta: Any,
     disturbance: np.ndarray | DisturbanceFn | Literal["model"] | None = None,
     *,
     horizon_s: float,
     dt: float,
     betas: np.ndarray | None = None,
     policy: Literal["random", "zero"] | PolicyFn = "zero",
-    filter: SafetyFilter | Literal["default"] | None = "default",  # noqa: A002
+    safety_filter: SafetyFilter | Literal["default"] | None = "default",
     filter_kwargs: dict[str, Any] | None = None,
     countdown: bool | None = None,
     seed: int = 0,
@@ -138,9 +141,11 @@ def rollout(
     per step). ``betas`` (N, L, p) likewise schedules β (None: constant ``params``). Used to
     replay what :func:`filters.assurance.falsify.falsify` found and to check it against closed forms.
     """
-    inputs = check_loop_inputs(vf, starts, params, horizon_s, dt)
-    loop = make_closed_loop(vf, policy, filter, filter_kwargs, inputs.horizon_s, inputs.dt, inputs.steps, countdown)
-    params_at = _scheduled_params(vf.system, inputs, betas)
+    inputs = check_loop_inputs(value_function, starts, beta, horizon_s, dt)
+    loop = make_closed_loop(
+        value_function, policy, safety_filter, filter_kwargs, inputs.horizon_s, inputs.dt, inputs.steps, countdown
+    )
+    params_at = _scheduled_params(value_function.system, inputs, betas)
     disturbance_at = _given_disturbance(loop, inputs, disturbance)
     noise = loop.policy_noise(np.arange(len(inputs.states)), seed)
     simulated = loop.simulate(inputs.states, params_at, disturbance_at, noise, record_targets=True)
@@ -153,9 +158,9 @@ def _scheduled_params(system: ControlAffineSystem, inputs: LoopInputs, betas: np
     if betas is None:
         return lambda step: start_params
     schedule = float_array("betas", betas)
-    if schedule.ndim != 3 or schedule.shape[0] != count or schedule.shape[2] != system.param_dim:
-        raise ValueError(f"betas must have shape ({count}, L, {system.param_dim}), got {schedule.shape}")
-    schedule = np.clip(schedule, system.param_low, system.param_high)
+    if schedule.ndim != 3 or schedule.shape[0] != count or schedule.shape[2] != system.beta_dim:
+        raise ValueError(f"betas must have shape ({count}, L, {system.beta_dim}), got {schedule.shape}")
+    schedule = np.clip(schedule, system.beta_low, system.beta_high)
     segment = segment_of_step(schedule.shape[1], inputs.steps)
     return lambda step: np.ascontiguousarray(schedule[:, segment[step]])
 

@@ -110,7 +110,7 @@ def human_robot_demo_figure(
             if mode != "none":
                 info = rollout.infos[i]
                 beta = info["beta_used"]
-                values = vf.with_options(clamp_params=True).value(points, beta, horizon=lookahead).reshape(g1.shape)
+                values = vf.with_options(clamp_beta=True).value(points, beta, horizon=lookahead).reshape(g1.shape)
                 style = "-" if mode == "adaptive" else "--"
                 ax.contour(g1, g2, values, levels=[0], colors=[color], linestyles=style)
                 ax.plot([], [], color=color, ls=style, label=f"FRT at {lookahead:g} s, b = {beta[2]:.2f}")

@@ -29,11 +29,11 @@ def run_rocket_drift(vf: ValueFunction, mode: str, start: tuple[float, ...] = RO
     """
     env = gym.make("ParamRocketLanding-v0", beta_schedule="drift", dt=0.01)
 
-    query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+    query = vf.with_options(clamp_beta=True, outside_states="extrapolate")
 
     def reach_controller(env: gym.Env, observation: np.ndarray) -> np.ndarray:
         core = env.unwrapped
-        beta = core.beta if mode == "adaptive" else core.nominal_params()
+        beta = core.beta if mode == "adaptive" else core.nominal_filter_beta()
         control = query.optimal_control(core.state[None], beta, horizon=core.safety_horizon)[0]
         return control.astype(np.float32)
 

@@ -40,7 +40,7 @@ class FilterConfig:
       before issue #46).
     - ``opponent_steps``: over how many env steps the filter plans against the β the opponent can
       move by its own admitted inputs (the human's headings move the robot's belief; the system's
-      ``params_within_reach_of_opponent``); ``None``: the steps of the decision's horizon (the
+      ``beta_within_reach_of_opponent``); ``None``: the steps of the decision's horizon (the
       trajectory check's H, the look-ahead's step); 0: plan at the current β alone. The identity for
       systems whose β only the outside world changes.
     """

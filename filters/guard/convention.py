@@ -101,7 +101,7 @@ class SafetyConvention:
         the env's current one, and so put their state from outside the old tube into the new one
         (:func:`entered_tube_by_beta_change`). The margin at the old β is queried only where the new
         one is inside the tube: a β that drifts every step costs one query of the changed rows.
-        ``plan``: the map from β to the β a filter plans against (``SafetyFilter.planning_params``),
+        ``plan``: the map from β to the β a filter plans against (``SafetyFilter.planning_beta``),
         applied to both sides, so that a move of β the opponent can make by admitted inputs, which
         the plan already covers, is no outside surprise; None: β itself."""
         plan = plan or (lambda params: params)
@@ -118,7 +118,7 @@ class SafetyConvention:
 
 
 #: the query options of a verdict: β clamped to the trained range, states beyond the box extrapolated
-CONVENTION_QUERY = {"clamp_params": True, "outside_states": "extrapolate"}
+CONVENTION_QUERY = {"clamp_beta": True, "outside_states": "extrapolate"}
 
 
 def entered_tube_by_beta_change(old_margins: np.ndarray, new_margins: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ treats V as a control barrier function and projects the policy's action onto
 falling back to the safe action at the threshold (:mod:`filters.guard.cbf`).
 
 Where the opponent's admitted inputs move β (the human's headings move the belief), it plans
-against the β reachable within its horizon (:meth:`SafetyFilter.planning_params`); ``beta_used``
+against the β reachable within its horizon (:meth:`SafetyFilter.planning_beta`); ``beta_used``
 reports the β read from the env.
 
 :meth:`SafetyFilter.decide` decides for a batch of envs on arrays, one network query per stage;
@@ -51,6 +51,7 @@ from filters.guard.model_warnings import warn_about_model
 from filters.guard.rows import CoreRows, EnvRows, shared_horizon
 from filters.guard.trajectory import TrajectoryCheck
 from filters.model.value_function import ValueFunction
+from safe_envs.deprecation import renamed_method
 
 __all__ = ["SafetyFilter"]
 
@@ -82,11 +83,11 @@ class SafetyFilter:
         self.lookahead_time = config.lookahead_time
         self.opponent_steps = 0 if config.opponent_steps is None else config.opponent_steps  # settled by the env
         self._lookahead_band: float | None = None
-        self._query = value_function.with_options(clamp_params=True, outside_states="extrapolate")
+        self._query = value_function.with_options(clamp_beta=True, outside_states="extrapolate")
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
         beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)
-        names, low, high = self.system.param_names, self.system.param_low, self.system.param_high
+        names, low, high = self.system.beta_names, self.system.beta_low, self.system.beta_high
         if beta.shape != (len(names),):
             raise ValueError(f"nominal_beta must have {len(names)} entries ({', '.join(names)}), got {beta.shape}")
         if not np.all(np.isfinite(beta)):
@@ -162,21 +163,25 @@ class SafetyFilter:
             return 0
         return max(1, int(math.ceil(float(horizon) / dt - 1e-9)))
 
-    def planning_params(self, params: np.ndarray) -> np.ndarray:
+    def planning_beta(self, params: np.ndarray) -> np.ndarray:
         """The β the decision's queries use for β ``params`` (N, p): the one the opponent can move it
         to within :attr:`opponent_steps` whose tube holds the others' (the system's
-        ``params_within_reach_of_opponent``; β itself for most systems)."""
+        ``beta_within_reach_of_opponent``; β itself for most systems)."""
         if not self.opponent_steps:
             return params
-        return np.asarray(self.system.params_within_reach_of_opponent(params, self.opponent_steps), dtype=np.float64)
+        return np.asarray(self.system.beta_within_reach_of_opponent(params, self.opponent_steps), dtype=np.float64)
 
-    def params_used(self, core: Any) -> np.ndarray:
+    def beta_used(self, core: Any) -> np.ndarray:
         """The β the filter queries now: the true one (adaptive) or the nominal one."""
         if self.mode == "adaptive":
             return np.array(core.beta, dtype=np.float64)
         if self.nominal_beta is not None:
             return self.nominal_beta.copy()
-        return core.nominal_params()
+        return core.nominal_filter_beta()
+
+    # the 0.1 names (safe_envs.deprecation), removed in 0.3
+    params_used = renamed_method("params_used", "beta_used")
+    planning_params = renamed_method("planning_params", "planning_beta")
 
     def filter(
         self, cores: Sequence[Any], policy_actions: np.ndarray, rows: CoreRows | None = None
@@ -189,11 +194,11 @@ class SafetyFilter:
         """
         first = cores[0]
         if len(cores) == 1:  # the per-step path of one wrapped env
-            states, params = first.safety_state()[None], self.params_used(first)[None]
+            states, params = first.safety_state()[None], self.beta_used(first)[None]
             horizon = first.safety_horizon
         else:
             states = np.stack([core.safety_state() for core in cores])
-            params = np.stack([self.params_used(core) for core in cores])
+            params = np.stack([self.beta_used(core) for core in cores])
             horizon = shared_horizon([core.safety_horizon for core in cores])
         policy = np.asarray(policy_actions, dtype=np.float32)
         if policy.size != len(cores) * first.action_space.shape[0]:
@@ -221,7 +226,7 @@ class SafetyFilter:
         else:
             invalid = ~np.isfinite(policy).all(axis=1)
         vf = self._query
-        reported, params = params, self.planning_params(params)
+        reported, params = params, self.planning_beta(params)
         # V alone decides where the policy passes untouched; ∇V is computed only where it is needed.
         # beyond the trained box the network extrapolates; the details flag it (``outside_domain``)
         value = vf.value(states, params, horizon=horizon)
@@ -430,7 +435,7 @@ class SafetyFilter:
             system = self.system
             rng = np.random.default_rng(0)
             states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
-            params = rng.uniform(system.param_low, system.param_high, (2048, system.param_dim))
+            params = rng.uniform(system.beta_low, system.beta_high, (2048, system.beta_dim))
             if self.gradient_free:
                 values, gradient = self.value_function.value(states, params), None
             else:

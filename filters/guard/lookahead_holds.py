@@ -66,7 +66,7 @@ def _held_path_scores(decision, steps, states, params, controls, disturbances, h
     pairs = k * j
     # every (row, u, d) as one row of the held path: states, β, u and d repeated
     state = np.repeat(states, pairs, axis=0)
-    beta = np.repeat(np.minimum(np.maximum(params, system.param_low), system.param_high), pairs, axis=0)
+    beta = np.repeat(np.minimum(np.maximum(params, system.beta_low), system.beta_high), pairs, axis=0)
     control = np.repeat(controls, j, axis=1).reshape(-1, controls.shape[2])
     disturbance = None
     if disturbances is not None:

@@ -40,7 +40,7 @@ def affine_terms(system: Any, states: np.ndarray, params: np.ndarray) -> AffineT
         disturbance = np.asarray(system.disturbance_matrix(states, params), dtype=np.float64)
         disturbance_matrix = disturbance.swapaxes(-1, -2)
     # maximum/minimum, not np.clip: the same numbers, a fifth of the cost on a few rows
-    clamped = np.minimum(np.maximum(params, system.param_low), system.param_high)
+    clamped = np.minimum(np.maximum(params, system.beta_low), system.beta_high)
     return AffineTerms(drift, control_matrix, disturbance_matrix, clamped)
 
 

@@ -37,7 +37,7 @@ Where the system declares the ball, an agent too far from it for any path's disc
 each checked time passes without a query (the same decision: every point would score +inf).
 
 A decision checks β once (as every query would, with the query's options) and keeps the
-network's reading of it (``ValueFunction.encoded_params``), so that its queries, several per
+network's reading of it (``ValueFunction.encoded_beta``), so that its queries, several per
 decision and each of a few to a few hundred points, skip both: the network's matmuls are most of
 what is left (``benchmarks/human_robot_filter_cost.py``).
 """
@@ -112,7 +112,7 @@ class TrajectoryCheck:
         ``safety_horizon`` (the model's horizon if None), with the system's ``tube_ball`` and the
         env's ``workspace`` where they are declared."""
         horizon = core.safety_horizon if core.safety_horizon is not None else value_function.horizon
-        path_query = value_function.with_options(clamp_params=True, outside_states="clamp")
+        path_query = value_function.with_options(clamp_beta=True, outside_states="clamp")
         tube_ball = getattr(core.system, "tube_ball", None)
         workspace = getattr(core, "workspace", None)
         return cls(path_query, convention, core.motion_model, horizon, tube_ball=tube_ball, workspace=workspace)
@@ -134,10 +134,10 @@ class TrajectoryCheck:
         reading of it and the tube's ball, so that the decision's queries and stages skip all three."""
         if not np.isfinite(motion_states).all():
             raise ValueError("the agent's motion states contain NaN or infinite values")
-        params = self.query.checked_params(params, len(motion_states))
+        params = self.query.checked_beta(params, len(motion_states))
         # the ball bounds a tube to keep out of (an avoid convention): outside it nothing is reached
         ball = None if self.tube_ball is None or self.convention.sign <= 0 else self.tube_ball(params, self.times)
-        return _Beta(params, self.query.encoded_params(params), ball)
+        return _Beta(params, self.query.encoded_beta(params), ball)
 
     def _value(self, points: np.ndarray, beta: _Beta, rows: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """V at points (m, d) for the β of ``rows`` (m,) at the time-to-go of ``steps`` (m,)."""
@@ -333,7 +333,7 @@ class TrajectoryCheck:
             system = self.query.system
             rng = np.random.default_rng(0)
             states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
-            params = rng.uniform(system.param_low, system.param_high, (2048, system.param_dim))
+            params = rng.uniform(system.beta_low, system.beta_high, (2048, system.beta_dim))
             tau = rng.uniform(0.0, self.times[-1], 2048)
             _, gradient = self.query.value_and_gradient(states, params, horizon=tau)
             self._lipschitz = 1.25 * float(np.max(np.linalg.norm(gradient, axis=1)))

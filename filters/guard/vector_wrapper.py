@@ -201,16 +201,16 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
             self.sub_env_chains = tuple(chains)
 
     # ----- the decision -----------------------------------------------------------------
-    def params_used(self) -> np.ndarray:
+    def beta_used(self) -> np.ndarray:
         """The β the filter queries now for every sub-env (N, p): the true one (adaptive) or the nominal one."""
         safety_filter = self.safety_filter
         if self._cores is not None:
-            return np.stack([safety_filter.params_used(core) for core in self._cores])
+            return np.stack([safety_filter.beta_used(core) for core in self._cores])
         if safety_filter.mode == "adaptive":
             return self.base_env.betas
         if safety_filter.nominal_beta is not None:
             return np.tile(safety_filter.nominal_beta, (self.num_envs, 1))
-        return self.base_env.nominal_params_batch()
+        return self.base_env.nominal_filter_betas()
 
     def decide(self, core_policy: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The filter's decision at the sub-envs' current states, without stepping: the actions to
@@ -218,7 +218,7 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
         if self._cores is not None:
             return self.safety_filter.filter(self._cores, core_policy, self._rows)
         base = self.base_env
-        states, params = base.safety_states(), self.params_used()
+        states, params = base.safety_states(), self.beta_used()
         return self.safety_filter.decide(states, params, core_policy, base.safety_horizon, self._rows)
 
     def _to_core(self, actions: np.ndarray) -> np.ndarray:
@@ -260,7 +260,7 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
         everyone = bool(live.all())
         beta_used = details["beta_used"]
         if not everyone:
-            beta_used = np.where(live[:, None], beta_used, self.params_used())
+            beta_used = np.where(live[:, None], beta_used, self.beta_used())
         active = details["filter_active"] if everyone else details["filter_active"] & live
         _put(infos, "filter_active", active, np.ones(self.num_envs, dtype=bool))
         no_safe = details["no_safe_action"] if everyone else details["no_safe_action"] & live
@@ -293,7 +293,7 @@ class SafetyFilterVectorWrapper(FilterSettingsView, VectorWrapper):
         self._resetting[reset] = False
         _put(infos, "filter_active", np.zeros(self.num_envs, dtype=bool), reset.copy())
         _put(infos, "no_safe_action", np.zeros(self.num_envs, dtype=bool), reset.copy())
-        _put(infos, "beta_used", self.params_used(), reset)
+        _put(infos, "beta_used", self.beta_used(), reset)
         return observations, infos
 
 

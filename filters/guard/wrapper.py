@@ -109,5 +109,5 @@ class SafetyFilterWrapper(FilterSettingsView, gym.Wrapper, gym.utils.RecordConst
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
-        info.update(filter_active=False, no_safe_action=False, beta_used=self.safety_filter.params_used(self._core))
+        info.update(filter_active=False, no_safe_action=False, beta_used=self.safety_filter.beta_used(self._core))
         return observation, info

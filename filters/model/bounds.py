@@ -123,7 +123,7 @@ class IntervalNetwork:
         self.network = network
         self.system = system
         self.tau = float(system.horizon if tau is None else tau)
-        self.state_dim, self.param_dim = int(system.state_dim), int(system.param_dim)
+        self.state_dim, self.beta_dim = int(system.state_dim), int(system.beta_dim)
         self._target = TARGET_INTERVALS[system.name]
         periodic = [int(i) for i in system.periodic_dims]
         if np.any(network.first_weight[periodic] != 0):
@@ -187,7 +187,7 @@ class IntervalNetwork:
         interval cosines of the forward pass."""
         low, high = self._check(low, high)
         forward = self.forward(low, high) if forward is None else forward
-        n, p = self.state_dim, self.param_dim
+        n, p = self.state_dim, self.beta_dim
         cos_low, cos_high = interval_cos(forward.pre_low[-1], forward.pre_high[-1])
         a = self.output_weight[:, 0]
         g = interval_multiply(cos_low, cos_high, a[None, :], a[None, :])
@@ -393,7 +393,7 @@ class IntervalNetwork:
     def _check(self, low, high) -> tuple[np.ndarray, np.ndarray]:
         low = np.atleast_2d(np.asarray(low, dtype=np.float64))
         high = np.atleast_2d(np.asarray(high, dtype=np.float64))
-        width = self.state_dim + self.param_dim
+        width = self.state_dim + self.beta_dim
         if low.shape != high.shape or low.shape[1] != width:
             raise ValueError(f"boxes must be (N, {width}) arrays of equal shape, got {low.shape} and {high.shape}")
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low <= high)):
@@ -422,7 +422,7 @@ def evaluation_error(network: NumpyValueNetwork, tau: float, dtype: type[np.floa
     # |F| per feature: the state box's magnitudes, 1 for sin and cos, |τ|, β's bound
     system = network.system
     state_magnitude = np.maximum(np.abs(system.state_low), np.abs(system.state_high))
-    param_magnitude = np.maximum(np.abs(system.param_low), np.abs(system.param_high))
+    param_magnitude = np.maximum(np.abs(system.beta_low), np.abs(system.beta_high))
     features = np.concatenate([state_magnitude, np.ones(2 * n), [abs(tau)], param_magnitude])
     # the features' own rounding: sin and cos, and x, τ, β cast to dtype
     feature_error = np.concatenate([np.zeros(n), np.full(2 * n, trig), [0.0], np.zeros(len(param_magnitude))])

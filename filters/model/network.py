@@ -133,20 +133,20 @@ class ValueNetwork(nn.Module):
         # raw features [linear states, sin, cos, τ, β] map to [−1, 1] by one affine map: scale · f + shift
         # (β as the network reads it: with a system encoding, system.network_params(β, encoding),
         # whose length may differ from β's)
-        param_bounds = np.asarray(
-            system.param_bounds if param_encoding == "raw" else system.network_param_bounds_for(param_encoding),
+        beta_bounds = np.asarray(
+            system.beta_bounds if param_encoding == "raw" else system.network_param_bounds_for(param_encoding),
             dtype=float,
         ).reshape(-1, 2)
-        self.input_dim = system.state_dim + len(periodic) + 1 + len(param_bounds)
-        low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *param_bounds[:, 0]]
+        self.input_dim = system.state_dim + len(periodic) + 1 + len(beta_bounds)
+        low = [system.state_low[i] for i in linear] + [-1.0] * 2 * len(periodic) + [0.0, *beta_bounds[:, 0]]
         high = [system.state_high[i] for i in linear] + [1.0] * 2 * len(periodic)
-        high += [self.local_horizon, *param_bounds[:, 1]]
+        high += [self.local_horizon, *beta_bounds[:, 1]]
         low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
         self.register_buffer("feature_scale", 2 / (high_t - low_t), persistent=False)
         self.register_buffer("feature_shift", -1 - 2 * low_t / (high_t - low_t), persistent=False)
         self.relative_inputs = bool(relative_inputs)
         if self.relative_inputs:
-            mixing, offset = self._relative_mixing(system, len(linear), len(periodic), param_bounds)
+            mixing, offset = self._relative_mixing(system, len(linear), len(periodic), beta_bounds)
             self.register_buffer("input_mixing", mixing, persistent=False)
             self.register_buffer("input_offset", offset, persistent=False)
         widths = [self.input_dim] + [hidden_width] * hidden_layers
@@ -160,7 +160,7 @@ class ValueNetwork(nn.Module):
             self.output.bias.zero_()
 
     def _relative_mixing(
-        self, system: ControlAffineSystem, n_linear: int, n_periodic: int, param_bounds: np.ndarray
+        self, system: ControlAffineSystem, n_linear: int, n_periodic: int, beta_bounds: np.ndarray
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(M, m0) with M f + m0 = the features with each state of ``system.state_origins`` measured
         from its parameter (x_i − β_j, centred, at x_i's scale) in place of x_i.
@@ -184,8 +184,8 @@ class ValueNetwork(nn.Module):
             i, j = linear.index(state_index), first_param + param_index
             # x − β spans [x_low − β_high, x_high − β_low]: centre it, at x's own scale, so the first
             # layer resolves it as finely as x (features up to ±2 at the far corners; the tube is near 0)
-            low = system.state_low[state_index] - param_bounds[param_index, 1]
-            high = system.state_high[state_index] - param_bounds[param_index, 0]
+            low = system.state_low[state_index] - beta_bounds[param_index, 1]
+            high = system.state_high[state_index] - beta_bounds[param_index, 0]
             middle = (low + high) / 2
             # with f_i = s_i x + c_i and f_j = s_j β + c_j, the new feature s_i (x − β − middle) is
             # f_i − (s_i / s_j) f_j + (s_i c_j / s_j − c_i − s_i middle)

@@ -90,7 +90,7 @@ class NumpyValueNetwork(ChunkedPasses):
         self.dtype = np.dtype(dtype)
         self._blas_limit = numpy_blas_limit() if single_thread_blas else contextlib.nullcontext()
         self.state_dim = int(system.state_dim)
-        self.param_dim = int(system.param_dim)
+        self.beta_dim = int(system.beta_dim)
         n = self.state_dim
         self.first_weight = np.ascontiguousarray(first_weight, dtype=self.dtype)  # (3n + 1 + p, H)
         self.first_bias = np.ascontiguousarray(first_bias, dtype=self.dtype)  # (H,)
@@ -167,18 +167,18 @@ class NumpyValueNetwork(ChunkedPasses):
             params = np.repeat(params[None], states.shape[0], axis=0)
         return states, tau, params
 
-    def value(self, states: Any, tau: Any, params: Any, encoded_params: np.ndarray | None = None) -> np.ndarray:
+    def value(self, states: Any, tau: Any, params: Any, encoded_beta: np.ndarray | None = None) -> np.ndarray:
         """V(x, τ; β) for states (N, n), tau (N,) or scalar, params (N, p) or (p,): shape (N,).
-        ``encoded_params``: :meth:`encode_params` of these params (N, ·), where the caller keeps it
+        ``encoded_beta``: :meth:`encode_params` of these params (N, ·), where the caller keeps it
         (the small-batch pass then skips the encoding; the others recompute it, to the same bits)."""
         states, tau, params = self._inputs(states, tau, params)
         if self.terminal is not None:
             return self._marched(states, tau, params, gradient=False)
         if len(states) < self._threaded_batch:  # OpenBLAS runs this size on one thread anyway
-            return self._value(states, tau, params, encoded_params)
+            return self._value(states, tau, params, encoded_beta)
         with self._blas_limit:
             if len(states) <= VALUE_CHUNK or not self._uniform_width:
-                return self._value(states, tau, params, encoded_params)
+                return self._value(states, tau, params, encoded_beta)
             value = np.empty(len(states))
             run_in_chunks(
                 len(states),

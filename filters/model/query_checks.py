@@ -65,8 +65,8 @@ class QueryChecks:
 
     ``box_low``/``box_high`` bound the trained box (periodic coordinates are unbounded) and
     ``state_low``/``state_high`` the states a query accepts: the box widened at each bound by
-    :func:`edge_tolerance`. Likewise ``param_low``/``param_high`` for β (the trained range is the
-    system's ``param_low``/``param_high``) and ``horizon_tolerance`` for τ. A value between the two
+    :func:`edge_tolerance`. Likewise ``beta_low``/``beta_high`` for β (the trained range is the
+    system's ``beta_low``/``beta_high``) and ``horizon_tolerance`` for τ. A value between the two
     is moved onto the bound before the query.
     """
 
@@ -75,8 +75,8 @@ class QueryChecks:
         self.horizon = float(system.horizon)
         # τ is the difference of times of magnitude ≤ T: its rounding is at T's scale at both ends
         self.horizon_tolerance = float(edge_tolerance(self.horizon))
-        self.param_low = system.param_low - edge_tolerance(system.param_low)
-        self.param_high = system.param_high + edge_tolerance(system.param_high)
+        self.beta_low = system.beta_low - edge_tolerance(system.beta_low)
+        self.beta_high = system.beta_high + edge_tolerance(system.beta_high)
         linear = np.array([i not in system.periodic_dims for i in range(system.state_dim)])
         self.box_low = np.where(linear, system.state_low, -np.inf)
         self.box_high = np.where(linear, system.state_high, np.inf)
@@ -84,7 +84,7 @@ class QueryChecks:
         self.state_high = np.where(linear, system.state_high + edge_tolerance(system.state_high), np.inf)
         # the one-state path tests the trained range itself: β on the tolerance band goes through
         # the general checks, which move it onto the range
-        self.param_low_list, self.param_high_list = system.param_low.tolist(), system.param_high.tolist()
+        self.param_low_list, self.param_high_list = system.beta_low.tolist(), system.beta_high.tolist()
         self.state_low_list, self.state_high_list = self.state_low.tolist(), self.state_high.tolist()
 
     def prepare(
@@ -104,7 +104,7 @@ class QueryChecks:
         # one state (the per-step path) is checked on Python floats first; anything it does not pass
         # (NaN, β out of range, ...) goes through the general checks, which raise or clamp
         if not (states.shape[0] == 1 and self.one_state_is_plain(states, params)):
-            params = self.checked_values(states, params, options.clamp_params)
+            params = self.checked_values(states, params, options.clamp_beta)
         states = self.placed_states(states, options)
         return states, self.check_horizon(horizon, states.shape[0]), params
 
@@ -118,11 +118,11 @@ class QueryChecks:
 
     def shaped_params(self, params: np.ndarray, count: int) -> np.ndarray:
         """float64 β of shape (p,) or (count, p) as (count, p), or an error that names the shapes."""
-        p = self.system.param_dim
+        p = self.system.beta_dim
         if params.ndim == 1:
             if params.shape[0] != p:
                 raise ValueError(
-                    f"params must have shape ({p},) or (N, {p}) ({', '.join(self.system.param_names)}), "
+                    f"params must have shape ({p},) or (N, {p}) ({', '.join(self.system.beta_names)}), "
                     f"got {params.shape}"
                 )
             return np.broadcast_to(params, (count, p))
@@ -137,34 +137,34 @@ class QueryChecks:
         params = self.shaped_params(params, count)
         if count == 1 and self.one_param_is_plain(params):
             return params
-        return self.checked_params(params, options.clamp_params)
+        return self.checked_beta(params, options.clamp_beta)
 
-    def checked_values(self, states: np.ndarray, params: np.ndarray, clamp_params: bool) -> np.ndarray:
+    def checked_values(self, states: np.ndarray, params: np.ndarray, clamp_beta: bool) -> np.ndarray:
         """The general value checks (finite, in float32's range, β in the trained range): raise, or
-        return β clamped where ``clamp_params`` (β within :func:`edge_tolerance` of the range: always)."""
+        return β clamped where ``clamp_beta`` (β within :func:`edge_tolerance` of the range: always)."""
         if states.size and not np.abs(states).max() <= FLOAT32_LIMIT:  # False for NaN too
             if not np.isfinite(states).all():
                 raise ValueError("states contain NaN or infinite values")
             raise ValueError("states beyond float32's range (the network computes in float32)")
-        return self.checked_params(params, clamp_params)
+        return self.checked_beta(params, clamp_beta)
 
-    def checked_params(self, params: np.ndarray, clamp_params: bool) -> np.ndarray:
+    def checked_beta(self, params: np.ndarray, clamp_beta: bool) -> np.ndarray:
         """β's part of :meth:`checked_values`: finite and in the trained range, or clamped onto it."""
         system = self.system
-        inside = (params >= system.param_low) & (params <= system.param_high)  # False for NaN too: one pass
+        inside = (params >= system.beta_low) & (params <= system.beta_high)  # False for NaN too: one pass
         if not inside.all():
             if not np.isfinite(params).all():
                 raise ValueError("params contain NaN or infinite values")
-            if not clamp_params:
-                outside = (params < self.param_low) | (params > self.param_high)
+            if not clamp_beta:
+                outside = (params < self.beta_low) | (params > self.beta_high)
                 if outside.any():
                     row, column = (int(i) for i in np.argwhere(outside)[0])
                     raise ValueError(
-                        f"parameter {system.param_names[column]}={params[row, column]:.9g} is outside the trained "
-                        f"range [{system.param_low[column]:g}, {system.param_high[column]:g}]; "
-                        "query through with_options(clamp_params=True) to clamp"
+                        f"parameter {system.beta_names[column]}={params[row, column]:.9g} is outside the trained "
+                        f"range [{system.beta_low[column]:g}, {system.beta_high[column]:g}]; "
+                        "query through with_options(clamp_beta=True) to clamp"
                     )
-            params = np.clip(params, system.param_low, system.param_high)
+            params = np.clip(params, system.beta_low, system.beta_high)
         return params
 
     def one_state_is_plain(self, states: np.ndarray, params: np.ndarray) -> bool:

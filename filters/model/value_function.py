@@ -27,8 +27,9 @@ from filters.model.file_format import (
 from filters.model.network import ValueNetwork
 from filters.model.numpy_network import NumpyValueNetwork
 from filters.model.query_checks import QueryChecks
-from filters.model.query_options import QueryOptions
+from filters.model.query_options import QueryOptions, renamed_option_names
 from filters.model.shipped_models import shipped_models_dir
+from safe_envs.deprecation import renamed_attribute, renamed_keywords, renamed_method
 from safe_envs.scenarios import get_system, is_scenario, scenario_names
 from safe_envs.systems import ControlAffineSystem
 
@@ -77,7 +78,7 @@ class ValueFunction:
     with other options: a ValueFunction that shares this one's network and numpy copy, made
     without copying either. A caller that queries often builds its view once::
 
-        query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+        query = vf.with_options(clamp_beta=True, outside_states="extrapolate")
         query.value(states, params)
 
     The options live on the object rather than in each call so that the five query methods do
@@ -141,8 +142,8 @@ class ValueFunction:
         return self.system.state_names
 
     @property
-    def param_names(self) -> tuple[str, ...]:
-        return self.system.param_names
+    def beta_names(self) -> tuple[str, ...]:
+        return self.system.beta_names
 
     @property
     def state_bounds(self) -> np.ndarray:
@@ -150,9 +151,15 @@ class ValueFunction:
         return np.stack([self.system.state_low, self.system.state_high], axis=1)
 
     @property
-    def param_bounds(self) -> np.ndarray:
+    def beta_bounds(self) -> np.ndarray:
         """(p, 2) array of [low, high] per parameter: the range the model was trained on."""
-        return np.stack([self.system.param_low, self.system.param_high], axis=1)
+        return np.stack([self.system.beta_low, self.system.beta_high], axis=1)
+
+    # the 0.1 names (safe_envs.deprecation), removed in 0.3
+    param_names = renamed_attribute("param_names", "beta_names")
+    param_bounds = renamed_attribute("param_bounds", "beta_bounds")
+    checked_params = renamed_method("checked_params", "checked_beta")
+    encoded_params = renamed_method("encoded_params", "encoded_beta")
 
     @property
     def problem(self) -> str:
@@ -179,14 +186,15 @@ class ValueFunction:
 
     def with_options(self, options: QueryOptions | None = None, /, **changes: Any) -> ValueFunction:
         """This value function with other query options: ``options`` (default: the current ones)
-        with ``changes`` applied, e.g. ``vf.with_options(clamp_params=True)``.
+        with ``changes`` applied, e.g. ``vf.with_options(clamp_beta=True)``.
 
         The result is a view that shares the network and its numpy copy (no weights are copied),
         or this object itself where the options do not change. Each request is answered once and
         remembered, so a caller handed the value function anew at every step (as ``safe_envs``
         is) gets the same view back for the cost of a dictionary lookup.
         """
-        # the values' types are part of the key: True == 1, but clamp_params=1 is refused
+        changes = renamed_option_names(changes)
+        # the values' types are part of the key: True == 1, but clamp_beta=1 is refused
         key = (options, *changes.items(), *map(type, changes.values()))
         try:
             return self._views[key]
@@ -250,12 +258,13 @@ class ValueFunction:
         return range(0, count, CHUNK)
 
     # ----- queries ----------------------------------------------------------------------
-    def value(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
+    @renamed_keywords(params="beta")
+    def value(self, states: Any, beta: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """V(x, τ; β), shape (N,)."""
-        states, tau, params = self._prepare(states, params, horizon)
-        return self.trusted_value(states, tau, params)
+        states, tau, beta = self._prepare(states, beta, horizon)
+        return self.trusted_value(states, tau, beta)
 
-    def checked_params(self, params: Any, count: int) -> np.ndarray:
+    def checked_beta(self, params: Any, count: int) -> np.ndarray:
         """β (N, p) or (p,) for ``count`` states, checked as a query checks it (refused, or clamped
         under :attr:`options`): float64 (count, p), for :meth:`trusted_value`."""
         return self.checks.prepare_params(params, count, self.options)
@@ -265,7 +274,7 @@ class ValueFunction:
         :attr:`options` (refused, clamped or left), for :meth:`trusted_value`."""
         return self.checks.placed_states(states, self.options)
 
-    def encoded_params(self, params: np.ndarray) -> np.ndarray | None:
+    def encoded_beta(self, params: np.ndarray) -> np.ndarray | None:
         """The network's reading of checked β (N, p) (its ``param_encoding``), for a caller that
         queries many states per β (:meth:`trusted_value` then skips it); None on an accelerator."""
         if not self._numpy_path():
@@ -273,14 +282,14 @@ class ValueFunction:
         return self.numpy_network.encode_params(params)
 
     def trusted_value(
-        self, states: np.ndarray, tau: float, params: np.ndarray, encoded_params: np.ndarray | None = None
+        self, states: np.ndarray, tau: float, params: np.ndarray, encoded_beta: np.ndarray | None = None
     ) -> np.ndarray:
         """V for float64 arrays already checked and wrapped (states (N, n), params (N, p)) and a τ
         from :meth:`check_horizon`, e.g. successors the filter computed from checked states: the
-        per-call checks (and the options) are skipped. ``encoded_params``: :meth:`encoded_params`
+        per-call checks (and the options) are skipped. ``encoded_beta``: :meth:`encoded_beta`
         of these β, where the caller keeps it."""
         if self._numpy_path():
-            return self.numpy_network.value(states, tau, params, encoded_params)
+            return self.numpy_network.value(states, tau, params, encoded_beta)
         out = np.empty(len(states))
         with torch.inference_mode():
             for start in self._chunks(len(states)):
@@ -295,12 +304,13 @@ class ValueFunction:
         """V and ∂V/∂x for tensors already on the model's device (no input checks: for batched tools)."""
         return self.network.value_and_state_gradient(state, tau, beta, GRADIENT_CHUNK)
 
+    @renamed_keywords(params="beta")
     def value_and_gradient(
-        self, states: Any, params: Any, horizon: float | np.ndarray | None = None
+        self, states: Any, beta: Any, horizon: float | np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """V (N,) and ∂V/∂x (N, n) in physical units, from one network pass (in chunks for large N)."""
-        states, tau, params = self._prepare(states, params, horizon)
-        return self._value_and_gradient(states, tau, params)
+        states, tau, beta = self._prepare(states, beta, horizon)
+        return self._value_and_gradient(states, tau, beta)
 
     def _value_and_gradient(self, states: np.ndarray, tau: float, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._numpy_path():
@@ -308,23 +318,26 @@ class ValueFunction:
         value, gradient = self.network.value_and_state_gradient(*self._tensors(states, tau, params), GRADIENT_CHUNK)
         return value.double().cpu().numpy(), gradient.double().cpu().numpy()
 
-    def gradient(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
+    @renamed_keywords(params="beta")
+    def gradient(self, states: Any, beta: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """∂V/∂x in physical units, shape (N, n)."""
-        return self.value_and_gradient(states, params, horizon)[1]
+        return self.value_and_gradient(states, beta, horizon)[1]
 
-    def optimal_control(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
+    @renamed_keywords(params="beta")
+    def optimal_control(self, states: Any, beta: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """The control that is optimal for the problem (escape for avoid, steer in for reach), (N, m)."""
-        states, tau, params = self._prepare(states, params, horizon)
-        _, gradient = self._value_and_gradient(states, tau, params)
-        return np.asarray(self.system.optimal_control(states, gradient, params), dtype=np.float64)
+        states, tau, beta = self._prepare(states, beta, horizon)
+        _, gradient = self._value_and_gradient(states, tau, beta)
+        return np.asarray(self.system.optimal_control(states, gradient, beta), dtype=np.float64)
 
-    def optimal_disturbance(self, states: Any, params: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
+    @renamed_keywords(params="beta")
+    def optimal_disturbance(self, states: Any, beta: Any, horizon: float | np.ndarray | None = None) -> np.ndarray:
         """The worst-case disturbance, (N, k); a ValueError for systems without disturbance."""
         if not self.system.has_disturbance:
             raise ValueError(f"{self.scenario} has no disturbance")
-        states, tau, params = self._prepare(states, params, horizon)
-        _, gradient = self._value_and_gradient(states, tau, params)
-        return np.asarray(self.system.optimal_disturbance(states, gradient, params), dtype=np.float64)
+        states, tau, beta = self._prepare(states, beta, horizon)
+        _, gradient = self._value_and_gradient(states, tau, beta)
+        return np.asarray(self.system.optimal_disturbance(states, gradient, beta), dtype=np.float64)
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickles without the numpy copy (rebuilt on unpickling), for spawn-based workers; a view
@@ -351,7 +364,7 @@ class ValueFunction:
 
     def __repr__(self) -> str:
         options = "" if self._viewed is None else f", options={self.options}"
-        return f"ValueFunction(scenario={self.scenario!r}, horizon={self.horizon}, params={self.param_names}{options})"
+        return f"ValueFunction(scenario={self.scenario!r}, horizon={self.horizon}, beta={self.beta_names}{options})"
 
 
 def load_value_function(

@@ -132,7 +132,7 @@ class VectorSafetyEpisodeStats(VectorWrapper):
             horizon = base.safety_horizon
             if isinstance(horizon, np.ndarray):
                 horizon = horizon[rows]
-            query = vf.with_options(clamp_params=True, outside_states="extrapolate")
+            query = vf.with_options(clamp_beta=True, outside_states="extrapolate")
             raw = query.value(base.safety_states(rows), base.betas[rows], horizon=horizon)
             self.started_safe[rows] = convention.is_safe(convention.margins(raw))
         elif isinstance(base, SyncVectorEnv):

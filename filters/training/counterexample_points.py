@@ -65,7 +65,7 @@ class Counterexamples:
         expected = {
             "state": (count, system.state_dim),
             "tau": (count,),
-            "params": (count, system.param_dim),
+            "params": (count, system.beta_dim),
             "bound": (count,),
             "start": (count,),
         }

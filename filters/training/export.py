@@ -42,7 +42,7 @@ def residual_summary(trainer: Trainer, samples: int = 32_768) -> dict[str, float
     generator = torch.Generator(device=trainer.device).manual_seed(VALIDATION_SEED)
     system, device = trainer.system, trainer.device
     state = sample_uniform(system.state_low, system.state_high, samples, generator, device)
-    params = sample_uniform(system.param_low, system.param_high, samples, generator, device)
+    params = sample_uniform(system.beta_low, system.beta_high, samples, generator, device)
     # after a terminal model of horizon T1, over [T1, T]: below it the network is the terminal model
     seam = trainer.network.terminal_horizon
     tau = torch.rand(samples, generator=generator, device=device) * (system.horizon - seam)

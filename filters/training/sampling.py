@@ -70,12 +70,12 @@ class SamplingBounds:
     def of(cls, system: ControlAffineSystem, config: TrainConfig) -> SamplingBounds:
         """The bounds of ``config`` for ``system``; ValueError, naming the option, for a margin or box
         of the wrong shape (so that a run fails when it is made, not mid-run)."""
-        low, high = np.asarray(system.param_low, float), np.asarray(system.param_high, float)
+        low, high = np.asarray(system.beta_low, float), np.asarray(system.beta_high, float)
         margin = np.asarray(config.param_margin, float)
         if margin.ndim and margin.shape != low.shape:
             raise ValueError(
                 f"training option param_margin has {margin.size} entries; {system.name} has "
-                f"{low.size} parameters {system.param_names}"
+                f"{low.size} parameters {system.beta_names}"
             )
         widening = margin * (high - low)
         params = low - widening, high + widening
@@ -85,7 +85,7 @@ class SamplingBounds:
         if config.near_state_fraction:
             state_box = np.asarray(system.state_low, float), np.asarray(system.state_high, float)
             near_state = _option_box(config, "near_state_box", state_box, system.state_names, "the state box")
-        near_params = _option_box(config, "near_param_box", params, system.param_names, "the β range")
+        near_params = _option_box(config, "near_param_box", params, system.beta_names, "the β range")
         return cls(params, near_state, near_params)
 
 
@@ -174,11 +174,11 @@ class BatchSampler:
     def _spread_samples(self, count: int, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``count`` samples over the whole box, the near-target and near-state shares first."""
         state = sample_uniform(self.system.state_low, self.system.state_high, count, self.generator, self.device)
-        param_low, param_high = self.bounds.params
-        params = self._sample_params(count, param_low, param_high)
+        beta_low, beta_high = self.bounds.params
+        params = self._sample_params(count, beta_low, beta_high)
         n_near = int(self.config.near_target_fraction * count)
         if n_near:
-            state[:n_near], params[:n_near] = self._sample_near_target(n_near, param_low, param_high)
+            state[:n_near], params[:n_near] = self._sample_near_target(n_near, beta_low, beta_high)
         n_near_state = int(self.config.near_state_fraction * count)
         if n_near_state:
             near = slice(n_near, n_near + n_near_state)
@@ -207,7 +207,7 @@ class BatchSampler:
         return state, tau, params
 
     def _sample_near_target(
-        self, count: int, param_low: np.ndarray, param_high: np.ndarray, state_bounds: Box | None = None
+        self, count: int, beta_low: np.ndarray, beta_high: np.ndarray, state_bounds: Box | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``count`` uniform (state, β) pairs conditioned on l(x; β) ≤ near_target_level (states
         from ``state_bounds``, the whole state box by default)."""
@@ -215,11 +215,11 @@ class BatchSampler:
         states, params, found, drawn = [], [], 0, 0
         while found < count:
             state = sample_uniform(state_low, state_high, 4 * count, self.generator, self.device)
-            param = self._sample_params(4 * count, param_low, param_high)
+            param = self._sample_params(4 * count, beta_low, beta_high)
             keep = self.system.terminal_value(state, param) <= self.config.near_target_level
             # the share of β drawn even in the network's reading comes from the whole range: hold it to the box
             low_t, high_t = (
-                torch.as_tensor(bound, dtype=param.dtype, device=param.device) for bound in (param_low, param_high)
+                torch.as_tensor(bound, dtype=param.dtype, device=param.device) for bound in (beta_low, beta_high)
             )
             keep &= ((param >= low_t) & (param <= high_t)).all(dim=-1)
             states.append(state[keep])
@@ -232,10 +232,10 @@ class BatchSampler:
                 )
         return torch.cat(states)[:count], torch.cat(params)[:count]
 
-    def _sample_params(self, count: int, param_low: np.ndarray, param_high: np.ndarray) -> torch.Tensor:
+    def _sample_params(self, count: int, beta_low: np.ndarray, beta_high: np.ndarray) -> torch.Tensor:
         """β uniform over the (widened) box, ``encoded_param_fraction`` of it uniform over the
         network's reading of β instead (over the unwidened range: beyond it the reading is clipped)."""
-        params = sample_uniform(param_low, param_high, count, self.generator, self.device)
+        params = sample_uniform(beta_low, beta_high, count, self.generator, self.device)
         encoded = int(round(self.config.encoded_param_fraction * count))
         if encoded:
             bounds = np.asarray(self.system.network_param_bounds, float)  # the leading ("system") features

@@ -191,16 +191,16 @@ class ParamAir3DEnv(ParamEnv):
         )
         self.terminate_on_goal = bool(terminate_on_goal)
 
-        max_rate = float(self.system.evader_turn_bound(self.system.param_high[None])[0])
+        max_rate = float(self.system.evader_turn_bound(self.system.beta_high[None])[0])
         self.action_space = spaces.Box(-max_rate, max_rate, shape=(1,), dtype=np.float32)
         relative_reach = self.start_radii[1] + (self.system.evader_speed + self.system.pursuer_speed) * self.max_time
         absolute_reach = self.start_box + self.system.evader_speed * self.max_time + 1.0
         high = np.array(
-            [relative_reach, relative_reach, 1, 1, absolute_reach, absolute_reach, 1, 1, self.system.param_high[0]],
+            [relative_reach, relative_reach, 1, 1, absolute_reach, absolute_reach, 1, 1, self.system.beta_high[0]],
             dtype=np.float32,
         )
         low = -high
-        low[8] = self.system.param_low[0]
+        low[8] = self.system.beta_low[0]
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.reset_option_bounds = {
             "relative": ((-relative_reach, -relative_reach, -np.inf), (relative_reach, relative_reach, np.inf)),
@@ -337,7 +337,7 @@ class ParamAir3DEnv(ParamEnv):
         axis2 = np.linspace(low[1], high[1], self.brt_grid)
         g1, g2 = np.meshgrid(axis, axis2, indexing="ij")
         states = np.stack([g1.ravel(), g2.ravel(), np.full(g1.size, key[0])], axis=1)
-        values = self.value_function.with_options(clamp_params=True).value(states, self.beta, self.horizon)
+        values = self.value_function.with_options(clamp_beta=True).value(states, self.beta, self.horizon)
         result = (np.stack([axis, axis2]), values.reshape(g1.shape))
         self._brt_cache = (key, result)
         return result

@@ -131,7 +131,7 @@ class ParamHumanRobotEnv(ParamEnv):
 
     ``safety_state()`` is the robot position; ``safety_value`` is V of the FRT there at
     time-to-go ``lookahead`` minus the 0.3 m collision radius; ``safe_action`` turns the robot up
-    ∇V; ``nominal_params()`` = (h_x, h_y, 1.0). The env declares the robot's motion
+    ∇V; ``nominal_filter_beta()`` = (h_x, h_y, 1.0). The env declares the robot's motion
     (``motion_model``, ``motion_state()``), so the filter's default is its trajectory check
     (:mod:`filters.guard.trajectory`).
 
@@ -389,7 +389,7 @@ class ParamHumanRobotEnv(ParamEnv):
         """The robot's pose (x, y, θ), from which its motion model predicts its path."""
         return self.robot.copy()
 
-    def nominal_params(self) -> np.ndarray:
+    def nominal_filter_beta(self) -> np.ndarray:
         """(h_x, h_y, 1.0): the current human position with the confidence frozen at b = 1."""
         return np.array([*self.human, 1.0])
 

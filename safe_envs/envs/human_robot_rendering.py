@@ -25,7 +25,7 @@ def frt_image(env: Any, workspace: float) -> np.ndarray | None:
     axis = -workspace + (np.arange(FRT_CELLS) + 0.5) * (2 * workspace / FRT_CELLS)  # cell centres
     grid_x, grid_y = np.meshgrid(axis, axis, indexing="ij")
     points = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
-    value = env.value_function.with_options(clamp_params=True).value(points, env.beta, horizon=env.lookahead)
+    value = env.value_function.with_options(clamp_beta=True).value(points, env.beta, horizon=env.lookahead)
     inside = (value < 0).reshape(FRT_CELLS, FRT_CELLS)
     unsure, confident = np.array([190.0, 215.0, 245.0]), np.array([60.0, 100.0, 200.0])
     tint = (1 - env.belief) * unsure + env.belief * confident

@@ -30,10 +30,10 @@ __all__ = ["SystemEnv", "actuator_box", "problem_events"]
 def actuator_box(system: ControlAffineSystem) -> gym.spaces.Box:
     """The actuator box: the control set's extent over the parameter box (as the envs' action spaces)."""
     rng = np.random.default_rng(0)
-    p = system.param_dim
+    p = system.beta_dim
     corners = np.array(np.meshgrid(*[[0.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T if p <= 6 else np.zeros((0, p))
     unit = np.concatenate([corners, rng.uniform(0.0, 1.0, (64, p))])
-    params = system.param_low + unit * (system.param_high - system.param_low)
+    params = system.beta_low + unit * (system.beta_high - system.beta_low)
     states = rng.uniform(system.state_low, system.state_high, (len(params), system.state_dim))
     points = np.asarray(system.control_set.sample_dense(16, states, params), dtype=np.float64)
     low, high = points.reshape(-1, system.control_dim).min(axis=0), points.reshape(-1, system.control_dim).max(axis=0)
@@ -79,7 +79,7 @@ class SystemEnv(ParamEnv):
         self.schedule = self._make_schedule(beta_schedule)
         self.reset_options = {"state": system.state_dim}
         self.action_space = actuator_box(system)
-        size = system.state_dim + system.param_dim
+        size = system.state_dim + system.beta_dim
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
         self.state = np.zeros(system.state_dim)
         self.adversary_input = np.zeros(system.disturbance_dim)

@@ -358,7 +358,7 @@ class ParamThreeVehicleEnv(ParamEnv):
         """Where the camera looks: the arena's centre, or on the open plane the cars' centroid."""
         return np.zeros(2) if self.walls else self.state.reshape(3, 3)[:, :2].mean(axis=0)
 
-    def nominal_params(self) -> np.ndarray:
+    def nominal_filter_beta(self) -> np.ndarray:
         """The nominal β (0, 0, 0)."""
         return self.nominal_beta.copy()
 

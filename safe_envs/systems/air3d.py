@@ -20,12 +20,12 @@ class Air3D(ControlAffineSystem):
 
     name = "air3d"
     state_names = ("x1", "x2", "x3")
-    param_names = ("beta",)
+    beta_names = ("beta",)
     control_names = ("evader_turn_rate",)
     disturbance_names = ("pursuer_turn_rate",)
     state_bounds = ((-1.0, 1.0), (-1.0, 1.0), (-math.pi, math.pi))
-    param_bounds = ((-1.5, 1.5),)
-    nominal_params = (1.0,)
+    beta_bounds = ((-1.5, 1.5),)
+    nominal_beta = (1.0,)
     periodic_dims = (2,)
     horizon = 1.0
     problem = "avoid"

@@ -28,8 +28,16 @@ from typing import Any, Literal
 
 import numpy as np
 
+from safe_envs.deprecation import adopt_renamed_class_attributes, renamed_attribute
 from safe_envs.systems.sets import InputSet, wrap_angle
 from safe_envs.systems.xp import array_namespace
+
+#: the 0.1 class attribute names of a system's β, which a plugin may still write (0.1 → now)
+RENAMED_CLASS_ATTRIBUTES = {
+    "param_names": "beta_names",
+    "param_bounds": "beta_bounds",
+    "nominal_params": "nominal_beta",
+}
 
 Array = Any
 
@@ -40,9 +48,9 @@ class constant_bound:  # noqa: N801  (used like a function: constant_bound(3.0))
     def __init__(self, value: float, dim: int = 1):
         self.value, self.dim = float(value), int(dim)
 
-    def __call__(self, state: Array, params: Array) -> Array:
-        xp = array_namespace(params)
-        return xp.full(params.shape[:-1] + (self.dim,), self.value, dtype=params.dtype)
+    def __call__(self, state: Array, beta: Array) -> Array:
+        xp = array_namespace(beta)
+        return xp.full(beta.shape[:-1] + (self.dim,), self.value, dtype=beta.dtype)
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:
@@ -70,12 +78,12 @@ class ControlAffineSystem(ABC):
 
     name: str
     state_names: tuple[str, ...]
-    param_names: tuple[str, ...]
+    beta_names: tuple[str, ...]
     control_names: tuple[str, ...]
     disturbance_names: tuple[str, ...] = ()
     state_bounds: tuple[tuple[float, float], ...]
-    param_bounds: tuple[tuple[float, float], ...]
-    nominal_params: tuple[float, ...]
+    beta_bounds: tuple[tuple[float, float], ...]
+    nominal_beta: tuple[float, ...]
     periodic_dims: tuple[int, ...] = ()
     # (state index, param index) pairs: states a network may read measured from a parameter
     # (``relative_inputs``), as the human's tube is a disc around the parameter p_H
@@ -85,24 +93,36 @@ class ControlAffineSystem(ABC):
     control_set: InputSet
     disturbance_set: InputSet | None = None
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        adopt_renamed_class_attributes(cls, RENAMED_CLASS_ATTRIBUTES)
+
+    # the 0.1 names of β's attributes (safe_envs.deprecation), removed in 0.3
+    param_names = renamed_attribute("param_names", "beta_names")
+    param_bounds = renamed_attribute("param_bounds", "beta_bounds")
+    nominal_params = renamed_attribute("nominal_params", "nominal_beta")
+    param_low = renamed_attribute("param_low", "beta_low")
+    param_high = renamed_attribute("param_high", "beta_high")
+    param_dim = renamed_attribute("param_dim", "beta_dim")
+
     # ----- what a subclass provides -------------------------------------------------------
     @abstractmethod
-    def drift(self, state: Array, params: Array) -> Array:
+    def drift(self, state: Array, beta: Array) -> Array:
         """f0(x; β), shape (..., n)."""
 
     @abstractmethod
-    def control_matrix(self, state: Array, params: Array) -> Array:
+    def control_matrix(self, state: Array, beta: Array) -> Array:
         """G(x; β), shape (..., n, m)."""
 
-    def disturbance_matrix(self, state: Array, params: Array) -> Array:
+    def disturbance_matrix(self, state: Array, beta: Array) -> Array:
         """D(x; β), shape (..., n, k); systems without disturbance keep the default."""
         raise NotImplementedError(f"{self.name} has no disturbance")
 
     @abstractmethod
-    def target(self, state: Array, params: Array) -> Array:
+    def target(self, state: Array, beta: Array) -> Array:
         """l(x; β), shape (...,); ≤ 0 on the target (unsafe or goal) set."""
 
-    def constraint(self, state: Array, params: Array) -> Array:
+    def constraint(self, state: Array, beta: Array) -> Array:
         """g(x; β), shape (...,); > 0 on the set a reach-avoid problem must not touch on the way."""
         raise NotImplementedError(f"{self.name} has no constraint")
 
@@ -114,7 +134,7 @@ class ControlAffineSystem(ABC):
     #: the β encodings (besides "raw") a value network may read; "system" is the one every system has
     network_encodings: tuple[str, ...] = ("system",)
 
-    def network_params(self, params: Array, encoding: str = "system") -> Array:
+    def network_params(self, beta: Array, encoding: str = "system") -> Array:
         """β as a value network with ``param_encoding=encoding`` reads it; the identity here.
 
         A system whose V depends on a parameter through a steep function of it overrides this to
@@ -124,9 +144,9 @@ class ControlAffineSystem(ABC):
         reads, so a new encoding never changes what an older model sees.
         """
         self.check_network_encoding(encoding)
-        return params
+        return beta
 
-    def params_within_reach_of_opponent(self, params: np.ndarray, steps: int) -> np.ndarray:
+    def beta_within_reach_of_opponent(self, beta: np.ndarray, steps: int) -> np.ndarray:
         """The β to plan against over the next ``steps`` env steps, (N, p) for β (N, p).
 
         Most β change only by the outside world (a schedule, an engine failure): the identity. A
@@ -134,7 +154,7 @@ class ControlAffineSystem(ABC):
         robot's belief) returns the β, among those the opponent can produce within ``steps``
         steps, whose tube contains every other's, so that a check against it covers them all.
         """
-        return params
+        return beta
 
     def check_network_encoding(self, encoding: str) -> None:
         """Raise ValueError naming the choices when this system has no β encoding of that name."""
@@ -147,7 +167,7 @@ class ControlAffineSystem(ABC):
     @property
     def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
         """Bounds of :meth:`network_params` ("system" encoding) over the parameter box."""
-        return tuple(tuple(bound) for bound in self.param_bounds)
+        return tuple(tuple(bound) for bound in self.beta_bounds)
 
     def network_param_bounds_for(self, encoding: str) -> tuple[tuple[float, float], ...]:
         """Bounds of :meth:`network_params` in the given encoding (for the input normalisation)."""
@@ -162,13 +182,13 @@ class ControlAffineSystem(ABC):
             raise NotImplementedError(f"{self.name} overrides network_params but not its inverse params_from_network")
         return network_params
 
-    def terminal_value(self, state: Array, params: Array) -> Array:
+    def terminal_value(self, state: Array, beta: Array) -> Array:
         """V(x, 0; β): l, or max(l, g) for a reach-avoid problem."""
-        target = self.target(state, params)
+        target = self.target(state, beta)
         if not self.has_constraint:
             return target
         xp = array_namespace(state)
-        return xp.maximum(target, self.constraint(state, params))
+        return xp.maximum(target, self.constraint(state, beta))
 
     def constants(self) -> dict[str, Any]:
         """Every physical constant (the dataclass fields), JSON-ready; stored in a model's metadata."""
@@ -186,8 +206,8 @@ class ControlAffineSystem(ABC):
         return len(self.state_names)
 
     @property
-    def param_dim(self) -> int:
-        return len(self.param_names)
+    def beta_dim(self) -> int:
+        return len(self.beta_names)
 
     @property
     def control_dim(self) -> int:
@@ -206,75 +226,73 @@ class ControlAffineSystem(ABC):
         """+1 where the control maximises ⟨p, f⟩ (avoid), −1 where it minimises (reach)."""
         return 1.0 if self.problem == "avoid" else -1.0
 
-    def dynamics(self, state: Array, control: Array, disturbance: Array | None, params: Array) -> Array:
+    def dynamics(self, state: Array, control: Array, disturbance: Array | None, beta: Array) -> Array:
         """ẋ = f0 + G u + D d, shape (..., n)."""
         xp = array_namespace(state)
-        rate = self.drift(state, params) + xp.sum(self.control_matrix(state, params) * control[..., None, :], axis=-1)
+        rate = self.drift(state, beta) + xp.sum(self.control_matrix(state, beta) * control[..., None, :], axis=-1)
         if self.has_disturbance and disturbance is not None:
-            rate = rate + xp.sum(self.disturbance_matrix(state, params) * disturbance[..., None, :], axis=-1)
+            rate = rate + xp.sum(self.disturbance_matrix(state, beta) * disturbance[..., None, :], axis=-1)
         return rate
 
-    def euler_step(self, state: Array, control: Array, disturbance: Array | None, params: Array, dt: float) -> Array:
+    def euler_step(self, state: Array, control: Array, disturbance: Array | None, beta: Array, dt: float) -> Array:
         """The state after one explicit Euler step of length ``dt``, periodic coordinates wrapped:
         the one integration step of the library, taken by the envs, the vector envs, the
         falsifier's closed loop and the rollout validation alike, so that they step the same
         dynamics with the same operations (the same bits)."""
-        return self.wrap_state(state + dt * self.dynamics(state, control, disturbance, params))
+        return self.wrap_state(state + dt * self.dynamics(state, control, disturbance, beta))
 
-    def control_effect(self, state: Array, costate: Array, params: Array) -> Array:
+    def control_effect(self, state: Array, costate: Array, beta: Array) -> Array:
         """Gᵀp, shape (..., m): ⟨p, ẋ⟩ changes by ⟨Gᵀp, u⟩ with the control u (for filters and metrics
         that score controls against a costate, e.g. a grid's gradient)."""
         xp = array_namespace(costate)
-        return xp.sum(self.control_matrix(state, params) * costate[..., :, None], axis=-2)
+        return xp.sum(self.control_matrix(state, beta) * costate[..., :, None], axis=-2)
 
-    def disturbance_effect(self, state: Array, costate: Array, params: Array) -> Array:
+    def disturbance_effect(self, state: Array, costate: Array, beta: Array) -> Array:
         """Dᵀp, shape (..., k): ⟨p, ẋ⟩ changes by ⟨Dᵀp, d⟩ with the disturbance d."""
         xp = array_namespace(costate)
-        return xp.sum(self.disturbance_matrix(state, params) * costate[..., :, None], axis=-2)
+        return xp.sum(self.disturbance_matrix(state, beta) * costate[..., :, None], axis=-2)
 
-    def hamiltonian(self, state: Array, costate: Array, params: Array) -> Array:
+    def hamiltonian(self, state: Array, costate: Array, beta: Array) -> Array:
         """H(x, p; β) of the problem's game, shape (...,)."""
         xp = array_namespace(costate)
         s = self.game_sign
-        value = xp.sum(costate * self.drift(state, params), axis=-1)
-        value = value + s * self.control_set.support(s * self.control_effect(state, costate, params), state, params)
+        value = xp.sum(costate * self.drift(state, beta), axis=-1)
+        value = value + s * self.control_set.support(s * self.control_effect(state, costate, beta), state, beta)
         if self.has_disturbance:
-            direction = -s * self.disturbance_effect(state, costate, params)
-            value = value - s * self.disturbance_set.support(direction, state, params)
+            direction = -s * self.disturbance_effect(state, costate, beta)
+            value = value - s * self.disturbance_set.support(direction, state, beta)
         return value
 
-    def optimal_control(self, state: Array, costate: Array, params: Array) -> Array:
+    def optimal_control(self, state: Array, costate: Array, beta: Array) -> Array:
         """u* attaining the Hamiltonian, shape (..., m)."""
         s = self.game_sign
-        return self.control_set.maximizer(s * self.control_effect(state, costate, params), state, params)
+        return self.control_set.maximizer(s * self.control_effect(state, costate, beta), state, beta)
 
-    def optimal_disturbance(self, state: Array, costate: Array, params: Array) -> Array:
+    def optimal_disturbance(self, state: Array, costate: Array, beta: Array) -> Array:
         """d* attaining the Hamiltonian, shape (..., k)."""
         if not self.has_disturbance:
             raise ValueError(f"{self.name} has no disturbance")
         s = self.game_sign
-        return self.disturbance_set.maximizer(-s * self.disturbance_effect(state, costate, params), state, params)
+        return self.disturbance_set.maximizer(-s * self.disturbance_effect(state, costate, beta), state, beta)
 
-    def max_rate_magnitudes(self, state: Array, params: Array) -> Array:
+    def max_rate_magnitudes(self, state: Array, beta: Array) -> Array:
         """max over inputs of |ẋ_i|, per dimension (the dissipation a Lax–Friedrichs grid scheme needs)."""
         xp = array_namespace(state)
-        rate = xp.abs(self.drift(state, params))
-        matrix = self.control_matrix(state, params)  # (..., n, m)
+        rate = xp.abs(self.drift(state, beta))
+        matrix = self.control_matrix(state, beta)  # (..., n, m)
         n = self.state_dim
         eye = xp.eye(n, dtype=state.dtype)
         for i in range(n):
             row = matrix[..., i, :]
-            reach = xp.maximum(
-                self.control_set.support(row, state, params), self.control_set.support(-row, state, params)
-            )
+            reach = xp.maximum(self.control_set.support(row, state, beta), self.control_set.support(-row, state, beta))
             rate = rate + eye[i] * xp.abs(reach)[..., None]
         if self.has_disturbance:
-            matrix = self.disturbance_matrix(state, params)
+            matrix = self.disturbance_matrix(state, beta)
             for i in range(n):
                 row = matrix[..., i, :]
                 reach = xp.maximum(
-                    self.disturbance_set.support(row, state, params),
-                    self.disturbance_set.support(-row, state, params),
+                    self.disturbance_set.support(row, state, beta),
+                    self.disturbance_set.support(-row, state, beta),
                 )
                 rate = rate + eye[i] * xp.abs(reach)[..., None]
         return rate
@@ -323,12 +341,12 @@ class ControlAffineSystem(ABC):
         return _read_only(np.array([b[1] for b in self.state_bounds], dtype=np.float64))
 
     @functools.cached_property
-    def param_low(self) -> np.ndarray:
-        return _read_only(np.array([b[0] for b in self.param_bounds], dtype=np.float64))
+    def beta_low(self) -> np.ndarray:
+        return _read_only(np.array([b[0] for b in self.beta_bounds], dtype=np.float64))
 
     @functools.cached_property
-    def param_high(self) -> np.ndarray:
-        return _read_only(np.array([b[1] for b in self.param_bounds], dtype=np.float64))
+    def beta_high(self) -> np.ndarray:
+        return _read_only(np.array([b[1] for b in self.beta_bounds], dtype=np.float64))
 
     def describe(self) -> dict[str, Any]:
         """Everything a model's metadata records about the system."""
@@ -336,12 +354,12 @@ class ControlAffineSystem(ABC):
             "scenario": self.name,
             "problem": self.problem,
             "state_names": list(self.state_names),
-            "param_names": list(self.param_names),
+            "param_names": list(self.beta_names),
             "control_names": list(self.control_names),
             "disturbance_names": list(self.disturbance_names),
             "state_bounds": [list(b) for b in self.state_bounds],
-            "param_bounds": [list(b) for b in self.param_bounds],
-            "nominal_params": list(self.nominal_params),
+            "param_bounds": [list(b) for b in self.beta_bounds],
+            "nominal_params": list(self.nominal_beta),
             "periodic_dims": list(self.periodic_dims),
             "horizon": self.horizon,
             "constants": self.constants(),

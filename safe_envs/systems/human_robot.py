@@ -130,11 +130,11 @@ class HumanFRT(ControlAffineSystem):
 
     name = "human_robot"
     state_names = ("p_x", "p_y")
-    param_names = ("human_x", "human_y", "belief")
+    beta_names = ("human_x", "human_y", "belief")
     control_names = ("human_velocity_x", "human_velocity_y")
     state_bounds = ((-2.0, 2.0), (-2.0, 2.0))
-    param_bounds = ((-2.0, 2.0), (-2.0, 2.0), (0.0, 1.0))
-    nominal_params = (0.0, 0.0, 1.0)
+    beta_bounds = ((-2.0, 2.0), (-2.0, 2.0), (0.0, 1.0))
+    nominal_beta = (0.0, 0.0, 1.0)
     horizon = 1.5
     problem = "reach"
     state_origins = ((0, 0), (1, 1))  # p read from p_H: the tube is a disc round the human that grows
@@ -197,7 +197,7 @@ class HumanFRT(ControlAffineSystem):
     @property
     def network_param_bounds(self) -> tuple[tuple[float, float], ...]:
         widths = self.arc_table[1]
-        return (*self.param_bounds[:2], (float(widths.min()), float(widths.max())))
+        return (*self.beta_bounds[:2], (float(widths.min()), float(widths.max())))
 
     def network_param_bounds_for(self, encoding: str) -> tuple[tuple[float, float], ...]:
         bounds = super().network_param_bounds_for(encoding)
@@ -220,7 +220,7 @@ class HumanFRT(ControlAffineSystem):
         index = np.clip(np.floor(np.clip(np.asarray(belief, dtype=np.float64), 0.0, 1.0) * points), 0, points)
         return table[index.astype(np.int64)]
 
-    def params_within_reach_of_opponent(self, params: np.ndarray, steps: int) -> np.ndarray:
+    def beta_within_reach_of_opponent(self, params: np.ndarray, steps: int) -> np.ndarray:
         """β with the belief the human can drive lowest within ``steps`` admitted headings: the arc
         widens as b falls (w(b) falls strictly), so its tube contains every reachable belief's."""
         params = np.asarray(params, dtype=np.float64)

@@ -33,7 +33,7 @@ class RocketLanding(ControlAffineSystem):
 
     name = "rocket_landing"
     state_names = ("y", "z", "theta", "y_dot", "z_dot", "theta_dot")
-    param_names = ("pad_center",)
+    beta_names = ("pad_center",)
     control_names = ("thrust_lateral", "thrust_longitudinal")
     state_bounds = (
         (-150.0, 150.0),
@@ -43,8 +43,8 @@ class RocketLanding(ControlAffineSystem):
         (-200.0, 200.0),
         (-10.0, 10.0),
     )
-    param_bounds = ((-20.0, 20.0),)
-    nominal_params = (0.0,)
+    beta_bounds = ((-20.0, 20.0),)
+    nominal_beta = (0.0,)
     periodic_dims = (2,)
     horizon = 1.0
     problem = "reach"

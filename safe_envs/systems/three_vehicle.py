@@ -27,12 +27,12 @@ class ThreeVehicle(ControlAffineSystem):
 
     name = "three_vehicle"
     state_names = ("x_e1", "y_e1", "theta_e1", "x_e2", "y_e2", "theta_e2", "x_p", "y_p", "theta_p")
-    param_names = ("beta_e1e2", "beta_e1p", "beta_e2p")
+    beta_names = ("beta_e1e2", "beta_e1p", "beta_e2p")
     control_names = ("evader1_turn_rate", "evader2_turn_rate")
     disturbance_names = ("pursuer_turn_rate",)
     state_bounds = ((-1.0, 1.0), (-1.0, 1.0), (-math.pi, math.pi)) * 3
-    param_bounds = ((-1.0, 1.0),) * 3
-    nominal_params = (0.0, 0.0, 0.0)
+    beta_bounds = ((-1.0, 1.0),) * 3
+    nominal_beta = (0.0, 0.0, 0.0)
     periodic_dims = (2, 5, 8)
     problem = "avoid"
 

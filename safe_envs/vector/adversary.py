@@ -85,7 +85,7 @@ class AdversaryChannel:
             return
         if not self.beta_is_scheduled:
             raise ValueError(f"{type(self).__name__} derives β from its state; it takes no β from an adversary")
-        betas = _rows_of("set_adversary_betas", values, (self.num_envs, self.system.param_dim))
+        betas = _rows_of("set_adversary_betas", values, (self.num_envs, self.system.beta_dim))
         self.adversary_betas = betas
         self.beta[:] = betas
 
@@ -137,7 +137,7 @@ class AdversaryChannel:
         states = _rows_of("place", states, (self.num_envs, system.state_dim))
         self._system_state_array()[:] = system.wrap_state(states)
         if betas is not None:
-            self.beta[:] = _rows_of("place's betas", betas, (self.num_envs, system.param_dim))
+            self.beta[:] = _rows_of("place's betas", betas, (self.num_envs, system.beta_dim))
         self.steps[:] = 0
 
     def opponent_moves(self, rows: np.ndarray) -> np.ndarray:

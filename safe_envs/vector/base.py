@@ -50,7 +50,7 @@ take most of a step.
 
 **Safety interface** (the batched form of :class:`safe_envs.core.SafetyInterfaceMixin`, for a
 vector safety filter): :meth:`safety_states` (N, n); :attr:`betas` (N, p), the true β;
-:meth:`nominal_params_batch` (N, p); :attr:`safety_horizon` (float, None for the model's horizon,
+:meth:`nominal_filter_betas` (N, p); :attr:`safety_horizon` (float, None for the model's horizon,
 or (N,) where it differs per sub-env); :attr:`safety_offset`, :attr:`tube_is_unsafe`,
 :attr:`action_is_control`, :attr:`reaction_margin`, :attr:`motion_model` as the single env has
 them; :meth:`motion_states` (N, d); :meth:`actions_from_gradients`;
@@ -72,6 +72,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from safe_envs.core import ParamEnv
+from safe_envs.deprecation import renamed_attribute, renamed_method
 from safe_envs.opponents import ValueFunctionOpponent
 from safe_envs.rendering import warn_no_render_mode
 from safe_envs.vector.adversary import AdversaryChannel
@@ -372,7 +373,7 @@ class ParamVectorEnv(AdversaryChannel, VectorEnv):
         """The true β of every sub-env, (N, p) (a copy)."""
         return self.beta.copy()
 
-    def nominal_params_batch(self) -> np.ndarray:
+    def nominal_filter_betas(self) -> np.ndarray:
         """The parameters a nominal filter assumes, (N, p): the nominal β by default."""
         return np.tile(self.nominal_beta, (self.num_envs, 1))
 
@@ -416,9 +417,12 @@ class ParamVectorEnv(AdversaryChannel, VectorEnv):
         return getattr(self.single_env, "value_function", None)
 
     @property
-    def pursuer_mode(self) -> str:
+    def opponent_mode(self) -> str:
         """The opponent's kind, as the single env names it."""
-        return self.single_env.pursuer_mode
+        return self.single_env.opponent_mode
+
+    pursuer_mode = renamed_attribute("pursuer_mode", "opponent_mode")  # 0.1's name, removed in 0.3
+    nominal_params_batch = renamed_method("nominal_params_batch", "nominal_filter_betas")  # likewise
 
     @property
     def worst_case(self) -> bool:

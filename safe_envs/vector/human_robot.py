@@ -69,7 +69,7 @@ class HumanRobotVectorEnv(ParamVectorEnv):
         """The robots' poses (x, y, θ), from which the motion model predicts, (M, 3)."""
         return self.robot[self._all_rows(rows)].copy()
 
-    def nominal_params_batch(self) -> np.ndarray:
+    def nominal_filter_betas(self) -> np.ndarray:
         """(h_x, h_y, 1.0) per sub-env: the human's current position, the confidence frozen at b = 1."""
         return np.concatenate([self.human, np.ones((self.num_envs, 1))], axis=1)
 

@@ -31,10 +31,10 @@ class WorstCaseOpponents:
 
     def __init__(self, opponent: ValueFunctionOpponent, fallback: BatchedOpponent):
         self.value_function = opponent.value_function
-        self.query = opponent.value_function.with_options(clamp_params=True)
+        self.query = opponent.value_function.with_options(clamp_beta=True)
         # every row in one query, those beyond the box extrapolated and then replaced by the
         # fallback: the batch a filter has just checked, so the network can reuse that pass
-        self.query_every_row = opponent.value_function.with_options(clamp_params=True, outside_states="extrapolate")
+        self.query_every_row = opponent.value_function.with_options(clamp_beta=True, outside_states="extrapolate")
         self.horizon = opponent.horizon
         self.fallback = fallback
 

@@ -26,7 +26,7 @@ class SystemVectorEnv(ParamVectorEnv):
 
     def __init__(self, num_envs: int = 1, *, system: Any, **env_kwargs: Any):
         # the state fields' shapes are the system's, so they are this env's own
-        self.state_fields = {"state": (system.state_dim,), "beta": (system.param_dim,)}
+        self.state_fields = {"state": (system.state_dim,), "beta": (system.beta_dim,)}
         super().__init__(num_envs, system=system, **env_kwargs)
 
     def safety_states(self, rows: np.ndarray | None = None) -> np.ndarray:
