@@ -16,7 +16,9 @@ This module depends on the system base class only: the simulator side never impo
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import contextlib
+import warnings
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -48,6 +50,9 @@ class ScenarioSpec:
     - ``vector_entry_point``: the native vector env (a ``gymnasium.vector.VectorEnv`` taking
       ``num_envs`` and the single env's keyword arguments), or None; with one,
       ``gym.make_vec(env_id, num_envs=N)`` builds it, and "sync"/"async" still build N single envs.
+    - ``env_versions``: the env's other Gymnasium ids (later versions), each with the keyword
+      arguments it registers as its defaults: the same classes, other defaults
+      (:meth:`version_overrides` turns one into the evaluation's env overrides).
     """
 
     name: str
@@ -64,6 +69,7 @@ class ScenarioSpec:
     demo_figure: str | None = None
     description: str = ""
     vector_entry_point: Any = None
+    env_versions: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -74,6 +80,31 @@ class ScenarioSpec:
             raise TypeError(f"scenario {self.name!r}: task_policy must be callable, got {self.task_policy!r}")
         object.__setattr__(self, "eval_env_kwargs", MappingProxyType(dict(self.eval_env_kwargs)))
         object.__setattr__(self, "train_defaults", MappingProxyType(dict(self.train_defaults)))
+        versions = {env_id: MappingProxyType(dict(kwargs)) for env_id, kwargs in self.env_versions.items()}
+        if self.env_id in versions:
+            raise ValueError(f"scenario {self.name!r}: env_versions repeats its env_id {self.env_id!r}")
+        object.__setattr__(self, "env_versions", MappingProxyType(versions))
+
+    @property
+    def env_ids(self) -> tuple[str, ...]:
+        """Every Gymnasium id of the scenario's env: ``env_id`` first, then ``env_versions``."""
+        return (self.env_id, *self.env_versions)
+
+    def version_id(self, version: str) -> str:
+        """The scenario's env id of ``version`` (e.g. ``"v1"``); a ValueError names the known ones."""
+        for env_id in self.env_ids:
+            if env_id.rpartition("-")[2] == version:
+                return env_id
+        raise ValueError(f"scenario {self.name!r} has no env version {version!r}; its ids are {self.env_ids}")
+
+    def version_overrides(self, env_id: str) -> dict[str, Any]:
+        """Env overrides under which :meth:`make_env` builds ``env_id``'s episodes: its registered
+        defaults (none for ``env_id`` itself), which replace the evaluation's settings they name."""
+        if env_id == self.env_id:
+            return {}
+        if env_id not in self.env_versions:
+            raise ValueError(f"scenario {self.name!r} has no env id {env_id!r}; its ids are {self.env_ids}")
+        return dict(self.env_versions[env_id])
 
     def make_system(self) -> ControlAffineSystem:
         """A fresh system description; its ``name`` must be the scenario's."""
@@ -93,14 +124,16 @@ class ScenarioSpec:
 
     def make_env(self, value_function: Any = None, **overrides: Any) -> gym.Env:
         """``gym.make`` of the scenario's env with the evaluation's settings."""
-        return gym.make(self.env_id, **self.env_kwargs(value_function, **overrides))
+        with older_version_chosen():
+            return gym.make(self.env_id, **self.env_kwargs(value_function, **overrides))
 
     def make_vector_env(self, num_envs: int, value_function: Any = None, **overrides: Any) -> gym.vector.VectorEnv:
         """``gym.make_vec`` of the scenario's native vector env with the evaluation's settings."""
         if self.vector_entry_point is None:
             raise ValueError(f"scenario {self.name!r} has no native vector env (vector_entry_point)")
         kwargs = self.env_kwargs(value_function, **overrides)
-        return gym.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+        with older_version_chosen():
+            return gym.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
 
     def load_demo(self) -> Callable[..., Any]:
         """The demo function, imported on first use (the demos live with the learner)."""
@@ -112,6 +145,15 @@ class ScenarioSpec:
         import importlib
 
         return getattr(importlib.import_module(module_name), attribute)
+
+
+@contextlib.contextmanager
+def older_version_chosen() -> Iterator[None]:
+    """Silence Gymnasium's "out of date" warning: the scenario's ``env_id`` is the version its tools
+    run (``-v0`` stays for reproducibility; ``env_versions`` holds the later ones)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*is out of date\. You should consider upgrading")
+        yield
 
 
 _REGISTRY: dict[str, ScenarioSpec] = {}
@@ -128,18 +170,23 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
         raise ValueError(f"scenario {spec.name!r} is already registered; pass replace=True to replace it")
     spec.make_system()  # fail now, not at the first query, if the system does not fit
     _REGISTRY[spec.name] = spec
-    if replace or spec.env_id not in gym.registry:
-        gym.register(id=spec.env_id, entry_point=spec.entry_point, vector_entry_point=spec.vector_entry_point)
+    for env_id in spec.env_ids:
+        if replace or env_id not in gym.registry:
+            kwargs = dict(spec.env_versions.get(env_id, {}))
+            gym.register(
+                id=env_id, entry_point=spec.entry_point, vector_entry_point=spec.vector_entry_point, kwargs=kwargs
+            )
     return spec
 
 
 def unregister_scenario(name: str) -> None:
-    """Remove a scenario, and its Gymnasium id unless another registered scenario shares it (a
+    """Remove a scenario, and its Gymnasium ids unless another registered scenario shares them (a
     user's variant of a shipped scenario runs the shipped env: removing the variant keeps it)."""
     spec = get_scenario(name)
     del _REGISTRY[name]
-    if all(other.env_id != spec.env_id for other in _REGISTRY.values()):
-        gym.registry.pop(spec.env_id, None)
+    for env_id in spec.env_ids:
+        if all(env_id not in other.env_ids for other in _REGISTRY.values()):
+            gym.registry.pop(env_id, None)
 
 
 def get_scenario(name: str) -> ScenarioSpec:

@@ -36,3 +36,24 @@ def test_no_episodes_is_refused(capsys):
     with pytest.raises(SystemExit):
         main(["--episodes", "0"])
     assert "--episodes must be at least 1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected_id"), [([], "ParamRocketLanding-v1"), (["--version", "v0"], "ParamRocketLanding-v0")]
+)
+def test_the_table_runs_the_v1_defaults_unless_told_v0(argv, expected_id, monkeypatch, capsys):
+    import safe_envs
+    from filters.assurance import defaults_table
+
+    calls = []
+
+    def fake_evaluate(scenario, episodes, seed, progress, env_overrides):
+        calls.append((scenario, env_overrides))
+        return {mode: _summary(2, 0.5) for mode in ("none", "nominal", "adaptive")}, []
+
+    monkeypatch.setattr(defaults_table, "evaluate", fake_evaluate)
+    main(["--episodes", "2", "--scenarios", "rocket_landing", *argv])
+    spec = safe_envs.get_scenario("rocket_landing")
+    assert calls == [("rocket_landing", spec.version_overrides(expected_id))]
+    assert bool(calls[0][1]) == expected_id.endswith("-v1")
+    assert f"the defaults of {expected_id}" in capsys.readouterr().out

@@ -53,6 +53,10 @@ def env_summary(scenario: str) -> str:
     rows = [
         ["id", f"`{spec.env_id}`"],
         ["make", f'`gym.make("{spec.env_id}")` after `import safe_envs`'],
+        *[
+            [f"`{env_id}`", "its defaults: " + ", ".join(f"`{k}={v!r}`" for k, v in kwargs.items())]
+            for env_id, kwargs in spec.env_versions.items()
+        ],
         ["env class", f"`{entry.replace(':', '.')}`"],
         ["native vector env", f"`{spec.vector_entry_point.replace(':', '.')}`" if spec.vector_entry_point else "–"],
         ["system", f"`{type(system).__module__}.{type(system).__name__}` ({system.problem} problem)"],

@@ -1,9 +1,11 @@
 """No filter, the nominal filter and the adaptive filter in every shipped scenario, at the defaults.
 
-    python -m filters.assurance.defaults_table [--episodes 200] [--seed 0] [--scenarios air3d ...]
+    python -m filters.assurance.defaults_table [--episodes 200] [--seed 0] [--version v1] [--scenarios air3d ...]
 
-Each scenario runs the rollout evaluation (:func:`filters.assurance.evaluate.evaluate`) with
-nothing changed: its env's settings and β schedule, its task policy and its shipped model. The
+Each scenario runs the rollout evaluation (:func:`filters.assurance.evaluate.evaluate`) at the
+defaults of its env's ``--version`` (``v1``, the default: the ``-v1`` ids' registered defaults
+replace the evaluation's settings they name, :meth:`safe_envs.ScenarioSpec.version_overrides`;
+``v0``: the evaluation's settings as they are), with its task policy and its shipped model. The
 table gives, per scenario, how many episodes start safe (outside the tube at the initial β, by the
 filter's own judgement) and the failure rate over those starts with its 95 % Wilson interval for
 each mode, then the share of steps the adaptive filter overrides and how often it had no safe
@@ -14,15 +16,18 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 from filters.assurance.evaluate import evaluate
 from filters.assurance.statistics import wilson_interval
 from safe_envs.scenarios import get_scenario
 
-__all__ = ["SHIPPED_SCENARIOS", "defaults_row", "main"]
+__all__ = ["SHIPPED_SCENARIOS", "VERSIONS", "defaults_row", "main", "version_overrides"]
 
 #: the scenarios whose models ship with the library
 SHIPPED_SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
+#: the env versions the table runs (``v0``: the rows before the ``-v1`` defaults)
+VERSIONS = ("v0", "v1")
 
 _HEADER = (
     "| scenario | safe starts | failures from safe starts: none | nominal | adaptive "
@@ -54,21 +59,32 @@ def defaults_row(scenario: str, summaries: dict[str, dict[str, float]]) -> str:
     )
 
 
+def version_overrides(scenario: str, version: str) -> tuple[str, dict[str, Any]]:
+    """The scenario's env id of ``version`` and the env overrides that run its defaults."""
+    spec = get_scenario(scenario)
+    env_id = spec.version_id(version)
+    return env_id, spec.version_overrides(env_id)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=200, help="episodes per mode and scenario")
     parser.add_argument("--seed", type=int, default=0, help="the first episode's seed (the others follow it)")
+    parser.add_argument("--version", default="v1", choices=VERSIONS, help="the envs' version (v0: the old rows)")
     parser.add_argument("--scenarios", nargs="+", default=list(SHIPPED_SCENARIOS), choices=SHIPPED_SCENARIOS)
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
     start = time.perf_counter()
-    rows = []
+    rows, ids = [], []
     for scenario in args.scenarios:
-        summaries, _ = evaluate(scenario, args.episodes, seed=args.seed, progress=False)
+        env_id, overrides = version_overrides(scenario, args.version)
+        summaries, _ = evaluate(scenario, args.episodes, seed=args.seed, progress=False, env_overrides=overrides)
         rows.append(defaults_row(scenario, summaries))
-        print(f"{scenario}: done ({time.perf_counter() - start:.0f} s)", flush=True)
-    print(f"\n{args.episodes} episodes per mode, seeds {args.seed}–{args.seed + args.episodes - 1}, every default\n")
+        ids.append(env_id)
+        print(f"{scenario} ({env_id}): done ({time.perf_counter() - start:.0f} s)", flush=True)
+    seeds = f"seeds {args.seed}–{args.seed + args.episodes - 1}"
+    print(f"\n{args.episodes} episodes per mode, {seeds}, the defaults of {', '.join(ids)}\n")
     print("\n".join([_HEADER, *rows]))
 
 

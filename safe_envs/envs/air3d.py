@@ -1,4 +1,4 @@
-"""ParamAir3D-v0: an evader heads north while an adversarial pursuer tries to ram it.
+"""ParamAir3D-v0 and -v1: an evader heads north while an adversarial pursuer tries to ram it.
 
 The safety-relevant part is the relative Dubins game of :class:`safe_envs.systems.Air3D`; the
 parameter β shifts the evader's turn-rate bound to 4 + β and may change during an episode
@@ -19,6 +19,7 @@ from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
 from safe_envs.envs.air3d_opponents import Air3DPurePursuit, Air3DRandomPursuer
+from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.schedules import BetaSchedule
@@ -32,6 +33,14 @@ def heading_controller(evader_theta: float | np.ndarray, bound: float | np.ndarr
     """
     omega = np.clip(4.0 * wrap_angle(math.pi / 2 - np.asarray(evader_theta, dtype=np.float64)), -bound, bound)
     return float(omega) if np.ndim(omega) == 0 else omega
+
+
+def start_radii_argument(radii: tuple[float, float], collision_radius: float) -> tuple[float, float]:
+    """(r_low, r_high) of the pursuer's start annulus, beyond the collision radius; ValueError otherwise."""
+    low, high = (float(r) for r in radii)
+    if not collision_radius < low <= high <= 1.0:
+        raise ValueError(f"start_radii must satisfy {collision_radius} < r_low ≤ r_high ≤ 1, got {radii!r}")
+    return low, high
 
 
 def _engine_failure(t: float, t0: float = 0.0025, t1: float = 0.25) -> np.ndarray:
@@ -96,7 +105,8 @@ class ParamAir3DEnv(ParamEnv):
     ## Starting State
 
     Evader uniform in [−0.5, 0.5]² with a uniform heading; the pursuer's relative position uniform
-    (by area) in the annulus 0.4 ≤ ‖(x1, x2)‖ ≤ 1.0 with a uniform relative heading. ``options``
+    (by area) in the annulus ``start_radii`` (0.4 ≤ ‖(x1, x2)‖ ≤ 1.0; in v1 from 0.5 m, 0.25 m
+    clear of a collision) with a uniform relative heading. ``options``
     sets it exactly: ``{"evader": (x, y, θ)}``, ``{"relative": (x1, x2, x3)}`` or both (the
     missing part is drawn at random; positions beyond the observation bounds are refused). The
     paper's demo starts at evader (0.25, −0.25, π/2), relative (0.6, −0.3, π/2). β starts at the
@@ -118,7 +128,7 @@ class ParamAir3DEnv(ParamEnv):
     - ``beta_schedule``: ``"engine_failure"`` (β = 1.0, −1.5 on [0.0025, 0.25) s, then 1.0),
       ``"constant"`` (nominal), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
       ``"random"`` (default; one random kind per episode) or a :class:`safe_envs.schedules.BetaSchedule`.
-    - ``dt`` (0.0025 s) and ``max_time`` (1.0 s).
+    - ``dt`` (0.0025 s) and ``max_time`` (1.0 s); ``start_radii`` ((0.4, 1.0) m).
     - ``pursuer``: ``"worst_case"``: ω_p = d*(x; β) from ``value_function``'s gradient at the true
       current β (the adversary the reachable set assumes); outside the value function's state box
       (‖x1‖ or ‖x2‖ > 1), where its gradient means nothing, it falls back to pure pursuit.
@@ -149,6 +159,9 @@ class ParamAir3DEnv(ParamEnv):
     episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
     because no release carrying them was published to a package index.
 
+    * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
+      the pursuer starts at least 0.5 m away (``start_radii=(0.5, 1.0)``), and the evaluation's
+      2 s episodes at dt = 0.005 s (``max_time=2.0``, ``dt=0.005``). ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the native vector env; the pursuer's absolute pose is
       ``env.pursuer_pose`` (``env.pursuer`` still works, with a DeprecationWarning); the pure-pursuit
       and random pursuers live in :mod:`safe_envs.envs.air3d_opponents`. Episodes unchanged.
@@ -181,8 +194,10 @@ class ParamAir3DEnv(ParamEnv):
         value_function: Any = None,
         horizon: float | None = None,
         terminate_on_goal: bool = False,
+        start_radii: tuple[float, float] = (0.4, 1.0),
     ):
         self._setup(get_system("air3d"), render_mode, dt, max_time)
+        self.start_radii = start_radii_argument(start_radii, self.system.collision_radius)
         self.schedule = self._make_schedule(beta_schedule, named={"engine_failure": _engine_failure})
         self.value_function = value_function
         self.horizon = horizon
@@ -406,6 +421,7 @@ SCENARIO = register_scenario(
         name="air3d",
         system=Air3D,
         env_id="ParamAir3D-v0",
+        env_versions={"ParamAir3D-v1": V1_DEFAULTS["air3d"]},
         entry_point="safe_envs.envs.air3d:ParamAir3DEnv",
         vector_entry_point="safe_envs.vector.air3d:Air3DVectorEnv",
         task_policy=air3d_task_policy,

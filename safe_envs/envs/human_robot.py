@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
-from safe_envs.envs.human_robot_arguments import concentration_bounds, walker_argument
+from safe_envs.envs.human_robot_arguments import concentration_bounds, robot_policy_argument, walker_argument
 from safe_envs.envs.human_robot_rendering import draw_top_view
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_policy, steer_towards
 from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
@@ -34,6 +34,7 @@ from safe_envs.envs.human_robot_walker import (
     detour_heading,
     external_heading,
 )
+from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.motion import DubinsMotion
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.systems.human_robot import CONFIDENCE_HIGH, HumanFRT
@@ -121,6 +122,8 @@ class ParamHumanRobotEnv(ParamEnv):
     - ``walker``: None (the von Mises walker), ``"arc_pursuit"``, ``"sidestep"`` or ``"external"``
       (driven with ``set_adversary_input``), as the docs page describes; ``pursuer=`` is its
       deprecated name (one release, with a DeprecationWarning, as the ``pursuer`` attribute).
+    - ``robot_policy``: how the scenario's task policy steers the robot: ``"pass_behind"``
+      (default) or ``"goal_seeking"`` (straight for the goal, blind to the human).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
       look-ahead, tinted by the belief).
 
@@ -148,6 +151,9 @@ class ParamHumanRobotEnv(ParamEnv):
     episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
     because no release carrying them was published to a package index.
 
+    * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
+      a goal-seeking robot (``robot_policy="goal_seeking"``) and the human who leaves the
+      prediction (``walker="sidestep"``). ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the env declares the robot's motion (``motion_model``,
       ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
       ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
@@ -189,9 +195,11 @@ class ParamHumanRobotEnv(ParamEnv):
         value_function: Any = None,
         walker: str | None = None,
         pursuer: str | None = None,
+        robot_policy: str = "pass_behind",
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
         self.walker = walker_argument(walker, pursuer)
+        self.robot_policy = robot_policy_argument(robot_policy)
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
@@ -409,6 +417,7 @@ SCENARIO = register_scenario(
         name="human_robot",
         system=HumanFRT,
         env_id="ParamHumanRobot-v0",
+        env_versions={"ParamHumanRobot-v1": V1_DEFAULTS["human_robot"]},
         entry_point="safe_envs.envs.human_robot:ParamHumanRobotEnv",
         vector_entry_point="safe_envs.vector.human_robot:HumanRobotVectorEnv",
         task_policy=human_robot_task_policy,

@@ -1,5 +1,6 @@
 """The arguments of the human–robot env that take more than a conversion: the walker (with its
-deprecated name ``pursuer``) and the schedule of the human's true concentration κ(t)."""
+deprecated name ``pursuer``), the robot's task policy and the schedule of the human's true
+concentration κ(t)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,15 @@ from typing import Any
 
 import numpy as np
 
+from safe_envs.envs.human_robot_steering import ROBOT_POLICIES
 from safe_envs.envs.human_robot_walker import WALKERS, distracted_concentration
+
+
+def robot_policy_argument(robot_policy: str) -> str:
+    """The env's ``robot_policy`` (how the scenario's task policy steers); ValueError otherwise."""
+    if robot_policy not in ROBOT_POLICIES:
+        raise ValueError(f"robot_policy must be one of {ROBOT_POLICIES}, got {robot_policy!r}")
+    return robot_policy
 
 
 def walker_argument(walker: str | None, pursuer: str | None) -> str | None:

@@ -19,6 +19,8 @@ TURN_GAIN = 4.0
 PASS_BEHIND_RANGE = 2.0
 #: ... aiming this far behind it, along its last observed heading (m)
 PASS_BEHIND_OFFSET = 1.0
+#: the env's ``robot_policy`` choices: the scenario's task policy steers the robot this way
+ROBOT_POLICIES = ("pass_behind", "goal_seeking")
 
 
 def steer_towards(desired: np.ndarray | float, heading: np.ndarray | float) -> np.ndarray:
@@ -44,9 +46,11 @@ def goal_seeking_action(source: np.ndarray | gym.Env) -> np.ndarray:
 
 
 def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.ndarray:
-    """Drive to the goal, passing *behind* the human: while the human is ahead (towards the goal)
-    and within 2 m, steer for a point 1 m behind it along its last observed heading, else for
-    the goal (gain 4, saturated), batched over env cores.
+    """The robot of each env core's ``robot_policy``, batched over env cores: ``"goal_seeking"``
+    (v1) turns straight for the goal (gain 4, saturated) and knows nothing of the human;
+    ``"pass_behind"`` (v0) drives to the goal passing *behind* the human: while the human is
+    ahead (towards the goal) and within 2 m, it steers for a point 1 m behind it along its last
+    observed heading, else for the goal.
 
     A robot that cannot stop and aims straight at its goal meets the human's tube head-on and
     circles until the human has passed, and seldom arrives within the episode; going round behind
@@ -56,7 +60,21 @@ def human_robot_task_policy(cores: list[Any], observations: np.ndarray) -> np.nd
     humans = np.stack([core.human for core in cores])
     goals = np.stack([core.robot_goal for core in cores])
     walking = np.array([core.human_heading for core in cores])
-    return pass_behind_turns(robots, humans, goals, walking)
+    seeking = np.array([core.robot_policy == "goal_seeking" for core in cores])
+    return robot_turns(robots, humans, goals, walking, seeking)
+
+
+def robot_turns(
+    robots: np.ndarray, humans: np.ndarray, goals: np.ndarray, walking: np.ndarray, seeking: np.ndarray
+) -> np.ndarray:
+    """:func:`human_robot_task_policy` on arrays: :func:`pass_behind_turns`, with the rows where
+    ``seeking`` (N,) is set turning straight for their goal instead; (N, 1), float32."""
+    turns = pass_behind_turns(robots, humans, goals, walking)
+    if np.any(seeking):
+        offset = goals[seeking] - robots[seeking, :2]
+        desired = np.arctan2(offset[:, 1], offset[:, 0])
+        turns[seeking, 0] = steer_towards(desired, robots[seeking, 2]).astype(np.float32)
+    return turns
 
 
 def pass_behind_turns(robots: np.ndarray, humans: np.ndarray, goals: np.ndarray, walking: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""ParamRocketLanding-v0: land a planar rocket on a pad that drifts sideways.
+"""ParamRocketLanding-v0 and -v1: land a planar rocket on a pad that drifts sideways.
 
 The dynamics and the target set are those of :class:`safe_envs.systems.RocketLanding`; the
 parameter β is the pad's horizontal centre and follows ``beta_schedule`` during an episode.
@@ -8,6 +8,7 @@ function's horizon.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -15,14 +16,16 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
+from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.schedules import BetaSchedule
 from safe_envs.systems import RocketLanding
 
 
-def drifting_pad(t: float) -> np.ndarray:
-    """The demo's drifting pad: a tanh-shaped slide from 0 to −20 m plus a small fast wobble."""
-    return np.array([-10.0 * (math.tanh(7.0 * (t - 0.5)) + 1.0) + 0.5 * math.sin(20.0 * math.pi * t)])
+def drifting_pad(t: float, centre: float = 0.5) -> np.ndarray:
+    """The demo's drifting pad: a tanh-shaped slide from 0 to −20 m, halfway at ``centre`` (s),
+    plus a small fast wobble."""
+    return np.array([-10.0 * (math.tanh(7.0 * (t - centre)) + 1.0) + 0.5 * math.sin(20.0 * math.pi * t)])
 
 
 class ParamRocketLandingEnv(ParamEnv):
@@ -72,8 +75,10 @@ class ParamRocketLandingEnv(ParamEnv):
 
     ## Starting State
 
-    y ∈ [−60, 60], z ∈ [40, 100], θ ∈ [−0.2, 0.2], ẏ ∈ [−10, 10], ż ∈ [−20, 0], θ̇ ∈ [−0.5, 0.5],
-    uniform. ``options={"state": (y, z, θ, ẏ, ż, θ̇)}`` sets it exactly (within |y| ≤ 200,
+    Uniform in the box ``start_low``–``start_high``: y ∈ [−60, 60], z ∈ [40, 100], θ ∈ [−0.2, 0.2],
+    ẏ ∈ [−10, 10], ż ∈ [−20, 0], θ̇ ∈ [−0.5, 0.5]; in v1 low beside the pad, where the reach
+    filter can still land it: y ∈ [0, 30], z ∈ [25, 40], θ ∈ [−0.1, 0.1], ẏ ∈ [−5, 5], ż ∈ [−10, 0],
+    θ̇ ∈ [−0.2, 0.2]. ``options={"state": (y, z, θ, ẏ, ż, θ̇)}`` sets it exactly (within |y| ≤ 200,
     0 ≤ z ≤ 250, |ẏ|, |ż| ≤ 500, |θ̇| ≤ 50). The drifting-pad demo (``python -m filters.demos
     rocket_landing``) starts at (30, 140, 0, 0, −10, 0); the reference implementation's start is
     (30, 60, 0, 0, −10, 0). β starts at the schedule's value at t = 0.
@@ -89,11 +94,12 @@ class ParamRocketLandingEnv(ParamEnv):
 
     ## Arguments
 
-    - ``beta_schedule``: ``"drift"`` (the demo: β(t) = −10 (tanh(7(t − 0.5)) + 1) + 0.5 sin(20πt)),
+    - ``beta_schedule``: ``"drift"`` (the demo: β(t) = −10 (tanh(7(t − t_d)) + 1) + 0.5 sin(20πt),
+      t_d = ``drift_time``, 0.5 s; in v1 the default schedule, at 0.25 s: the pad slides away early),
       ``"constant"`` (β = 0), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
       ``"random"`` (default) or a :class:`safe_envs.schedules.BetaSchedule`.
     - ``dt`` (0.01 s), ``landing_deadline`` (1.0 s, at most the value function's horizon),
-      ``max_time`` (default: the deadline).
+      ``max_time`` (default: the deadline); ``start_low``, ``start_high`` (6 numbers each).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (720 × 420, a side view).
 
     ``gym.make_vec("ParamRocketLanding-v0", num_envs=N, vectorization_mode="vector_entry_point")``
@@ -119,6 +125,9 @@ class ParamRocketLandingEnv(ParamEnv):
     episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
     because no release carrying them was published to a package index.
 
+    * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
+      starts low beside the pad (above), and the pad that slides away early (``beta_schedule=
+      "drift"``, ``drift_time=0.25``). ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the native vector env. Episodes unchanged.
     * v0 (param-reach 0.1.0, the first release): the rocket, pad and rewards above. During its
       development the episode became the landing deadline (the filter queries V at the time left
@@ -148,13 +157,19 @@ class ParamRocketLandingEnv(ParamEnv):
         dt: float = 0.01,
         max_time: float | None = None,
         landing_deadline: float = 1.0,
+        start_low: tuple[float, ...] | None = None,
+        start_high: tuple[float, ...] | None = None,
+        drift_time: float = 0.5,
     ):
         system = get_system("rocket_landing")
+        self._set_start_box(start_low, start_high)
         self.landing_deadline = float(landing_deadline)
         if not 0 < self.landing_deadline <= system.horizon + 1e-9:
             raise ValueError(f"landing_deadline must lie in (0, {system.horizon:g}] s, the value function's horizon")
         self._setup(system, render_mode, dt, self.landing_deadline if max_time is None else max_time)
-        self.schedule = self._make_schedule(beta_schedule, named={"drift": drifting_pad})
+        self.drift_time = float(drift_time)
+        drift = drifting_pad if self.drift_time == 0.5 else functools.partial(drifting_pad, centre=self.drift_time)
+        self.schedule = self._make_schedule(beta_schedule, named={"drift": drift})
 
         thrust = self.system.max_thrust
         self.action_space = spaces.Box(-thrust, thrust, shape=(2,), dtype=np.float32)
@@ -169,6 +184,14 @@ class ParamRocketLandingEnv(ParamEnv):
         self.reset_option_bounds = {
             "state": ((-edge, 0.0, -np.inf, -500, -500, -50), (edge, top, np.inf, 500, 500, 50))
         }
+
+    def _set_start_box(self, low: tuple[float, ...] | None, high: tuple[float, ...] | None) -> None:
+        """The box of the uniform initial state (None: the class's; ValueError unless low ≤ high, 6 each)."""
+        low = self.start_low if low is None else np.asarray(low, dtype=np.float64)
+        high = self.start_high if high is None else np.asarray(high, dtype=np.float64)
+        if low.shape != (6,) or high.shape != (6,) or not np.all(low <= high) or not np.all(np.isfinite(low + high)):
+            raise ValueError(f"start_low and start_high must be 6 finite numbers with low ≤ high, got {low}, {high}")
+        self.start_low, self.start_high = low, high
 
     def safety_state(self) -> np.ndarray:
         """The state (y, z, θ, ẏ, ż, θ̇), the value function's coordinates."""
@@ -325,6 +348,7 @@ SCENARIO = register_scenario(
         name="rocket_landing",
         system=RocketLanding,
         env_id="ParamRocketLanding-v0",
+        env_versions={"ParamRocketLanding-v1": V1_DEFAULTS["rocket_landing"]},
         entry_point="safe_envs.envs.rocket_landing:ParamRocketLandingEnv",
         vector_entry_point="safe_envs.vector.rocket_landing:RocketLandingVectorEnv",
         task_policy=rocket_task_policy,

@@ -1,4 +1,4 @@
-"""Three-vehicle collision avoidance: two evaders drive to their goals past a pursuer.
+"""ParamThreeVehicle-v0 and -v1: two evaders drive to their goals past a pursuer.
 
 All three cars are the Dubins cars of :class:`~safe_envs.systems.three_vehicle.ThreeVehicle`;
 β = (β_e1e2, β_e1p, β_e2p) sets the three pairwise collision radii and changes online (the
@@ -7,6 +7,7 @@ paper's "pursuer meets evaders of different sizes").
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -14,6 +15,8 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
+from safe_envs.envs.three_vehicle_arguments import along_the_lanes, lane_spread_argument, radii_jump_argument
+from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.systems import ThreeVehicle
@@ -84,10 +87,10 @@ class ThreeVehicleStraightPursuer:
 RADII_JUMP_TIME = 0.5
 
 
-def radii_jump(t: float) -> np.ndarray:
-    """β(t) of ``beta_schedule="radii_jump"``: nominal (0, 0, 0) before :data:`RADII_JUMP_TIME`,
-    (1, 1, 1) from then on (the comparison allows 1e-9 s so that k·dt lands on the intended side)."""
-    return np.full(3, 1.0 if t >= RADII_JUMP_TIME - 1e-9 else 0.0)
+def radii_jump(t: float, time: float = RADII_JUMP_TIME, value: float = 1.0) -> np.ndarray:
+    """β(t) of ``beta_schedule="radii_jump"``: nominal (0, 0, 0) before ``time`` (s), (value, value,
+    value) from then on (the comparison allows 1e-9 s so that k·dt lands on the intended side)."""
+    return np.full(3, value if t >= time - 1e-9 else 0.0)
 
 
 class ParamThreeVehicleEnv(ParamEnv):
@@ -148,7 +151,8 @@ class ParamThreeVehicleEnv(ParamEnv):
     Evader 1 uniform in x ∈ [−0.85, −0.75], y ∈ [0.55, 0.65], heading east ± 0.2 rad, its goal
     near (0.8, 0.6); evader 2 mirrors it (x ∈ [0.75, 0.85], y ∈ [−0.65, −0.55], heading west
     ± 0.2 rad, goal near (−0.8, −0.6)); each goal ± 0.05 m uniform. The pursuer starts in
-    x ∈ [−0.3, 0.3], y ∈ [−0.03, 0.03] with a uniform heading. ``options={"state": 9-vector,
+    x ∈ [−0.3, 0.3], y ∈ [−0.03, 0.03] with a uniform heading (v1: within ±30° of east or west,
+    along the evaders' lanes, ``pursuer_heading_spread``). ``options={"state": 9-vector,
     "goals": ((x1, y1), (x2, y2))}`` gives an exact start and exact goals (positions in [−1, 1]²).
 
     ## Episode End
@@ -160,11 +164,12 @@ class ParamThreeVehicleEnv(ParamEnv):
 
     ## Arguments
 
-    - ``dt`` (0.02 s), ``max_time`` (4 s), ``goal_radius`` (0.15 m), ``walls`` (False).
+    - ``dt`` (0.02 s), ``max_time`` (4 s), ``goal_radius`` (0.15 m), ``walls`` (False),
+      ``pursuer_heading_spread`` (π: any heading).
     - ``beta_schedule``: ``"constant"``, ``"random_constant"``, ``"random_jumps"``,
-      ``"random_drift"``, ``"random"`` (default), ``"radii_jump"`` (nominal β = 0, all radii
-      0.3125 m, until 0.5 s, then β = (1, 1, 1), all radii 0.5 m: the grown radii a filter that keeps
-      β nominal does not see) or a :class:`safe_envs.schedules.BetaSchedule`.
+      ``"random_drift"``, ``"random"`` (default), ``"radii_jump"`` (β = 0, all radii 0.3125 m, until
+      ``radii_jump[0]`` s, then all β = ``radii_jump[1]``; by default (0.5, 1.0): radii 0.5 m from
+      0.5 s, grown radii a filter that keeps β nominal does not see) or a ``BetaSchedule``.
     - ``pursuer``: ``"worst_case"`` plays ``value_function.optimal_disturbance`` at the true β (it
       needs ``value_function=``); ``"pure_pursuit"`` turns towards the nearer evader (gain 4,
       saturated); ``"random"`` holds a uniform random turn rate for random periods (mean 0.5 s);
@@ -191,10 +196,12 @@ class ParamThreeVehicleEnv(ParamEnv):
 
     ## Version History
 
-    From param-reach 0.2.0 on, every change that can alter results (dynamics, rewards,
-    episode ends, defaults) bumps the id to the next version. The ids before it stayed ``-v0``
-    because no release carrying them was published to a package index.
+    From param-reach 0.2.0 on, every change that can alter results bumps the id; the ids before
+    it stayed ``-v0`` (no release carrying them was published to a package index).
 
+    * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
+      the pursuer heads along the lanes (``pursuer_heading_spread=π/6``); the radii jump to 0.45 m
+      at 0.1 s, while most starts stay recoverable (``"radii_jump"``, ``radii_jump=(0.1, 0.75)``).
     * v0 (param-reach 0.2.0): the native vector env and the ``"radii_jump"`` schedule; the tube's
       horizon is 2 s (it was 1 s), so the worst-case pursuer plays the 2 s model's d*. Episodes of
       the other pursuers unchanged.
@@ -223,9 +230,12 @@ class ParamThreeVehicleEnv(ParamEnv):
         value_function: Any = None,
         goal_radius: float = 0.15,
         walls: bool = False,
+        pursuer_heading_spread: float = math.pi,
+        radii_jump: tuple[float, float] = (RADII_JUMP_TIME, 1.0),
     ):
         self._setup(get_system("three_vehicle"), render_mode, dt, max_time)
         self.walls = bool(walls)
+        self.pursuer_heading_spread = lane_spread_argument(pursuer_heading_spread)
         self.value_function = value_function
         opponents = {
             "pure_pursuit": ThreeVehiclePurePursuit,
@@ -234,7 +244,9 @@ class ParamThreeVehicleEnv(ParamEnv):
         }
         self.opponent = self._make_opponent(pursuer, value_function, opponents)
         self.goal_radius = float(goal_radius)
-        self.schedule = self._make_schedule(beta_schedule, named={"radii_jump": radii_jump})
+        self.radii_jump = radii_jump_argument(radii_jump, self.system)
+        jump = functools.partial(globals()["radii_jump"], time=self.radii_jump[0], value=self.radii_jump[1])
+        self.schedule = self._make_schedule(beta_schedule, named={"radii_jump": jump})
 
         self.state = np.zeros(9)
         self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]])
@@ -264,6 +276,7 @@ class ParamThreeVehicleEnv(ParamEnv):
         e1 = rng.uniform(evader_low, evader_high)
         e2 = rng.uniform(evader_low, evader_high) * np.array([-1.0, -1.0, 1.0]) + np.array([0.0, 0.0, math.pi])
         pursuer = rng.uniform([-0.3, -0.03, -math.pi], [0.3, 0.03, math.pi])
+        pursuer[2] = along_the_lanes(pursuer[2], self.pursuer_heading_spread)
         state = np.concatenate([e1, e2, pursuer])
         self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]]) + rng.uniform(-0.05, 0.05, (2, 2))
         state = options.get("state", state)
@@ -420,6 +433,7 @@ SCENARIO = register_scenario(
         name="three_vehicle",
         system=ThreeVehicle,
         env_id="ParamThreeVehicle-v0",
+        env_versions={"ParamThreeVehicle-v1": V1_DEFAULTS["three_vehicle"]},
         entry_point="safe_envs.envs.three_vehicle:ParamThreeVehicleEnv",
         vector_entry_point="safe_envs.vector.three_vehicle:ThreeVehicleVectorEnv",
         task_policy=three_vehicle_task_policy,

@@ -20,7 +20,7 @@ import numpy as np
 from safe_envs.envs.air3d import air3d_task_policy, heading_controller
 from safe_envs.envs.human_robot_steering import (
     human_robot_task_policy,
-    pass_behind_turns,
+    robot_turns,
 )
 from safe_envs.envs.rocket_landing import descent_thrust, rocket_task_policy
 from safe_envs.envs.three_vehicle import three_vehicle_task_policy
@@ -56,10 +56,12 @@ def three_vehicle_rows(env: Any, rows: np.ndarray, observations: np.ndarray) -> 
 
 
 def human_robot_rows(env: Any, rows: np.ndarray, observations: np.ndarray) -> np.ndarray:
-    """:func:`~safe_envs.envs.human_robot_steering.human_robot_task_policy`: to the goal, behind the human."""
+    """:func:`~safe_envs.envs.human_robot_steering.human_robot_task_policy`: to the goal, straight
+    or behind the human, as the env's ``robot_policy`` says."""
     robots, humans = env.robot[rows], env.human[rows]
     goals = np.broadcast_to(np.asarray(env.single_env.robot_goal, dtype=np.float64), (len(rows), 2))
-    return pass_behind_turns(robots, humans, goals, env.human_heading[rows])
+    seeking = np.full(len(rows), env.single_env.robot_policy == "goal_seeking")
+    return robot_turns(robots, humans, goals, env.human_heading[rows], seeking)
 
 
 _BATCHED: dict[Callable[..., Any], BatchedTaskPolicy] = {

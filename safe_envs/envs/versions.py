@@ -1,0 +1,36 @@
+"""The defaults of the envs' ``-v1`` ids: the same env classes (and native vector envs) as ``-v0``,
+registered with other keyword arguments, chosen so that the filters' comparison shows.
+
+Each ``-v0`` id keeps its defaults, for reproducibility. In every ``-v1``:
+
+- the task policy knows nothing of safety (the human–robot robot turns straight for its goal);
+- most episodes start where a filter can act, by a rule of the env's own geometry (the env never
+  imports a filter or a model): the Air3D pursuer at least 0.5 m away, the rocket low over the
+  pad's side, the three-vehicle pursuer heading along the evaders' lanes;
+- β changes in a way the nominal filter cannot see: Air3D's random β (turn-rate drops
+  included), the human who leaves the prediction (its belief drops), the pad that slides away
+  early, radius jumps that leave the cars recoverable.
+
+``ScenarioSpec.env_versions`` registers them; :meth:`safe_envs.ScenarioSpec.version_overrides`
+turns one into the env overrides of an evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+__all__ = ["V1_DEFAULTS"]
+
+#: scenario name → the keyword arguments that ``-v1`` registers as its defaults
+V1_DEFAULTS: dict[str, dict[str, Any]] = {
+    "air3d": {"dt": 0.005, "max_time": 2.0, "beta_schedule": "random", "start_radii": (0.5, 1.0)},
+    "rocket_landing": {
+        "beta_schedule": "drift",
+        "drift_time": 0.25,
+        "start_low": (0.0, 25.0, -0.1, -5.0, -10.0, -0.2),
+        "start_high": (30.0, 40.0, 0.1, 5.0, 0.0, 0.2),
+    },
+    "human_robot": {"robot_policy": "goal_seeking", "walker": "sidestep"},
+    "three_vehicle": {"pursuer_heading_spread": math.pi / 6, "beta_schedule": "radii_jump", "radii_jump": (0.1, 0.75)},
+}

@@ -1,0 +1,215 @@
+"""The ``-v1`` ids: the same env classes with other defaults; ``-v0`` keeps its own.
+
+Each ``-v1`` env passes Gymnasium's and Stable-Baselines3's env checkers, its native vector env
+runs the episodes of N single ``-v1`` envs, its starts satisfy its start rule, and the scenario
+registry knows both ids. ``-v0``'s registered defaults are none (the classes' own), and the
+classes' defaults are those of ``-v0`` before ``-v1`` was added.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from test_native_vector_envs import make_pair, run_side_by_side
+
+import safe_envs
+from safe_envs.envs.human_robot_steering import human_robot_task_policy
+from safe_envs.envs.versions import V1_DEFAULTS
+
+SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
+V1_IDS = {name: safe_envs.get_scenario(name).version_id("v1") for name in SCENARIOS}
+
+#: the constructor defaults of -v0 as they were before -v1 (the arguments -v1 sets)
+V0_DEFAULTS = {
+    "air3d": {"dt": 0.0025, "max_time": 1.0, "beta_schedule": "random", "start_radii": (0.4, 1.0)},
+    "rocket_landing": {"beta_schedule": "random", "drift_time": 0.5, "start_low": None, "start_high": None},
+    "human_robot": {"robot_policy": "pass_behind", "walker": None, "beta_schedule": "constant"},
+    "three_vehicle": {"pursuer_heading_spread": math.pi, "beta_schedule": "random", "radii_jump": (0.5, 1.0)},
+}
+
+
+def constructor_defaults(scenario: str) -> dict:
+    entry_point = gym.spec(safe_envs.get_scenario(scenario).env_id).entry_point
+    module, _, name = entry_point.partition(":")
+    cls = getattr(__import__(module, fromlist=[name]), name)
+    return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_v0_keeps_the_old_defaults_and_v1_sets_only_arguments_of_the_same_class(scenario):
+    spec = safe_envs.get_scenario(scenario)
+    assert spec.env_id.endswith("-v0") and gym.spec(spec.env_id).kwargs == {}
+    defaults = constructor_defaults(scenario)
+    for key, value in V0_DEFAULTS[scenario].items():
+        assert defaults[key] == value, (scenario, key)
+    v1 = gym.spec(V1_IDS[scenario])
+    assert v1.entry_point == gym.spec(spec.env_id).entry_point
+    assert v1.vector_entry_point == gym.spec(spec.env_id).vector_entry_point
+    assert v1.kwargs == V1_DEFAULTS[scenario] == spec.version_overrides(V1_IDS[scenario])
+    assert set(v1.kwargs) <= set(defaults)
+    assert any(defaults[key] != value for key, value in v1.kwargs.items())
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_v0_draws_the_starts_of_its_class_defaults(scenario):
+    """``-v0`` draws what the classes draw with nothing passed (the -v0 of before -v1)."""
+    spec = safe_envs.get_scenario(scenario)
+    entry_point = gym.spec(spec.env_id).entry_point
+    module, _, name = entry_point.partition(":")
+    cls = getattr(__import__(module, fromlist=[name]), name)
+    env = gym.make(spec.env_id).unwrapped
+    bare = cls()
+    for seed in (0, 1, 17):
+        obs, _ = env.reset(seed=seed)
+        np.testing.assert_array_equal(obs, bare.reset(seed=seed)[0])
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_each_v1_env_passes_the_gymnasium_and_sb3_checkers(scenario):
+    env = gym.make(V1_IDS[scenario])
+    check_env(env.unwrapped, skip_render_check=False)
+    sb3_check_env(env.unwrapped)
+    env.close()
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_each_v1_vector_env_runs_the_episodes_of_single_v1_envs(scenario):
+    kwargs = {"max_time": 1.0} if scenario in ("human_robot", "three_vehicle") else {}
+    sync, native = make_pair(V1_IDS[scenario], kwargs, 3, "NextStep")
+    assert type(native.unwrapped).__name__.endswith("VectorEnv")
+    run_side_by_side(sync, native, {"*"}, steps=120)
+    sync.close()
+    native.close()
+
+
+def test_the_air3d_v1_pursuer_starts_at_least_half_a_metre_away():
+    env = gym.make(V1_IDS["air3d"]).unwrapped
+    distances = []
+    for seed in range(300):
+        env.reset(seed=seed)
+        distances.append(math.hypot(*env.relative[:2]))
+    assert 0.5 <= min(distances) and max(distances) <= 1.0
+    assert min(distances) < 0.55  # the annulus is covered, not a ring at its edge
+    assert env.dt == 0.005 and env.max_time == 2.0
+
+
+def test_the_rocket_v1_starts_in_its_box_beside_the_pad_and_the_pad_slides_early():
+    env = gym.make(V1_IDS["rocket_landing"]).unwrapped
+    low, high = (
+        np.array(V1_DEFAULTS["rocket_landing"]["start_low"]),
+        np.array(V1_DEFAULTS["rocket_landing"]["start_high"]),
+    )
+    states = []
+    for seed in range(300):
+        env.reset(seed=seed)
+        states.append(env.state.copy())
+    states = np.array(states)
+    assert np.all(states >= low) and np.all(states <= high)
+    assert np.all(states[:, 1] > env.system.pad_height)  # none starts landed
+    env.reset(seed=0)
+    pad = [env.schedule(t)[0] for t in (0.0, 0.25, 0.5)]
+    assert pad[0] > -1.0 and -12.0 < pad[1] < -8.0 and pad[2] < -18.0  # halfway at 0.25 s
+
+
+def test_the_three_vehicle_v1_pursuer_heads_along_the_lanes():
+    env = gym.make(V1_IDS["three_vehicle"]).unwrapped
+    headings = []
+    for seed in range(300):
+        env.reset(seed=seed)
+        headings.append(env.state[8])
+    along = np.abs(np.sin(np.array(headings)))
+    assert np.all(along <= math.sin(math.pi / 6) + 1e-12)
+    east = np.cos(np.array(headings)) > 0
+    assert 0.3 < east.mean() < 0.7  # both directions
+
+
+def test_the_three_vehicle_v0_pursuer_heading_is_uniform_as_before():
+    env = gym.make(safe_envs.get_scenario("three_vehicle").env_id).unwrapped
+    headings = []
+    for seed in range(300):
+        env.reset(seed=seed)
+        headings.append(env.state[8])
+    assert np.mean(np.abs(np.sin(headings)) > 0.9) > 0.2
+
+
+def test_the_human_robot_v1_task_policy_heads_for_the_goal_whatever_the_human():
+    v0, v1 = gym.make("ParamHumanRobot-v0").unwrapped, gym.make(V1_IDS["human_robot"]).unwrapped
+    for env in (v0, v1):
+        env.reset(seed=3, options={"robot": (0.0, -0.5, math.pi / 2), "human": (0.0, 0.3)})
+    # the human stands ahead on the way: the v0 robot passes behind it, the v1 robot keeps straight on
+    assert abs(float(human_robot_task_policy([v1], np.zeros((1, 13)))[0, 0])) < 1e-6
+    assert abs(float(human_robot_task_policy([v0], np.zeros((1, 13)))[0, 0])) > 0.1
+    assert v1.robot_policy == "goal_seeking" and v0.robot_policy == "pass_behind"
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [
+        ("ParamAir3D-v1", {"start_radii": (0.2, 1.0)}),
+        ("ParamRocketLanding-v1", {"start_low": (0, 0, 0), "start_high": (1, 1, 1)}),
+        ("ParamHumanRobot-v1", {"robot_policy": "pass_in_front"}),
+        ("ParamThreeVehicle-v1", {"pursuer_heading_spread": 0.0}),
+        ("ParamThreeVehicle-v1", {"radii_jump": (0.5, 2.0)}),
+    ],
+)
+def test_bad_start_rules_and_schedules_are_refused(env_id, kwargs):
+    with pytest.raises(ValueError):
+        gym.make(env_id, **kwargs)
+
+
+def test_the_scenario_registry_knows_both_ids_and_removing_a_variant_keeps_them():
+    import dataclasses
+
+    air3d = safe_envs.get_scenario("air3d")
+    assert air3d.env_ids == ("ParamAir3D-v0", "ParamAir3D-v1")
+    assert air3d.version_id("v0") == "ParamAir3D-v0" and air3d.version_overrides("ParamAir3D-v0") == {}
+    with pytest.raises(ValueError, match="no env version"):
+        air3d.version_id("v7")
+
+    def system():
+        renamed = air3d.make_system()
+        renamed.name = "air3d_versions_test"
+        return renamed
+
+    safe_envs.register_scenario(dataclasses.replace(air3d, name="air3d_versions_test", system=system))
+    safe_envs.unregister_scenario("air3d_versions_test")
+    assert "ParamAir3D-v0" in gym.registry and "ParamAir3D-v1" in gym.registry
+    gym.make("ParamAir3D-v1").close()
+
+
+def test_the_tools_make_v0_without_gymnasiums_out_of_date_warning():
+    import warnings
+
+    spec = safe_envs.get_scenario("rocket_landing")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        spec.make_env().close()
+        spec.make_vector_env(2).close()
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_the_batched_task_policy_gives_the_task_policys_actions_at_the_v1_defaults(scenario):
+    """The vector engine's task policy (arrays) and the scenario's (row views) agree at -v1's defaults."""
+    from safe_envs.vector.rows import row_views
+    from safe_envs.vector.task_policies import batched_task_policy
+
+    spec = safe_envs.get_scenario(scenario)
+    overrides = spec.version_overrides(V1_IDS[scenario])
+    overrides.update({"pursuer": "random"} if spec.worst_case_opponent else {}, max_time=1.5)
+    envs = spec.make_vector_env(6, None, **overrides)
+    batched = batched_task_policy(spec.task_policy)
+    observations, _ = envs.reset(seed=10)
+    rng = np.random.default_rng(0)
+    space = envs.single_action_space
+    for step in range(25):
+        rows = np.arange(6) if step % 2 else np.array([4, 1, 2])
+        expected = spec.task_policy(row_views(envs, rows), observations[rows])
+        np.testing.assert_array_equal(batched(envs, rows, observations[rows]), expected)
+        observations, *_ = envs.step(rng.uniform(space.low, space.high, (6, *space.shape)))
+    envs.close()
