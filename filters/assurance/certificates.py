@@ -282,8 +282,7 @@ def certify_closed_loop(
         address=address,
         progress=progress,
     )
-    # k: the violations of every chunk's starts (N = count of them), summed over the chunks put back in order
-    violations = int(result.violations)
+    violations = int(result.violations)  # k, summed over the chunks' starts (N = count of them)
     return {
         "adversary": _closed_loop_adversary(settings, schedule),
         "policy": "random, under the default safety filter at this level",

@@ -2,15 +2,13 @@
 
 Three ways to act (``method``):
 
-- ``"lookahead"`` (the default where the env's action is the system's control): a one-step
-  minimax on V itself. Candidate controls (the policy's own action, u*(∇V), the control set's
-  extreme points) are each scored by their worst margin after ``lookahead_time`` over candidate
-  disturbances (d*(∇V), the disturbance set's extreme points), all in one network query; the
-  policy's action passes if its score beats ``threshold``, else the best-scoring candidate is
-  applied. It does not rest on the sign of one gradient, which a learned V gets wrong often
-  enough near the boundary. Where every input set is a box, the extreme points already contain
-  u*(∇V) and d*(∇V) for any ∇V, so the look-ahead asks for V alone (:attr:`SafetyFilter.gradient_free`).
-  Its ingredients (the dynamics' terms, the input sets' candidates): :mod:`filters.guard.lookahead_terms`.
+- ``"lookahead"`` (the default where the env's action is the system's control): a one-step minimax on V itself.
+  Candidate controls (the policy's own action, u*(∇V), the control set's extreme points) are each scored by their
+  worst margin after ``lookahead_time`` over candidate disturbances (d*(∇V), the disturbance set's extreme points),
+  in one network query; the policy's action passes if its score beats ``threshold``, else the candidate whose held
+  paths score best is applied (:mod:`filters.guard.lookahead_holds`). It does not rest on the sign of one gradient,
+  which a learned V gets wrong often enough near the boundary. Where every input set is a box, the extreme points
+  contain u*(∇V) and d*(∇V) for any ∇V: the look-ahead asks for V alone (:attr:`SafetyFilter.gradient_free`).
 - ``"gradient"`` (the human–robot env, and the smooth variants): the policy's action passes
   while the safety margin m = V (avoid) or −V (reach) at the current state exceeds
   ``threshold``; otherwise the value function's optimal safe action u*(∇V) replaces it.
@@ -179,8 +177,7 @@ class SafetyFilter:
             return self.nominal_beta.copy()
         return core.nominal_filter_beta()
 
-    # the 0.1 names (safe_envs.deprecation), removed in 0.3
-    params_used = renamed_method("params_used", "beta_used")
+    params_used = renamed_method("params_used", "beta_used")  # the 0.1 names, removed in 0.3
     planning_params = renamed_method("planning_params", "planning_beta")
 
     def filter(
