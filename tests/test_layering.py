@@ -364,3 +364,25 @@ def test_no_benchmark_reads_a_private_name_of_the_packages():
         "example.py (line 3) imports the private module filters._legacy",
         "example.py (line 4) reads envs._rows",
     ], seen
+
+
+#: one job per file, one page per function (issue #44): the packages' limits
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 450, 80
+
+
+def test_no_module_of_the_packages_is_longer_than_450_lines_nor_a_function_than_80():
+    """A function's lines run from its first decorator to its last line; nested functions count
+    in their enclosing one and on their own."""
+    long = []
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            text = path.read_text(encoding="utf-8")
+            name = path.relative_to(ROOT).as_posix()
+            if len(text.splitlines()) > MAX_MODULE_LINES:
+                long.append(f"{name}: {len(text.splitlines())} lines")
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+                    if node.end_lineno - first + 1 > MAX_FUNCTION_LINES:
+                        long.append(f"{name}: {node.name} has {node.end_lineno - first + 1} lines")
+    assert not long, "\n".join(long)

@@ -15,20 +15,18 @@ Three ways to act (``method``):
 - ``"trajectory"`` (the default where the env declares its agent's ``motion_model``): the agent's
   own predicted paths checked against the time-indexed tube (:mod:`filters.guard.trajectory`).
 
-``mode="adaptive"`` queries V at the environment's current β, ``mode="nominal"`` at a fixed β —
-the difference the paper is about. Two smoother variants reduce chattering:
-``smoothing="blend"`` mixes policy and safe action as the margin shrinks, and ``smoothing="cbf"``
-treats V as a control barrier function and projects the policy's action onto
-{u : ṁ(x, u, d*) ≥ −α (m − threshold)} (a one-constraint QP with a closed-form solution),
-falling back to the safe action at the threshold (:mod:`filters.guard.cbf`).
+``mode="adaptive"`` queries V at the environment's current β, ``mode="nominal"`` at a fixed β — the difference
+the paper is about. Two smoother variants reduce chattering: ``smoothing="blend"`` mixes policy and safe action
+as the margin shrinks, and ``smoothing="cbf"`` treats V as a control barrier function and projects the policy's
+action onto {u : ṁ(x, u, d*) ≥ −α (m − threshold)} (a one-constraint QP with a closed-form solution), falling
+back to the safe action at the threshold (:mod:`filters.guard.cbf`).
 
-Where the opponent's admitted inputs move β (the human's headings move the belief), it plans
-against the β reachable within its horizon (:meth:`SafetyFilter.planning_beta`); ``beta_used``
-reports the β read from the env.
+Where the opponent's admitted inputs move β (the human's headings move the belief), it plans against the β
+reachable within its horizon (:meth:`SafetyFilter.planning_beta`); ``beta_used`` reports the β read from the env.
 
 :meth:`SafetyFilter.decide` decides for a batch of envs on arrays, one network query per stage;
-:meth:`SafetyFilter.filter` reaches it from env cores (the single-env wrapper, the evaluation),
-the vector wrapper from a vector env's arrays; :meth:`SafetyFilter.check_env` binds an env.
+:meth:`SafetyFilter.filter` reaches it from env cores (the single-env wrapper, the evaluation), the vector
+wrapper from a vector env's arrays; :meth:`SafetyFilter.check_env` binds an env.
 """
 
 from __future__ import annotations
