@@ -2,13 +2,16 @@
 from proved states against the worst-case pursuer.
 
     python benchmarks/verified_filter_cost.py [--cells trained_models/air3d/proved_cells.npz]
-        [--steps 2000] [--rounds 5] [--episodes 500] [--episode-steps 100]
+        [--steps 2000] [--rounds 5] [--warm-steps 10000] [--episodes 500] [--episode-steps 100]
 
 1. **Cost per step**, in the same run, in interleaved rounds (a change of the machine's load
    touches all alike): the raw ``ParamAir3D-v0`` env (constant β, random pursuer, a random policy
    action), the env under the default :class:`filters.SafetyFilterWrapper`, and under
    :class:`filters.assurance.verified_filter.VerifiedFilterWrapper`. It prints the ms each filter
-   adds to a step (median over rounds) and their ratio.
+   adds to a step (median over rounds) and their ratio: first from a cold start (100 steps after
+   the first reset), then again after ``--warm-steps`` more steps of every env (the verified
+   filter's kept (cell, control sub-interval) proofs fill as it runs), with how many boxes the kept
+   proofs bounded and their memory.
 2. **Cost per decision by path**: one state at a time (``VerifiedFilter.decide_one``, the
    wrapper's per-step path), drawn in ANY_CONTROL cells (the policy passes on a look-up), in the
    other proved cells, and outside the proved cells.
@@ -51,8 +54,10 @@ def _seconds_per_step(env: gym.Env, steps: int, rng: np.random.Generator) -> flo
     return elapsed / steps
 
 
-def step_costs(vf, cells: ProvedCells, steps: int, rounds: int) -> dict[str, float]:
-    """Median ms per step of the raw env and under each filter; the filters' added ms; the ratio."""
+def step_costs(vf, cells: ProvedCells, steps: int, rounds: int, warm_steps: int = 0) -> dict[str, dict[str, float]]:
+    """Per phase ("cold", then "steady" after ``warm_steps`` more untimed steps where that is > 0):
+    the median ms per step of the raw env and under each filter, the filters' added ms, their
+    ratio, and the kept pair proofs' bounded boxes and bytes."""
 
     def make():
         return gym.make("ParamAir3D-v0", beta_schedule="constant", pursuer="random", max_time=2.0)
@@ -67,17 +72,26 @@ def step_costs(vf, cells: ProvedCells, steps: int, rounds: int) -> dict[str, flo
     for name, env in envs.items():
         env.reset(seed=0)
         _seconds_per_step(env, 100, rngs[name])  # warm-up
-    times: dict[str, list[float]] = {name: [] for name in envs}
-    for _ in range(rounds):
-        for name, env in envs.items():
-            times[name].append(1e3 * _seconds_per_step(env, max(1, steps // rounds), rngs[name]))
-    raw = np.array(times["raw"])
-    row = {f"{name}_step_ms": float(np.median(values)) for name, values in times.items()}
-    row["default_added_ms"] = float(np.median(np.array(times["default"]) - raw))
-    for name in ("verified", "verified_cells"):
-        row[f"{name}_added_ms"] = float(np.median(np.array(times[name]) - raw))
-        row[f"{name}_ratio"] = row[f"{name}_added_ms"] / max(row["default_added_ms"], 1e-9)
-    return row
+    kept = envs["verified"].verified_filter.cell_controls
+    phases = {}
+    for phase in ("cold", "steady") if warm_steps > 0 else ("cold",):
+        if phase == "steady":
+            for name, env in envs.items():
+                _seconds_per_step(env, warm_steps, rngs[name])
+        times: dict[str, list[float]] = {name: [] for name in envs}
+        for _ in range(rounds):
+            for name, env in envs.items():
+                times[name].append(1e3 * _seconds_per_step(env, max(1, steps // rounds), rngs[name]))
+        raw = np.array(times["raw"])
+        row = {f"{name}_step_ms": float(np.median(values)) for name, values in times.items()}
+        row["default_added_ms"] = float(np.median(np.array(times["default"]) - raw))
+        for name in ("verified", "verified_cells"):
+            row[f"{name}_added_ms"] = float(np.median(np.array(times[name]) - raw))
+            row[f"{name}_ratio"] = row[f"{name}_added_ms"] / max(row["default_added_ms"], 1e-9)
+        row["kept_boxes"] = float(kept.bounded if kept is not None else 0)
+        row["kept_bytes"] = float(kept.memory_bytes if kept is not None else 0)
+        phases[phase] = row
+    return phases
 
 
 def path_costs(vf, cells: ProvedCells, count: int, rng: np.random.Generator) -> dict[str, float]:
@@ -160,6 +174,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cells", default="trained_models/air3d/proved_cells.npz")
     parser.add_argument("--steps", type=int, default=2000, help="timed steps per env, over all rounds")
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--warm-steps", type=int, default=10000, help="untimed steps per env before the steady phase")
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--episode-steps", type=int, default=100)
     parser.add_argument("--path-states", type=int, default=200, help="states per path of the decision's cost")
@@ -168,13 +183,16 @@ def main(argv: list[str] | None = None) -> None:
     vf = load_value_function("air3d")
     cells = ProvedCells.load(args.cells, tuple(vf.system.periodic_dims))
     if args.steps:
-        row = step_costs(vf, cells, args.steps, args.rounds)
-        print(f"ms per step: raw {row['raw_step_ms']:.3f}, default filter +{row['default_added_ms']:.3f}")
-        for name in ("verified", "verified_cells"):
+        for phase, row in step_costs(vf, cells, args.steps, args.rounds, args.warm_steps).items():
             print(
-                f"  {name} (bound_policy={name == 'verified'}): +{row[f'{name}_added_ms']:.3f} ms, "
-                f"{row[f'{name}_ratio']:.1f}x the default filter's added cost"
+                f"{phase}: ms per step: raw {row['raw_step_ms']:.3f}, default filter +{row['default_added_ms']:.3f}; "
+                f"kept pair proofs: {row['kept_boxes']:.0f} boxes bounded, {row['kept_bytes'] / 2**20:.1f} MiB"
             )
+            for name in ("verified", "verified_cells"):
+                print(
+                    f"  {name} (bound_policy={name == 'verified'}): +{row[f'{name}_added_ms']:.3f} ms, "
+                    f"{row[f'{name}_ratio']:.1f}x the default filter's added cost"
+                )
     if args.path_states:
         paths = path_costs(vf, cells, args.path_states, np.random.default_rng(args.seed))
         print("ms per single-state decision: " + ", ".join(f"{k} {v:.3f}" for k, v in paths.items()))

@@ -90,7 +90,8 @@ def test_the_one_point_look_up_agrees_on_the_shipped_proof(shipped_cells):
 def test_the_one_state_decision_is_the_batched_decision(vf, shipped_cells, bound_policy):
     """decide_one gives decide's action and details for one state, wherever the state lies (in
     each kind of cell, outside the cells, beyond the box) and whatever the action (NaN included)."""
-    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=0.0025, bound_policy=bound_policy)
+    # without the kept (cell, sub-interval) proofs: decide bounds every state (test_cell_control_proofs)
+    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=0.0025, bound_policy=bound_policy, control_splits=0)
     rng = np.random.default_rng(2)
     points = probe_points(rng, shipped_cells.box_low, shipped_cells.box_high, 160)[:-2]
     policy = rng.uniform(-6.0, 6.0, (len(points), 1)).astype(np.float32)

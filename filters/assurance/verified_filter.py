@@ -28,6 +28,9 @@ This module builds on :mod:`filters.model` (the bounds, the proof file, the nump
 :meth:`VerifiedFilter.decide_one` is the wrapper's per-step path: the same decision for one
 state, its cell looked up on Python floats and the four successor boxes of a state outside the
 proved cells in one call (``tests/test_verified_one_state.py`` checks it against :meth:`decide`).
+In a SAFE or INTO_S cell it first looks the policy's action up among proofs per (cell, control
+sub-interval), each bounded once over the whole cell and kept across steps
+(:mod:`filters.assurance.cell_control_proofs`): a step that meets a proved pair needs no bound.
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from filters.assurance.cell_control_proofs import CellControlProofs
 from filters.guard.action_chain import action_chain
+from filters.model.air3d_bounds import SUCCESSORS_BEYOND
 from filters.model.blas_threads import numpy_blas_limit
 from filters.model.bounds import CANDIDATE_SIGNS, IntervalNetwork
 from filters.model.numpy_network import NumpyValueNetwork
@@ -59,7 +64,9 @@ class VerifiedFilter:
     control, and the candidates' at a state outside the proved cells (True). With False (the cheap
     mode: no bound at all), the policy passes only in ANY_CONTROL cells, another proved cell
     applies its candidate at once, and outside the proved cells the candidate of the best sampled
-    worst-case successor is applied, flagged unproved.
+    worst-case successor is applied, flagged unproved. ``control_splits``: K, the sub-intervals of
+    the control range for :meth:`decide_one`'s proofs per (cell, sub-interval), kept across steps
+    (:mod:`filters.assurance.cell_control_proofs`; 0: none, every step bounds its own state).
     """
 
     def __init__(
@@ -70,6 +77,7 @@ class VerifiedFilter:
         dt: float = 0.0025,
         method: str = "crown",
         bound_policy: bool = True,
+        control_splits: int = 4,
     ):
         self.value_function = value_function
         self.system = value_function.system
@@ -100,6 +108,8 @@ class VerifiedFilter:
         periodic = self.system.periodic_dims
         self._bounded = [i for i in range(self.system.state_dim) if i not in periodic]
         self._candidates: dict[tuple, Any] = {}  # by β: decide_one's candidates (_candidates_at)
+        use_pairs = cells is not None and self.bound_policy and control_splits > 0
+        self.cell_controls = CellControlProofs(cells, self.bounds, control_splits) if use_pairs else None
 
     def successor_lower_bound(self, states: np.ndarray, params: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """A sound lower bound (N,) of V over every Euler successor of each state under its control
@@ -115,6 +125,14 @@ class VerifiedFilter:
         :meth:`successor_lower_bound` (where IBP leaves it open, the same number)."""
         low, high = self.bounds.successor_box(points, points, controls, controls, self.dt)
         return self._proving_lower(low, high)
+
+    def _box_lower(self, low: np.ndarray, high: np.ndarray, control_low: float, control_high: float) -> np.ndarray:
+        """The lower bounds (N,) of V over every successor of the boxes (N, n + p) under every
+        control of [control_low, control_high]: :meth:`_proving_lower`'s (−inf where a successor may
+        leave the model's box). The bound of a (cell, sub-interval) pair."""
+        u_low, u_high = np.full(len(low), control_low), np.full(len(low), control_high)
+        s_low, s_high = self.bounds.successor_box(low, high, u_low, u_high, self.dt)
+        return self._proving_lower(s_low, s_high)
 
     def _proving_lower(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """:meth:`_policy_lower` over given successor boxes (N, n + p)."""
@@ -172,8 +190,14 @@ class VerifiedFilter:
     def _policy_and_candidates(self, point: np.ndarray, control: float) -> tuple[float, np.ndarray | None]:
         """At one point (1, n + p) outside the proved cells: the policy's :meth:`_policy_lower` and,
         where it is not proved, the candidates' :meth:`candidate_lower_bounds` row (3,), from one
-        successor-box call for all four (where no box lies in the model's box: no bound at all)."""
+        successor-box call for all four (where no box lies in the model's box: no bound at all, and
+        no box where a few float operations show it, :data:`SUCCESSORS_BEYOND`)."""
         u_low, u_high = self._candidates_at(point[0, self.system.state_dim :], intervals=True)
+        beyond = SUCCESSORS_BEYOND.get(self.system.name)
+        if beyond is not None:
+            reach = max(abs(control), *np.abs(u_low).tolist(), *np.abs(u_high).tolist())
+            if beyond(self.system, point[0].tolist(), reach, self.dt):
+                return -math.inf, np.full(len(u_low), -np.inf)
         many = np.repeat(point, 1 + len(u_low), axis=0)
         low, high = self.bounds.successor_box(many, many, np.r_[control, u_low], np.r_[control, u_high], self.dt)
         if not self._inside_box(low, high).any():
@@ -282,14 +306,18 @@ class VerifiedFilter:
         and the details as Python scalars, the same as :meth:`decide`'s row for them. The wrapper's
         per-step path: the cell look-up on Python floats (:meth:`ProvedCells.lookup_one`), the
         candidates' actions kept per β, and no bound and few numpy calls where the policy passes on
-        its cell."""
+        its cell. In a SAFE or INTO_S cell the policy's action is first looked up among the proofs
+        per (cell, control sub-interval) (``control_splits``; a pair is bounded over its whole cell
+        at its third meeting): where one proves it, ``successor_lower`` is NaN (proved over the whole cell,
+        not bounded at this state); where none does, the state is bounded as in :meth:`decide`."""
         state = np.asarray(state, dtype=np.float64).reshape(-1)
         params = np.asarray(params, dtype=np.float64).reshape(-1)
         policy = np.asarray(action, dtype=np.float32).reshape(-1)
         finite = all(map(math.isfinite, policy.tolist()))
-        kind, cell_control = UNPROVED, 0
+        kind, cell_control, row = UNPROVED, 0, -1
+        values = state.tolist() + params.tolist()
         if self.cells is not None:
-            kind, cell_control, _ = self.cells.lookup_one(state.tolist() + params.tolist())
+            kind, cell_control, row = self.cells.lookup_one(values)
         in_cell = kind >= SAFE  # the proved kinds (PROVED_KINDS)
         details = {"in_proved_cell": in_cell, "outside_proved_cells": not in_cell, "proved_outside_s": kind == OUTSIDE}
         if finite and kind == ANY_CONTROL:  # every control is proved in the cell: no bound
@@ -297,19 +325,27 @@ class VerifiedFilter:
             details["filter_active"] = False
             return policy.copy(), details
         with numpy_blas_limit():
-            return self._decide_one(state, params, policy, finite, in_cell, cell_control, details)
+            return self._decide_one(state, params, policy, finite, (in_cell, cell_control, row, values), details)
 
-    def _decide_one(self, state, params, policy, finite, in_cell, cell_control, details):
+    def _decide_one(self, state, params, policy, finite, cell, details):
+        in_cell, cell_control, row, values = cell
         point = np.concatenate([state, params])[None]
-        lower, bounds = -math.inf, None
+        lower, bounds, by_pair = -math.inf, None, False
         if finite and self.bound_policy:
             control = self.system.control_set.project(policy.astype(np.float64)[None], state[None], params[None])
             control = np.asarray(control, dtype=np.float64)[:, 0]
-            if in_cell:
+            if in_cell and self.cell_controls is not None:  # the (cell, sub-interval) proof, kept
+                context = (self.level, self.bounds.tau, self.dt, self.method)
+                by_pair = self.cell_controls.proves(
+                    row, values, float(control[0]), context, self.level, self._box_lower
+                )
+            if by_pair:
+                lower = math.nan  # proved by the pair's bound over the whole cell, not bounded here
+            elif in_cell:
                 lower = float(self._policy_lower(point, control)[0])
             else:  # the candidates' bounds may follow: every box in one call
                 lower, bounds = self._policy_and_candidates(point, float(control[0]))
-        policy_proved = finite and lower >= self.level
+        policy_proved = by_pair or (finite and lower >= self.level)
         details["policy_proved"] = policy_proved
         if policy_proved:
             applied, proved, source = policy.copy(), True, "policy"

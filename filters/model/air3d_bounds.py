@@ -18,11 +18,13 @@ from filters.model.interval_arithmetic import down, interval_cos, interval_multi
 __all__ = [
     "CANDIDATE_CONTROLS",
     "CANDIDATE_SIGNS",
+    "SUCCESSORS_BEYOND",
     "SUCCESSOR_BOXES",
     "TARGET_INTERVALS",
     "TARGET_LINEAR",
     "air3d_candidate_controls",
     "air3d_successor_box",
+    "air3d_successors_beyond",
     "air3d_target_interval",
     "air3d_target_linear",
 ]
@@ -130,6 +132,25 @@ def air3d_successor_box(
     return np.stack([*out_low, bl], axis=1), np.stack([*out_high, bh], axis=1)
 
 
+def air3d_successors_beyond(system, point: list[float], control_bound: float, dt: float) -> bool:
+    """Whether every box :func:`air3d_successor_box` computes for the state ``point`` (x1, x2, x3,
+    β as floats), under any control interval within [−``control_bound``, ``control_bound``], lies
+    beyond the model's box in x1 or x2: a few float operations where the box itself costs ~40 numpy
+    calls (a filter's state far beyond the box: its successors' bounds are −∞ without a bound).
+
+    |x1'| − |x1| ≤ dt (v_e + v_p + ū |x2|), |x2'| − |x2| ≤ dt (v_p + ū |x1|); the box adds its slack
+    10⁻¹³ and a few ulps of outward rounding, which the margin's 10⁻⁹ (absolute and relative) holds.
+    NaN coordinates give False."""
+    x1, x2 = point[0], point[1]
+    ve, vp = float(system.evader_speed), float(system.pursuer_speed)
+    reaches = (dt * (ve + vp + control_bound * abs(x2)), dt * (vp + control_bound * abs(x1)))
+    for i, (x, reach) in enumerate(zip((x1, x2), reaches, strict=True)):
+        margin = reach * (1 + 1e-9) + 1e-9
+        if x - margin > float(system.state_high[i]) or x + margin < float(system.state_low[i]):
+            return True
+    return False
+
+
 #: l and ∇l over a box of states, by scenario: ``function(system, low, high) → (l_low, l_high, (∇l_low, ∇l_high))``
 TARGET_INTERVALS: dict[str, Callable] = {"air3d": air3d_target_interval}
 #: linear bounds of l over a box of states, by scenario: ``function(system, low, high) → (g, c_low, c_high)``
@@ -139,3 +160,6 @@ TARGET_LINEAR: dict[str, Callable] = {"air3d": air3d_target_linear}
 SUCCESSOR_BOXES: dict[str, Callable] = {"air3d": air3d_successor_box}
 #: the filter's candidate controls' intervals over boxes, by scenario: ``function(system, low, high, sign)``
 CANDIDATE_CONTROLS: dict[str, Callable] = {"air3d": air3d_candidate_controls}
+#: whether every successor box of a state lies beyond the model's box, by scenario (optional: a
+#: shortcut, never needed for soundness): ``function(system, point, control_bound, dt) → bool``
+SUCCESSORS_BEYOND: dict[str, Callable] = {"air3d": air3d_successors_beyond}
