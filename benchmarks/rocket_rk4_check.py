@@ -9,6 +9,9 @@ system description's). A start counts as a **miss** if the rocket touches the gr
 outside the pad region before it reaches the target set, or has not reached it after 1 s.
 Reported: misses with a 95 % Wilson interval, split by cause.
 
+``--level L``: the starts the model calls reachable at level L instead (``--level 0``: every box
+state with V < 0, the model's optimism that the rollout validation's false-"reachable" rate measures).
+
 ``--region env_starts``: the starts are the env's own (``ParamRocketLanding-v0``'s reset), those
 below the level of the model's certificate over that region (``region_certifications``), instead
 of the whole box below the box certificate's level.
@@ -61,11 +64,14 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.001)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--region", choices=["box", "env_starts"], default="box", help="where the starts come from")
+    parser.add_argument("--level", type=float, default=None, help="V below this level (default: the certified one)")
     args = parser.parse_args()
     vf = load_value_function(args.model, expected_scenario="rocket_landing")
     level = vf.certified_level
     if args.region != "box":
         level = vf.metadata.get("region_certifications", {}).get(args.region, {}).get("level")
+    if args.level is not None:
+        level = args.level
     if level is None:
         parser.error(
             f"the model has no certified level over {args.region!r}: run python -m filters.assurance.verify "
@@ -96,8 +102,9 @@ def main() -> None:
     misses = grounded | late
     k, n = int(misses.sum()), len(misses)
     low, high = wilson_interval(k, n)
+    kind = "reachable" if args.level is not None else "certified-reachable"
     print(
-        f"{n} certified-reachable starts of the {args.region} region (V < {level:+.3f}), u* at the time left, "
+        f"{n} {kind} starts of the {args.region} region (V < {level:+.3f}), u* at the time left, "
         f"RK4 at dt = {args.dt}: "
         f"misses {k} ({100 * k / n:.2f} %, 95 % CI {100 * low:.2f}–{100 * high:.2f} %): "
         f"{int(grounded.sum())} on the ground off the pad, {int(late.sum())} not there after {vf.horizon:g} s "

@@ -23,7 +23,15 @@ ROBOT_CERTIFICATES = ("robot_closed_loop_certification", "robot_closed_loop_cert
 #: How each shipped model was trained, stage by stage (the human model is a lineage of eight).
 TRAINING_COMMANDS: dict[str, tuple[str, ...]] = {
     "air3d": ("python train_filter.py air3d --threads 2",),
-    "rocket_landing": ("python train_filter.py rocket_landing --threads 2",),
+    # the 24,000-step model (trained_models/candidates/rocket_landing_24k), then one counterexample round
+    "rocket_landing": (
+        "python train_filter.py rocket_landing --threads 2",
+        "python -m filters.assurance.counterexamples rocket_landing"
+        " --model trained_models/candidates/rocket_landing_24k --samples 30000 --seed 777 --dt 0.005 --every 20"
+        " --out trained_models/candidates/rocket_counterexamples/counterexamples.npz",
+        "python train_filter.py rocket_landing --config recipes/rocket_counterexamples.json --threads 1"
+        " --run-dir runs/rocket_counterexamples",
+    ),
     # time-marched: the 1 s terminal (trained_models/three_vehicle/terminal), the next second, one counterexample round
     "three_vehicle": (
         "python train_filter.py three_vehicle --constant tube_horizon=1.0 --threads 1 --run-dir runs/three_vehicle_1s",
