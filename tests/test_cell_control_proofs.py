@@ -192,3 +192,20 @@ def test_the_one_state_decision_is_the_batched_decision_beyond_the_box(vf, shipp
         for name, value in details.items():
             expected = value[0].item()
             assert one[name] == expected or (math.isnan(one[name]) and math.isnan(expected)), name
+
+
+def test_a_policy_that_fails_at_a_sampled_successor_is_never_proved(vf, shipped_cells):
+    """Outside the proved cells the policy's bound is skipped where a sampled successor has V < δ:
+    the bound itself is then below δ too (the shortcut changes no verdict)."""
+    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT)
+    rng = np.random.default_rng(16)
+    points = rng.uniform(shipped_cells.box_low, shipped_cells.box_high, (3000, 4))
+    kind, _, _ = shipped_cells.lookup(points)
+    points = points[~np.isin(kind, (INTO_S, SAFE, 4))][:300]
+    controls = np.clip(rng.uniform(-6.0, 6.0, len(points)), -(4.0 + points[:, 3]), 4.0 + points[:, 3])
+    skipped = 0
+    for point, control in zip(points, controls, strict=True):
+        if chooser._policy_fails_at_samples(point[None], float(control)):
+            skipped += 1
+            assert chooser._policy_lower(point[None], np.array([control]))[0] < chooser.level
+    assert 30 < skipped < len(points)

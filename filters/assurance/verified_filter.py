@@ -202,8 +202,23 @@ class VerifiedFilter:
         low, high = self.bounds.successor_box(many, many, np.r_[control, u_low], np.r_[control, u_high], self.dt)
         if not self._inside_box(low, high).any():
             return -math.inf, np.full(len(u_low), -np.inf)
-        lower = float(self._proving_lower(low[:1], high[:1])[0])
+        sampled_out = self._policy_fails_at_samples(point, control)  # then no bound can prove it: none computed
+        lower = -math.inf if sampled_out else float(self._proving_lower(low[:1], high[:1])[0])
         return lower, None if lower >= self.level else self._successors_in_box(low[1:], high[1:])
+
+    def _policy_fails_at_samples(self, point: np.ndarray, control: float) -> bool:
+        """Whether V at the policy's successor of the extreme or the zero disturbance, computed by the
+        numpy network, lies below δ by more than 10⁻⁶ (far more than the pass's a-priori error,
+        ~10⁻¹¹, and the successor's rounding times V's slope): then the exact V there is below δ,
+        and no sound lower bound over a box holding that successor reaches δ. A shortcut past the
+        bound (same verdict); never a proof."""
+        system, n = self.system, self.system.state_dim
+        states, params = np.repeat(point[:, :n], 3, axis=0), np.repeat(point[:, n:], 3, axis=0)
+        d_low = np.asarray(system.disturbance_set.low(states[:1], params[:1]), dtype=np.float64)
+        d_high = np.asarray(system.disturbance_set.high(states[:1], params[:1]), dtype=np.float64)
+        disturbances = np.concatenate([d_low, 0.5 * (d_low + d_high), d_high])
+        following = system.euler_step(states, np.full((3, 1), control), disturbances, params, self.dt)
+        return bool(self.bounds.network.value(following, self.bounds.tau, params).min() < self.level - 1e-6)
 
     def candidate_point_scores(self, states: np.ndarray, params: np.ndarray) -> np.ndarray:
         """(N, 3): each candidate's smallest V over the successors of the extreme and the zero
