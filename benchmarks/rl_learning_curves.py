@@ -71,6 +71,7 @@ class Run:
 
     @property
     def name(self) -> str:
+        """The run's folder and result name, e.g. ``air3d_ppo_adaptive_s0``."""
         return f"{self.scenario}_{self.algo}_{self.mode}_s{self.seed}"
 
 
@@ -115,6 +116,7 @@ def read_curve(progress_csv: Path) -> dict[str, list[float]]:
 
 
 def result_path(out: Path, run: Run) -> Path:
+    """Where a finished run's result lies: its presence is what a rerun skips on."""
     return out / "results" / f"{run.name}.json"
 
 
