@@ -35,12 +35,16 @@ class BumpedValue:
         return self.module.analytic_value(states, params[:, 0]) + 0.06 * np.clip(states[:, 1], -0.3, 0.1)
 
 
-def _decision(module, hold: bool) -> SimpleNamespace:
+def _decision(module, hold: bool, threshold: float = 0.03) -> SimpleNamespace:
+    """At the threshold 0.03 no candidate keeps the one-step margin at the test's state (its
+    candidates score 0.018–0.023 after one step), so the held paths choose."""
     system = module.GustyCart()
+    convention = SafetyConvention(sign=1.0, threshold=threshold)
     return SimpleNamespace(
         system=system,
         value_function=BumpedValue(module),
-        convention=SafetyConvention(sign=1.0, threshold=1e-3),
+        convention=convention,
+        threshold=convention.threshold,
         lookahead_time=0.05,
         config=FilterConfig(hold_replacement=hold),
     )
@@ -60,8 +64,14 @@ def test_holding_the_candidates_brakes_where_one_step_coasts_on_a_bump(gusty_car
     held = held_scores(one, states, params, controls, disturbances, None, one_step)
     assert controls[0, np.argmax(held[0]), 0] == -1.0  # held, braking wins
     assert np.all(held <= one_step.min(axis=2) + 1e-12)  # the one step's successor is on the held paths
+    assert one_step.min(axis=2).max() <= one.threshold  # no candidate keeps the margin: the holds choose
     off = held_scores(_decision(gusty_cart, hold=False), states, params, controls, disturbances, None, one_step)
     np.testing.assert_array_equal(off, one_step.min(axis=2))
+    # where a candidate keeps the one-step margin, its one-step choice stands
+    lower = _decision(gusty_cart, hold=True, threshold=1e-3)
+    assert one_step.min(axis=2).max() > lower.threshold
+    kept = held_scores(lower, states, params, controls, disturbances, None, one_step)
+    np.testing.assert_array_equal(kept, one_step.min(axis=2))
 
 
 @pytest.mark.parametrize("scenario", ["air3d", "three_vehicle", "rocket_landing"])
@@ -82,8 +92,11 @@ def test_the_default_filter_scores_holds_for_every_failing_row(scenario) -> None
         held = held_scores(safety, states, params, controls, disturbances, horizon, one_step)
         assert held.shape == controls.shape[:2]
         assert np.all(held <= one_step.min(axis=2) + 1e-12)
+        none_pass = one_step.min(axis=2).max(axis=1) <= safety.threshold
         if safety.sign < 0:
             np.testing.assert_array_equal(held, one_step.min(axis=2))
         else:
-            assert np.any(held < one_step.min(axis=2) - 1e-6)  # a held path sometimes dips lower
+            assert none_pass.any() and (~none_pass).any()
+            np.testing.assert_array_equal(held[~none_pass], one_step.min(axis=2)[~none_pass])
+            assert np.any(held[none_pass] < one_step.min(axis=2)[none_pass] - 1e-6)  # a held path dips lower
     assert max(HOLD_STEPS) * safety.lookahead_time <= vf.horizon

@@ -14,8 +14,10 @@ candidates, held as well. Held for 0.4 s, coasting drifts into the wall and brak
 the held paths move the state by more than the model's error, where one step cannot. The rule is
 the same for every scenario and reads nothing but the model (its V and horizon, which caps the
 holds). The policy's own action is still accepted by the one-step test alone: the holds only
-choose among replacements, so they let no more policy actions through. A filter that keeps
-inside its tube (a reach problem) keeps the one-step choice (:func:`held_scores`).
+choose among replacements, so they let no more policy actions through. They choose only where no
+candidate keeps the one-step margin (the filter's best effort, where the cart crept in); where one
+does, the one-step choice stands, as before. A filter that keeps inside its tube (a reach
+problem) keeps the one-step choice (:func:`held_scores`).
 """
 
 from __future__ import annotations
@@ -39,9 +41,10 @@ def held_scores(
     horizon: float | np.ndarray | None,
     one_step: np.ndarray,
 ) -> np.ndarray:
-    """Each candidate control's score (n, K): the lowest margin on its held paths (the one step's
-    margins ``one_step`` (n, K, J) and those after each of :data:`HOLD_STEPS`), worst over the
-    held disturbances.
+    """Each candidate control's score (n, K): where no candidate keeps the one-step margin (its
+    worst over ``one_step`` (n, K, J) at most the threshold), the lowest margin on its held paths
+    (the one step's and those after each of :data:`HOLD_STEPS`), worst over the held
+    disturbances; elsewhere its one-step score.
 
     ``decision``: the :class:`~filters.guard.decision.SafetyFilter` (its system, value function,
     convention, look-ahead step and ``config.hold_replacement``: False scores one step alone); the
@@ -52,9 +55,18 @@ def held_scores(
     scores = one_step.min(axis=2)
     if not steps or not decision.config.hold_replacement or decision.convention.sign < 0:
         return scores
-    # every row, also those where no candidate keeps the margin: there the filter's best effort
-    # is what carries the state back, and one step's choice is what let the cart creep in
-    return np.minimum(scores, _held_path_scores(decision, steps, states, params, controls, disturbances, horizon))
+    # the rows where no candidate keeps the one-step margin: there the filter's best effort is what
+    # carries the state back, and one step's choice is what let the cart creep in; where one does,
+    # its one-step choice stands (held paths there moved three vehicles' overrides up by 3 points)
+    rows = np.flatnonzero(scores.max(axis=1) <= decision.threshold)
+    if not rows.size:
+        return scores
+    sub_horizon = horizon[rows] if isinstance(horizon, np.ndarray) else horizon
+    sub_disturbances = None if disturbances is None else disturbances[rows]
+    held = _held_path_scores(decision, steps, states[rows], params[rows], controls[rows], sub_disturbances, sub_horizon)
+    scores = scores.copy()
+    scores[rows] = np.minimum(scores[rows], held)
+    return scores
 
 
 def _held_path_scores(decision, steps, states, params, controls, disturbances, horizon) -> np.ndarray:
