@@ -163,24 +163,13 @@ def test_bad_start_rules_and_schedules_are_refused(env_id, kwargs):
         gym.make(env_id, **kwargs)
 
 
-def test_the_scenario_registry_knows_both_ids_and_removing_a_variant_keeps_them():
-    import dataclasses
-
+def test_the_scenario_registry_knows_both_ids():
+    """(Removing a variant that shares them keeps both: tests/test_scenario_registry.py.)"""
     air3d = safe_envs.get_scenario("air3d")
     assert air3d.env_ids == ("ParamAir3D-v0", "ParamAir3D-v1")
     assert air3d.version_id("v0") == "ParamAir3D-v0" and air3d.version_overrides("ParamAir3D-v0") == {}
     with pytest.raises(ValueError, match="no env version"):
         air3d.version_id("v7")
-
-    def system():
-        renamed = air3d.make_system()
-        renamed.name = "air3d_versions_test"
-        return renamed
-
-    safe_envs.register_scenario(dataclasses.replace(air3d, name="air3d_versions_test", system=system))
-    safe_envs.unregister_scenario("air3d_versions_test")
-    assert "ParamAir3D-v0" in gym.registry and "ParamAir3D-v1" in gym.registry
-    gym.make("ParamAir3D-v1").close()
 
 
 def test_the_tools_make_v0_without_gymnasiums_out_of_date_warning():
@@ -191,25 +180,3 @@ def test_the_tools_make_v0_without_gymnasiums_out_of_date_warning():
         warnings.simplefilter("error", DeprecationWarning)
         spec.make_env().close()
         spec.make_vector_env(2).close()
-
-
-@pytest.mark.parametrize("scenario", SCENARIOS)
-def test_the_batched_task_policy_gives_the_task_policys_actions_at_the_v1_defaults(scenario):
-    """The vector engine's task policy (arrays) and the scenario's (row views) agree at -v1's defaults."""
-    from safe_envs.vector.rows import row_views
-    from safe_envs.vector.task_policies import batched_task_policy
-
-    spec = safe_envs.get_scenario(scenario)
-    overrides = spec.version_overrides(V1_IDS[scenario])
-    overrides.update({"pursuer": "random"} if spec.worst_case_opponent else {}, max_time=1.5)
-    envs = spec.make_vector_env(6, None, **overrides)
-    batched = batched_task_policy(spec.task_policy)
-    observations, _ = envs.reset(seed=10)
-    rng = np.random.default_rng(0)
-    space = envs.single_action_space
-    for step in range(25):
-        rows = np.arange(6) if step % 2 else np.array([4, 1, 2])
-        expected = spec.task_policy(row_views(envs, rows), observations[rows])
-        np.testing.assert_array_equal(batched(envs, rows, observations[rows]), expected)
-        observations, *_ = envs.step(rng.uniform(space.low, space.high, (6, *space.shape)))
-    envs.close()

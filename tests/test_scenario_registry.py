@@ -18,8 +18,8 @@ def test_every_shipped_scenario_is_registered_with_a_demo_and_a_training_recipe(
 
 
 def test_removing_a_variant_keeps_the_env_it_shares_with_a_shipped_scenario():
-    """A copy of Air3D under another name runs ParamAir3D-v0; unregistering the copy leaves the
-    id to the shipped scenario (a plugin test that removed it broke every later gym.make)."""
+    """A copy of Air3D under another name runs ParamAir3D-v0 and -v1; unregistering the copy leaves
+    the ids to the shipped scenario (a plugin test that removed it broke every later gym.make)."""
     import dataclasses
 
     import gymnasium as gym
@@ -36,5 +36,7 @@ def test_removing_a_variant_keeps_the_env_it_shares_with_a_shipped_scenario():
     safe_envs.register_scenario(dataclasses.replace(air3d, name="air3d_variant_of_a_test", system=system))
     safe_envs.unregister_scenario("air3d_variant_of_a_test")
     assert "air3d_variant_of_a_test" not in safe_envs.scenario_names()
-    assert air3d.env_id in gym.registry
-    gym.make(air3d.env_id).close()
+    assert air3d.env_ids == ("ParamAir3D-v0", "ParamAir3D-v1")
+    for env_id in air3d.env_ids:  # every version's id stays
+        assert env_id in gym.registry
+        gym.make(env_id).close()

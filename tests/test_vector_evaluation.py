@@ -98,13 +98,15 @@ def test_the_vector_engine_runs_the_single_engines_episodes(models, name, policy
         assert {r.recoverable for r in outcomes["none"]} == {True, False}
 
 
+@pytest.mark.parametrize("version", ["v0", "v1"])
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_batched_task_policies_give_the_task_policys_actions(name):
+def test_batched_task_policies_give_the_task_policys_actions(name, version):
     """The batched form reads the vector env's arrays; the task policy, row views with the cores'
     names. After random steps (across episode ends), they give the same actions, for all rows and
-    for a subset."""
+    for a subset, at each env version's defaults."""
     spec = safe_envs.get_scenario(name)
-    overrides = {**CASES[name][1], **({"pursuer": "random"} if spec.worst_case_opponent else {})}
+    defaults = spec.version_overrides(spec.version_id(version))
+    overrides = {**defaults, **CASES[name][1], **({"pursuer": "random"} if spec.worst_case_opponent else {})}
     envs = spec.make_vector_env(6, None, **overrides)
     batched = batched_task_policy(spec.task_policy)
     assert batched is not None
