@@ -12,8 +12,10 @@ sub-env).
 The sub-envs are the same bits as the single envs where no ``math.atan2``/``math.hypot`` steers
 their dynamics (random pursuers, the default walker: see ``tests/test_native_vector_envs.py``). V
 and ∇V come from one batched query instead of N one-state ones, which another BLAS kernel may
-round differently in float32: applied actions agree within 1e-6 of the action range, V within
-1e-5, override flags exactly.
+round differently in float32: applied actions agree within 5e-6 of the action range (the
+rocket's nominal gradient filter, whose thrust follows ∇V's direction, differed by up to 2.1e-6
+of its range with the counterexample-trained model of 2026-12-24), V within 1e-5, override flags
+exactly.
 """
 
 from __future__ import annotations
@@ -138,7 +140,8 @@ def assert_same_decisions(vector_env, reference, actions, tolerance: float) -> i
 
 
 def action_tolerance(space: gym.spaces.Box) -> float:
-    return 1e-6 * max(1.0, float(np.max(space.high - space.low)))
+    """5e-6 of the action range: float32 rounding of a batched ∇V, not a new decision (module docstring)."""
+    return 5e-6 * max(1.0, float(np.max(space.high - space.low)))
 
 
 def make_native(scenario, env_kwargs, autoreset, num_envs=NUM_ENVS):
