@@ -54,9 +54,13 @@ def renamed_method(old: str, new: str) -> Callable[..., Any]:
 def renamed_keywords(**renames: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Accept the 0.1 keyword names ``old=new`` of a function's arguments, with a warning."""
 
+    old_names = frozenset(renames)
+
     def decorate(function: Callable[..., Any]) -> Callable[..., Any]:
         @functools.wraps(function)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if old_names.isdisjoint(kwargs):  # the common call (value queries every step): one set test
+                return function(*args, **kwargs)
             for old, new in renames.items():
                 if old in kwargs:
                     if new in kwargs:
