@@ -40,7 +40,7 @@ import numpy as np
 
 from filters.guard.cbf import cbf_projection
 from filters.guard.config import FilterConfig
-from filters.guard.convention import safety_convention
+from filters.guard.convention import CONVENTION_QUERY, safety_convention
 from filters.guard.lookahead_holds import held_scores
 from filters.guard.lookahead_terms import AffineTerms, affine_terms, set_candidates
 from filters.guard.model_warnings import warn_about_model
@@ -79,7 +79,7 @@ class SafetyFilter:
         self.lookahead_time = config.lookahead_time
         self.opponent_steps = 0 if config.opponent_steps is None else config.opponent_steps  # settled by the env
         self._lookahead_band: float | None = None
-        self._query = value_function.with_options(clamp_beta=True, outside_states="extrapolate")
+        self._query = value_function.with_options(**CONVENTION_QUERY)
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
         beta = np.asarray(nominal_beta, dtype=np.float64).reshape(-1)

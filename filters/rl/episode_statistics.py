@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv, VectorWrapper
 
-from filters.guard.convention import SafetyConvention, safety_convention
+from filters.guard.convention import CONVENTION_QUERY, SafetyConvention, safety_convention
 from filters.model.value_function import ValueFunction
 from filters.rl.vec_env import step_info
 from safe_envs.vector import ParamVectorEnv
@@ -129,12 +129,8 @@ class VectorSafetyEpisodeStats(VectorWrapper):
         if isinstance(base, ParamVectorEnv):
             # the filter's default convention for this env, at the true β, for all the rows in one query
             convention = self._convention_of(0, base.single_env)
-            horizon = base.safety_horizon
-            if isinstance(horizon, np.ndarray):
-                horizon = horizon[rows]
-            query = vf.with_options(clamp_beta=True, outside_states="extrapolate")
-            raw = query.value(base.safety_states(rows), base.betas[rows], horizon=horizon)
-            self.started_safe[rows] = convention.is_safe(convention.margins(raw))
+            margins = convention.vector_margins(vf.with_options(**CONVENTION_QUERY), base, rows, base.betas[rows])
+            self.started_safe[rows] = convention.is_safe(margins)
         elif isinstance(base, SyncVectorEnv):
             for row in rows:
                 core = base.envs[row].unwrapped
