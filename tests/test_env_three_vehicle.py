@@ -269,3 +269,18 @@ def test_rgb_render_shape():
     assert frame.shape == (500, 500, 3) and frame.dtype == np.uint8
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 3
     env.close()
+
+
+def test_straight_line_clearance_is_the_closest_approach_within_the_horizon_minus_the_radius():
+    from safe_envs.envs.three_vehicle_arguments import straight_line_clearance
+
+    radii = np.array([0.1, 0.2, 0.3])
+    # evader 1 and the pursuer head for each other along y = 0, 2 m apart; evader 2 far off, parked heading north
+    state = np.array([-1.0, 0.0, 0.0, 0.0, 5.0, np.pi / 2, 1.0, 0.0, np.pi])
+    # closing at 1.2 m/s: they meet (distance 0) after 1.67 s, within 2 s: clearance −0.2 (e1p's radius)
+    assert straight_line_clearance(state, radii, 0.6, 2.0) == pytest.approx(-0.2)
+    # within 1 s they close to 2 − 1.2 = 0.8 m: clearance 0.8 − 0.2; the e2 pairs are farther
+    assert straight_line_clearance(state, radii, 0.6, 1.0) == pytest.approx(0.6)
+    # offset by 0.5 m sideways they pass at 0.5 m: clearance 0.5 − 0.2
+    state[7] = 0.5
+    assert straight_line_clearance(state, radii, 0.6, 2.0) == pytest.approx(0.3)

@@ -30,7 +30,12 @@ V0_DEFAULTS = {
     "air3d": {"dt": 0.0025, "max_time": 1.0, "beta_schedule": "random", "start_radii": (0.4, 1.0)},
     "rocket_landing": {"beta_schedule": "random", "drift_time": 0.5, "start_low": None, "start_high": None},
     "human_robot": {"robot_policy": "pass_behind", "walker": None, "beta_schedule": "constant"},
-    "three_vehicle": {"pursuer_heading_spread": math.pi, "beta_schedule": "random", "radii_jump": (0.5, 1.0)},
+    "three_vehicle": {
+        "pursuer_heading_spread": math.pi,
+        "beta_schedule": "random",
+        "radii_jump": (0.5, 1.0),
+        "start_clearance": None,
+    },
 }
 
 
@@ -127,6 +132,31 @@ def test_the_three_vehicle_v1_pursuer_heads_along_the_lanes():
     assert np.all(along <= math.sin(math.pi / 6) + 1e-12)
     east = np.cos(np.array(headings)) > 0
     assert 0.3 < east.mean() < 0.7  # both directions
+
+
+def test_the_three_vehicle_v1_starts_clear_the_jumped_radii_driving_straight():
+    from safe_envs.envs.three_vehicle_arguments import straight_line_clearance
+
+    env = gym.make(V1_IDS["three_vehicle"]).unwrapped
+    jumped = env.system.collision_radii(np.full(3, env.radii_jump[1]))  # 0.453 m after the jump
+    clear = V1_DEFAULTS["three_vehicle"]["start_clearance"]
+
+    def clearances(core, seeds):
+        result = []
+        for seed in seeds:
+            core.reset(seed=seed)
+            result.append(straight_line_clearance(core.state, jumped, core.system.speed, core.system.horizon))
+        return np.array(result)
+
+    assert clear == 0.1 and np.all(clearances(env, range(200)) >= clear)
+    # the same box without the rule: a share of its starts pass within the jumped radii plus 0.1 m
+    bare = gym.make(V1_IDS["three_vehicle"], start_clearance=None).unwrapped
+    assert 0.2 < np.mean(clearances(bare, range(200)) < clear) < 0.7
+    # an explicit start is taken as it is, even one the rule would not draw
+    state = np.array([-0.8, 0.6, 0.0, 0.8, -0.6, 3.0, -0.8, 0.2, 0.0])
+    assert straight_line_clearance(state, jumped, env.system.speed, env.system.horizon) < 0
+    env.reset(seed=0, options={"state": state})
+    np.testing.assert_allclose(env.state, state)
 
 
 def test_the_three_vehicle_v0_pursuer_heading_is_uniform_as_before():

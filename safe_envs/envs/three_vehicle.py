@@ -15,7 +15,13 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
-from safe_envs.envs.three_vehicle_arguments import along_the_lanes, lane_spread_argument, radii_jump_argument
+from safe_envs.envs.three_vehicle_arguments import (
+    along_the_lanes,
+    lane_spread_argument,
+    radii_jump_argument,
+    start_clearance_argument,
+    straight_line_clearance,
+)
 from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
@@ -25,6 +31,8 @@ from safe_envs.systems.sets import wrap_angle
 ARENA = 1.0
 PAIR_NAMES = ("e1e2", "e1p", "e2p")
 PURSUIT_GAIN = 4.0
+#: the most draws ``start_clearance`` takes for one start before it gives up
+START_DRAWS = 1000
 
 
 def reflect_at_walls(state: np.ndarray, bound: float = ARENA) -> tuple[np.ndarray, np.ndarray]:
@@ -152,8 +160,13 @@ class ParamThreeVehicleEnv(ParamEnv):
     near (0.8, 0.6); evader 2 mirrors it (x ∈ [0.75, 0.85], y ∈ [−0.65, −0.55], heading west
     ± 0.2 rad, goal near (−0.8, −0.6)); each goal ± 0.05 m uniform. The pursuer starts in
     x ∈ [−0.3, 0.3], y ∈ [−0.03, 0.03] with a uniform heading (v1: within ±30° of east or west,
-    along the evaders' lanes, ``pursuer_heading_spread``). ``options={"state": 9-vector,
-    "goals": ((x1, y1), (x2, y2))}`` gives an exact start and exact goals (positions in [−1, 1]²).
+    along the evaders' lanes, ``pursuer_heading_spread``). With ``start_clearance`` (v1: 0.1 m) the
+    three cars are drawn again until every pair, each car driving straight on at its speed for the
+    tube horizon (2 s), stays farther apart than its radius after the radii jump
+    (β = ``radii_jump[1]``: 0.453 m in v1) plus ``start_clearance``: a start the jump would leave
+    beyond recovery is not drawn (the env's own geometry, no value function; in v1 about 57 % of
+    the box's draws pass). ``options={"state": 9-vector, "goals": ((x1, y1), (x2, y2))}`` gives an
+    exact start and exact goals (positions in [−1, 1]²), taken as they are.
 
     ## Episode End
 
@@ -165,7 +178,8 @@ class ParamThreeVehicleEnv(ParamEnv):
     ## Arguments
 
     - ``dt`` (0.02 s), ``max_time`` (4 s), ``goal_radius`` (0.15 m), ``walls`` (False),
-      ``pursuer_heading_spread`` (π: any heading).
+      ``pursuer_heading_spread`` (π: any heading), ``start_clearance`` (None: no rule; m, the
+      straight-line clearance of the jumped radii, Starting State).
     - ``beta_schedule``: ``"constant"``, ``"random_constant"``, ``"random_jumps"``,
       ``"random_drift"``, ``"random"`` (default), ``"radii_jump"`` (β = 0, all radii 0.3125 m, until
       ``radii_jump[0]`` s, then all β = ``radii_jump[1]``; by default (0.5, 1.0): radii 0.5 m from
@@ -201,7 +215,9 @@ class ParamThreeVehicleEnv(ParamEnv):
 
     * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
       the pursuer heads along the lanes (``pursuer_heading_spread=π/6``); the radii jump to 0.45 m
-      at 0.1 s, while most starts stay recoverable (``"radii_jump"``, ``radii_jump=(0.1, 0.75)``).
+      at 0.1 s (``"radii_jump"``, ``radii_jump=(0.1, 0.75)``), and the cars start so that, driving
+      straight, every pair clears the jumped radii by 0.1 m (``start_clearance=0.1``; during 0.2.0's
+      development v1 had no such rule, and the jump left 16 % of its safe starts beyond recovery).
     * v0 (param-reach 0.2.0): the native vector env and the ``"radii_jump"`` schedule; the tube's
       horizon is 2 s (it was 1 s), so the worst-case pursuer plays the 2 s model's d*. Episodes of
       the other pursuers unchanged.
@@ -232,6 +248,7 @@ class ParamThreeVehicleEnv(ParamEnv):
         walls: bool = False,
         pursuer_heading_spread: float = math.pi,
         radii_jump: tuple[float, float] = (RADII_JUMP_TIME, 1.0),
+        start_clearance: float | None = None,
     ):
         self._setup(get_system("three_vehicle"), render_mode, dt, max_time)
         self.walls = bool(walls)
@@ -245,6 +262,7 @@ class ParamThreeVehicleEnv(ParamEnv):
         self.opponent = self._make_opponent(pursuer, value_function, opponents)
         self.goal_radius = float(goal_radius)
         self.radii_jump = radii_jump_argument(radii_jump, self.system)
+        self.start_clearance = start_clearance_argument(start_clearance)
         jump = functools.partial(globals()["radii_jump"], time=self.radii_jump[0], value=self.radii_jump[1])
         self.schedule = self._make_schedule(beta_schedule, named={"radii_jump": jump})
 
@@ -271,13 +289,16 @@ class ParamThreeVehicleEnv(ParamEnv):
     def _reset(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
         """Evaders on opposite sides, pursuer near the centre (all slightly randomised)."""
         rng = self.np_random
-        evader_low = np.array([-0.85, 0.55, -0.2])
-        evader_high = np.array([-0.75, 0.65, 0.2])
-        e1 = rng.uniform(evader_low, evader_high)
-        e2 = rng.uniform(evader_low, evader_high) * np.array([-1.0, -1.0, 1.0]) + np.array([0.0, 0.0, math.pi])
-        pursuer = rng.uniform([-0.3, -0.03, -math.pi], [0.3, 0.03, math.pi])
-        pursuer[2] = along_the_lanes(pursuer[2], self.pursuer_heading_spread)
-        state = np.concatenate([e1, e2, pursuer])
+        state = self._draw_start(rng)
+        if self.start_clearance is not None and "state" not in options:
+            jumped = self.system.collision_radii(np.full(3, self.radii_jump[1]))
+            speed, horizon = self.system.speed, self.system.horizon
+            for _ in range(START_DRAWS - 1):
+                if straight_line_clearance(state, jumped, speed, horizon) >= self.start_clearance:
+                    break
+                state = self._draw_start(rng)
+            else:
+                raise RuntimeError(f"no start with start_clearance={self.start_clearance} in {START_DRAWS} draws")
         self.goals = np.array([[0.8, 0.6], [-0.8, -0.6]]) + rng.uniform(-0.05, 0.05, (2, 2))
         state = options.get("state", state)
         self.goals = options.get("goals", self.goals)
@@ -291,6 +312,16 @@ class ParamThreeVehicleEnv(ParamEnv):
         self.beta = self.schedule(0.0)
         self._update_arrivals()
         return self._get_obs(), self._get_info(self._events())
+
+    def _draw_start(self, rng: np.random.Generator) -> np.ndarray:
+        """One draw of the start box: evaders on opposite sides, the pursuer near the centre."""
+        evader_low = np.array([-0.85, 0.55, -0.2])
+        evader_high = np.array([-0.75, 0.65, 0.2])
+        e1 = rng.uniform(evader_low, evader_high)
+        e2 = rng.uniform(evader_low, evader_high) * np.array([-1.0, -1.0, 1.0]) + np.array([0.0, 0.0, math.pi])
+        pursuer = rng.uniform([-0.3, -0.03, -math.pi], [0.3, 0.03, math.pi])
+        pursuer[2] = along_the_lanes(pursuer[2], self.pursuer_heading_spread)
+        return np.concatenate([e1, e2, pursuer])
 
     def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """One Euler step of all three cars; then β(t + dt), collisions, goals and reward."""

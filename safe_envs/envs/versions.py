@@ -6,7 +6,8 @@ Each ``-v0`` id keeps its defaults, for reproducibility. In every ``-v1``:
 - the task policy knows nothing of safety (the human–robot robot turns straight for its goal);
 - most episodes start where a filter can act, by a rule of the env's own geometry (the env never
   imports a filter or a model): the Air3D pursuer at least 0.5 m away, the rocket low over the
-  pad's side, the three-vehicle pursuer heading along the evaders' lanes;
+  pad's side, the three-vehicle pursuer heading along the evaders' lanes and, driving straight,
+  passing every car 0.1 m beyond the radii the jump gives them;
 - β changes in a way the nominal filter cannot see: Air3D's random β (turn-rate drops
   included), the human who leaves the prediction (its belief drops), the pad that slides away
   early, radius jumps that leave the cars recoverable.
@@ -32,5 +33,10 @@ V1_DEFAULTS: dict[str, dict[str, Any]] = {
         "start_high": (30.0, 40.0, 0.1, 5.0, 0.0, 0.2),
     },
     "human_robot": {"robot_policy": "goal_seeking", "walker": "sidestep"},
-    "three_vehicle": {"pursuer_heading_spread": math.pi / 6, "beta_schedule": "radii_jump", "radii_jump": (0.1, 0.75)},
+    "three_vehicle": {
+        "pursuer_heading_spread": math.pi / 6,
+        "beta_schedule": "radii_jump",
+        "radii_jump": (0.1, 0.75),
+        "start_clearance": 0.1,
+    },
 }
