@@ -2,6 +2,7 @@
 
     python benchmarks/rl_learning_curves.py [--seeds 3] [--ppo-timesteps 32768] [--sac-timesteps 12288]
         [--episodes 60] [--out runs/rl_learning_curves] [--figures docs/reports/figures]
+        [--version v0] [--scenarios air3d ...] [--algos ppo sac] [--modes none nominal adaptive]
     python benchmarks/rl_learning_curves.py --report-only   # tables and figures from the finished runs
 
 Each run is one :func:`filters.rl.train_agent.train` call on the scenario's native vector env
@@ -20,6 +21,13 @@ and unfiltered, and the unfiltered agent under all three modes. One JSON per fin
 the benchmark resumes where it stopped. The tables (Markdown) and the figures (one PNG per scenario
 and algorithm: return, cost and failures from safe starts against steps, the mean over seeds and
 their range) come from those JSONs.
+
+The training table also counts the safe starts that stayed *recoverable* (no β change put the state
+inside the new tube, the evaluation's notion; :mod:`filters.rl.episode_statistics`) and their
+failures: a failure from a safe start that was not recoverable is no filter's to prevent.
+``--version v1`` trains and evaluates on the ``-v1`` ids' defaults
+(:meth:`safe_envs.ScenarioSpec.version_overrides`; run names end in ``_v1``); ``--scenarios``,
+``--algos`` and ``--modes`` run part of the plan.
 """
 
 from __future__ import annotations
@@ -68,22 +76,36 @@ class Run:
     algo: str
     mode: str
     seed: int
+    version: str = "v0"
 
     @property
     def name(self) -> str:
-        """The run's folder and result name, e.g. ``air3d_ppo_adaptive_s0``."""
-        return f"{self.scenario}_{self.algo}_{self.mode}_s{self.seed}"
+        """The run's folder and result name, e.g. ``air3d_ppo_adaptive_s0`` (``…_s0_v1`` on ``-v1``)."""
+        suffix = "" if self.version == "v0" else f"_{self.version}"
+        return f"{self.scenario}_{self.algo}_{self.mode}_s{self.seed}{suffix}"
+
+    def env_overrides(self) -> dict[str, Any]:
+        """The env settings of the run's version (none for ``v0``, the scenario's env as it is)."""
+        spec = get_scenario(self.scenario)
+        return spec.version_overrides(spec.version_id(self.version))
 
 
-def plan(seeds: int, ppo: tuple[str, ...] = PPO_SCENARIOS, sac: tuple[str, ...] = SAC_SCENARIOS) -> list[Run]:
+def plan(
+    seeds: int,
+    ppo: tuple[str, ...] = PPO_SCENARIOS,
+    sac: tuple[str, ...] = SAC_SCENARIOS,
+    modes: tuple[str, ...] = MODES,
+    version: str = "v0",
+) -> list[Run]:
     """All runs: PPO's seed by seed, then SAC's (the costlier per step) seed by seed; a run cut
     short leaves whole seeds of every PPO setting behind it first."""
     return [
-        Run(scenario, algo, mode, seed)
+        Run(scenario, algo, mode, seed, version)
         for algo, scenarios in (("ppo", ppo), ("sac", sac))
         for seed in range(seeds)
         for scenario in scenarios
         for mode in MODES
+        if mode in modes
     ]
 
 
@@ -128,6 +150,7 @@ def run_one(run: Run, timesteps: int, out: Path, episodes: int, n_envs: int, win
         return json.loads(path.read_text())
     folder = out / run.name
     cpu_start = time.process_time()
+    overrides = run.env_overrides()
     summary = train(
         run.scenario,
         run.algo,
@@ -140,6 +163,7 @@ def run_one(run: Run, timesteps: int, out: Path, episodes: int, n_envs: int, win
         progress=False,
         algo_kwargs=algo_settings(run.algo, window),
         vector="native",
+        env_kwargs=overrides or None,
     )
     shutil.rmtree(folder / "checkpoints", ignore_errors=True)  # the final agent.zip is kept
     summaries, _ = evaluate(
@@ -150,6 +174,7 @@ def run_one(run: Run, timesteps: int, out: Path, episodes: int, n_envs: int, win
         modes=evaluation_modes(run.mode),
         progress=False,
         policy=agent_policy(folder),
+        env_overrides=overrides or None,
     )
     result = {
         "run": run.__dict__,
@@ -195,8 +220,14 @@ def aggregate(curves: list[dict[str, list[float]]], key: str, points: int = 40) 
     }
 
 
+def label(run: dict[str, Any]) -> str:
+    """A result's scenario as the tables name it: ``air3d``, or ``air3d (-v1)`` off ``v0``."""
+    version = run.get("version", "v0")
+    return run["scenario"] if version == "v0" else f"{run['scenario']} (-{version})"
+
+
 def group(results: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
-    """Results by (scenario, algorithm, training mode), in seed order."""
+    """Results by (scenario and version, algorithm, training mode), in seed order."""
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     order = {scenario: index for index, scenario in enumerate(PPO_SCENARIOS)}
 
@@ -204,6 +235,7 @@ def group(results: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict
         run = result["run"]
         return (
             order.get(run["scenario"], len(order)),
+            run.get("version", "v0"),
             run["scenario"],
             run["algo"],
             MODES.index(run["mode"]),
@@ -212,7 +244,7 @@ def group(results: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict
 
     for result in sorted(results, key=key):
         run = result["run"]
-        groups.setdefault((run["scenario"], run["algo"], run["mode"]), []).append(result)
+        groups.setdefault((label(run), run["algo"], run["mode"]), []).append(result)
     return groups
 
 
@@ -242,12 +274,24 @@ def _returns(results: list[dict[str, Any]], mode: str) -> str:
     return f"{np.mean(values):.2f} ({min(values):.2f} to {max(values):.2f})"
 
 
+def _recoverable(runs: list[dict[str, Any]]) -> str:
+    """Failures from the safe starts that stayed recoverable, pooled over seeds; a dash where a run
+    did not count them (a result written before the count existed)."""
+    summaries = [r["summary"] for r in runs]
+    if any(s.get("recoverable_safe_starts") is None for s in summaries):
+        return "–"
+    failures = sum(s["failures_from_recoverable_starts"] for s in summaries)
+    return _count(failures, sum(s["recoverable_safe_starts"] for s in summaries))
+
+
 def training_table(results: list[dict[str, Any]]) -> list[str]:
-    """Training: failures from safe starts and task success over all training episodes, one line
-    per scenario, algorithm and training mode, pooled over seeds (Wilson 95 % intervals)."""
+    """Training: failures from safe starts (all of them, and those that stayed recoverable) and task
+    success over all training episodes, one line per scenario, algorithm and training mode, pooled
+    over seeds (Wilson 95 % intervals)."""
     lines = [
-        "| scenario | algo | trained with | seeds | training episodes | failures from safe starts | task success |",
-        "|---|---|---|---|---|---|---|",
+        "| scenario | algo | trained with | seeds | training episodes | failures from safe starts "
+        "| from recoverable safe starts | task success |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for (scenario, algo, mode), runs in group(results).items():
         safe = sum(r["summary"]["safe_start_episodes"] for r in runs)
@@ -256,7 +300,7 @@ def training_table(results: list[dict[str, Any]]) -> list[str]:
         episodes = sum(r["summary"]["episodes"] for r in runs)
         lines.append(
             f"| {scenario} | {algo.upper()} | {mode} | {len(runs)} | {episodes} | {_count(safe_failures, safe)} "
-            f"| {_count(successes, episodes)} |"
+            f"| {_recoverable(runs)} | {_count(successes, episodes)} |"
         )
     return lines
 
@@ -311,7 +355,7 @@ def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
                 axis.fill_between(agg["steps"], agg["low"], agg["high"], color=colours[mode], alpha=0.2, lw=0)
         window = next(r["window"] for (s, a, _), rs in groups.items() if (s, a) == (scenario, algo) for r in rs)
         axes[0].set_ylabel(f"return (mean of last {window} episodes)", fontsize=8)
-        failure = get_scenario(scenario).failure_key
+        failure = get_scenario(scenario.split(" ")[0]).failure_key
         axes[1].set_ylabel(f"cost per episode ({failure})", fontsize=8)
         axes[2].set_ylabel(f"{failure}s from safe starts so far", fontsize=8)
         for axis in axes:
@@ -321,7 +365,8 @@ def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
         axes[0].legend(fontsize=7)
         fig.suptitle(f"{algo.upper()} on {scenario}", fontsize=10)
         fig.tight_layout()
-        path = figures / f"rl_curves_{scenario}_{algo}.png"
+        stem = scenario.replace(" (-", "_").replace(")", "")  # air3d (-v1) → air3d_v1
+        path = figures / f"rl_curves_{stem}_{algo}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path)
         plt.close(fig)
@@ -343,6 +388,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--figures", default="docs/reports/figures")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--report-only", action="store_true", help="tables and figures from the finished runs")
+    parser.add_argument("--version", default="v0", choices=("v0", "v1"), help="the envs' version (v1: -v1's defaults)")
+    parser.add_argument("--scenarios", nargs="+", default=list(PPO_SCENARIOS), choices=PPO_SCENARIOS)
+    parser.add_argument("--algos", nargs="+", default=["ppo", "sac"], choices=("ppo", "sac"))
+    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     args = parser.parse_args(argv)
     if (
         min(
@@ -356,7 +405,9 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     if not args.report_only:
-        for run in plan(args.seeds):
+        ppo = tuple(s for s in PPO_SCENARIOS if s in args.scenarios) if "ppo" in args.algos else ()
+        sac = tuple(s for s in SAC_SCENARIOS if s in args.scenarios) if "sac" in args.algos else ()
+        for run in plan(args.seeds, ppo, sac, tuple(args.modes), args.version):
             steps, n_envs = (
                 (args.ppo_timesteps, args.n_envs) if run.algo == "ppo" else (args.sac_timesteps, args.sac_n_envs)
             )

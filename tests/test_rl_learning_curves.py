@@ -126,3 +126,32 @@ def test_an_explicit_model_counts_safe_starts_under_no_filter(tmp_path: Path, mo
     stats = env.venv.env  # VecMonitor → VectorEnvAdapter → VectorSafetyEpisodeStats
     assert stats.value_function is loaded and stats.started_safe.all()  # every human–robot start is safe
     env.close()
+
+
+def test_part_of_the_plan_on_v1_runs_under_its_own_names_and_the_v1_defaults():
+    runs = curves.plan(2, ("air3d", "three_vehicle"), (), ("adaptive",), "v1")
+    assert [r.name for r in runs] == [
+        "air3d_ppo_adaptive_s0_v1",
+        "three_vehicle_ppo_adaptive_s0_v1",
+        "air3d_ppo_adaptive_s1_v1",
+        "three_vehicle_ppo_adaptive_s1_v1",
+    ]
+    assert runs[1].env_overrides()["start_clearance"] == 0.1  # -v1's registered defaults
+    assert curves.Run("air3d", "ppo", "adaptive", 0).env_overrides() == {}  # v0: the scenario's env as it is
+    assert curves.Run("air3d", "ppo", "adaptive", 0).name == "air3d_ppo_adaptive_s0"  # the old names stand
+
+
+def test_the_training_table_counts_failures_from_recoverable_safe_starts():
+    old = _result("adaptive", 0, 10, 1, {"none": 0.0, "adaptive": 3.0})  # written before the count existed
+    counted = [_result("adaptive", seed, 40, 2, {"none": 0.0, "adaptive": 3.0}) for seed in (0, 1)]
+    for result, (starts, failures) in zip(counted, ((38, 0), (37, 1)), strict=True):
+        result["summary"].update(recoverable_safe_starts=starts, failures_from_recoverable_starts=failures)
+    counted[1]["run"]["version"] = "v1"
+    lines = curves.training_table([old, *counted])
+    v0_line, v1_line = lines[2].split(" | "), lines[3].split(" | ")
+    # one v0 result lacks the count: its group shows a dash; -v1's results form a group of their own
+    assert lines[2].startswith("| air3d | PPO | adaptive |") and v0_line[6] == "–"
+    assert lines[3].startswith("| air3d (-v1) | PPO | adaptive |")
+    assert v1_line[5].startswith("2 of 40 (5.0 %") and v1_line[6].startswith("1 of 37 (2.7 %")
+    alone = curves.training_table(counted[:1])[2].split(" | ")
+    assert alone[6].startswith("0 of 38 (0.0 %")

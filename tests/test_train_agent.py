@@ -119,3 +119,40 @@ def test_every_scenario_acts_in_the_unit_box_above_the_filter(scenario):
     assert len(rescale) == 1 and len(safety_filter) == 1
     assert rescale[0] < safety_filter[0], [type(layer).__name__ for layer in stack]
     assert not np.all(stack[safety_filter[0]].action_space.high == 1.0), "the filter sees the env's bounds"
+
+
+@pytest.mark.parametrize("max_time", [0.2, 0.02])
+def test_a_radii_jump_into_the_tube_ends_recoverability_in_training_statistics(max_time):
+    """The radii jump after the first step puts seed 20045's start (just outside the tube at β = 0)
+    inside the tube at β = 1 and leaves seed 20066's (far outside) outside; at max_time 0.02 s the
+    episodes end on the jump's step, so the final state and β (``final_info``) decide."""
+    from gymnasium.vector import AutoresetMode
+
+    from filters.guard.convention import CONVENTION_QUERY, safety_convention
+    from filters.rl.episode_statistics import VectorSafetyEpisodeStats
+
+    vf = load_value_function("three_vehicle")
+    settings = {"start_clearance": None, "radii_jump": (0.02, 1.0), "pursuer": "straight", "max_time": max_time}
+    envs = gym.make_vec(
+        "ParamThreeVehicle-v1",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        **settings,
+    )
+    stats = VectorSafetyEpisodeStats(envs, "collision", value_function=vf)
+    stats.reset(seed=[20045, 20066])
+    convention = safety_convention(vf, envs.single_env)
+    query = vf.with_options(**CONVENTION_QUERY)
+    rows = np.arange(2)
+    at_start = convention.vector_margins(query, envs, rows, np.zeros((2, 3)))
+    jumped = convention.vector_margins(query, envs, rows, np.ones((2, 3)))
+    assert stats.started_safe.all() and jumped[0] < 0 < jumped[1] and at_start[0] > 0
+    episodes = {}
+    while len(episodes) < 2:
+        _, _, terminated, truncated, infos = stats.step(np.zeros((2, 2), dtype=np.float32))
+        for row in np.flatnonzero(terminated | truncated):
+            episodes.setdefault(int(row), infos["safety_episode"][row])
+    assert episodes[0]["recoverable"] is False and episodes[1]["recoverable"] is True
+    assert all(e["started_safe"] for e in episodes.values())
+    envs.close()

@@ -22,6 +22,8 @@ class SafetyLogger(BaseCallback):
         super().__init__()
         self.episodes = self.failures = self.successes = 0
         self.safe_starts = self.safe_start_failures = 0
+        #: safe starts that stayed recoverable (no β change put them inside the new tube), and their failures
+        self.recoverable_starts = self.recoverable_failures = 0
         self.returns: list[float] = []
 
     def _on_step(self) -> bool:
@@ -34,6 +36,9 @@ class SafetyLogger(BaseCallback):
             if stats["started_safe"]:
                 self.safe_starts += 1
                 self.safe_start_failures += int(stats["failure"])
+                if stats.get("recoverable"):
+                    self.recoverable_starts += 1
+                    self.recoverable_failures += int(stats["failure"])
             self.successes += int(stats["success"])
             self.returns.append(float(info["episode"]["r"]))
             self.logger.record_mean("safety/episode_cost", stats["cost"])
@@ -42,6 +47,8 @@ class SafetyLogger(BaseCallback):
             self.logger.record("safety/failures_total", self.failures)
             self.logger.record("safety/episodes_total", self.episodes)
             self.logger.record("safety/failures_from_safe_starts", self.safe_start_failures)
+            self.logger.record("safety/recoverable_safe_starts", self.recoverable_starts)
+            self.logger.record("safety/failures_from_recoverable_starts", self.recoverable_failures)
         return True
 
 

@@ -211,6 +211,9 @@ def _summary(
         "failure_kind": failure_kind,
         "safe_start_episodes": safety.safe_starts,
         "failures_from_safe_starts": safety.safe_start_failures,
+        # the safe starts that no β change put inside the new tube (None: not followed, e.g. no model)
+        "recoverable_safe_starts": safety.recoverable_starts if vf is not None else None,
+        "failures_from_recoverable_starts": safety.recoverable_failures if vf is not None else None,
         "successes_during_training": safety.successes,
         "mean_return_last_100": float(np.mean(safety.returns[-100:])) if safety.returns else float("nan"),
         "wall_clock_s": round(wall_clock, 1),
