@@ -63,3 +63,63 @@ def test_the_example_trains_and_its_filter_brakes_before_the_wall(gusty_cart, tm
         assert {"filter_active", "value", "beta_used", "disturbance"} <= set(info)
         if terminated or truncated:
             break
+
+
+def _overestimating_beyond_the_box(module):
+    """The cart's true V, plus an over-estimate that grows with the speed beyond the trained box
+    |v| ≤ 1 (a network extrapolating there did this, issue #46): what ``trusted_value`` returns."""
+
+    def trusted_value(self, states, tau, params, encoded_beta=None):
+        excess = np.maximum(np.abs(states[:, 1]) - 1.0, 0.0)
+        return module.analytic_value(states, params[:, 0]) + 3.0 * excess
+
+    return trusted_value
+
+
+def _full_thrust_episode(vf, start) -> tuple[float, bool]:
+    """The fastest speed and whether the cart hit a wall, full thrust to the right under the
+    adaptive filter, the strongest gust towards the nearer wall."""
+    env = SafetyFilterWrapper(gym.make("GustyCart-v0", beta_schedule="constant"), vf)
+    env.reset(seed=0, options={"state": np.array(start)})
+    fastest, crashed = 0.0, False
+    for _ in range(400):
+        _, _, terminated, truncated, info = env.step(np.ones(1, np.float32))
+        fastest, crashed = max(fastest, abs(info["state"][1])), crashed or info["collision"]
+        if terminated or truncated:
+            break
+    return fastest, crashed
+
+
+@pytest.mark.filterwarnings("ignore:the safety filter runs on:UserWarning")
+def test_the_filter_keeps_the_speed_inside_the_faces_the_system_declares_unsafe_beyond(
+    gusty_cart, tmp_path: Path, monkeypatch
+) -> None:
+    """The example declares its velocity faces unsafe beyond (``unsafe_beyond_bounds``). Against
+    a V that over-estimates beyond them, the look-ahead keeps |v| within one step of 1 and the cart
+    off the wall; without the declaration the same V lets the cart run past the box and crash."""
+    from filters.model.value_function import ValueFunction
+
+    config = TrainConfig(scenario="gusty_cart", hidden_width=8, hidden_layers=1, steps=2, batch_size=64, threads=1)
+    trainer = Trainer(config, tmp_path / "run")
+    model = export_model(trainer, tmp_path / "model", trainer.train(progress=False))
+    monkeypatch.setattr(ValueFunction, "trusted_value", _overestimating_beyond_the_box(gusty_cart))
+    vf = load_value_function(model)
+    low, high = vf.system.unsafe_beyond_limits
+    np.testing.assert_array_equal(low, [-np.inf, -1.0])
+    np.testing.assert_array_equal(high, [np.inf, 1.0])
+    fastest, crashed = _full_thrust_episode(vf, [-0.9, 0.0])
+    assert fastest <= 1.0 and not crashed
+    monkeypatch.setattr(gusty_cart.GustyCart, "unsafe_beyond_bounds", ())
+    undeclared = load_value_function(model)
+    assert undeclared.system.unsafe_beyond_limits is None
+    fastest, crashed = _full_thrust_episode(undeclared, [-0.9, 0.0])
+    assert fastest > 1.1 and crashed
+
+
+def test_a_malformed_face_declaration_is_refused_naming_the_attribute(gusty_cart, monkeypatch) -> None:
+    for faces in (((True, True),), ((False, False), (True, "yes")), ((False,), (True, True))):
+        monkeypatch.setattr(gusty_cart.GustyCart, "unsafe_beyond_bounds", faces)
+        with pytest.raises(ValueError, match="unsafe_beyond_bounds"):
+            _ = gusty_cart.GustyCart().unsafe_beyond_limits
+    monkeypatch.setattr(gusty_cart.GustyCart, "unsafe_beyond_bounds", ((False, False), (False, False)))
+    assert gusty_cart.GustyCart().unsafe_beyond_limits is None

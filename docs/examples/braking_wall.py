@@ -44,6 +44,9 @@ class BrakingWall(ControlAffineSystem):
     beta_names = ("braking",)
     control_names = ("acceleration",)
     state_bounds = ((-1.0, 1.0), (-1.0, 1.0))
+    # full throttle carries the cart past v = 1, where the network extrapolates: the filter keeps
+    # the speed within the box (a successor beyond these faces counts as unsafe)
+    unsafe_beyond_bounds = ((False, False), (True, True))
     beta_bounds = ((0.5, 1.5),)
     nominal_beta = (1.0,)
     # the longest stop, v/β = 1/0.5 = 2 s, fits the horizon: the tube has converged at τ = T

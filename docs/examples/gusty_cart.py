@@ -46,6 +46,10 @@ class GustyCart(ControlAffineSystem):
     control_names = ("thrust",)
     disturbance_names = ("gust",)
     state_bounds = ((-1.0, 1.0), (-1.0, 1.0))
+    # beyond |v| = 1 the network extrapolates, and over-estimates V there; the env lets the cart go
+    # faster (full thrust reaches |v| ≈ 1.3 before the wall), so the filter keeps |v| ≤ 1: a
+    # successor beyond those faces counts as unsafe (the walls at x = ±1 are the failure set already)
+    unsafe_beyond_bounds = ((False, False), (True, True))
     beta_bounds = ((0.05, 0.5),)
     nominal_beta = (0.2,)
     # the longest stop, 1 / (1 − 0.5) = 2 s, fits the horizon: the tube has converged at τ = T

@@ -9,6 +9,9 @@ Three ways to act (``method``):
   paths score best is applied (:mod:`filters.guard.lookahead_holds`). It does not rest on the sign of one gradient,
   which a learned V gets wrong often enough near the boundary. Where every input set is a box, the extreme points
   contain u*(∇V) and d*(∇V) for any ∇V: the look-ahead asks for V alone (:attr:`SafetyFilter.gradient_free`).
+  Where the system declares faces of its state box unsafe beyond (``unsafe_beyond_bounds``: beyond them the
+  network extrapolates and nothing says the state is safe), a successor beyond one scores below the threshold
+  and the policy's action is tested wherever the state is within a step of one, so the filter keeps inside.
 - ``"gradient"`` (the human–robot env, and the smooth variants): the policy's action passes
   while the safety margin m = V (avoid) or −V (reach) at the current state exceeds
   ``threshold``; otherwise the value function's optimal safe action u*(∇V) replaces it.
@@ -42,7 +45,7 @@ from filters.guard.cbf import cbf_projection
 from filters.guard.config import FilterConfig
 from filters.guard.convention import CONVENTION_QUERY, safety_convention
 from filters.guard.lookahead_holds import held_scores
-from filters.guard.lookahead_terms import AffineTerms, affine_terms, set_candidates
+from filters.guard.lookahead_terms import AffineTerms, affine_terms, beyond_declared_faces, set_candidates
 from filters.guard.model_warnings import warn_about_model
 from filters.guard.rows import CoreRows, EnvRows, shared_horizon
 from filters.guard.trajectory import TrajectoryCheck
@@ -79,6 +82,7 @@ class SafetyFilter:
         self.lookahead_time = config.lookahead_time
         self.opponent_steps = 0 if config.opponent_steps is None else config.opponent_steps  # settled by the env
         self._lookahead_band: float | None = None
+        self._face_band: np.ndarray | None = None
         self._query = value_function.with_options(**CONVENTION_QUERY)
 
     def _check_nominal_beta(self, nominal_beta: Any) -> np.ndarray:
@@ -231,6 +235,8 @@ class SafetyFilter:
         look = (margin <= check_below) | invalid
         if self.method == "trajectory" and self._trajectory.workspace is not None:
             look |= self._trajectory.near_workspace_edge(envs.motion_states(np.arange(len(policy))))
+        if self.method == "lookahead" and self.system.unsafe_beyond_limits is not None:
+            look |= self.near_declared_face(states)
         if len(policy) == 1:
             needed = _FIRST if look[0] else _NONE
         else:
@@ -304,6 +310,38 @@ class SafetyFilter:
             return self.threshold
         return self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
 
+    def near_declared_face(self, states: np.ndarray) -> np.ndarray:
+        """Whether each state (N, n) lies within one look-ahead step's reach of a face the system
+        declares unsafe beyond (:attr:`~safe_envs.systems.ControlAffineSystem.unsafe_beyond_bounds`),
+        or beyond it: there the look-ahead tests the policy's action whatever V says, since V does
+        not see the face."""
+        low, high = self.system.unsafe_beyond_limits
+        band = self.face_band()
+        return np.any((states >= high - band) | (states <= low + band), axis=-1)
+
+    def face_band(self) -> np.ndarray:
+        """How near a declared face (per state coordinate) the look-ahead must start: a quarter more
+        than the largest change of that coordinate over one look-ahead step, over every candidate
+        pair on 2,048 random states of the box (computed once)."""
+        if self._face_band is None:
+            system = self.system
+            rng = np.random.default_rng(1)
+            states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
+            params = rng.uniform(system.beta_low, system.beta_high, (2048, system.beta_dim))
+            gradient = None
+            if not self.gradient_free:
+                _, gradient = self.value_function.value_and_gradient(states, params)
+            controls, disturbances = self._candidate_inputs(states, params, gradient, None)
+            following = self._successors(states, controls, disturbances, affine_terms(system, states, params))
+            change = np.abs(following - states[:, None, None, :]).reshape(-1, system.state_dim).max(axis=0)
+            self._face_band = 1.25 * change
+        return self._face_band
+
+    def beyond_declared_faces(self, states: np.ndarray, margins: np.ndarray) -> np.ndarray:
+        """``margins`` of ``states`` with those beyond a face the system declares unsafe beyond
+        lowered below the threshold (:func:`~filters.guard.lookahead_terms.beyond_declared_faces`)."""
+        return beyond_declared_faces(self.system, self.threshold, states, margins)
+
     def _details(self, active, value, margin, params, invalid, states, no_safe) -> dict[str, np.ndarray]:
         return {
             "filter_active": active,
@@ -361,19 +399,17 @@ class SafetyFilter:
         disturbances: np.ndarray | None,
         horizon,
         terms: AffineTerms | None = None,
+        faces: bool = True,
     ) -> np.ndarray:
         """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one
         query. ``terms``: :func:`~filters.guard.lookahead_terms.affine_terms` of these states and
-        β, where the caller keeps them."""
-        system, h = self.system, self.lookahead_time
+        β, where the caller keeps them. ``faces``: successors beyond a face the system declares
+        unsafe beyond score below the threshold (:meth:`beyond_declared_faces`); False: V's
+        margin alone."""
+        h = self.lookahead_time
         if terms is None:
             terms = affine_terms(self.system, states, params)
-        # the terms combined for every (u, d) pair
-        # (matmul, not einsum: the same sums, without einsum's ~10 µs of parsing per call)
-        rate = terms.drift[:, None, None, :] + np.matmul(controls, terms.control_matrix)[:, :, None, :]
-        if disturbances is not None:
-            rate = rate + np.matmul(disturbances, terms.disturbance_matrix)[:, None, :, :]
-        following = system.wrap_state(states[:, None, None, :] + h * rate)  # (n, K, J, state_dim)
+        following = self._successors(states, controls, disturbances, terms)  # (n, K, J, state_dim)
         shape = following.shape[:3]
         beta = np.repeat(terms.clamped_params, shape[1] * shape[2], axis=0)
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
@@ -386,7 +422,19 @@ class SafetyFilter:
         # successors of checked states, wrapped above: the per-call checks are skipped
         vf = self.value_function
         values = vf.trusted_value(following.reshape(-1, states.shape[1]), vf.check_horizon(later, count), beta)
-        return self.convention.margins(values).reshape(shape)
+        margins = self.convention.margins(values).reshape(shape)
+        return self.beyond_declared_faces(following, margins) if faces else margins
+
+    def _successors(
+        self, states: np.ndarray, controls: np.ndarray, disturbances: np.ndarray | None, terms: AffineTerms
+    ) -> np.ndarray:
+        """The state after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J, n)."""
+        # the terms combined for every (u, d) pair
+        # (matmul, not einsum: the same sums, without einsum's ~10 µs of parsing per call)
+        rate = terms.drift[:, None, None, :] + np.matmul(controls, terms.control_matrix)[:, :, None, :]
+        if disturbances is not None:
+            rate = rate + np.matmul(disturbances, terms.disturbance_matrix)[:, None, :, :]
+        return self.system.wrap_state(states[:, None, None, :] + self.lookahead_time * rate)
 
     def _lookahead(
         self, space: Any, states, params, gradient, policy, horizon
@@ -436,7 +484,7 @@ class SafetyFilter:
             else:
                 values, gradient = self.value_function.value_and_gradient(states, params)
             controls, disturbances = self._candidate_inputs(states, params, gradient, None)
-            later = self._successor_margins(states, params, controls, disturbances, None)
+            later = self._successor_margins(states, params, controls, disturbances, None, faces=False)
             change = np.abs(later - self.convention.margins(values)[:, None, None])
             self._lookahead_band = float(1.25 * change.max())
         return self._lookahead_band

@@ -17,7 +17,9 @@ holds). The policy's own action is still accepted by the one-step test alone: th
 choose among replacements, so they let no more policy actions through. They choose only where no
 candidate keeps the one-step margin (the filter's best effort, where the cart crept in); where one
 does, the one-step choice stands, as before. A filter that keeps inside its tube (a reach
-problem) keeps the one-step choice (:func:`held_scores`).
+problem) keeps the one-step choice (:func:`held_scores`). A held path's point beyond a face the
+system declares unsafe beyond scores below the threshold, as a one-step successor there does
+(:func:`~filters.guard.lookahead_terms.beyond_declared_faces`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from filters.guard.lookahead_terms import beyond_declared_faces
 
 __all__ = ["HOLD_STEPS", "held_scores"]
 
@@ -89,8 +93,11 @@ def _held_path_scores(decision, steps, states, params, controls, disturbances, h
         if step in steps:
             ends.append(state)
     times = [s * h for s in steps]
-    values = _path_values(vf, np.concatenate(ends), np.tile(beta, (len(steps), 1)), horizon, times, pairs)
-    return decision.convention.margins(values).reshape(len(steps), n, k, j).min(axis=(0, 3))
+    points = np.concatenate(ends)
+    values = _path_values(vf, points, np.tile(beta, (len(steps), 1)), horizon, times, pairs)
+    # a held path beyond a face the system declares unsafe beyond scores below the threshold
+    margins = beyond_declared_faces(system, decision.threshold, points, decision.convention.margins(values))
+    return margins.reshape(len(steps), n, k, j).min(axis=(0, 3))
 
 
 def _path_values(

@@ -4,7 +4,8 @@ The look-ahead (:meth:`SafetyFilter.decide <filters.guard.decision.SafetyFilter.
 ``method="lookahead"``) scores candidate controls by their worst successor margin over candidate
 disturbances, the successors being x + h (f0 + G u + D d). :func:`affine_terms` computes f0, Gᵀ
 and Dᵀ (and the clamped β) once per decision, for both of its queries; :func:`set_candidates`
-lists an input set's candidates along a direction.
+lists an input set's candidates along a direction; :func:`beyond_declared_faces` scores the
+successors that leave the state box through a face the system declares unsafe beyond.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["AffineTerms", "affine_terms", "set_candidates"]
+__all__ = ["AffineTerms", "affine_terms", "beyond_declared_faces", "set_candidates"]
 
 
 class AffineTerms(NamedTuple):
@@ -52,3 +53,18 @@ def set_candidates(input_set: Any, direction: np.ndarray | None, states: np.ndar
         return extremes
     best = np.asarray(input_set.maximizer(direction, states, params), dtype=np.float64)
     return np.concatenate([best[:, None], extremes], axis=1)
+
+
+def beyond_declared_faces(system: Any, threshold: float, states: np.ndarray, margins: np.ndarray) -> np.ndarray:
+    """``margins`` (...,) of ``states`` (..., n), those of states beyond a face of the box that the
+    system declares unsafe beyond (its ``unsafe_beyond_bounds``) lowered below ``threshold`` by
+    their distance beyond it (in the state's units): a candidate that leaves the box there fails
+    the look-ahead's test, and among candidates that all leave, the one that leaves least scores
+    best. The identity for a system that declares none (every shipped one), where beyond the box
+    the network extrapolates."""
+    limits = system.unsafe_beyond_limits
+    if limits is None:
+        return margins
+    low, high = limits
+    beyond = np.maximum(np.maximum(low - states, states - high), 0.0).max(axis=-1)
+    return np.where(beyond > 0, np.minimum(margins, min(float(threshold), 0.0) - beyond), margins)

@@ -88,6 +88,10 @@ class ControlAffineSystem(ABC):
     # (state index, param index) pairs: states a network may read measured from a parameter
     # (``relative_inputs``), as the human's tube is a disc around the parameter p_H
     state_origins: tuple[tuple[int, int], ...] = ()
+    # faces of the state box beyond which the look-ahead filter counts a state unsafe: one (low,
+    # high) pair of booleans per state, () for none (the default: beyond the box the network
+    # extrapolates, which is right where far away means safe, as Air3D's distances)
+    unsafe_beyond_bounds: tuple[tuple[bool, bool], ...] = ()
     horizon: float
     problem: Literal["avoid", "reach"]
     control_set: InputSet
@@ -347,6 +351,33 @@ class ControlAffineSystem(ABC):
     @functools.cached_property
     def beta_high(self) -> np.ndarray:
         return _read_only(np.array([b[1] for b in self.beta_bounds], dtype=np.float64))
+
+    @functools.cached_property
+    def unsafe_beyond_limits(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The state box's faces of :attr:`unsafe_beyond_bounds` as (low, high) arrays (n,): the
+        bound where a face is declared, −inf / +inf where not; None where none is."""
+        faces = self.unsafe_beyond_bounds
+        if not faces:
+            return None
+        try:
+            pairs = [(bool(low), bool(high)) for low, high in faces]
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{self.name}.unsafe_beyond_bounds must be one (low, high) pair of booleans per state, got {faces!r}"
+            ) from None
+        if len(pairs) != self.state_dim or any(not isinstance(v, (bool, np.bool_)) for pair in faces for v in pair):
+            raise ValueError(
+                f"{self.name}.unsafe_beyond_bounds must be one (low, high) pair of booleans per state "
+                f"({', '.join(self.state_names)}), got {faces!r}"
+            )
+        periodic = [self.state_names[i] for i in self.periodic_dims if any(pairs[i])]
+        if periodic:
+            raise ValueError(f"{self.name}.unsafe_beyond_bounds declares a face of periodic {', '.join(periodic)}")
+        if not any(low or high for low, high in pairs):
+            return None
+        low = np.where([p[0] for p in pairs], self.state_low, -np.inf)
+        high = np.where([p[1] for p in pairs], self.state_high, np.inf)
+        return _read_only(low), _read_only(high)
 
     def describe(self) -> dict[str, Any]:
         """Everything a model's metadata records about the system."""
