@@ -99,11 +99,14 @@ def _trig_interval(low: np.ndarray, high: np.ndarray, function, peak: float) -> 
     lower, upper = np.minimum(at_low, at_high), np.maximum(at_low, at_high)
     top = peak + TWO_PI * np.floor((high + slack - peak) / TWO_PI)
     bottom = peak + math.pi + TWO_PI * np.floor((high + slack - peak - math.pi) / TWO_PI)
-    upper = np.where(top >= low - slack, 1.0, upper)
-    lower = np.where(bottom >= low - slack, -1.0, lower)
+    start = low - slack
+    np.putmask(upper, top >= start, 1.0)
+    np.putmask(lower, bottom >= start, -1.0)
+    lower = np.maximum(lower - TRIG_SLACK, -1.0)
+    upper = np.minimum(upper + TRIG_SLACK, 1.0)
     full = (high - low) >= TWO_PI * (1 - 1e-12)
-    lower = np.where(full, -1.0, np.maximum(lower - TRIG_SLACK, -1.0))
-    upper = np.where(full, 1.0, np.minimum(upper + TRIG_SLACK, 1.0))
+    if full.any():
+        lower, upper = np.where(full, -1.0, lower), np.where(full, 1.0, upper)
     return lower, upper
 
 
@@ -143,16 +146,25 @@ def sin_relaxation(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.nd
     full = width >= TWO_PI * (1 - 1e-12)
     small = width < 1e-6
     middle = 0.5 * (low + high)
-    chord = (np.sin(high) - np.sin(low)) / np.where(small, 1.0, width)
+    ends = np.empty((2, *low.shape))
+    ends[0], ends[1] = low, high
+    at_ends = np.sin(ends)
+    chord = (at_ends[1] - at_ends[0]) / np.where(small, 1.0, width)
     slope = np.clip(np.where(small, np.cos(middle), chord), -1.0, 1.0)
     slope = np.where(full, 0.0, slope)
     angle = np.arccos(slope)
-    points = [low, high]
-    for offset in (angle, -angle):
-        first = offset + TWO_PI * np.ceil((low - offset) / TWO_PI)
-        points += [np.clip(first - TWO_PI, low, high), np.clip(first, low, high), np.clip(first + TWO_PI, low, high)]
-    values = np.stack([np.sin(z) - slope * z for z in points])
+    # the critical points ±arccos λ + 2kπ nearest above low, and one period either side, clipped
+    offsets = np.empty((2, *low.shape))
+    offsets[0], offsets[1] = angle, -angle
+    first = offsets + TWO_PI * np.ceil((low - offsets) / TWO_PI)
+    inner = np.empty((3, *first.shape))
+    inner[0], inner[1], inner[2] = first - TWO_PI, first, first + TWO_PI
+    inner = np.minimum(np.maximum(inner, low), high)
+    at_ends = at_ends - slope * ends
+    at_inner = np.sin(inner) - slope * inner
+    minimum = np.minimum(at_ends.min(axis=0), at_inner.min(axis=(0, 1)))
+    maximum = np.maximum(at_ends.max(axis=0), at_inner.max(axis=(0, 1)))
     slack = 1e-13 + 1e-15 * (np.abs(low) + np.abs(high))
-    b_low = np.where(full, -1.0, values.min(axis=0) - slack)
-    b_high = np.where(full, 1.0, values.max(axis=0) + slack)
+    b_low = np.where(full, -1.0, minimum - slack)
+    b_high = np.where(full, 1.0, maximum + slack)
     return slope, b_low, b_high
