@@ -22,73 +22,22 @@ from safe_envs.envs.three_vehicle_arguments import (
     start_clearance_argument,
     straight_line_clearance,
 )
+from safe_envs.envs.three_vehicle_opponents import (
+    ARENA,
+    ThreeVehiclePurePursuit,
+    ThreeVehicleRandomPursuer,
+    ThreeVehicleStraightPursuer,
+    reflect_at_walls,
+)
 from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.systems import ThreeVehicle
 from safe_envs.systems.sets import wrap_angle
 
-ARENA = 1.0
 PAIR_NAMES = ("e1e2", "e1p", "e2p")
-PURSUIT_GAIN = 4.0
 #: the most draws ``start_clearance`` takes for one start before it gives up
 START_DRAWS = 1000
-
-
-def reflect_at_walls(state: np.ndarray, bound: float = ARENA) -> tuple[np.ndarray, np.ndarray]:
-    """Mirror every car that crossed a wall of [−bound, bound]² back inside (billiard reflection).
-
-    ``state`` has shape (..., 9); returns the reflected state and, per car, whether it bounced.
-    """
-    poses = np.array(state, dtype=np.float64).reshape(state.shape[:-1] + (3, 3))
-    x, y, heading = poses[..., 0], poses[..., 1], poses[..., 2]
-    out_x, out_y = np.abs(x) > bound, np.abs(y) > bound
-    x = np.where(out_x, np.sign(x) * 2 * bound - x, x)
-    heading = np.where(out_x, math.pi - heading, heading)
-    y = np.where(out_y, np.sign(y) * 2 * bound - y, y)
-    heading = np.where(out_y, -heading, heading)
-    poses = np.stack([x, y, wrap_angle(heading)], axis=-1)
-    return poses.reshape(state.shape), out_x | out_y
-
-
-class ThreeVehiclePurePursuit:
-    """The pursuer turns towards the nearer evader (gain 4, saturated by the env)."""
-
-    def reset(self, env: Any, rng: np.random.Generator) -> None:
-        pass
-
-    def act(self, env: Any) -> np.ndarray:
-        state = env.state
-        evaders = state[[0, 1, 3, 4]].reshape(2, 2)
-        offsets = evaders - state[6:8]
-        nearer = offsets[np.argmin(np.hypot(offsets[:, 0], offsets[:, 1]))]
-        error = wrap_angle(math.atan2(nearer[1], nearer[0]) - state[8])
-        return np.array([PURSUIT_GAIN * error])
-
-
-class ThreeVehicleRandomPursuer:
-    """Holds a uniform random turn rate for random periods (mean 0.5 s), from the env's generator."""
-
-    mean_period = 0.5
-
-    def reset(self, env: Any, rng: np.random.Generator) -> None:
-        pass
-
-    def act(self, env: Any) -> np.ndarray:
-        if env.np_random.uniform() < env.dt / self.mean_period:
-            limit = env.system.max_turn_rate
-            env.pursuer_turn = float(env.np_random.uniform(-limit, limit))
-        return np.array([env.pursuer_turn])
-
-
-class ThreeVehicleStraightPursuer:
-    """Never turns (for tests and demos)."""
-
-    def reset(self, env: Any, rng: np.random.Generator) -> None:
-        pass
-
-    def act(self, env: Any) -> np.ndarray:
-        return np.zeros(1)
 
 
 #: when the ``"radii_jump"`` schedule grows the radii (s)

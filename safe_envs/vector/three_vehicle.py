@@ -10,10 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from safe_envs.envs.three_vehicle import (
-    PAIR_NAMES,
+from safe_envs.envs.three_vehicle import PAIR_NAMES, ParamThreeVehicleEnv
+from safe_envs.envs.three_vehicle_opponents import (
     PURSUIT_GAIN,
-    ParamThreeVehicleEnv,
     ThreeVehiclePurePursuit,
     ThreeVehicleRandomPursuer,
     ThreeVehicleStraightPursuer,
