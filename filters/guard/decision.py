@@ -45,7 +45,15 @@ from filters.guard.cbf import cbf_projection
 from filters.guard.config import FilterConfig
 from filters.guard.convention import CONVENTION_QUERY, safety_convention
 from filters.guard.lookahead_holds import held_scores
-from filters.guard.lookahead_terms import AffineTerms, affine_terms, beyond_declared_faces, set_candidates
+from filters.guard.lookahead_terms import (
+    AffineTerms,
+    affine_terms,
+    beyond_declared_faces,
+    box_samples,
+    candidate_inputs,
+    lookahead_successors,
+    near_declared_faces,
+)
 from filters.guard.model_warnings import warn_about_model
 from filters.guard.rows import CoreRows, EnvRows, shared_horizon
 from filters.guard.trajectory import TrajectoryCheck
@@ -236,7 +244,7 @@ class SafetyFilter:
         if self.method == "trajectory" and self._trajectory.workspace is not None:
             look |= self._trajectory.near_workspace_edge(envs.motion_states(np.arange(len(policy))))
         if self.method == "lookahead" and self.system.unsafe_beyond_limits is not None:
-            look |= self.near_declared_face(states)
+            look |= near_declared_faces(self.system, self.face_band(), states)
         if len(policy) == 1:
             needed = _FIRST if look[0] else _NONE
         else:
@@ -310,37 +318,20 @@ class SafetyFilter:
             return self.threshold
         return self.threshold + self.blend_width if self.smoothing == "blend" else np.inf
 
-    def near_declared_face(self, states: np.ndarray) -> np.ndarray:
-        """Whether each state (N, n) lies within one look-ahead step's reach of a face the system
-        declares unsafe beyond (:attr:`~safe_envs.systems.ControlAffineSystem.unsafe_beyond_bounds`),
-        or beyond it: there the look-ahead tests the policy's action whatever V says, since V does
-        not see the face."""
-        low, high = self.system.unsafe_beyond_limits
-        band = self.face_band()
-        return np.any((states >= high - band) | (states <= low + band), axis=-1)
-
     def face_band(self) -> np.ndarray:
-        """How near a declared face (per state coordinate) the look-ahead must start: a quarter more
-        than the largest change of that coordinate over one look-ahead step, over every candidate
-        pair on 2,048 random states of the box (computed once)."""
+        """How near a declared face the look-ahead tests the policy whatever V says (per coordinate):
+        a quarter more than the coordinate's largest change over one look-ahead step, over every
+        candidate pair on 2,048 random states of the box (computed once)."""
         if self._face_band is None:
             system = self.system
-            rng = np.random.default_rng(1)
-            states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
-            params = rng.uniform(system.beta_low, system.beta_high, (2048, system.beta_dim))
-            gradient = None
-            if not self.gradient_free:
-                _, gradient = self.value_function.value_and_gradient(states, params)
+            states, params = box_samples(system, 2048, seed=1)
+            gradient = None if self.gradient_free else self.value_function.value_and_gradient(states, params)[1]
             controls, disturbances = self._candidate_inputs(states, params, gradient, None)
-            following = self._successors(states, controls, disturbances, affine_terms(system, states, params))
+            terms = affine_terms(system, states, params)
+            following = lookahead_successors(system, self.lookahead_time, states, controls, disturbances, terms)
             change = np.abs(following - states[:, None, None, :]).reshape(-1, system.state_dim).max(axis=0)
             self._face_band = 1.25 * change
         return self._face_band
-
-    def beyond_declared_faces(self, states: np.ndarray, margins: np.ndarray) -> np.ndarray:
-        """``margins`` of ``states`` with those beyond a face the system declares unsafe beyond
-        lowered below the threshold (:func:`~filters.guard.lookahead_terms.beyond_declared_faces`)."""
-        return beyond_declared_faces(self.system, self.threshold, states, margins)
 
     def _details(self, active, value, margin, params, invalid, states, no_safe) -> dict[str, np.ndarray]:
         return {
@@ -362,34 +353,9 @@ class SafetyFilter:
         return not any(input_set.candidates_need_direction for input_set in sets)
 
     # ----- the look-ahead filter -------------------------------------------------------------
-    def _candidate_inputs(
-        self, states: np.ndarray, params: np.ndarray, gradient: np.ndarray | None, policy: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Controls (n, K, m): the policy's (projected, first, if given), u*(∇V), the control set's
-        extreme points; disturbances (n, J, k): d*(∇V) and the disturbance set's extreme points.
-        Without ``gradient`` (box sets only, see :attr:`gradient_free`) the extreme points alone,
-        which contain u*(∇V) and d*(∇V) whatever ∇V is."""
-        system, sign = self.system, self.sign
-        if gradient is None:
-            if not self.gradient_free:
-                raise ValueError("the look-ahead over non-box input sets needs ∇V")
-            control_direction = disturbance_direction = None
-        else:
-            control_direction = sign * np.asarray(system.control_effect(states, gradient, params))
-            disturbance_direction = (
-                -sign * np.asarray(system.disturbance_effect(states, gradient, params))
-                if system.has_disturbance
-                else None
-            )
-        controls = set_candidates(system.control_set, control_direction, states, params)
-        if policy is not None:
-            finite = np.isfinite(policy).all(axis=1, keepdims=True)
-            policy = np.where(finite, policy, controls[:, 0])  # NaN: scored as u* (or the first vertex)
-            own = np.asarray(system.control_set.project(policy.astype(np.float64), states, params), dtype=np.float64)
-            controls = np.concatenate([own[:, None], controls], axis=1)
-        if not system.has_disturbance:
-            return controls, None
-        return controls, set_candidates(system.disturbance_set, disturbance_direction, states, params)
+    def _candidate_inputs(self, states, params, gradient, policy) -> tuple[np.ndarray, np.ndarray | None]:
+        """:func:`~filters.guard.lookahead_terms.candidate_inputs` with this filter's sign."""
+        return candidate_inputs(self.system, self.sign, self.gradient_free, states, params, gradient, policy)
 
     def _successor_margins(
         self,
@@ -404,12 +370,12 @@ class SafetyFilter:
         """The margin after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J): one
         query. ``terms``: :func:`~filters.guard.lookahead_terms.affine_terms` of these states and
         β, where the caller keeps them. ``faces``: successors beyond a face the system declares
-        unsafe beyond score below the threshold (:meth:`beyond_declared_faces`); False: V's
-        margin alone."""
+        unsafe beyond score below the threshold
+        (:func:`~filters.guard.lookahead_terms.beyond_declared_faces`); False: V's margin alone."""
         h = self.lookahead_time
         if terms is None:
             terms = affine_terms(self.system, states, params)
-        following = self._successors(states, controls, disturbances, terms)  # (n, K, J, state_dim)
+        following = lookahead_successors(self.system, h, states, controls, disturbances, terms)  # (n, K, J, s)
         shape = following.shape[:3]
         beta = np.repeat(terms.clamped_params, shape[1] * shape[2], axis=0)
         # a receding filter (horizon None) asks for the same time-to-go; a deadline counts down
@@ -423,18 +389,7 @@ class SafetyFilter:
         vf = self.value_function
         values = vf.trusted_value(following.reshape(-1, states.shape[1]), vf.check_horizon(later, count), beta)
         margins = self.convention.margins(values).reshape(shape)
-        return self.beyond_declared_faces(following, margins) if faces else margins
-
-    def _successors(
-        self, states: np.ndarray, controls: np.ndarray, disturbances: np.ndarray | None, terms: AffineTerms
-    ) -> np.ndarray:
-        """The state after ``lookahead_time`` for every (control, disturbance) pair, (n, K, J, n)."""
-        # the terms combined for every (u, d) pair
-        # (matmul, not einsum: the same sums, without einsum's ~10 µs of parsing per call)
-        rate = terms.drift[:, None, None, :] + np.matmul(controls, terms.control_matrix)[:, :, None, :]
-        if disturbances is not None:
-            rate = rate + np.matmul(disturbances, terms.disturbance_matrix)[:, None, :, :]
-        return self.system.wrap_state(states[:, None, None, :] + self.lookahead_time * rate)
+        return beyond_declared_faces(self.system, self.threshold, following, margins) if faces else margins
 
     def _lookahead(
         self, space: Any, states, params, gradient, policy, horizon
@@ -475,10 +430,7 @@ class SafetyFilter:
         change of the margin over one look-ahead step seen on 2,048 random states (computed once).
         A state farther from the threshold cannot reach it before the next step's look-ahead."""
         if self._lookahead_band is None:
-            system = self.system
-            rng = np.random.default_rng(0)
-            states = rng.uniform(system.state_low, system.state_high, (2048, system.state_dim))
-            params = rng.uniform(system.beta_low, system.beta_high, (2048, system.beta_dim))
+            states, params = box_samples(self.system, 2048, seed=0)
             if self.gradient_free:
                 values, gradient = self.value_function.value(states, params), None
             else:
