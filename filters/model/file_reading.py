@@ -190,7 +190,7 @@ def terminal_system(system: ControlAffineSystem, metadata: dict[str, Any], direc
         raise TerminalModelMismatch(
             f"terminal model {directory} is of {metadata.get('scenario')!r}, the model of {system.name!r}"
         )
-    recorded = (metadata.get("system") or {}).get("constants", {})
+    recorded = system.recorded_constants((metadata.get("system") or {}).get("constants", {}))
     current = json.loads(json.dumps(system.constants()))
     changes = {name: value for name, value in recorded.items() if name in current and current[name] != value}
     for name, value in changes.items():

@@ -130,6 +130,8 @@ def check_system(metadata: dict[str, Any], system: ControlAffineSystem, director
     recorded_constants, current_constants = recorded.get("constants", {}), current["constants"]
     if isinstance(recorded_constants, dict):
         check_keys(recorded_constants, current_constants, "system.constants", meta_path)
+        recorded_constants = system.recorded_constants(recorded_constants)
+        recorded = {**recorded, "constants": recorded_constants}
     for name in sorted(set(recorded_constants) | set(current_constants)):
         if recorded_constants.get(name) != current_constants.get(name):
             raise ValueError(

@@ -24,7 +24,7 @@ import dataclasses
 import functools
 import math
 from abc import ABC, abstractmethod
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -96,6 +96,9 @@ class ControlAffineSystem(ABC):
     problem: Literal["avoid", "reach"]
     control_set: InputSet
     disturbance_set: InputSet | None = None
+    # constants added after models were shipped, with the value those models were trained at: a
+    # model's record that lacks one reads as holding that value (:meth:`recorded_constants`)
+    legacy_constants: ClassVar[dict[str, Any]] = {}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -203,6 +206,11 @@ class ControlAffineSystem(ABC):
             for f in dataclasses.fields(self)
             if f.metadata.get("constant", True)
         }
+
+    def recorded_constants(self, recorded: dict[str, Any]) -> dict[str, Any]:
+        """The constants a model's record holds, with those of :attr:`legacy_constants` it predates
+        filled in at the value it was trained at."""
+        return {**self.legacy_constants, **recorded}
 
     # ----- derived, generic ---------------------------------------------------------------
     @property

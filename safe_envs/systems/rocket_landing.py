@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from safe_envs.systems.base import Array, ControlAffineSystem, constant_bound
 from safe_envs.systems.sets import Ball
@@ -46,8 +47,9 @@ class RocketLanding(ControlAffineSystem):
     beta_bounds = ((-20.0, 20.0),)
     nominal_beta = (0.0,)
     periodic_dims = (2,)
-    horizon = 1.0
     problem = "reach"
+    #: models recorded before ``reach_horizon`` existed were trained at this value (the shipped one)
+    legacy_constants: ClassVar[dict[str, Any]] = {"reach_horizon": 1.0}
 
     gravity: float = 9.81
     alpha: float = 0.3
@@ -59,8 +61,13 @@ class RocketLanding(ControlAffineSystem):
     ground_avoidance: bool = True
     lowest_altitude: float = -20.0
     ground_scale: float = 1.0 / 10.0
+    reach_horizon: float = 1.0
+    """T (s), the horizon of the reach problem (the shipped model's 1 s). A shorter one trains the
+    first stage of a time-marched model, e.g. ``train_filter.py rocket_landing --constant
+    reach_horizon=0.5``, whose V(x, 0.5 s) a 1 s run then continues (``--terminal-model``)."""
 
     def __post_init__(self) -> None:
+        self.horizon = float(self.reach_horizon)
         if self.ground_avoidance:  # the box reaches below the ground, where g > 0 must be learned
             bounds = list(type(self).state_bounds)
             bounds[1] = (self.lowest_altitude, bounds[1][1])
