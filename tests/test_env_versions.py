@@ -29,7 +29,14 @@ V1_IDS = {name: safe_envs.get_scenario(name).version_id("v1") for name in SCENAR
 V0_DEFAULTS = {
     "air3d": {"dt": 0.0025, "max_time": 1.0, "beta_schedule": "random", "start_radii": (0.4, 1.0)},
     "rocket_landing": {"beta_schedule": "random", "drift_time": 0.5, "start_low": None, "start_high": None},
-    "human_robot": {"robot_policy": "pass_behind", "walker": None, "beta_schedule": "constant"},
+    "human_robot": {
+        "robot_policy": "pass_behind",
+        "walker": None,
+        "beta_schedule": "constant",
+        "sidestep_time": None,
+        "human_start": (-1.6, 0.0),
+        "max_time": 8.0,
+    },
     "three_vehicle": {
         "pursuer_heading_spread": math.pi,
         "beta_schedule": "random",
@@ -178,12 +185,71 @@ def test_the_human_robot_v1_task_policy_heads_for_the_goal_whatever_the_human():
     assert v1.robot_policy == "goal_seeking" and v0.robot_policy == "pass_behind"
 
 
+def _walk_beside(sidestep_time, steps: int = 60):
+    """The human at (−0.5, 0) with the robot 0.8 m north of it, driving straight west: per step the
+    human's observed heading, its bearing to the robot and to its goal, the belief, the chase time
+    and the human's distance to its goal."""
+    env = gym.make(V1_IDS["human_robot"], sidestep_time=sidestep_time).unwrapped
+    env.reset(seed=5, options={"robot": (-0.5, 0.8, math.pi), "human": (-0.5, 0.0), "belief": 0.9})
+    rows = []
+    for _ in range(steps):
+        to_robot = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
+        to_goal = float(env.system.goal_heading(env.human))
+        env.step(np.zeros(1, dtype=np.float32))
+        goal_distance = float(np.linalg.norm(env.human_goal - env.human))
+        rows.append((env.human_heading, to_robot, to_goal, env.belief, env.sidestep_steps, goal_distance))
+    return np.array(rows)
+
+
+def test_the_human_robot_v1_walker_leaves_the_prediction_for_a_second_then_walks_on_to_its_goal():
+    """The v1 human heads for the robot (within 1 m) for sidestep_time = 1 s, the belief falls;
+    then it walks on to its goal (headings within the von Mises spread of its goal direction) and
+    the belief recovers. Without the limit (-v0's sidestep walker) it keeps heading for the robot."""
+    assert gym.spec(V1_IDS["human_robot"]).kwargs["sidestep_time"] == 1.0
+    bounded, unbounded = _walk_beside(1.0), _walk_beside(None)
+    heading, to_robot, to_goal, belief, chased, goal_distance = bounded.T
+    off_robot = np.abs(np.angle(np.exp(1j * (heading - to_robot))))
+    off_goal = np.abs(np.angle(np.exp(1j * (heading - to_goal))))
+    assert np.all(off_robot[:20] < 1e-9) and np.all(off_goal[:20] > 0.5)  # 20 steps of 0.05 s at the robot
+    np.testing.assert_array_equal(chased[19:], 20.0)
+    assert belief[19] < 0.05  # the human left the prediction
+    # back on its way: headings about its goal direction, 40 steps of 0.03 m bring it 1 m nearer
+    assert np.mean(off_goal[20:]) < 0.4 and np.all(off_robot[20:] > 1.0)
+    assert goal_distance[19] - goal_distance[-1] > 1.0
+    assert belief[-1] > 0.9  # and the belief recovers
+    _, robot_u, _, belief_u, chased_u, _ = unbounded.T
+    np.testing.assert_allclose(unbounded[:, 0], robot_u, rtol=0, atol=1e-9)  # no limit: always at the robot
+    assert chased_u[-1] == 60.0 and belief_u[-1] < 0.05
+
+
+def test_the_human_robot_v1_vector_env_bounds_the_chase_as_the_single_envs():
+    """Random robots against the v1 human (its chase cut to 0.5 s) over 5 s episodes: the vector
+    env's chase times are the single envs' at every step, and some chases reach the limit and stop."""
+    sync, native = make_pair(V1_IDS["human_robot"], {"max_time": 5.0, "sidestep_time": 0.5}, 4, "NextStep")
+    sync.reset(seed=11)
+    native.reset(seed=11)
+    rng = np.random.default_rng(11)
+    longest = 0.0
+    for step in range(300):
+        actions = rng.uniform(-2.0, 2.0, (4, 1)).astype(np.float32)
+        expected, got = sync.step(actions), native.step(actions)
+        np.testing.assert_allclose(expected[0], got[0], rtol=0, atol=1e-6, err_msg=f"obs at step {step}")
+        chased = np.array([env.unwrapped.sidestep_steps for env in sync.envs])
+        np.testing.assert_array_equal(native.unwrapped.sidestep_steps, chased)
+        longest = max(longest, float(chased.max()))
+    assert longest == 10.0  # 0.5 s of 0.05 s steps
+    sync.close()
+    native.close()
+
+
 @pytest.mark.parametrize(
     ("env_id", "kwargs"),
     [
         ("ParamAir3D-v1", {"start_radii": (0.2, 1.0)}),
         ("ParamRocketLanding-v1", {"start_low": (0, 0, 0), "start_high": (1, 1, 1)}),
         ("ParamHumanRobot-v1", {"robot_policy": "pass_in_front"}),
+        ("ParamHumanRobot-v1", {"sidestep_time": -1.0}),
+        ("ParamHumanRobot-v1", {"sidestep_time": math.inf}),
         ("ParamThreeVehicle-v1", {"pursuer_heading_spread": 0.0}),
         ("ParamThreeVehicle-v1", {"radii_jump": (0.5, 2.0)}),
     ],

@@ -75,6 +75,12 @@ CASES = {
         "NextStep",
     ),
     "human_robot/sidestep": ("human_robot", {"walker": "sidestep", "max_time": 4.0}, ALL, "SameStep"),
+    "human_robot/sidestep_time": (
+        "human_robot",
+        {"walker": "sidestep", "sidestep_time": 0.5, "human_start": (-1.0, 0.0), "max_time": 4.0},
+        ALL,
+        "NextStep",
+    ),
     # the falsifier's human: each step a random s ∈ [−1, 1] set on both (run_side_by_side)
     "human_robot/external": ("human_robot", {"walker": "external", "max_time": 3.0}, set(), "NextStep"),
 }
@@ -167,7 +173,7 @@ def test_every_case_steered_by_atan2_is_compared_within_the_tolerance():
         for case, (_, kwargs, _, _) in CASES.items()
         if {kwargs.get("pursuer"), kwargs.get("walker")} & ATAN2_STEERED
     ]
-    assert len(steered) == 5
+    assert len(steered) == 6
     assert all(CASES[case][2] is ALL for case in steered), [case for case in steered if CASES[case][2] is not ALL]
 
 

@@ -31,8 +31,10 @@ from safe_envs.envs.human_robot_walker import (
     SIDESTEP_RANGE,
     arc_pursuit_heading,
     check_adversary_input,
+    check_sidestep_time,
     detour_heading,
     external_heading,
+    sidestep_step_limit,
 )
 from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.motion import DubinsMotion
@@ -122,6 +124,10 @@ class ParamHumanRobotEnv(ParamEnv):
     - ``walker``: None (the von Mises walker), ``"arc_pursuit"``, ``"sidestep"`` or ``"external"``
       (driven with ``set_adversary_input``), as the docs page describes; ``pursuer=`` is its
       deprecated name (one release, with a DeprecationWarning, as the ``pursuer`` attribute).
+    - ``sidestep_time``: the ``"sidestep"`` walker's time (s) heading for the robot, in all over
+      the episode; then it walks on to its goal (None, the default: no limit; ignored by the other
+      walkers; counted in steps, ⌈sidestep_time / dt⌉). ``sidestep_steps`` holds the steps
+      spent so far.
     - ``robot_policy``: how the scenario's task policy steers the robot: ``"pass_behind"``
       (default) or ``"goal_seeking"`` (straight for the goal, blind to the human).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
@@ -153,7 +159,11 @@ class ParamHumanRobotEnv(ParamEnv):
 
     * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
       a goal-seeking robot (``robot_policy="goal_seeking"``) and the human who leaves the
-      prediction (``walker="sidestep"``). ``-v0`` is unchanged.
+      prediction (``walker="sidestep"``). Since 2026-12-25 that human starts in the robot's way
+      (``human_start=(-1, 0)``), heads for the robot for 1 s at most (``sidestep_time=1.0``), then
+      walks on to its goal, and episodes last 10 s (``max_time=10``): before, it kept stepping at
+      the robot, and the adaptive filter kept the robot clear but never let it arrive. ``-v0`` is
+      unchanged.
     * v0 (param-reach 0.2.0): the env declares the robot's motion (``motion_model``,
       ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
       ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
@@ -196,10 +206,13 @@ class ParamHumanRobotEnv(ParamEnv):
         walker: str | None = None,
         pursuer: str | None = None,
         robot_policy: str = "pass_behind",
+        sidestep_time: float | None = None,
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
         self.walker = walker_argument(walker, pursuer)
         self.robot_policy = robot_policy_argument(robot_policy)
+        self.sidestep_time = check_sidestep_time(sidestep_time)
+        self.sidestep_step_limit = sidestep_step_limit(self.sidestep_time, self.dt)
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)
@@ -240,6 +253,7 @@ class ParamHumanRobotEnv(ParamEnv):
         self.concentration = self.human_concentration
         self.last_turn = 0.0
         self.adversary_input = 0.0  # s of the "external" walker
+        self.sidestep_steps = 0.0  # the steps the "sidestep" walker has headed for the robot
 
     def _set_spaces(self) -> None:
         """The action and observation boxes, and the bounds of the reset options."""
@@ -284,6 +298,7 @@ class ParamHumanRobotEnv(ParamEnv):
         self.human_heading = float(self.system.goal_heading(self.human))
         self.last_turn = 0.0
         self.adversary_input = 0.0
+        self.sidestep_steps = 0.0
         self.concentration = float(self.schedule(0.0)[0])
         self.beta = np.array([*self.human, self.belief])
         return self._get_obs(), self._get_info(self._events())
@@ -312,7 +327,9 @@ class ParamHumanRobotEnv(ParamEnv):
             half_width = float(self.system.heading_half_width(self.human, self.beta))
             heading = float(external_heading(goal_heading, half_width, self.adversary_input))
         elif self.walker == "sidestep" and math.hypot(*(self.robot[:2] - self.human)) < SIDESTEP_RANGE:
-            heading = math.atan2(self.robot[1] - self.human[1], self.robot[0] - self.human[0])
+            if self.sidestep_step_limit is None or self.sidestep_steps < self.sidestep_step_limit:
+                heading = math.atan2(self.robot[1] - self.human[1], self.robot[0] - self.human[0])
+                self.sidestep_steps += 1.0
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
         speed = 0.0 if arrived else self.system.speed
         velocity = speed * np.array([math.cos(heading), math.sin(heading)])

@@ -7,10 +7,13 @@ one: :func:`distracted_concentration`). The ``"arc_pursuit"`` walker is the adve
 model still admits: it heads for the robot within the arc of headings the model predicts
 (:func:`arc_pursuit_heading`). The ``"sidestep"`` walker is the paper's human who leaves the
 confident prediction: it walks as the default one until the robot is within ``SIDESTEP_RANGE``,
-then heads straight for it, whatever the arc; its off-goal headings lower the belief. The
-``"external"`` walker is driven from outside (a falsifier): each step it takes the heading
-goal_heading + w(b)·s, s ∈ [−1, 1] set by the caller (:func:`external_heading`), so it ranges over
-exactly the arc the model admits at the current belief.
+then heads straight for it, whatever the arc; its off-goal headings lower the belief. With a
+``sidestep_time`` it heads for the robot for at most that many seconds in all (the time it spends
+within range counts), then walks on to its goal as the default walker, and the belief recovers
+(:func:`sidestep_chases`). The ``"external"`` walker is driven from outside (a falsifier): each
+step it takes the heading goal_heading + w(b)·s, s ∈ [−1, 1] set by the caller
+(:func:`external_heading`), so it ranges over exactly the arc the model admits at the current
+belief.
 """
 
 from __future__ import annotations
@@ -28,6 +31,10 @@ from safe_envs.systems.sets import wrap_angle
 WALKERS = (None, "arc_pursuit", "sidestep", "external")
 #: the distance (m) to the robot within which the "sidestep" walker leaves its way and heads for it
 SIDESTEP_RANGE = 1.0
+#: the ``"sidestep"`` walker's time (s) heading for the robot in ParamHumanRobot-v1 (its human starts
+#: at (−1, 0), in the robot's way): long enough that a robot whose filter trusts the prediction is
+#: caught, short enough that one the adaptive filter keeps clear still reaches its goal
+V1_SIDESTEP_TIME = 1.0
 #: within this distance (m) of its goal the human stands still
 HUMAN_ARRIVAL_RADIUS = 0.1
 
@@ -72,6 +79,36 @@ def arc_pursuit_heading(human: np.ndarray, robot: np.ndarray, goal_heading: floa
     offset = robot - human
     bearing = math.atan2(offset[1], offset[0])
     return goal_heading + float(np.clip(wrap_angle(bearing - goal_heading), -half_width, half_width))
+
+
+def sidestep_step_limit(sidestep_time: float | None, dt: float) -> int | None:
+    """The steps the ``"sidestep"`` walker may head for the robot, ⌈sidestep_time / dt⌉ (None: no
+    limit); counted in steps, so that no sum of dt's rounding adds or drops a step."""
+    if sidestep_time is None:
+        return None
+    return math.ceil(sidestep_time / dt - 1e-9)
+
+
+def sidestep_chases(human: np.ndarray, robot: np.ndarray, chased: np.ndarray | float, limit: int | None) -> np.ndarray:
+    """Whether the ``"sidestep"`` walker heads for the robot this step: the robot is within
+    ``SIDESTEP_RANGE`` of the human and the steps it has already spent heading for it, ``chased``,
+    are fewer than ``limit`` (None: no limit, the walker of ``-v0``). Works on positions of shape
+    (..., 2) and step counts of shape (...)."""
+    offset = np.asarray(robot, dtype=np.float64) - np.asarray(human, dtype=np.float64)
+    close = np.hypot(offset[..., 0], offset[..., 1]) < SIDESTEP_RANGE
+    if limit is None:
+        return close
+    return close & (np.asarray(chased, dtype=np.float64) < limit)
+
+
+def check_sidestep_time(value: float | None) -> float | None:
+    """The env's ``sidestep_time`` as a float (None: no limit), or a ValueError unless finite and ≥ 0."""
+    if value is None:
+        return None
+    value = float(value)
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"sidestep_time must be None or a finite time of at least 0 s, got {value}")
+    return value
 
 
 def check_adversary_input(value: np.ndarray) -> np.ndarray:

@@ -9,8 +9,9 @@ Each ``-v0`` id keeps its defaults, for reproducibility. In every ``-v1``:
   pad's side, the three-vehicle pursuer heading along the evaders' lanes and, driving straight,
   passing every car 0.1 m beyond the radii the jump gives them;
 - β changes in a way the nominal filter cannot see: Air3D's random β (turn-rate drops
-  included), the human who leaves the prediction (its belief drops), the pad that slides away
-  early, radius jumps that leave the cars recoverable.
+  included), the human who leaves the prediction for a while (it starts in the robot's way,
+  heads for the robot for 1 s, its belief drops, then it walks on to its goal), the pad that
+  slides away early, radius jumps that leave the cars recoverable.
 
 ``ScenarioSpec.env_versions`` registers them; :meth:`safe_envs.ScenarioSpec.version_overrides`
 turns one into the env overrides of an evaluation.
@@ -20,6 +21,8 @@ from __future__ import annotations
 
 import math
 from typing import Any
+
+from safe_envs.envs.human_robot_walker import V1_SIDESTEP_TIME
 
 __all__ = ["V1_DEFAULTS"]
 
@@ -32,7 +35,13 @@ V1_DEFAULTS: dict[str, dict[str, Any]] = {
         "start_low": (0.0, 25.0, -0.1, -5.0, -10.0, -0.2),
         "start_high": (30.0, 40.0, 0.1, 5.0, 0.0, 0.2),
     },
-    "human_robot": {"robot_policy": "goal_seeking", "walker": "sidestep"},
+    "human_robot": {
+        "robot_policy": "goal_seeking",
+        "walker": "sidestep",
+        "sidestep_time": V1_SIDESTEP_TIME,
+        "human_start": (-1.0, 0.0),
+        "max_time": 10.0,
+    },
     "three_vehicle": {
         "pursuer_heading_spread": math.pi / 6,
         "beta_schedule": "radii_jump",

@@ -14,10 +14,10 @@ from safe_envs.envs.human_robot import BELIEF_FLOOR, WORKSPACE, ParamHumanRobotE
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, steer_towards
 from safe_envs.envs.human_robot_walker import (
     HUMAN_ARRIVAL_RADIUS,
-    SIDESTEP_RANGE,
     check_adversary_input,
     detour_heading,
     external_heading,
+    sidestep_chases,
 )
 from safe_envs.systems.human_robot import von_mises_density
 from safe_envs.vector.base import ParamVectorEnv, StepRows
@@ -30,7 +30,8 @@ class HumanRobotVectorEnv(ParamVectorEnv):
     Arguments, spaces, rewards and info are those of :class:`ParamHumanRobotEnv`, per sub-env;
     ``robot`` (N, 3), ``human`` (N, 2), ``belief``, ``human_heading``, ``last_turn``,
     ``concentration`` (N,) and ``beta`` (N, 3) hold the state; ``adversary_input`` (N,) the
-    ``"external"`` walker's s, set with :meth:`set_adversary_inputs`.
+    ``"external"`` walker's s, set with :meth:`set_adversary_inputs`; ``sidestep_steps`` (N,) the
+    steps the ``"sidestep"`` walker has headed for its robot.
     """
 
     single_env_class = ParamHumanRobotEnv
@@ -45,6 +46,7 @@ class HumanRobotVectorEnv(ParamVectorEnv):
         "concentration": (),
         "beta": (3,),
         "adversary_input": (),
+        "sidestep_steps": (),
     }
 
     def set_adversary_inputs(self, values: np.ndarray) -> None:
@@ -156,10 +158,12 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             heading = goal_heading + np.clip(wrap_angle_as_float(bearing - goal_heading), -half_width, half_width)
         elif env.walker == "external":  # the caller's s within the arc at the current belief
             heading = external_heading(goal_heading, system.heading_half_width(human, beta), self.adversary_input[rows])
-        elif env.walker == "sidestep":  # straight for the robot once it is within SIDESTEP_RANGE
+        elif env.walker == "sidestep":  # straight for the robot within SIDESTEP_RANGE, for sidestep_time
             offset = robot[:, :2] - human
-            close = np.hypot(offset[:, 0], offset[:, 1]) < SIDESTEP_RANGE
-            heading = np.where(close, np.arctan2(offset[:, 1], offset[:, 0]), heading)
+            chased = self.sidestep_steps[rows]
+            chasing = sidestep_chases(human, robot[:, :2], chased, env.sidestep_step_limit)
+            heading = np.where(chasing, np.arctan2(offset[:, 1], offset[:, 0]), heading)
+            self.sidestep_steps[rows] = np.where(chasing, chased + 1.0, chased)
         return heading
 
     def _walk_humans(self, human: np.ndarray, beta: np.ndarray, heading: np.ndarray) -> np.ndarray:
