@@ -51,7 +51,8 @@ def test_reach_horizon_sets_the_horizon_and_the_model_file_round_trips_it(tmp_pa
 
 def test_the_marching_recipe_trains_and_loads(tmp_path):
     """Stage 1 at 0.5 s by ``--constant reach_horizon=0.5``, stage 2 at 1 s from it by
-    ``--terminal-model``: the marched model loads with the code's 1 s rocket."""
+    ``--terminal-model``: the marched model loads with the code's 1 s rocket, and a fine-tuning
+    run (the counterexample round's ``--init-from``) starts from it."""
     tiny = ["--steps", "4", "--batch-size", "64", "--hidden-width", "16", "--hidden-layers", "1", "--threads", "1"]
     stage1 = tmp_path / "t05"
     train_main(["rocket_landing", *tiny, "--constant", "reach_horizon=0.5", "--run-dir", str(stage1), "--no-progress"])
@@ -70,3 +71,7 @@ def test_the_marching_recipe_trains_and_loads(tmp_path):
     stage1_alone = load_terminal(stage1 / "model", get_system("rocket_landing")).to(dtype)
     with torch.no_grad():
         torch.testing.assert_close(network(states, seam, pads), stage1_alone(states, seam, pads), rtol=0, atol=0)
+    # the counterexample round's start: the marched model fine-tuned, its terminal kept
+    again = ["--init-from", str(tmp_path / "t10" / "model"), "--run-dir", str(tmp_path / "t10_ft")]
+    train_main(["rocket_landing", *tiny, "--constant", "reach_horizon=1.0", *extra[:2], *again, "--no-progress"])
+    assert load_value_function(tmp_path / "t10_ft" / "model").network.terminal.system.horizon == 0.5
