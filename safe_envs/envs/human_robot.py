@@ -28,13 +28,10 @@ from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_
 from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
 from safe_envs.envs.human_robot_walker import (
     HUMAN_ARRIVAL_RADIUS,
-    SIDESTEP_RANGE,
-    arc_pursuit_heading,
     check_adversary_input,
     check_sidestep_time,
-    detour_heading,
-    external_heading,
     sidestep_step_limit,
+    walker_heading,
 )
 from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.motion import DubinsMotion
@@ -311,25 +308,7 @@ class ParamHumanRobotEnv(ParamEnv):
         # The human: heading ~ von Mises(intended heading, κ(t)), speed v_H, unless arrived.
         self.concentration = float(self.schedule(self.time)[0])
         goal_heading = float(self.system.goal_heading(self.human))
-        intended = detour_heading(
-            self.human,
-            goal_heading,
-            self.obstacle_center,
-            self.obstacle_radius,
-            self.detour_clearance,
-            self.detour_trigger_range,
-        )
-        heading = float(self.np_random.vonmises(float(intended), self.concentration))
-        if self.walker == "arc_pursuit":  # within the arc the FRT predicts at the robot's current belief
-            half_width = float(self.system.heading_half_width(self.human, self.beta))
-            heading = arc_pursuit_heading(self.human, self.robot[:2], goal_heading, half_width)
-        elif self.walker == "external":  # the caller's s within the arc at the current belief
-            half_width = float(self.system.heading_half_width(self.human, self.beta))
-            heading = float(external_heading(goal_heading, half_width, self.adversary_input))
-        elif self.walker == "sidestep" and math.hypot(*(self.robot[:2] - self.human)) < SIDESTEP_RANGE:
-            if self.sidestep_step_limit is None or self.sidestep_steps < self.sidestep_step_limit:
-                heading = math.atan2(self.robot[1] - self.human[1], self.robot[0] - self.human[0])
-                self.sidestep_steps += 1.0
+        heading = walker_heading(self, goal_heading)
         arrived = np.linalg.norm(self.human_goal - self.human) <= HUMAN_ARRIVAL_RADIUS
         speed = 0.0 if arrived else self.system.speed
         velocity = speed * np.array([math.cos(heading), math.sin(heading)])

@@ -19,6 +19,7 @@ belief.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -123,3 +124,30 @@ def external_heading(goal_heading: np.ndarray, half_width: np.ndarray, adversary
     """The external walker's heading goal_heading + w(b)·s: s = ±1 are the edges of the arc the FRT
     predicts at the current belief, s = 0 the goal direction."""
     return goal_heading + half_width * adversary_input
+
+
+def walker_heading(env: Any, goal_heading: float) -> float:
+    """The heading the env's human walks this step (its walker's rule, see the module docstring),
+    given its goal's heading: a von Mises draw from the env's generator round the intended heading
+    (:func:`detour_heading`) with the env's κ, or the adversary walkers' heading. A sidestep chase
+    counts its step on the env (``sidestep_steps``)."""
+    intended = detour_heading(
+        env.human,
+        goal_heading,
+        env.obstacle_center,
+        env.obstacle_radius,
+        env.detour_clearance,
+        env.detour_trigger_range,
+    )
+    heading = float(env.np_random.vonmises(float(intended), env.concentration))
+    if env.walker == "arc_pursuit":  # within the arc the FRT predicts at the robot's current belief
+        half_width = float(env.system.heading_half_width(env.human, env.beta))
+        heading = arc_pursuit_heading(env.human, env.robot[:2], goal_heading, half_width)
+    elif env.walker == "external":  # the caller's s within the arc at the current belief
+        half_width = float(env.system.heading_half_width(env.human, env.beta))
+        heading = float(external_heading(goal_heading, half_width, env.adversary_input))
+    elif env.walker == "sidestep" and math.hypot(*(env.robot[:2] - env.human)) < SIDESTEP_RANGE:
+        if env.sidestep_step_limit is None or env.sidestep_steps < env.sidestep_step_limit:
+            heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
+            env.sidestep_steps += 1.0
+    return heading
