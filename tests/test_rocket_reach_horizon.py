@@ -4,6 +4,7 @@ through the model file and serves as the terminal model of a time-marched 1 s ru
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,10 @@ from safe_envs.systems import RocketLanding
 
 torch.set_num_threads(1)
 
-SHIPPED_VALUES = "tests/data/rocket_shipped_values.npz"  # V of the shipped model before the field existed
+SHIPPED_VALUES = Path(__file__).parent / "data" / "rocket_shipped_values.npz"  # V of the shipped model before the field
+#: V passes through float32 matrix products, whose rounding differs between BLAS kernels (another CPU):
+#: 10⁻⁵ holds that rounding and is far below what a changed horizon moves V by (τ scales the network's term)
+VALUE_TOLERANCE = 1e-5
 
 
 def test_the_shipped_model_loads_unchanged_with_the_same_values():
@@ -27,9 +31,10 @@ def test_the_shipped_model_loads_unchanged_with_the_same_values():
     recorded = json.loads((vf.directory / METADATA_FILE).read_text())["system"]["constants"]
     assert "reach_horizon" not in recorded  # read as the legacy value 1.0
     before = np.load(SHIPPED_VALUES)
-    np.testing.assert_allclose(vf.value(before["s"], before["b"]), before["v"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(vf.value(before["s"], before["b"]), before["v"], rtol=0, atol=VALUE_TOLERANCE)
     at_tau = vf.value(before["s"], before["b"], horizon=before["tau"])
-    np.testing.assert_allclose(at_tau, before["vt"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(at_tau, before["vt"], rtol=0, atol=VALUE_TOLERANCE)
+    assert np.abs(before["vt"] - before["v"]).max() > 100 * VALUE_TOLERANCE  # the tolerance tells horizons apart
 
 
 def test_reach_horizon_sets_the_horizon_and_the_model_file_round_trips_it(tmp_path):
