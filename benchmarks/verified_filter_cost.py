@@ -2,24 +2,32 @@
 from proved states against the worst-case pursuer.
 
     python benchmarks/verified_filter_cost.py [--cells trained_models/air3d/proved_cells.npz]
-        [--steps 2000] [--rounds 5] [--warm-steps 10000] [--episodes 500] [--episode-steps 100]
+        [--steps 16000] [--rounds 4] [--warm-steps 10000] [--episodes 500] [--episode-steps 100]
 
-1. **Cost per step**, in the same run, in interleaved rounds (a change of the machine's load
-   touches all alike): the raw ``ParamAir3D-v0`` env (constant β, random pursuer, a random policy
-   action), the env under the default :class:`filters.SafetyFilterWrapper`, and under
-   :class:`filters.assurance.verified_filter.VerifiedFilterWrapper`. It prints the ms each filter
-   adds to a step (median over rounds) and their ratio: first from a cold start (100 steps after
-   the first reset), then again after ``--warm-steps`` more steps of every env (the verified
-   filter's kept (cell, control sub-interval) proofs fill as it runs), with how many boxes the kept
-   proofs bounded and their memory.
-2. **Cost per decision by path**: one state at a time (``VerifiedFilter.decide_one``, the
+1. **Cost per step**, in the same run, in interleaved rounds: the raw ``ParamAir3D-v0`` env
+   (constant β, random pursuer, a random policy action), the env under the default
+   :class:`filters.SafetyFilterWrapper`, and under
+   :class:`filters.assurance.verified_filter.VerifiedFilterWrapper` in its default mode (the proof
+   file's look-up) and with ``bound_policy=True`` (bounds at the state). Each step is timed in the
+   process's CPU time, which other processes' load leaves alone, and over many episodes (16,000
+   steps are 20 episodes of 2 s): the verified filter's cost depends on where its own decisions
+   take the state, and a few hundred steps see a single stretch of one episode. It prints the ms
+   each filter adds to a step (median over rounds), their ratio and the share of steps each
+   filter overrides: first from a cold start (100 steps after the first reset), then again after
+   ``--warm-steps`` more steps of every env (the kept (cell, control sub-interval) proofs of
+   ``bound_policy=True`` fill as it runs), with how many boxes the kept proofs bounded and their
+   memory.
+2. **CPU cost per decision by path**: one state at a time (``VerifiedFilter.decide_one``, the
    wrapper's per-step path), drawn in ANY_CONTROL cells (the policy passes on a look-up), in the
    other proved cells, and outside the proved cells.
 3. **Episodes from proved states**: ``--episodes`` states drawn uniformly from the proof file's
    proved cells, kept where V ≥ δ, each stepped ``--episode-steps`` steps of the env's Euler step
-   under the verified filter (``bound_policy=False``; a random policy action each step) against the worst-case pursuer
-   (d* from V's gradient), in one batch. It prints the collisions, the steps whose applied action
-   was not proved, the steps taken outside the proved cells, and the states that left S.
+   under the verified filter in its default mode (``bound_policy=False``; a random policy action each step)
+   against the worst-case pursuer (d* from V's gradient), in one batch. It prints the collisions,
+   the steps whose applied action was not proved, the steps taken outside the proved cells and the
+   states that left S, and the collisions and exits from S so far at each multiple of the model's
+   horizon T (a claim names its length: the proof's promise ends where a state reaches S's
+   unproved part, which episodes of several horizons do).
 """
 
 from __future__ import annotations
@@ -42,15 +50,20 @@ from filters.model.numpy_network import NumpyValueNetwork
 from filters.model.proved_cells import ANY_CONTROL, INTO_S, PROVED_KINDS, SAFE, ProvedCells
 
 
-def _seconds_per_step(env: gym.Env, steps: int, rng: np.random.Generator) -> float:
-    elapsed = 0.0
+def _seconds_per_step(env: gym.Env, steps: int, rng: np.random.Generator, overrides: list | None = None) -> float:
+    """The env's mean CPU seconds per step under random actions; appends the share of steps the
+    filter overrode to ``overrides``."""
+    elapsed, active = 0.0, 0
     for _ in range(steps):
         action = rng.uniform(-5.5, 5.5, (1,)).astype(np.float32)
-        start = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        elapsed += time.perf_counter() - start
+        start = time.process_time()
+        _, _, terminated, truncated, info = env.step(action)
+        elapsed += time.process_time() - start
+        active += bool(info.get("filter_active", False))
         if terminated or truncated:
             env.reset()
+    if overrides is not None:
+        overrides.append(active / steps)
     return elapsed / steps
 
 
@@ -66,26 +79,29 @@ def step_costs(vf, cells: ProvedCells, steps: int, rounds: int, warm_steps: int 
         "raw": make(),
         "default": SafetyFilterWrapper(make(), vf),
         "verified": VerifiedFilterWrapper(make(), vf, cells=cells),
-        "verified_cells": VerifiedFilterWrapper(make(), vf, cells=cells, bound_policy=False),
+        "verified_bounds": VerifiedFilterWrapper(make(), vf, cells=cells, bound_policy=True),
     }
     rngs = {name: np.random.default_rng(1) for name in envs}
     for name, env in envs.items():
         env.reset(seed=0)
         _seconds_per_step(env, 100, rngs[name])  # warm-up
-    kept = envs["verified"].verified_filter.cell_controls
+    kept = envs["verified_bounds"].verified_filter.cell_controls
     phases = {}
     for phase in ("cold", "steady") if warm_steps > 0 else ("cold",):
         if phase == "steady":
             for name, env in envs.items():
                 _seconds_per_step(env, warm_steps, rngs[name])
         times: dict[str, list[float]] = {name: [] for name in envs}
+        overrides: dict[str, list[float]] = {name: [] for name in envs}
         for _ in range(rounds):
             for name, env in envs.items():
-                times[name].append(1e3 * _seconds_per_step(env, max(1, steps // rounds), rngs[name]))
+                seconds = _seconds_per_step(env, max(1, steps // rounds), rngs[name], overrides[name])
+                times[name].append(1e3 * seconds)
         raw = np.array(times["raw"])
         row = {f"{name}_step_ms": float(np.median(values)) for name, values in times.items()}
+        row.update({f"{name}_overrides": float(np.mean(values)) for name, values in overrides.items()})
         row["default_added_ms"] = float(np.median(np.array(times["default"]) - raw))
-        for name in ("verified", "verified_cells"):
+        for name in ("verified", "verified_bounds"):
             row[f"{name}_added_ms"] = float(np.median(np.array(times[name]) - raw))
             row[f"{name}_ratio"] = row[f"{name}_added_ms"] / max(row["default_added_ms"], 1e-9)
         row["kept_boxes"] = float(kept.bounded if kept is not None else 0)
@@ -113,10 +129,10 @@ def path_costs(vf, cells: ProvedCells, count: int, rng: np.random.Generator) -> 
             continue
         policy = rng.uniform(-5.5, 5.5, (len(points), 1)).astype(np.float32)
         for bound_policy, chooser in choosers.items():
-            started = time.perf_counter()
+            started = time.process_time()
             for point, action in zip(points, policy, strict=True):
                 chooser.decide_one(point[:3], point[3:], action)
-            row[f"{name} (bound_policy={bound_policy})"] = 1e3 * (time.perf_counter() - started) / len(points)
+            row[f"{name} (bound_policy={bound_policy})"] = 1e3 * (time.process_time() - started) / len(points)
     return row
 
 
@@ -149,8 +165,10 @@ def episodes(vf, cells: ProvedCells, count: int, steps: int, seed: int) -> dict[
     pursuer = vf.with_options(outside_states="clamp")  # beyond the box (unproved states only): its edge
     alive = np.ones(count, dtype=bool)
     totals = {"collisions": 0, "unproved_steps": 0, "outside_cells_steps": 0, "left_s": 0, "steps": 0}
+    horizon_steps = max(1, round(vf.horizon / chooser.dt))  # the model's horizon T in env steps
+    totals["by_horizon"] = []  # (steps so far, collisions so far, steps that left S so far) at each multiple of T
     started = time.perf_counter()
-    for _ in range(steps):
+    for step in range(steps):
         policy = rng.uniform(-5.5, 5.5, (int(alive.sum()), 1)).astype(np.float32)
         applied, details = chooser.decide(states[alive], params[alive], policy)
         control = system.control_set.project(applied.astype(np.float64), states[alive], params[alive])
@@ -164,6 +182,8 @@ def episodes(vf, cells: ProvedCells, count: int, steps: int, seed: int) -> dict[
         hit = np.hypot(following[:, 0], following[:, 1]) <= system.collision_radius
         totals["collisions"] += int(hit.sum())
         alive[np.flatnonzero(alive)[hit]] = False
+        if (step + 1) % horizon_steps == 0 or step + 1 == steps:
+            totals["by_horizon"].append((step + 1, totals["collisions"], totals["left_s"]))
     totals["seconds"] = time.perf_counter() - started
     totals["episodes"] = count
     return totals
@@ -172,8 +192,8 @@ def episodes(vf, cells: ProvedCells, count: int, steps: int, seed: int) -> dict[
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", default="trained_models/air3d/proved_cells.npz")
-    parser.add_argument("--steps", type=int, default=2000, help="timed steps per env, over all rounds")
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=16000, help="timed steps per env, over all rounds")
+    parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--warm-steps", type=int, default=10000, help="untimed steps per env before the steady phase")
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--episode-steps", type=int, default=100)
@@ -185,13 +205,16 @@ def main(argv: list[str] | None = None) -> None:
     if args.steps:
         for phase, row in step_costs(vf, cells, args.steps, args.rounds, args.warm_steps).items():
             print(
-                f"{phase}: ms per step: raw {row['raw_step_ms']:.3f}, default filter +{row['default_added_ms']:.3f}; "
-                f"kept pair proofs: {row['kept_boxes']:.0f} boxes bounded, {row['kept_bytes'] / 2**20:.1f} MiB"
+                f"{phase}: CPU ms per step: raw {row['raw_step_ms']:.3f}, "
+                f"default filter +{row['default_added_ms']:.3f} (overrides {row['default_overrides']:.1%}); "
+                f"kept pair proofs: {row['kept_boxes']:.0f} boxes bounded, "
+                f"{row['kept_bytes'] / 2**20:.1f} MiB"
             )
-            for name in ("verified", "verified_cells"):
+            for name in ("verified", "verified_bounds"):
                 print(
-                    f"  {name} (bound_policy={name == 'verified'}): +{row[f'{name}_added_ms']:.3f} ms, "
-                    f"{row[f'{name}_ratio']:.1f}x the default filter's added cost"
+                    f"  {name} (bound_policy={name == 'verified_bounds'}): +{row[f'{name}_added_ms']:.3f} ms, "
+                    f"{row[f'{name}_ratio']:.2f}x the default filter's added cost, "
+                    f"overrides {row[f'{name}_overrides']:.1%}"
                 )
     if args.path_states:
         paths = path_costs(vf, cells, args.path_states, np.random.default_rng(args.seed))
@@ -204,6 +227,9 @@ def main(argv: list[str] | None = None) -> None:
             f"{totals['outside_cells_steps']} outside the proved cells, {totals['left_s']} left S "
             f"({totals['seconds']:.0f} s)"
         )
+        dt = float(cells.extra["dt"])
+        so_far = [f"after {n * dt:g} s, {c} collisions, {left} steps left S" for n, c, left in totals["by_horizon"]]
+        print("  so far: " + "; ".join(so_far))
 
 
 if __name__ == "__main__":

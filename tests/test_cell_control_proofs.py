@@ -46,10 +46,10 @@ def kept(vf, shipped_cells, request):
     actions = rng.uniform(-6.0, 6.0, (len(points), 1)).astype(np.float32)
     actions[::23] = np.nan
     actions[5::29] = rng.choice([-5.5, 5.5], len(actions[5::29]))[:, None]  # at or beyond saturation
-    cached = VerifiedFilter(vf, cells=cells, dt=DT)
+    cached = VerifiedFilter(vf, cells=cells, dt=DT, bound_policy=True)
     if request.param != "default":
         cached.cell_controls = CellControlProofs(cells, cached.bounds, 8, bound_at=1, children=True)
-    plain = VerifiedFilter(vf, cells=cells, dt=DT, control_splits=0)
+    plain = VerifiedFilter(vf, cells=cells, dt=DT, bound_policy=True, control_splits=0)
     if request.param == "raised":  # both decide against δ + 0.2 (the cells' candidates stay as filed)
         cached.level = plain.level = cells.level + 0.2
     decisions = []
@@ -125,7 +125,7 @@ def test_a_proved_pair_holds_what_it_proves(vf, kept):
 
 
 def test_a_control_finds_the_sub_interval_that_holds_it(vf, shipped_cells):
-    proofs = VerifiedFilter(vf, cells=shipped_cells, dt=DT).cell_controls
+    proofs = VerifiedFilter(vf, cells=shipped_cells, dt=DT, bound_policy=True).cell_controls
     edges = proofs.edges
     assert len(edges) == proofs.splits + 1 and edges[0] == -edges[-1] and edges[-1] >= 4.0 + system_beta_top(vf)
     rng = np.random.default_rng(13)
@@ -142,7 +142,7 @@ def system_beta_top(vf) -> float:
 
 def test_a_pair_is_bounded_at_its_third_meeting_and_forgotten_with_another_level(vf, shipped_cells):
     """The verdicts belong to one δ (and τ, dt, method): another δ counts the meetings afresh."""
-    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT)
+    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT, bound_policy=True)
     row = int(np.flatnonzero(shipped_cells.kind == INTO_S)[0])
     low, high = shipped_cells.cell_bounds(shipped_cells.depth[row : row + 1], shipped_cells.index[row : row + 1])
     point = (0.5 * (low + high))[0]
@@ -157,7 +157,7 @@ def test_a_pair_is_bounded_at_its_third_meeting_and_forgotten_with_another_level
 
 def test_far_beyond_the_box_no_successor_box_is_inside(vf):
     """Where the shortcut says every successor box lies beyond the box, the boxes do."""
-    chooser = VerifiedFilter(vf, cells=None, level=vf.certified_level, dt=DT)
+    chooser = VerifiedFilter(vf, cells=None, level=vf.certified_level, dt=DT, bound_policy=True)
     system = vf.system
     rng = np.random.default_rng(14)
     points = rng.uniform([-1.2, -1.2, -4.0, -1.5], [1.2, 1.2, 4.0, 1.5], (4000, 4))
@@ -179,7 +179,7 @@ def test_far_beyond_the_box_no_successor_box_is_inside(vf):
 def test_the_one_state_decision_is_the_batched_decision_beyond_the_box(vf, shipped_cells, gap):
     """Just beyond the box's faces (where the shortcut may or may not apply) decide_one decides as
     decide does."""
-    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT)
+    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT, bound_policy=True)
     rng = np.random.default_rng(15)
     points = rng.uniform(shipped_cells.box_low, shipped_cells.box_high, (40, 4))
     side = rng.integers(0, 2, 40)
@@ -197,7 +197,7 @@ def test_the_one_state_decision_is_the_batched_decision_beyond_the_box(vf, shipp
 def test_a_policy_that_fails_at_a_sampled_successor_is_never_proved(vf, shipped_cells):
     """Outside the proved cells the policy's bound is skipped where a sampled successor has V < δ:
     the bound itself is then below δ too (the shortcut changes no verdict)."""
-    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT)
+    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=DT, bound_policy=True)
     rng = np.random.default_rng(16)
     points = rng.uniform(shipped_cells.box_low, shipped_cells.box_high, (3000, 4))
     kind, _, _ = shipped_cells.lookup(points)

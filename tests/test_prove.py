@@ -229,7 +229,7 @@ def test_counterexamples_refute_the_invariance_claim(vf, network, level, counter
 
 def test_the_verified_filter_passes_proved_actions_and_applies_proved_candidates(vf, proof, counterexamples):
     system = vf.system
-    chooser = VerifiedFilter(vf, cells=proof.cells, dt=DT)
+    chooser = VerifiedFilter(vf, cells=proof.cells, dt=DT, bound_policy=True)
     rng = np.random.default_rng(6)
     # deep in S (far from the pursuer, β nominal): every action is proved safe and passes
     deep = np.array([[0.9, 0.0, 0.0]]).repeat(4, 0)
@@ -256,7 +256,10 @@ def test_the_verified_wrapper_steps_an_env(vf, proof):
 
     import safe_envs  # noqa: F401  (registers the envs)
 
-    env = VerifiedFilterWrapper(gym.make("ParamAir3D-v0", beta_schedule="constant"), vf, cells=proof.cells)
+    assert not VerifiedFilterWrapper(gym.make("ParamAir3D-v0"), vf, cells=proof.cells).verified_filter.bound_policy
+    # with the per-state bounds: far from the pursuer every step of the policy is proved
+    make = gym.make("ParamAir3D-v0", beta_schedule="constant")
+    env = VerifiedFilterWrapper(make, vf, cells=proof.cells, bound_policy=True)
     env.reset(seed=0, options={"relative": (0.8, 0.0, 0.0)})
     for _ in range(3):
         _, _, terminated, _, info = env.step(np.array([5.0], np.float32))

@@ -115,7 +115,7 @@ def test_the_one_state_decision_is_the_batched_decision(vf, shipped_cells, bound
 def test_the_ibp_first_policy_bound_proves_what_crown_proves(vf, shipped_cells):
     """Where IBP settles the proof its bound stands (never above CROWN ∩ IBP's); where it leaves it
     open, the number is CROWN ∩ IBP's: the verdict against δ is the same on every box."""
-    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=0.0025)
+    chooser = VerifiedFilter(vf, cells=shipped_cells, dt=0.0025, bound_policy=True)
     rng = np.random.default_rng(3)
     rows = np.flatnonzero(shipped_cells.kind == 3)[rng.choice(np.sum(shipped_cells.kind == 3), 300, replace=False)]
     low, high = shipped_cells.cell_bounds(shipped_cells.depth[rows], shipped_cells.index[rows])

@@ -1,19 +1,24 @@
-"""The ``verified`` filter mode: the policy's action passes only where a sound bound proves it safe.
+"""The ``verified`` filter mode: the policy's action passes only where a proof covers it.
 
 Where the look-ahead filter (:mod:`filters.guard.decision`) scores candidates by V at sampled
-successors, this filter decides by proofs (:mod:`filters.model.bounds`), for one step at a time:
+successors, this filter decides by proofs, for one step at a time. By default (``bound_policy=False``)
+the proofs are the proof file's alone, a look-up per step:
 
-1. the policy's control (saturated as the env saturates it) passes where the state lies in an
-   ANY_CONTROL cell of the proof file (every control is proved there: a look-up, no bound), or
-   where a sound lower bound of V over every Euler successor of the current state, against every
-   disturbance of the set, is at least δ: the step is proved to stay in S = {V ≥ δ} (IBP's bound
-   first; CROWN's only where IBP's leaves the verdict open, which gives CROWN's verdict);
-2. otherwise, where the state lies in a SAFE or INTO_S cell of the proof file (:mod:`filters.assurance.prove`,
-   :class:`~filters.model.proved_cells.ProvedCells`), the cell's proved candidate is applied: its
-   successors from every state of the cell are proved to lie in S;
-3. otherwise every candidate (the control set's low vertex, centre and high vertex) is bounded at
-   this very state, and the best proved one is applied; where none is proved, the candidate with
-   the highest lower bound is applied and the step is flagged ``proved=False``.
+1. the policy's control passes where the state lies in an ANY_CONTROL cell of the proof file
+   (:mod:`filters.assurance.prove`, :class:`~filters.model.proved_cells.ProvedCells`): every
+   control is proved there;
+2. otherwise, where the state lies in a SAFE or INTO_S cell, the cell's proved candidate is
+   applied: its successors from every state of the cell are proved to lie in S = {V ≥ δ};
+3. otherwise (outside the proved cells) the candidate (the control set's low vertex, centre or
+   high vertex) of the best sampled worst-case successor is applied, flagged ``proved=False``.
+
+With ``bound_policy=True`` it also bounds at the very state (:mod:`filters.model.bounds`), which
+passes the policy more often at several times the cost (the Air3D model card gives both): in
+step 1 the policy also passes where a sound lower bound of V over every Euler successor of the
+state under its control (saturated as the env saturates it), against every disturbance of the
+set, is at least δ (IBP's bound first; CROWN's only where IBP's leaves the verdict open, which
+gives CROWN's verdict); in step 3 every candidate is bounded at the state, the best proved one is
+applied, and where none is proved, the candidate with the highest lower bound, flagged.
 
 Every decision reports whether the state lies in such a cell (``in_proved_cell``) and flags the
 states that do not (``outside_proved_cells``): there, the proof file does not promise that a proved
@@ -28,9 +33,9 @@ This module builds on :mod:`filters.model` (the bounds, the proof file, the nump
 :meth:`VerifiedFilter.decide_one` is the wrapper's per-step path: the same decision for one
 state, its cell looked up on Python floats and the four successor boxes of a state outside the
 proved cells in one call (``tests/test_verified_one_state.py`` checks it against :meth:`decide`).
-In a SAFE or INTO_S cell it first looks the policy's action up among proofs per (cell, control
-sub-interval), each bounded once over the whole cell and kept across steps
-(:mod:`filters.assurance.cell_control_proofs`): a step that meets a proved pair needs no bound.
+With ``bound_policy=True``, in a SAFE or INTO_S cell it first looks the policy's action up among
+proofs per (cell, control sub-interval), each bounded once over the whole cell and kept across
+steps (:mod:`filters.assurance.cell_control_proofs`): a step that meets a proved pair needs no bound.
 """
 
 from __future__ import annotations
@@ -61,10 +66,10 @@ class VerifiedFilter:
     ``proved_cells.npz`` where it exists). ``level``: δ (default: the cells' level, else the model's
     certified level). ``dt``: the env's Euler step (the successors are proved for it).
     ``bound_policy``: bound the policy's own successors where the state's cell does not prove every
-    control, and the candidates' at a state outside the proved cells (True). With False (the cheap
-    mode: no bound at all), the policy passes only in ANY_CONTROL cells, another proved cell
-    applies its candidate at once, and outside the proved cells the candidate of the best sampled
-    worst-case successor is applied, flagged unproved. ``control_splits``: K, the sub-intervals of
+    control, and the candidates' at a state outside the proved cells (True). With False (the
+    default: no bound at all, a look-up per step), the policy passes only in ANY_CONTROL cells,
+    another proved cell applies its candidate at once, and outside the proved cells the candidate
+    of the best sampled worst-case successor is applied, flagged unproved. ``control_splits``: K, the sub-intervals of
     the control range for :meth:`decide_one`'s proofs per (cell, sub-interval), kept across steps
     (:mod:`filters.assurance.cell_control_proofs`; 0: none, every step bounds its own state).
     """
@@ -76,7 +81,7 @@ class VerifiedFilter:
         level: float | None = None,
         dt: float = 0.0025,
         method: str = "crown",
-        bound_policy: bool = True,
+        bound_policy: bool = False,
         control_splits: int = 4,
     ):
         self.value_function = value_function
@@ -406,7 +411,8 @@ class VerifiedFilterWrapper(gym.Wrapper):
 
     ``info`` gains ``verified_*`` entries: ``verified_proved``, ``verified_policy_proved``,
     ``verified_source``, ``verified_in_proved_cell``, ``verified_outside_proved_cells``,
-    ``verified_successor_lower``, ``filter_active`` and ``applied_action``.
+    ``verified_successor_lower``, ``filter_active`` and ``applied_action``. ``options``: the
+    :class:`VerifiedFilter`'s (``bound_policy=True`` for the per-state bounds).
     """
 
     def __init__(self, env: gym.Env, value_function: ValueFunction, cells: Any = None, **options: Any):
