@@ -2,7 +2,8 @@
 from proved states against the worst-case pursuer.
 
     python benchmarks/verified_filter_cost.py [--cells trained_models/air3d/proved_cells.npz]
-        [--steps 16000] [--rounds 4] [--warm-steps 10000] [--episodes 500] [--episode-steps 100]
+        [--steps 16000] [--rounds 4] [--warm-steps 10000] [--clock cpu|wall] [--busy]
+        [--episodes 500] [--episode-steps 100]
 
 1. **Cost per step**, in the same run, in interleaved rounds: the raw ``ParamAir3D-v0`` env
    (constant β, random pursuer, a random policy action), the env under the default
@@ -16,7 +17,8 @@ from proved states against the worst-case pursuer.
    filter overrides: first from a cold start (100 steps after the first reset), then again after
    ``--warm-steps`` more steps of every env (the kept (cell, control sub-interval) proofs of
    ``bound_policy=True`` fill as it runs), with how many boxes the kept proofs bounded and their
-   memory.
+   memory. ``--busy`` times the cold phase again while a second process spins on one core, and
+   ``--clock wall`` times by the wall clock (on an otherwise idle machine: what a user waits).
 2. **CPU cost per decision by path**: one state at a time (``VerifiedFilter.decide_one``, the
    wrapper's per-step path), drawn in ANY_CONTROL cells (the policy passes on a look-up), in the
    other proved cells, and outside the proved cells.
@@ -44,21 +46,27 @@ if __package__ in (None, ""):  # run as a file (python benchmarks/NAME.py): the 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import safe_envs  # noqa: F401  (registers the envs)
+from benchmarks.filter_cost import one_core_busy
 from filters import SafetyFilterWrapper, load_value_function
 from filters.assurance.verified_filter import VerifiedFilter, VerifiedFilterWrapper
 from filters.model.numpy_network import NumpyValueNetwork
 from filters.model.proved_cells import ANY_CONTROL, INTO_S, PROVED_KINDS, SAFE, ProvedCells
 
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
 
-def _seconds_per_step(env: gym.Env, steps: int, rng: np.random.Generator, overrides: list | None = None) -> float:
-    """The env's mean CPU seconds per step under random actions; appends the share of steps the
-    filter overrode to ``overrides``."""
+
+def _seconds_per_step(
+    env: gym.Env, steps: int, rng: np.random.Generator, overrides: list | None = None, clock: str = "cpu"
+) -> float:
+    """The env's mean seconds per step under random actions, by ``clock`` (the process's CPU time
+    or the wall clock); appends the share of steps the filter overrode to ``overrides``."""
     elapsed, active = 0.0, 0
+    now = CLOCKS[clock]
     for _ in range(steps):
         action = rng.uniform(-5.5, 5.5, (1,)).astype(np.float32)
-        start = time.process_time()
+        start = now()
         _, _, terminated, truncated, info = env.step(action)
-        elapsed += time.process_time() - start
+        elapsed += now() - start
         active += bool(info.get("filter_active", False))
         if terminated or truncated:
             env.reset()
@@ -67,7 +75,9 @@ def _seconds_per_step(env: gym.Env, steps: int, rng: np.random.Generator, overri
     return elapsed / steps
 
 
-def step_costs(vf, cells: ProvedCells, steps: int, rounds: int, warm_steps: int = 0) -> dict[str, dict[str, float]]:
+def step_costs(
+    vf, cells: ProvedCells, steps: int, rounds: int, warm_steps: int = 0, clock: str = "cpu"
+) -> dict[str, dict[str, float]]:
     """Per phase ("cold", then "steady" after ``warm_steps`` more untimed steps where that is > 0):
     the median ms per step of the raw env and under each filter, the filters' added ms, their
     ratio, and the kept pair proofs' bounded boxes and bytes."""
@@ -95,7 +105,7 @@ def step_costs(vf, cells: ProvedCells, steps: int, rounds: int, warm_steps: int 
         overrides: dict[str, list[float]] = {name: [] for name in envs}
         for _ in range(rounds):
             for name, env in envs.items():
-                seconds = _seconds_per_step(env, max(1, steps // rounds), rngs[name], overrides[name])
+                seconds = _seconds_per_step(env, max(1, steps // rounds), rngs[name], overrides[name], clock)
                 times[name].append(1e3 * seconds)
         raw = np.array(times["raw"])
         row = {f"{name}_step_ms": float(np.median(values)) for name, values in times.items()}
@@ -199,13 +209,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episode-steps", type=int, default=100)
     parser.add_argument("--path-states", type=int, default=200, help="states per path of the decision's cost")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu", help="time by CPU time or the wall clock")
+    parser.add_argument(
+        "--busy", action="store_true", help="then time the cold phase again with a second process spinning on one core"
+    )
     args = parser.parse_args(argv)
     vf = load_value_function("air3d")
     cells = ProvedCells.load(args.cells, tuple(vf.system.periodic_dims))
     if args.steps:
-        for phase, row in step_costs(vf, cells, args.steps, args.rounds, args.warm_steps).items():
+        phases = step_costs(vf, cells, args.steps, args.rounds, args.warm_steps, args.clock)
+        if args.busy:
+            with one_core_busy():
+                phases["cold, one core busy"] = step_costs(vf, cells, args.steps, args.rounds, 0, args.clock)["cold"]
+        for phase, row in phases.items():
             print(
-                f"{phase}: CPU ms per step: raw {row['raw_step_ms']:.3f}, "
+                f"{phase}: {args.clock} ms per step: raw {row['raw_step_ms']:.3f}, "
                 f"default filter +{row['default_added_ms']:.3f} (overrides {row['default_overrides']:.1%}); "
                 f"kept pair proofs: {row['kept_boxes']:.0f} boxes bounded, "
                 f"{row['kept_bytes'] / 2**20:.1f} MiB"
