@@ -146,8 +146,9 @@ def walker_heading(env: Any, goal_heading: float) -> float:
     elif env.walker == "external":  # the caller's s within the arc at the current belief
         half_width = float(env.system.heading_half_width(env.human, env.beta))
         heading = float(external_heading(goal_heading, half_width, env.adversary_input))
-    elif env.walker == "sidestep" and math.hypot(*(env.robot[:2] - env.human)) < SIDESTEP_RANGE:
-        if env.sidestep_step_limit is None or env.sidestep_steps < env.sidestep_step_limit:
-            heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
-            env.sidestep_steps += 1.0
+    elif env.walker == "sidestep" and sidestep_chases(
+        env.human, env.robot[:2], env.sidestep_steps, env.sidestep_step_limit
+    ):
+        heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
+        env.sidestep_steps += 1.0
     return heading
