@@ -34,6 +34,7 @@ V0_DEFAULTS = {
         "walker": None,
         "beta_schedule": "constant",
         "sidestep_time": None,
+        "sidestep_range": 1.0,
         "human_start": (-1.6, 0.0),
         "max_time": 8.0,
     },

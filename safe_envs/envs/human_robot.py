@@ -27,8 +27,14 @@ from safe_envs.envs.human_robot_rendering import draw_top_view
 from safe_envs.envs.human_robot_steering import MAX_TURN_RATE, human_robot_task_policy, steer_towards
 from safe_envs.envs.human_robot_steering import goal_seeking_action as goal_seeking_action  # re-exported
 from safe_envs.envs.human_robot_walker import (
+    COLLISION_RADIUS,
+    DEFAULT_DT,
+    DEFAULT_LOOKAHEAD,
     HUMAN_ARRIVAL_RADIUS,
+    ROBOT_SPEED,
+    SIDESTEP_RANGE,
     check_adversary_input,
+    check_sidestep_range,
     check_sidestep_time,
     sidestep_step_limit,
     walker_heading,
@@ -39,8 +45,6 @@ from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
 from safe_envs.systems.human_robot import CONFIDENCE_HIGH, HumanFRT
 from safe_envs.systems.sets import wrap_angle
 
-ROBOT_SPEED = 0.6
-COLLISION_RADIUS = 0.3
 WORKSPACE = 2.0
 BELIEF_FLOOR = 1e-3
 
@@ -123,8 +127,8 @@ class ParamHumanRobotEnv(ParamEnv):
       deprecated name (one release, with a DeprecationWarning, as the ``pursuer`` attribute).
     - ``sidestep_time``: the ``"sidestep"`` walker's time (s) heading for the robot, in all over
       the episode; then it walks on to its goal (None, the default: no limit; ignored by the other
-      walkers; counted in steps, ⌈sidestep_time / dt⌉). ``sidestep_steps`` holds the steps
-      spent so far.
+      walkers; counted in steps, ⌈sidestep_time / dt⌉; ``sidestep_steps`` holds those spent so far).
+      ``sidestep_range`` (1 m; > 0): the walker heads for a robot closer than this.
     - ``robot_policy``: how the scenario's task policy steers the robot: ``"pass_behind"``
       (default) or ``"goal_seeking"`` (straight for the goal, blind to the human).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
@@ -159,8 +163,8 @@ class ParamHumanRobotEnv(ParamEnv):
       prediction (``walker="sidestep"``). Since 2026-12-25 that human starts in the robot's way
       (``human_start=(-1, 0)``), heads for the robot for 1 s at most (``sidestep_time=1.0``), then
       walks on to its goal, and episodes last 10 s (``max_time=10``): before, it kept stepping at
-      the robot, and the adaptive filter kept the robot clear but never let it arrive. ``-v0`` is
-      unchanged.
+      the robot, and the adaptive filter kept the robot clear but never let it arrive. Later that
+      day: ``sidestep_range=1.06`` m, the widest tube's reach plus a step. ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the env declares the robot's motion (``motion_model``,
       ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
       ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
@@ -187,7 +191,7 @@ class ParamHumanRobotEnv(ParamEnv):
     def __init__(
         self,
         render_mode: str | None = None,
-        dt: float = 0.05,
+        dt: float = DEFAULT_DT,
         max_time: float = 8.0,
         beta_schedule: Any = "constant",
         human_concentration: float = CONFIDENCE_HIGH,
@@ -198,18 +202,20 @@ class ParamHumanRobotEnv(ParamEnv):
         robot_goal: tuple[float, float] = (0.0, 1.6),
         goal_radius: float = 0.25,
         initial_belief: float = 0.9,
-        lookahead: float = 1.0,
+        lookahead: float = DEFAULT_LOOKAHEAD,
         value_function: Any = None,
         walker: str | None = None,
         pursuer: str | None = None,
         robot_policy: str = "pass_behind",
         sidestep_time: float | None = None,
+        sidestep_range: float = SIDESTEP_RANGE,
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
         self.walker = walker_argument(walker, pursuer)
         self.robot_policy = robot_policy_argument(robot_policy)
         self.sidestep_time = check_sidestep_time(sidestep_time)
         self.sidestep_step_limit = sidestep_step_limit(self.sidestep_time, self.dt)
+        self.sidestep_range = check_sidestep_range(sidestep_range)
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)

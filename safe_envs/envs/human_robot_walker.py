@@ -6,8 +6,9 @@ that intended heading, with the concentration κ(t) of the episode's schedule (t
 one: :func:`distracted_concentration`). The ``"arc_pursuit"`` walker is the adversary the robot's
 model still admits: it heads for the robot within the arc of headings the model predicts
 (:func:`arc_pursuit_heading`). The ``"sidestep"`` walker is the paper's human who leaves the
-confident prediction: it walks as the default one until the robot is within ``SIDESTEP_RANGE``,
-then heads straight for it, whatever the arc; its off-goal headings lower the belief. With a
+confident prediction: it walks as the default one until the robot is within its range
+(``sidestep_range``, ``SIDESTEP_RANGE`` by default; ``-v1``'s is :data:`V1_SIDESTEP_RANGE`), then
+heads straight for it, whatever the arc; its off-goal headings lower the belief. With a
 ``sidestep_time`` it heads for the robot for at most that many seconds in all (the time it spends
 within range counts), then walks on to its goal as the default walker, and the belief recovers
 (:func:`sidestep_chases`). The ``"external"`` walker is driven from outside (a falsifier): each
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from safe_envs.systems.human_robot import HUMAN_SPEED, INITIAL_RADIUS, HumanFRT
 from safe_envs.systems.sets import wrap_angle
 
 #: the walkers the env knows: None (towards its goal, von Mises headings, round the obstacle),
@@ -31,7 +33,37 @@ from safe_envs.systems.sets import wrap_angle
 #: "external" (goal heading + w(b)·s, with s ∈ [−1, 1] set by the caller before each step)
 WALKERS = (None, "arc_pursuit", "sidestep", "external")
 #: the distance (m) to the robot within which the "sidestep" walker leaves its way and heads for it
+#: (the default of the env's ``sidestep_range``, ``-v0``'s)
 SIDESTEP_RANGE = 1.0
+#: the robot's collision radius (m): a collision is ‖robot − human‖ ≤ it (the env's ``COLLISION_RADIUS``)
+COLLISION_RADIUS = 0.3
+#: the robot's speed (m/s) (the env's ``ROBOT_SPEED``)
+ROBOT_SPEED = 0.6
+#: the env's default step (s) and look-ahead (s: the time-to-go at which its filter queries the FRT)
+DEFAULT_DT = 0.05
+DEFAULT_LOOKAHEAD = 1.0
+
+
+def widest_tube_reach(time_to_go: float = DEFAULT_LOOKAHEAD, collision_radius: float = COLLISION_RADIUS) -> float:
+    """How far (m) from the human's observed position a robot of ``collision_radius`` can touch the
+    human's FRT at ``time_to_go``, at any belief: the initial disc grown at the human's top speed,
+    r + r₀ + v_H · τ (:meth:`HumanFRT.tube_ball`; 0.3 + 0.1 + 0.6 · 1 = 1 m at the env's look-ahead,
+    the widest tube its filter and the evaluation's verdicts query; 1.3 m at the model's horizon)."""
+    if not 0.0 <= time_to_go <= HumanFRT.horizon:
+        raise ValueError(f"time_to_go must lie in [0, {HumanFRT.horizon}] s, got {time_to_go}")
+    return float(collision_radius + INITIAL_RADIUS + HUMAN_SPEED * time_to_go)
+
+
+#: the ``"sidestep"`` walker's range (m) in ParamHumanRobot-v1, 1.06 m: the reach of the widest tube
+#: the filter queries (:func:`widest_tube_reach` at the look-ahead, 1 m) plus the most the gap can
+#: close in one step, (v_H + v_R) · dt = 0.06 m. A chase then starts while the robot is outside the
+#: tube at every belief, even after the step in which it starts, so the belief drop it causes widens
+#: the tube round a robot still outside it, which the adaptive filter can keep clear. ``-v0``'s 1 m
+#: is that reach itself: a chase starts with the robot on the widest tube's edge, and a belief drop
+#: from near 1 (where the filter plans against a narrow arc) puts it inside, where no filter can act.
+#: (The reach at the model's horizon, 1.3 m, is no tube the filter queries, and a chase from 1.36 m
+#: catches almost no nominal robot: docs/reports/2026-12-24-v1-defaults.md.)
+V1_SIDESTEP_RANGE = widest_tube_reach() + (HUMAN_SPEED + ROBOT_SPEED) * DEFAULT_DT
 #: the ``"sidestep"`` walker's time (s) heading for the robot in ParamHumanRobot-v1 (its human starts
 #: at (−1, 0), in the robot's way): long enough that a robot whose filter trusts the prediction is
 #: caught, short enough that one the adaptive filter keeps clear still reaches its goal
@@ -90,13 +122,19 @@ def sidestep_step_limit(sidestep_time: float | None, dt: float) -> int | None:
     return math.ceil(sidestep_time / dt - 1e-9)
 
 
-def sidestep_chases(human: np.ndarray, robot: np.ndarray, chased: np.ndarray | float, limit: int | None) -> np.ndarray:
+def sidestep_chases(
+    human: np.ndarray,
+    robot: np.ndarray,
+    chased: np.ndarray | float,
+    limit: int | None,
+    sidestep_range: float = SIDESTEP_RANGE,
+) -> np.ndarray:
     """Whether the ``"sidestep"`` walker heads for the robot this step: the robot is within
-    ``SIDESTEP_RANGE`` of the human and the steps it has already spent heading for it, ``chased``,
+    ``sidestep_range`` of the human and the steps it has already spent heading for it, ``chased``,
     are fewer than ``limit`` (None: no limit, the walker of ``-v0``). Works on positions of shape
     (..., 2) and step counts of shape (...)."""
     offset = np.asarray(robot, dtype=np.float64) - np.asarray(human, dtype=np.float64)
-    close = np.hypot(offset[..., 0], offset[..., 1]) < SIDESTEP_RANGE
+    close = np.hypot(offset[..., 0], offset[..., 1]) < sidestep_range
     if limit is None:
         return close
     return close & (np.asarray(chased, dtype=np.float64) < limit)
@@ -109,6 +147,14 @@ def check_sidestep_time(value: float | None) -> float | None:
     value = float(value)
     if not math.isfinite(value) or value < 0:
         raise ValueError(f"sidestep_time must be None or a finite time of at least 0 s, got {value}")
+    return value
+
+
+def check_sidestep_range(value: float) -> float:
+    """The env's ``sidestep_range`` as a float, or a ValueError unless finite and > 0."""
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"sidestep_range must be a finite distance above 0 m, got {value}")
     return value
 
 
@@ -147,7 +193,7 @@ def walker_heading(env: Any, goal_heading: float) -> float:
         half_width = float(env.system.heading_half_width(env.human, env.beta))
         heading = float(external_heading(goal_heading, half_width, env.adversary_input))
     elif env.walker == "sidestep" and sidestep_chases(
-        env.human, env.robot[:2], env.sidestep_steps, env.sidestep_step_limit
+        env.human, env.robot[:2], env.sidestep_steps, env.sidestep_step_limit, env.sidestep_range
     ):
         heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
         env.sidestep_steps += 1.0

@@ -10,8 +10,9 @@ Each ``-v0`` id keeps its defaults, for reproducibility. In every ``-v1``:
   passing every car 0.1 m beyond the radii the jump gives them;
 - β changes in a way the nominal filter cannot see: Air3D's random β (turn-rate drops
   included), the human who leaves the prediction for a while (it starts in the robot's way,
-  heads for the robot for 1 s, its belief drops, then it walks on to its goal), the pad that
-  slides away early, radius jumps that leave the cars recoverable.
+  heads for the robot for 1 s once it is just outside the widest tube the filter queries, its
+  belief drops, then it walks on to its goal), the pad that slides away early, radius jumps
+  that leave the cars recoverable.
 
 ``ScenarioSpec.env_versions`` registers them; :meth:`safe_envs.ScenarioSpec.version_overrides`
 turns one into the env overrides of an evaluation.
@@ -22,7 +23,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from safe_envs.envs.human_robot_walker import V1_SIDESTEP_TIME
+from safe_envs.envs.human_robot_walker import V1_SIDESTEP_RANGE, V1_SIDESTEP_TIME
 
 __all__ = ["V1_DEFAULTS"]
 
@@ -39,6 +40,7 @@ V1_DEFAULTS: dict[str, dict[str, Any]] = {
         "robot_policy": "goal_seeking",
         "walker": "sidestep",
         "sidestep_time": V1_SIDESTEP_TIME,
+        "sidestep_range": V1_SIDESTEP_RANGE,
         "human_start": (-1.0, 0.0),
         "max_time": 10.0,
     },

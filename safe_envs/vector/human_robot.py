@@ -158,10 +158,10 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             heading = goal_heading + np.clip(wrap_angle_as_float(bearing - goal_heading), -half_width, half_width)
         elif env.walker == "external":  # the caller's s within the arc at the current belief
             heading = external_heading(goal_heading, system.heading_half_width(human, beta), self.adversary_input[rows])
-        elif env.walker == "sidestep":  # straight for the robot within SIDESTEP_RANGE, for sidestep_time
+        elif env.walker == "sidestep":  # straight for the robot within sidestep_range, for sidestep_time
             offset = robot[:, :2] - human
             chased = self.sidestep_steps[rows]
-            chasing = sidestep_chases(human, robot[:, :2], chased, env.sidestep_step_limit)
+            chasing = sidestep_chases(human, robot[:, :2], chased, env.sidestep_step_limit, env.sidestep_range)
             heading = np.where(chasing, np.arctan2(offset[:, 1], offset[:, 0]), heading)
             self.sidestep_steps[rows] = np.where(chasing, chased + 1.0, chased)
         return heading
