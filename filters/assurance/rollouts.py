@@ -189,7 +189,7 @@ def _run_single(spec, vf, mode, seeds, threshold, policy, env_overrides, filter_
         if changed.size:
             moved = [live[j] for j in changed]
             _, new_margin = convention.query(vf, moved, verdict.planning_beta(after[changed]))
-            _, old_margin = convention.query(vf, moved, verdict.planning_beta(before[changed]))
+            _, old_margin = convention.query(vf, moved, verdict.planning_beta(before[changed]), predicted=True)
             for j in changed[entered_tube_by_beta_change(old_margin, new_margin)]:
                 results[active[j]].recoverable = False
         active = still

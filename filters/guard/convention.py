@@ -11,7 +11,12 @@ override), the RL statistics and the evaluation (whether an episode started safe
 - ``threshold`` is the model's certified level where its certificate covers this use (the
   stricter of the model-adversary and the closed-loop certificate's levels), else a small
   margin, plus the env's ``reaction_margin``; an explicit threshold replaces all of it;
-- V is queried at the env's ``safety_horizon`` (None: the model's horizon).
+- V is queried at the env's ``safety_horizon`` (None: the model's horizon);
+- a β change is an outside surprise where the state lies outside the tube the previous β
+  predicted for now: that tube is the previous β's at the same time-to-go, or, where β holds an
+  opponent's state that the model lets move (the human's position of the FRT), one env step
+  longer (the env's ``predicted_tube_step``), since the previous β's tube one step on contains
+  every tube the opponent's admitted step leads to.
 """
 
 from __future__ import annotations
@@ -56,6 +61,8 @@ class SafetyConvention:
     sign: float
     threshold: float
     offset: float = 0.0
+    #: time (s) added to the time-to-go of the tube the previous β predicts for now (module docstring)
+    prediction_step: float = 0.0
 
     @property
     def tube_is_unsafe(self) -> bool:
@@ -74,23 +81,41 @@ class SafetyConvention:
         """Whether each margin lies beyond the threshold."""
         return np.asarray(margins) > self.threshold
 
+    def predicted_horizon(self, horizon: Any, model_horizon: float) -> Any:
+        """The time-to-go of the tube the previous β predicts for now, from the env's ``horizon``
+        (None: the model's): ``prediction_step`` longer, at most the model's horizon."""
+        if not self.prediction_step:
+            return horizon
+        start = model_horizon if horizon is None else horizon
+        later = np.minimum(np.asarray(start, dtype=np.float64) + self.prediction_step, model_horizon)
+        return float(later) if later.ndim == 0 else later
+
     def query(
-        self, value_function: Any, cores: Sequence[Any], params: np.ndarray | None = None
+        self, value_function: Any, cores: Sequence[Any], params: np.ndarray | None = None, predicted: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(V − offset, margin) at the cores' current states, one network query (β: the true one by default)."""
+        """(V − offset, margin) at the cores' current states, one network query (β: the true one by
+        default); ``predicted``: at the time-to-go of the tube a previous β ``params`` predicts for now."""
         states = np.stack([core.safety_state() for core in cores])
         if params is None:
             params = np.stack([np.asarray(core.beta, dtype=np.float64) for core in cores])
         query = value_function.with_options(**CONVENTION_QUERY)
-        raw = query.value(states, params, horizon=self.horizon(cores[0]))
+        horizon = self.horizon(cores[0])
+        if predicted:
+            horizon = self.predicted_horizon(horizon, value_function.horizon)
+        raw = query.value(states, params, horizon=horizon)
         return raw - self.offset, self.margins(raw)
 
-    def vector_margins(self, query: Any, envs: Any, rows: np.ndarray, params: np.ndarray) -> np.ndarray:
+    def vector_margins(
+        self, query: Any, envs: Any, rows: np.ndarray, params: np.ndarray, predicted: bool = False
+    ) -> np.ndarray:
         """The margins of a vector env's sub-envs ``rows`` at β ``params`` (the state where the env
-        queries V, at its time-to-go); ``query``: the value function with :data:`CONVENTION_QUERY`."""
+        queries V, at its time-to-go, or with ``predicted`` that of the tube a previous β predicts);
+        ``query``: the value function with :data:`CONVENTION_QUERY`."""
         horizon = envs.safety_horizon
         if isinstance(horizon, np.ndarray):
             horizon = horizon[rows]
+        if predicted:
+            horizon = self.predicted_horizon(horizon, query.horizon)
         raw = query.value(envs.safety_states(rows), np.asarray(params, dtype=np.float64), horizon=horizon)
         return self.margins(raw)
 
@@ -113,7 +138,7 @@ class SafetyConvention:
         if not inside.size:
             return inside
         moved = rows[changed[inside]]
-        old_margin = self.vector_margins(query, envs, moved, plan(before[changed[inside]]))
+        old_margin = self.vector_margins(query, envs, moved, plan(before[changed[inside]]), predicted=True)
         return moved[entered_tube_by_beta_change(old_margin, new_margin[inside])]
 
 
@@ -123,8 +148,8 @@ CONVENTION_QUERY = {"clamp_beta": True, "outside_states": "extrapolate"}
 
 def entered_tube_by_beta_change(old_margins: np.ndarray, new_margins: np.ndarray) -> np.ndarray:
     """Whether a β change put each state inside the new tube (margin ≤ 0 at the new β) while it was
-    outside the old one (margin > 0 at the previous β). No filter can save that: the episode is no
-    longer *recoverable*."""
+    outside the tube the previous β predicted for now (margin > 0 there; :class:`SafetyConvention`'s
+    ``predicted`` queries). No filter can save that: the episode is no longer *recoverable*."""
     return (np.asarray(new_margins) <= 0) & (np.asarray(old_margins) > 0)
 
 
@@ -138,7 +163,9 @@ def safety_convention(value_function: Any, core: Any = None, threshold: float | 
         threshold = default_threshold(value_function, unsafe) + reaction
     else:
         threshold = check_threshold(threshold)
-    return SafetyConvention(sign=1.0 if unsafe else -1.0, threshold=float(threshold), offset=offset)
+    step = 0.0 if core is None else float(getattr(core, "predicted_tube_step", None) or 0.0)
+    sign = 1.0 if unsafe else -1.0
+    return SafetyConvention(sign=sign, threshold=float(threshold), offset=offset, prediction_step=step)
 
 
 def check_threshold(threshold: Any) -> float:

@@ -9,8 +9,9 @@ penalty from the reward the learner sees.
 
 An episode stops being recoverable, as the evaluation counts it
 (:func:`filters.assurance.rollouts.run_batch`), once a β change puts its state inside the new
-tube while it was outside the old one (:func:`filters.guard.convention.entered_tube_by_beta_change`,
-both β mapped by the adaptive filter's ``planning_beta``): no filter can save that episode.
+tube while it was outside the tube the old β predicted for now
+(:func:`filters.guard.convention.entered_tube_by_beta_change`, both β mapped by the adaptive
+filter's ``planning_beta``): no filter can save that episode.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ class SafetyEpisodeStats(gym.Wrapper):
         after = np.asarray(core.beta, dtype=np.float64)
         if tracked and self.recoverable and np.any(after != before):
             _, new = self._convention.query(self.value_function, [core], self._plan(after[None]))
-            _, old = self._convention.query(self.value_function, [core], self._plan(before[None]))
+            _, old = self._convention.query(self.value_function, [core], self._plan(before[None]), predicted=True)
             self.recoverable = not bool(entered_tube_by_beta_change(old, new)[0])
         self.steps += 1
         self.cost += float(info.get("cost", 0.0))
@@ -235,7 +236,8 @@ class VectorSafetyEpisodeStats(VectorWrapper):
         query = self.value_function.with_options(**CONVENTION_QUERY)
         at = None if times is None else times[rows]
         new = convention.margins(query.value(states[rows], self._plan(after[rows]), horizon=at))
-        old = convention.margins(query.value(states[rows], self._plan(before[rows]), horizon=at))
+        predicted = convention.predicted_horizon(at, query.horizon)
+        old = convention.margins(query.value(states[rows], self._plan(before[rows]), horizon=predicted))
         return rows[entered_tube_by_beta_change(old, new)]
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:

@@ -237,8 +237,8 @@ class ParamHumanRobotEnv(ParamEnv):
     def _set_safety_interface(self) -> None:
         """What the filter reads: the FRT's horizon and offset, its sense, the robot's motion model."""
         self.safety_horizon = self.lookahead  # the filter queries the FRT at the look-ahead
-        self.collision_radius = COLLISION_RADIUS
-        self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the tube inflated by the radius
+        self.predicted_tube_step = self.dt  # β holds the human's position: its tube a step on is a step longer
+        self.collision_radius = self.safety_offset = COLLISION_RADIUS  # V − r > 0: outside the inflated tube
         self.action_is_control = False  # the value function describes the human, not the robot
         self.tube_is_unsafe = True  # the FRT is a reach problem of the human, an unsafe set for the robot
         # the FRT predicts the human only: the filter predicts the robot's own path with this

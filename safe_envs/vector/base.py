@@ -383,6 +383,11 @@ class ParamVectorEnv(AdversaryChannel, VectorEnv):
         return self.held_safety_horizon(self.single_env.safety_horizon)
 
     @property
+    def predicted_tube_step(self) -> float | None:
+        """Time (s) by which the tube a previous β predicts for now is longer (the single env's; None: 0)."""
+        return getattr(self.single_env, "predicted_tube_step", None)
+
+    @property
     def safety_offset(self) -> float:
         """Subtracted from V before comparing with the threshold (the single env's)."""
         return self.single_env.safety_offset
