@@ -1,8 +1,11 @@
 """Human–robot "detour": the human walks round an obstacle, the belief drops, the FRT widens.
 
-With ``walker="sidestep"`` the human then heads straight for the robot once within 1 m: the human
-who leaves the confident prediction, where the nominal robot (belief frozen at b = 1) is caught and
-the adaptive one keeps clear (``python -m filters.demos human_robot --walker sidestep``)."""
+With ``walker="sidestep"`` the human then heads straight for the robot whenever it is within 1 m,
+with no time limit (``-v0``'s walker): the human who leaves the confident prediction, where the
+nominal robot (belief frozen at b = 1) is caught in every walk and the adaptive one keeps clear,
+but is kept from its goal (``python -m filters.demos human_robot --walker sidestep``). In this
+demo's crossing, ``ParamHumanRobot-v1``'s chase (1 s at most, from 1.06 m) catches neither robot;
+its effect is measured over many starts by ``python -m filters.assurance.defaults_table``."""
 
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ from filters.guard.safety_filter import SafetyFilterWrapper
 from filters.model.value_function import ValueFunction
 from filters.viz.plotting import pyplot, save_figure
 from safe_envs.envs.human_robot_steering import goal_seeking_action
+from safe_envs.scenarios import older_version_chosen
 
 # ----- human–robot: the human detours, the confidence drops, the robot swerves ------------------
 HRI_DEMO_START = {"robot": (1.62, 1.72, -2.36), "human": (-1.6, 0.0)}
@@ -30,15 +34,16 @@ def run_human_robot_detour(vf: ValueFunction, mode: str | None, seed: int = 0, w
     or None (no filter). The human's headings are random (von Mises, κ = 10): ``seed`` draws them.
     ``walker``: how the human walks (the env's ``walker``; None: round the obstacle to its goal).
     """
-    env = gym.make(
-        "ParamHumanRobot-v0",
-        value_function=vf,
-        robot_start=HRI_DEMO_START["robot"],
-        robot_goal=HRI_ROBOT_GOAL,
-        human_start=HRI_DEMO_START["human"],
-        obstacle_center=HRI_OBSTACLE,
-        walker=walker,
-    )
+    with older_version_chosen():  # -v0's walker, on purpose
+        env = gym.make(
+            "ParamHumanRobot-v0",
+            value_function=vf,
+            robot_start=HRI_DEMO_START["robot"],
+            robot_goal=HRI_ROBOT_GOAL,
+            human_start=HRI_DEMO_START["human"],
+            obstacle_center=HRI_OBSTACLE,
+            walker=walker,
+        )
     if mode is not None:
         env = SafetyFilterWrapper(env, vf, mode=mode)
     return run_episode(
