@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from test_human_robot_sidestep_range import chases_in_lockstep
 from test_native_vector_envs import make_pair, run_side_by_side
 
 import safe_envs
@@ -227,18 +228,7 @@ def test_the_human_robot_v1_vector_env_bounds_the_chase_as_the_single_envs():
     """Random robots against the v1 human (its chase cut to 0.5 s) over 5 s episodes: the vector
     env's chase times are the single envs' at every step, and some chases reach the limit and stop."""
     sync, native = make_pair(V1_IDS["human_robot"], {"max_time": 5.0, "sidestep_time": 0.5}, 4, "NextStep")
-    sync.reset(seed=11)
-    native.reset(seed=11)
-    rng = np.random.default_rng(11)
-    longest = 0.0
-    for step in range(300):
-        actions = rng.uniform(-2.0, 2.0, (4, 1)).astype(np.float32)
-        expected, got = sync.step(actions), native.step(actions)
-        np.testing.assert_allclose(expected[0], got[0], rtol=0, atol=1e-6, err_msg=f"obs at step {step}")
-        chased = np.array([env.unwrapped.sidestep_steps for env in sync.envs])
-        np.testing.assert_array_equal(native.unwrapped.sidestep_steps, chased)
-        longest = max(longest, float(chased.max()))
-    assert longest == 10.0  # 0.5 s of 0.05 s steps
+    assert chases_in_lockstep(sync, native, seed=11, steps=300) == 10.0  # 0.5 s of 0.05 s steps
     sync.close()
     native.close()
 

@@ -102,19 +102,28 @@ def test_the_v1_range_is_the_widest_queried_tube_reach_plus_one_step_of_closing(
     assert SIDESTEP_RANGE == pytest.approx(reach, abs=1e-12)
 
 
-def test_the_vector_env_honours_the_range_as_the_single_envs():
-    sync, native = make_pair(V0_ID, {"walker": "sidestep", "sidestep_range": 1.5, "max_time": 5.0}, 4)
-    sync.reset(seed=31)
-    native.reset(seed=31)
-    assert native.unwrapped.single_env.sidestep_range == 1.5
-    rng = np.random.default_rng(31)
-    for step in range(200):
-        actions = rng.uniform(-2.0, 2.0, (4, 1)).astype(np.float32)
+def chases_in_lockstep(sync, native, seed: int, steps: int) -> float:
+    """Step a SyncVectorEnv of single envs and the native vector env with the same random turn
+    rates: their observations and their chase counts must agree at every step. Returns the
+    longest chase (steps) seen."""
+    sync.reset(seed=seed)
+    native.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    longest = 0.0
+    for step in range(steps):
+        actions = rng.uniform(-2.0, 2.0, (sync.num_envs, 1)).astype(np.float32)
         expected, got = sync.step(actions), native.step(actions)
         np.testing.assert_allclose(expected[0], got[0], rtol=0, atol=1e-6, err_msg=f"obs at step {step}")
         chased = np.array([env.unwrapped.sidestep_steps for env in sync.envs])
         np.testing.assert_array_equal(native.unwrapped.sidestep_steps, chased)
-    assert chased.max() > 0
+        longest = max(longest, float(chased.max()))
+    return longest
+
+
+def test_the_vector_env_honours_the_range_as_the_single_envs():
+    sync, native = make_pair(V0_ID, {"walker": "sidestep", "sidestep_range": 1.5, "max_time": 5.0}, 4)
+    assert native.unwrapped.single_env.sidestep_range == 1.5
+    assert chases_in_lockstep(sync, native, seed=31, steps=200) > 0
     sync.close()
     native.close()
 
