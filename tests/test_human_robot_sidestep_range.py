@@ -8,7 +8,6 @@ system's own constants.
 from __future__ import annotations
 
 import math
-import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -17,14 +16,14 @@ from test_native_vector_envs import make_pair
 
 import safe_envs
 from safe_envs.envs.human_robot_walker import SIDESTEP_RANGE, V1_SIDESTEP_RANGE, widest_tube_reach
+from safe_envs.scenarios import older_version_chosen
 
 V0_ID = safe_envs.get_scenario("human_robot").env_id
 V1_ID = safe_envs.get_scenario("human_robot").version_id("v1")
 
 
 def _make(env_id: str, **kwargs):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # -v0 is out of date, on purpose
+    with older_version_chosen():  # -v0 is out of date, on purpose
         return gym.make(env_id, **kwargs).unwrapped
 
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from safe_envs.systems.human_robot import HUMAN_SPEED, INITIAL_RADIUS, HumanFRT
+from safe_envs.systems.human_robot import HUMAN_SPEED, HumanFRT
 from safe_envs.systems.sets import wrap_angle
 
 #: the walkers the env knows: None (towards its goal, von Mises headings, round the obstacle),
@@ -51,7 +51,8 @@ def widest_tube_reach(time_to_go: float = DEFAULT_LOOKAHEAD, collision_radius: f
     the widest tube its filter and the evaluation's verdicts query; 1.3 m at the model's horizon)."""
     if not 0.0 <= time_to_go <= HumanFRT.horizon:
         raise ValueError(f"time_to_go must lie in [0, {HumanFRT.horizon}] s, got {time_to_go}")
-    return float(collision_radius + INITIAL_RADIUS + HUMAN_SPEED * time_to_go)
+    _, radii = HumanFRT().tube_ball(np.zeros((1, 3)), np.array([time_to_go]))
+    return float(collision_radius + radii[0, 0])
 
 
 #: the ``"sidestep"`` walker's range (m) in ParamHumanRobot-v1, 1.06 m: the reach of the widest tube
