@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from filters.assurance.backend import Backend, using_backend
+from filters.assurance.falsification_result import FalsificationResult
 from filters.assurance.falsify import CHUNK_ROWS, falsify
 from filters.assurance.model_rollouts import ROLLOUT_CHUNK, accepted_but_contradicted, rollout_min_target
 from filters.assurance.regions import InputRegion, box_region
@@ -42,7 +43,16 @@ from filters.guard.convention import rollout_contradicts
 from filters.model.value_function import ValueFunction
 from safe_envs.deprecation import renamed_keywords
 
-__all__ = ["Certificate", "calibrated_level", "certify", "certify_closed_loop", "model_adversary", "stale_closed_loop"]
+__all__ = [
+    "Certificate",
+    "calibrated_level",
+    "certify",
+    "certify_closed_loop",
+    "closed_loop_level",
+    "falsify_certified_starts",
+    "model_adversary",
+    "stale_closed_loop",
+]
 
 
 @dataclass
@@ -259,29 +269,23 @@ def certify_closed_loop(
     ``backend`` (with ``address``), ``chunk_rows``, ``progress``: the falsifier's; the answer is the same on each.
     """
     settings = _falsifier_settings(samples, rounds, segments, seed, search)
-    level = _closed_loop_level(value_function, level, allowed_violations)
+    level = closed_loop_level(value_function, level, allowed_violations)
     start = time.perf_counter()
-    count, sign = samples_needed(epsilon, confidence, allowed_violations), value_function.tube_sign
-    states, params = sample_accepted(value_function, count, sign * level, np.random.default_rng(seed), as_filtered=True)
+    count = samples_needed(epsilon, confidence, allowed_violations)
     horizon_s = value_function.horizon if horizon_s is None else horizon_s
-    schedule = not value_function.system.has_disturbance  # then the adversary is β's schedule
-    result = falsify(
+    result = falsify_certified_starts(
         value_function,
-        states,
-        params,
+        count,
+        level,
         settings,
         horizon_s=horizon_s,
         dt=dt,
-        policy="random",
-        method="cem",
-        vary_beta=schedule,
-        certified_moves_only=schedule,
-        filter_kwargs={"threshold": sign * level},
         chunk_rows=chunk_rows,
         backend=backend,
         address=address,
         progress=progress,
     )
+    schedule = not value_function.system.has_disturbance
     violations = int(result.violations)  # k, summed over the chunks' starts (N = count of them)
     return {
         "adversary": _closed_loop_adversary(settings, schedule),
@@ -299,7 +303,42 @@ def certify_closed_loop(
     }
 
 
-def _closed_loop_level(vf: ValueFunction, level: float | None, allowed_violations: int) -> float:
+def falsify_certified_starts(
+    value_function: ValueFunction,
+    count: int,
+    level: float,
+    settings: SearchSettings,
+    *,
+    horizon_s: float,
+    dt: float,
+    **falsifier: Any,
+) -> FalsificationResult:
+    """The closed-loop certificate's search: ``count`` starts drawn from {sign · V > sign · level}
+    (generator ``settings.seed``, as the filter reads them), each flown by a random policy under the
+    default filter at ``level`` against the falsifier's worst β schedule (of certified moves) or
+    disturbance sequence for ``horizon_s``. ``falsifier``: the backend's arguments of
+    :func:`~filters.assurance.falsify.falsify` (``chunk_rows``, ``backend``, ``address``, ``progress``)."""
+    sign = value_function.tube_sign
+    rng = np.random.default_rng(settings.seed)
+    states, params = sample_accepted(value_function, count, sign * level, rng, as_filtered=True)
+    schedule = not value_function.system.has_disturbance  # then the adversary is β's schedule
+    return falsify(
+        value_function,
+        states,
+        params,
+        settings,
+        horizon_s=horizon_s,
+        dt=dt,
+        policy="random",
+        method="cem",
+        vary_beta=schedule,
+        certified_moves_only=schedule,
+        filter_kwargs={"threshold": sign * level},
+        **falsifier,
+    )
+
+
+def closed_loop_level(vf: ValueFunction, level: float | None, allowed_violations: int = 0) -> float:
     """The level a closed-loop certificate speaks about (default: the certified δ), no laxer than δ."""
     if vf.certified_level is None:
         raise ValueError(

@@ -108,6 +108,8 @@ class Simulation(NamedTuple):
     betas: np.ndarray | None
     #: l (the constraint carried in) at t = 0 and after every step (B, steps + 1), where recorded
     target_history: np.ndarray | None
+    #: the states at t = 0 and after every step (B, steps + 1, n), where recorded
+    state_history: np.ndarray | None = None
 
 
 @dataclass
@@ -170,6 +172,7 @@ class FilteredLoop:
         noise_rows: np.ndarray | None = None,
         record_betas: bool = True,
         record_targets: bool = False,
+        record_states: bool = False,
     ) -> Simulation:
         """Roll the batch (B, n) out for ``steps`` steps on the engine. ``noise`` holds the random
         policy's actions per start, (starts, steps, m); ``noise_rows`` maps batch rows to its starts."""
@@ -181,6 +184,7 @@ class FilteredLoop:
         disturbances = np.zeros((count, self.steps, system.disturbance_dim)) if system.has_disturbance else None
         betas = np.empty((count, self.steps, system.beta_dim)) if record_betas else None
         target_history = np.empty((count, self.steps + 1)) if record_targets else None
+        state_history = np.empty((count, self.steps + 1, system.state_dim)) if record_states else None
         outcome = ClosedLoopOutcome(system)
         previous_beta = None
         for step in range(self.steps + 1):
@@ -191,6 +195,8 @@ class FilteredLoop:
             target = outcome.observe(x, beta)
             if target_history is not None:
                 target_history[:, step] = target
+            if state_history is not None:
+                state_history[:, step] = x
             if step == self.steps:
                 break
             actions = self._policy_actions(step, x, beta, noise, noise_rows, count)
@@ -205,7 +211,7 @@ class FilteredLoop:
                 betas[:, step] = beta
             stepper.step(actions)
             x = envs.system_states()
-        return Simulation(outcome.lowest, disturbances, betas, target_history)
+        return Simulation(outcome.lowest, disturbances, betas, target_history, state_history)
 
     def margins_as_filtered(self, states: np.ndarray, params: np.ndarray, step: int) -> tuple[np.ndarray, float]:
         """sign · (V − offset) at ``states`` as the filter reads them (system.canonical_state, the
