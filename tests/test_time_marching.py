@@ -319,3 +319,35 @@ def test_a_run_resumes_where_its_terminal_model_moved_and_only_if_its_weights_ar
         Trainer(
             dataclasses.replace(config, terminal_model=str(new_place), steps=10), tmp_path / "run"
         ).load_checkpoint()
+
+
+def test_a_marched_model_continues_on_another_terminal_of_the_same_horizon(scenario, terminal_dir, tmp_path):
+    """init_from a marched model with the run's own terminal_model (e.g. the terminal held to
+    counterexamples since): the run keeps the model's correction and adds it to its own terminal, so
+    V changes by exactly the terminals' difference at T1; the parent records the terminal replaced.
+    A terminal of another horizon is refused."""
+    common = dict(hidden_width=8, hidden_layers=1, steps=5, batch_size=64, checkpoint_minutes=60)
+    first = Trainer(TrainConfig("drift_line", terminal_model=str(terminal_dir), **common), tmp_path / "first")
+    model = export_model(first, tmp_path / "model", first.train(progress=False))
+    short = dataclasses.replace(get_system("drift_line"), horizon_s=T1)
+    moved = exact_terminal(short)
+    with torch.no_grad():
+        moved.output.bias.add_(0.3 / moved.value_scale)  # V1 + 0.3 at every τ
+    save_model(tmp_path / "moved", moved, {"scenario": "drift_line", "system": short.describe()})
+    config = TrainConfig("drift_line", terminal_model=str(tmp_path / "moved"), init_from=str(model), **common)
+    trainer = Trainer(config, tmp_path / "second")
+    parent = trainer.initialise_from_model(model)
+    old = json.loads((model / METADATA_FILE).read_text())["network"]["terminal_model"]
+    assert parent["terminal_replaced"] == old
+    states, params = samples(200, trainer.system, seed=2)
+    state, beta = torch.as_tensor(states, dtype=torch.float32), torch.as_tensor(params, dtype=torch.float32)
+    tau = torch.full((200,), 0.8)
+    reference = load_value_function(model).network
+    with torch.no_grad():
+        shift = trainer.network(state, tau, beta) - reference(state, tau, beta)
+    torch.testing.assert_close(shift, torch.full_like(shift, 0.3), atol=1e-5, rtol=0)
+    other = dataclasses.replace(get_system("drift_line"), horizon_s=0.4)
+    save_model(tmp_path / "other", exact_terminal(other), {"scenario": "drift_line", "system": other.describe()})
+    refused = TrainConfig("drift_line", terminal_model=str(tmp_path / "other"), init_from=str(model), **common)
+    with pytest.raises(ValueError, match="differs from the run's in terminal_model"):
+        Trainer(refused, tmp_path / "third").initialise_from_model(model)

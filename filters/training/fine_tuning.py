@@ -2,7 +2,10 @@
 
 The model must be of the run's scenario, system description (constants included) and network
 shape, except that a model narrower than the run is grown into its width
-(:meth:`ValueNetwork.widened`: the same V to start, the new units at zero).
+(:meth:`ValueNetwork.widened`: the same V to start, the new units at zero), and that a time-marched
+model may continue on another terminal model of the same horizon (the run's ``terminal_model``):
+its own correction's weights are loaded on top of the run's terminal, e.g. after the terminal was
+itself held to counterexamples, and the run records the terminal it replaced.
 """
 
 from __future__ import annotations
@@ -33,24 +36,32 @@ def starting_network(
         )
     check_system(metadata, system, directory)
     theirs = stored_description(metadata.get("network", {}))
-    narrower = _check_shape(directory, theirs, network_description(network))
+    mine = network_description(network)
+    narrower = _check_shape(directory, theirs, mine)
     loaded = load_network(directory, metadata, system).to(device)
     if narrower:
         loaded = loaded.widened(network.hidden_width)
     parent = _parent_record(directory, metadata)
     if narrower:
         parent["widened_from_hidden_width"] = theirs["hidden_width"]
+    if _terminal_hash(theirs) != _terminal_hash(mine):
+        # the run takes the correction's weights alone (a terminal is no registered submodule), so
+        # its V continues its own terminal
+        parent["terminal_replaced"] = theirs.get("terminal_model")
     return loaded, parent
+
+
+def _terminal_hash(description: dict[str, Any]) -> str | None:
+    return (description.get("terminal_model") or {}).get("weights_sha256")
 
 
 def _check_shape(directory: Path, theirs: dict[str, Any], mine: dict[str, Any]) -> bool:
     """Refuse a stored network whose description differs from the run's in anything but a
-    narrower ``hidden_width``; returns whether it is narrower (and so is to be widened)."""
-    # a terminal model is compared by its weights' hash: the paths are relative to different folders
-    theirs, mine = (
-        {**entry, "terminal_model": (entry.get("terminal_model") or {}).get("weights_sha256")}
-        for entry in (theirs, mine)
-    )
+    narrower ``hidden_width`` or its terminal model's weights (one of the same horizon); returns
+    whether it is narrower (and so is to be widened)."""
+    # a terminal model is compared by its horizon: the paths are relative to different folders, and
+    # another terminal of the same horizon may carry the correction on
+    theirs, mine = ({**entry, "terminal_model": _terminal_horizon(entry)} for entry in (theirs, mine))
     differing = sorted(k for k in mine if k != "formula" and theirs.get(k) != mine[k])
     narrower = isinstance(theirs.get("hidden_width"), int) and theirs["hidden_width"] < mine["hidden_width"]
     if narrower:
@@ -62,6 +73,12 @@ def _check_shape(directory: Path, theirs: dict[str, Any], mine: dict[str, Any]) 
             + " (only a wider hidden_width than the model's can be grown into)"
         )
     return narrower
+
+
+def _terminal_horizon(description: dict[str, Any]) -> float | None:
+    """The horizon of a description's terminal model (None: none)."""
+    terminal = description.get("terminal_model")
+    return None if not terminal else terminal.get("horizon")
 
 
 def _parent_record(directory: Path, metadata: dict[str, Any]) -> dict[str, Any]:

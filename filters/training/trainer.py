@@ -208,7 +208,9 @@ class Trainer:
 
         Refuses a model of another scenario, system description (constants included) or network
         shape, naming what differs; a model narrower than the run is grown into its width
-        (:meth:`ValueNetwork.widened`, the same V to start), which the parent records.
+        (:meth:`ValueNetwork.widened`, the same V to start), which the parent records. A
+        time-marched model may continue on another terminal of the same horizon (the parent
+        records the one replaced).
         """
         loaded, parent = starting_network(directory, self.system, self.network, self.device)
         self.network.load_folded(loaded)
