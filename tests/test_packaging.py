@@ -25,6 +25,7 @@ SHIPPED_MODELS = ("air3d", "human_robot", "rocket_landing", "three_vehicle")
 MODEL_FILES = {name: {"model.json", "model.safetensors"} for name in SHIPPED_MODELS}
 MODEL_FILES["air3d"] |= {"grid_slices.npz", "proved_cells.npz"}  # its grid truth's slices; its proof (issue #49)
 MODEL_FILES["three_vehicle"] |= {"terminal/model.json", "terminal/model.safetensors"}  # its time-marching's 1 s model
+MODEL_FILES["rocket_landing"] |= {"terminal/model.json", "terminal/model.safetensors"}  # its 0.5 s model
 
 
 def is_run_output(name: str) -> bool:

@@ -1,5 +1,5 @@
-"""The rocket's reach horizon as a field (``reach_horizon``, issue 47): the shipped model, recorded
-before the field existed, loads as the 1 s model it is, and a shorter horizon trains, round-trips
+"""The rocket's reach horizon as a field (``reach_horizon``, issue 47): the model shipped until
+2026-12-25, recorded before the field existed, loads as the 1 s model it is, and a shorter horizon trains, round-trips
 through the model file and serves as the terminal model of a time-marched 1 s run."""
 
 import dataclasses
@@ -19,14 +19,17 @@ from safe_envs.systems import RocketLanding
 
 torch.set_num_threads(1)
 
-SHIPPED_VALUES = Path(__file__).parent / "data" / "rocket_shipped_values.npz"  # V of the shipped model before the field
+REPO = Path(__file__).resolve().parents[1]
+#: the rocket model shipped until 2026-12-25, recorded before the field existed
+BEFORE_THE_FIELD = REPO / "trained_models" / "candidates" / "rocket_landing_2026_12_24"
+SHIPPED_VALUES = Path(__file__).parent / "data" / "rocket_shipped_values.npz"  # its V before the field
 #: V passes through float32 matrix products, whose rounding differs between BLAS kernels (another CPU):
 #: 10⁻⁵ holds that rounding and is far below what a changed horizon moves V by (τ scales the network's term)
 VALUE_TOLERANCE = 1e-5
 
 
-def test_the_shipped_model_loads_unchanged_with_the_same_values():
-    vf = load_value_function("rocket_landing")
+def test_a_model_recorded_before_the_field_loads_unchanged_with_the_same_values():
+    vf = load_value_function(BEFORE_THE_FIELD)
     assert vf.system.reach_horizon == 1.0 and vf.system.horizon == 1.0
     recorded = json.loads((vf.directory / METADATA_FILE).read_text())["system"]["constants"]
     assert "reach_horizon" not in recorded  # read as the legacy value 1.0
@@ -49,9 +52,9 @@ def test_reach_horizon_sets_the_horizon_and_the_model_file_round_trips_it(tmp_pa
     # as a terminal model it is rebuilt at the horizon it records
     terminal = load_terminal(tmp_path / "t05", get_system("rocket_landing"))
     assert terminal.system.reach_horizon == 0.5 and terminal.system.horizon == 0.5
-    # the shipped model, which records no reach_horizon, is a 1 s terminal for a 2 s run
+    # a model that records no reach_horizon is a 1 s terminal for a 2 s run
     longer = dataclasses.replace(get_system("rocket_landing"), reach_horizon=2.0)
-    assert load_terminal(load_value_function("rocket_landing").directory, longer).system.horizon == 1.0
+    assert load_terminal(BEFORE_THE_FIELD, longer).system.horizon == 1.0
 
 
 def test_the_marching_recipe_trains_and_loads(tmp_path):

@@ -16,6 +16,8 @@ from filters.assurance.start_labels import covering_start_certificate, region_ce
 torch.set_num_threads(1)
 
 SEEDS = list(range(4000, 4030))
+#: a box level stricter than the shipped model's, above which about half of these starts' V lie
+STRICT_BOX_LEVEL = -0.3
 
 
 @pytest.fixture(scope="module")
@@ -44,16 +46,30 @@ def test_a_start_is_region_certified_where_v_at_the_deadline_lies_below_the_regi
     assert certified.mean() > 0.5, "the shipped certificate covers most of the env's starts"
 
 
-def test_the_evaluation_labels_a_start_safe_by_either_certificate(rocket, tmp_path):
+def test_the_evaluation_labels_a_start_safe_by_either_certificate(tmp_path):
     """Default labels = the box certificate's labels (a model without the region certificate) or
-    the region's; an explicit threshold keeps the convention's labels alone."""
+    the region's; an explicit threshold keeps the convention's labels alone. The box level is set
+    stricter than the shipped one here, where half of these starts lie above it, so that the region
+    adds starts."""
+
+    def stricter_box(metadata):
+        metadata["certification"]["level"] = STRICT_BOX_LEVEL
+        metadata.pop("closed_loop_certification", None)
+
     episodes = len(SEEDS)
+    rocket = load_value_function(model_copy(tmp_path / "both", stricter_box))
     _, both = evaluate("rocket_landing", episodes, rocket, seed=SEEDS[0], modes=("none",), progress=False)
-    box_only = load_value_function(model_copy(tmp_path, lambda meta: meta.pop("region_certifications")))
+
+    def box_alone(metadata):
+        stricter_box(metadata)
+        metadata.pop("region_certifications")
+
+    box_only = load_value_function(model_copy(tmp_path / "box", box_alone))
     assert region_certified_starts(box_only, "rocket_landing", SEEDS) is None
     _, boxed = evaluate("rocket_landing", episodes, box_only, seed=SEEDS[0], modes=("none",), progress=False)
     region = region_certified_starts(rocket, "rocket_landing", SEEDS)
     box = np.array([result.started_safe for result in boxed])
+    assert 0 < box.sum() < episodes, "the stricter box level must split these starts"
     np.testing.assert_array_equal([result.started_safe for result in both], box | region)
     assert (box | region).sum() > box.sum(), "the region certificate must add starts here"
     margin = -rocket.certified_level

@@ -23,14 +23,29 @@ ROBOT_CERTIFICATES = ("robot_closed_loop_certification", "robot_closed_loop_cert
 #: How each shipped model was trained, stage by stage (the human model is a lineage of eight).
 TRAINING_COMMANDS: dict[str, tuple[str, ...]] = {
     "air3d": ("python train_filter.py air3d --threads 2",),
-    # the 24,000-step model (trained_models/candidates/rocket_landing_24k), then one counterexample round
+    # time-marched (#47): 0.5 s, then 1 s on it, a round on its own play, a round of the terminal on
+    # the falsified closed loops, and the correction refitted on that terminal (trained_models/candidates/README.md)
     "rocket_landing": (
-        "python train_filter.py rocket_landing --threads 2",
-        "python -m filters.assurance.counterexamples rocket_landing"
-        " --model trained_models/candidates/rocket_landing_24k --samples 30000 --seed 777 --dt 0.005 --every 20"
-        " --out trained_models/candidates/rocket_counterexamples/counterexamples.npz",
-        "python train_filter.py rocket_landing --config recipes/rocket_counterexamples.json --threads 1"
-        " --run-dir runs/rocket_counterexamples",
+        "python train_filter.py rocket_landing --config recipes/rocket_marching_t05.json --threads 1"
+        " --run-dir runs/rocket_t05",
+        "python train_filter.py rocket_landing --config recipes/rocket_marching_t10.json"
+        " --terminal-model runs/rocket_t05/model --threads 1 --run-dir runs/rocket_t10",
+        "python -m filters.assurance.counterexamples rocket_landing --model runs/rocket_t10/model --samples 30000"
+        " --seed 777 --dt 0.005 --every 20 --after 0.5"
+        " --out trained_models/candidates/rocket_t10_counterexamples/counterexamples.npz",
+        "python train_filter.py rocket_landing --config recipes/rocket_marching_counterexamples.json"
+        " --terminal-model runs/rocket_t05/model --init-from runs/rocket_t10/model --threads 1"
+        " --run-dir runs/rocket_t10_cx",
+        "python -m filters.assurance.verify rocket_landing --model runs/rocket_t10_cx/model --samples 20000"
+        " --dt 0.005 --certify --calibration-samples 30000 --write",
+        "python -m filters.assurance.closed_loop_counterexamples rocket_landing --model runs/rocket_t10_cx/model"
+        " --samples 2000 --seed 777 --every 5 --after 0 --below 0.5"
+        " --out trained_models/candidates/rocket_t05_closed_loop_counterexamples/counterexamples.npz",
+        "python train_filter.py rocket_landing --config recipes/rocket_t05_closed_loop.json"
+        " --init-from runs/rocket_t05/model --threads 1 --run-dir runs/rocket_t05_cl",
+        "python train_filter.py rocket_landing --config recipes/rocket_marching_closed_loop.json"
+        " --terminal-model runs/rocket_t05_cl/model --init-from runs/rocket_t10_cx/model --threads 1"
+        " --run-dir runs/rocket_t10_cl",
     ),
     # time-marched: the 1 s terminal (trained_models/three_vehicle/terminal), the next second, one counterexample round
     "three_vehicle": (
@@ -113,8 +128,11 @@ def verify_command(scenario: str, meta: dict[str, Any]) -> str:
     parts = [f"python -m filters.assurance.verify {scenario}", f"--samples {rollouts['samples']}"]
     if rollouts["dt"] != 0.005:
         parts.append(f"--dt {number(rollouts['dt'])}")
+    parts.append("--certify")
+    calibration = certificate.get("calibration_samples")
+    if calibration is not None and calibration != 100_000:
+        parts.append(f"--calibration-samples {calibration}")
     parts += [
-        "--certify",
         f"--epsilon {number(_requested_epsilon(certificate))}",
         f"--failure-probability {number(_failure_probability(certificate['confidence']))}",
     ]

@@ -72,6 +72,8 @@ class Certificate:
     seconds: float
     #: the region the samples were drawn from (:meth:`InputRegion.record`): the whole box by default
     region: dict[str, str] | None = None
+    #: the calibration rollouts δ was chosen from (None: a certificate stored before they were recorded)
+    calibration_samples: int | None = None
 
 
 @renamed_keywords(vf="value_function")
@@ -189,6 +191,7 @@ def _certify(
         dt=dt,
         seconds=round(time.perf_counter() - start, 1),
         region=region.record(),
+        calibration_samples=calibration_samples,
     )
 
 
