@@ -288,7 +288,7 @@ def certify_closed_loop(
         address=address,
         progress=progress,
     )
-    schedule = not value_function.system.has_disturbance
+    schedule = not value_function.system.has_disturbance  # the adversary was β's schedule
     violations = int(result.violations)  # k, summed over the chunks' starts (N = count of them)
     return {
         "adversary": _closed_loop_adversary(settings, schedule),

@@ -175,7 +175,8 @@ class FilteredLoop:
         record_states: bool = False,
     ) -> Simulation:
         """Roll the batch (B, n) out for ``steps`` steps on the engine. ``noise`` holds the random
-        policy's actions per start, (starts, steps, m); ``noise_rows`` maps batch rows to its starts."""
+        policy's actions per start, (starts, steps, m); ``noise_rows`` maps batch rows to its starts.
+        ``record_states`` keeps the path of every rollout (to replay a falsified loop's states)."""
         system, count = self.system, len(states)
         envs, stepper = self.engine(count)
         x = system.wrap_state(np.array(states, dtype=np.float64))
