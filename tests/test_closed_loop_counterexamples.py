@@ -60,6 +60,10 @@ def test_a_replay_retraces_the_falsified_loop(rough_model, searched):
     system = rough_model.system
     lowest = system.target(states.reshape(-1, 3), np.repeat(result.params[failed], steps + 1, axis=0))
     np.testing.assert_allclose(lowest.reshape(len(failed), -1).min(axis=1), result.outcome[failed], atol=1e-6)
+    none, no_betas, no_times = replay_states(rough_model, result, np.array([], dtype=int), 0.0, SEED)
+    assert none.shape == (0, steps + 1, 3) and no_betas.shape == (0, steps, 1) and no_times.shape == (steps,)
+    points, loops = points_along(rough_model, none, no_betas, no_times, np.array([], dtype=int), 0.01, 5, (0.0, 1.0))
+    assert len(points) == 0 and loops == 0 and points.state.shape == (0, 3)
     tampered = dataclasses.replace(result, outcome=result.outcome + 0.5)
     with pytest.raises(RuntimeError, match="replayed loop's outcome differs"):
         replay_states(rough_model, tampered, failed, 0.0, SEED)

@@ -82,8 +82,8 @@ def collect_closed_loop_counterexamples(
     ``dt``, and collect the counterexamples along the loops the falsifier fails (module docstring).
     ``play_dt``: the model's play's step; ``after``: keep points with τ above it (default: the
     terminal model's horizon for a time-marched model, else 0); ``below``: and at most it (default:
-    the horizon), e.g. the terminal's horizon to collect points for a terminal model. ``settings``: the falsifier's
-    search (default: the certificate's, with ``seed``)."""
+    the horizon), e.g. the terminal's horizon to collect points for a terminal model.
+    ``settings``: the falsifier's search (default: the certificate's, with ``seed``)."""
     begin = time.perf_counter()
     if samples < 1 or every < 1:
         raise ValueError(f"samples and every must be integers >= 1, got {samples!r} and {every!r}")
@@ -125,12 +125,14 @@ def replay_states(
     def disturbance_at(step: int, x: np.ndarray, beta: np.ndarray) -> np.ndarray | None:
         return None if result.disturbances is None else result.disturbances[rows, step]
 
+    times = np.array([vf.horizon if loop.tau(step) is None else loop.tau(step) for step in range(steps)])
+    if not len(rows):  # nothing falsified: no loop to replay
+        return np.empty((0, steps + 1, system.state_dim)), np.empty((0, steps, system.beta_dim)), times
     noise = loop.policy_noise(rows, seed)
     simulated = loop.simulate(result.starts[rows], params_at, disturbance_at, noise, record_states=True)
     if not np.allclose(simulated.outcome, result.outcome[rows], rtol=0.0, atol=1e-6):
         worst = float(np.max(np.abs(simulated.outcome - result.outcome[rows])))
         raise RuntimeError(f"{system.name}: a replayed loop's outcome differs from the search's by {worst:.3g}")
-    times = np.array([vf.horizon if loop.tau(step) is None else loop.tau(step) for step in range(steps)])
     return simulated.state_history, simulated.betas, times
 
 
@@ -151,7 +153,7 @@ def points_along(
     system, query = vf.system, vf.with_options(**CLOSED_LOOP_QUERY)
     parts: list[Counterexamples] = []
     contradicted_rows = np.zeros(len(states), dtype=bool)
-    for k in range(0, betas.shape[1], every):
+    for k in range(0, betas.shape[1] if len(states) else 0, every):
         tau = float(times[k])
         if not after < tau <= below + 1e-9:
             continue
