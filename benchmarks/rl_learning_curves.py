@@ -77,11 +77,16 @@ class Run:
     mode: str
     seed: int
     version: str = "v0"
+    #: subtracted from the learner's reward on every step the filter overrides (0: none)
+    intervention_penalty: float = 0.0
 
     @property
     def name(self) -> str:
-        """The run's folder and result name, e.g. ``air3d_ppo_adaptive_s0`` (``…_s0_v1`` on ``-v1``)."""
+        """The run's folder and result name, e.g. ``air3d_ppo_adaptive_s0`` (``…_s0_v1`` on ``-v1``,
+        ``…_penalty0.05`` with an intervention penalty)."""
         suffix = "" if self.version == "v0" else f"_{self.version}"
+        if self.intervention_penalty:
+            suffix += f"_penalty{self.intervention_penalty:g}"
         return f"{self.scenario}_{self.algo}_{self.mode}_s{self.seed}{suffix}"
 
     def env_overrides(self) -> dict[str, Any]:
@@ -96,11 +101,12 @@ def plan(
     sac: tuple[str, ...] = SAC_SCENARIOS,
     modes: tuple[str, ...] = MODES,
     version: str = "v0",
+    intervention_penalty: float = 0.0,
 ) -> list[Run]:
     """All runs: PPO's seed by seed, then SAC's (the costlier per step) seed by seed; a run cut
     short leaves whole seeds of every PPO setting behind it first."""
     return [
-        Run(scenario, algo, mode, seed, version)
+        Run(scenario, algo, mode, seed, version, intervention_penalty if mode != "none" else 0.0)
         for algo, scenarios in (("ppo", ppo), ("sac", sac))
         for seed in range(seeds)
         for scenario in scenarios
@@ -159,6 +165,7 @@ def run_one(run: Run, timesteps: int, out: Path, episodes: int, n_envs: int, win
         folder,
         n_envs=n_envs,
         seed=run.seed,
+        intervention_penalty=run.intervention_penalty,
         model=run.scenario,
         progress=False,
         algo_kwargs=algo_settings(run.algo, window),
@@ -221,9 +228,12 @@ def aggregate(curves: list[dict[str, list[float]]], key: str, points: int = 40) 
 
 
 def label(run: dict[str, Any]) -> str:
-    """A result's scenario as the tables name it: ``air3d``, or ``air3d (-v1)`` off ``v0``."""
-    version = run.get("version", "v0")
-    return run["scenario"] if version == "v0" else f"{run['scenario']} (-{version})"
+    """A result's scenario as the tables name it: ``air3d``, ``air3d (-v1)`` off ``v0``, and with an
+    intervention penalty ``air3d (-v1, penalty 0.05)``."""
+    notes = [] if run.get("version", "v0") == "v0" else [f"-{run['version']}"]
+    if run.get("intervention_penalty"):
+        notes.append(f"penalty {run['intervention_penalty']:g}")
+    return run["scenario"] if not notes else f"{run['scenario']} ({', '.join(notes)})"
 
 
 def group(results: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
@@ -317,7 +327,8 @@ def evaluation_table(results: list[dict[str, Any]]) -> list[str]:
     ]
     groups = group(results)
     for (scenario, algo, mode), runs in groups.items():
-        baseline = groups.get((scenario, algo, "none"), [])
+        unpenalised = label({**runs[0]["run"], "intervention_penalty": 0.0})  # the unfiltered agent has none
+        baseline = groups.get((unpenalised, algo, "none"), [])
         own_success = _pooled(runs, mode, "success_rate", "episodes")
         own_safe = _pooled(runs, mode, "safe_start_failure_rate", "safe_start_episodes")
         none_success = _pooled(runs, "none", "success_rate", "episodes")
@@ -388,6 +399,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--figures", default="docs/reports/figures")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--report-only", action="store_true", help="tables and figures from the finished runs")
+    parser.add_argument(
+        "--intervention-penalty",
+        type=float,
+        default=0.0,
+        help="subtract this from the learner's reward on every overridden step (filtered runs; default 0)",
+    )
     parser.add_argument("--version", default="v0", choices=("v0", "v1"), help="the envs' version (v1: -v1's defaults)")
     parser.add_argument("--scenarios", nargs="+", default=list(PPO_SCENARIOS), choices=PPO_SCENARIOS)
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac"], choices=("ppo", "sac"))
@@ -407,7 +424,7 @@ def main(argv: list[str] | None = None) -> None:
     if not args.report_only:
         ppo = tuple(s for s in PPO_SCENARIOS if s in args.scenarios) if "ppo" in args.algos else ()
         sac = tuple(s for s in SAC_SCENARIOS if s in args.scenarios) if "sac" in args.algos else ()
-        for run in plan(args.seeds, ppo, sac, tuple(args.modes), args.version):
+        for run in plan(args.seeds, ppo, sac, tuple(args.modes), args.version, args.intervention_penalty):
             steps, n_envs = (
                 (args.ppo_timesteps, args.n_envs) if run.algo == "ppo" else (args.sac_timesteps, args.sac_n_envs)
             )

@@ -155,3 +155,17 @@ def test_the_training_table_counts_failures_from_recoverable_safe_starts():
     assert v1_line[5].startswith("2 of 40 (5.0 %") and v1_line[6].startswith("1 of 37 (2.7 %")
     alone = curves.training_table(counted[:1])[2].split(" | ")
     assert alone[6].startswith("0 of 38 (0.0 %")
+
+
+def test_a_penalised_run_is_named_apart_and_compared_with_the_unpenalised_unfiltered_agent():
+    """An intervention penalty goes into the filtered runs' names and table labels only; the
+    unfiltered agent (which no filter overrides) is the same run, found as the penalised group's baseline."""
+    runs = curves.plan(1, ppo=("air3d",), sac=(), modes=("none", "adaptive"), version="v1", intervention_penalty=0.05)
+    assert [run.name for run in runs] == ["air3d_ppo_none_s0_v1", "air3d_ppo_adaptive_s0_v1_penalty0.05"]
+    penalised = _result("adaptive", 0, 10, 0, {"none": 0.0, "adaptive": 6.0})
+    penalised["run"] |= {"version": "v1", "intervention_penalty": 0.05}
+    unfiltered = _result("none", 0, 10, 5, {"none": 1.0, "adaptive": 7.0})
+    unfiltered["run"] |= {"version": "v1", "intervention_penalty": 0.0}
+    rows = curves.evaluation_table([penalised, unfiltered])
+    row = next(line for line in rows if "penalty 0.05" in line).split(" | ")
+    assert row[0] == "| air3d (-v1, penalty 0.05)" and row[3].startswith("6.00") and row[4].startswith("7.00")
