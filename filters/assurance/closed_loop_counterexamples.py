@@ -30,13 +30,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from filters.assurance.arguments import MODEL_HELP, model_from_arguments
 from filters.assurance.certificates import closed_loop_level, falsify_certified_starts
-from filters.assurance.counterexamples import outcome_ahead
+from filters.assurance.counterexamples import played_paths
 from filters.assurance.falsification_result import FalsificationResult
-from filters.assurance.model_rollouts import accepted_but_contradicted, model_play_step
+from filters.assurance.model_rollouts import accepted_but_contradicted
 from filters.assurance.search import SearchSettings
 from filters.assurance.simulator import CLOSED_LOOP_QUERY, make_closed_loop
 from filters.model.value_function import ValueFunction
@@ -153,12 +152,14 @@ def points_along(
     system, query = vf.system, vf.with_options(**CLOSED_LOOP_QUERY)
     parts: list[Counterexamples] = []
     contradicted_rows = np.zeros(len(states), dtype=bool)
-    for k in range(0, betas.shape[1] if len(states) else 0, every):
+    if not len(states):  # no loop: no point (and no play to roll out)
+        return Counterexamples.joined(parts, system), 0
+    for k in range(0, betas.shape[1], every):
         tau = float(times[k])
         if not after < tau <= below + 1e-9:
             continue
         x, beta = states[:, k], betas[:, k]
-        path, play_times, ahead = _play_from(vf, x, beta, tau, play_dt)
+        path, play_times, ahead = played_paths(vf, x, beta, tau, play_dt)
         values = query.value(system.canonical_state(x), beta, horizon=tau)
         hit = np.flatnonzero(accepted_but_contradicted(vf, values, ahead[:, 0], 0.0))
         if not hit.size:
@@ -176,33 +177,7 @@ def points_along(
                 start=np.repeat(starts[hit], recorded),
             )
         )
-    return _joined(parts, system.state_dim, system.beta_dim), int(contradicted_rows.sum())
-
-
-def _play_from(
-    vf: ValueFunction, states: np.ndarray, params: np.ndarray, tau: float, dt: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The model's own play from ``states`` at time-to-go ``tau`` with β held: the path (B, K + 1, n),
-    each step's time-to-go (K + 1,) and the outcome ahead of each step (B, K + 1)."""
-    steps = int(round(tau / dt))
-    x = torch.as_tensor(states, dtype=torch.float32)
-    beta = torch.as_tensor(params, dtype=torch.float32)
-    path = [x]
-    for j in range(steps):
-        x = model_play_step(vf, x, beta, tau - j * dt, dt)
-        path.append(x)
-    along = torch.stack(path, dim=1)
-    times = tau - dt * np.arange(steps + 1)
-    return along.double().numpy(), times, outcome_ahead(vf.system, along, beta).numpy()
-
-
-def _joined(parts: list[Counterexamples], state_dim: int, beta_dim: int) -> Counterexamples:
-    """The points of every part as one (none: an empty set of the system's shapes)."""
-    if not parts:
-        empty = np.empty(0)
-        return Counterexamples(np.empty((0, state_dim)), empty, np.empty((0, beta_dim)), empty, np.empty(0, int))
-    fields = ("state", "tau", "params", "bound", "start")
-    return Counterexamples(**{name: np.concatenate([getattr(part, name) for part in parts]) for name in fields})
+    return Counterexamples.joined(parts, system), int(contradicted_rows.sum())
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -235,7 +210,7 @@ def main(argv: list[str] | None = None) -> None:
         below=args.below,
     )
     earlier = [Counterexamples.load(path, vf.system) for path in args.include]
-    points = _joined([found.points, *earlier], vf.system.state_dim, vf.system.beta_dim)
+    points = Counterexamples.joined([found.points, *earlier], vf.system)
     path = points.save(args.out)
     print(
         f"{found.falsified} of {found.starts} certified starts falsified (seed {args.seed}); "

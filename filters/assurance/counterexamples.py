@@ -37,7 +37,7 @@ from filters.model.value_function import ValueFunction
 from filters.training.counterexample_points import Counterexamples, file_sha256
 from safe_envs.scenarios import scenario_names
 
-__all__ = ["collect_counterexamples", "outcome_ahead"]
+__all__ = ["collect_counterexamples", "outcome_ahead", "played_paths"]
 
 
 def collect_counterexamples(
@@ -62,7 +62,7 @@ def collect_counterexamples(
     values = vf.value(states, params)
     outcome = rollout_min_target(vf, states, params, dt)
     contradicted = np.flatnonzero(accepted_but_contradicted(vf, values, outcome, 0.0))
-    path, times, ahead = _recorded_paths(vf, states[contradicted], params[contradicted], dt)
+    path, times, ahead = played_paths(vf, states[contradicted], params[contradicted], vf.horizon, dt)
     keep = np.arange(0, len(times), every)
     keep = keep[times[keep] > after]
     count, recorded = len(contradicted), len(keep)
@@ -75,22 +75,22 @@ def collect_counterexamples(
     )
 
 
-def _recorded_paths(
-    vf: ValueFunction, states: np.ndarray, params: np.ndarray, dt: float
+def played_paths(
+    vf: ValueFunction, states: np.ndarray, params: np.ndarray, tau: float, dt: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rollouts of :func:`rollout_min_target` for these starts, recorded: states (B, K + 1, n),
-    the time-to-go of each step (K + 1,), and the outcome ahead of each step (B, K + 1)."""
-    system = vf.system
-    steps = int(round(vf.horizon / dt))
+    """The model's own play from ``states`` at time-to-go ``tau`` with β held, for ``tau``: the path
+    (B, K + 1, n), each step's time-to-go (K + 1,) and the outcome ahead of each step (B, K + 1).
+    From τ = T these are the rollouts of :func:`rollout_min_target`, recorded."""
+    steps = int(round(tau / dt))
     x = torch.as_tensor(states, dtype=torch.float32)
     beta = torch.as_tensor(params, dtype=torch.float32)
     path = [x]
     for k in range(steps):
-        x = model_play_step(vf, x, beta, vf.horizon - k * dt, dt)
+        x = model_play_step(vf, x, beta, tau - k * dt, dt)
         path.append(x)
     states_along = torch.stack(path, dim=1)
-    times = vf.horizon - dt * np.arange(steps + 1)
-    return states_along.double().numpy(), times, outcome_ahead(system, states_along, beta).numpy()
+    times = tau - dt * np.arange(steps + 1)
+    return states_along.double().numpy(), times, outcome_ahead(vf.system, states_along, beta).numpy()
 
 
 def outcome_ahead(system: Any, path: torch.Tensor, params: torch.Tensor) -> torch.Tensor:

@@ -36,6 +36,14 @@ class Counterexamples:
     def __len__(self) -> int:
         return len(self.tau)
 
+    @classmethod
+    def joined(cls, parts: list[Counterexamples], system: ControlAffineSystem) -> Counterexamples:
+        """The points of every part, in order, as one (no parts: an empty set of ``system``'s shapes)."""
+        if not parts:
+            empty = np.empty(0)
+            return cls(np.empty((0, system.state_dim)), empty, np.empty((0, system.beta_dim)), empty, np.empty(0, int))
+        return cls(**{name: np.concatenate([getattr(part, name) for part in parts]) for name in FIELDS})
+
     def save(self, path: str | Path) -> Path:
         """Write them as one .npz, atomically (a temporary file renamed into place)."""
         path = Path(path)
