@@ -36,6 +36,7 @@ V0_DEFAULTS = {
         "beta_schedule": "constant",
         "sidestep_time": None,
         "sidestep_range": 1.0,
+        "sidestep_within_arc": False,
         "human_start": (-1.6, 0.0),
         "max_time": 8.0,
     },
@@ -190,8 +191,9 @@ def test_the_human_robot_v1_task_policy_heads_for_the_goal_whatever_the_human():
 def _walk_beside(sidestep_time, steps: int = 60):
     """The human at (−0.5, 0) with the robot 0.8 m north of it, driving straight west: per step the
     human's observed heading, its bearing to the robot and to its goal, the belief, the chase time
-    and the human's distance to its goal."""
-    env = gym.make(V1_IDS["human_robot"], sidestep_time=sidestep_time).unwrapped
+    and the human's distance to its goal. The chase is the straight one (``sidestep_within_arc``
+    off; -v1's own keeps to the admitted arc: test_human_robot_chase_within_arc.py)."""
+    env = gym.make(V1_IDS["human_robot"], sidestep_time=sidestep_time, sidestep_within_arc=False).unwrapped
     env.reset(seed=5, options={"robot": (-0.5, 0.8, math.pi), "human": (-0.5, 0.0), "belief": 0.9})
     rows = []
     for _ in range(steps):
@@ -204,7 +206,7 @@ def _walk_beside(sidestep_time, steps: int = 60):
 
 
 def test_the_human_robot_v1_walker_leaves_the_prediction_for_a_second_then_walks_on_to_its_goal():
-    """The v1 human heads for the robot (within 1 m) for sidestep_time = 1 s, the belief falls;
+    """The v1 human, chasing straight, heads for the robot (within 1 m) for sidestep_time = 1 s, the belief falls;
     then it walks on to its goal (headings within the von Mises spread of its goal direction) and
     the belief recovers. Without the limit (-v0's sidestep walker) it keeps heading for the robot."""
     assert gym.spec(V1_IDS["human_robot"]).kwargs["sidestep_time"] == 1.0

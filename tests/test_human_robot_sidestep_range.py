@@ -53,7 +53,7 @@ def _chase_record(env, seed: int, episodes: int = 6) -> np.ndarray:
     [
         (V0_ID, {"walker": "sidestep"}, 1.0),
         (V0_ID, {"walker": "sidestep", "sidestep_range": 1.5}, 1.5),
-        (V1_ID, {"sidestep_time": None}, V1_SIDESTEP_RANGE),
+        (V1_ID, {"sidestep_time": None, "sidestep_within_arc": False}, V1_SIDESTEP_RANGE),
     ],
 )
 def test_the_walker_heads_for_the_robot_exactly_while_it_is_within_the_range(env_id, kwargs, expected_range):

@@ -4,8 +4,8 @@ With ``walker="sidestep"`` the human then heads straight for the robot whenever 
 with no time limit (``-v0``'s walker): the human who leaves the confident prediction, where the
 nominal robot (belief frozen at b = 1) is caught in every walk and the adaptive one keeps clear,
 but is kept from its goal (``python -m filters.demos human_robot --walker sidestep``). In this
-demo's crossing, ``ParamHumanRobot-v1``'s chase (1 s at most, from 1.06 m) catches neither robot;
-its effect is measured over many starts by ``python -m filters.assurance.defaults_table``."""
+demo's crossing, ``ParamHumanRobot-v1``'s chase (1 s at most, from 1.06 m, within the admitted
+arc) is measured over many starts by ``python -m filters.assurance.defaults_table``."""
 
 from __future__ import annotations
 

@@ -34,9 +34,7 @@ from safe_envs.envs.human_robot_walker import (
     ROBOT_SPEED,
     SIDESTEP_RANGE,
     check_adversary_input,
-    check_sidestep_range,
-    check_sidestep_time,
-    sidestep_step_limit,
+    set_sidestep_options,
     walker_heading,
 )
 from safe_envs.envs.versions import V1_DEFAULTS
@@ -129,6 +127,7 @@ class ParamHumanRobotEnv(ParamEnv):
       the episode; then it walks on to its goal (None, the default: no limit; ignored by the other
       walkers; counted in steps, ⌈sidestep_time / dt⌉; ``sidestep_steps`` holds those spent so far).
       ``sidestep_range`` (1 m; > 0): the walker heads for a robot closer than this.
+      ``sidestep_within_arc`` (False): its chase keeps to the arc the model admits at the belief.
     - ``robot_policy``: how the scenario's task policy steers the robot: ``"pass_behind"``
       (default) or ``"goal_seeking"`` (straight for the goal, blind to the human).
     - ``render_mode``: ``"human"`` or ``"rgb_array"`` (500 × 500, a top view with the FRT at the
@@ -164,7 +163,9 @@ class ParamHumanRobotEnv(ParamEnv):
       (``human_start=(-1, 0)``), heads for the robot for 1 s at most (``sidestep_time=1.0``), then
       walks on to its goal, and episodes last 10 s (``max_time=10``): before, it kept stepping at
       the robot, and the adaptive filter kept the robot clear but never let it arrive. Later that
-      day: ``sidestep_range=1.06`` m, the widest tube's reach plus a step. ``-v0`` is unchanged.
+      day: ``sidestep_range=1.06`` m, the widest tube's reach plus a step. Later still, the
+      chase keeps to the admitted arc (``sidestep_within_arc=True``): a straight one dropped the
+      belief faster than the model admits, past any filter's plan. ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the env declares the robot's motion (``motion_model``,
       ``motion_state()``), so the filter's default is the trajectory check; the tuned 0.225 m
       ``reaction_margin`` is gone (0). Filtered episodes change. ``walker=`` replaces
@@ -209,13 +210,12 @@ class ParamHumanRobotEnv(ParamEnv):
         robot_policy: str = "pass_behind",
         sidestep_time: float | None = None,
         sidestep_range: float = SIDESTEP_RANGE,
+        sidestep_within_arc: bool = False,
     ):
         self._setup(get_system("human_robot"), render_mode, dt, max_time)
         self.walker = walker_argument(walker, pursuer)
         self.robot_policy = robot_policy_argument(robot_policy)
-        self.sidestep_time = check_sidestep_time(sidestep_time)
-        self.sidestep_step_limit = sidestep_step_limit(self.sidestep_time, self.dt)
-        self.sidestep_range = check_sidestep_range(sidestep_range)
+        set_sidestep_options(self, sidestep_time, sidestep_range, sidestep_within_arc)
         self.human_concentration = float(human_concentration)
         self.obstacle_center = np.asarray(obstacle_center, dtype=np.float64)
         self.obstacle_radius = float(obstacle_radius)

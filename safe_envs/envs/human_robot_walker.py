@@ -8,7 +8,11 @@ model still admits: it heads for the robot within the arc of headings the model 
 (:func:`arc_pursuit_heading`). The ``"sidestep"`` walker is the paper's human who leaves the
 confident prediction: it walks as the default one until the robot is within its range
 (``sidestep_range``, ``SIDESTEP_RANGE`` by default; ``-v1``'s is :data:`V1_SIDESTEP_RANGE`), then
-heads straight for it, whatever the arc; its off-goal headings lower the belief. With a
+heads straight for it, whatever the arc; its off-goal headings lower the belief. With
+``sidestep_within_arc`` (``-v1``'s) it heads for the robot as nearly as the arc the model admits
+at the current belief allows (:func:`arc_pursuit_heading`): it still leaves the prediction, as fast
+as the model admits, so each step's belief drop is one the filter's trajectory check plans for
+(:meth:`HumanFRT.lowest_belief_within`). With a
 ``sidestep_time`` it heads for the robot for at most that many seconds in all (the time it spends
 within range counts), then walks on to its goal as the default walker, and the belief recovers
 (:func:`sidestep_chases`). The ``"external"`` walker is driven from outside (a falsifier): each
@@ -159,6 +163,18 @@ def check_sidestep_range(value: float) -> float:
     return value
 
 
+def set_sidestep_options(env: Any, sidestep_time: float | None, sidestep_range: float, within_arc: bool) -> None:
+    """Check the ``"sidestep"`` walker's arguments and set them on the env: ``sidestep_time``,
+    its limit in steps ``sidestep_step_limit`` (at the env's ``dt``), ``sidestep_range`` and
+    ``sidestep_within_arc``."""
+    env.sidestep_time = check_sidestep_time(sidestep_time)
+    env.sidestep_step_limit = sidestep_step_limit(env.sidestep_time, env.dt)
+    env.sidestep_range = check_sidestep_range(sidestep_range)
+    if not isinstance(within_arc, (bool, np.bool_)):
+        raise ValueError(f"sidestep_within_arc must be True or False, got {within_arc!r}")
+    env.sidestep_within_arc = bool(within_arc)
+
+
 def check_adversary_input(value: np.ndarray) -> np.ndarray:
     """The external walker's inputs s as float64, each finite and within [−1, 1], or a ValueError."""
     value = np.asarray(value, dtype=np.float64)
@@ -197,5 +213,8 @@ def walker_heading(env: Any, goal_heading: float) -> float:
         env.human, env.robot[:2], env.sidestep_steps, env.sidestep_step_limit, env.sidestep_range
     ):
         heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
+        if env.sidestep_within_arc:  # as fast as the model admits: the arc's edge nearest the robot
+            half_width = float(env.system.heading_half_width(env.human, env.beta))
+            heading = arc_pursuit_heading(env.human, env.robot[:2], goal_heading, half_width)
         env.sidestep_steps += 1.0
     return heading

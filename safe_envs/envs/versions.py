@@ -10,8 +10,9 @@ Each ``-v0`` id keeps its defaults, for reproducibility. In every ``-v1``:
   passing every car 0.1 m beyond the radii the jump gives them;
 - β changes in a way the nominal filter cannot see: Air3D's random β (turn-rate drops
   included), the human who leaves the prediction for a while (it starts in the robot's way,
-  heads for the robot for 1 s once it is just outside the widest tube the filter queries, its
-  belief drops, then it walks on to its goal), the pad that slides away early, radius jumps
+  heads for the robot for 1 s once it is just outside the widest tube the filter queries, as
+  nearly as the arc the model admits at the current belief allows, its belief drops, then it
+  walks on to its goal), the pad that slides away early, radius jumps
   that leave the cars recoverable.
 
 ``ScenarioSpec.env_versions`` registers them; :meth:`safe_envs.ScenarioSpec.version_overrides`
@@ -43,6 +44,7 @@ V1_DEFAULTS: dict[str, dict[str, Any]] = {
         "sidestep_range": V1_SIDESTEP_RANGE,
         "human_start": (-1.0, 0.0),
         "max_time": 10.0,
+        "sidestep_within_arc": True,
     },
     "three_vehicle": {
         "pursuer_heading_spread": math.pi / 6,

@@ -162,7 +162,11 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             offset = robot[:, :2] - human
             chased = self.sidestep_steps[rows]
             chasing = sidestep_chases(human, robot[:, :2], chased, env.sidestep_step_limit, env.sidestep_range)
-            heading = np.where(chasing, np.arctan2(offset[:, 1], offset[:, 0]), heading)
+            chase = np.arctan2(offset[:, 1], offset[:, 0])
+            if env.sidestep_within_arc:  # the arc's edge nearest the robot, as the scalar env's
+                half_width = system.heading_half_width(human, beta)
+                chase = goal_heading + np.clip(wrap_angle_as_float(chase - goal_heading), -half_width, half_width)
+            heading = np.where(chasing, chase, heading)
             self.sidestep_steps[rows] = np.where(chasing, chased + 1.0, chased)
         return heading
 
