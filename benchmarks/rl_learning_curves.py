@@ -340,9 +340,9 @@ def evaluation_table(results: list[dict[str, Any]]) -> list[str]:
 
 
 def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
-    """One PNG per scenario and algorithm: return and cost per episode and the running count of
-    failures from safe starts against env steps, one line per training mode (the mean over seeds,
-    shaded between the lowest and highest seed)."""
+    """One PNG per scenario (and version) and algorithm: return and cost per episode and the running
+    count of failures from safe starts against env steps, one line per training mode and
+    intervention penalty (the mean over seeds, shaded between the lowest and highest seed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -350,21 +350,25 @@ def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
     from matplotlib.ticker import FuncFormatter
 
     colours = {"none": "tab:grey", "nominal": "tab:red", "adaptive": "tab:blue"}
+    figures_of: dict[tuple[str, str], list[tuple[str, list[dict[str, Any]]]]] = {}
+    for (_, algo, mode), runs in group(results).items():
+        penalty = runs[0]["run"].get("intervention_penalty") or 0.0
+        scenario = label({**runs[0]["run"], "intervention_penalty": 0.0})
+        line = mode if not penalty else f"{mode}, penalty {penalty:g}"
+        figures_of.setdefault((scenario, algo), []).append((line, runs))
     written = []
-    groups = group(results)
-    for scenario, algo in sorted({(s, a) for s, a, _ in groups}):
+    for (scenario, algo), lines in sorted(figures_of.items()):
         fig, axes = plt.subplots(1, 3, figsize=(11, 3), dpi=80)
-        for mode in MODES:
-            runs = groups.get((scenario, algo, mode))
-            if not runs:
-                continue
+        for line, runs in lines:
+            colour = colours[runs[0]["run"]["mode"]]
+            style = "--" if "penalty" in line else "-"
             for axis, key in zip(axes, ("return", "cost", "safe_start_failures"), strict=True):
                 agg = aggregate([r["curve"] for r in runs], key)
                 if not agg["seeds"]:
                     continue
-                axis.plot(agg["steps"], agg["mean"], color=colours[mode], label=f"{mode} ({agg['seeds']} seeds)")
-                axis.fill_between(agg["steps"], agg["low"], agg["high"], color=colours[mode], alpha=0.2, lw=0)
-        window = next(r["window"] for (s, a, _), rs in groups.items() if (s, a) == (scenario, algo) for r in rs)
+                axis.plot(agg["steps"], agg["mean"], style, color=colour, label=f"{line} ({agg['seeds']} seeds)")
+                axis.fill_between(agg["steps"], agg["low"], agg["high"], color=colour, alpha=0.2, lw=0)
+        window = lines[0][1][0]["window"]
         axes[0].set_ylabel(f"return (mean of last {window} episodes)", fontsize=8)
         failure = get_scenario(scenario.split(" ")[0]).failure_key
         axes[1].set_ylabel(f"cost per episode ({failure})", fontsize=8)

@@ -169,3 +169,16 @@ def test_a_penalised_run_is_named_apart_and_compared_with_the_unpenalised_unfilt
     rows = curves.evaluation_table([penalised, unfiltered])
     row = next(line for line in rows if "penalty 0.05" in line).split(" | ")
     assert row[0] == "| air3d (-v1, penalty 0.05)" and row[3].startswith("6.00") and row[4].startswith("7.00")
+
+
+def test_a_penalised_run_is_drawn_in_the_figure_of_its_scenario_under_a_plain_file_name(tmp_path: Path):
+    curve = {"steps": [0.0, 100.0], "return": [1.0, 2.0], "cost": [0.0, 0.0], "safe_start_failures": [0.0, 0.0]}
+    penalised = _result("adaptive", 0, 10, 0, {"none": 0.0, "adaptive": 6.0})
+    penalised["run"] |= {"version": "v1", "intervention_penalty": 0.2}
+    unfiltered = _result("none", 0, 10, 5, {"none": 1.0, "adaptive": 7.0})
+    unfiltered["run"] |= {"version": "v1", "intervention_penalty": 0.0}
+    for result in (penalised, unfiltered):
+        result["curve"] = curve
+    written = curves.plot([penalised, unfiltered], tmp_path)
+    assert [path.name for path in written] == ["rl_curves_air3d_v1_ppo.png"]
+    assert written[0].stat().st_size > 0
