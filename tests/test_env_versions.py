@@ -243,6 +243,7 @@ def test_the_human_robot_v1_vector_env_bounds_the_chase_as_the_single_envs():
         ("ParamHumanRobot-v1", {"robot_policy": "pass_in_front"}),
         ("ParamHumanRobot-v1", {"sidestep_time": -1.0}),
         ("ParamHumanRobot-v1", {"sidestep_time": math.inf}),
+        ("ParamHumanRobot-v1", {"sidestep_within_arc": "yes"}),
         ("ParamThreeVehicle-v1", {"pursuer_heading_spread": 0.0}),
         ("ParamThreeVehicle-v1", {"radii_jump": (0.5, 2.0)}),
     ],

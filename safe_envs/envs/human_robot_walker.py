@@ -213,7 +213,7 @@ def walker_heading(env: Any, goal_heading: float) -> float:
         env.human, env.robot[:2], env.sidestep_steps, env.sidestep_step_limit, env.sidestep_range
     ):
         heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
-        if env.sidestep_within_arc:  # as fast as the model admits: the arc's edge nearest the robot
+        if env.sidestep_within_arc:  # the bearing to the robot, clipped to the arc the model admits
             half_width = float(env.system.heading_half_width(env.human, env.beta))
             heading = arc_pursuit_heading(env.human, env.robot[:2], goal_heading, half_width)
         env.sidestep_steps += 1.0

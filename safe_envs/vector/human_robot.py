@@ -163,7 +163,7 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             chased = self.sidestep_steps[rows]
             chasing = sidestep_chases(human, robot[:, :2], chased, env.sidestep_step_limit, env.sidestep_range)
             chase = np.arctan2(offset[:, 1], offset[:, 0])
-            if env.sidestep_within_arc:  # the arc's edge nearest the robot, as the scalar env's
+            if env.sidestep_within_arc:  # the bearing clipped to the admitted arc, as the scalar env's
                 half_width = system.heading_half_width(human, beta)
                 chase = goal_heading + np.clip(wrap_angle_as_float(chase - goal_heading), -half_width, half_width)
             heading = np.where(chasing, chase, heading)
