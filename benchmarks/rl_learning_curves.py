@@ -361,7 +361,7 @@ def plot(results: list[dict[str, Any]], figures: Path) -> list[Path]:
         fig, axes = plt.subplots(1, 3, figsize=(11, 3), dpi=80)
         for line, runs in lines:
             colour = colours[runs[0]["run"]["mode"]]
-            style = "--" if "penalty" in line else "-"
+            style = "--" if runs[0]["run"].get("intervention_penalty") else "-"
             for axis, key in zip(axes, ("return", "cost", "safe_start_failures"), strict=True):
                 agg = aggregate([r["curve"] for r in runs], key)
                 if not agg["seeds"]:

@@ -212,9 +212,10 @@ def walker_heading(env: Any, goal_heading: float) -> float:
     elif env.walker == "sidestep" and sidestep_chases(
         env.human, env.robot[:2], env.sidestep_steps, env.sidestep_step_limit, env.sidestep_range
     ):
-        heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
         if env.sidestep_within_arc:  # the bearing to the robot, clipped to the arc the model admits
             half_width = float(env.system.heading_half_width(env.human, env.beta))
             heading = arc_pursuit_heading(env.human, env.robot[:2], goal_heading, half_width)
+        else:
+            heading = math.atan2(env.robot[1] - env.human[1], env.robot[0] - env.human[0])
         env.sidestep_steps += 1.0
     return heading

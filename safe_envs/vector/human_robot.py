@@ -152,20 +152,17 @@ class HumanRobotVectorEnv(ParamVectorEnv):
             dtype=np.float64,
         )
         if env.walker == "arc_pursuit":  # within the arc the FRT predicts at the robot's current belief
-            half_width = system.heading_half_width(human, beta)
-            offset = robot[:, :2] - human
-            bearing = np.arctan2(offset[:, 1], offset[:, 0])
-            heading = goal_heading + np.clip(wrap_angle_as_float(bearing - goal_heading), -half_width, half_width)
+            heading = _arc_pursuit_headings(human, robot[:, :2], goal_heading, system.heading_half_width(human, beta))
         elif env.walker == "external":  # the caller's s within the arc at the current belief
             heading = external_heading(goal_heading, system.heading_half_width(human, beta), self.adversary_input[rows])
         elif env.walker == "sidestep":  # straight for the robot within sidestep_range, for sidestep_time
-            offset = robot[:, :2] - human
             chased = self.sidestep_steps[rows]
             chasing = sidestep_chases(human, robot[:, :2], chased, env.sidestep_step_limit, env.sidestep_range)
-            chase = np.arctan2(offset[:, 1], offset[:, 0])
             if env.sidestep_within_arc:  # the bearing clipped to the admitted arc, as the scalar env's
-                half_width = system.heading_half_width(human, beta)
-                chase = goal_heading + np.clip(wrap_angle_as_float(chase - goal_heading), -half_width, half_width)
+                chase = _arc_pursuit_headings(human, robot[:, :2], goal_heading, system.heading_half_width(human, beta))
+            else:
+                offset = robot[:, :2] - human
+                chase = np.arctan2(offset[:, 1], offset[:, 0])
             heading = np.where(chasing, chase, heading)
             self.sidestep_steps[rows] = np.where(chasing, chased + 1.0, chased)
         return heading
@@ -264,3 +261,14 @@ class HumanRobotVectorEnv(ParamVectorEnv):
         columns += [goal_offset[:, 1], human[:, 0], human[:, 1], np.cos(human_heading), np.sin(human_heading)]
         columns += [human_offset[:, 0], human_offset[:, 1], belief]
         return np.stack(columns, axis=1).astype(np.float32)
+
+
+def _arc_pursuit_headings(
+    human: np.ndarray, robot: np.ndarray, goal_heading: np.ndarray, half_width: np.ndarray
+) -> np.ndarray:
+    """The bearings from the humans (M, 2) to their robots' positions (M, 2), each clipped to the
+    arc of ``half_width`` round its ``goal_heading``: batched
+    :func:`safe_envs.envs.human_robot_walker.arc_pursuit_heading`."""
+    offset = robot - human
+    bearing = np.arctan2(offset[:, 1], offset[:, 0])
+    return goal_heading + np.clip(wrap_angle_as_float(bearing - goal_heading), -half_width, half_width)
