@@ -6,7 +6,9 @@
     python benchmarks/rl_learning_curves.py --report-only   # tables and figures from the finished runs
 
 Each run is one :func:`filters.rl.train_agent.train` call on the scenario's native vector env
-(``--n-envs`` 16 for PPO, ``--sac-n-envs`` 8 for SAC, actions in [−1, 1]), with the shipped model
+(``--n-envs`` 16 for PPO; for SAC, ``--sac-n-envs`` or :data:`SAC_N_ENVS`: SAC takes one gradient step
+per vector step, and Air3D's learns its task in 12,288 steps only with one update per 2 env steps;
+actions in [−1, 1]), with the shipped model
 loaded in every mode, so that the episodes that start safe are counted under no filter too. PPO runs
 on all four scenarios, SAC on Air3D and the rocket (continuous actions, short episodes). Every run
 writes SB3's TensorBoard and CSV logs to ``OUT/<run>/tb``; its learning curve is read back from that
@@ -57,6 +59,8 @@ from safe_envs import get_scenario  # noqa: E402
 
 PPO_SCENARIOS = ("air3d", "rocket_landing", "human_robot", "three_vehicle")
 SAC_SCENARIOS = ("air3d", "rocket_landing")
+#: SAC's envs per scenario unless ``--sac-n-envs`` is given (one gradient step per vector step)
+SAC_N_ENVS = {"air3d": 2, "rocket_landing": 8}
 #: the curve's columns in SB3's progress.csv → the names a result's curve carries
 CURVE_COLUMNS = {
     "time/total_timesteps": "steps",
@@ -397,7 +401,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sac-timesteps", type=int, default=12_288)
     parser.add_argument("--episodes", type=int, default=60, help="evaluation episodes per mode and seed")
     parser.add_argument("--n-envs", type=int, default=16, help="PPO's envs in the native vector env")
-    parser.add_argument("--sac-n-envs", type=int, default=8, help="SAC's (one gradient step per vector step)")
+    parser.add_argument("--sac-n-envs", type=int, default=None, help="SAC's envs (default: SAC_N_ENVS)")
     parser.add_argument("--window", type=int, default=16, help="episodes in SB3's return mean (stats_window_size)")
     parser.add_argument("--out", default="runs/rl_learning_curves")
     parser.add_argument("--figures", default="docs/reports/figures")
@@ -414,13 +418,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac"], choices=("ppo", "sac"))
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     args = parser.parse_args(argv)
-    if (
-        min(
-            args.seeds, args.ppo_timesteps, args.sac_timesteps, args.episodes, args.n_envs, args.sac_n_envs, args.window
-        )
-        < 1
-    ):
-        parser.error("--seeds, the timesteps, --episodes, --n-envs and --window must be positive")
+    counts = (args.seeds, args.ppo_timesteps, args.sac_timesteps, args.episodes, args.n_envs, args.window)
+    if min(counts) < 1 or (args.sac_n_envs is not None and args.sac_n_envs < 1):
+        parser.error("--seeds, the timesteps, --episodes, --n-envs, --sac-n-envs and --window must be positive")
     import torch
 
     torch.set_num_threads(args.threads)
@@ -430,7 +430,9 @@ def main(argv: list[str] | None = None) -> None:
         sac = tuple(s for s in SAC_SCENARIOS if s in args.scenarios) if "sac" in args.algos else ()
         for run in plan(args.seeds, ppo, sac, tuple(args.modes), args.version, args.intervention_penalty):
             steps, n_envs = (
-                (args.ppo_timesteps, args.n_envs) if run.algo == "ppo" else (args.sac_timesteps, args.sac_n_envs)
+                (args.ppo_timesteps, args.n_envs)
+                if run.algo == "ppo"
+                else (args.sac_timesteps, args.sac_n_envs or SAC_N_ENVS[run.scenario])
             )
             done = result_path(out, run).exists()
             result = run_one(run, steps, out, args.episodes, n_envs, args.window)

@@ -19,6 +19,7 @@ from gymnasium import spaces
 
 from safe_envs.core import ParamEnv
 from safe_envs.envs.air3d_opponents import Air3DPurePursuit, Air3DRandomPursuer
+from safe_envs.envs.air3d_schedules import engine_failure, recoverable_beta, recoverable_drops_argument
 from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
@@ -41,15 +42,6 @@ def start_radii_argument(radii: tuple[float, float], collision_radius: float) ->
     if not collision_radius < low <= high <= 1.0:
         raise ValueError(f"start_radii must satisfy {collision_radius} < r_low ≤ r_high ≤ 1, got {radii!r}")
     return low, high
-
-
-def _engine_failure(t: float, t0: float = 0.0025, t1: float = 0.25) -> np.ndarray:
-    """The paper's demo: nominal β = 1.0 (bound 5 rad/s), −1.5 (bound 2.5 rad/s) on [t0, t1).
-
-    The comparisons allow 1e-9 s so that times computed as k·dt land on the intended side.
-    """
-    failed = (t0 - 1e-9) <= t < (t1 - 1e-9)
-    return np.array([-1.5 if failed else 1.0])
 
 
 class ParamAir3DEnv(ParamEnv):
@@ -129,6 +121,8 @@ class ParamAir3DEnv(ParamEnv):
       ``"constant"`` (nominal), ``"random_constant"``, ``"random_jumps"``, ``"random_drift"``,
       ``"random"`` (default; one random kind per episode) or a :class:`safe_envs.schedules.BetaSchedule`.
     - ``dt`` (0.0025 s) and ``max_time`` (1.0 s); ``start_radii`` ((0.4, 1.0) m).
+    - ``recoverable_drops`` (False; True in v1): a drop in β waits until the pursuer is far enough
+      that the state lies outside the tube at the new β (:mod:`safe_envs.envs.air3d_schedules`).
     - ``pursuer``: ``"worst_case"``: ω_p = d*(x; β) from ``value_function``'s gradient at the true
       current β (the adversary the reachable set assumes); outside the value function's state box
       (‖x1‖ or ‖x2‖ > 1), where its gradient means nothing, it falls back to pure pursuit.
@@ -161,7 +155,9 @@ class ParamAir3DEnv(ParamEnv):
 
     * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
       the pursuer starts at least 0.5 m away (``start_radii=(0.5, 1.0)``), and the evaluation's
-      2 s episodes at dt = 0.005 s (``max_time=2.0``, ``dt=0.005``). ``-v0`` is unchanged.
+      2 s episodes at dt = 0.005 s (``max_time=2.0``, ``dt=0.005``). From 0.2.0's last
+      change on, turn-rate drops leave the evader recoverable (``recoverable_drops=True``): before
+      it, a drop could put a safe state inside the grown tube. ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the native vector env; the pursuer's absolute pose is
       ``env.pursuer_pose`` (``env.pursuer`` still works, with a DeprecationWarning); the pure-pursuit
       and random pursuers live in :mod:`safe_envs.envs.air3d_opponents`. Episodes unchanged.
@@ -195,10 +191,12 @@ class ParamAir3DEnv(ParamEnv):
         horizon: float | None = None,
         terminate_on_goal: bool = False,
         start_radii: tuple[float, float] = (0.4, 1.0),
+        recoverable_drops: bool = False,
     ):
         self._setup(get_system("air3d"), render_mode, dt, max_time)
         self.start_radii = start_radii_argument(start_radii, self.system.collision_radius)
-        self.schedule = self._make_schedule(beta_schedule, named={"engine_failure": _engine_failure})
+        self.schedule = self._make_schedule(beta_schedule, named={"engine_failure": engine_failure})
+        self.recoverable_drops = recoverable_drops_argument(recoverable_drops)
         self.value_function = value_function
         self.horizon = horizon
         self.opponent = self._make_opponent(
@@ -319,7 +317,10 @@ class ParamAir3DEnv(ParamEnv):
         )
         self.relative = self.system.euler_step(state, control, disturbance, params, self.dt)
         self.steps += 1
-        self.beta = self.schedule(self.time)
+        scheduled = self.schedule(self.time)
+        if self.recoverable_drops:
+            scheduled = recoverable_beta(params, scheduled, np.hypot(*self.relative[:2]))
+        self.beta = scheduled
 
         distance = math.hypot(self.relative[0], self.relative[1])
         collision = distance <= self.system.collision_radius

@@ -8,8 +8,9 @@ Each ``-v0`` id keeps its defaults, for reproducibility. In every ``-v1``:
   imports a filter or a model): the Air3D pursuer at least 0.5 m away, the rocket low over the
   pad's side, the three-vehicle pursuer heading along the evaders' lanes and, driving straight,
   passing every car 0.1 m beyond the radii the jump gives them;
-- β changes in a way the nominal filter cannot see: Air3D's random β (turn-rate drops
-  included), the human who leaves the prediction for a while (it starts in the robot's way,
+- β changes in a way the nominal filter cannot see: Air3D's random β, whose turn-rate drops wait
+  until the pursuer is far enough for the evader to recover (``recoverable_drops``), the human
+  who leaves the prediction for a while (it starts in the robot's way,
   heads for the robot for 1 s once it is just outside the widest tube the filter queries, as
   nearly as the arc the model admits at the current belief allows, its belief drops, then it
   walks on to its goal), the pad that slides away early, radius jumps
@@ -30,7 +31,13 @@ __all__ = ["V1_DEFAULTS"]
 
 #: scenario name → the keyword arguments that ``-v1`` registers as its defaults
 V1_DEFAULTS: dict[str, dict[str, Any]] = {
-    "air3d": {"dt": 0.005, "max_time": 2.0, "beta_schedule": "random", "start_radii": (0.5, 1.0)},
+    "air3d": {
+        "dt": 0.005,
+        "max_time": 2.0,
+        "beta_schedule": "random",
+        "start_radii": (0.5, 1.0),
+        "recoverable_drops": True,
+    },
     "rocket_landing": {
         "beta_schedule": "drift",
         "drift_time": 0.25,

@@ -12,6 +12,7 @@ import numpy as np
 
 from safe_envs.envs.air3d import ParamAir3DEnv
 from safe_envs.envs.air3d_opponents import Air3DPurePursuit, Air3DRandomPursuer
+from safe_envs.envs.air3d_schedules import recoverable_beta
 from safe_envs.vector.base import ParamVectorEnv, StepRows
 from safe_envs.vector.scalar_twins import uniform_draws, wrap_angle_as_float
 
@@ -35,7 +36,8 @@ class Air3DVectorEnv(ParamVectorEnv):
 
     Arguments, spaces, rewards and info are those of :class:`ParamAir3DEnv` (its docstring), per
     sub-env; ``relative`` (N, 3), ``evader`` (N, 3) and ``beta`` (N, 1) hold the state. The
-    adversary's channel (:mod:`safe_envs.vector.adversary`) sets the pursuer's turn rate and β.
+    adversary's channel (:mod:`safe_envs.vector.adversary`) sets the pursuer's turn rate and β
+    (β from it is not held by ``recoverable_drops``).
     """
 
     single_env_class = ParamAir3DEnv
@@ -66,9 +68,10 @@ class Air3DVectorEnv(ParamVectorEnv):
         )
         relative = system.euler_step(state, control, disturbance, params, dt)
         steps = self.steps[rows] + 1
-        beta = self.next_betas(rows, steps)
-
         distance = np.hypot(relative[:, 0], relative[:, 1])
+        beta = self.next_betas(rows, steps)
+        if env.recoverable_drops and self.adversary_betas is None:
+            beta = recoverable_beta(params, beta, distance)
         collision = distance <= system.collision_radius
         reached = evader[:, 1] >= env.goal_y
         goal_seen = self.goal_seen[rows]
