@@ -141,3 +141,17 @@ def test_the_needed_radius_adds_half_a_fine_cells_diagonal_to_the_larger_grid_ra
     assert needed_radius(1.051, 1.1, 0.025) == pytest.approx(1.12)  # 1.1177 up to 0.01 m
     assert needed_radius(0.702, 0.725, 0.025) == pytest.approx(0.75)  # 0.7427
     assert needed_radius(0.6, 0.6, 0.0) == pytest.approx(0.60)  # on a step it stays
+
+
+def test_the_failing_engine_benchmark_counts_over_safe_starts_and_asks_for_the_weakest_evader():
+    from benchmarks.air3d_failing_engine import table, weakest_after_start
+    from filters.assurance.statistics import EpisodeResult
+
+    assert weakest_after_start(0.0)[0] == 1.0 and weakest_after_start(0.005)[0] == -1.5
+    results = [
+        EpisodeResult(seed=0, mode="adaptive", failure=True, started_safe=False),
+        EpisodeResult(seed=1, mode="adaptive", failure=True, recoverable=False, no_safe_steps=3),
+        EpisodeResult(seed=2, mode="adaptive"),
+    ]
+    row = next(line for line in table(results).splitlines() if line.startswith("| adaptive"))
+    assert row == "| adaptive | 2 of 3 | 1 (50.0 %, 9.5–90.5) | 1 | 1 |"

@@ -155,9 +155,9 @@ class ParamAir3DEnv(ParamEnv):
 
     * v1 (param-reach 0.2.0): the defaults that show the filters (``safe_envs.envs.versions``):
       the pursuer starts at least 0.5 m away (``start_radii=(0.5, 1.0)``), and the evaluation's
-      2 s episodes at dt = 0.005 s (``max_time=2.0``, ``dt=0.005``). From 0.2.0's last
-      change on, turn-rate drops leave the evader recoverable (``recoverable_drops=True``): before
-      it, a drop could put a safe state inside the grown tube. ``-v0`` is unchanged.
+      2 s episodes at dt = 0.005 s (``max_time=2.0``, ``dt=0.005``); turn-rate drops wait until
+      the evader can recover (``recoverable_drops=True``; during 0.2.0's development v1 had no such
+      rule, and a drop could put a safe state inside the grown tube). ``-v0`` is unchanged.
     * v0 (param-reach 0.2.0): the native vector env; the pursuer's absolute pose is
       ``env.pursuer_pose`` (``env.pursuer`` still works, with a DeprecationWarning); the pure-pursuit
       and random pursuers live in :mod:`safe_envs.envs.air3d_opponents`. Episodes unchanged.
@@ -317,12 +317,9 @@ class ParamAir3DEnv(ParamEnv):
         )
         self.relative = self.system.euler_step(state, control, disturbance, params, self.dt)
         self.steps += 1
-        scheduled = self.schedule(self.time)
-        if self.recoverable_drops:
-            scheduled = recoverable_beta(params, scheduled, np.hypot(*self.relative[:2]))
-        self.beta = scheduled
-
         distance = math.hypot(self.relative[0], self.relative[1])
+        scheduled = self.schedule(self.time)
+        self.beta = recoverable_beta(params, scheduled, distance) if self.recoverable_drops else scheduled
         collision = distance <= self.system.collision_radius
         reached = self.evader[1] >= self.goal_y
         reward = self.progress_scale * (self.evader[1] - ye)
