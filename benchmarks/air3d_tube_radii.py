@@ -11,7 +11,7 @@ is the larger of the two, plus half a fine cell's diagonal in (x1, x2), rounded 
 beyond it the nearest grid point has V > LEVEL. The interpolation bound printed beside it (the
 largest change of V across half a fine cell, from its differences along x1, x2 and x3 near the
 tube) is below LEVEL, so V > 0 between the grid points too: outside the tube. The zero level itself
-is left alone: on a plateau of V just below zero it moves by a cell between the grids. About 5 CPU
+is left alone: on a plateau of V just below zero it moves by a cell between the grids. About 6.5 CPU
 minutes a β.
 """
 
