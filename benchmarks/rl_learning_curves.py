@@ -6,10 +6,10 @@
     python benchmarks/rl_learning_curves.py --report-only   # tables and figures from the finished runs
 
 Each run is one :func:`filters.rl.train_agent.train` call on the scenario's native vector env
-(``--n-envs`` 16 for PPO; for SAC, ``--sac-n-envs`` or :data:`SAC_N_ENVS`: SAC takes one gradient step
-per vector step, and Air3D's learns its task in 12,288 steps only with one update per 2 env steps;
-actions in [−1, 1]), with the shipped model
-loaded in every mode, so that the episodes that start safe are counted under no filter too. PPO runs
+(``--n-envs`` 16 for PPO; for SAC ``--sac-n-envs``, else :data:`SAC_N_ENVS`: SAC takes one gradient
+step per vector step, and Air3D's meets its return target in 12,288 steps only with one update per
+2 env steps; actions in [−1, 1]), with the shipped model loaded in every mode, so that the episodes
+that start safe are counted under no filter too. PPO runs
 on all four scenarios, SAC on Air3D and the rocket (continuous actions, short episodes). Every run
 writes SB3's TensorBoard and CSV logs to ``OUT/<run>/tb``; its learning curve is read back from that
 CSV (``progress.csv``): the mean return of the last ``--window`` episodes (SB3's

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import safe_envs  # noqa: F401  (registers the envs)
+import safe_envs
 from safe_envs.envs.air3d import ParamAir3DEnv
 from safe_envs.envs.air3d_schedules import TUBE_RADII, lowest_admitted_beta, recoverable_beta
 from safe_envs.schedules import FunctionSchedule

@@ -13,6 +13,14 @@ import pytest
 from benchmarks import rl_learning_curves as curves
 
 
+def test_every_sac_scenario_has_its_envs_and_a_bad_count_is_refused(capsys):
+    assert set(curves.SAC_N_ENVS) == set(curves.SAC_SCENARIOS)
+    assert curves.SAC_N_ENVS["air3d"] == 2  # one gradient step per 2 env steps
+    with pytest.raises(SystemExit):
+        curves.main(["--sac-n-envs", "0", "--report-only"])
+    assert "--sac-n-envs" in capsys.readouterr().err
+
+
 def test_plan_runs_whole_seeds_of_every_setting_in_turn():
     runs = curves.plan(3)
     per_seed = 3 * (len(curves.PPO_SCENARIOS) + len(curves.SAC_SCENARIOS))
