@@ -31,6 +31,7 @@ TUBE_RADII: tuple[tuple[float, float], ...] = (
     (1.0, 0.75),
     (1.5, 0.70),
 )
+_TABLE_BETAS, _TABLE_RADII = (np.array(column) for column in zip(*TUBE_RADII, strict=True))
 
 
 def engine_failure(t: float, t0: float = 0.0025, t1: float = 0.25) -> np.ndarray:
@@ -48,9 +49,8 @@ def lowest_admitted_beta(distance: float | np.ndarray) -> np.ndarray:
     ``+inf`` where even the largest β's radius exceeds the distance: no drop is admitted there.
     Between table points the tube of the lower one bounds it, so only table points are admitted.
     """
-    betas, radii = (np.array(column) for column in zip(*TUBE_RADII, strict=True))
-    admitted = np.asarray(distance, dtype=np.float64)[..., None] >= radii
-    return np.where(admitted, betas, np.inf).min(axis=-1)
+    admitted = np.asarray(distance, dtype=np.float64)[..., None] >= _TABLE_RADII
+    return np.where(admitted, _TABLE_BETAS, np.inf).min(axis=-1)
 
 
 def recoverable_beta(current: np.ndarray, scheduled: np.ndarray, distance: float | np.ndarray) -> np.ndarray:
@@ -60,6 +60,8 @@ def recoverable_beta(current: np.ndarray, scheduled: np.ndarray, distance: float
     the step (…,). A held drop keeps the current β; it is released once the pursuer is far enough.
     """
     current, scheduled = np.asarray(current, dtype=np.float64), np.asarray(scheduled, dtype=np.float64)
+    if not np.any(scheduled < current):  # no drop this step: nothing to hold
+        return scheduled
     floor = lowest_admitted_beta(distance)[..., None]
     held = np.maximum(scheduled, np.minimum(current, floor))
     return np.where(scheduled < current, held, scheduled)
