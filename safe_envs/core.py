@@ -91,6 +91,14 @@ def _positive_finite(name: str, value: Any) -> float:
     return number
 
 
+def check_flag(name: str, value: Any) -> bool:
+    """An env's on/off argument ``name`` as a bool; a value that is not a bool (``"yes"``, 1) is a
+    ValueError, so that a typo cannot switch a behaviour on by truthiness."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 class ParamEnv(gym.Env, SafetyInterfaceMixin):
     """Base of the package's envs: clock, β schedule, checked options and actions, rendering.
 

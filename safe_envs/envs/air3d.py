@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from safe_envs.core import ParamEnv
+from safe_envs.core import ParamEnv, check_flag
 from safe_envs.envs.air3d_opponents import Air3DPurePursuit, Air3DRandomPursuer
-from safe_envs.envs.air3d_schedules import engine_failure, recoverable_beta, recoverable_drops_argument
+from safe_envs.envs.air3d_schedules import engine_failure, recoverable_beta
 from safe_envs.envs.versions import V1_DEFAULTS
 from safe_envs.opponents import Opponent
 from safe_envs.scenarios import ScenarioSpec, get_system, register_scenario
@@ -196,7 +196,7 @@ class ParamAir3DEnv(ParamEnv):
         self._setup(get_system("air3d"), render_mode, dt, max_time)
         self.start_radii = start_radii_argument(start_radii, self.system.collision_radius)
         self.schedule = self._make_schedule(beta_schedule, named={"engine_failure": engine_failure})
-        self.recoverable_drops = recoverable_drops_argument(recoverable_drops)
+        self.recoverable_drops = check_flag("recoverable_drops", recoverable_drops)
         self.value_function = value_function
         self.horizon = horizon
         self.opponent = self._make_opponent(

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["TUBE_RADII", "engine_failure", "lowest_admitted_beta", "recoverable_beta", "recoverable_drops_argument"]
+__all__ = ["TUBE_RADII", "engine_failure", "lowest_admitted_beta", "recoverable_beta"]
 
 #: (β, r): every state whose pursuer lies more than r (m) from the evader is outside the 1 s tube at
 #: that β; smaller β, larger tube. From hj_reachability on two grids (spacing 0.05 and 0.025 m):
@@ -60,15 +60,9 @@ def recoverable_beta(current: np.ndarray, scheduled: np.ndarray, distance: float
     the step (…,). A held drop keeps the current β; it is released once the pursuer is far enough.
     """
     current, scheduled = np.asarray(current, dtype=np.float64), np.asarray(scheduled, dtype=np.float64)
-    if not np.any(scheduled < current):  # no drop this step: nothing to hold
+    drops = scheduled < current
+    if not np.any(drops):  # no drop this step: nothing to hold
         return scheduled
     floor = lowest_admitted_beta(distance)[..., None]
     held = np.maximum(scheduled, np.minimum(current, floor))
-    return np.where(scheduled < current, held, scheduled)
-
-
-def recoverable_drops_argument(value: bool) -> bool:
-    """``recoverable_drops`` must be a bool; ValueError otherwise."""
-    if not isinstance(value, bool | np.bool_):
-        raise ValueError(f"recoverable_drops must be True or False, got {value!r}")
-    return bool(value)
+    return np.where(drops, held, scheduled)

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from safe_envs.core import check_flag
 from safe_envs.systems.human_robot import HUMAN_SPEED, HumanFRT
 from safe_envs.systems.sets import wrap_angle
 
@@ -170,9 +171,7 @@ def set_sidestep_options(env: Any, sidestep_time: float | None, sidestep_range: 
     env.sidestep_time = check_sidestep_time(sidestep_time)
     env.sidestep_step_limit = sidestep_step_limit(env.sidestep_time, env.dt)
     env.sidestep_range = check_sidestep_range(sidestep_range)
-    if not isinstance(within_arc, (bool, np.bool_)):
-        raise ValueError(f"sidestep_within_arc must be True or False, got {within_arc!r}")
-    env.sidestep_within_arc = bool(within_arc)
+    env.sidestep_within_arc = check_flag("sidestep_within_arc", within_arc)
 
 
 def check_adversary_input(value: np.ndarray) -> np.ndarray:
