@@ -11,21 +11,19 @@ once on an idle machine and once with a second process spinning on another core.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
+import contextlib
+import sys
 import time
-from typing import Any
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-import safe_envs  # noqa: F401  (registers the envs)
+if __package__ in (None, ""):  # run as a file: the repository root holds the packages
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-
-def spin(stop: Any) -> None:
-    """Keep one core busy until ``stop`` is set."""
-    count = 0
-    while not stop.is_set():
-        count += 1
+import safe_envs  # noqa: E402, F401  (registers the envs)
+from benchmarks.filter_cost import one_core_busy  # noqa: E402
 
 
 def fastest_rates(envs: int, steps: int, rounds: int) -> dict[bool, float]:
@@ -55,18 +53,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if min(args.envs, args.steps, args.rounds) < 1:
         parser.error("--envs, --steps and --rounds must be positive")
-    for load in ("idle", "one core busy"):
-        stop, worker = multiprocessing.Event(), None
-        if load != "idle":
-            worker = multiprocessing.Process(target=spin, args=(stop,))
-            worker.start()
-            time.sleep(0.5)
-        rates = fastest_rates(args.envs, args.steps, args.rounds)
+    for load, condition in (("idle", contextlib.nullcontext), ("one core busy", one_core_busy)):
+        with condition():
+            rates = fastest_rates(args.envs, args.steps, args.rounds)
         change = 100 * (rates[True] / rates[False] - 1)
         print(f"{load}: {rates[False]:,.0f} env-steps/s without the rule, {rates[True]:,.0f} with it ({change:+.1f} %)")
-        if worker is not None:
-            stop.set()
-            worker.join()
 
 
 if __name__ == "__main__":
