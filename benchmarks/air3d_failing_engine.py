@@ -25,8 +25,8 @@ if __package__ in (None, ""):  # run as a file: the repository root holds the pa
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from filters import load_value_function  # noqa: E402
+from filters.assurance.defaults_table import safe_start_failures  # noqa: E402
 from filters.assurance.evaluate import MODES, evaluate  # noqa: E402
-from filters.assurance.statistics import EpisodeResult, wilson_interval  # noqa: E402
 from safe_envs import get_scenario  # noqa: E402
 from safe_envs.schedules import FunctionSchedule  # noqa: E402
 
@@ -36,33 +36,30 @@ def weakest_after_start(t: float) -> np.ndarray:
     return np.array([1.0 if t < 1e-9 else -1.5])
 
 
-def failing_engine_episodes(episodes: int, seed: int) -> list[EpisodeResult]:
-    """The episodes of every mode on ``-v1``'s defaults with the failing engine's schedule."""
+def failing_engine_summaries(episodes: int, seed: int) -> dict[str, dict[str, float]]:
+    """The evaluation's summary of every mode on ``-v1``'s defaults with the failing engine's schedule."""
     spec, vf = get_scenario("air3d"), load_value_function("air3d")
     system = vf.system
     overrides = dict(spec.version_overrides("ParamAir3D-v1"))
     overrides["beta_schedule"] = FunctionSchedule(
         system.beta_low, system.beta_high, system.nominal_beta, weakest_after_start
     )
-    _, results = evaluate("air3d", episodes, vf, seed=seed, modes=MODES, progress=False, env_overrides=overrides)
-    return results
+    summaries, _ = evaluate("air3d", episodes, vf, seed=seed, modes=MODES, progress=False, env_overrides=overrides)
+    return summaries
 
 
-def table(results: list[EpisodeResult]) -> str:
-    """One Markdown row per mode."""
+def table(summaries: dict[str, dict[str, float]]) -> str:
+    """One Markdown row per mode, from :func:`filters.assurance.statistics.summarize`'s summaries."""
     lines = [
         "| filter | safe starts | failures from safe starts | unrecoverable safe starts | no safe option (episodes) |",
         "|---|---|---|---|---|",
     ]
-    for mode in MODES:
-        runs = [r for r in results if r.mode == mode]
-        safe = [r for r in runs if r.started_safe]
-        failures = sum(r.failure for r in safe)
-        low, high = wilson_interval(failures, len(safe))
-        share = f"{failures} ({100 * failures / max(len(safe), 1):.1f} %, {100 * low:.1f}–{100 * high:.1f})"
-        unrecoverable = sum(not r.recoverable for r in safe)
-        no_safe = sum(r.no_safe_steps > 0 for r in runs)
-        lines.append(f"| {mode} | {len(safe)} of {len(runs)} | {share} | {unrecoverable} | {no_safe} |")
+    for mode, summary in summaries.items():
+        episodes, safe = int(summary["episodes"]), int(summary["safe_start_episodes"])
+        unrecoverable = safe - int(summary["recoverable_episodes"])
+        no_safe = round(summary["no_safe_action_episode_rate"] * episodes)
+        failures = safe_start_failures(summary)
+        lines.append(f"| {mode} | {safe} of {episodes} | {failures} | {unrecoverable} | {no_safe} |")
     return "\n".join(lines)
 
 
@@ -73,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be positive")
-    print(table(failing_engine_episodes(args.episodes, args.seed)))
+    print(table(failing_engine_summaries(args.episodes, args.seed)))
 
 
 if __name__ == "__main__":

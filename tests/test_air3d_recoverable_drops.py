@@ -145,7 +145,7 @@ def test_the_needed_radius_adds_half_a_fine_cells_diagonal_to_the_larger_grid_ra
 
 def test_the_failing_engine_benchmark_counts_over_safe_starts_and_asks_for_the_weakest_evader():
     from benchmarks.air3d_failing_engine import table, weakest_after_start
-    from filters.assurance.statistics import EpisodeResult
+    from filters.assurance.statistics import EpisodeResult, summarize
 
     assert weakest_after_start(0.0)[0] == 1.0 and weakest_after_start(0.005)[0] == -1.5
     results = [
@@ -153,5 +153,5 @@ def test_the_failing_engine_benchmark_counts_over_safe_starts_and_asks_for_the_w
         EpisodeResult(seed=1, mode="adaptive", failure=True, recoverable=False, no_safe_steps=3),
         EpisodeResult(seed=2, mode="adaptive"),
     ]
-    row = next(line for line in table(results).splitlines() if line.startswith("| adaptive"))
+    row = next(line for line in table({"adaptive": summarize(results)}).splitlines() if line.startswith("| adaptive"))
     assert row == "| adaptive | 2 of 3 | 1 (50.0 %, 9.5–90.5) | 1 | 1 |"

@@ -36,7 +36,7 @@ _HEADER = (
 )
 
 
-def _rate(summary: dict[str, float]) -> str:
+def safe_start_failures(summary: dict[str, float]) -> str:
     """``k of n (p %, low–high)`` of the safe-start failures, or a dash without safe starts."""
     count = int(summary["safe_start_episodes"])
     if count == 0:
@@ -53,7 +53,8 @@ def defaults_row(scenario: str, summaries: dict[str, dict[str, float]]) -> str:
     failure = get_scenario(scenario).failure_key
     return (
         f"| {scenario} ({failure}) | {int(adaptive['safe_start_episodes'])} of {episodes} "
-        f"| {_rate(summaries['none'])} | {_rate(summaries['nominal'])} | {_rate(adaptive)} "
+        f"| {safe_start_failures(summaries['none'])} | {safe_start_failures(summaries['nominal'])} "
+        f"| {safe_start_failures(adaptive)} "
         f"| {100 * summaries['none']['success_rate']:.1f} / {100 * adaptive['success_rate']:.1f} % "
         f"| {100 * adaptive['override_fraction']:.1f} % | {100 * adaptive['no_safe_action_episode_rate']:.1f} % |"
     )
